@@ -1,0 +1,89 @@
+"""Zenoh session configuration shared by every process: loopback-safe defaults, no multicast.
+
+Facts behind the defaults (measured on these machines, DESIGN.md section 4): multicast scouting
+must stay off, ``scouting/delay`` 0 avoids a 500 ms wait on open, and a 1000 ms lease detects a
+hung peer in about a second.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import zenoh
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass
+class ZenohSettings:
+    """How a process joins the fleet's zenoh network."""
+
+    mode: str = "peer"  # peer | client | router
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
+    listen: list[str] = field(default_factory=list)
+    lease_ms: int = 1000
+    user: str | None = None
+    password: str | None = None
+    # TLS (optional): paths to PEM files
+    root_ca: str | None = None
+    cert: str | None = None
+    key: str | None = None
+    extra: dict[str, object] = field(default_factory=dict)  # raw json5 path -> value
+
+    def validate(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise ValueError(f"zenoh mode must be peer, client or router, got {self.mode!r}")
+        for ep in [*self.connect, *self.listen]:
+            if not isinstance(ep, str) or "/" not in ep:
+                raise ValueError(f"zenoh endpoint {ep!r} must look like tcp/127.0.0.1:7447")
+        if self.lease_ms < 100:
+            raise ValueError(f"lease_ms {self.lease_ms} is too small (>= 100)")
+
+
+def make_config(settings: ZenohSettings | None = None, **overrides: object) -> zenoh.Config:
+    """Build a zenoh.Config from settings; multicast scouting is always off."""
+    s = settings or ZenohSettings()
+    for k, v in overrides.items():
+        setattr(s, k, v)
+    s.validate()
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(s.mode))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("scouting/delay", "0")
+    c.insert_json5("transport/link/tx/lease", str(int(s.lease_ms)))
+    c.insert_json5("connect/endpoints", json.dumps(list(s.connect)))
+    c.insert_json5("listen/endpoints", json.dumps(list(s.listen)))
+    if s.user is not None:
+        c.insert_json5("transport/auth/usrpwd/user", json.dumps(s.user))
+        c.insert_json5("transport/auth/usrpwd/password", json.dumps(s.password or ""))
+    if s.root_ca:
+        c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(s.root_ca))
+    if s.cert and s.key:
+        c.insert_json5("transport/link/tls/connect_certificate", json.dumps(s.cert))
+        c.insert_json5("transport/link/tls/connect_private_key", json.dumps(s.key))
+        c.insert_json5("transport/link/tls/listen_certificate", json.dumps(s.cert))
+        c.insert_json5("transport/link/tls/listen_private_key", json.dumps(s.key))
+        c.insert_json5("transport/link/tls/enable_mtls", "true")
+    for path, value in s.extra.items():
+        c.insert_json5(path, json.dumps(value))
+    return c
+
+
+def open_session(
+    connect: Sequence[str] | None = None,
+    *,
+    mode: str = "peer",
+    listen: Sequence[str] | None = None,
+    settings: ZenohSettings | None = None,
+) -> zenoh.Session:
+    """Open a session (use as a context manager so it is always closed)."""
+    s = settings or ZenohSettings(mode=mode)
+    if connect is not None:
+        s.connect = list(connect)
+    if listen is not None:
+        s.listen = list(listen)
+    if settings is None:
+        s.mode = mode
+    return zenoh.open(make_config(s))

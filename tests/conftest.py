@@ -1,0 +1,133 @@
+"""Shared fixtures: free loopback ports, an in-process zenoh router, real child processes.
+
+Processes started by tests are tracked and killed by PID at teardown, and every wait has a
+timeout, so a failing test never leaves a process behind.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+BIN = Path(sys.executable).parent
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.02) -> object:
+    """Poll ``pred`` until it returns something truthy; fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(poll_s)
+    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture
+def endpoint() -> str:
+    """A fresh ``tcp/127.0.0.1:<port>`` endpoint."""
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def zenoh_router(endpoint: str) -> Iterator[str]:
+    """An in-process zenoh router listening on a free loopback port; yields its endpoint."""
+    from actuator_agent.zsession import ZenohSettings, make_config
+
+    import zenoh
+
+    with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[endpoint]))):
+        yield endpoint
+
+
+@pytest.fixture
+def zsession(zenoh_router: str):
+    """A peer session connected to the test router."""
+    from actuator_agent.zsession import open_session
+
+    with open_session([zenoh_router]) as s:
+        yield s
+
+
+class Procs:
+    """Start console scripts / python modules as real processes; kill them all at teardown."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: list[subprocess.Popen] = []
+
+    def start(self, *argv: str, name: str | None = None, env: dict | None = None) -> subprocess.Popen:
+        exe = argv[0]
+        cmd = [str(BIN / exe), *argv[1:]] if (BIN / exe).exists() else list(argv)
+        name = name or f"{Path(exe).name}-{len(self.procs)}"
+        out = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
+        p = subprocess.Popen(
+            cmd,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            cwd=REPO,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+            start_new_session=True,
+        )
+        p.log_path = self.tmp / f"{name}.log"  # type: ignore[attr-defined]
+        self.procs.append(p)
+        return p
+
+    @staticmethod
+    def log(p: subprocess.Popen) -> str:
+        return Path(p.log_path).read_text(errors="replace")  # type: ignore[attr-defined]
+
+    def stop(self, p: subprocess.Popen, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
+        if p.poll() is None:
+            try:
+                os.kill(p.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                p.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+        return p.returncode
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                try:
+                    os.kill(p.pid, signal.SIGCONT)
+                    os.kill(p.pid, signal.SIGTERM)
+                    p.wait(timeout=5)
+                except (ProcessLookupError, subprocess.TimeoutExpired):
+                    pass
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait(timeout=5)
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Procs]:
+    """Real child processes, killed by PID at teardown."""
+    pr = Procs(tmp_path)
+    try:
+        yield pr
+    finally:
+        pr.close()
