@@ -109,7 +109,9 @@ def all_keys(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/**"
 
 
-_SET_KEY_RE = re.compile(r"^sma/([A-Za-z0-9_-]+)/set/(\d+)/(setpoint|cmd|state|event|model|daq/ao|daq/ai)$")
+_SET_KEY_RE = re.compile(
+    r"^sma/([A-Za-z0-9_-]+)/set/(\d+)/(setpoint|cmd|state|event|model|daq/ao|daq/ai)$"
+)
 _FLEET_KEY_RE = re.compile(r"^sma/([A-Za-z0-9_-]+)/(membrane/state|supervisor/event)$")
 _ALIVE_RE = re.compile(r"^sma/([A-Za-z0-9_-]+)/alive/(agent/(\d+)|supervisor)$")
 
@@ -385,7 +387,9 @@ def validate(msg_type: str, obj: Any) -> Message:
     schema = obj.get("schema")
     if schema != cls.schema_id():
         if isinstance(schema, str) and schema.startswith(f"sma.{msg_type}/"):
-            raise WireError(msg_type, f"unsupported schema version {schema!r}, expected {cls.schema_id()!r}")
+            raise WireError(
+                msg_type, f"unsupported schema version {schema!r}, expected {cls.schema_id()!r}"
+            )
         raise WireError(msg_type, f"schema must be {cls.schema_id()!r}, got {schema!r}")
     kwargs = {}
     names = set()
@@ -413,7 +417,9 @@ def decode(msg_type: str, payload: bytes | bytearray | memoryview | str) -> Mess
     """Parse and validate bytes received for ``msg_type``; raises WireError with the reason."""
     if isinstance(payload, (bytes, bytearray, memoryview)):
         if len(payload) > MAX_PAYLOAD_BYTES:
-            raise WireError(msg_type, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}")
+            raise WireError(
+                msg_type, f"payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}"
+            )
         try:
             text = bytes(payload).decode("utf-8")
         except UnicodeDecodeError as e:

@@ -8,9 +8,18 @@ from actuator_agent.clikit import LazyGroup
 
 COMMANDS = {
     "plant-params": ("sim.cli_plant:plant_params", "Print the default SMA-set parameters as TOML."),
-    "characterize": ("sim.cli_plant:characterize", "Measure t90, t10, lag, dead band, loop areas of a plant."),
-    "openloop": ("sim.cli_plant:openloop", "Run one set open loop and write t_s,voltage_v,tension_n CSV."),
-    "membrane": ("sim.cli_membrane:membrane", "Solve the membrane for given tensions: wrinkles, CV, picture."),
+    "characterize": (
+        "sim.cli_plant:characterize",
+        "Measure t90, t10, lag, dead band, loop areas of a plant.",
+    ),
+    "openloop": (
+        "sim.cli_plant:openloop",
+        "Run one set open loop and write t_s,voltage_v,tension_n CSV.",
+    ),
+    "membrane": (
+        "sim.cli_membrane:membrane",
+        "Solve the membrane for given tensions: wrinkles, CV, picture.",
+    ),
     "fleet": ("sim.cli_fleet:fleet", "Serve 20 simulated sets + membrane over zenoh in real time."),
 }
 

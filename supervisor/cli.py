@@ -8,7 +8,10 @@ from actuator_agent.clikit import LazyGroup
 
 COMMANDS = {
     "router": ("supervisor.cli_fleet:router", "Host a zenoh router in Python (no zenohd needed)."),
-    "launch": ("supervisor.cli_fleet:launch", "Start one agent process per channel of a fleet file."),
+    "launch": (
+        "supervisor.cli_fleet:launch",
+        "Start one agent process per channel of a fleet file.",
+    ),
     "plan": ("supervisor.cli_plan:plan", "Setpoint plans: validate, show, flatness."),
     "run": ("supervisor.cli_run:run", "Run a setpoint plan on the fleet with a live table."),
     "status": ("supervisor.cli_run:status", "Show every set's state once."),
@@ -16,9 +19,15 @@ COMMANDS = {
     "arm": ("supervisor.cli_run:arm", "Arm one set or all (closed loop)."),
     "disarm": ("supervisor.cli_run:disarm", "Disarm one set or all (0 V, reading)."),
     "estop": ("supervisor.cli_run:estop", "Emergency stop: safe state, 0 V."),
-    "identify": ("supervisor.cli_run:identify", "Run identification on one set (or all, one at a time)."),
+    "identify": (
+        "supervisor.cli_run:identify",
+        "Run identification on one set (or all, one at a time).",
+    ),
     "demo": ("supervisor.demo:demo", "The simulated 20-set membrane demo (make demo)."),
-    "security": ("supervisor.cli_security:security", "Credentials, ACL and certificates for a fleet."),
+    "security": (
+        "supervisor.cli_security:security",
+        "Credentials, ACL and certificates for a fleet.",
+    ),
 }
 
 

@@ -28,7 +28,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(pred: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.02) -> object:
+def wait_for(
+    pred: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.02
+) -> object:
     """Poll ``pred`` until it returns something truthy; fail the test after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -48,9 +50,9 @@ def endpoint() -> str:
 @pytest.fixture
 def zenoh_router(endpoint: str) -> Iterator[str]:
     """An in-process zenoh router listening on a free loopback port; yields its endpoint."""
-    from actuator_agent.zsession import ZenohSettings, make_config
-
     import zenoh
+
+    from actuator_agent.zsession import ZenohSettings, make_config
 
     with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[endpoint]))):
         yield endpoint
@@ -72,7 +74,9 @@ class Procs:
         self.tmp = tmp
         self.procs: list[subprocess.Popen] = []
 
-    def start(self, *argv: str, name: str | None = None, env: dict | None = None) -> subprocess.Popen:
+    def start(
+        self, *argv: str, name: str | None = None, env: dict | None = None
+    ) -> subprocess.Popen:
         exe = argv[0]
         cmd = [str(BIN / exe), *argv[1:]] if (BIN / exe).exists() else list(argv)
         name = name or f"{Path(exe).name}-{len(self.procs)}"

@@ -12,15 +12,38 @@ from actuator_agent import wire
 EXAMPLES = [
     wire.Setpoint(fleet="f1", set_id=3, seq=7, t_ns=123, tension_n=4.5, plan_t_ns=10),
     wire.Command(fleet="f1", set_id=3, seq=1, t_ns=5, cmd="configure", args={"kp": 1.0}),
-    wire.State(fleet="f1", set_id=0, seq=9, t_ns=1, mode="active", setpoint_n=4.0, tension_n=3.9,
-               voltage_v=3.2, u_ff_v=2.0, u_fb_v=1.2, temperature_c=55.0, faults=("slew",)),
-    wire.Event(fleet="f1", set_id=19, seq=2, t_ns=3, kind="rejected", message="NaN", level="warning"),
+    wire.State(
+        fleet="f1",
+        set_id=0,
+        seq=9,
+        t_ns=1,
+        mode="active",
+        setpoint_n=4.0,
+        tension_n=3.9,
+        voltage_v=3.2,
+        u_ff_v=2.0,
+        u_fb_v=1.2,
+        temperature_c=55.0,
+        faults=("slew",),
+    ),
+    wire.Event(
+        fleet="f1", set_id=19, seq=2, t_ns=3, kind="rejected", message="NaN", level="warning"
+    ),
     wire.SupervisorEvent(fleet="f1", seq=1, t_ns=2, kind="plan", message="phase 1"),
     wire.DaqAo(set_id=2, seq=1, t_ns=4, voltage_v=6.9),
     wire.DaqAi(set_id=2, seq=1, t_ns=4, gauge_v=1.25, true_tension_n=4.0, faults=()),
-    wire.MembraneState(fleet="f1", seq=1, t_ns=9, tensions_n=tuple([6.0] * 20), wrinkled_fraction=0.03,
-                       interior_wrinkled_fraction=0.0, edge_wrinkled_fraction=0.2,
-                       interior_tension_cv=0.0056, converged=True, passes=4),
+    wire.MembraneState(
+        fleet="f1",
+        seq=1,
+        t_ns=9,
+        tensions_n=tuple([6.0] * 20),
+        wrinkled_fraction=0.03,
+        interior_wrinkled_fraction=0.0,
+        edge_wrinkled_fraction=0.2,
+        interior_tension_cv=0.0056,
+        converged=True,
+        passes=4,
+    ),
 ]
 
 
@@ -35,7 +58,7 @@ def test_round_trip_and_schema(msg: wire.Message) -> None:
 @pytest.mark.parametrize(
     ("patch", "reason"),
     [
-        ({"tension_n": float("nan")}, "finite"),
+        ({"tension_n": float("nan")}, "NaN"),
         ({"tension_n": 1e9}, "above the maximum"),
         ({"tension_n": -1.0}, "below the minimum"),
         ({"tension_n": "4"}, "must be a number"),
@@ -51,7 +74,7 @@ def test_bad_setpoints_rejected_with_reason(patch: dict, reason: str) -> None:
     raw = json.dumps(d).encode()  # json.dumps writes NaN, which the decoder must refuse
     with pytest.raises(wire.WireError, match=reason):
         wire.decode("setpoint", raw)
-    if reason != "finite":  # NaN is not JSON at all; otherwise the JSON Schema agrees
+    if reason != "NaN":  # NaN is not JSON at all; otherwise the JSON Schema agrees
         with pytest.raises(jsonschema.ValidationError):
             jsonschema.validate(json.loads(raw), wire.json_schema("setpoint"))
 
@@ -70,7 +93,9 @@ def test_missing_field() -> None:
 
 
 def test_keys_parse_back() -> None:
-    assert wire.parse_key(wire.setpoint_key("f1", 3)) == wire.KeyInfo("f1", "setpoint", "setpoint", 3)
+    assert wire.parse_key(wire.setpoint_key("f1", 3)) == wire.KeyInfo(
+        "f1", "setpoint", "setpoint", 3
+    )
     assert wire.parse_key(wire.daq_ai_key("f1", 3)).msg_type == "daq_ai"
     assert wire.parse_key(wire.membrane_state_key("f1")).msg_type == "membrane_state"
     assert wire.parse_key(wire.agent_alive_key("f1", 12)).set_id == 12
