@@ -1,0 +1,1 @@
+"""Hysteresis operators (Maxwell slip, Preisach, Prandtl-Ishlinskii), their inverses and kernels."""
