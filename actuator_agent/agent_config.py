@@ -1,0 +1,283 @@
+"""Configuration of one agent (one SMA set): dataclasses plus TOML loading with clear errors.
+
+Two file layouts are accepted by :func:`load_agent_config`:
+
+- an agent file: top-level ``fleet``, ``set_id``, ``rate_hz``, ... and tables ``[daq]``,
+  ``[controller]``, ``[limits]``, ``[watchdog]``, ``[identify]``, ``[zenoh]``;
+- the supervisor's fleet file: ``fleet``, ``[zenoh]`` and ``[[set]]`` entries (``id``, ``daq``,
+  ``ao``, ``ai``, ``calib_offset_v``, ``calib_n_per_v``, ``model``, ``controller``, ``gains``,
+  ``limits``); the entry whose ``id`` is the agent's set id is used.
+
+Every error names the file and the key (``agent.toml: daq.rate_hz: must be a number``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from actuator_agent.daq.base import DaqConfig
+from actuator_agent.zsession import ZenohSettings
+
+CONTROLLER_KINDS = (
+    "ff",
+    "pi",
+    "pi-p3",
+    "pid",
+    "pid-p3",
+    "ff+pi",
+    "ff+pi-p3",
+    "ff+pid",
+    "ff+pid-p3",
+    "bang-bang",
+)
+
+
+class ConfigError(ValueError):
+    """A configuration problem, with the file and key it came from."""
+
+
+@dataclass
+class WatchdogConfig:
+    """When the agent stops trusting its supervisor (DESIGN.md: 0 V within 1.5 s)."""
+
+    setpoint_timeout_s: float = 1.0  # active and no fresh setpoint for this long -> safe
+    require_supervisor: bool = True  # supervisor liveliness token lost -> safe
+
+
+@dataclass
+class IdentifyConfig:
+    """The open-loop decaying-sine experiment (thesis 2.3) and the fit run after it."""
+
+    freq_hz: float = 1.0 / 15.0
+    duration_s: float = 180.0
+    decay_s: float = 120.0
+    amplitude_v: float = 3.0
+    offset_v: float = 3.0
+    model: str = "maxwell"
+    input_kind: str = "voltage"
+
+
+@dataclass
+class AgentConfig:
+    """Everything one agent process needs; defaults run a simulated set at 100 Hz."""
+
+    fleet: str = "demo"
+    set_id: int = 0
+    rate_hz: float = 100.0
+    state_every: int = 1  # publish State every N ticks
+    tension_min_n: float = 0.0  # setpoints outside [min, max] are rejected with an event
+    tension_max_n: float = 15.0
+    model: str | None = None  # model file (SetModel JSON); None: feedback only until identified
+    model_dir: str = "models"  # where `identify` stores new model files
+    controller: str = "ff+pi-p3"
+    gains: dict[str, float] = field(default_factory=dict)  # ControllerConfig fields
+    limits: dict[str, float] = field(default_factory=dict)  # OutputLimits fields
+    daq: DaqConfig = field(default_factory=DaqConfig)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+
+    def validate(self, where: str = "config") -> None:
+        def bad(key: str, why: str) -> ConfigError:
+            return ConfigError(f"{where}: {key}: {why}")
+
+        from actuator_agent import wire
+
+        try:
+            wire.check_fleet(self.fleet)
+        except ValueError as e:
+            raise bad("fleet", str(e)) from None
+        if isinstance(self.set_id, bool) or not 0 <= self.set_id <= wire.MAX_SET_ID:
+            raise bad("set_id", f"must be an integer 0..{wire.MAX_SET_ID}, got {self.set_id!r}")
+        if not (math.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= 1000.0):
+            raise bad("rate_hz", f"must be in (0, 1000] Hz, got {self.rate_hz!r}")
+        if self.state_every < 1:
+            raise bad("state_every", f"must be >= 1, got {self.state_every}")
+        if not (
+            0.0 <= self.tension_min_n < self.tension_max_n <= wire.MAX_TENSION_N
+            and math.isfinite(self.tension_max_n)
+        ):
+            raise bad(
+                "tension_min_n/tension_max_n",
+                f"need 0 <= min < max <= {wire.MAX_TENSION_N}, got "
+                f"{self.tension_min_n!r}..{self.tension_max_n!r}",
+            )
+        if self.controller not in CONTROLLER_KINDS:
+            raise bad("controller", f"must be one of {', '.join(CONTROLLER_KINDS)}")
+        for table, d in (("gains", self.gains), ("limits", self.limits)):
+            for k, v in d.items():
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise bad(f"{table}.{k}", f"must be a finite number, got {v!r}")
+        w = self.watchdog
+        if not (math.isfinite(w.setpoint_timeout_s) and 0.05 <= w.setpoint_timeout_s <= 60.0):
+            raise bad(
+                "watchdog.setpoint_timeout_s",
+                f"must be in [0.05, 60] s, got {w.setpoint_timeout_s}",
+            )
+        ic = self.identify
+        if not (0.0 < ic.freq_hz <= 10.0 and ic.duration_s > 0 and ic.decay_s > 0):
+            raise bad("identify", "freq_hz, duration_s and decay_s must be positive")
+        if not (ic.offset_v - ic.amplitude_v >= 0.0 and ic.offset_v + ic.amplitude_v <= 7.0):
+            raise bad("identify", "offset_v +- amplitude_v must stay within 0..7 V")
+        if ic.input_kind not in ("voltage", "temperature"):
+            raise bad(
+                "identify.input_kind", f"must be voltage or temperature, got {ic.input_kind!r}"
+            )
+        self.daq.fleet = self.fleet
+        self.daq.set_id = self.set_id
+        try:
+            self.daq.validate()
+        except ValueError as e:
+            raise bad("daq", str(e)) from None
+        try:
+            self.zenoh.validate()
+        except ValueError as e:
+            raise bad("zenoh", str(e)) from None
+
+
+# ----------------------------------------------------------------------------- TOML loading
+
+
+def _coerce(where: str, key: str, ftype: Any, value: Any) -> Any:
+    t = ftype if isinstance(ftype, str) else getattr(ftype, "__name__", str(ftype))
+    t = t.replace(" ", "")
+
+    def bad(why: str) -> ConfigError:
+        return ConfigError(f"{where}: {key}: {why}, got {value!r}")
+
+    if t == "bool":
+        if not isinstance(value, bool):
+            raise bad("must be true or false")
+        return value
+    if t == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("must be an integer")
+        return value
+    if t == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("must be a number")
+        if not math.isfinite(value):
+            raise bad("must be finite")
+        return float(value)
+    if t == "float|None":
+        if value is None:
+            return None
+        return _coerce(where, key, "float", value)
+    if t in ("str", "str|None"):
+        if not isinstance(value, str):
+            raise bad("must be a string")
+        return value
+    if t.startswith("list"):
+        if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+            raise bad("must be a list of strings")
+        return list(value)
+    if t.startswith("dict"):
+        if not isinstance(value, dict):
+            raise bad("must be a table")
+        out = {}
+        for k, v in value.items():
+            out[k] = v
+        return out
+    return value
+
+
+def _apply(obj: Any, table: dict, where: str, prefix: str = "") -> None:
+    """Set dataclass fields from a TOML table; unknown keys are errors."""
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    for k, v in table.items():
+        key = f"{prefix}{k}"
+        if k not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(f"{where}: {key}: unknown key (known: {known})")
+        cur = getattr(obj, k)
+        if dataclasses.is_dataclass(cur):
+            if not isinstance(v, dict):
+                raise ConfigError(f"{where}: {key}: must be a table, got {v!r}")
+            _apply(cur, v, where, f"{key}.")
+        else:
+            setattr(obj, k, _coerce(where, key, fields[k].type, v))
+
+
+def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> None:
+    pre = f"set[{idx}]."
+    mapping = {
+        "daq": ("daq", "backend"),
+        "ao": ("daq", "ao_channel"),
+        "ai": ("daq", "ai_channel"),
+        "calib_offset_v": ("daq", "calib_offset_v"),
+        "calib_n_per_v": ("daq", "calib_n_per_v"),
+    }
+    for k, v in entry.items():
+        if k == "id":
+            continue
+        if k in mapping:
+            _sub, attr = mapping[k]
+            ftype = {f.name: f.type for f in dataclasses.fields(DaqConfig)}[attr]
+            setattr(cfg.daq, attr, _coerce(where, pre + k, ftype, v))
+        elif k in (
+            "model",
+            "controller",
+            "gains",
+            "limits",
+            "rate_hz",
+            "tension_min_n",
+            "tension_max_n",
+            "state_every",
+        ):
+            ftype = {f.name: f.type for f in dataclasses.fields(AgentConfig)}[k]
+            setattr(cfg, k, _coerce(where, pre + k, ftype, v))
+        elif k in ("watchdog", "identify"):
+            _apply(getattr(cfg, k), v, where, pre + k + ".")
+        else:
+            # other fleet-file keys (host, restart policy, ...) belong to the launcher
+            continue
+
+
+def load_agent_config(
+    path: str | Path, set_id: int | None = None, fleet: str | None = None
+) -> AgentConfig:
+    """Load an agent file or pick ``set_id`` from a fleet file; errors name file and key."""
+    p = Path(path)
+    where = str(p)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{where}: not valid TOML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{where}: cannot read: {e}") from None
+    cfg = AgentConfig()
+    if isinstance(data.get("set"), list):
+        if "fleet" in data:
+            cfg.fleet = _coerce(where, "fleet", "str", data["fleet"])
+        if isinstance(data.get("zenoh"), dict):
+            z = {
+                k: v
+                for k, v in data["zenoh"].items()
+                if k in {f.name for f in dataclasses.fields(ZenohSettings)}
+            }
+            _apply(cfg.zenoh, z, where, "zenoh.")
+        want = set_id if set_id is not None else 0
+        for i, entry in enumerate(data["set"]):
+            if not isinstance(entry, dict):
+                raise ConfigError(f"{where}: set[{i}]: must be a table")
+            if entry.get("id") == want:
+                cfg.set_id = want
+                _from_fleet_entry(cfg, entry, where, i)
+                break
+        else:
+            raise ConfigError(f"{where}: set: no [[set]] entry with id = {want}")
+    else:
+        _apply(cfg, data, where)
+    if fleet is not None:
+        cfg.fleet = fleet
+    if set_id is not None:
+        cfg.set_id = set_id
+    cfg.validate(where)
+    return cfg

@@ -1,0 +1,220 @@
+"""``sma-agent run`` (one agent on its DAQ channel) and ``sma-agent warmup`` (numba cache).
+
+``run`` loads the config (``--config`` agent or fleet file, then flags on top), warms the
+kernels (never on the control path), opens the zenoh session and the DAQ at 0 V, declares
+the agent's keys and liveliness token, and runs the loop until SIGINT/SIGTERM; the way out
+always writes 0 V, closes the channel and the session.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import gc
+import json
+import signal
+import sys
+import threading
+import time
+
+import click
+
+from actuator_agent.agent_config import (
+    CONTROLLER_KINDS,
+    AgentConfig,
+    ConfigError,
+    load_agent_config,
+)
+from actuator_agent.clikit import fail
+from actuator_agent.daq.base import BACKENDS
+
+# what `run` warms before its loop (identification kernels warm in `sma-agent warmup`)
+RUN_WARMUP = (
+    ("actuator_agent.set_model", "warmup"),
+    ("actuator_agent.feedforward", "warmup"),
+    ("actuator_agent.controller", "warmup"),
+)
+
+
+def _low_latency_process() -> None:
+    """Best effort: 1 us timer slack (Linux) and a frozen GC heap, for lower tick jitter."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(29, 1000, 0, 0, 0)  # PR_SET_TIMERSLACK, ns
+    except (OSError, AttributeError):
+        pass
+    gc.collect()
+    gc.freeze()
+
+
+@click.command()
+@click.option("--fleet", help="Fleet name (key prefix sma/<fleet>/...).")
+@click.option("--set-id", type=int, help="Which SMA set this agent drives (0..999).")
+@click.option("--daq", type=click.Choice(BACKENDS), help="DAQ backend.")
+@click.option("--ao", help="NI analog output channel to the converter, e.g. Dev1/ao0.")
+@click.option("--ai", help="NI analog input channel from the gauge amplifier, e.g. Dev1/ai0.")
+@click.option("--model", "model_file", type=click.Path(dir_okay=False), help="Model file (JSON).")
+@click.option("--controller", type=click.Choice(CONTROLLER_KINDS), help="Control law.")
+@click.option("--rate-hz", type=float, help="Loop rate (default 100, up to 1000).")
+@click.option("--connect", multiple=True, help="Zenoh endpoint(s), e.g. tcp/127.0.0.1:7447.")
+@click.option("--listen", multiple=True, help="Zenoh endpoint(s) to listen on (optional).")
+@click.option(
+    "--config", "config_file", type=click.Path(dir_okay=False), help="Agent or fleet TOML."
+)
+@click.option("--plant", "plant_file", type=click.Path(dir_okay=False), help="sim: plant TOML.")
+@click.option("--seed", type=int, help="sim: plant noise seed.")
+@click.option("--model-dir", help="Where `identify` stores new models (default ./models).")
+@click.option("--state-every", type=int, help="Publish State every N ticks (default 1).")
+@click.option("--duration-s", type=float, help="Stop after this long (tests, benchmarks).")
+@click.option("--json", "as_json", is_flag=True, help="Print the exit summary as JSON.")
+def run(**kw) -> None:
+    """Run one agent: read -> update -> write on its DAQ channel, commanded over zenoh.
+
+    Example: sma-agent run --fleet demo --set-id 3 --daq zenoh-sim --connect tcp/127.0.0.1:7447
+    """
+    t_start = time.monotonic()
+    cfg = _config_from(kw)
+    stop = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    from actuator_agent.warmup import warmup
+
+    rows = warmup(RUN_WARMUP + ((("sim.plant", None),) if cfg.daq.backend == "sim" else ()))
+    errors = [r for r in rows if r["status"].startswith("error")]
+    if errors:
+        fail(f"kernel warm-up failed: {errors[0]['module']}: {errors[0]['status']}", code=1)
+
+    model = None
+    if cfg.model:
+        from actuator_agent.set_model import SetModel
+
+        try:
+            model = SetModel.load(cfg.model)
+        except (OSError, ValueError) as e:
+            fail(f"model file {cfg.model}: {e}")
+
+    from actuator_agent.clock import WallClock
+    from actuator_agent.daq.base import DaqError, make_backend
+    from actuator_agent.node import AgentNode
+    from actuator_agent.zsession import open_session
+
+    spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
+    clock = WallClock(spin_ns=spin_ns)
+    try:
+        session = open_session(settings=cfg.zenoh)
+    except Exception as e:
+        fail(f"cannot open zenoh session on {cfg.zenoh.connect}: {e}", code=1)
+    with session:
+        try:
+            daq = make_backend(cfg.daq, clock=clock, session=session)
+            node = AgentNode(cfg, session, daq, clock, model=model, model_path=cfg.model)
+        except (DaqError, ValueError) as e:
+            fail(f"set {cfg.set_id}: {e}", code=1)
+        try:
+            node.prime()
+            try:
+                node.start()
+            except DaqError as e:
+                fail(f"set {cfg.set_id}: {e}", code=1)
+            ready_s = time.monotonic() - t_start
+            click.echo(
+                f"agent {cfg.fleet}/{cfg.set_id} ready in {ready_s:.2f} s "
+                f"(daq {cfg.daq.backend}, {cfg.rate_hz:g} Hz)",
+                err=True,
+            )
+            _low_latency_process()
+            if kw.get("duration_s"):
+                threading.Timer(kw["duration_s"], stop.set).start()
+            node.run(stop)
+        finally:
+            node.close()
+        st = node.loop.stats
+        summary = {
+            "fleet": cfg.fleet,
+            "set_id": cfg.set_id,
+            "ticks": st.ticks,
+            "missed_deadlines": st.missed_deadlines,
+            "jitter_us": st.jitter_us(),
+            "rejected_inputs": node.rejected_inputs,
+            "telemetry_failures": st.telemetry_failures,
+            "final_mode": node.loop.mode.value,
+            "final_voltage_v": daq.last_voltage_v,
+        }
+    if kw.get("as_json"):
+        click.echo(json.dumps(summary))
+    else:
+        j = summary["jitter_us"]
+        click.echo(
+            f"agent {cfg.fleet}/{cfg.set_id} stopped at 0 V: {st.ticks} ticks, "
+            f"{st.missed_deadlines} missed deadlines, jitter p50 {j['p50']:.0f} us "
+            f"p99 {j['p99']:.0f} us, {node.rejected_inputs} rejected inputs",
+            err=True,
+        )
+
+
+def _config_from(kw: dict) -> AgentConfig:
+    try:
+        if kw.get("config_file"):
+            cfg = load_agent_config(
+                kw["config_file"], set_id=kw.get("set_id"), fleet=kw.get("fleet")
+            )
+        else:
+            if kw.get("fleet") is None or kw.get("set_id") is None or kw.get("daq") is None:
+                fail("--fleet, --set-id and --daq are required (or give --config FILE)")
+            cfg = AgentConfig(fleet=kw["fleet"], set_id=kw["set_id"])
+        if kw.get("daq"):
+            cfg.daq.backend = kw["daq"]
+        if kw.get("ao"):
+            cfg.daq.ao_channel = kw["ao"]
+        if kw.get("ai"):
+            cfg.daq.ai_channel = kw["ai"]
+        if kw.get("model_file"):
+            cfg.model = kw["model_file"]
+        if kw.get("controller"):
+            cfg.controller = kw["controller"]
+        if kw.get("rate_hz") is not None:
+            cfg.rate_hz = kw["rate_hz"]
+            cfg.daq.rate_hz = kw["rate_hz"]
+        if kw.get("connect"):
+            cfg.zenoh.connect = list(kw["connect"])
+        if kw.get("listen"):
+            cfg.zenoh.listen = list(kw["listen"])
+        if kw.get("plant_file"):
+            cfg.daq.plant_file = kw["plant_file"]
+        if kw.get("seed") is not None:
+            cfg.daq.seed = kw["seed"]
+        if kw.get("model_dir"):
+            cfg.model_dir = kw["model_dir"]
+        if kw.get("state_every") is not None:
+            cfg.state_every = kw["state_every"]
+        cfg.validate("command line" if not kw.get("config_file") else kw["config_file"])
+    except ConfigError as e:
+        fail(str(e))
+    return cfg
+
+
+@click.command()
+@click.option("--json", "as_json", is_flag=True, help="Print per-module results as JSON.")
+def warmup(as_json: bool) -> None:
+    """Compile every numba kernel into the on-disk cache (idempotent; run once per install).
+
+    Agents warm what they use before their loop starts; running this first makes 20 agents
+    that start together load from the cache instead of compiling.
+    """
+    from actuator_agent.warmup import warmup as do_warmup
+
+    t0 = time.perf_counter()
+    rows = do_warmup()
+    total = time.perf_counter() - t0
+    if as_json:
+        click.echo(json.dumps({"modules": rows, "seconds": round(total, 3)}))
+    else:
+        for r in rows:
+            click.echo(f"{r['module']:<46} {r['status']:<12} {r['seconds']:.2f} s")
+        click.echo(f"warm-up done in {total:.2f} s")
+    if any(r["status"].startswith("error") for r in rows):
+        sys.exit(1)

@@ -1,0 +1,311 @@
+"""One set's control law: feedforward (inverse model) + feedback (PI/PI-P3/PID) + output stage.
+
+    u = u_ff * g + u_fb,     g = 1 while measured tension < desired, else 0   (thesis 3.2)
+
+``u_ff`` comes from :class:`actuator_agent.feedforward.Feedforward` (the identified model's
+inverse through the inverse thermal lag); when the inverse reports a singularity the tick
+falls back to feedback alone and reports ``"ff_singular"``. ``u_fb`` is
+:class:`actuator_agent.pid.Pid`. The sum goes through
+:class:`actuator_agent.output_stage.OutputStage` (clamp, slew, thermal derating, 0 V when not
+armed), and the feedback integral is unwound by what the stage refused (anti-windup on the
+real clamp). Kind ``"bang-bang"`` is the practical floor of the thesis experiment: u_max
+below the setpoint, u_min above.
+
+:meth:`Controller.update` never raises: a NaN/inf/absurd tension gives 0 V and
+``"bad_sensor"``, a NaN/inf setpoint 0 V and ``"bad_setpoint"``. The hot path uses plain
+floats and pre-built fault tuples; it allocates only the returned :class:`ControlOutput`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+
+from actuator_agent.observer import ObserverParams
+from actuator_agent.output_stage import OutputLimits, OutputStage
+from actuator_agent.pid import ANTIWINDUP_MODES, Pid, PidGains
+
+KINDS = (
+    "ff",
+    "pi",
+    "pi-p3",
+    "pid",
+    "pid-p3",
+    "ff+pi",
+    "ff+pi-p3",
+    "ff+pid",
+    "ff+pid-p3",
+    "bang-bang",
+)
+
+FAULT_BAD_SENSOR = "bad_sensor"
+FAULT_BAD_SETPOINT = "bad_setpoint"
+FAULT_FF_SINGULAR = "ff_singular"
+
+_NO_FAULTS: tuple[str, ...] = ()
+_F_SENSOR = (FAULT_BAD_SENSOR,)
+_F_SETPOINT = (FAULT_BAD_SETPOINT,)
+_F_SINGULAR = (FAULT_FF_SINGULAR,)
+
+
+def kind_uses_ff(kind: str) -> bool:
+    return kind == "ff" or kind.startswith("ff+")
+
+
+def kind_feedback(kind: str) -> str | None:
+    """The feedback part of a kind (``"pi"``, ``"pi-p3"``, ...), None for ff / bang-bang."""
+    if kind in ("ff", "bang-bang"):
+        return None
+    return kind[3:] if kind.startswith("ff+") else kind
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Which law, its gains and the channel limits. Terms not in ``kind`` are ignored
+    (e.g. ``kt_v_per_n3`` for ``"pi"``), so one config can be switched between kinds."""
+
+    kind: str = "ff+pi-p3"
+    kp_v_per_n: float = 0.0
+    ki_v_per_ns: float = 0.0
+    kd_v_s_per_n: float = 0.0
+    kt_v_per_n3: float = 0.0
+    derivative_tau_s: float = 0.05
+    antiwindup: str = "conditional"
+    limits: OutputLimits = field(default_factory=OutputLimits)
+    observer: ObserverParams | None = None
+    ff_gate: bool = True
+    tension_min_n: float = -10.0
+    tension_max_n: float = 100.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"ControllerConfig.kind={self.kind!r}: one of {list(KINDS)}")
+        if self.antiwindup not in ANTIWINDUP_MODES:
+            raise ValueError(
+                f"ControllerConfig.antiwindup={self.antiwindup!r}: one of {list(ANTIWINDUP_MODES)}"
+            )
+        if not isinstance(self.limits, OutputLimits):
+            raise ValueError(f"ControllerConfig.limits: an OutputLimits, got {self.limits!r}")
+        if not (self.tension_min_n < self.tension_max_n):
+            raise ValueError(
+                f"ControllerConfig: tension_min_n={self.tension_min_n!r} must be below "
+                f"tension_max_n={self.tension_max_n!r}"
+            )
+        self.pid_gains()  # validates the gains with their names
+
+    def pid_gains(self) -> PidGains:
+        """The gains of the feedback part of ``kind`` (zero for terms the kind lacks)."""
+        fb = kind_feedback(self.kind) or ""
+        return PidGains(
+            kp_v_per_n=self.kp_v_per_n,
+            ki_v_per_ns=self.ki_v_per_ns,
+            kd_v_s_per_n=self.kd_v_s_per_n if fb.startswith("pid") else 0.0,
+            kt_v_per_n3=self.kt_v_per_n3 if fb.endswith("-p3") else 0.0,
+            derivative_tau_s=self.derivative_tau_s,
+            antiwindup=self.antiwindup,
+        )
+
+    def with_kind(self, kind: str) -> ControllerConfig:
+        return replace(self, kind=kind)
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["limits"] = self.limits.to_dict()
+        d["observer"] = None if self.observer is None else self.observer.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ControllerConfig:
+        """Build from a config/command dict; errors name the key and the value."""
+        if not isinstance(d, dict):
+            raise ValueError(f"ControllerConfig: expected a mapping, got {type(d).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"ControllerConfig: unknown key(s) {unknown}; known: {sorted(known)}")
+        kw = dict(d)
+        if isinstance(kw.get("limits"), dict):
+            kw["limits"] = OutputLimits.from_dict(kw["limits"])
+        if isinstance(kw.get("observer"), dict):
+            kw["observer"] = ObserverParams.from_dict(kw["observer"])
+        for name in ("kp_v_per_n", "ki_v_per_ns", "kd_v_s_per_n", "kt_v_per_n3"):
+            if name in kw and (
+                isinstance(kw[name], bool) or not isinstance(kw[name], (int, float))
+            ):
+                raise ValueError(f"ControllerConfig.{name}: a number, got {kw[name]!r}")
+        return cls(**kw)
+
+
+class ControlOutput:
+    """What one tick produced (the voltage is what the DAQ must write)."""
+
+    __slots__ = ("faults", "temperature_c", "u_fb_v", "u_ff_v", "voltage_v")
+
+    def __init__(
+        self,
+        voltage_v: float,
+        u_ff_v: float,
+        u_fb_v: float,
+        temperature_c: float,
+        faults: tuple[str, ...],
+    ) -> None:
+        self.voltage_v = voltage_v
+        self.u_ff_v = u_ff_v
+        self.u_fb_v = u_fb_v
+        self.temperature_c = temperature_c
+        self.faults = faults
+
+    def __repr__(self) -> str:
+        return (
+            f"ControlOutput(voltage_v={self.voltage_v:.4g}, u_ff_v={self.u_ff_v:.4g}, "
+            f"u_fb_v={self.u_fb_v:.4g}, temperature_c={self.temperature_c:.4g}, "
+            f"faults={self.faults})"
+        )
+
+
+def _num(x: Any) -> float:
+    """A float from a number-like reading; NaN for anything else (str, bool, None, ...)."""
+    if x is None or isinstance(x, (str, bytes, bool)):
+        return math.nan
+    try:
+        return float(x)
+    except (TypeError, ValueError, OverflowError):
+        return math.nan
+
+
+def _observer_params(config: ControllerConfig, set_model: Any) -> ObserverParams:
+    if config.observer is not None:
+        return config.observer
+    thermal = getattr(set_model, "thermal", None) if set_model is not None else None
+    if thermal is not None:
+        try:
+            return ObserverParams.from_thermal(thermal)
+        except (ValueError, TypeError):
+            pass
+    return ObserverParams()
+
+
+class Controller:
+    """One set's FF + FB controller on a fixed period (see module doc)."""
+
+    __slots__ = (
+        "_armed_prev",
+        "_bang",
+        "_dt",
+        "_ff",
+        "_gate",
+        "_has_fb",
+        "_t_hi",
+        "_t_lo",
+        "_u_max",
+        "_u_min",
+        "config",
+        "ff",
+        "pid",
+        "set_model",
+        "stage",
+    )
+
+    def __init__(
+        self,
+        config: ControllerConfig,
+        set_model: Any | None,
+        period_s: float,
+        feedforward: Any | None = None,
+    ) -> None:
+        """``feedforward`` injects a ready object with the Feedforward interface (tests, or
+        an agent that shares one); by default it is built from ``set_model``."""
+        if not math.isfinite(period_s) or period_s <= 0:
+            raise ValueError(f"Controller period_s={period_s!r} must be > 0")
+        self.config = config
+        self.set_model = set_model
+        self._dt = float(period_s)
+        self.stage = OutputStage(config.limits, _observer_params(config, set_model))
+        self.pid = Pid(config.pid_gains(), self._dt)
+        self._has_fb = kind_feedback(config.kind) is not None
+        self._bang = config.kind == "bang-bang"
+        self._gate = config.ff_gate
+        self._t_lo = config.tension_min_n
+        self._t_hi = config.tension_max_n
+        self._u_min = config.limits.u_min_v
+        self._u_max = config.limits.u_max_v
+        self.ff = None
+        if kind_uses_ff(config.kind) and feedforward is not None:
+            self.ff = feedforward
+        elif kind_uses_ff(config.kind):
+            if set_model is None:
+                raise ValueError(f"controller kind {config.kind!r} needs an identified model")
+            from actuator_agent.feedforward import Feedforward
+
+            self.ff = Feedforward(set_model, self._dt)
+        self._ff = self.ff is not None
+        self._armed_prev = False
+
+    @property
+    def period_s(self) -> float:
+        return self._dt
+
+    def reset(self) -> None:
+        """Bumpless restart of the law (integral, derivative, FF state). The thermal estimate
+        is kept: it follows the physical wire, which does not reset."""
+        self.pid.reset()
+        if self.ff is not None:
+            self.ff.reset()
+
+    def _idle(self, faults: tuple[str, ...]) -> ControlOutput:
+        v = self.stage.apply(0.0, False, self._dt)
+        if self._ff:
+            self.ff.observe(v)
+        if self._armed_prev:
+            self._armed_prev = False
+        return ControlOutput(v, 0.0, 0.0, self.stage.temperature_c, faults)
+
+    def update(self, setpoint_n: float, tension_n: float, armed: bool) -> ControlOutput:
+        """One tick: the voltage for the next period. Never raises."""
+        try:
+            return self._update(setpoint_n, tension_n, armed)
+        except Exception:  # a bug must still end in 0 V, never in an exception on the loop
+            self.stage.apply(0.0, False, self._dt)
+            return ControlOutput(0.0, 0.0, 0.0, self.stage.temperature_c, ("internal_error",))
+
+    def _update(self, setpoint_n: float, tension_n: float, armed: bool) -> ControlOutput:
+        if not (armed is True or (isinstance(armed, np.bool_) and bool(armed))):
+            return self._idle(_NO_FAULTS)
+        y = tension_n if type(tension_n) is float else _num(tension_n)
+        if not (self._t_lo <= y <= self._t_hi):
+            return self._idle(_F_SENSOR)  # NaN fails both comparisons
+        sp = setpoint_n if type(setpoint_n) is float else _num(setpoint_n)
+        if not (-1e6 < sp < 1e6):
+            return self._idle(_F_SETPOINT)
+        if not self._armed_prev:  # bumpless start on arming
+            self._armed_prev = True
+            self.pid.reset()
+        stage = self.stage
+        if self._bang:
+            u = self._u_max if y < sp else self._u_min
+            v = stage.apply(u, True, self._dt)
+            return ControlOutput(v, 0.0, 0.0, stage.temperature_c, stage.faults)
+        e = sp - y
+        u_ff = 0.0
+        extra = _NO_FAULTS
+        if self._ff:
+            u_ff, ok = self.ff.step(sp)
+            if not ok or u_ff != u_ff or u_ff in (math.inf, -math.inf):
+                u_ff = 0.0
+                extra = _F_SINGULAR
+            elif self._gate and y >= sp:
+                u_ff = 0.0
+        u_fb = self.pid.update(e, y) if self._has_fb else 0.0
+        u = u_ff + u_fb
+        v = stage.apply(u, True, self._dt)
+        if self._has_fb:
+            self.pid.unwind(u - v)
+        if self._ff:
+            self.ff.observe(v)
+        faults = stage.faults
+        if extra:
+            faults = extra + faults if faults else extra
+        return ControlOutput(v, u_ff, u_fb, stage.temperature_c, faults)

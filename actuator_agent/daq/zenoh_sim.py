@@ -1,0 +1,111 @@
+"""Simulated set served over zenoh by ``sma-sim fleet``: the channels of a remote plant.
+
+``write`` publishes :class:`~actuator_agent.wire.DaqAo` on ``daq_ao_key`` (reliable, BLOCK: a
+lost command would leave the old voltage on); a subscriber keeps the latest valid
+:class:`~actuator_agent.wire.DaqAi` from ``daq_ai_key``. ``read`` returns that sample if it
+is newer than ``stale_after_s``; otherwise (no fleet, fleet hung, link cut) the reading is
+not ok (``daq_stale``) and the loop goes safe. Invalid AI messages are counted and ignored.
+The fleet's plant faults arrive in ``DaqAi.faults`` and are passed on as ``sim_<fault>``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any
+
+import zenoh
+
+from actuator_agent import wire
+from actuator_agent.clock import WallClock
+from actuator_agent.daq.base import (
+    FAULT_NOT_OPEN,
+    FAULT_STALE,
+    DaqBackend,
+    DaqConfig,
+    DaqError,
+    DaqReading,
+    SensorCheck,
+)
+from actuator_agent.daq.sim import plant_faults_to_reading
+
+
+class ZenohSimDaq(DaqBackend):
+    """DAQ channels of one set of a ``sma-sim fleet`` process (see module doc)."""
+
+    name = "zenoh-sim"
+
+    def __init__(self, config: DaqConfig, session: zenoh.Session, clock: Any = None) -> None:
+        super().__init__(config)
+        self.session = session
+        self.clock = clock or WallClock()
+        self._lock = threading.Lock()
+        self._latest: tuple[int, float, tuple[str, ...], int] | None = None  # rx_ns, v, faults, seq
+        self._seq = 0
+        self.invalid_ai = 0
+        self.ai_received = 0
+        self._pub = None
+        self._sub = None
+        off, k = config.calib_offset_v, config.calib_n_per_v
+        if off is None or k is None:
+            from sim.plant_params import PlantParams
+
+            p = PlantParams.from_toml(config.plant_file) if config.plant_file else PlantParams()
+            off = p.calib_offset_v if off is None else off
+            k = p.calib_n_per_v if k is None else k
+        self.check = SensorCheck(config, off, k)
+        self._stale_ns = int(config.stale_after_s * 1e9)
+
+    def open(self) -> None:
+        f, i = self.config.fleet, self.config.set_id
+        try:
+            self._pub = self.session.declare_publisher(
+                wire.daq_ao_key(f, i), congestion_control=zenoh.CongestionControl.BLOCK
+            )
+            self._sub = self.session.declare_subscriber(wire.daq_ai_key(f, i), self._on_ai)
+        except Exception as e:
+            raise DaqError(f"zenoh-sim set {i}: cannot declare DAQ keys: {e}") from e
+        self.is_open = True
+        self._write_raw(0.0)
+
+    def _on_ai(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+        except Exception:
+            self.invalid_ai += 1
+            return
+        rx = self.clock.now_ns()
+        with self._lock:
+            self.ai_received += 1
+            self._latest = (rx, msg.gauge_v, tuple(msg.faults), msg.seq)
+
+    def read(self) -> DaqReading:
+        now = self.clock.now_ns()
+        if not self.is_open:
+            return DaqReading(now, math.nan, math.nan, False, (FAULT_NOT_OPEN,))
+        with self._lock:
+            latest = self._latest
+        if latest is None or now - latest[0] > self._stale_ns:
+            return DaqReading(now, math.nan, math.nan, False, (FAULT_STALE,))
+        return self.check.reading(now, latest[1], plant_faults_to_reading(latest[2]))
+
+    def _write_raw(self, voltage_v: float) -> None:
+        if self._pub is None:
+            return
+        self._seq += 1
+        msg = wire.DaqAo(
+            set_id=self.config.set_id, seq=self._seq, t_ns=self.clock.now_ns(), voltage_v=voltage_v
+        )
+        try:
+            self._pub.put(wire.encode(msg))
+        except Exception as e:
+            raise DaqError(f"zenoh-sim set {self.config.set_id}: AO publish failed: {e}") from e
+
+    def _close_raw(self) -> None:
+        for d in (self._sub, self._pub):
+            if d is not None:
+                try:
+                    d.undeclare()
+                except Exception:
+                    pass
+        self._sub = self._pub = None

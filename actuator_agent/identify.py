@@ -1,0 +1,504 @@
+"""Identification of a set model from open-loop records (thesis sec. 2.3).
+
+Two stages, as in the thesis:
+
+1. Initial parameters from the shape of the data, on the operator input x (the lagged
+   voltage, or the estimated wire temperature) for a few candidate time constants:
+   - Maxwell: piecewise-linear fit of the initial rising curve with n segments spaced
+     uniformly along x; segment slopes s give the stiffnesses ``k = A^-1 s`` (A upper
+     triangular ones, eq. 2.31-2.33), the segment ends x_j the breakaway forces ``f = K x``
+     (eq. 2.34-2.35), the last one made large so it never saturates. A record that does not
+     start at rest has no initial curve: an imaginary one is made from the largest loop's
+     rising branch (Masing: half the branch, scaled by 1/2), as the thesis does.
+   - Preisach (DAT weight): from the loop's characteristic points: the saturation output,
+     the loop width at half height (h, "coercivity"), its centre, and the slope there
+     (sigma1 = sigma2 from the slope, eq. 2.29; A = 1/(4 pi sigma1 sigma2), eq. 2.30, rescaled
+     so the plane saturates at the measured output span); eta from a short list.
+   - Prandtl-Ishlinskii: the output is linear in the play weights: bounded linear least
+     squares.
+2. Bounded nonlinear least squares (``scipy.optimize.least_squares``, the thesis' fmincon
+   step) of every operator parameter jointly with the offset and the time constant (for the
+   temperature input: the thermal time constant; the steady-state gain only rescales the
+   operator's input axis, so it stays at the physical value), on one or more records.
+
+Speed: the filter runs over the whole record in numba; the operator runs on a decimated copy
+of its input (the operators are rate independent, so this only drops what happens between
+kept samples), so a residual costs well under a millisecond even for 60k samples.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares, lsq_linear
+
+from actuator_agent.hysteresis.maxwell import MaxwellModel
+from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
+from actuator_agent.hysteresis.preisach import PreisachModel, dat_amplitude_thesis
+from actuator_agent.hysteresis.thermal import ThermalParams
+from actuator_agent.records import Record
+from actuator_agent.set_model import SetModel
+
+KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
+INPUTS = ("voltage", "temperature")
+VOLTAGE_PLANE_MAX_V = 7.0  # the output stage's u_max: the model must cover it
+TAU_CANDIDATES_S = (0.7, 1.5, 3.0, 4.28, 6.0, 9.0)
+ETA_CANDIDATES = (0.7, 1.0, 1.5, 2.5)
+FIT_SAMPLES = 6000  # operator samples per fit (all records together) after decimation
+
+
+class IdentifyError(ValueError):
+    """Identification cannot proceed (bad option, record unusable for this model)."""
+
+
+@dataclass
+class IdentifyOptions:
+    """Knobs of :func:`identify` (defaults are what the CLI uses)."""
+
+    n_elements: int = 8  # Maxwell elements
+    levels: int = 100  # Preisach plane levels
+    n_plays: int = 12  # Prandtl-Ishlinskii play operators
+    max_nfev: int = 60  # least-squares iterations (function evaluations without Jacobian)
+    fit_samples: int = FIT_SAMPLES
+    time_limit_s: float = 60.0  # stop refining after this and keep the best parameters
+    thermal: ThermalParams = field(default_factory=ThermalParams)
+    quiet: bool = True
+
+
+@dataclass
+class IdentifyResult:
+    """What an identification returns."""
+
+    model: SetModel
+    fit_nrmse: float
+    record_nrmse: list[float]
+    initial_nrmse: float
+    seconds: float
+    nfev: int
+    message: str = ""
+
+
+# ---------------------------------------------------------------------------------------------
+# metrics
+
+
+def nrmse(y: np.ndarray, y_hat: np.ndarray) -> float:
+    """RMS error divided by the span of the measured output."""
+    y = np.asarray(y, dtype=np.float64)
+    span = float(np.ptp(y))
+    if span <= 0:
+        raise IdentifyError("nrmse: the measured output is constant")
+    return float(np.sqrt(np.mean((np.asarray(y_hat) - y) ** 2)) / span)
+
+
+def records_nrmse(model: SetModel, records: Sequence[Record]) -> tuple[float, list[float]]:
+    """(pooled NRMSE over all records, per-record NRMSE) at the records' full rate."""
+    errs, ys, per = [], [], []
+    for r in records:
+        y_hat = model.simulate(r.voltage_v, r.period_s)
+        per.append(nrmse(r.tension_n, y_hat))
+        errs.append(y_hat - r.tension_n)
+        ys.append(r.tension_n)
+    e = np.concatenate(errs)
+    span = float(np.ptp(np.concatenate(ys)))
+    return float(np.sqrt(np.mean(e * e)) / span), per
+
+
+# ---------------------------------------------------------------------------------------------
+# shape analysis of one record (on the operator input x)
+
+
+def piecewise_linear_fit(x: np.ndarray, y: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """Least-squares continuous piecewise-linear fit: the values at ``knots`` (hat basis)."""
+    n = knots.size
+    idx = np.clip(np.searchsorted(knots, x, side="right") - 1, 0, n - 2)
+    w = (x - knots[idx]) / (knots[idx + 1] - knots[idx])
+    basis = np.zeros((x.size, n))
+    rows = np.arange(x.size)
+    basis[rows, idx] = 1.0 - w
+    basis[rows, idx + 1] = w
+    vals, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    return vals
+
+
+def initial_rising_curve(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """The initial rising curve ``(dx, dy)`` from rest, or an imaginary one (Masing).
+
+    Returns displacement and force relative to the curve's start and whether it is imaginary.
+    A record has an initial curve when it starts near its input minimum and first rises over
+    most of its input range.
+    """
+    span = float(np.ptp(x))
+    i_top = int(np.argmax(x))
+    starts_low = x[0] - float(np.min(x)) <= 0.05 * span
+    # first rise: up to the first sample where x falls back markedly
+    run_max = np.maximum.accumulate(x)
+    back = np.flatnonzero(run_max - x > 0.02 * span)
+    i_end = int(back[0]) if back.size else x.size
+    i_first_max = int(np.argmax(x[:i_end])) if i_end > 1 else 0
+    if starts_low and x[i_first_max] - x[0] >= 0.8 * span:
+        sl = slice(0, i_first_max + 1)
+        return x[sl] - x[0], y[sl] - y[0], False
+    # imaginary initial curve from the largest loop: rising branch into the global maximum
+    i_min = int(np.argmin(x[: i_top + 1])) if i_top > 0 else 0
+    seg_x, seg_y = x[i_min : i_top + 1], y[i_min : i_top + 1]
+    if seg_x.size < 5:  # the record only falls: use the falling branch, mirrored
+        i_low = i_top + int(np.argmin(x[i_top:]))
+        seg_x = x[i_top] + x[i_low] - x[i_top : i_low + 1][::-1]
+        seg_y = y[i_top] + y[i_low] - y[i_top : i_low + 1][::-1]
+    return 0.5 * (seg_x - seg_x[0]), 0.5 * (seg_y - seg_y[0]), True
+
+
+def maxwell_from_rising_curve(
+    dx: np.ndarray, dy: np.ndarray, n: int, x_rest: float
+) -> MaxwellModel:
+    """Eq. 2.31-2.35: classical elements from a piecewise-linear fit of the rising curve."""
+    top = float(np.max(dx))
+    if not top > 0:
+        raise IdentifyError("initial rising curve has no extent in the input")
+    knots = np.linspace(0.0, top, n + 1)
+    vals = piecewise_linear_fit(dx, dy, knots)
+    s = np.diff(vals) / np.diff(knots)  # segment slopes s_j
+    A = np.triu(np.ones((n, n)))  # s = A k (eq. 2.32)
+    k = np.linalg.solve(A, s)  # k = A^-1 s (eq. 2.33)
+    x_sat = knots[1:]  # element j saturates at the end of segment j
+    f = k * x_sat  # f = K x (eq. 2.35)
+    span_y = float(np.ptp(dy)) + 1e-9
+    f[-1] = 10.0 * (abs(k[-1]) * top + span_y)  # the last one never saturates
+    f = np.maximum(np.abs(f), 1e-6 * span_y)
+    return MaxwellModel(k, k.copy(), f, -f, x_rest=x_rest)
+
+
+def loop_points(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
+    """Characteristic points of the largest loop (thesis Fig. 2.16).
+
+    ``y_low``/``y_sat`` (outputs at the lowest input and at saturation), the inputs where the
+    rising and falling branches cross half height, and the rising slope there.
+    """
+    i_top = int(np.argmax(x))
+    i_lo = int(np.argmin(x[: i_top + 1])) if i_top > 0 else 0
+    rise_x, rise_y = x[i_lo : i_top + 1], y[i_lo : i_top + 1]
+    tail = x[i_top:]
+    i_lo2 = i_top + (int(np.argmin(tail)) if tail.size > 1 else 0)
+    fall_x, fall_y = x[i_top : i_lo2 + 1], y[i_top : i_lo2 + 1]
+    y_low = float(np.min(y[i_lo : i_lo2 + 1]))
+    y_sat = float(np.max(y[i_lo : i_lo2 + 1]))
+    half = 0.5 * (y_low + y_sat)
+
+    def crossing(bx: np.ndarray, by: np.ndarray, rising: bool) -> tuple[float, float]:
+        if bx.size < 3:
+            return float("nan"), float("nan")
+        order = np.argsort(bx)
+        bx, by = bx[order], np.maximum.accumulate(by[order])  # monotone branch
+        k = int(np.searchsorted(by, half))
+        k = min(max(k, 1), bx.size - 1)
+        x_half = float(np.interp(half, by, bx))
+        # slope over +-15 % of the span around the crossing
+        lo_y, hi_y = half - 0.15 * (y_sat - y_low), half + 0.15 * (y_sat - y_low)
+        x1, x2 = float(np.interp(lo_y, by, bx)), float(np.interp(hi_y, by, bx))
+        slope = (hi_y - lo_y) / max(x2 - x1, 1e-9 * (float(np.ptp(bx)) + 1e-12))
+        return x_half, slope
+
+    x_r, s_r = crossing(rise_x, rise_y, True)
+    x_f, _ = crossing(fall_x, fall_y, False)
+    if not math.isfinite(x_f):
+        x_f = x_r
+    return {
+        "y_low": y_low,
+        "y_sat": y_sat,
+        "x_rise_half": x_r,
+        "x_fall_half": x_f,
+        "slope": s_r,
+    }
+
+
+def preisach_from_loop(
+    x: np.ndarray, y: np.ndarray, u_min: float, u_max: float, levels: int, eta: float = 1.0
+) -> tuple[PreisachModel, float]:
+    """Initial DAT parameters from the loop points; returns the model and the output offset."""
+    pts = loop_points(x, y)
+    ms = pts["y_sat"] - pts["y_low"]
+    span = u_max - u_min
+    h = float(np.clip(pts["x_rise_half"] - pts["x_fall_half"], 0.01 * span, 0.9 * span))
+    uc = float(np.clip(0.5 * (pts["x_rise_half"] + pts["x_fall_half"]), u_min, u_max))
+    slope = pts["slope"] if math.isfinite(pts["slope"]) and pts["slope"] > 0 else ms / span
+    gamma = ms / (math.pi * slope)  # half-width of the switching-field spread (arctan branch)
+    sigma = float(np.clip(1.0 / (math.sqrt(2.0) * gamma), 2e-3 / span, 50.0 / span))
+    a_thesis = dat_amplitude_thesis(sigma, sigma)  # eq. 2.30
+    m = PreisachModel(
+        u_min, u_max, levels, a=a_thesis, h=h, sigma1=sigma, sigma2=sigma, eta=eta, u_center=uc
+    )
+    total = float(m.mu.sum())
+    if total > 0:
+        p = m.get_params()
+        p[0] = a_thesis * ms / total  # scale so the plane saturates at the measured span
+        m.set_params(p)
+    return m, pts["y_low"]
+
+
+def pi_initial(
+    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float
+) -> tuple[PrandtlIshlinskiiModel, float]:
+    """Play thresholds spread over the input span; weights and offset by bounded linear LSQ."""
+    m = PrandtlIshlinskiiModel.uniform(n, span, x_rest=x_rest)
+    M = m.play_outputs(x)
+    G = np.column_stack([M, np.ones(x.size)])
+    # a light ridge keeps nearly collinear plays from cancelling with huge weights
+    lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
+    reg = np.zeros((n, n + 1))
+    reg[:, :n] = lam * np.eye(n)
+    lo, hi = m.param_bounds()
+    res = lsq_linear(
+        np.vstack([G, reg]),
+        np.concatenate([y, np.zeros(n)]),
+        bounds=(np.append(lo, -1e3), np.append(hi, 1e3)),
+        lsmr_tol="auto",
+    )
+    m.set_params(res.x[:n])
+    return m, float(res.x[n])
+
+
+# ---------------------------------------------------------------------------------------------
+# the fit
+
+
+def _single_thread_blas():
+    """Limit BLAS to one thread during the fit.
+
+    The Jacobians are small (thousands x tens); multithreaded OpenBLAS on a busy 2-core
+    machine made each SVD 50x slower (0.34 s instead of 6 ms, measured).
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it the fit is only slower on a loaded machine
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+class _Stop(Exception):
+    """Raised inside the residual when the time limit is reached."""
+
+
+class _Problem:
+    """Residuals of a SetModel over decimated records, with best-so-far bookkeeping."""
+
+    def __init__(self, model: SetModel, records: Sequence[Record], fit_samples: int) -> None:
+        self.model = model
+        self.records = records
+        total = sum(r.n for r in records)
+        self.q = max(1, math.ceil(total / max(fit_samples, 100)))
+        self.y = [r.tension_n[:: self.q] for r in records]
+        self.span = float(np.ptp(np.concatenate([r.tension_n for r in records])))
+        self.calls = 0
+        self.best_cost = math.inf
+        self.best_p: np.ndarray | None = None
+        self.deadline = math.inf
+        self.progress: Any = None
+
+    def residual(self, p: np.ndarray) -> np.ndarray:
+        if time.perf_counter() > self.deadline:
+            raise _Stop
+        self.calls += 1
+        if self.progress is not None:
+            n_res = sum(y.size for y in self.y)
+            self.progress(self.calls, math.sqrt(self.best_cost / n_res))
+        m = self.model
+        m.set_params(p)
+        out = []
+        for r, y in zip(self.records, self.y, strict=True):
+            xin = m.operator_input(r.voltage_v, r.period_s)[:: self.q]
+            m.operator.reset()
+            out.append((m.operator.run(xin) + m.y_offset_n - y) / self.span)
+        res = np.concatenate(out)
+        cost = float(res @ res)
+        if not math.isfinite(cost):
+            res = np.nan_to_num(res, nan=1e3, posinf=1e3, neginf=-1e3)
+        elif cost < self.best_cost:
+            self.best_cost = cost
+            self.best_p = np.array(p, dtype=np.float64)
+        return res
+
+    def nrmse_of(self, p: np.ndarray) -> float:
+        r = self.residual(p)
+        return float(np.sqrt(np.mean(r * r)))
+
+
+def _operator_inputs(
+    model: SetModel, records: Sequence[Record], q: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenated decimated (x, y) of the records for the shape analysis (first record first)."""
+    xs = [model.operator_input(r.voltage_v, r.period_s)[::q] for r in records]
+    ys = [r.tension_n[::q] for r in records]
+    return xs, ys
+
+
+def _initial_models(
+    kind: str, input_kind: str, records: Sequence[Record], opts: IdentifyOptions
+) -> list[SetModel]:
+    """Initial SetModels, one per candidate time constant (and eta for Preisach)."""
+    th0 = opts.thermal
+    u_top = max(VOLTAGE_PLANE_MAX_V, max(float(np.max(r.voltage_v)) for r in records))
+    if input_kind == "voltage":
+        x_lo, x_hi = 0.0, u_top
+    else:
+        x_lo, x_hi = th0.ambient_c, th0.ambient_c + th0.gain_c_per_v2 * u_top * u_top
+    total = sum(r.n for r in records)
+    q = max(1, math.ceil(total / max(opts.fit_samples, 100)))
+    out: list[SetModel] = []
+    for tau in TAU_CANDIDATES_S:
+        if input_kind == "voltage":
+            probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "voltage", tau, None, 0.0)
+        else:
+            th = ThermalParams(tau, th0.gain_c_per_v2, th0.ambient_c)
+            probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "temperature", None, th, 0.0)
+        xs, ys = _operator_inputs(probe, records, q)
+        x0, y0 = xs[0], ys[0]
+        rest = probe.rest_input
+        thermal = probe.thermal
+        if kind == "maxwell":
+            dx, dy, _imaginary = initial_rising_curve(x0, y0)
+            op = maxwell_from_rising_curve(dx, dy, opts.n_elements, x_rest=rest)
+            offset = float(y0[0]) if not _imaginary else float(np.min(y0))
+            out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
+        elif kind == "preisach":
+            for eta in ETA_CANDIDATES:
+                op, offset = preisach_from_loop(x0, y0, x_lo, x_hi, opts.levels, eta)
+                out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
+        elif kind == "prandtl-ishlinskii":
+            x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+            x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
+            op, offset = pi_initial(x_all, y_all, opts.n_plays, rest, x_span)
+            out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
+        else:
+            raise IdentifyError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
+    return out
+
+
+def _progress_bar(enabled: bool, total: int):
+    """A rich progress bar context (or a no-op) with an ``update(calls, cost)`` callback."""
+    if not enabled:
+        return None, None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    prog = Progress(
+        TextColumn("[bold]fitting[/]"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} evals"),
+        TextColumn("nrmse {task.fields[nrmse]}"),
+        TimeElapsedColumn(),
+        transient=True,
+    )
+    task = prog.add_task("fit", total=total, nrmse="-")
+
+    def update(calls: int, best_nrmse: float) -> None:
+        shown = f"{best_nrmse:.4f}" if math.isfinite(best_nrmse) else "-"
+        prog.update(task, completed=min(calls, total), nrmse=shown)
+
+    return prog, update
+
+
+def identify(
+    records: Sequence[Record],
+    kind: str,
+    input_kind: str = "voltage",
+    options: IdentifyOptions | None = None,
+) -> IdentifyResult:
+    """Fit a SetModel of ``kind`` with ``input_kind`` to the records (initial + refinement)."""
+    opts = options or IdentifyOptions()
+    if kind not in KINDS:
+        raise IdentifyError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
+    if input_kind not in INPUTS:
+        raise IdentifyError(f"unknown input {input_kind!r} (known: {', '.join(INPUTS)})")
+    if not records:
+        raise IdentifyError("no records to fit")
+    t0 = time.perf_counter()
+    candidates = _initial_models(kind, input_kind, records, opts)
+    best_model, best_init = None, math.inf
+    for cand in candidates:
+        prob = _Problem(cand, records, opts.fit_samples)
+        e = prob.nrmse_of(cand.get_params())
+        if e < best_init:
+            best_model, best_init = cand, e
+    assert best_model is not None
+    model = best_model
+    prob = _Problem(model, records, opts.fit_samples)
+    p0 = model.get_params()
+    lo, hi = model.param_bounds()
+    free = np.ones(p0.size, dtype=bool)
+    if input_kind == "temperature":
+        free[-1] = False  # the thermal gain only rescales the operator input: keep it fixed
+    p0 = np.clip(p0, lo, hi)
+    fixed = p0.copy()
+
+    def full(pf: np.ndarray) -> np.ndarray:
+        p = fixed.copy()
+        p[free] = pf
+        return p
+
+    n_free = int(free.sum())
+    eval_budget = opts.max_nfev * (n_free + 1) + 1
+    show = not opts.quiet and sys.stderr.isatty()
+    prog, update = _progress_bar(show, eval_budget)
+    prob.progress = update
+    prob.deadline = t0 + opts.time_limit_s
+    message = ""
+    try:
+        if prog is not None:
+            prog.start()
+        with _single_thread_blas():
+            sol = least_squares(
+                lambda pf: prob.residual(full(pf)),
+                p0[free],
+                bounds=(lo[free], hi[free]),
+                x_scale="jac",
+                method="trf",
+                max_nfev=opts.max_nfev,
+                xtol=1e-8,
+                ftol=1e-8,
+            )
+        message = str(sol.message)
+    except _Stop:
+        message = f"time limit {opts.time_limit_s:g} s reached; kept the best parameters"
+    finally:
+        if prog is not None:
+            prog.stop()
+    if prob.best_p is not None:
+        model.set_params(prob.best_p)
+    fit_e, per = records_nrmse(model, records)
+    seconds = time.perf_counter() - t0
+    model.fit = {
+        "fit_nrmse": fit_e,
+        "record_nrmse": per,
+        "initial_nrmse": best_init,
+        "evaluations": prob.calls,
+        "decimation": prob.q,
+        "seconds": seconds,
+        "optimizer": message,
+    }
+    return IdentifyResult(model, fit_e, per, best_init, seconds, prob.calls, message)
+
+
+def validate(model: SetModel, records: Sequence[Record]) -> list[float]:
+    """NRMSE of the model on each record (from rest, full rate)."""
+    return [nrmse(r.tension_n, model.simulate(r.voltage_v, r.period_s)) for r in records]
+
+
+def us_per_sample(model: SetModel, n: int = 20000, repeats: int = 3) -> float:
+    """Median microseconds per sample of the operator's batch evaluation (model.simulate)."""
+    t = np.arange(n) * 0.01
+    u = 3.0 * np.sin(2 * np.pi * t / 15.0 - np.pi / 2) * np.exp(-t / (0.5 * t[-1] + 1)) + 3.0
+    model.simulate(u[:10], 0.01)  # compile / warm
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model.simulate(u, 0.01)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) / n * 1e6

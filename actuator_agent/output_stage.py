@@ -1,0 +1,171 @@
+"""The output stage: the single last stage before the DAQ, and the safety invariant.
+
+Whatever the controller asks for, :meth:`OutputStage.apply` returns a finite voltage in
+``[0, u_max]``: 0 V when not armed (or when the request is NaN/inf, or the wire temperature
+estimate says it is already too hot), ``[u_min, u_max]`` while armed, moving at most
+``slew_v_per_s * dt`` per tick while armed, and never above the thermal observer's ceiling
+(thesis eq. 2.1 run as an observer, :mod:`actuator_agent.observer`). Below u_min = 1 V
+nothing happens in the wire (thesis 3.2), 7 V / 11 ohm = 636 mA stays under the 660 mA wire
+limit (thesis Table 1.1).
+
+Priorities, strongest first: not armed / bad request -> 0 V; hard ceiling u_max; thermal
+ceiling (cuts to 0 V when even u_min would overheat); slew limit; u_min floor. Going to 0 V
+(disarm, estop, cut) is never slew limited; arming starts the slew from u_min.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from actuator_agent.observer import ObserverParams, WireTemperatureObserver
+
+#: 660 mA wire limit (thesis Table 1.1) through the 11 ohm converter: no configuration may
+#: set u_max above it.
+HARD_MAX_V = 0.660 * 11.0
+
+FAULT_BAD_COMMAND = "bad_command"
+FAULT_THERMAL_DERATE = "thermal_derate"
+FAULT_OVER_TEMPERATURE = "over_temperature"
+
+
+@dataclass(frozen=True)
+class OutputLimits:
+    """Limits of one channel. ``max_temperature_c=None`` disables the thermal observer."""
+
+    u_min_v: float = 1.0
+    u_max_v: float = 7.0
+    slew_v_per_s: float = 600.0
+    max_temperature_c: float | None = 150.0
+    thermal_horizon_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("u_min_v", "u_max_v", "slew_v_per_s", "thermal_horizon_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"OutputLimits.{name}: must be a finite number, got {v!r}")
+        if not 0.0 <= self.u_min_v <= self.u_max_v:
+            raise ValueError(
+                f"OutputLimits: need 0 <= u_min_v <= u_max_v, got u_min_v={self.u_min_v!r}, "
+                f"u_max_v={self.u_max_v!r}"
+            )
+        if self.u_max_v > HARD_MAX_V:
+            raise ValueError(
+                f"OutputLimits.u_max_v={self.u_max_v!r} exceeds the wire limit {HARD_MAX_V:.2f} V "
+                "(660 mA through 11 ohm)"
+            )
+        if self.slew_v_per_s <= 0 or self.thermal_horizon_s <= 0:
+            raise ValueError(
+                f"OutputLimits: slew_v_per_s={self.slew_v_per_s!r} and thermal_horizon_s="
+                f"{self.thermal_horizon_s!r} must be > 0"
+            )
+        t = self.max_temperature_c
+        if t is not None and (
+            isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t)
+        ):
+            raise ValueError(f"OutputLimits.max_temperature_c: finite number or None, got {t!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> OutputLimits:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"OutputLimits: unknown key(s) {unknown}; known: {sorted(known)}")
+        return cls(**d)
+
+
+_NO_FAULTS: tuple[str, ...] = ()
+_F_BAD = (FAULT_BAD_COMMAND,)
+_F_DERATE = (FAULT_THERMAL_DERATE,)
+_F_OVER = (FAULT_OVER_TEMPERATURE,)
+
+
+class OutputStage:
+    """Clamp, slew-limit and thermally derate one channel's command (see module doc)."""
+
+    __slots__ = ("faults", "limits", "observer", "voltage_v")
+
+    def __init__(self, limits: OutputLimits, observer_params: ObserverParams | None = None) -> None:
+        self.limits = limits
+        self.observer: WireTemperatureObserver | None = None
+        if limits.max_temperature_c is not None:
+            self.observer = WireTemperatureObserver(
+                observer_params or ObserverParams(),
+                limits.max_temperature_c,
+                limits.thermal_horizon_s,
+            )
+        self.voltage_v = 0.0
+        self.faults: tuple[str, ...] = _NO_FAULTS
+
+    @property
+    def temperature_c(self) -> float:
+        """The observer's wire temperature estimate (NaN without an observer)."""
+        return self.observer.temperature_c if self.observer is not None else math.nan
+
+    def reset(self) -> None:
+        """0 V, estimate back to ambient (use only when the wire is known to be cold)."""
+        self.voltage_v = 0.0
+        self.faults = _NO_FAULTS
+        if self.observer is not None:
+            self.observer.reset()
+
+    def ceiling_v(self) -> float:
+        """The highest voltage this tick may use (u_max and the thermal ceiling)."""
+        hi = self.limits.u_max_v
+        if self.observer is not None:
+            c = self.observer.max_voltage_v()
+            if c < hi:
+                hi = c
+        return hi
+
+    def apply(self, u_request_v: float, armed: bool, dt_s: float) -> float:
+        """The voltage to write to the DAQ for the next ``dt_s`` (see module doc)."""
+        lim = self.limits
+        faults = _NO_FAULTS
+        if dt_s != dt_s or dt_s < 0.0 or dt_s == math.inf:
+            dt_s = 0.0
+        v = 0.0
+        if armed is True or (isinstance(armed, np.bool_) and bool(armed)):
+            u = u_request_v
+            if isinstance(u, (int, float)) and math.isfinite(u):
+                u = float(u)
+                lo, hi = lim.u_min_v, lim.u_max_v
+                if self.observer is not None:
+                    c = self.observer.max_voltage_v()
+                    if c < hi:
+                        hi = c
+                        faults = _F_DERATE
+                if hi < lo:
+                    # even u_min would overheat the wire: cut the current
+                    v = 0.0
+                    faults = _F_OVER
+                else:
+                    prev = self.voltage_v if self.voltage_v > lo else lo
+                    step = lim.slew_v_per_s * dt_s
+                    s_lo = prev - step
+                    s_hi = prev + step
+                    if s_lo > lo:
+                        lo = s_lo
+                    if s_hi < hi:
+                        hi = s_hi
+                    if lo > hi:  # thermal ceiling below the slew window: ceiling wins
+                        lo = hi
+                    v = u if u < hi else hi
+                    if v < lo:
+                        v = lo
+            else:
+                faults = _F_BAD
+        # belt and braces: whatever happened above, never leave [0, u_max]
+        if not (0.0 <= v <= lim.u_max_v):
+            v = 0.0
+        self.voltage_v = v
+        self.faults = faults
+        if self.observer is not None:
+            self.observer.update(v, dt_s)
+        return v

@@ -1,0 +1,332 @@
+"""Load a recording into per-topic columns (numpy arrays) for viewing, reports and export.
+
+High-rate types (state, setpoint, daq_ao, daq_ai) take the numba path of
+:mod:`logs.json_kernels`: fields are located and parsed in bulk and validated against the wire
+contract's field specs (schema id, required fields, types, enums, ranges, no unknown fields)
+with numpy. Low-rate types (events, membrane state, commands) go through ``wire.decode``. Messages
+that fail validation are counted per topic and left out; raw channels are skipped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from actuator_agent import wire
+from logs import json_kernels as jk
+from logs.reader import Batch, RecordingError, Summary, require_sma, truncated_hint, walk
+
+FAST_TYPES = ("state", "setpoint", "daq_ao", "daq_ai")
+
+
+@dataclass(frozen=True)
+class _Spec:
+    """How to pull one wire type's fields out of JSON in bulk."""
+
+    msg_type: str
+    keys: list[str]  # key order for find_fields; keys[0] == "schema"
+    ints: list[str]
+    floats: list[str]
+    enums: dict[str, tuple[str, ...]]
+    strs: list[str]  # kept as text (e.g. fleet), only checked to be JSON strings
+    lists: list[str]  # kept as JSON text
+    required: set[str]
+    bounds: dict[str, tuple[float | None, float | None]]
+    defaults: dict[str, object]
+    nfields: int
+
+    @classmethod
+    def of(cls, msg_type: str) -> _Spec:
+        ints, floats, enums, strs, lists, required, bounds, defaults = [], [], {}, [], [], set(), {}, {}
+        fields = dataclasses.fields(wire.MESSAGE_TYPES[msg_type])
+        for f in fields:
+            t = f.type if isinstance(f.type, str) else f.type.__name__
+            meta = f.metadata
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                required.add(f.name)
+            elif f.default is not dataclasses.MISSING:
+                defaults[f.name] = f.default
+            if t == "int":
+                ints.append(f.name)
+            elif t == "float":
+                floats.append(f.name)
+            elif t == "str" and "enum" in meta:
+                enums[f.name] = tuple(meta["enum"])
+            elif t == "str":
+                strs.append(f.name)
+            elif t == "list":
+                lists.append(f.name)
+            else:
+                raise ValueError(f"{msg_type}.{f.name}: type {t} has no fast path")
+            if "min" in meta or "max" in meta:
+                bounds[f.name] = (meta.get("min"), meta.get("max"))
+        keys = ["schema", *(f.name for f in fields)]  # wire.encode's order: one compare per key
+        return cls(msg_type, keys, ints, floats, enums, strs, lists, required, bounds, defaults,
+                   len(fields) + 1)
+
+
+SPECS = {t: _Spec.of(t) for t in FAST_TYPES}
+
+
+@dataclass
+class Table:
+    """All valid messages of one topic, as columns in file (receive) order."""
+
+    topic: str
+    msg_type: str
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    cols: dict[str, np.ndarray] = field(default_factory=dict)
+    messages: list = field(default_factory=list)  # decoded messages (slow-path types only)
+    invalid: int = 0
+    first_invalid: str = ""
+
+    def __len__(self) -> int:
+        return int(self.log_time.shape[0])
+
+    @property
+    def set_id(self) -> int | None:
+        try:
+            return wire.parse_key(self.topic).set_id
+        except ValueError:
+            return None
+
+
+@dataclass
+class Loaded:
+    """A loaded recording: its summary and one table per sma topic."""
+
+    summary: Summary
+    tables: dict[str, Table]
+
+    def by_type(self, msg_type: str) -> list[Table]:
+        return [t for t in self.tables.values() if t.msg_type == msg_type]
+
+    def set_tables(self, msg_type: str = "state") -> dict[int, Table]:
+        out = {}
+        for t in self.by_type(msg_type):
+            sid = t.set_id
+            if sid is not None:
+                out[sid] = t
+        return dict(sorted(out.items()))
+
+    @property
+    def invalid(self) -> int:
+        return sum(t.invalid for t in self.tables.values())
+
+
+class _Acc:
+    """Per-topic accumulator of column pieces."""
+
+    def __init__(self, topic: str, msg_type: str) -> None:
+        self.topic, self.msg_type = topic, msg_type
+        self.parts: dict[str, list[np.ndarray]] = {}
+        self.messages: list = []
+        self.invalid = 0
+        self.first_invalid = ""
+
+    def add(self, name: str, arr: np.ndarray) -> None:
+        self.parts.setdefault(name, []).append(arr)
+
+    def bad(self, n: int, why: str) -> None:
+        if n and not self.first_invalid:
+            self.first_invalid = why
+        self.invalid += n
+
+    def table(self) -> Table:
+        cols = {k: np.concatenate(v) for k, v in self.parts.items()}
+        lt = cols.pop("_log_time", np.zeros(0, np.int64))
+        pt = cols.pop("_publish_time", np.zeros(0, np.int64))
+        return Table(self.topic, self.msg_type, lt, pt, cols, self.messages, self.invalid,
+                     self.first_invalid)
+
+
+def _kernel_args(spec: _Spec) -> tuple:
+    km, kl = jk.key_matrix(spec.keys)
+    kinds = np.array(
+        [jk.KIND_INT if k in spec.ints else jk.KIND_FLOAT if k in spec.floats else jk.KIND_TEXT
+         for k in spec.keys],
+        np.int8,
+    )
+    req = np.array([k in spec.required or k == "schema" for k in spec.keys])
+    lo = np.array([spec.bounds.get(k, (None, None))[0] for k in spec.keys], dtype=float)
+    hi = np.array([spec.bounds.get(k, (None, None))[1] for k in spec.keys], dtype=float)
+    return km, kl, kinds, req, np.nan_to_num(lo, nan=-np.inf), np.nan_to_num(hi, nan=np.inf)
+
+
+_ARGS = {t: _kernel_args(s) for t, s in SPECS.items()}
+
+
+def _reason(spec: _Spec, code: int) -> str:
+    if code == jk.R_NOT_OBJECT:
+        return "not a JSON object"
+    if code == jk.R_UNKNOWN_FIELD:
+        return "unknown field"
+    if code < 8:
+        return f"reason {code}"
+    k, c = divmod(code - 8, 4)
+    name = spec.keys[k]
+    lo, hi = spec.bounds.get(name, (None, None))
+    return [f"missing field {name!r}", f"field {name!r} has the wrong type",
+            f"field {name!r} below the minimum {lo}", f"field {name!r} above the maximum {hi}"][c]
+
+
+def _fast(spec: _Spec, b: Batch, rows: np.ndarray, accs: dict[int, _Acc], chan: np.ndarray):
+    km, kl, kinds, req, lo, hi = _ARGS[spec.msg_type]
+    starts = np.ascontiguousarray(b.data_start[rows])
+    ends = np.ascontiguousarray(b.data_end[rows])
+    fval, ival, spans, status, reason = jk.extract(b.buf, starts, ends, km, kl, kinds, req, lo, hi)
+    reason = reason.copy()
+    # floats the kernel could not round exactly: numpy's exact parser, then their range check
+    redo = np.argwhere(status == 2)
+    if redo.size:
+        txt = jk.gather_text(b.buf, np.ascontiguousarray(spans[redo[:, 0], redo[:, 1]]), 40)
+        v = txt.view("S40").ravel().astype(np.float64)
+        fval[redo[:, 0], redo[:, 1]] = v
+        for (m, k), x in zip(redo.tolist(), v.tolist(), strict=True):
+            if reason[m] == 0 and not lo[k] <= x <= hi[k]:
+                reason[m] = 8 + 4 * k + (2 if x < lo[k] else 3)
+    col: dict[str, np.ndarray] = {}
+    for j, name in enumerate(spec.keys):
+        pj = status[:, j] > 0
+        if name in spec.ints:
+            v = ival[:, j]
+            if not pj.all():
+                v[~pj] = int(spec.defaults.get(name, 0) or 0)
+            col[name] = v
+        elif name in spec.floats:
+            v = fval[:, j]
+            if not pj.all():
+                v[~pj] = float(spec.defaults.get(name, 0.0) or 0.0)
+            col[name] = v
+        else:
+            sp = np.ascontiguousarray(spans[:, j, :])
+            if name == "schema" or name in spec.enums:
+                txt = jk.gather_text(b.buf, sp, 32).view("S32").ravel()
+            else:
+                w = int(min(max(1, int((sp[:, 1] - sp[:, 0]).max(initial=1))), 4096))
+                txt = jk.gather_text(b.buf, sp, w).view(f"S{w}").ravel()
+            if name == "schema":
+                want = json.dumps(wire.MESSAGE_TYPES[spec.msg_type].schema_id()).encode()
+                reason[(reason == 0) & (txt != want)] = 8 + 4 * j + 1
+                continue
+            if name in spec.enums:
+                choices = spec.enums[name]
+                code = np.full(txt.shape[0], -1, np.int16)
+                for ci, c in enumerate(choices):
+                    code[txt == json.dumps(c).encode()] = ci
+                if name in spec.defaults:
+                    code[~pj] = choices.index(spec.defaults[name])
+                reason[(reason == 0) & (code < 0)] = 8 + 4 * j + 1
+                col[name] = code
+                continue
+            first = txt.astype("S1")
+            kind = b'"' if name in spec.strs else b"["
+            reason[(reason == 0) & pj & (first != kind)] = 8 + 4 * j + 1
+            col[name] = txt
+    ok = reason == 0
+    uniq = np.unique(chan)
+    for cid in uniq.tolist():
+        acc = accs[cid]
+        sel = chan == cid if uniq.size > 1 else np.ones(chan.shape[0], bool)
+        good = sel & ok
+        nb = int(sel.sum() - good.sum())
+        if nb:
+            acc.bad(nb, _reason(spec, int(reason[sel & ~ok][0])))
+        if not good.any():
+            continue
+        r = rows[good]
+        acc.add("_log_time", b.log_time[r])
+        acc.add("_publish_time", b.publish_time[r])
+        for name, v in col.items():
+            acc.add(name, v[good])
+
+
+def load(
+    path: str | os.PathLike,
+    *,
+    types: tuple[str, ...] | None = None,
+    allow_truncated: bool = False,
+) -> Loaded:
+    """Read every sma topic (optionally only some message types) into columns."""
+    accs: dict[int, _Acc] = {}
+    chan_type: dict[int, str] = {}
+    fast_ids: dict[str, np.ndarray] = {}
+
+    def on_batch(s: Summary, b: Batch) -> None:
+        for cid, info in s.channels.items():
+            if cid in chan_type or info.msg_type is None or info.raw:
+                continue
+            if types is not None and info.msg_type not in types:
+                continue
+            chan_type[cid] = info.msg_type
+            accs[cid] = _Acc(info.topic, info.msg_type)
+            fast_ids.clear()
+        if not fast_ids:
+            for t in FAST_TYPES:
+                fast_ids[t] = np.array([c for c, ty in chan_type.items() if ty == t], np.int64)
+        for t, ids in fast_ids.items():
+            if ids.size == 0:
+                continue
+            m = np.isin(b.channel_id, ids)
+            if m.any():
+                rows = np.flatnonzero(m)
+                _fast(SPECS[t], b, rows, accs, b.channel_id[rows])
+        slow = np.flatnonzero(
+            np.isin(b.channel_id, [c for c, ty in chan_type.items() if ty not in FAST_TYPES])
+        )
+        for i in slow.tolist():
+            cid = int(b.channel_id[i])
+            acc = accs[cid]
+            try:
+                msg = wire.decode(acc.msg_type, b.payload(i))
+            except wire.WireError as e:
+                acc.bad(1, e.reason)
+                continue
+            acc.messages.append(msg)
+            acc.add("_log_time", b.log_time[i : i + 1])
+            acc.add("_publish_time", b.publish_time[i : i + 1])
+
+    s = walk(path, on_batch)
+    if s.truncated and not allow_truncated:
+        raise RecordingError(truncated_hint(s))
+    require_sma(s)
+    for info in s.channels.values():
+        if info.msg_type is None and not info.raw and info.schema_name.startswith("sma."):
+            raise RecordingError(
+                f"{s.path}: channel {info.topic!r} has schema {info.schema_name!r}, which this "
+                f"version does not read (expected major {wire.SCHEMA_MAJOR})"
+            )
+    tables: dict[str, Table] = {}
+    for cid, acc in accs.items():
+        t = acc.table()
+        if t.topic in tables:  # the same topic on two channels (e.g. split files merged)
+            old = tables[t.topic]
+            for k in old.cols:
+                old.cols[k] = np.concatenate([old.cols[k], t.cols.get(k, old.cols[k][:0])])
+            old.log_time = np.concatenate([old.log_time, t.log_time])
+            old.publish_time = np.concatenate([old.publish_time, t.publish_time])
+            old.messages.extend(t.messages)
+            old.invalid += t.invalid
+        else:
+            tables[t.topic] = t
+    return Loaded(s, tables)
+
+
+def decode_ref(path: str | os.PathLike) -> dict[str, list[wire.Message]]:
+    """Reference loader (wire.decode per message) that tests compare :func:`load` with."""
+    from logs.reader import iter_messages
+
+    out: dict[str, list[wire.Message]] = {}
+    for m in iter_messages(path):
+        if m.msg_type is None:
+            continue
+        try:
+            out.setdefault(m.topic, []).append(wire.decode(m.msg_type, m.data))
+        except wire.WireError:
+            out.setdefault(m.topic, [])
+    return out

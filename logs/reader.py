@@ -1,0 +1,416 @@
+"""Open an MCAP recording robustly: clean, truncated (crashed recorder) or bad.
+
+One sequential pass over the top-level records (mcap's StreamReader with ``emit_chunks``), so a
+file cut anywhere by SIGKILL still yields every complete chunk; the numba chunk scanner
+(:mod:`logs.json_kernels`) splits chunks into message batches without a Python object per
+message. Bad input raises :class:`RecordingError` with a one-line reason (not MCAP, empty,
+unknown compression...), which the CLIs print without a traceback.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import struct
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+)
+
+from actuator_agent import wire
+from logs import json_kernels as jk
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_SCHEMA = 0x03
+OP_CHANNEL = 0x04
+RECORDER_META = "sma.recorder"  # metadata written by the recorder at clean shutdown
+RAW_META_KEY = "sma.raw"  # channel metadata marking raw (unknown key / invalid payload) channels
+
+
+class RecordingError(Exception):
+    """A recording that cannot be read as asked; the message names the file and the reason."""
+
+
+@dataclass
+class ChannelInfo:
+    """One MCAP channel and what it carries."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    metadata: dict[str, str]
+    schema_id: int = 0
+    schema_name: str = ""
+    schema_encoding: str = ""
+    msg_type: str | None = None  # wire message type if the schema is ours (sma.<type>/1)
+    count: int = 0
+    first_log_ns: int | None = None
+    last_log_ns: int | None = None
+
+    @property
+    def raw(self) -> bool:
+        return RAW_META_KEY in self.metadata
+
+
+@dataclass
+class Batch:
+    """Messages of one chunk (or one loose message): parallel arrays into ``buf``."""
+
+    buf: np.ndarray  # uint8 view of ``raw``
+    raw: bytes
+    channel_id: np.ndarray
+    sequence: np.ndarray
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    data_start: np.ndarray
+    data_end: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.channel_id.shape[0])
+
+    def payload(self, i: int) -> bytes:
+        return self.raw[int(self.data_start[i]) : int(self.data_end[i])]
+
+
+@dataclass
+class Summary:
+    """What one pass over a file found."""
+
+    path: Path
+    size_bytes: int
+    closed_cleanly: bool = False
+    truncated: bool = False
+    problem: str = ""  # why the pass stopped early (truncated files)
+    library: str = ""
+    profile: str = ""
+    channels: dict[int, ChannelInfo] = field(default_factory=dict)
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    attachments: list[Attachment] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    chunk_count: int = 0
+    message_count: int = 0
+    bytes_read: int = 0
+
+    @property
+    def start_ns(self) -> int | None:
+        v = [c.first_log_ns for c in self.channels.values() if c.first_log_ns is not None]
+        return min(v) if v else None
+
+    @property
+    def end_ns(self) -> int | None:
+        v = [c.last_log_ns for c in self.channels.values() if c.last_log_ns is not None]
+        return max(v) if v else None
+
+    def topics(self) -> dict[str, list[ChannelInfo]]:
+        out: dict[str, list[ChannelInfo]] = {}
+        for c in self.channels.values():
+            out.setdefault(c.topic, []).append(c)
+        return out
+
+    def recorder_stats(self) -> dict[str, object] | None:
+        m = self.metadata.get(RECORDER_META)
+        if m is None:
+            return None
+        out: dict[str, object] = {}
+        for k, v in m.items():
+            try:
+                out[k] = json.loads(v)
+            except ValueError:
+                out[k] = v
+        return out
+
+
+def msg_type_of_schema(name: str) -> str | None:
+    """``sma.state/1`` -> ``state``; None for schemas that are not ours or another major."""
+    for t, cls in wire.MESSAGE_TYPES.items():
+        if name == cls.schema_id():
+            return t
+    return None
+
+
+def check_file(path: str | os.PathLike) -> Path:
+    """Raise RecordingError unless ``path`` is an existing, non-empty file with MCAP magic."""
+    p = Path(path)
+    if not p.exists():
+        raise RecordingError(f"{p}: no such file")
+    if p.is_dir():
+        raise RecordingError(f"{p}: is a directory, not an MCAP file")
+    size = p.stat().st_size
+    if size == 0:
+        raise RecordingError(f"{p}: file is empty (0 bytes), not an MCAP recording")
+    with open(p, "rb") as f:
+        head = f.read(8)
+    if head != MAGIC:
+        raise RecordingError(
+            f"{p}: not an MCAP file (starts with {head[:8]!r}, expected the MCAP magic)"
+        )
+    return p
+
+
+def _parse_record(cls, body: bytes):
+    return cls.read(ReadDataStream(io.BytesIO(body)))
+
+
+_ZSTD = zstandard.ZstdDecompressor()
+
+
+def _decompress(chunk: Chunk, where: str) -> bytes:
+    if chunk.compression == "zstd":
+        return _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    if chunk.compression == "":
+        return chunk.data
+    if chunk.compression == "lz4":
+        try:
+            import lz4.frame  # type: ignore[import-not-found]
+        except ImportError:
+            raise RecordingError(
+                f"{where}: chunk compressed with lz4 but the lz4 package is not installed"
+            ) from None
+        return lz4.frame.decompress(chunk.data)
+    raise RecordingError(f"{where}: unknown chunk compression {chunk.compression!r}")
+
+
+_RECORD_TYPES = {
+    0x01: Header,
+    0x02: Footer,
+    0x03: Schema,
+    0x04: Channel,
+    0x05: Message,
+    0x06: Chunk,
+    0x09: Attachment,
+    0x0C: Metadata,
+}
+
+
+def _records(f, size: int) -> Iterator[tuple[int, bytes, str]]:
+    """Top-level (opcode, body, error) of the records we use; index records are skipped.
+
+    The last item carries an error text if the file ends inside a record.
+    """
+    while True:
+        pos = f.tell()
+        head = f.read(9)
+        if not head:
+            yield 0, b"", "file ends without a footer"
+            return
+        if len(head) < 9:
+            yield 0, b"", f"file cut inside a record header at byte {pos}"
+            return
+        op = head[0]
+        (length,) = struct.unpack_from("<Q", head, 1)
+        if pos + 9 + length > size:
+            yield 0, b"", (
+                f"file cut inside a record (opcode 0x{op:02x}) at byte {pos}: "
+                f"{size - pos - 9} of {length} bytes present"
+            )
+            return
+        if op not in _RECORD_TYPES:
+            f.seek(length, 1)  # message/chunk indexes, statistics, summary offsets, data end
+            continue
+        body = f.read(length)
+        yield op, body, ""
+        if op == 0x02:
+            return
+
+
+def walk(
+    path: str | os.PathLike,
+    on_batch: Callable[[Summary, Batch], None] | None = None,
+) -> Summary:
+    """One pass over the file; calls ``on_batch`` for every chunk's messages in file order.
+
+    Never raises for a truncated or damaged tail: the pass stops there and the summary says so
+    (``truncated``, ``problem``). Raises RecordingError for files that are not MCAP at all.
+    """
+    p = check_file(path)
+    s = Summary(path=p, size_bytes=p.stat().st_size)
+    schemas = s.schemas
+
+    def add_schema(sc: Schema) -> None:
+        schemas[sc.id] = sc
+
+    def add_channel(ch: Channel) -> None:
+        if ch.id in s.channels:
+            return
+        info = ChannelInfo(
+            ch.id, ch.topic, ch.message_encoding, dict(ch.metadata), schema_id=ch.schema_id
+        )
+        sc = schemas.get(ch.schema_id)
+        if sc is not None:
+            info.schema_name = sc.name
+            info.schema_encoding = sc.encoding
+            info.msg_type = msg_type_of_schema(sc.name)
+        s.channels[ch.id] = info
+
+    def emit(b: Batch) -> None:
+        if len(b) == 0:
+            return
+        ids, counts = np.unique(b.channel_id, return_counts=True)
+        for cid, cnt in zip(ids.tolist(), counts.tolist(), strict=True):
+            info = s.channels.get(cid)
+            if info is None:
+                raise RecordingError(f"{p}: message on channel {cid} which was never defined")
+            sel = b.log_time[b.channel_id == cid]
+            lo, hi = int(sel.min()), int(sel.max())
+            info.count += cnt
+            info.first_log_ns = lo if info.first_log_ns is None else min(info.first_log_ns, lo)
+            info.last_log_ns = hi if info.last_log_ns is None else max(info.last_log_ns, hi)
+        s.message_count += len(b)
+        if on_batch is not None:
+            on_batch(s, b)
+
+    with open(p, "rb") as f:
+        f.seek(len(MAGIC))
+        for op, body, err in _records(f, s.size_bytes):
+            if err:
+                s.truncated = True
+                s.problem = err
+                break
+            s.bytes_read = f.tell()
+            try:
+                rec = _parse_record(_RECORD_TYPES[op], body)
+            except RecordingError:
+                raise
+            except Exception as e:  # a damaged record: keep what was read before it
+                s.truncated = True
+                s.problem = f"damaged record (opcode 0x{op:02x}) at byte {s.bytes_read}: {e}"
+                break
+            if isinstance(rec, Header):
+                s.library, s.profile = rec.library, rec.profile
+            elif isinstance(rec, Schema):
+                add_schema(rec)
+            elif isinstance(rec, Channel):
+                add_channel(rec)
+            elif isinstance(rec, Chunk):
+                s.chunk_count += 1
+                data = _decompress(rec, f"{p} chunk {s.chunk_count}")
+                buf = np.frombuffer(data, np.uint8)
+                n, op_, rs, re_, cid, seq, lt, pt, ds = jk.scan_chunk(buf)
+                # schemas and channels may live inside chunks (before their messages)
+                is_msg = op_ == jk.OP_MESSAGE
+                for i in np.flatnonzero(~is_msg).tolist():
+                    inner = data[int(rs[i]) : int(re_[i])]
+                    if op_[i] == OP_SCHEMA:
+                        add_schema(_parse_record(Schema, inner))
+                    elif op_[i] == OP_CHANNEL:
+                        add_channel(_parse_record(Channel, inner))
+                if is_msg.any():
+                    emit(
+                        Batch(
+                            buf,
+                            data,
+                            cid[is_msg],
+                            seq[is_msg],
+                            lt[is_msg],
+                            pt[is_msg],
+                            ds[is_msg],
+                            re_[is_msg],
+                        )
+                    )
+            elif isinstance(rec, Message):
+                raw = bytes(rec.data)
+                emit(
+                    Batch(
+                        np.frombuffer(raw, np.uint8),
+                        raw,
+                        np.array([rec.channel_id], np.int64),
+                        np.array([rec.sequence], np.int64),
+                        np.array([rec.log_time], np.int64),
+                        np.array([rec.publish_time], np.int64),
+                        np.array([0], np.int64),
+                        np.array([len(raw)], np.int64),
+                    )
+                )
+            elif isinstance(rec, Attachment):
+                s.attachments.append(rec)
+            elif isinstance(rec, Metadata):
+                s.metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Footer):
+                s.closed_cleanly = True
+                break
+    if not s.closed_cleanly and not s.truncated:
+        s.truncated = True
+        s.problem = s.problem or "file ends without a footer"
+    return s
+
+
+def summarize(path: str | os.PathLike) -> Summary:
+    """Channels, counts, time range, attachments and whether the file was closed cleanly."""
+    return walk(path)
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One recorded message (for replay and recover): bytes and its MCAP times."""
+
+    topic: str
+    channel_id: int
+    msg_type: str | None
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: bytes
+
+
+def iter_messages(
+    path: str | os.PathLike, *, allow_truncated: bool = False
+) -> Iterator[RawMessage]:
+    """Messages in file order (the recorder writes in receive order, so log_time ascends).
+
+    Reads the file in one pass into memory-light batches; a truncated file raises
+    RecordingError unless ``allow_truncated`` (recover uses it).
+    """
+    msgs: list[RawMessage] = []
+
+    def on_batch(s: Summary, b: Batch) -> None:
+        for i in range(len(b)):
+            info = s.channels[int(b.channel_id[i])]
+            msgs.append(
+                RawMessage(
+                    info.topic,
+                    info.id,
+                    info.msg_type,
+                    int(b.log_time[i]),
+                    int(b.publish_time[i]),
+                    int(b.sequence[i]),
+                    b.payload(i),
+                )
+            )
+
+    s = walk(path, on_batch)
+    if s.truncated and not allow_truncated:
+        raise RecordingError(truncated_hint(s))
+    yield from msgs
+
+
+def truncated_hint(s: Summary) -> str:
+    return (
+        f"{s.path}: recording was not closed cleanly ({s.problem}); "
+        f"{s.message_count} messages are readable: run `sma-logs recover {s.path} FIXED.mcap`"
+    )
+
+
+def require_sma(s: Summary) -> None:
+    """Raise RecordingError if the file holds no channel with an sma schema."""
+    if not any(c.msg_type for c in s.channels.values()):
+        names = sorted({c.schema_name or "(none)" for c in s.channels.values()})
+        if not s.channels:
+            raise RecordingError(f"{s.path}: the recording holds no channels")
+        raise RecordingError(
+            f"{s.path}: no channel with a known schema (found schemas: {', '.join(names)}; "
+            f"expected sma.<type>/{wire.SCHEMA_MAJOR})"
+        )

@@ -1,0 +1,358 @@
+"""Record fleet traffic from zenoh into MCAP: one channel per key, JSON with its JSON Schema.
+
+The zenoh callback only stamps the receive time and appends (time, key, bytes) to a deque, so it
+never blocks the network; one writer thread owns the mcap Writer (not thread safe), checks each
+payload lightly (JSON object, the key's schema id, integer ``t_ns``), writes it and flushes the
+open chunk at least every ``flush_period_s`` so a SIGKILL loses at most that much. Payloads that
+fail the check and keys outside the contract are still written, raw, on separate channels marked
+``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
+cost 25 us per message here).
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from actuator_agent import wire
+from logs.reader import RAW_META_KEY, RECORDER_META
+
+LIBRARY = "sma-logs recorder"
+PROFILE = ""
+
+
+@dataclass
+class RecorderConfig:
+    """What to record and where."""
+
+    output: Path
+    fleet: str = "demo"
+    keys: list[str] = field(default_factory=list)  # default: sma/<fleet>/**
+    split_size_mb: float | None = None
+    split_duration_s: float | None = None
+    flush_period_s: float = 0.5
+    chunk_size_bytes: int = 1 << 20
+    attachments: list[Path] = field(default_factory=list)  # fleet config, plan, model files
+    query_models: bool = True
+    model_timeout_s: float = 2.0
+
+    def key_exprs(self) -> list[str]:
+        return list(self.keys) or [wire.all_keys(self.fleet)]
+
+    def validate(self) -> None:
+        wire.check_fleet(self.fleet)
+        if self.split_size_mb is not None and self.split_size_mb <= 0:
+            raise ValueError(f"--split-size must be > 0 MB, got {self.split_size_mb}")
+        if self.split_duration_s is not None and self.split_duration_s <= 0:
+            raise ValueError(f"--split-duration must be > 0 s, got {self.split_duration_s}")
+        if not 0.01 <= self.flush_period_s <= 1.0:
+            raise ValueError(f"flush period must be in [0.01, 1] s, got {self.flush_period_s}")
+        for a in self.attachments:
+            if not Path(a).is_file():
+                raise ValueError(f"attachment {a}: no such file")
+
+
+@dataclass
+class RecorderStats:
+    """Counters; ``invalid`` and ``unknown_key`` messages are recorded raw, not dropped."""
+
+    received: int = 0
+    written: int = 0
+    invalid: int = 0
+    unknown_key: int = 0
+    files: list[str] = field(default_factory=list)
+    models: int = 0
+    started_ns: int = 0
+    stopped_ns: int = 0
+    max_queue: int = 0
+    per_topic: dict[str, int] = field(default_factory=dict)
+
+
+def split_name(base: Path, index: int) -> Path:
+    """run.mcap -> run_000.mcap, run_001.mcap, ..."""
+    return base.with_name(f"{base.stem}_{index:03d}{base.suffix or '.mcap'}")
+
+
+_ATTACH = object()  # queue marker for attachments
+
+
+class _File:
+    """One open MCAP output with its schema/channel tables."""
+
+    def __init__(self, path: Path, chunk_size: int) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self.stream = open(path, "wb")  # noqa: SIM115 - closed in finish()
+        self.w = Writer(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w.start(profile=PROFILE, library=LIBRARY)
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[tuple[str, str], tuple[int, list[int]]] = {}
+        self.opened_ns = time.time_ns()
+
+    def schema_id(self, msg_type: str) -> int:
+        sid = self.schemas.get(msg_type)
+        if sid is None:
+            cls = wire.MESSAGE_TYPES[msg_type]
+            sid = self.w.register_schema(
+                name=cls.schema_id(),
+                encoding="jsonschema",
+                data=json.dumps(wire.json_schema(msg_type)).encode(),
+            )
+            self.schemas[msg_type] = sid
+        return sid
+
+    def channel(self, key: str, msg_type: str | None, raw: str | None) -> tuple[int, list[int]]:
+        """(channel id, [sequence counter]) for a key; raw channels carry no schema."""
+        ck = (key, raw or "")
+        ch = self.channels.get(ck)
+        if ch is None:
+            if raw is None and msg_type is not None:
+                cid = self.w.register_channel(
+                    topic=key, message_encoding="json", schema_id=self.schema_id(msg_type)
+                )
+            else:
+                cid = self.w.register_channel(
+                    topic=key,
+                    message_encoding="application/octet-stream",
+                    schema_id=0,
+                    metadata={RAW_META_KEY: raw or "unknown_key"},
+                )
+            ch = (cid, [0])
+            self.channels[ck] = ch
+        return ch
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def finish(self, stats: RecorderStats | None) -> None:
+        if stats is not None:
+            meta = {
+                k: json.dumps(v)
+                for k, v in vars(stats).items()
+                if k not in ("per_topic",) and not isinstance(v, list)
+            }
+            meta["per_topic"] = json.dumps(stats.per_topic)
+            meta["clean_shutdown"] = "true"
+            self.w.add_metadata(RECORDER_META, meta)
+        self.w.finish()
+        self.stream.close()
+
+
+class Recorder:
+    """Subscribe to the fleet and write everything to MCAP until :meth:`stop`."""
+
+    def __init__(self, cfg: RecorderConfig) -> None:
+        cfg.validate()
+        self.cfg = cfg
+        self.stats = RecorderStats()
+        self._q: collections.deque = collections.deque()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._file: _File | None = None
+        self._file_index = 0
+        self._attach: list[tuple[str, str, bytes]] = []  # re-attached to every split file
+        self._key_info: dict[str, tuple[str | None, int | None, str | None]] = {}
+        self._error: BaseException | None = None
+        for a in cfg.attachments:
+            p = Path(a)
+            self._attach.append((f"config/{p.name}", _media_type(p), p.read_bytes()))
+
+    # ------------------------------------------------------------------ zenoh side
+
+    def on_sample(self, sample: Any) -> None:
+        """zenoh callback: stamp and enqueue, nothing else (never blocks)."""
+        self._q.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+
+    def enqueue(self, key: str, payload: bytes, log_time_ns: int | None = None) -> None:
+        """Record a sample that did not come through a subscriber (tests, tools)."""
+        self._q.append((log_time_ns or time.time_ns(), key, payload))
+
+    def add_attachment(self, name: str, media_type: str, data: bytes) -> None:
+        """Attach a file (written by the writer thread, repeated in every split file)."""
+        self._q.append((_ATTACH, name, (media_type, data)))
+
+    def query_models(self, session: Any) -> None:
+        """Ask every agent's model queryable and attach the replies (one per set)."""
+        sel = f"{wire.fleet_prefix(self.cfg.fleet)}/set/*/model"
+        try:
+            replies = session.get(sel, timeout=self.cfg.model_timeout_s)
+            for r in replies:
+                ok = getattr(r, "ok", None)
+                if ok is None:
+                    continue
+                key = str(ok.key_expr)
+                try:
+                    sid = wire.parse_key(key).set_id
+                except ValueError:
+                    continue
+                self.add_attachment(f"models/set_{sid}.json", "application/json", ok.payload.to_bytes())
+                self.stats.models += 1
+        except Exception as e:  # a failing query must not stop the recording
+            self.add_attachment("models/error.txt", "text/plain", str(e).encode())
+
+    # ------------------------------------------------------------------ writer side
+
+    def start(self) -> None:
+        self.stats.started_ns = time.time_ns()
+        self._open_next()
+        self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> RecorderStats:
+        """Drain the queue, write the summary metadata and close the file."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join()
+        self.stats.stopped_ns = time.time_ns()
+        if self._file is not None:
+            self._file.finish(self.stats)
+            self._file = None
+        if self._error is not None:
+            raise RuntimeError(f"recorder writer failed: {self._error}") from self._error
+        return self.stats
+
+    def _open_next(self) -> None:
+        if self._file is not None:
+            self._file.finish(self.stats)
+        split = self.cfg.split_size_mb is not None or self.cfg.split_duration_s is not None
+        path = split_name(self.cfg.output, self._file_index) if split else self.cfg.output
+        self._file_index += 1
+        self._file = _File(path, self.cfg.chunk_size_bytes)
+        self.stats.files.append(str(path))
+        now = time.time_ns()
+        self._file.w.add_metadata(
+            "sma.recording",
+            {
+                "fleet": self.cfg.fleet,
+                "keys": json.dumps(self.cfg.key_exprs()),
+                "started_ns": str(self.stats.started_ns),
+                "file_index": str(self._file_index - 1),
+                "schema_major": str(wire.SCHEMA_MAJOR),
+            },
+        )
+        for name, media, data in self._attach:
+            self._file.w.add_attachment(now, now, name, media, data)
+
+    def _classify(self, key: str) -> tuple[str | None, int | None, str | None]:
+        info = self._key_info.get(key)
+        if info is None:
+            try:
+                k = wire.parse_key(key)
+                info = (k.msg_type, k.set_id, k.fleet)
+            except ValueError:
+                info = (None, None, None)
+            if len(self._key_info) < 100_000:
+                self._key_info[key] = info
+        return info
+
+    def _write_one(self, log_ns: int, key: str, payload: bytes) -> None:
+        f = self._file
+        assert f is not None
+        msg_type, set_id, fleet = self._classify(key)
+        raw: str | None = None
+        pub_ns = log_ns
+        seq: int | None = None
+        if msg_type is None or msg_type == "model":
+            raw = "unknown_key"
+            self.stats.unknown_key += 1
+        else:
+            try:
+                obj = json.loads(payload)
+                if (
+                    type(obj) is not dict
+                    or obj.get("schema") != wire.MESSAGE_TYPES[msg_type].schema_id()
+                ):
+                    raise ValueError("schema")
+                t = obj.get("t_ns")
+                if type(t) is not int or t < 0 or t > 2**63 - 1:
+                    raise ValueError("t_ns")
+                if set_id is not None and obj.get("set_id") != set_id:
+                    raise ValueError("set_id")
+                if "fleet" in obj and obj["fleet"] != fleet:
+                    raise ValueError("fleet")
+                pub_ns = t
+                s = obj.get("seq")
+                if type(s) is int:
+                    seq = s & 0xFFFFFFFF
+            except (ValueError, UnicodeDecodeError, RecursionError):
+                raw = "invalid"
+                self.stats.invalid += 1
+        cid, counter = f.channel(key, msg_type, raw)
+        counter[0] += 1
+        f.w.add_message(
+            channel_id=cid,
+            log_time=log_ns,
+            publish_time=pub_ns,
+            data=payload,
+            sequence=(counter[0] & 0xFFFFFFFF) if seq is None else seq,
+        )
+        self.stats.written += 1
+        pt = self.stats.per_topic
+        pt[key] = pt.get(key, 0) + 1
+
+    def _run(self) -> None:
+        q = self._q
+        period_ns = int(self.cfg.flush_period_s * 1e9)
+        next_flush = time.monotonic_ns() + period_ns
+        dirty = False
+        try:
+            while True:
+                stopping = self._stop.is_set()
+                n = 0
+                while q and n < 5000:
+                    item = q.popleft()
+                    n += 1
+                    if item[0] is _ATTACH:
+                        media, data = item[2]
+                        self._attach.append((item[1], media, data))
+                        now = time.time_ns()
+                        assert self._file is not None
+                        self._file.w.add_attachment(now, now, item[1], media, data)
+                        continue
+                    self.stats.received += 1
+                    self._write_one(*item)
+                    dirty = True
+                if len(q) > self.stats.max_queue:
+                    self.stats.max_queue = len(q)
+                now = time.monotonic_ns()
+                if dirty and now >= next_flush:
+                    assert self._file is not None
+                    self._file.w.flush()
+                    dirty = False
+                    next_flush = now + period_ns
+                    self._maybe_split()
+                elif not dirty:
+                    next_flush = max(next_flush, now)
+                if stopping and not q:
+                    break
+                if n == 0:
+                    time.sleep(0.002)
+        except BaseException as e:  # surfaced by stop(); the file keeps what was flushed
+            self._error = e
+
+    def _maybe_split(self) -> None:
+        f = self._file
+        assert f is not None
+        if self.cfg.split_size_mb is not None and f.size() >= self.cfg.split_size_mb * 1e6:
+            self._open_next()
+        elif (
+            self.cfg.split_duration_s is not None
+            and time.time_ns() - f.opened_ns >= self.cfg.split_duration_s * 1e9
+        ):
+            self._open_next()
+
+
+def _media_type(p: Path) -> str:
+    return {
+        ".toml": "application/toml",
+        ".json": "application/json",
+        ".csv": "text/csv",
+        ".txt": "text/plain",
+    }.get(p.suffix.lower(), "application/octet-stream")

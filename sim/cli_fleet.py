@@ -1,0 +1,130 @@
+"""``sma-sim fleet``: serve 20 simulated sets and the membrane over zenoh in real time."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import click
+
+from actuator_agent.clikit import fail
+
+
+@click.command()
+@click.option("--fleet", "fleet_name", required=True, help="Fleet name (keys sma/<fleet>/...).")
+@click.option("--sets", "n_sets", type=int, default=20, show_default=True, help="Number of sets.")
+@click.option("--connect", multiple=True, help="Zenoh endpoint(s) to connect to.")
+@click.option("--listen", multiple=True, help="Zenoh endpoint(s) to listen on.")
+@click.option("--plant", "plant_file", type=click.Path(dir_okay=False), help="Plant TOML.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Spread/noise seed.")
+@click.option(
+    "--membrane-hz",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="MembraneState rate (0: no membrane worker).",
+)
+@click.option("--mesh-div", type=int, default=None, help="Membrane mesh cells per side.")
+@click.option(
+    "--ai-rate-hz",
+    type=float,
+    default=10.0,
+    show_default=True,
+    help="Minimum AI rate per set (AI also answers every AO).",
+)
+@click.option(
+    "--ao-timeout-s",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="A set with no AO for this long is put to 0 V (simulated hardware watchdog).",
+)
+@click.option("--duration-s", type=float, default=None, help="Stop after this long.")
+@click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
+def fleet(
+    fleet_name,
+    n_sets,
+    connect,
+    listen,
+    plant_file,
+    seed,
+    membrane_hz,
+    mesh_div,
+    ai_rate_hz,
+    ao_timeout_s,
+    duration_s,
+    as_json,
+) -> None:
+    """Run the simulated plants + membrane in real time and serve their DAQ channels.
+
+    Agents started with `sma-agent run --daq zenoh-sim` drive these sets as if they were
+    hardware. Multicast scouting is off: give explicit loopback endpoints, e.g.
+    `sma-sim fleet --fleet demo --connect tcp/127.0.0.1:7447`.
+    """
+    from sim.fleet_server import FleetServer, FleetServerConfig, MembraneWorker
+
+    cfg = FleetServerConfig(
+        fleet=fleet_name,
+        n_sets=n_sets,
+        ai_rate_hz=ai_rate_hz,
+        ao_timeout_s=ao_timeout_s,
+        membrane_hz=membrane_hz,
+        mesh_div=mesh_div,
+    )
+    try:
+        cfg.validate()
+    except ValueError as e:
+        fail(str(e))
+    if not connect and not listen:
+        fail("give --connect ENDPOINT and/or --listen ENDPOINT (multicast discovery is off)")
+    params = None
+    if plant_file:
+        from sim.plant_params import PlantParams
+
+        try:
+            params = PlantParams.from_toml(plant_file)
+        except (OSError, ValueError) as e:
+            fail(f"plant file {plant_file}: {e}")
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+
+    worker = MembraneWorker(n_sets, mesh_div) if membrane_hz > 0 else None
+    from sim.fleet import SimFleet
+
+    try:
+        sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed)
+    except (ValueError, TypeError) as e:
+        if worker is not None:
+            worker.close()
+        fail(f"cannot build the simulated fleet: {e}")
+
+    from actuator_agent.zsession import ZenohSettings, open_session
+
+    settings = ZenohSettings(mode="peer", connect=list(connect), listen=list(listen))
+    try:
+        session = open_session(settings=settings)
+    except Exception as e:
+        if worker is not None:
+            worker.close()
+        fail(f"cannot open zenoh session ({list(connect) or list(listen)}): {e}", code=1)
+    t0 = time.monotonic()
+    with session:
+        server = FleetServer(cfg, session, sim_fleet)
+        try:
+            server.start(worker)
+            click.echo(f"sim fleet {fleet_name}: {n_sets} sets served", err=True)
+            if duration_s:
+                threading.Timer(duration_s, stop.set).start()
+            server.run(stop)
+        finally:
+            server.close()
+            if worker is not None:
+                worker.close()
+    c = dict(server.counters, seconds=round(time.monotonic() - t0, 3))
+    if as_json:
+        click.echo(json.dumps(c))
+    else:
+        click.echo(f"sim fleet {fleet_name} stopped: {c}", err=True)

@@ -1,0 +1,221 @@
+"""The supervisor's zenoh node: liveliness token, setpoints, commands, supervisor events.
+
+Setpoints and commands go out reliably with ``CongestionControl.BLOCK`` (DROP loses messages
+with 20 agents, DESIGN.md section 4) and ``express`` (no batching delay). Sequence numbers are
+per set and consecutive; they start from the wall clock in microseconds so a restarted
+supervisor never reuses a number an agent has already seen (agents drop stale sequence numbers).
+
+Message timestamps (``t_ns``) are wall-clock nanoseconds (``time.time_ns()``), the clock every
+process on the fleet shares; ages and deadlines inside the supervisor use the monotonic clock.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import zenoh
+
+from actuator_agent import wire
+from actuator_agent.zsession import ZenohSettings, make_config
+from supervisor.fleet_view import Change, FleetView
+
+
+def now_ns() -> int:
+    """Timestamp for wire messages (wall clock, shared by every process on the host)."""
+    return time.time_ns()
+
+
+class SupervisorClient:
+    """One zenoh session for the supervisor side: publish, command, watch (``with`` it)."""
+
+    def __init__(
+        self,
+        fleet: str,
+        set_ids: Iterable[int],
+        settings: ZenohSettings,
+        *,
+        hold_token: bool = True,
+        lost_after_s: float = 1.0,
+        announce_changes: bool = True,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.fleet = wire.check_fleet(fleet)
+        self.set_ids = sorted(set(set_ids))
+        self._own_session = session is None
+        self.session = session if session is not None else zenoh.open(make_config(settings))
+        self._lock = threading.Lock()
+        base = time.time_ns() // 1000
+        self._sp_seq = dict.fromkeys(self.set_ids, base)
+        self._cmd_seq = dict.fromkeys(self.set_ids, base)
+        self._ev_seq = base
+        self._announce = announce_changes
+        self.token = (
+            self.session.liveliness().declare_token(wire.supervisor_alive_key(fleet))
+            if hold_token
+            else None
+        )
+        kw: dict[str, Any] = {
+            "congestion_control": zenoh.CongestionControl.BLOCK,
+            "reliability": zenoh.Reliability.RELIABLE,
+            "express": True,
+        }
+        self._sp_pub = {
+            i: self.session.declare_publisher(wire.setpoint_key(fleet, i), **kw)
+            for i in self.set_ids
+        }
+        self._cmd_pub = {
+            i: self.session.declare_publisher(
+                wire.cmd_key(fleet, i), priority=zenoh.Priority.INTERACTIVE_HIGH, **kw
+            )
+            for i in self.set_ids
+        }
+        self._ev_pub = self.session.declare_publisher(wire.supervisor_event_key(fleet), **kw)
+        self.view = FleetView(
+            self.session, fleet, self.set_ids, lost_after_s=lost_after_s, on_change=self._changed
+        )
+        self._extra_listeners: list = []
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> SupervisorClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (agents see the token vanish)."""
+        self.view.close()
+        for p in [*self._sp_pub.values(), *self._cmd_pub.values(), self._ev_pub]:
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        if self.token is not None:
+            try:
+                self.token.undeclare()
+            except Exception:
+                pass
+            self.token = None
+        if self._own_session:
+            self.session.close()
+
+    def add_change_listener(self, fn) -> None:
+        """Also call ``fn(Change)`` on every lost/found transition."""
+        self._extra_listeners.append(fn)
+
+    def _changed(self, ch: Change) -> None:
+        if self._announce:
+            level = "warning" if ch.kind == "lost" else "info"
+            self.event(
+                ch.kind,
+                f"set {ch.set_id} {ch.kind}: {ch.reason}",
+                level=level,
+                detail={"set_id": ch.set_id, "reason": ch.reason},
+            )
+        for fn in list(self._extra_listeners):
+            fn(ch)
+
+    # ------------------------------------------------------------------ publishing
+
+    def _next(self, table: dict[int, int], set_id: int) -> int:
+        with self._lock:
+            table[set_id] += 1
+            return table[set_id]
+
+    def send_setpoint(self, set_id: int, tension_n: float, plan_t_ns: int = 0) -> int:
+        """Publish one setpoint; returns its sequence number."""
+        seq = self._next(self._sp_seq, set_id)
+        msg = wire.Setpoint(
+            fleet=self.fleet,
+            set_id=set_id,
+            seq=seq,
+            t_ns=now_ns(),
+            tension_n=float(tension_n),
+            plan_t_ns=max(0, int(plan_t_ns)),
+        )
+        self._sp_pub[set_id].put(wire.encode(msg))
+        return seq
+
+    def send_setpoints(self, tensions_n: Mapping[int, float], plan_t_ns: int = 0) -> None:
+        """Publish a setpoint to each set in the mapping (one plan tick)."""
+        for sid, t in tensions_n.items():
+            self.send_setpoint(sid, t, plan_t_ns)
+
+    def command(self, set_id: int, cmd: str, args: dict | None = None) -> int:
+        """Publish a Command; returns its sequence number (the agent acks with an Event)."""
+        if cmd not in wire.COMMANDS:
+            raise ValueError(f"unknown command {cmd!r} (one of {', '.join(wire.COMMANDS)})")
+        seq = self._next(self._cmd_seq, set_id)
+        msg = wire.Command(
+            fleet=self.fleet, set_id=set_id, seq=seq, t_ns=now_ns(), cmd=cmd, args=dict(args or {})
+        )
+        self._cmd_pub[set_id].put(wire.encode(msg))
+        return seq
+
+    def command_wait(
+        self,
+        set_ids: Iterable[int],
+        cmd: str,
+        args: dict | None = None,
+        timeout_s: float = 2.0,
+    ) -> dict[int, wire.Event | None]:
+        """Send ``cmd`` to each set and wait for its ack/nack (None when none came in time)."""
+        ids = list(set_ids)
+        got: dict[int, wire.Event | None] = dict.fromkeys(ids)
+        seqs: dict[int, int] = {}
+        done = threading.Event()
+
+        def listener(ev: wire.Event) -> None:
+            if ev.set_id in seqs and got.get(ev.set_id) is None and is_ack_for(ev, seqs[ev.set_id], cmd):
+                got[ev.set_id] = ev
+                if all(v is not None for v in got.values()):
+                    done.set()
+
+        self.view.add_event_listener(listener)
+        try:
+            for sid in ids:
+                seqs[sid] = self.command(sid, cmd, args)
+            done.wait(timeout_s)
+        finally:
+            self.view.remove_event_listener(listener)
+        return got
+
+    def event(
+        self, kind: str, message: str, *, level: str = "info", detail: dict | None = None
+    ) -> None:
+        """Publish a SupervisorEvent (plan phases, lost/found sets, policy decisions)."""
+        with self._lock:
+            self._ev_seq += 1
+            seq = self._ev_seq
+        msg = wire.SupervisorEvent(
+            fleet=self.fleet,
+            seq=seq,
+            t_ns=now_ns(),
+            kind=kind[:64],
+            message=message[:2000],
+            level=level,
+            detail=dict(detail or {}),
+        )
+        try:
+            self._ev_pub.put(wire.encode(msg))
+        except wire.WireError:
+            # a detail that does not fit the contract must not stop the supervisor
+            self._ev_pub.put(wire.encode(
+                wire.SupervisorEvent(fleet=self.fleet, seq=seq, t_ns=msg.t_ns, kind=msg.kind,
+                                     message=msg.message, level=level)
+            ))
+
+
+def is_ack_for(ev: wire.Event, seq: int, cmd: str) -> bool:
+    """Whether an agent Event acknowledges (ack or nack) the command with ``seq``."""
+    if ev.kind not in ("ack", "nack"):
+        return False
+    d = ev.detail or {}
+    for k in ("seq", "cmd_seq", "command_seq"):
+        if k in d:
+            return d[k] == seq
+    return d.get("cmd", cmd) == cmd

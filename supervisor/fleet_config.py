@@ -1,0 +1,416 @@
+"""The fleet file: fleet name, zenoh settings and one ``[[set]]`` per SMA set (its agent's flags).
+
+Format (TOML; relative paths are relative to the fleet file)::
+
+    fleet = "sim20"
+    [zenoh]                      # how supervisor, agents and recorder join the network
+    connect = ["tcp/127.0.0.1:7447"]
+    mode = "client"              # client (through a router) | peer
+    lease_ms = 1000
+    # user = "supervisor"; password_file = "secrets/supervisor.pwd"   (optional auth)
+    # root_ca = "tls/ca.pem"; cert = "tls/sup.pem"; key = "tls/sup.key" (optional mTLS)
+    [supervisor]                 # optional: policy for a lost/faulted set, restart limits
+    policy = "hold"              # hold | abort | continue
+    [defaults]                   # optional: any [[set]] key, applied to every set
+    daq = "zenoh-sim"
+    controller = "ff+pi-p3"
+    [[set]]
+    id = 0
+    ao = "Dev1/ao0"
+    ai = "Dev1/ai0"
+    calib_offset_v = 0.0
+    calib_n_per_v = 1.0
+    model = "models/set0.json"
+    gains = { kp_v_per_n = 0.8, ki_v_per_ns = 0.4 }
+    limits = { u_min_v = 1.0, u_max_v = 7.0, tension_max_n = 12.0 }
+
+Every error names the file, the line and the key (``fleet.toml:12: set[3].daq: ...``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from actuator_agent import wire
+from actuator_agent.zsession import ZenohSettings
+from supervisor.tomlfile import ConfigFileError, find_line, is_finite_number, load_toml
+
+DAQ_BACKENDS = ("zenoh-sim", "sim", "nidaqmx")
+CONTROLLERS = (
+    "ff",
+    "pi",
+    "pi-p3",
+    "pid",
+    "pid-p3",
+    "ff+pi",
+    "ff+pi-p3",
+    "ff+pid",
+    "ff+pid-p3",
+    "bang-bang",
+)
+POLICIES = ("hold", "abort", "continue")
+GAIN_KEYS = ("kp_v_per_n", "ki_v_per_ns", "kd_v_s_per_n", "kt_v_per_n3")
+LIMIT_KEYS = (
+    "u_min_v",
+    "u_max_v",
+    "slew_v_per_s",
+    "max_temperature_c",
+    "tension_min_n",
+    "tension_max_n",
+    "setpoint_timeout_s",
+)
+SET_KEYS = (
+    "id",
+    "daq",
+    "ao",
+    "ai",
+    "calib_offset_v",
+    "calib_n_per_v",
+    "model",
+    "controller",
+    "gains",
+    "limits",
+    "rate_hz",
+    "config",
+    "args",
+)
+_CHANNEL_RE = re.compile(r"^[A-Za-z0-9_]+/(ao|ai)\d+$")
+
+
+@dataclass
+class ZenohFleetSettings:
+    """The ``[zenoh]`` table: endpoints, mode, lease and optional authentication/TLS files."""
+
+    connect: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    listen: list[str] = field(default_factory=list)
+    mode: str = "client"
+    lease_ms: int = 1000
+    user: str | None = None
+    password_file: Path | None = None
+    root_ca: Path | None = None
+    cert: Path | None = None
+    key: Path | None = None
+    acl_file: Path | None = None
+
+    def settings(self, *, user: str | None = None, connect: list[str] | None = None) -> ZenohSettings:
+        """A ZenohSettings for one process of the fleet (password read from its file)."""
+        password = None
+        if self.password_file is not None:
+            password = self.password_file.read_text(encoding="utf-8").strip()
+        return ZenohSettings(
+            mode=self.mode,
+            connect=list(connect if connect is not None else self.connect),
+            listen=list(self.listen) if self.mode == "peer" else [],
+            lease_ms=self.lease_ms,
+            user=user or self.user,
+            password=password,
+            root_ca=str(self.root_ca) if self.root_ca else None,
+            cert=str(self.cert) if self.cert else None,
+            key=str(self.key) if self.key else None,
+        )
+
+
+@dataclass
+class SupervisorSettings:
+    """The ``[supervisor]`` table: what to do when a set is lost or faulted, restart limits."""
+
+    policy: str = "hold"
+    hold_timeout_s: float = 30.0
+    lost_after_s: float = 1.0  # state older than this (with the token present) = lost
+    max_restarts: int = 5
+    restart_backoff_s: float = 0.5
+    restart_backoff_max_s: float = 8.0
+
+
+@dataclass
+class SetConfig:
+    """One SMA set and the flags of its agent process."""
+
+    id: int
+    daq: str = "zenoh-sim"
+    ao: str | None = None
+    ai: str | None = None
+    calib_offset_v: float | None = None
+    calib_n_per_v: float | None = None
+    model: Path | None = None
+    controller: str = "ff+pi-p3"
+    gains: dict[str, float] = field(default_factory=dict)
+    limits: dict[str, float] = field(default_factory=dict)
+    rate_hz: float = 100.0
+    config: Path | None = None
+    args: list[str] = field(default_factory=list)
+
+    @property
+    def tension_range_n(self) -> tuple[float, float]:
+        return (
+            float(self.limits.get("tension_min_n", 0.0)),
+            float(self.limits.get("tension_max_n", wire.MAX_TENSION_N)),
+        )
+
+
+@dataclass
+class FleetConfig:
+    """A whole fleet file, validated."""
+
+    fleet: str
+    sets: list[SetConfig]
+    zenoh: ZenohFleetSettings = field(default_factory=ZenohFleetSettings)
+    supervisor: SupervisorSettings = field(default_factory=SupervisorSettings)
+    path: Path | None = None
+
+    @property
+    def set_ids(self) -> list[int]:
+        return [s.id for s in self.sets]
+
+    def set_by_id(self, set_id: int) -> SetConfig:
+        for s in self.sets:
+            if s.id == set_id:
+                return s
+        raise KeyError(f"set {set_id} is not in fleet {self.fleet!r}")
+
+    def agent_argv(
+        self, s: SetConfig, *, connect: list[str] | None = None, exe: str = "sma-agent"
+    ) -> list[str]:
+        """The ``sma-agent run ...`` command line of one set's agent."""
+        argv = [exe, "run", "--fleet", self.fleet, "--set-id", str(s.id), "--daq", s.daq]
+        if s.ao:
+            argv += ["--ao", s.ao]
+        if s.ai:
+            argv += ["--ai", s.ai]
+        if s.model is not None:
+            argv += ["--model", str(s.model)]
+        argv += ["--controller", s.controller, "--rate-hz", f"{s.rate_hz:g}"]
+        for ep in connect if connect is not None else self.zenoh.connect:
+            argv += ["--connect", ep]
+        if s.config is not None:
+            argv += ["--config", str(s.config)]
+        argv += list(s.args)
+        return argv
+
+
+def minimal_fleet(fleet: str, n_sets: int, connect: list[str], **set_kw: Any) -> FleetConfig:
+    """An in-memory fleet of ``n_sets`` identical simulated sets (tests, one-off commands)."""
+    wire.check_fleet(fleet)
+    return FleetConfig(
+        fleet=fleet,
+        sets=[SetConfig(id=i, **set_kw) for i in range(n_sets)],
+        zenoh=ZenohFleetSettings(connect=list(connect)),
+    )
+
+
+class _Checker:
+    """Validates one parsed fleet file; errors carry file, line and dotted key."""
+
+    def __init__(self, path: Path, text: str) -> None:
+        self.path = path
+        self.text = text
+        self.base = path.parent
+
+    def fail(
+        self, key: str, why: str, table: str | None = None, index: int | None = None, leaf=None
+    ):
+        line = find_line(self.text, table, index, leaf if leaf is not None else key.split(".")[-1])
+        raise ConfigFileError(self.path, why, key=key, line=line)
+
+    def path_of(self, v: Any, key: str, table: str | None, index: int | None, leaf: str) -> Path:
+        if not isinstance(v, str) or not v:
+            self.fail(key, f"must be a file path (string), got {v!r}", table, index, leaf)
+        p = Path(v).expanduser()
+        return p if p.is_absolute() else (self.base / p).resolve()
+
+
+def load_fleet(path: str | Path) -> FleetConfig:
+    """Parse and validate a fleet file; raises ConfigFileError naming file, line and key."""
+    p = Path(path)
+    data, text = load_toml(p)
+    c = _Checker(p, text)
+
+    unknown = set(data) - {"fleet", "zenoh", "supervisor", "defaults", "set"}
+    for k in sorted(unknown):
+        c.fail(k, "unknown top-level key (expected fleet, zenoh, supervisor, defaults, set)")
+    fleet = data.get("fleet")
+    if fleet is None:
+        raise ConfigFileError(p, "missing the fleet name (fleet = \"...\")", key="fleet", line=1)
+    try:
+        wire.check_fleet(fleet)
+    except ValueError as e:
+        c.fail("fleet", str(e))
+
+    zen = _parse_zenoh(c, data.get("zenoh", {}))
+    sup = _parse_supervisor(c, data.get("supervisor", {}))
+
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, dict):
+        c.fail("defaults", "must be a table")
+    for k in defaults:
+        if k not in SET_KEYS or k == "id":
+            c.fail(f"defaults.{k}", f"unknown key (expected one of {', '.join(SET_KEYS[1:])})",
+                   "defaults", None, k)
+
+    raw_sets = data.get("set")
+    if raw_sets is None:
+        raise ConfigFileError(p, "no [[set]] entries: a fleet needs at least one set", key="set")
+    if not isinstance(raw_sets, list) or not all(isinstance(s, dict) for s in raw_sets):
+        c.fail("set", "must be an array of tables ([[set]])")
+    sets: list[SetConfig] = []
+    seen: dict[int, int] = {}
+    for i, raw in enumerate(raw_sets):
+        s = _parse_set(c, i, {**defaults, **raw}, raw, defaults)
+        if s.id in seen:
+            c.fail(f"set[{i}].id", f"duplicate set id {s.id} (also set[{seen[s.id]}])", "set", i,
+                   "id")
+        seen[s.id] = i
+        sets.append(s)
+    return FleetConfig(fleet=fleet, sets=sets, zenoh=zen, supervisor=sup, path=p.resolve())
+
+
+def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
+    if not isinstance(z, dict):
+        c.fail("zenoh", "must be a table")
+    out = ZenohFleetSettings()
+    allowed = {"connect", "listen", "mode", "lease_ms", "user", "password_file", "root_ca",
+               "cert", "key", "acl_file"}
+    for k, v in z.items():
+        key = f"zenoh.{k}"
+        if k not in allowed:
+            c.fail(key, f"unknown key (expected one of {', '.join(sorted(allowed))})", "zenoh",
+                   None, k)
+        if k in ("connect", "listen"):
+            if isinstance(v, str):
+                v = [v]
+            if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
+                c.fail(key, "must be a list of endpoints like \"tcp/127.0.0.1:7447\"", "zenoh",
+                       None, k)
+            for e in v:
+                if not re.match(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+", e):
+                    c.fail(key, f"endpoint {e!r} must look like tcp/127.0.0.1:7447", "zenoh",
+                           None, k)
+            setattr(out, k, list(v))
+        elif k == "mode":
+            if v not in ("client", "peer"):
+                c.fail(key, f"must be client or peer, got {v!r}", "zenoh", None, k)
+            out.mode = v
+        elif k == "lease_ms":
+            if isinstance(v, bool) or not isinstance(v, int) or not 100 <= v <= 60_000:
+                c.fail(key, f"must be an integer 100..60000 ms, got {v!r}", "zenoh", None, k)
+            out.lease_ms = v
+        elif k == "user":
+            if not isinstance(v, str) or not v:
+                c.fail(key, f"must be a non-empty string, got {v!r}", "zenoh", None, k)
+            out.user = v
+        else:
+            setattr(out, k, c.path_of(v, key, "zenoh", None, k))
+    if (out.cert is None) != (out.key is None):
+        c.fail("zenoh.cert", "cert and key must be given together", "zenoh", None,
+               "cert" if out.cert else "key")
+    if not out.connect and not out.listen:
+        c.fail("zenoh.connect", "give at least one connect or listen endpoint", "zenoh")
+    return out
+
+
+def _parse_supervisor(c: _Checker, s: Any) -> SupervisorSettings:
+    if not isinstance(s, dict):
+        c.fail("supervisor", "must be a table")
+    out = SupervisorSettings()
+    for k, v in s.items():
+        key = f"supervisor.{k}"
+        if k == "policy":
+            if v not in POLICIES:
+                c.fail(key, f"must be one of {', '.join(POLICIES)}, got {v!r}", "supervisor",
+                       None, k)
+            out.policy = v
+        elif k == "max_restarts":
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 1000:
+                c.fail(key, f"must be an integer 0..1000, got {v!r}", "supervisor", None, k)
+            out.max_restarts = v
+        elif k in ("hold_timeout_s", "lost_after_s", "restart_backoff_s", "restart_backoff_max_s"):
+            if not is_finite_number(v) or v <= 0:
+                c.fail(key, f"must be a positive number of seconds, got {v!r}", "supervisor",
+                       None, k)
+            setattr(out, k, float(v))
+        else:
+            c.fail(key, "unknown key (expected policy, hold_timeout_s, lost_after_s, "
+                   "max_restarts, restart_backoff_s, restart_backoff_max_s)", "supervisor", None, k)
+    return out
+
+
+def _parse_set(
+    c: _Checker, i: int, d: dict[str, Any], own: dict[str, Any], defaults: dict[str, Any]
+) -> SetConfig:
+    def fail(k: str, why: str) -> None:
+        # keys that came from [defaults] are reported there
+        if k not in own and k in defaults:
+            c.fail(f"defaults.{k}", why, "defaults", None, k)
+        c.fail(f"set[{i}].{k}", why, "set", i, k)
+
+    for k in own:
+        if k not in SET_KEYS:
+            fail(k, f"unknown key (expected one of {', '.join(SET_KEYS)})")
+    sid = d.get("id")
+    if sid is None:
+        c.fail(f"set[{i}].id", "missing the set id", "set", i, None)
+    if isinstance(sid, bool) or not isinstance(sid, int) or not 0 <= sid <= wire.MAX_SET_ID:
+        fail("id", f"must be an integer 0..{wire.MAX_SET_ID}, got {sid!r}")
+    s = SetConfig(id=sid)
+    daq = d.get("daq", s.daq)
+    if daq not in DAQ_BACKENDS:
+        fail("daq", f"must be one of {', '.join(DAQ_BACKENDS)}, got {daq!r}")
+    s.daq = daq
+    for ch in ("ao", "ai"):
+        v = d.get(ch)
+        if v is None:
+            if daq == "nidaqmx":
+                fail(ch, f"the nidaqmx backend needs a channel like Dev1/{ch}{sid}")
+            continue
+        if not isinstance(v, str) or not _CHANNEL_RE.match(v) or f"/{ch}" not in v:
+            fail(ch, f"must be a physical channel like Dev1/{ch}3, got {v!r}")
+        setattr(s, ch, v)
+    for k in ("calib_offset_v", "calib_n_per_v"):
+        v = d.get(k)
+        if v is None:
+            continue
+        if not is_finite_number(v):
+            fail(k, f"must be a finite number, got {v!r}")
+        if k == "calib_n_per_v" and v == 0:
+            fail(k, "must not be zero")
+        setattr(s, k, float(v))
+    if "model" in d:
+        s.model = c.path_of(d["model"], f"set[{i}].model", "set", i, "model")
+    if "config" in d:
+        s.config = c.path_of(d["config"], f"set[{i}].config", "set", i, "config")
+    ctl = d.get("controller", s.controller)
+    if ctl not in CONTROLLERS:
+        fail("controller", f"must be one of {', '.join(CONTROLLERS)}, got {ctl!r}")
+    s.controller = ctl
+    for tab, keys in (("gains", GAIN_KEYS), ("limits", LIMIT_KEYS)):
+        v = d.get(tab, {})
+        if not isinstance(v, dict):
+            fail(tab, "must be a table like { key = number }")
+        for k, x in v.items():
+            if k not in keys:
+                fail(tab, f"unknown {tab} key {k!r} (expected {', '.join(keys)})")
+            if not is_finite_number(x):
+                fail(tab, f"{k} must be a finite number, got {x!r}")
+        setattr(s, tab, {k: float(x) for k, x in v.items()})
+    lim = s.limits
+    if not 0.0 <= lim.get("u_min_v", 0.0) <= lim.get("u_max_v", wire.MAX_VOLTAGE_V):
+        fail("limits", "need 0 <= u_min_v <= u_max_v")
+    if lim.get("u_max_v", 0.0) > wire.MAX_VOLTAGE_V:
+        fail("limits", f"u_max_v {lim['u_max_v']} V exceeds the hard limit {wire.MAX_VOLTAGE_V} V")
+    lo, hi = s.tension_range_n
+    if not 0.0 <= lo < hi <= wire.MAX_TENSION_N:
+        fail("limits", f"need 0 <= tension_min_n < tension_max_n <= {wire.MAX_TENSION_N}")
+    if "rate_hz" in d:
+        r = d["rate_hz"]
+        if not is_finite_number(r) or not 0 < r <= 5000:
+            fail("rate_hz", f"must be a number in (0, 5000] Hz, got {r!r}")
+        s.rate_hz = float(r)
+    if "args" in d:
+        a = d["args"]
+        if not isinstance(a, list) or not all(isinstance(x, str) for x in a):
+            fail("args", "must be a list of strings (extra sma-agent run flags)")
+        s.args = list(a)
+    return s

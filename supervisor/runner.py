@@ -1,0 +1,410 @@
+"""Run a plan on the fleet: stream setpoints at the plan rate, watch every set, apply a policy.
+
+Each tick publishes every set's (slew-limited) setpoint with its sequence number. A set is
+*down* when the fleet view reports it lost, or when it falls out of ``active`` after it was
+armed (safe, fault). Live sets that are not active are re-armed (setpoint first, then ``arm``)
+at most every ``rearm_every_s``. Policy for a down set:
+
+- ``hold`` (default): outside flatness phases plan time stops and every set holds its
+  setpoint until the set is back (or ``hold_timeout_s`` passes: abort); in flatness phases
+  the plan continues and the remaining sets' setpoints are recomputed with the membrane model
+  (``dead_sets``) to make up for the lost one;
+- ``continue``: plan time runs on (flatness phases are recomputed as above);
+- ``abort``: every set is disarmed and the run ends (exit code 1).
+
+Recomputing takes up to a few seconds, so it runs in a worker thread while the stream holds.
+A SupervisorEvent ``kind="phase"`` with ``detail={name, index, t0_ns, ...}`` marks each phase
+start (the report segments by it).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from supervisor.client import SupervisorClient, now_ns
+from supervisor.fleet_view import Change
+from supervisor.plan import FlatnessSolver, Plan, SlewLimiter
+
+POLICIES = ("hold", "continue", "abort")
+EXIT_COMPLETED = 0
+EXIT_ABORTED = 1
+EXIT_DEGRADED = 3  # the plan ran to its end but some set was down at the end
+
+
+@dataclass
+class SetStats:
+    """Tracking of one set over the run (from its State messages, sampled each tick)."""
+
+    n: int = 0
+    sum_sq_n2: float = 0.0
+    max_abs_n: float = 0.0
+    per_phase: dict[str, list[float]] = field(default_factory=dict)  # name -> [n, sum_sq]
+
+    def add(self, phase: str, err_n: float) -> None:
+        self.n += 1
+        self.sum_sq_n2 += err_n * err_n
+        self.max_abs_n = max(self.max_abs_n, abs(err_n))
+        acc = self.per_phase.setdefault(phase, [0, 0.0])
+        acc[0] += 1
+        acc[1] += err_n * err_n
+
+    @property
+    def rms_n(self) -> float:
+        return math.sqrt(self.sum_sq_n2 / self.n) if self.n else float("nan")
+
+    def phase_rms_n(self, phase: str) -> float:
+        n, s = self.per_phase.get(phase, (0, 0.0))
+        return math.sqrt(s / n) if n else float("nan")
+
+
+@dataclass
+class RunResult:
+    """How a run ended."""
+
+    completed: bool
+    exit_code: int
+    reason: str
+    plan_t_s: float
+    wall_s: float
+    down_at_end: list[int]
+    stats: dict[int, SetStats]
+    events: list[str]
+    held_s: float = 0.0
+    recomputes: int = 0
+    late_ticks: int = 0
+
+
+class PlanRunner:
+    """Streams one plan to the fleet through a SupervisorClient."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        client: SupervisorClient,
+        *,
+        policy: str = "hold",
+        hold_timeout_s: float = 30.0,
+        flatness_solver: FlatnessSolver | None = None,
+        arm: bool = True,
+        disarm_at_end: bool = True,
+        start_timeout_s: float = 30.0,
+        rearm_every_s: float = 2.0,
+        on_tick: Callable[[PlanRunner], None] | None = None,
+        log: Callable[[str], None] | None = None,
+        set_ids: list[int] | None = None,
+    ) -> None:
+        if policy not in POLICIES:
+            raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
+        self.plan = plan
+        self.client = client
+        self.policy = policy
+        self.hold_timeout_s = hold_timeout_s
+        self.solver = flatness_solver
+        self.arm = arm
+        self.disarm_at_end = disarm_at_end
+        self.start_timeout_s = start_timeout_s
+        self.rearm_every_s = rearm_every_s
+        self.on_tick = on_tick
+        self.log = log or (lambda s: None)
+        self.set_ids = list(set_ids if set_ids is not None else range(plan.n_sets))
+        missing = sorted(set(self.set_ids) - set(client.set_ids))
+        if missing:
+            raise ValueError(f"the client does not address sets {missing}")
+        # live state (read by the display)
+        self.plan_t_s = 0.0
+        self.phase_index = -1
+        self.setpoints_n = np.full(plan.n_sets, plan.initial_tension_n)
+        self.down: dict[int, str] = {}
+        self.holding = False
+        self.status_line = ""
+        self._armed_once: set[int] = set()
+        self._last_arm_try: dict[int, float] = {}
+        self._changes: list[Change] = []
+        self._lock = threading.Lock()
+        self._flat_cache: dict[tuple[int, tuple[int, ...]], np.ndarray] = {}
+        self._flat_pending: tuple[int, tuple[int, ...]] | None = None
+        self._flat_thread: threading.Thread | None = None
+        self._events: list[str] = []
+        self.stats = {i: SetStats() for i in self.set_ids}
+        self.recomputes = 0
+        client.add_change_listener(self._on_change)
+
+    # ------------------------------------------------------------------ helpers
+
+    def _on_change(self, ch: Change) -> None:
+        with self._lock:
+            self._changes.append(ch)
+
+    def _note(self, kind: str, message: str, level: str = "info", **detail: object) -> None:
+        self._events.append(message)
+        self.log(message)
+        self.client.event(kind, message, level=level, detail=dict(detail))
+
+    def _publish(self, plan_t_s: float) -> None:
+        pt = int(plan_t_s * 1e9)
+        for sid in self.set_ids:
+            self.client.send_setpoint(sid, float(self.setpoints_n[sid]), pt)
+
+    def _try_arm(self, sids: list[int], now: float) -> None:
+        for sid in sids:
+            last = self._last_arm_try.get(sid, -1e9)
+            if now - last < self.rearm_every_s:
+                continue
+            self._last_arm_try[sid] = now
+            self.client.command(sid, "arm")
+
+    def _down_sets(self) -> dict[int, str]:
+        """Sets that cannot follow the plan right now, with the reason."""
+        out: dict[int, str] = {}
+        view = self.client.view
+        for sid in self.set_ids:
+            st = view.status(sid)
+            if st.link != "live":
+                out[sid] = st.lost_reason or "not live"
+            elif st.state is not None and st.state.mode != "active":
+                if sid in self._armed_once or not self.arm:
+                    if self.arm:
+                        f = ",".join(st.state.faults)
+                        out[sid] = f"mode {st.state.mode}" + (f" ({f})" if f else "")
+        return out
+
+    # ------------------------------------------------------------------ flatness
+
+    def _flatness_targets(self, index: int, dead: tuple[int, ...]) -> np.ndarray | None:
+        """Targets of flatness phase ``index`` with ``dead`` sets, or None while computing."""
+        ph = self.plan.phases[index]
+        all_dead = tuple(sorted(set(dead) | set(ph.dead_sets())))
+        key = (index, all_dead)
+        if key in self._flat_cache:
+            return self._flat_cache[key]
+        if not dead:
+            base = np.asarray(ph.params.get("tensions_n") or ph.hold_n, dtype=float)
+            full = self.plan.held_at_start(index)
+            full[list(ph.sets)] = base
+            self._flat_cache[key] = full
+            return full
+        if self.solver is None:
+            return None
+        if self._flat_thread is None or not self._flat_thread.is_alive():
+            if self._flat_pending != key:
+                self._flat_pending = key
+                self._start_recompute(index, ph, all_dead, key)
+        return None
+
+    def _start_recompute(self, index, ph, all_dead, key) -> None:
+        def work() -> None:
+            t0 = time.monotonic()
+            try:
+                t = np.asarray(
+                    self.solver(self.plan.n_sets, ph.disturbance, all_dead, self.plan.limits,
+                                ph.params.get("mean_tension_n")),
+                    dtype=float,
+                )
+                lim = self.plan.limits
+                if t.shape != (self.plan.n_sets,) or not np.all(np.isfinite(t)):
+                    raise ValueError(f"solver returned {t!r}")
+                t = np.clip(t, lim.tension_min_n, lim.tension_max_n)
+                self._flat_cache[key] = t
+                self.recomputes += 1
+                self._note("recompute", f"flatness phase {ph.name!r} recomputed without sets "
+                           f"{list(all_dead)} in {time.monotonic() - t0:.2f} s",
+                           phase=ph.name, dead_sets=list(all_dead),
+                           tensions_n=[round(float(x), 4) for x in t])
+            except Exception as e:  # keep holding; say why
+                self._flat_cache[key] = self._flat_cache.get((index, ph.dead_sets()),
+                                                             self.setpoints_n.copy())
+                self._note("recompute_failed", f"flatness recompute failed: {e!r}"[:500],
+                           "error", phase=ph.name)
+
+        self._flat_thread = threading.Thread(target=work, name="flatness", daemon=True)
+        self._flat_thread.start()
+
+    def _targets(self, t_s: float, index: int, dead: tuple[int, ...]) -> np.ndarray:
+        ph = self.plan.phases[index]
+        if ph.kind == "flatness":
+            tt = self._flatness_targets(index, dead)
+            if tt is not None:
+                return tt
+            return self.setpoints_n.copy()  # hold while recomputing
+        return self.plan.target_at(t_s)
+
+    # ------------------------------------------------------------------ main loop
+
+    def run(self, stop: threading.Event | None = None) -> RunResult:
+        """Stream the plan to the end (or until aborted / ``stop``); returns the outcome."""
+        stop = stop or threading.Event()
+        plan = self.plan
+        dt = plan.period_s
+        view = self.client.view
+        t_wall0 = time.monotonic()
+        missing = view.wait_live(self.set_ids, self.start_timeout_s)
+        if missing and self.policy == "abort":
+            return self._finish(False, EXIT_ABORTED, f"sets {missing} not live at start", 0.0,
+                                t_wall0, 0)
+        if missing:
+            self._note("start_degraded", f"sets {missing} are not live at the start", "warning",
+                       sets=missing)
+        if plan.unresolved_flatness():
+            if self.solver is None:
+                return self._finish(False, EXIT_ABORTED, "the plan has flatness phases but no "
+                                    "flatness solver is available", 0.0, t_wall0, 0)
+            t0 = time.monotonic()
+            plan.resolve_flatness(self.solver)
+            self.log(f"flatness phases computed in {time.monotonic() - t0:.2f} s")
+        slew = SlewLimiter(plan.limits.slew_n_per_s, np.full(plan.n_sets, plan.initial_tension_n))
+        self.setpoints_n = slew.value_n.copy()
+        self._note("plan_start", f"plan {plan.name!r} starts: {len(plan.phases)} phases, "
+                   f"{plan.duration_s:g} s, policy {self.policy}", plan=plan.name,
+                   duration_s=plan.duration_s, policy=self.policy, n_sets=plan.n_sets)
+        # prime every agent with a fresh setpoint, then arm
+        for _ in range(3):
+            self._publish(0.0)
+            time.sleep(dt / 2)
+        if self.arm:
+            live = [s for s in self.set_ids if s not in missing]
+            acks = self.client.command_wait(live, "arm", timeout_s=3.0)
+            for sid, ev in acks.items():
+                if ev is not None and ev.kind == "ack":
+                    self._armed_once.add(sid)
+                else:
+                    why = ev.message if ev is not None else "no answer"
+                    self._note("arm_failed", f"set {sid} did not arm: {why}", "warning",
+                               set_id=sid)
+                self._last_arm_try[sid] = time.monotonic()
+        plan_t = 0.0
+        held_s = 0.0
+        hold_since: float | None = None
+        late = 0
+        next_tick = time.monotonic()
+        reason = "completed"
+        code = EXIT_COMPLETED
+        while plan_t < plan.duration_s - 1e-9:
+            if stop.is_set():
+                reason, code = "stopped by the operator", EXIT_ABORTED
+                break
+            now = time.monotonic()
+            # -- who is down?
+            down = self._down_sets()
+            with self._lock:
+                changes, self._changes = self._changes, []
+            for ch in changes:
+                self._events.append(f"set {ch.set_id} {ch.kind}: {ch.reason}")
+                self.log(f"set {ch.set_id} {ch.kind}: {ch.reason}")
+            newly = sorted(set(down) - set(self.down))
+            back = sorted(set(self.down) - set(down))
+            if newly:
+                self._note("set_down", f"sets {newly} down: "
+                           + "; ".join(f"{s}: {down[s]}" for s in newly), "warning", sets=newly,
+                           policy=self.policy)
+            if back:
+                self._note("set_back", f"sets {back} back in the plan", sets=back)
+            self.down = down
+            if down and self.policy == "abort":
+                reason, code = f"sets {sorted(down)} down (policy abort)", EXIT_ABORTED
+                break
+            # re-arm live sets that dropped out of active (restarted agents, cleared faults)
+            if self.arm:
+                rearm = []
+                for sid in self.set_ids:
+                    st = view.status(sid)
+                    if st.link == "live" and st.state is not None and st.state.mode in (
+                        "inactive", "safe"
+                    ) and "estop" not in st.state.faults:
+                        rearm.append(sid)
+                if rearm:
+                    self._try_arm(rearm, now)
+                    for sid in rearm:
+                        self._armed_once.add(sid)
+            # -- plan time and phase
+            idx = plan.phase_index_at(plan_t)
+            ph = plan.phases[idx]
+            dead = tuple(sorted(down))
+            hold = bool(down) and self.policy == "hold" and ph.kind != "flatness"
+            if hold:
+                if hold_since is None:
+                    hold_since = now
+                    self._note("hold", f"holding every setpoint at plan time {plan_t:.1f} s "
+                               f"while sets {list(dead)} are down", "warning", sets=list(dead))
+                if now - hold_since > self.hold_timeout_s:
+                    reason = f"sets {list(dead)} down for more than {self.hold_timeout_s:g} s"
+                    code = EXIT_ABORTED
+                    break
+                held_s += dt
+            else:
+                if hold_since is not None:
+                    self._note("resume", f"resuming at plan time {plan_t:.1f} s after holding "
+                               f"{now - hold_since:.1f} s")
+                    hold_since = None
+                if idx != self.phase_index:
+                    self.phase_index = idx
+                    self._note("phase", f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time "
+                               f"{ph.t0_s:g} s", name=ph.name, index=idx, t0_ns=now_ns(),
+                               phase_kind=ph.kind, plan_t0_s=ph.t0_s, duration_s=ph.duration_s,
+                               sets=list(ph.sets))
+                target = self._targets(plan_t, idx, dead if ph.kind == "flatness" else ())
+                self.setpoints_n = slew.step(target, dt)
+            self.holding = hold
+            self.plan_t_s = plan_t
+            self._publish(plan_t)
+            self._sample_stats(ph.name)
+            if self.on_tick is not None:
+                self.on_tick(self)
+            if not hold:
+                plan_t += dt
+            next_tick += dt
+            sleep = next_tick - time.monotonic()
+            if sleep > 0:
+                stop.wait(sleep)
+            else:
+                late += 1
+                if sleep < -5 * dt:  # far behind (machine stalled): realign, do not burst
+                    next_tick = time.monotonic()
+        self.plan_t_s = plan_t
+        return self._finish(code == EXIT_COMPLETED, code, reason, plan_t, t_wall0, late, held_s)
+
+    def _sample_stats(self, phase: str) -> None:
+        view = self.client.view
+        for sid in self.set_ids:
+            st = view.status(sid)
+            s = st.state
+            if (
+                s is not None
+                and st.link == "live"
+                and s.mode == "active"
+                and st.state_age_s is not None
+                and st.state_age_s < 0.5
+            ):
+                self.stats[sid].add(phase, s.tension_n - s.setpoint_n)
+
+    def _finish(self, completed: bool, code: int, reason: str, plan_t: float, t_wall0: float,
+                late: int, held_s: float = 0.0) -> RunResult:
+        down = sorted(self._down_sets()) if completed else sorted(self.down)
+        if completed and down:
+            code = EXIT_DEGRADED
+            reason = f"completed, but sets {down} were down at the end"
+        if self.disarm_at_end or code == EXIT_ABORTED:
+            acks = self.client.command_wait(self.set_ids, "disarm", timeout_s=2.0)
+            n_ack = sum(1 for e in acks.values() if e is not None)
+            self.log(f"disarmed {n_ack}/{len(self.set_ids)} sets")
+        self._note("plan_end", f"plan {self.plan.name!r} ended: {reason}",
+                   "info" if code == EXIT_COMPLETED else "warning", plan=self.plan.name,
+                   exit_code=code, plan_t_s=round(plan_t, 3), completed=completed)
+        return RunResult(
+            completed=completed and code != EXIT_ABORTED,
+            exit_code=code,
+            reason=reason,
+            plan_t_s=plan_t,
+            wall_s=time.monotonic() - t_wall0,
+            down_at_end=down,
+            stats=self.stats,
+            events=self._events,
+            held_s=held_s,
+            recomputes=self.recomputes,
+            late_ticks=late,
+        )

@@ -1,0 +1,149 @@
+"""Controller: FF gating (thesis 3.2), singular fallback, bad input, bang-bang, FF vs FB."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from actuator_agent.controller import (
+    FAULT_BAD_SENSOR,
+    FAULT_BAD_SETPOINT,
+    FAULT_FF_SINGULAR,
+    KINDS,
+    Controller,
+    ControllerConfig,
+)
+from actuator_agent.output_stage import OutputLimits
+
+DT = 0.01
+NO_THERMAL = OutputLimits(max_temperature_c=None, slew_v_per_s=1e4)
+
+
+class FakeFF:
+    """Feedforward stand-in: returns a fixed u_ff, optionally reports a singular inverse."""
+
+    def __init__(self, u_ff: float = 4.0, ok: bool = True) -> None:
+        self.u_ff, self.ok = u_ff, ok
+        self.observed: list[float] = []
+        self.steps = 0
+
+    def step(self, y_d: float) -> tuple[float, bool]:
+        self.steps += 1
+        return self.u_ff, self.ok
+
+    def observe(self, u: float) -> None:
+        self.observed.append(u)
+
+    def reset(self) -> None:
+        self.steps = 0
+
+
+def _ctl(kind: str, ff: FakeFF | None = None, **kw) -> Controller:
+    cfg = ControllerConfig(kind=kind, limits=NO_THERMAL, **kw)
+    return Controller(cfg, None, DT, feedforward=ff)
+
+
+def test_ff_gated_off_when_tension_above_setpoint():
+    ff = FakeFF(4.0)
+    c = _ctl("ff", ff)
+    below = c.update(5.0, 4.0, True)
+    assert below.u_ff_v == 4.0 and below.voltage_v == 4.0
+    above = c.update(5.0, 6.0, True)
+    assert above.u_ff_v == 0.0
+    assert above.voltage_v == 1.0  # clamped to u_min: FF off, nothing else
+    assert ff.steps == 2  # the inverse still advances (its state follows the reference)
+    assert ff.observed == [4.0, 1.0]  # and learns what was really applied
+
+
+def test_ff_gate_can_be_disabled():
+    c = _ctl("ff", FakeFF(4.0), ff_gate=False)
+    assert c.update(5.0, 6.0, True).u_ff_v == 4.0
+
+
+def test_singular_inverse_falls_back_to_feedback():
+    c = _ctl("ff+pi", FakeFF(4.0, ok=False), kp_v_per_n=1.0)
+    out = c.update(5.0, 3.0, True)
+    assert FAULT_FF_SINGULAR in out.faults
+    assert out.u_ff_v == 0.0
+    assert out.u_fb_v == pytest.approx(2.0)
+    assert out.voltage_v == pytest.approx(2.0)
+
+
+def test_nan_ff_is_treated_as_singular():
+    c = _ctl("ff+pi", FakeFF(math.nan), kp_v_per_n=1.0)
+    out = c.update(5.0, 3.0, True)
+    assert FAULT_FF_SINGULAR in out.faults and math.isfinite(out.voltage_v)
+
+
+def test_ff_plus_fb_sum():
+    c = _ctl("ff+pi-p3", FakeFF(2.0), kp_v_per_n=1.0, kt_v_per_n3=0.5)
+    out = c.update(5.0, 4.0, True)
+    assert out.u_fb_v == pytest.approx(1.0 + 0.5)
+    assert out.voltage_v == pytest.approx(3.5)
+
+
+@pytest.mark.parametrize(
+    "tension", [math.nan, math.inf, -math.inf, 1e9, -1e9, None, "3.0", True, float("nan")]
+)
+def test_bad_sensor_gives_zero_volts(tension):
+    c = _ctl("ff+pi", FakeFF(3.0), kp_v_per_n=1.0)
+    c.update(5.0, 3.0, True)
+    out = c.update(5.0, tension, True)
+    assert out.voltage_v == 0.0 and out.faults == (FAULT_BAD_SENSOR,)
+
+
+@pytest.mark.parametrize("sp", [math.nan, math.inf, None, "5"])
+def test_bad_setpoint_gives_zero_volts(sp):
+    c = _ctl("pi", kp_v_per_n=1.0)
+    out = c.update(sp, 3.0, True)
+    assert out.voltage_v == 0.0 and out.faults == (FAULT_BAD_SETPOINT,)
+
+
+def test_not_armed_is_zero_and_rearm_is_bumpless():
+    c = _ctl("pi", kp_v_per_n=0.0, ki_v_per_ns=10.0)
+    for _ in range(50):
+        c.update(5.0, 4.0, True)
+    assert c.pid.integral_v > 1.0
+    assert c.update(5.0, 4.0, False).voltage_v == 0.0
+    # re-arming starts the integral from zero, not from the old value
+    out = c.update(5.0, 5.0, True)
+    assert out.u_fb_v == pytest.approx(0.0)
+
+
+def test_bang_bang_is_the_relay_floor():
+    c = _ctl("bang-bang")
+    assert c.update(5.0, 4.9, True).voltage_v == 7.0
+    assert c.update(5.0, 5.1, True).voltage_v == 1.0
+
+
+def test_ff_kind_without_model_is_a_config_error():
+    with pytest.raises(ValueError, match="model"):
+        Controller(ControllerConfig(kind="ff+pi"), None, DT)
+
+
+def test_config_roundtrip_and_errors():
+    cfg = ControllerConfig(kind="pi-p3", kp_v_per_n=2.0, kt_v_per_n3=0.3)
+    assert ControllerConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="kind"):
+        ControllerConfig(kind="lqr")
+    with pytest.raises(ValueError, match="bogus"):
+        ControllerConfig.from_dict({"bogus": 1})
+    with pytest.raises(ValueError, match="kp_v_per_n"):
+        ControllerConfig.from_dict({"kp_v_per_n": "fast"})
+    with pytest.raises(ValueError, match="kp_v_per_n"):
+        ControllerConfig(kp_v_per_n=-1.0)
+
+
+def test_terms_outside_kind_are_ignored():
+    cfg = ControllerConfig(kind="pi", kt_v_per_n3=5.0, kd_v_s_per_n=5.0)
+    g = cfg.pid_gains()
+    assert g.kt_v_per_n3 == 0.0 and g.kd_v_s_per_n == 0.0
+    assert ControllerConfig(kind="pid-p3", kt_v_per_n3=5.0).pid_gains().kt_v_per_n3 == 5.0
+
+
+def test_every_kind_constructs():
+    for kind in KINDS:
+        c = _ctl(kind, FakeFF(3.0), kp_v_per_n=1.0)
+        out = c.update(5.0, 4.0, True)
+        assert 1.0 <= out.voltage_v <= 7.0

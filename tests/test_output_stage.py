@@ -1,0 +1,142 @@
+"""The output stage is the safety invariant: property tests on the stage itself.
+
+Whatever the request (NaN, inf, huge, negative), arming pattern or tick length, the voltage
+is finite, in [0, u_max], in [u_min, u_max] while armed (unless the thermal observer cuts
+it to 0 V), 0 V when not armed, and moves at most slew * dt between armed ticks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from actuator_agent.observer import ObserverParams
+from actuator_agent.output_stage import (
+    FAULT_BAD_COMMAND,
+    FAULT_OVER_TEMPERATURE,
+    HARD_MAX_V,
+    OutputLimits,
+    OutputStage,
+)
+
+wild_floats = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 0.0, 1.0, 7.0, 7.0001, -1.0]),
+    st.floats(min_value=-20.0, max_value=20.0),
+)
+dts = st.one_of(
+    st.sampled_from([0.001, 0.01, 0.1]),
+    st.floats(min_value=0.0, max_value=1.0),
+    st.sampled_from([math.nan, -0.01, math.inf, 0.0]),
+)
+limits_st = st.builds(
+    OutputLimits,
+    u_min_v=st.floats(min_value=0.0, max_value=3.0),
+    u_max_v=st.floats(min_value=3.0, max_value=7.0),
+    slew_v_per_s=st.floats(min_value=1.0, max_value=1e4),
+    max_temperature_c=st.one_of(st.none(), st.floats(min_value=40.0, max_value=300.0)),
+    thermal_horizon_s=st.floats(min_value=0.01, max_value=5.0),
+)
+
+
+def _check_tick(stage, lim, prev_v, prev_armed, u, armed, dt, v):
+    assert isinstance(v, float) and math.isfinite(v)
+    assert 0.0 <= v <= lim.u_max_v <= HARD_MAX_V
+    if not armed:
+        assert v == 0.0
+        return
+    if v == 0.0 and lim.u_min_v > 0.0:
+        # only a bad request or a thermal cut may give 0 V while armed
+        assert stage.faults and stage.faults[0] in (FAULT_BAD_COMMAND, FAULT_OVER_TEMPERATURE)
+        return
+    assert lim.u_min_v - 1e-12 <= v
+    good_dt = dt == dt and 0.0 <= dt < math.inf
+    step = lim.slew_v_per_s * (dt if good_dt else 0.0)
+    base = max(prev_v, lim.u_min_v)
+    # moving up is always slew limited; moving down may be faster only under the thermal cap
+    assert v <= base + step + 1e-9
+    if v < base - step - 1e-9:
+        assert stage.faults and stage.faults[0] == "thermal_derate"
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    lim=limits_st,
+    ticks=st.lists(st.tuples(wild_floats, st.booleans(), dts), min_size=1, max_size=60),
+)
+def test_any_request_sequence_stays_within_limits(lim, ticks):
+    stage = OutputStage(lim)
+    prev_v, prev_armed = 0.0, False
+    for u, armed, dt in ticks:
+        v = stage.apply(u, armed, dt)
+        _check_tick(stage, lim, prev_v, prev_armed, u, armed, dt, v)
+        prev_v, prev_armed = v, armed
+
+
+@settings(max_examples=100, deadline=None)
+@given(u=wild_floats, dt=dts, armed=st.sampled_from([False, 0, None, "yes", 1.0]))
+def test_anything_but_true_is_not_armed(u, dt, armed):
+    stage = OutputStage(OutputLimits())
+    assert stage.apply(u, armed, dt) == 0.0
+
+
+def test_numpy_bool_true_arms():
+    np = pytest.importorskip("numpy")
+    stage = OutputStage(OutputLimits())
+    assert stage.apply(3.0, np.bool_(True), 0.01) == pytest.approx(3.0)
+
+
+def test_nan_request_while_armed_gives_zero_and_fault():
+    stage = OutputStage(OutputLimits())
+    stage.apply(4.0, True, 0.01)
+    assert stage.apply(math.nan, True, 0.01) == 0.0
+    assert stage.faults == (FAULT_BAD_COMMAND,)
+
+
+def test_slew_limit_ramps_and_disarm_is_immediate():
+    lim = OutputLimits(slew_v_per_s=100.0, max_temperature_c=None)
+    stage = OutputStage(lim)
+    vs = [stage.apply(7.0, True, 0.01) for _ in range(10)]
+    assert vs[0] == pytest.approx(2.0)  # arming starts from u_min = 1 V
+    assert vs[4] == pytest.approx(6.0)
+    assert vs[-1] == 7.0
+    assert stage.apply(7.0, False, 0.01) == 0.0
+
+
+def test_over_temperature_estimate_cuts_the_current():
+    """Holding 7 V would heat the wire to about 250 C; the observer caps it at the limit."""
+    p = ObserverParams()
+    assert p.steady_temperature_c(7.0) > 200.0
+    lim = OutputLimits(max_temperature_c=120.0)
+    stage = OutputStage(lim, p)
+    vs, temps = [], []
+    for _ in range(3000):
+        vs.append(stage.apply(7.0, True, 0.01))
+        temps.append(stage.temperature_c)
+    assert max(temps) <= 120.0 + 1e-6
+    assert vs[0] == 7.0 and vs[-1] < 6.0  # full power first, derated later
+    # the derated voltage holds the estimate at the limit (steady state)
+    assert p.steady_temperature_c(vs[-1]) == pytest.approx(120.0, abs=1.0)
+    # a wire that is already too hot (e.g. estimate seeded hot) gets 0 V
+    stage.observer.reset(200.0)
+    assert stage.apply(7.0, True, 0.01) == 0.0
+    assert stage.faults == (FAULT_OVER_TEMPERATURE,)
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"u_max_v": 8.0},
+        {"u_min_v": 5.0, "u_max_v": 4.0},
+        {"u_min_v": -0.5},
+        {"slew_v_per_s": 0.0},
+        {"u_max_v": math.nan},
+        {"max_temperature_c": math.inf},
+    ],
+)
+def test_bad_limits_rejected(kw):
+    with pytest.raises(ValueError):
+        OutputLimits(**kw)

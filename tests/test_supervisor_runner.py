@@ -1,0 +1,165 @@
+"""PlanRunner on real zenoh sessions with in-process fake agents: streaming, phases, policies."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from supervisor_fake_agent import FakeAgent
+
+from actuator_agent import wire
+from actuator_agent.zsession import ZenohSettings
+from supervisor.client import SupervisorClient
+from supervisor.plan import load_plan
+from supervisor.runner import EXIT_ABORTED, EXIT_COMPLETED, PlanRunner
+
+FLEET = "rt"
+HEAD = """\
+name = "t"
+rate_hz = 20
+sets = 3
+initial_tension_n = 2.0
+[limits]
+tension_min_n = 0.5
+tension_max_n = 12.0
+"""
+
+
+@pytest.fixture
+def fleet3(zenoh_router):
+    agents = [FakeAgent(zenoh_router, FLEET, i) for i in range(3)]
+    client = SupervisorClient(FLEET, range(3), ZenohSettings(mode="client", connect=[zenoh_router]))
+    try:
+        yield zenoh_router, agents, client
+    finally:
+        client.close()
+        for a in agents:
+            a.close()
+
+
+def plan_file(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "plan.toml"
+    p.write_text(HEAD + body)
+    return p
+
+
+def test_runner_streams_plan_with_phase_events_and_tracks(fleet3, tmp_path) -> None:
+    ep, agents, client = fleet3
+    plan = load_plan(plan_file(tmp_path, """
+[[phase]]
+name = "a"
+kind = "uniform"
+duration_s = 1.0
+tension_n = 4.0
+[[phase]]
+name = "b"
+kind = "step"
+duration_s = 1.0
+to_n = 6.0
+sets = [1]
+"""))
+    events: list[wire.SupervisorEvent] = []
+    sub = client.session.declare_subscriber(
+        wire.supervisor_event_key(FLEET),
+        lambda s: events.append(wire.decode("supervisor_event", s.payload.to_bytes())))
+    res = PlanRunner(plan, client, start_timeout_s=10).run()
+    sub.undeclare()
+    assert res.completed and res.exit_code == EXIT_COMPLETED, res.reason
+    phases = [e for e in events if e.kind == "phase"]
+    assert [(e.detail["name"], e.detail["index"]) for e in phases] == [("a", 0), ("b", 1)]
+    assert all(isinstance(e.detail["t0_ns"], int) for e in phases)
+    assert phases[1].detail["t0_ns"] - phases[0].detail["t0_ns"] == pytest.approx(1e9, rel=0.3)
+    for a in agents:
+        assert a.commands[0] == "arm" and a.commands[-1] == "disarm"
+        d = np.diff(a.setpoint_seqs)
+        assert np.all(d == 1), "per-set sequence numbers are consecutive, none lost"
+        assert len(a.setpoint_seqs) >= 40  # 2 s at 20 Hz plus priming
+    assert agents[1].setpoint_n == pytest.approx(6.0)
+    assert agents[0].setpoint_n == pytest.approx(4.0)
+    assert all(s.n > 10 for s in res.stats.values())
+
+
+def test_hold_policy_pauses_plan_until_the_set_returns(fleet3, tmp_path) -> None:
+    _, agents, client = fleet3
+    plan = load_plan(plan_file(tmp_path, """
+[[phase]]
+kind = "ramp"
+duration_s = 2.0
+to_n = 6.0
+"""))
+    runner = PlanRunner(plan, client, policy="hold", start_timeout_s=10, rearm_every_s=0.2)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", runner.run()))
+    th.start()
+    time.sleep(0.6)
+    agents[2].kill()
+    time.sleep(1.0)
+    held_at = runner.plan_t_s
+    assert runner.holding and 2 in runner.down
+    time.sleep(0.5)
+    assert runner.plan_t_s == held_at  # plan time stopped
+    sp_held = [a.setpoint_n for a in agents[:2]]
+    agents[2].start()  # "restarted": back inactive, the runner re-arms it
+    th.join(timeout=20)
+    res = out["r"]
+    assert res.completed, res.reason
+    assert res.held_s >= 0.5
+    assert agents[2].commands.count("arm") >= 2
+    assert all(0.5 < s < 6.0 for s in sp_held)
+    assert any("down" in e for e in res.events) and any("back" in e for e in res.events)
+
+
+def test_flatness_phase_recomputes_without_the_lost_set(fleet3, tmp_path) -> None:
+    _, agents, client = fleet3
+    plan = load_plan(plan_file(tmp_path, """
+[[phase]]
+name = "flat"
+kind = "flatness"
+duration_s = 2.5
+disturbance = "hot-spot"
+"""))
+    calls = []
+
+    def solver(n, disturbance, dead, limits, mean):
+        calls.append(tuple(dead))
+        if dead:
+            out = np.full(n, 7.0)
+            out[list(dead)] = 0.5
+            return out
+        return np.array([5.0, 5.5, 6.0])
+
+    runner = PlanRunner(plan, client, policy="hold", flatness_solver=solver, start_timeout_s=10)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", runner.run()))
+    th.start()
+    time.sleep(0.8)
+    assert agents[1].setpoint_n == pytest.approx(5.5)
+    agents[0].kill()
+    th.join(timeout=20)
+    res = out["r"]
+    assert calls[0] == () and (0,) in calls
+    assert res.recomputes == 1, res.events
+    assert not runner.holding  # flatness phases are not held
+    assert agents[1].setpoint_n == pytest.approx(7.0) and agents[2].setpoint_n == pytest.approx(7.0)
+    assert res.exit_code == 3  # completed, set 0 still down at the end
+    assert res.down_at_end == [0]
+
+
+def test_abort_policy_disarms_and_fails(fleet3, tmp_path) -> None:
+    _, agents, client = fleet3
+    plan = load_plan(plan_file(tmp_path, '[[phase]]\nkind = "uniform"\nduration_s = 5\n'
+                               'tension_n = 3.0\n'))
+    runner = PlanRunner(plan, client, policy="abort", start_timeout_s=10)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", runner.run()))
+    th.start()
+    time.sleep(0.5)
+    agents[1].hang()  # token stays, state stops: lost after 1 s
+    th.join(timeout=20)
+    res = out["r"]
+    assert res.exit_code == EXIT_ABORTED and "abort" in res.reason
+    assert res.plan_t_s < 3.0
+    assert agents[0].commands[-1] == "disarm" and agents[0].mode == "inactive"
