@@ -80,7 +80,9 @@ class AgentConfig:
     daq: DaqConfig = field(default_factory=DaqConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
-    zenoh: ZenohSettings = field(default_factory=ZenohSettings)
+    # client through a router: zenoh 1.10 peers that only connect to a router (no listen
+    # endpoint) exchange no data with each other, so peer mode would need a full mesh
+    zenoh: ZenohSettings = field(default_factory=lambda: ZenohSettings(mode="client"))
 
     def validate(self, where: str = "config") -> None:
         def bad(key: str, why: str) -> ConfigError:

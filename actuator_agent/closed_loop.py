@@ -150,7 +150,7 @@ def step_metrics(
     """Overshoot and settling of a step run (tension smoothed over ``smooth_s`` so the gauge
     noise does not count as overshoot)."""
     dt = float(t_s[1] - t_s[0])
-    w = max(1, int(round(smooth_s / dt)))
+    w = max(1, round(smooth_s / dt))
     y = np.convolve(tension_n, np.ones(w) / w, mode="same") if w > 1 else tension_n
     span = hi_n - lo_n
     band = band_frac * span

@@ -73,8 +73,11 @@ class Feedforward:
 
     @property
     def predicted_tension_n(self) -> float:
-        """Model tension for the inputs observed so far (NaN if the inverse has no ``output``)."""
-        return float(getattr(self.inverse, "output", math.nan)) + self.model.y_offset_n
+        """Model tension for the inputs observed so far (NaN if the inverse exposes no output)."""
+        out = getattr(self.inverse, "output", None)
+        if out is None:
+            out = getattr(getattr(self.inverse, "model", None), "output", math.nan)
+        return float(out) + self.model.y_offset_n
 
     def step(self, tension_desired_n: float) -> tuple[float, bool]:
         """Feedforward voltage for the desired tension and whether it can be trusted."""

@@ -67,6 +67,7 @@ class IdentifyOptions:
     max_nfev: int = 60  # least-squares iterations (function evaluations without Jacobian)
     fit_samples: int = FIT_SAMPLES
     time_limit_s: float = 60.0  # stop refining after this and keep the best parameters
+    n_starts: int = 2  # refine this many of the best initial candidates, keep the best
     thermal: ThermalParams = field(default_factory=ThermalParams)
     quiet: bool = True
 
@@ -173,6 +174,32 @@ def maxwell_from_rising_curve(
     f[-1] = 10.0 * (abs(k[-1]) * top + span_y)  # the last one never saturates
     f = np.maximum(np.abs(f), 1e-6 * span_y)
     return MaxwellModel(k, k.copy(), f, -f, x_rest=x_rest)
+
+
+def maxwell_least_squares(
+    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float
+) -> tuple[MaxwellModel, float]:
+    """Classical elements with the thesis' uniform breakaway displacements, k by linear LSQ.
+
+    A classical element is ``k`` times a stop operator of threshold ``r = f/k``, so with the
+    displacements fixed (``r_j = j span / n``, the last element linear) the output is linear
+    in the stiffnesses: the same structure as eq. 2.31-2.35, with k fitted to the whole
+    record instead of read off the initial curve's slopes. Returns the model and the offset.
+    """
+    r = span * np.arange(1, n + 1) / n
+    r[-1] = 1e3 * span  # never saturates
+    cols = []
+    for rj in r:
+        unit = MaxwellModel([1.0], [1.0], [rj], [-rj], x_rest=x_rest)
+        cols.append(unit.run(x))
+    G = np.column_stack([*cols, np.ones(x.size)])
+    lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
+    reg = np.zeros((n, n + 1))
+    reg[:, :n] = lam * np.eye(n)
+    sol, *_ = np.linalg.lstsq(np.vstack([G, reg]), np.concatenate([y, np.zeros(n)]), rcond=None)
+    k = sol[:n]
+    f = np.maximum(np.abs(k) * r, 1e-9)
+    return MaxwellModel(k, k.copy(), f, -f, x_rest=x_rest), float(sol[n])
 
 
 def loop_points(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
@@ -368,6 +395,10 @@ def _initial_models(
             op = maxwell_from_rising_curve(dx, dy, opts.n_elements, x_rest=rest)
             offset = float(y0[0]) if not _imaginary else float(np.min(y0))
             out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
+            x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+            x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
+            op, offset = maxwell_least_squares(x_all, y_all, opts.n_elements, rest, x_span)
+            out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
         elif kind == "preisach":
             for eta in ETA_CANDIDATES:
                 op, offset = preisach_from_loop(x0, y0, x_lo, x_hi, opts.levels, eta)
@@ -421,19 +452,54 @@ def identify(
         raise IdentifyError("no records to fit")
     t0 = time.perf_counter()
     candidates = _initial_models(kind, input_kind, records, opts)
-    best_model, best_init = None, math.inf
+    scored = []
     for cand in candidates:
-        prob = _Problem(cand, records, opts.fit_samples)
-        e = prob.nrmse_of(cand.get_params())
-        if e < best_init:
-            best_model, best_init = cand, e
-    assert best_model is not None
-    model = best_model
+        e = _Problem(cand, records, opts.fit_samples).nrmse_of(cand.get_params())
+        scored.append((e if math.isfinite(e) else math.inf, cand))
+    scored.sort(key=lambda c: c[0])
+    best_init = scored[0][0]
+    starts = [c for _, c in scored[: max(1, opts.n_starts)]]
+    deadline = t0 + opts.time_limit_s
+    show = not opts.quiet and sys.stderr.isatty()
+    best: tuple[float, SetModel, _Problem, str] | None = None
+    for k, model in enumerate(starts):
+        # each start gets an equal share of the remaining time
+        share = (deadline - time.perf_counter()) / (len(starts) - k)
+        prob, message = _refine(model, records, opts, time.perf_counter() + share, show)
+        cost = prob.best_cost
+        if best is None or cost < best[0]:
+            best = (cost, model, prob, message)
+    assert best is not None
+    _, model, prob, message = best
+    fit_e, per = records_nrmse(model, records)
+    seconds = time.perf_counter() - t0
+    calls = prob.calls
+    model.fit = {
+        "fit_nrmse": fit_e,
+        "record_nrmse": per,
+        "initial_nrmse": best_init,
+        "evaluations": calls,
+        "starts": len(starts),
+        "decimation": prob.q,
+        "seconds": seconds,
+        "optimizer": message,
+    }
+    return IdentifyResult(model, fit_e, per, best_init, seconds, calls, message)
+
+
+def _refine(
+    model: SetModel,
+    records: Sequence[Record],
+    opts: IdentifyOptions,
+    deadline: float,
+    show: bool,
+) -> tuple[_Problem, str]:
+    """Bounded least squares from ``model``'s parameters; leaves the best ones set."""
     prob = _Problem(model, records, opts.fit_samples)
     p0 = model.get_params()
     lo, hi = model.param_bounds()
     free = np.ones(p0.size, dtype=bool)
-    if input_kind == "temperature":
+    if model.input_kind == "temperature":
         free[-1] = False  # the thermal gain only rescales the operator input: keep it fixed
     p0 = np.clip(p0, lo, hi)
     fixed = p0.copy()
@@ -444,11 +510,9 @@ def identify(
         return p
 
     n_free = int(free.sum())
-    eval_budget = opts.max_nfev * (n_free + 1) + 1
-    show = not opts.quiet and sys.stderr.isatty()
-    prog, update = _progress_bar(show, eval_budget)
+    prog, update = _progress_bar(show, opts.max_nfev * (n_free + 1) + 1)
     prob.progress = update
-    prob.deadline = t0 + opts.time_limit_s
+    prob.deadline = deadline
     message = ""
     try:
         if prog is not None:
@@ -466,24 +530,13 @@ def identify(
             )
         message = str(sol.message)
     except _Stop:
-        message = f"time limit {opts.time_limit_s:g} s reached; kept the best parameters"
+        message = "time limit reached; kept the best parameters"
     finally:
         if prog is not None:
             prog.stop()
     if prob.best_p is not None:
         model.set_params(prob.best_p)
-    fit_e, per = records_nrmse(model, records)
-    seconds = time.perf_counter() - t0
-    model.fit = {
-        "fit_nrmse": fit_e,
-        "record_nrmse": per,
-        "initial_nrmse": best_init,
-        "evaluations": prob.calls,
-        "decimation": prob.q,
-        "seconds": seconds,
-        "optimizer": message,
-    }
-    return IdentifyResult(model, fit_e, per, best_init, seconds, prob.calls, message)
+    return prob, message
 
 
 def validate(model: SetModel, records: Sequence[Record]) -> list[float]:

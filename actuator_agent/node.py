@@ -363,6 +363,9 @@ class AgentNode:
     def _on_supervisor(self, sample: zenoh.Sample) -> None:
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
+            # a (new) supervisor starts a new setpoint stream: forget the old one and its seq
+            # here, in arrival order, so a setpoint sent right after the token is kept
+            self._sp = _SetpointInbox()
             self._sup_alive = alive
             self._sup_events.append(alive)
 
@@ -402,10 +405,9 @@ class AgentNode:
             sp_rx = sp.rx_ns
         for alive in sup_events:
             if alive:
-                self._forget_setpoint()
                 self.emit("found", "supervisor present", "info", {})
             else:
-                self._forget_setpoint()
+                loop.setpoint_n = None
                 self.emit("lost", "supervisor liveliness lost", "warning", {})
                 if loop.lifecycle.energised:
                     loop.go_safe("supervisor_lost", "supervisor liveliness lost")

@@ -30,9 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent.hysteresis.lag import LagPair, lag_coefficients, lag_run
+from actuator_agent.hysteresis.lag import (
+    LagPair,
+    lag_coefficients,
+    lag_coefficients_dtau,
+    lag_run,
+    lag_run_dtau,
+)
 from actuator_agent.hysteresis.registry import operator_from_dict
-from actuator_agent.hysteresis.thermal import ThermalParams, decay, thermal_run
+from actuator_agent.hysteresis.thermal import ThermalParams, decay, thermal_run, thermal_run_sens
 
 SCHEMA = "sma.model/1"
 INPUT_KINDS = ("voltage", "temperature")
@@ -124,13 +130,68 @@ class SetModel:
             )  # fmt: skip
         return x
 
-    def simulate(self, u_v: np.ndarray, period_s: float) -> np.ndarray:
-        """Tension (N) over a voltage record from rest; resets the operator's state."""
+    def simulate(self, u_v: np.ndarray, period_s: float, decimate: int = 1) -> np.ndarray:
+        """Tension (N) over a voltage record from rest; resets the operator's state.
+
+        ``decimate = q > 1`` runs the (rate-independent) operator on every q-th filter output
+        only and returns those samples (the filter always runs at the record's rate).
+        """
+        q = self._check_decimate(decimate)
         x = self.operator_input(u_v, period_s)
         self.operator.reset()
-        y = self.operator.run(x)
+        y = self.operator.run(x[::q] if q > 1 else x)
         self.operator.reset()
         return y + self.y_offset_n
+
+    @property
+    def supports_jacobian(self) -> bool:
+        """Whether ``simulate_jac`` is available (the operator implements ``run_jac``)."""
+        return hasattr(self.operator, "run_jac")
+
+    def simulate_jac(
+        self, u_v: np.ndarray, period_s: float, decimate: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``simulate`` plus its exact Jacobian d y / d ``get_params()`` (shape (N, P)).
+
+        Forward-mode sensitivities through the filter (dx/dtau, dx/dgain) and the operator
+        (piecewise linear: exact almost everywhere). For ``least_squares(jac=...)``.
+        """
+        if not self.supports_jacobian:
+            raise NotImplementedError(f"set model: {self.kind} operator has no run_jac")
+        q = self._check_decimate(decimate)
+        u = self._check_record(u_v)
+        x = np.empty_like(u)
+        if self.input_kind == "voltage":
+            g = np.empty((u.size, 1))
+            b = lag_coefficients(self.lag_tau_s, period_s)
+            db = lag_coefficients_dtau(self.lag_tau_s, period_s)
+            gcol = np.empty_like(u)
+            lag_run_dtau(u, *b, *db, x, gcol)
+            g[:, 0] = gcol
+        else:
+            th = self.thermal
+            p = decay(th.tau_s, period_s)
+            dp = p * period_s / (th.tau_s * th.tau_s)
+            g_tau, g_gain = np.empty_like(u), np.empty_like(u)
+            thermal_run_sens(u, p, dp, th.gain_c_per_v2, th.ambient_c, x, g_tau, g_gain)
+            g = np.column_stack([g_tau, g_gain])
+        if q > 1:
+            x, g = x[::q].copy(), np.ascontiguousarray(g[::q])
+        y, j_op, dyds = self.operator.run_jac(x, g)
+        self.operator.reset()
+        n_op = j_op.shape[1]
+        jac = np.empty((y.size, n_op + 1 + g.shape[1]))
+        jac[:, :n_op] = j_op
+        jac[:, n_op] = 1.0
+        jac[:, n_op + 1 :] = dyds
+        return y + self.y_offset_n, jac
+
+    @staticmethod
+    def _check_decimate(decimate: int) -> int:
+        q = int(decimate)
+        if q < 1 or q != decimate:
+            raise ValueError(f"set model: decimate must be a positive integer, got {decimate!r}")
+        return q
 
     def lag_pair(self, period_s: float) -> LagPair:
         """A streaming lag/lead pair for this model's tau (voltage input only)."""
@@ -293,8 +354,15 @@ class SetModel:
 def warmup() -> None:
     """Compile (or load from cache) every model kernel: call once at agent start."""
     from actuator_agent.hysteresis import lag, maxwell_kernels, prandtl_ishlinskii, thermal
+    from actuator_agent.hysteresis.maxwell import MaxwellModel
 
     maxwell_kernels.warmup()
     lag.warmup()
     thermal.warmup()
     prandtl_ishlinskii.warmup()
+    for sm in (
+        SetModel(MaxwellModel.classical([1.0], [1.0]), "voltage", 4.28),
+        SetModel(MaxwellModel.classical([0.1], [1.0]), "temperature", None, ThermalParams()),
+    ):
+        sm.simulate(np.ones(3), 0.01)
+        sm.simulate_jac(np.ones(3), 0.01)

@@ -230,7 +230,7 @@ def tune_feedback(
         grid.append(dict(base))
     extra = [n for n in names if n not in ("kp_v_per_n", "ki_v_per_ns")]
     for name in extra:
-        vals = (0.01, 0.1, 1.0) if name == "kt_v_per_n3" else (0.01, 0.1, 1.0)
+        vals = (0.01, 0.1, 1.0)
         grid = [{**g, name: v} for g in grid for v in vals]
     for g in grid:
         for n in names:
@@ -288,9 +288,7 @@ def tune_all(
     return out
 
 
-def check_noise(
-    kind: str, gains: dict[str, float], cfg: TuningConfig, seed: int
-) -> float:
+def check_noise(kind: str, gains: dict[str, float], cfg: TuningConfig, seed: int) -> float:
     """The worst steady-state command std (V) of ``gains`` with another noise seed."""
     ev = _Evaluator(kind, replace(cfg, seed=seed))
     return ev.noise_std(ev.controller(gains))

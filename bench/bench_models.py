@@ -81,6 +81,8 @@ def run() -> list[Result]:
     u60k = _decaying_sine(60_000)
     t_sim = median_time_s(lambda: sm.simulate(u60k, PERIOD_S), repeats=15)
 
+    t_jac = median_time_s(lambda: sm.simulate_jac(u60k, PERIOD_S), repeats=7)
+
     ff = Feedforward(sm, PERIOD_S)
     yd = sm.simulate(u60k[:20000], PERIOD_S)
     t0 = time.perf_counter()
@@ -100,6 +102,8 @@ def run() -> list[Result]:
                note="16 play operators, batched numba; no target given"),
         Result("setmodel_simulate_60k_ms", t_sim * 1e3, "ms",
                note="lag + Maxwell n=16, 60k samples from rest (one identification residual)"),
+        Result("setmodel_jac_60k_ms", t_jac * 1e3, "ms",
+               note="simulate + exact Jacobian (66 columns), lag + Maxwell n=16, 60k samples"),
         Result("feedforward_step_us", t_ff * 1e6, "us",
                note="Feedforward.step + observe from Python, Maxwell n=16, voltage input"),
     ]  # fmt: skip

@@ -11,7 +11,8 @@ calibration (``run_openloop``'s ``tension_n``), never from the parameters:
   cross-correlation of the last two periods (parabolic refinement).
 * ``deadband_v``: largest constant voltage such that no voltage up to it moves the steady
   tension by 2 % of the span (tension_max - tension_min) or more (steps of 0.1 V, then
-  bisection to 0.01 V).
+  bisection to 0.01 V). Below the transformation the wire only expands thermally and the
+  tension sags; ``deadband_rise_v`` (extra) counts only a rise, for comparison.
 * ``loop_area_ratio``: per frequency (1/10 ... 1/50 Hz), area of the last-period loop in the
   (voltage, tension) plane divided by (6 V x the step-test span): a loop that fills the whole
   range with vertical sides would be 1, a single-valued curve 0.
@@ -111,13 +112,15 @@ def steady_tension_n(params: PlantParams, voltage_v: float, hold_s: float = 30.0
     return float(np.mean(r["tension_n"][-round(2.0 / PERIOD_S) :]))
 
 
-def deadband(params: PlantParams, rest_n: float, span_n: float) -> float:
+def deadband(params: PlantParams, rest_n: float, span_n: float, rise_only: bool = False) -> float:
     """Largest constant voltage whose steady tension (and that of every lower voltage) stays
-    within 2 % of the span of the rest tension."""
+    within 2 % of the span of the rest tension. ``rise_only`` ignores decreases (the thermal
+    expansion sag below the transformation) and counts only a rise."""
     tol = 0.02 * span_n
 
     def moves(u: float) -> bool:
-        return abs(steady_tension_n(params, u) - rest_n) >= tol
+        change = steady_tension_n(params, u) - rest_n
+        return (change if rise_only else abs(change)) >= tol
 
     lo = 0.0
     hi = math.nan
@@ -190,5 +193,8 @@ def characterize(params: PlantParams | None = None, seed: int = 0) -> Characteri
         tension_min_n=st["tension_min_n"],
         tension_max_n=st["tension_max_n"],
         max_temperature_c=st["max_temperature_c"],
-        extra={"tension_hold_n": st["tension_hold_n"]},
+        extra={
+            "tension_hold_n": st["tension_hold_n"],
+            "deadband_rise_v": deadband(params, st["tension_min_n"], span, rise_only=True),
+        },
     )

@@ -103,7 +103,9 @@ def fleet(
 
     from actuator_agent.zsession import ZenohSettings, open_session
 
-    settings = ZenohSettings(mode="peer", connect=list(connect), listen=list(listen))
+    # listening only: be the router the agents connect to; otherwise a client of a router
+    mode = "router" if listen and not connect else "client"
+    settings = ZenohSettings(mode=mode, connect=list(connect), listen=list(listen))
     try:
         session = open_session(settings=settings)
     except Exception as e:

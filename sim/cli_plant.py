@@ -125,8 +125,9 @@ def openloop(
                 u = sine(freq_hz, t, amplitude_v=amplitude_v, offset_v=offset_v)
             else:
                 tau = decay_s if decay_s is not None else n_cycles / freq_hz / 3.0
-                u = decaying_sine(freq_hz, t, decay_s=tau, amplitude_v=amplitude_v,
-                                  offset_v=offset_v)
+                u = decaying_sine(
+                    freq_hz, t, decay_s=tau, amplitude_v=amplitude_v, offset_v=offset_v
+                )
         elif signal == "step":
             t = time_axis(duration_s if duration_s is not None else 40.0, period_s)
             u = step(t, at_s=step_at_s, from_v=0.0, to_v=step_v)

@@ -380,7 +380,6 @@ class Membrane:
         self.interior = np.all(np.abs(self.centroids_m) <= h + 1e-12, axis=1)
         self._build_dofs()
         self._build_pattern()
-        self._spring_cache: dict[tuple[int, ...], np.ndarray] = {}
         self._taut_factor: _Factor | None = None
         self._unit_pa: np.ndarray | None = None
         self._coupling: dict | None = None
@@ -443,26 +442,29 @@ class Membrane:
         phi[1::3, 2] = self.points[:, 0]
         phi[2::3, 2] = 1.0
         self.rigid_modes = phi
+        # three pinned film DOFs remove the rigid-body modes; the film is always loaded by
+        # balanced forces (see force_map), so the pins carry nothing
+        a = free[np.argmin(np.hypot(p[0, free], p[1, free]))]
+        b = free[np.argmin(np.hypot(p[0, free] - self.config.side_m / 4, p[1, free] - p[1, a]))]
+        self.pin_dofs = np.array([ia[2 * a], ia[2 * a + 1], ia[2 * b + 1]])
+        self.pin_k = np.full(3, self.config.youngs_pa * self.config.thickness_m)
 
     def _build_pattern(self) -> None:
         """Fix the sparsity pattern and a fill-reducing symmetric order once."""
         n = self.n_red
-        sa, sb, cd = self._slots_plain, self._slots_clamp, self.clamp_dofs
+        sa, sb, pins = self._slots_plain, self._slots_clamp, self.pin_dofs
         rows = np.concatenate(
-            [
-                np.repeat(sa, 6, axis=1).ravel(),
-                np.repeat(sb, 12, axis=1).ravel(),
-                np.repeat(cd, len(cd)),
-            ]
+            [np.repeat(sa, 6, axis=1).ravel(), np.repeat(sb, 12, axis=1).ravel(), pins]
         )
-        cols = np.concatenate(
-            [np.tile(sa, (1, 6)).ravel(), np.tile(sb, (1, 12)).ravel(), np.tile(cd, len(cd))]
-        )
+        cols = np.concatenate([np.tile(sa, (1, 6)).ravel(), np.tile(sb, (1, 12)).ravel(), pins])
         struct = sp.csc_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
         struct.sum_duplicates()
         struct = (struct + sp.identity(n, format="csc") * float(n)).tocsc()
         lu = splu(
-            struct, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)
+            struct,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options=dict(SymmetricMode=True),
         )
         iperm = np.asarray(lu.perm_c, dtype=np.int64)  # old index -> new position
         perm = np.empty(n, dtype=np.int64)
@@ -476,14 +478,14 @@ class Membrane:
         self._indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
         self._nnz = len(uniq)
 
-    def _factor(self, tan_el: np.ndarray, spring: np.ndarray) -> _Factor:
-        """Assemble ``sum_e t A_e B^T D_e B + springs`` in the reduced DOFs and factorise it."""
+    def _factor(self, tan_el: np.ndarray) -> _Factor:
+        """Assemble ``sum_e t A_e B^T D_e B + pins`` in the reduced DOFs and factorise it."""
         w = self.config.thickness_m * self.area_m2
         bt = self.bmat.transpose(0, 2, 1)
         ke = np.matmul(np.matmul(bt, tan_el), self.bmat) * w[:, None, None]
         kb = np.tile(ke[self.el_clamp], (1, 2, 2))
         kb *= self._coef_clamp[:, :, None] * self._coef_clamp[:, None, :]
-        vals = np.concatenate([ke[self.el_plain].ravel(), kb.ravel(), spring.ravel()])
+        vals = np.concatenate([ke[self.el_plain].ravel(), kb.ravel(), self.pin_k])
         data = np.bincount(self._inv, weights=vals, minlength=self._nnz)
         mat = sp.csc_matrix((data, self._indices, self._indptr), shape=(self.n_red, self.n_red))
         return _Factor(mat, self._perm, self._iperm)
@@ -500,22 +502,6 @@ class Membrane:
                 t, t
             )
         return km
-
-    def _springs(self, dead: tuple[int, ...]) -> np.ndarray:
-        """Rank-3 spring block on the clamp DOFs that resists only rigid-body motion.
-
-        ``Ks Phi (Phi^T Ks Phi)^-1 Phi^T Ks``: for balanced loads the springs carry nothing;
-        for unbalanced ones the reaction is each set's spring times the rigid displacement.
-        """
-        dead = tuple(sorted(dead))
-        if dead not in self._spring_cache:
-            phi = self.rigid_modes
-            kp = self._spring_matrix(dead) @ phi
-            m = phi.T @ kp
-            if np.linalg.cond(m) > 1e12:
-                raise ValueError(f"dead sets {dead} leave the film free to move rigidly")
-            self._spring_cache[dead] = kp @ np.linalg.solve(m, kp.T)
-        return self._spring_cache[dead]
 
     def force_map(self, dead: tuple[int, ...] = ()) -> np.ndarray:
         """Clamp forces (x, y per clamp) per requested tension, ``(2n, n)``.
@@ -555,13 +541,51 @@ class Membrane:
         return f
 
     def _thermal_strain(self, dist: Disturbance) -> np.ndarray:
-        """Element thermal strains (n_el, 3), from the temperature at the nodes (averaged)."""
+        """Element eigenstrains (n_el, 3) of a temperature field (nodal values averaged).
+
+        The clamps follow the film's free thermal expansion along their length (a clamp of
+        matching expansion at the local film temperature) and are rigid otherwise; their
+        expansion enters as the eigenstrain ``-B u0`` of the prescribed clamp-node offsets
+        ``u0``. So a uniform or linear temperature field leaves the film stress-free.
+        """
         p, t = self.mesh.p, self.mesh.t
         dt_nodes = dist.temperature_k(p[0], p[1], self.config.side_m)
         dt = dt_nodes[t].mean(axis=0)
         eps = np.zeros((len(dt), 3))
         eps[:, 0] = eps[:, 1] = self.config.cte_per_k * dt
+        if not np.any(dt_nodes):
+            return eps
+        u0 = np.zeros(2 * p.shape[1])
+        for clamp in self.clamps:
+            for nodes, tan in self._clamp_legs(clamp):
+                s = (p[:, nodes].T - clamp.point_m) @ tan  # distance along the leg
+                order = np.argsort(s)
+                nd, ss = nodes[order], s[order]
+                strain = self.config.cte_per_k * dt_nodes[nd]
+                along = np.concatenate(
+                    [[0.0], np.cumsum(0.5 * (strain[1:] + strain[:-1]) * np.diff(ss))]
+                )
+                along -= np.interp(0.0, ss, along)  # measured from the clamp point
+                u0[2 * nd] += along * tan[0]
+                u0[2 * nd + 1] += along * tan[1]
+        eps -= np.einsum("nij,nj->ni", self.bmat, u0[self.el_full])
         return eps
+
+    def _clamp_legs(self, clamp: Clamp) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The straight legs of a clamp: (node ids, unit direction away from the clamp point)."""
+        p = self.mesh.p
+        rel = p[:, clamp.nodes].T - clamp.point_m
+        if self.config.layout == "edges":
+            tan = np.array([-clamp.normal[1], clamp.normal[0]])
+            return [(clamp.nodes, tan)]
+        tol = 1e-9 * self.config.side_m
+        legs = []
+        for axis in (0, 1):  # corner clamp: one leg along x, one along y (corner node in both)
+            on = np.abs(rel[:, 1 - axis]) < tol
+            direction = np.zeros(2)
+            direction[axis] = -np.sign(clamp.point_m[axis])
+            legs.append((clamp.nodes[on], direction))
+        return legs
 
     def _full(self, u: np.ndarray) -> np.ndarray:
         """Nodal displacements (2 per node) from the reduced unknowns; works on (n,) or (n, k)."""
@@ -581,10 +605,10 @@ class Membrane:
         )
 
     def taut_factor(self) -> _Factor:
-        """The factorised linear (all-taut, healthy springs) system, computed once."""
+        """The factorised linear (all-taut) system, computed once."""
         if self._taut_factor is None:
             tan = np.broadcast_to(self.d_pa, (self.el_full.shape[0], 3, 3))
-            self._taut_factor = self._factor(tan, self._springs(()))
+            self._taut_factor = self._factor(tan)
         return self._taut_factor
 
     # ----------------------------------------------------------------- solving
@@ -607,23 +631,19 @@ class Membrane:
         tens, dist = self._prepare(tensions_n, disturbance)
         dead = dist.dead_sets
         eps_th = self._thermal_strain(dist)
-        f = self._load(tens)
+        f = self._clamp_load(self.force_map(dead) @ tens)  # balanced: pull + spring reactions
         fth = self._internal_force(eps_th @ self.d_pa)
         ext_norm = float(np.linalg.norm(f + fth)) or 1.0
         e, nu, eta = cfg.youngs_pa, cfg.poisson, cfg.slack_stiffness_ratio
-        w = cfg.thickness_m * self.area_m2
-        spring = self._springs(dead)
-        cd = self.clamp_dofs
+        pins, pin_k = self.pin_dofs, self.pin_k
 
-        # linear start: healthy-spring factor with the load the dead-spring model would carry
-        u = self.taut_factor().solve(self._clamp_load(self.force_map(dead) @ tens) + fth)
+        u = self.taut_factor().solve(f + fth)  # the linear (all-taut) solution
 
-        def energy(uu: np.ndarray) -> float:
-            eps = self._strain(uu) - eps_th
-            uc = uu[cd]
-            return float(
-                w @ tf.energy_density(eps, e, nu, eta) + 0.5 * uc @ spring @ uc - f @ uu
-            )
+        def gradient(uu: np.ndarray) -> np.ndarray:
+            sg, _, _ = tf.stress_tangent(self._strain(uu) - eps_th, e, nu, eta)
+            gg = self._internal_force(sg) - f
+            gg[pins] += pin_k * uu[pins]
+            return gg
 
         passes, changes, converged, residual = 0, [], linear, 0.0
         prev_state = None
@@ -635,7 +655,7 @@ class Membrane:
                 break
             sig, tan, state = tf.stress_tangent(eps, e, nu, eta)
             g = self._internal_force(sig) - f
-            g[cd] += spring @ u[cd]
+            g[pins] += pin_k * u[pins]
             residual = float(np.linalg.norm(g)) / ext_norm
             if prev_state is not None:
                 changes.append(float(self.area_m2[state != prev_state].sum()) / area_tot)
@@ -645,19 +665,56 @@ class Membrane:
                 break
             if passes >= cfg.max_passes:
                 break
-            d = -self._factor(tan, spring).solve(g)
+            d = -self._factor(tan).solve(g)
             passes += 1
-            # backtracking (Armijo) line search on the convex potential energy
-            e0, slope, alpha = energy(u), float(g @ d), 1.0
-            while alpha > 1e-6 and energy(u + alpha * d) > e0 + 1e-4 * alpha * slope:
-                alpha *= 0.5
+            alpha = self._line_search(u, d, float(g @ d), gradient)
             u = u + alpha * d
             if _DEBUG:
-                print(f"pass {passes} residual {residual:.3e} alpha {alpha:.4f} change {changes[-1] if changes else None}")
+                print(f"pass {passes} residual {residual:.3e} step {alpha:.4f} changes {changes}")
 
         return self._result(
             u, eps, sig, state, tens, dist, passes, changes, converged, residual, t0
         )
+
+    @staticmethod
+    def _line_search(u, d, slope0: float, gradient, max_evals: int = 12) -> float:
+        """Step length along ``d`` minimising the convex energy: root of ``grad(u + a d) . d``.
+
+        The directional derivative is monotone, so a safeguarded regula falsi (Illinois)
+        between 0 and the first step with a positive slope converges fast; Newton's full step
+        usually needs one evaluation.
+        """
+        a_lo, s_lo = 0.0, slope0
+        a_hi, s_hi = 1.0, float(gradient(u + d) @ d)
+        evals = 1
+        while s_hi < 0.0 and evals < 4:  # the minimum lies beyond: extend
+            a_lo, s_lo = a_hi, s_hi
+            a_hi *= 2.0
+            s_hi = float(gradient(u + a_hi * d) @ d)
+            evals += 1
+        if s_hi < 0.0:
+            return a_hi
+        if abs(s_hi) <= 0.1 * abs(slope0):
+            return a_hi
+        side = 0
+        a = a_hi
+        while evals < max_evals:
+            a = a_lo - s_lo * (a_hi - a_lo) / (s_hi - s_lo)
+            s = float(gradient(u + a * d) @ d)
+            evals += 1
+            if abs(s) <= 0.1 * abs(slope0):
+                break
+            if s < 0.0:
+                a_lo, s_lo = a, s
+                if side == -1:
+                    s_hi *= 0.5
+                side = -1
+            else:
+                a_hi, s_hi = a, s
+                if side == 1:
+                    s_lo *= 0.5
+                side = 1
+        return a
 
     def _result(self, u, eps, sig, state, tens, dist, passes, changes, converged, residual, t0):
         cfg = self.config
@@ -747,20 +804,22 @@ class Membrane:
         if self._coupling is None:
             fac = self.taut_factor()
             n = self.n_sets
-            nc = 3 * n
-            rhs = np.zeros((self.n_red, nc))
-            rhs[self.clamp_dofs, np.arange(nc)] = 1.0
-            z = fac.lu.solve(np.ascontiguousarray(rhs[fac.perm]))[fac.iperm][self.clamp_dofs]
-            z = 0.5 * (z + z.T)
-            s_all = np.linalg.inv(z) - self._springs(())  # film only, (x, y, rot) per clamp
-            q = np.zeros((nc, nc))  # to (normals | tangents, rotations) per clamp
-            for i in range(n):
-                q[i, 3 * i : 3 * i + 2] = self.normals[i]
-                q[n + i, 3 * i : 3 * i + 2] = self.tangents[i]
-                q[2 * n + i, 3 * i + 2] = 1.0
-            s_loc = q @ s_all @ q.T
-            snn, snt, stt = s_loc[:n, :n], s_loc[:n, n:], s_loc[n:, n:]
-            s = snn - snt @ np.linalg.solve(stt, snt.T)  # tangential forces, moments free
+            # normal parts of the rigid modes; balanced normal loads span their complement
+            phi_n = np.column_stack(
+                [
+                    self.normals,
+                    self.points[:, 0] * self.normals[:, 1] - self.points[:, 1] * self.normals[:, 0],
+                ]
+            )
+            uu, sv, _ = np.linalg.svd(phi_n, full_matrices=True)
+            basis = uu[:, 3:]  # (n, n-3), orthonormal, phi_n.T @ basis = 0
+            loads = np.zeros((self.n_red, n - 3))
+            loads[self.cx] = basis * self.normals[:, [0]]
+            loads[self.cy] = basis * self.normals[:, [1]]
+            disp = fac.lu.solve(np.ascontiguousarray(loads[fac.perm]))[fac.iperm]
+            un = disp[self.cx] * self.normals[:, [0]] + disp[self.cy] * self.normals[:, [1]]
+            # S un = basis and S phi_n = 0 (rigid motion costs nothing)
+            s = np.hstack([basis, np.zeros((n, 3))]) @ np.linalg.inv(np.hstack([un, phi_n]))
             self._coupling = dict(stiffness=0.5 * (s + s.T))
         return self._coupling
 

@@ -21,19 +21,7 @@ OVER_TEMPERATURE = "over_temperature"
 _NOISE_BLOCK = 4096
 
 
-def _warm() -> None:
-    """Compile (or load from cache) the kernels once, outside any control path."""
-    p = pk.pack_params(PlantParams())
-    s = pk.init_state(p)
-    pk.step_set(s, p, 1.0, 0.0, p[pk.P_DT_S])
-    pk.run_steps(s, p, 1.0, 0.0, 1)
-    pk.run_open_loop_kernel(
-        s, p, np.zeros(1), np.ones(1, dtype=np.int64), 0.0, np.zeros(1), np.zeros(1)
-    )
-    pk.gauge_volts(1.0, 0.0, p)
-
-
-_warm()
+pk.warmup()  # compile / load the kernels at import, never on a control path
 
 
 class SmaPlant:
@@ -71,7 +59,7 @@ class SmaPlant:
         if not math.isfinite(attach_disp_m):
             raise ValueError(f"advance: attach_disp_m must be finite, got {attach_disp_m!r}")
         self._t_target_s += duration_s
-        n = int(math.floor(self._t_target_s / self.params.dt_s + 1e-9)) - self._steps_done
+        n = math.floor(self._t_target_s / self.params.dt_s + 1e-9) - self._steps_done
         if n <= 0:
             return
         u = float(voltage_v) if math.isfinite(voltage_v) else 0.0

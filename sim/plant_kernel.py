@@ -272,8 +272,9 @@ def run_steps(state, p, voltage_v, attach_disp_m, n_steps):
 
 
 @njit(cache=True)
-def run_open_loop_kernel(state, p, voltage_v, steps_per_sample, attach_disp_m, out_tension_n,
-                         out_temp_c):
+def run_open_loop_kernel(
+    state, p, voltage_v, steps_per_sample, attach_disp_m, out_tension_n, out_temp_c
+):
     """Hold ``voltage_v[k]`` for ``steps_per_sample[k]`` internal steps, for every sample k.
 
     Records the state at the *start* of each sample (what a controller reads before it
@@ -443,3 +444,15 @@ def run_open_loop_ref(state, p, voltage_v, steps_per_sample, attach_disp_m=0.0):
         for _ in range(int(steps_per_sample[k])):
             step_set_ref(state, p, float(voltage_v[k]), attach_disp_m, p[P_DT_S])
     return ten, tmp
+
+
+def warmup() -> None:
+    """Compile (or load from the on-disk cache) every kernel of this module once."""
+    p = pack_params(PlantParams())
+    s = init_state(p)
+    step_set(s, p, 1.0, 0.0, p[P_DT_S])
+    run_steps(s, p, 1.0, 0.0, 1)
+    one = np.zeros(1)
+    run_open_loop_kernel(s, p, one, np.ones(1, dtype=np.int64), 0.0, one.copy(), one.copy())
+    gauge_volts(1.0, 0.0, p)
+    set_stiffness_n_per_m(s, p)

@@ -11,12 +11,14 @@ The defaults stand in for the thesis' test bench (sec. 1.3, Table 1.1: 0.2 mm x 
 transfer numbers are from the Dynalloy Flexinol technical data and the Liang-Rogers /
 Elahinia actuator literature (DESIGN.md section 3). Choices that are ours, and why:
 
-* Alloy: a narrow-hysteresis NiTiCu-type alloy (Ti-Ni-Cu with 5-10 at% Cu has a thermal
-  hysteresis Af - Ms of about 10-15 K instead of about 26 K for binary 70 C Flexinol).
-  Mf/Ms/As/Af = 40/50/52/62 C. The standard 70 C wire (42/52/68/78) gave, in a throwaway
-  prototype, heat_t90 1.8 s, lag 3.2 s (the thesis measured about 2 s) and a 3.1 V dead band;
-  the wide hysteresis adds lag on top of the thermal one. The narrow loop keeps the lag and
-  the dead band near the thesis figures without touching the heat balance.
+* Alloy: a narrow-hysteresis NiTiCu-type alloy (Ti-Ni-Cu with 5-10 at% Cu: thermal
+  hysteresis Af - Ms about 10 K instead of about 26 K for binary 70 C Flexinol).
+  Mf/Ms/As/Af = 60/70/70/80 C: the transformation sits where the 0-6 V sine at 1/15 Hz
+  swings the wire (about 40-135 C), and the narrow loop keeps the hysteresis' share of the
+  lag small. Standard 70 C Flexinol (42/52/68/78) in this same plant gives heat_t90 1.67 s,
+  cool_t10 10.0 s, lag 3.81 s (band 1.3-3.5) and a loop that is *wider* at 1/25 Hz than at
+  1/15 Hz (the cold half-cycle is too short to re-form martensite down at 42 C); other
+  low-Mf alloys fail the same way, see the scan below.
 * transformation_strain 0.012: the *effective* oriented-martensite strain at the bench's low
   bias stress (15-160 MPa). 0.04 is the recoverable strain at full detwinning (above about
   170 MPa); with the beam in series it would ask for about 27 N, five times the 172 MPa
@@ -29,13 +31,25 @@ Elahinia actuator literature (DESIGN.md section 3). Choices that are ours, and w
   (emissivity 0.3, oxidised NiTi), giving a thermal time constant of about 3.4 s in still air.
 * damage_temperature_c 200: sustained heating above about 200 C degrades the trained
   memory of NiTi actuator wire (Dynalloy warns against overheating; shape setting happens at
-  400-500 C). Holding 7 V drives the wire to about 250 C in still air, so the plant reports
+  400-500 C). Holding 7 V drives the wire to about 262 C in still air, so the plant reports
   "over_temperature"; the physics is not clamped.
 * Thermal expansion lowers the tension (sigma = E (eps - eps_L xi - alpha (T - T0))), the
   opposite sign to the positive Liang-Rogers Theta sometimes quoted.
 
-Measured figures of the default plant (``sma-sim characterize --json``) are listed in
-``sim/characterize.py``'s docstring and asserted as bands in tests/test_plant.py.
+Measured with ``sma-sim characterize --json`` (default plant; bands asserted in
+tests/test_plant.py; 12 sets with ``with_spread(0..11)`` all stay inside the bands):
+
+  heat_t90_s 1.73 (band 1.5-3.5)    cool_t10_s 7.27 (6-13)     lag_s 3.27 (1.3-3.5)
+  deadband_v 3.28 (0.5-3.5; set by the thermal-expansion sag, the rise alone starts at 3.53)
+  loop_area_ratio 1/10 0.84, 1/15 0.91, 1/20 0.87, 1/25 0.81, 1/50 0.56 (thinner when slower)
+  tension 1.00 .. 8.92 N (7.58 N after 40 s at 7 V), max temperature at 7 V 262.5 C
+
+Alloy scan (Mf, Ms = Mf + w, As = Ms + gap, Af = As + w; same plant otherwise): every band
+holds only for Mf of about 55-65 C with gap <= 8 K; Mf 25-50 C gives heat_t90 < 1.5 s or
+lag > 3.5 s and a loop that grows from 1/15 to 1/25 Hz; h = 90 W/m2K pushes the dead band
+to 3.4-3.5 V.
+The thesis' "2 s" lag is not reached by any physical choice here: the first-order thermal
+lag alone is atan(w tau) / w = 2.3 s at tau = 3.4 s, and latent heat adds about 0.25 s.
 """
 
 from __future__ import annotations
@@ -78,9 +92,7 @@ class PlantParams:
     # --- thermal (Flexinol data; thesis eq. 2.1) ---
     density_kg_m3: float = _f(6450.0, "kg/m3", 1000.0, 20000.0, "NiTi density (Flexinol)")
     specific_heat_j_kgk: float = _f(837.0, "J/(kg K)", 100.0, 5000.0, "specific heat (Flexinol)")
-    latent_heat_j_kg: float = _f(
-        24200.0, "J/kg", 0.0, 1e6, "transformation latent heat (Flexinol)"
-    )
+    latent_heat_j_kg: float = _f(24200.0, "J/kg", 0.0, 1e6, "transformation latent heat (Flexinol)")
     ambient_c: float = _f(22.0, "C", -150.0, 100.0, "ambient temperature T0 (lab)")
     environment: str = field(
         default="still-air",
@@ -305,6 +317,5 @@ def _check_value(f: dataclasses.Field, value: Any, where: str) -> None:
         raise PlantParamsError(f"{where}: {f.name} must be a number, got {value!r}")
     if not math.isfinite(value) or not (rng[0] <= value <= rng[1]):
         raise PlantParamsError(
-            f"{where}: {f.name} = {value!r} out of range [{rng[0]}, {rng[1]}] "
-            f"{f.metadata['unit']}"
+            f"{where}: {f.name} = {value!r} out of range [{rng[0]}, {rng[1]}] {f.metadata['unit']}"
         )

@@ -50,7 +50,7 @@ def time_axis(duration_s: float, period_s: float) -> np.ndarray:
         raise SignalError(f"period_s must be > 0, got {period_s!r}")
     if not (math.isfinite(duration_s) and duration_s > 0.0):
         raise SignalError(f"duration must be > 0 s, got {duration_s!r}")
-    return np.arange(int(round(duration_s / period_s))) * period_s
+    return np.arange(round(duration_s / period_s)) * period_s
 
 
 def sine(freq_hz: float, t_s: np.ndarray, amplitude_v: float = 3.0, offset_v: float = 3.0):

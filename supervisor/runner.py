@@ -110,6 +110,7 @@ class PlanRunner:
         self.disarm_at_end = disarm_at_end
         self.start_timeout_s = start_timeout_s
         self.rearm_every_s = rearm_every_s
+        self.arm_grace_s = 1.0
         self.on_tick = on_tick
         self.log = log or (lambda s: None)
         self.set_ids = list(set_ids if set_ids is not None else range(plan.n_sets))
@@ -163,15 +164,17 @@ class PlanRunner:
         """Sets that cannot follow the plan right now, with the reason."""
         out: dict[int, str] = {}
         view = self.client.view
+        now = time.monotonic()
         for sid in self.set_ids:
             st = view.status(sid)
             if st.link != "live":
                 out[sid] = st.lost_reason or "not live"
-            elif st.state is not None and st.state.mode != "active":
-                if sid in self._armed_once or not self.arm:
-                    if self.arm:
-                        f = ",".join(st.state.faults)
-                        out[sid] = f"mode {st.state.mode}" + (f" ({f})" if f else "")
+            elif st.state is not None and st.state.mode != "active" and self.arm:
+                # just armed: its state may still show the old mode for a few ticks
+                recent = now - self._last_arm_try.get(sid, -1e9) < self.arm_grace_s
+                if sid in self._armed_once and not recent:
+                    f = ",".join(st.state.faults)
+                    out[sid] = f"mode {st.state.mode}" + (f" ({f})" if f else "")
         return out
 
     # ------------------------------------------------------------------ flatness
@@ -189,7 +192,7 @@ class PlanRunner:
             full[list(ph.sets)] = base
             self._flat_cache[key] = full
             return full
-        if self.solver is None:
+        if self.solver is None or len(all_dead) >= len(ph.sets):
             return None
         if self._flat_thread is None or not self._flat_thread.is_alive():
             if self._flat_pending != key:

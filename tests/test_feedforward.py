@@ -138,3 +138,13 @@ def test_temperature_estimate_is_exposed():
         ff.observe(7.0)
     assert ff.temperature_c > 20.0 and ff.operator_input == ff.temperature_c
     assert Feedforward(models()[0], PERIOD).temperature_c is None
+
+
+def test_warmup_functions_run():
+    from actuator_agent.feedforward import warmup as ff_warmup
+    from actuator_agent.hysteresis.maxwell_inverse import warmup as inv_warmup
+    from actuator_agent.set_model import warmup as model_warmup
+
+    model_warmup()
+    inv_warmup()
+    ff_warmup()

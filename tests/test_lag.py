@@ -83,3 +83,15 @@ def test_frequency_response_matches_continuous_system():
 
 def test_warmup_runs():
     lg.warmup()
+
+
+def test_dtau_derivative_matches_finite_differences():
+    u = np.random.default_rng(2).uniform(0, 7, 2000)
+    tau, period, h = 4.28, 0.01, 1e-6
+    b = lag_coefficients(tau, period)
+    db = lg.lag_coefficients_dtau(tau, period)
+    x, g = np.empty_like(u), np.empty_like(u)
+    lg.lag_run_dtau(u, *b, *db, x, g)
+    np.testing.assert_allclose(x, lag_batch(u, tau, period), atol=1e-12)
+    fd = (lag_batch(u, tau + h, period) - lag_batch(u, tau - h, period)) / (2 * h)
+    np.testing.assert_allclose(g, fd, atol=1e-7)

@@ -197,3 +197,33 @@ def test_dict_roundtrip_and_bad_dicts():
 
 def test_warmup_runs():
     mk.warmup()
+
+
+def test_jacobian_kernel_matches_reference_and_finite_differences():
+    rng = np.random.default_rng(9)
+    m = random_model(rng, 6)
+    x = random_walk(rng, 400, 0.4)
+    gx = np.column_stack([np.sin(np.arange(400) / 7.0), np.cos(np.arange(400) / 5.0)])
+    y, jac, dyds = m.run_jac(x, gx)
+    m2 = m.copy()
+    m2.reset()
+    y2, jac2, dyds2 = np.empty(400), np.empty((400, 24)), np.empty((400, 2))
+    mk.maxwell_run_jac_ref(
+        x, gx, m2.force, m2.xlast, m.k_inc, m.k_dec, m.f_max, m.f_min, y2, jac2, dyds2
+    )
+    np.testing.assert_allclose(y, y2, atol=1e-12)
+    np.testing.assert_allclose(jac, jac2, atol=1e-12)
+    np.testing.assert_allclose(dyds, dyds2, atol=1e-12)
+    m.reset()
+    np.testing.assert_allclose(y, m.run(x), atol=1e-12)
+    p = m.get_params()
+    h = 1e-7
+    for i in range(p.size):
+        q = p.copy()
+        q[i] += h
+        m.set_params(q)
+        fd = (m.run(x) - y) / h
+        np.testing.assert_allclose(jac[:, i], fd, atol=1e-5)
+    m.set_params(p)
+    fd = (m.run(x + h * gx[:, 0]) - y) / h  # external parameter moving the input
+    np.testing.assert_allclose(dyds[:, 0], fd, atol=1e-5)

@@ -159,3 +159,16 @@ def test_dict_params_and_validation():
 
 def test_warmup_runs():
     pim.warmup()
+
+
+def test_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(6)
+    m = invertible_model(rng, 6, x_rest=1.0)
+    x = 1.0 + np.cumsum(rng.normal(0, 0.3, 300))
+    gx = np.sin(np.arange(300) / 9.0)[:, None]
+    y, jac, dyds = m.run_jac(x, gx)
+    np.testing.assert_allclose(jac, m.play_outputs(x), atol=1e-12)
+    h = 1e-7
+    m.reset()
+    fd = (m.run(x + h * gx[:, 0]) - y) / h
+    np.testing.assert_allclose(dyds[:, 0], fd, atol=1e-5)

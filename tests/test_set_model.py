@@ -148,3 +148,38 @@ def test_bad_construction_and_input():
         sm.simulate(np.array([0.0, 1.0, 2.0, np.nan]), PERIOD)
     with pytest.raises(ValueError, match="period_s"):
         sm.simulate(np.zeros(3), 0.0)
+
+
+@pytest.mark.parametrize("which", ["voltage", "temperature", "pi"])
+def test_simulate_jac_matches_finite_differences_with_decimation(which):
+    sm = {
+        "voltage": voltage_model,
+        "temperature": thermal_model,
+        "pi": lambda: SetModel(PrandtlIshlinskiiModel.uniform(6, 4.0), "voltage", 3.0, None, 0.2),
+    }[which]()
+    assert sm.supports_jacobian
+    t = np.arange(3000) * PERIOD
+    u = 3.0 * (1 - t / 40.0) * np.sin(2 * math.pi * t / 15.0 - math.pi / 2) + 3.0
+    y, jac = sm.simulate_jac(u, PERIOD, decimate=3)
+    np.testing.assert_allclose(y, sm.simulate(u, PERIOD, decimate=3), atol=1e-12)
+    # decimation keeps the filter at full rate and feeds the operator every 3rd sample
+    np.testing.assert_allclose(sm.simulate_jac(u, PERIOD)[0], sm.simulate(u, PERIOD), atol=1e-12)
+    p = sm.get_params()
+    assert jac.shape == (1000, p.size)
+    for i in range(p.size):
+        h = 1e-6 * max(1.0, abs(p[i]))
+        q = p.copy()
+        q[i] += h
+        sm.set_params(q)
+        yp = sm.simulate(u, PERIOD, decimate=3)
+        q[i] -= 2 * h
+        sm.set_params(q)
+        ym = sm.simulate(u, PERIOD, decimate=3)
+        # piecewise linear: where a breakpoint falls inside +-h, one one-sided slope matches
+        fwd, bwd = (yp - y) / h, (y - ym) / h
+        ok = (np.abs(jac[:, i] - fwd) <= 1e-4) | (np.abs(jac[:, i] - bwd) <= 1e-4)
+        assert ok.all(), (sm.param_names()[i], np.nonzero(~ok)[0][:5])
+        assert np.mean(np.abs(jac[:, i] - (yp - ym) / (2 * h)) > 1e-4) < 0.01
+    sm.set_params(p)
+    with pytest.raises(ValueError, match="decimate"):
+        sm.simulate(u, PERIOD, decimate=0)

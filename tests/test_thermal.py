@@ -91,3 +91,22 @@ def test_inverse_reproduces_reachable_temperature_and_clamps():
 
 def test_warmup_runs():
     th.warmup()
+
+
+def test_sensitivities_match_finite_differences():
+    u = np.random.default_rng(3).uniform(0, 7, 2000)
+    period, h = 0.01, 1e-6
+    p = th.decay(P.tau_s, period)
+    temp, g_tau, g_gain = np.empty_like(u), np.empty_like(u), np.empty_like(u)
+    th.thermal_run_sens(
+        u, p, p * period / P.tau_s**2, P.gain_c_per_v2, P.ambient_c, temp, g_tau, g_gain
+    )
+    np.testing.assert_allclose(temp, ThermalFilter(P, period).run(u), atol=1e-12)
+
+    def run(tau, gain):
+        return ThermalFilter(ThermalParams(tau, gain, P.ambient_c), period).run(u)
+
+    fd_tau = (run(P.tau_s + h, P.gain_c_per_v2) - run(P.tau_s - h, P.gain_c_per_v2)) / (2 * h)
+    fd_gain = (run(P.tau_s, P.gain_c_per_v2 + h) - run(P.tau_s, P.gain_c_per_v2 - h)) / (2 * h)
+    np.testing.assert_allclose(g_tau, fd_tau, atol=1e-5)
+    np.testing.assert_allclose(g_gain, fd_gain, atol=1e-5)

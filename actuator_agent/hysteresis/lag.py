@@ -50,6 +50,30 @@ def lag_run(u, b0, b1, a1, state, x):
     state[1] = xp
 
 
+def lag_coefficients_dtau(tau_s: float, period_s: float) -> tuple[float, float, float]:
+    """d(b0, b1, a1)/d tau of the Tustin coefficients."""
+    lag_coefficients(tau_s, period_s)
+    a = 2.0 / period_s
+    den2 = (tau_s * a + 1.0) ** 2
+    return -(a + 1.0) * a / den2, -(1.0 - a) * a / den2, -2.0 * a / den2
+
+
+@njit(cache=True)
+def lag_run_dtau(u, b0, b1, a1, db0, db1, da1, x, g):
+    """Lag from rest over ``u`` into ``x`` and its exact derivative dx/dtau into ``g``."""
+    up = 0.0
+    xp = 0.0
+    gp = 0.0
+    for k in range(u.shape[0]):
+        xk = b0 * u[k] + b1 * up - a1 * xp
+        gk = db0 * u[k] + db1 * up - da1 * xp - a1 * gp
+        x[k] = xk
+        g[k] = gk
+        up = u[k]
+        xp = xk
+        gp = gk
+
+
 def lag_run_ref(u, b0, b1, a1, state, x):
     """Plain-Python reference of ``lag_run``."""
     for k in range(len(u)):
@@ -153,3 +177,4 @@ def warmup() -> None:
     z = np.zeros(2)
     lag_run(np.ones(2), b0, b1, a1, np.zeros(2), z)
     lead_run(np.ones(2), b0, b1, a1, np.zeros(2), z)
+    lag_run_dtau(np.ones(2), b0, b1, a1, 0.1, 0.1, 0.1, z, np.zeros(2))

@@ -62,6 +62,33 @@ def pi_run(x, z, r, w, x_rest, y):
         y[t] = s
 
 
+@njit(cache=True)
+def pi_run_jac(x, gx, z, r, w, x_rest, y, jac, dyds):
+    """Run with sensitivities: jac[t, j] = dy_t/dw_j, dyds[t, :] = dy_t/ds for dx/ds = gx."""
+    n = z.shape[0]
+    m = gx.shape[1]
+    dz = np.zeros((n, m))
+    for t in range(x.shape[0]):
+        xt = x[t]
+        s = 0.0
+        for j in range(m):
+            dyds[t, j] = 0.0
+        for i in range(n):
+            v = z[i]
+            hi = xt + r[i]
+            lo = xt - r[i]
+            if v > hi or v < lo:
+                v = hi if v > hi else lo
+                for j in range(m):
+                    dz[i, j] = gx[t, j]
+            z[i] = v
+            s += w[i] * (v - x_rest)
+            jac[t, i] = v - x_rest
+            for j in range(m):
+                dyds[t, j] += w[i] * dz[i, j]
+        y[t] = s
+
+
 def pi_run_ref(x, z, r, w, x_rest, y):
     """Plain-Python reference of ``pi_run`` (eq. 2.8 written literally)."""
     for t in range(len(x)):
@@ -200,6 +227,21 @@ class PrandtlIshlinskiiModel:
         y = np.empty_like(xa)
         pi_run(xa, self.z, self.r, self.w, self.x_rest, y)
         return y
+
+    def run_jac(
+        self, x: np.ndarray, dx_ds: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """From the virgin state: (y, dy/dweights (N, n), dy/ds (N, m)) for dx/ds = ``dx_ds``."""
+        xa = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+        g = np.zeros((xa.size, 0)) if dx_ds is None else np.ascontiguousarray(dx_ds, np.float64)
+        if g.ndim != 2 or g.shape[0] != xa.size:
+            raise ValueError(f"prandtl-ishlinskii: dx_ds must be ({xa.size}, m), got {g.shape}")
+        self.reset()
+        y = np.empty_like(xa)
+        jac = np.empty((xa.size, self.n))
+        dyds = np.empty((xa.size, g.shape[1]))
+        pi_run_jac(xa, g, self.z, self.r, self.w, self.x_rest, y, jac, dyds)
+        return y, jac, dyds
 
     @property
     def output(self) -> float:
@@ -344,6 +386,7 @@ def warmup() -> None:
     m = PrandtlIshlinskiiModel([0.0, 0.5], [1.0, 0.5])
     m.step(0.1)
     m.run(np.array([0.2, 0.1]))
+    m.run_jac(np.array([0.2, 0.1]), np.ones((2, 1)))
     inv = PrandtlIshlinskiiInverse(m)
     inv.step(0.3)
     inv.run(np.array([0.1, 0.2]))

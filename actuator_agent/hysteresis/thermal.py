@@ -80,6 +80,23 @@ def thermal_run(u, p, gain, ambient, state, temp):
     state[0] = tp
 
 
+@njit(cache=True)
+def thermal_run_sens(u, p, dp_dtau, gain, ambient, temp, g_tau, g_gain):
+    """Temperature from ambient over ``u`` with exact dT/dtau and dT/dgain."""
+    tp = ambient
+    gt = 0.0
+    gg = 0.0
+    q = 1.0 - p
+    for k in range(u.shape[0]):
+        u2 = u[k] * u[k]
+        gt = dp_dtau * (tp - ambient) + p * gt - dp_dtau * gain * u2
+        gg = p * gg + q * u2
+        tp = ambient + p * (tp - ambient) + q * gain * u2
+        temp[k] = tp
+        g_tau[k] = gt
+        g_gain[k] = gg
+
+
 def thermal_run_ref(u, p, gain, ambient, state, temp):
     """Plain-Python reference of ``thermal_run``."""
     for k in range(len(u)):
@@ -178,3 +195,4 @@ def warmup() -> None:
     z = np.zeros(2)
     thermal_run(np.ones(2), 0.9, 1.0, 20.0, np.array([20.0]), z)
     thermal_inverse_run(np.array([21.0, 22.0]), 0.9, 1.0, 20.0, 7.0, np.array([20.0]), z)
+    thermal_run_sens(np.ones(2), 0.9, 0.01, 1.0, 20.0, z, np.zeros(2), np.zeros(2))

@@ -1,0 +1,260 @@
+"""``sma-agent compare`` (the thesis' Table 3.1 on the simulated set) and ``sma-agent tune``."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import click
+
+from actuator_agent.clikit import fail
+
+
+def _load_plant(path: str | None) -> Any:
+    from sim.plant_params import PlantParams, PlantParamsError
+
+    if path is None:
+        return PlantParams()
+    try:
+        return PlantParams.from_toml(path)
+    except PlantParamsError as e:
+        fail(str(e))
+
+
+@contextmanager
+def _progress(enabled: bool):
+    """A rich progress bar on stderr; yields a ``(stage, done, total)`` callback."""
+    if not enabled:
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    prog = Progress(
+        TextColumn("{task.description:<14}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    )
+    tasks: dict[str, Any] = {}
+
+    def cb(stage: str, done: int, total: int) -> None:
+        if stage not in tasks:
+            tasks[stage] = prog.add_task(stage, total=total)
+        prog.update(tasks[stage], completed=done, total=total)
+
+    with prog:
+        yield cb
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+@click.command("compare")
+@click.option(
+    "--plant",
+    "plant_file",
+    type=click.Path(dir_okay=False),
+    help="Plant TOML (default: built-in set).",
+)
+@click.option(
+    "--model",
+    "model_kind",
+    type=click.Choice(["maxwell", "preisach", "prandtl-ishlinskii"]),
+    default="maxwell",
+    show_default=True,
+    help="Hysteresis model identified for the feedforward.",
+)
+@click.option(
+    "--input",
+    "input_kind",
+    type=click.Choice(["voltage", "temperature"]),
+    default="temperature",
+    show_default=True,
+    help="Model input: lagged voltage (thesis) or estimated wire temperature (eq. 2.1).",
+)
+@click.option(
+    "--model-file",
+    type=click.Path(dir_okay=False),
+    help="Use this model file instead of identifying one.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
+@click.option(
+    "--no-gate",
+    is_flag=True,
+    help="Keep the feedforward on above the setpoint (the thesis gates it off).",
+)
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print {rms_n, nrmse, tension_span_n, gains} as JSON."
+)
+@click.option(
+    "--report",
+    type=click.Path(dir_okay=False),
+    help="Also write the full result (step metrics, tuning, timings) as JSON.",
+)
+def compare(
+    plant_file: str | None,
+    model_kind: str,
+    input_kind: str,
+    model_file: str | None,
+    seed: int,
+    no_gate: bool,
+    as_json: bool,
+    report: str | None,
+) -> None:
+    """Reproduce the thesis' Table 3.1 on the in-process simulated set, in simulated time.
+
+    Identifies the model from an open-loop 1/15 Hz run, tunes PI and PI-P3 for feedback alone
+    under a command-noise bound (std of u <= 0.1 V), then runs ff, pi, ff+pi, pi-p3, ff+pi-p3
+    and the bang-bang floor on sines at 1/10 ... 1/50 Hz (true Hz) and on a step. Prints the
+    RMS error (thesis eq. 3.5, true tension, N) per controller and signal, then the NRMSE.
+    """
+    from actuator_agent.experiment import ExperimentConfig, format_table, run_experiment
+
+    plant = _load_plant(plant_file)
+    model = None
+    if model_file is not None:
+        from actuator_agent.set_model import ModelFileError, SetModel
+
+        try:
+            model = SetModel.load(model_file)
+        except ModelFileError as e:
+            fail(str(e))
+        model_kind, input_kind = model.kind, model.input_kind
+    cfg = ExperimentConfig(
+        plant=plant, model_kind=model_kind, input_kind=input_kind, seed=seed, ff_gate=not no_gate
+    )
+    with _progress(sys.stderr.isatty()) as cb:
+        res = run_experiment(cfg, progress=cb, model=model)
+    if report:
+        Path(report).write_text(json.dumps(_json_safe(res.report()), indent=2) + "\n")
+    if as_json:
+        click.echo(json.dumps(_json_safe(res.to_json()), indent=2))
+        return
+    click.echo(
+        f"model {res.model.get('kind')} ({res.model.get('input_kind')} input), fit NRMSE "
+        f"{res.model.get('fit_nrmse', float('nan')):.3f}; reference {res.lo_n:.2f}..{res.hi_n:.2f} N "
+        f"(span {res.tension_span_n:.2f} N)"
+    )
+    click.echo("\nRMS error (N), true tension:")
+    click.echo(format_table(res, "rms_n"))
+    click.echo("\nNRMSE (RMS / span):")
+    click.echo(format_table(res, "nrmse"))
+    click.echo("\nstep: overshoot up/down (%), settling up/down (s, 2 % band)")
+    for row, m in res.step.items():
+        click.echo(
+            f"  {row:>9}: {m['overshoot_up_pct']:6.2f} / {m['overshoot_down_pct']:6.2f} %   "
+            f"{m['settling_up_s']:6.2f} / {m['settling_down_s']:6.2f} s"
+        )
+    click.echo("\ngains:")
+    for k, g in res.gains.items():
+        click.echo(f"  {k}: " + ", ".join(f"{n}={v:.4g}" for n, v in g.items()))
+    click.echo(f"\n({res.timings_s['total']:.1f} s wall)")
+
+
+@click.command("tune")
+@click.option(
+    "--plant",
+    "plant_file",
+    type=click.Path(dir_okay=False),
+    help="Plant TOML (default: built-in set).",
+)
+@click.option(
+    "--kind",
+    "kinds",
+    type=click.Choice(["pi", "pi-p3", "pid", "pid-p3"]),
+    multiple=True,
+    help="Feedback law(s) to tune (default: pi and pi-p3).",
+)
+@click.option(
+    "--noise-bound-v",
+    type=float,
+    default=0.1,
+    show_default=True,
+    help="Max steady-state std of the command (V).",
+)
+@click.option(
+    "--no-noise-bound", is_flag=True, help="Tune without the bound (shows the relay optimum)."
+)
+@click.option(
+    "--max-evals",
+    type=click.IntRange(5, 1000),
+    default=40,
+    show_default=True,
+    help="Simulations per law.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
+@click.option("--json", "as_json", is_flag=True, help="Print the tuned gains and figures as JSON.")
+def tune(
+    plant_file: str | None,
+    kinds: tuple[str, ...],
+    noise_bound_v: float,
+    no_noise_bound: bool,
+    max_evals: int,
+    seed: int,
+    as_json: bool,
+) -> None:
+    """Tune feedback gains for FEEDBACK ALONE on the simulated set.
+
+    Minimises RMS(step) + RMS(1/15 Hz sine) over the reference range of the thesis
+    experiment, subject to the steady-state std of the command <= the noise bound at 25, 50
+    and 75 % of the range (gauge noise included). See actuator_agent/tuning.py.
+    """
+    from actuator_agent.experiment import ExperimentConfig, identification_run, reference_range
+    from actuator_agent.tuning import TuningConfig, tune_all
+
+    if not no_noise_bound and not (math.isfinite(noise_bound_v) and noise_bound_v > 0):
+        fail(f"--noise-bound-v must be > 0, got {noise_bound_v!r}")
+    plant = _load_plant(plant_file)
+    ecfg = ExperimentConfig(plant=plant, seed=seed)
+    lo, hi = reference_range(identification_run(ecfg), ecfg.range_frac)
+    tcfg = TuningConfig(
+        lo_n=lo,
+        hi_n=hi,
+        plant=plant,
+        seed=seed,
+        noise_bound_v=None if no_noise_bound else noise_bound_v,
+        max_evals=max_evals,
+    )
+    with _progress(sys.stderr.isatty()) as cb:
+        try:
+            res = tune_all(
+                tcfg,
+                kinds or ("pi", "pi-p3"),
+                progress=(lambda k, d, t: cb(f"tune {k}", d, t)) if cb else None,
+            )
+        except RuntimeError as e:
+            fail(str(e))
+    out = {
+        "lo_n": lo,
+        "hi_n": hi,
+        "noise_bound_v": tcfg.noise_bound_v,
+        "gains": {k: r.gains for k, r in res.items()},
+        "figures": {k: {**r.best.to_dict(), "evaluations": r.evaluations} for k, r in res.items()},
+    }
+    if as_json:
+        click.echo(json.dumps(_json_safe(out), indent=2))
+        return
+    bound = "none" if tcfg.noise_bound_v is None else f"{tcfg.noise_bound_v:g} V"
+    click.echo(f"reference {lo:.2f}..{hi:.2f} N, noise bound {bound}")
+    for k, r in res.items():
+        b = r.best
+        click.echo(
+            f"{k:>7}: "
+            + ", ".join(f"{n}={v:.4g}" for n, v in b.gains.items())
+            + f"   RMS step {b.rms_step_n:.4f} N, sine {b.rms_sine_n:.4f} N, "
+            f"std u {b.noise_std_v:.4f} V ({r.evaluations} runs)"
+        )

@@ -1,0 +1,312 @@
+"""The thesis experiment (ch. 3, Table 3.1) on the in-process simulated set, in simulated time.
+
+1. Identify: an open-loop decaying sine at 1/15 Hz (0-6 V, as the thesis' identification
+   input) on the simulated set (``sim.plant.run_openloop``), fitted by
+   ``actuator_agent.identify.identify`` with the chosen model kind and input.
+2. Reference range: 10-90 % of the tension span seen in that record (``lo_n..hi_n``);
+   ``tension_span_n = hi_n - lo_n`` normalises the NRMSE.
+3. Tune the feedback gains for feedback alone (``actuator_agent.tuning``); the feedforward
+   rows reuse the same gains.
+4. Run ff, pi, ff+pi, pi-p3, ff+pi-p3 and the ``floor`` (bang-bang: u_max below the setpoint,
+   u_min above) on sines at 1/10, 1/15, 1/20, 1/25, 1/50 Hz (eq. 3.4's shape, true Hz,
+   ``sine_periods`` periods, the first ``skip_periods`` excluded from the RMS as the start
+   transient) and on a step up and down.
+5. RMS (eq. 3.5) and NRMSE of the TRUE tension against the setpoint (the simulator knows
+   it; the measured-tension RMS, which adds the gauge noise to every row, is reported as
+   ``rms_measured_n``), step overshoot and settling with and without feedforward.
+
+Every run uses the production :class:`Controller` and output stage at the agent period.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from actuator_agent.closed_loop import (
+    StepSpec,
+    rms,
+    run_closed_loop,
+    sine_reference,
+    step_metrics,
+    step_reference,
+)
+from actuator_agent.controller import Controller, ControllerConfig
+from actuator_agent.output_stage import OutputLimits
+from actuator_agent.tuning import TuningConfig, tune_all
+from sim import signals
+from sim.plant import SmaPlant, run_openloop
+from sim.plant_params import PlantParams
+
+CONTROLLERS = ("ff", "pi", "ff+pi", "pi-p3", "ff+pi-p3", "floor")
+FREQS_HZ = (1 / 10, 1 / 15, 1 / 20, 1 / 25, 1 / 50)
+FREQ_KEYS = ("0.1", "0.0667", "0.05", "0.04", "0.02")
+COLUMNS = (*FREQ_KEYS, "step")
+MODEL_KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
+INPUT_KINDS = ("voltage", "temperature")
+
+Progress = Callable[[str, int, int], None]
+
+
+def freq_key(freq_hz: float) -> str:
+    """JSON column name of a frequency: 4 significant digits ("0.0667" for 1/15 Hz)."""
+    return f"{freq_hz:.4g}"
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything the experiment depends on (defaults reproduce ``sma-agent compare``)."""
+
+    plant: PlantParams = field(default_factory=PlantParams)
+    model_kind: str = "maxwell"
+    input_kind: str = "temperature"
+    period_s: float = 0.01
+    seed: int = 0
+    ident_duration_s: float = 240.0
+    ident_decay_s: float = 120.0
+    range_frac: tuple[float, float] = (0.1, 0.9)
+    sine_periods: int = 3
+    skip_periods: int = 1
+    step: StepSpec = field(default_factory=StepSpec)
+    limits: OutputLimits = field(default_factory=OutputLimits)
+    gains: dict[str, dict[str, float]] | None = None  # skip tuning when given
+    tuning_evals: int = 40
+    ff_gate: bool = True
+    controllers: tuple[str, ...] = CONTROLLERS
+
+    def __post_init__(self) -> None:
+        if self.model_kind not in MODEL_KINDS:
+            raise ValueError(
+                f"experiment: model_kind one of {list(MODEL_KINDS)}, got {self.model_kind!r}"
+            )
+        if self.input_kind not in INPUT_KINDS:
+            raise ValueError(
+                f"experiment: input_kind one of {list(INPUT_KINDS)}, got {self.input_kind!r}"
+            )
+        unknown = [c for c in self.controllers if c not in CONTROLLERS]
+        if unknown:
+            raise ValueError(
+                f"experiment: unknown controllers {unknown}; known {list(CONTROLLERS)}"
+            )
+        if not 0 <= self.skip_periods < self.sine_periods:
+            raise ValueError("experiment: need 0 <= skip_periods < sine_periods")
+
+
+@dataclass
+class ExperimentResult:
+    """Table 3.1 and everything around it."""
+
+    rms_n: dict[str, dict[str, float]]
+    rms_measured_n: dict[str, dict[str, float]]
+    nrmse: dict[str, dict[str, float]]
+    tension_span_n: float
+    lo_n: float
+    hi_n: float
+    gains: dict[str, dict[str, float]]
+    tuning: dict[str, Any]
+    step: dict[str, dict[str, float]]
+    model: dict[str, Any]
+    extra: dict[str, Any]
+    timings_s: dict[str, float]
+    traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``sma-agent compare --json`` object (exactly these four keys)."""
+        return {
+            "rms_n": self.rms_n,
+            "nrmse": self.nrmse,
+            "tension_span_n": self.tension_span_n,
+            "gains": self.gains,
+        }
+
+    def report(self) -> dict[str, Any]:
+        """Everything (for ``--report FILE`` and the engineering note)."""
+        return {
+            **self.to_json(),
+            "rms_measured_n": self.rms_measured_n,
+            "lo_n": self.lo_n,
+            "hi_n": self.hi_n,
+            "tuning": self.tuning,
+            "step": self.step,
+            "model": self.model,
+            "extra": self.extra,
+            "timings_s": self.timings_s,
+        }
+
+    def reduction(self, with_ff: str, without: str, col: str) -> float:
+        """Fractional RMS reduction of ``with_ff`` against ``without`` in column ``col``."""
+        return 1.0 - self.rms_n[with_ff][col] / self.rms_n[without][col]
+
+
+def identification_run(cfg: ExperimentConfig) -> Any:
+    """The open-loop identification record at 1/15 Hz (a ``records.Record``)."""
+    from actuator_agent.records import Record
+
+    t = signals.time_axis(cfg.ident_duration_s, cfg.period_s)
+    u = signals.decaying_sine(1.0 / 15.0, t, decay_s=cfg.ident_decay_s)
+    r = run_openloop(u, cfg.period_s, params=cfg.plant, seed=cfg.seed + 101)
+    return Record.from_arrays(
+        r["t_s"], r["voltage_v"], r["tension_n"], source="sim openloop 1/15 Hz decaying sine"
+    )
+
+
+def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, Any]]:
+    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record."""
+    from actuator_agent.identify import IdentifyOptions, identify
+
+    res = identify([record], cfg.model_kind, cfg.input_kind, IdentifyOptions())
+    info = {
+        "kind": cfg.model_kind,
+        "input_kind": cfg.input_kind,
+        "fit_nrmse": res.fit_nrmse,
+        "seconds": res.seconds,
+    }
+    return res.model, info
+
+
+def reference_range(record: Any, frac: tuple[float, float]) -> tuple[float, float]:
+    """10-90 % (by default) of the tension span of the record (robust percentiles)."""
+    y = np.asarray(record.tension_n)
+    y0, y1 = float(np.percentile(y, 0.5)), float(np.percentile(y, 99.5))
+    span = y1 - y0
+    return y0 + frac[0] * span, y0 + frac[1] * span
+
+
+def _controller(
+    cfg: ExperimentConfig, row: str, gains: dict[str, dict[str, float]], model: Any
+) -> Controller:
+    kind = "bang-bang" if row == "floor" else row
+    fb = kind.replace("ff+", "") if kind not in ("ff", "bang-bang") else None
+    g = gains.get(fb, {}) if fb else {}
+    cc = ControllerConfig(kind=kind, limits=cfg.limits, ff_gate=cfg.ff_gate, **g)
+    return Controller(cc, model if kind.startswith("ff") else None, cfg.period_s)
+
+
+def run_experiment(
+    cfg: ExperimentConfig | None = None,
+    progress: Progress | None = None,
+    keep_traces: bool = False,
+    model: Any | None = None,
+) -> ExperimentResult:
+    """Identify, tune, run every controller on every signal; see the module doc."""
+    cfg = cfg or ExperimentConfig()
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def say(stage: str, done: int, total: int) -> None:
+        if progress is not None:
+            progress(stage, done, total)
+
+    # 1-2. identification and reference range
+    say("identify", 0, 1)
+    t0 = time.perf_counter()
+    record = identification_run(cfg)
+    lo, hi = reference_range(record, cfg.range_frac)
+    if model is None:
+        model, model_info = identify_model(cfg, record)
+    else:
+        model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
+    timings["identify"] = time.perf_counter() - t0
+    say("identify", 1, 1)
+
+    # 3. tuning (feedback alone)
+    t0 = time.perf_counter()
+    tuning_info: dict[str, Any] = {}
+    if cfg.gains is not None:
+        gains = {k: dict(v) for k, v in cfg.gains.items()}
+    else:
+        tcfg = TuningConfig(
+            lo_n=lo,
+            hi_n=hi,
+            plant=cfg.plant,
+            period_s=cfg.period_s,
+            limits=cfg.limits,
+            step=cfg.step,
+            seed=cfg.seed,
+            max_evals=cfg.tuning_evals,
+        )
+        tuned = tune_all(tcfg, ("pi", "pi-p3"), progress=lambda k, d, t: say(f"tune {k}", d, t))
+        gains = {k: r.gains for k, r in tuned.items()}
+        tuning_info = {
+            k: {**r.best.to_dict(), "evaluations": r.evaluations} for k, r in tuned.items()
+        }
+    timings["tune"] = time.perf_counter() - t0
+
+    # 4. the runs
+    t0 = time.perf_counter()
+    dt = cfg.period_s
+    refs: dict[str, tuple[np.ndarray, int]] = {}
+    for f, key in zip(FREQS_HZ, FREQ_KEYS, strict=True):
+        t = np.arange(round(cfg.sine_periods / f / dt)) * dt
+        refs[key] = (sine_reference(f, t, lo, hi), round(cfg.skip_periods / f / dt))
+    t_step = np.arange(round(cfg.step.duration_s / dt)) * dt
+    refs["step"] = (step_reference(t_step, lo, hi, cfg.step), 0)
+
+    plant = SmaPlant(cfg.plant, seed=cfg.seed + 7)
+    rms_true: dict[str, dict[str, float]] = {}
+    rms_meas: dict[str, dict[str, float]] = {}
+    nrmse: dict[str, dict[str, float]] = {}
+    steps: dict[str, dict[str, float]] = {}
+    traces: dict[str, dict[str, np.ndarray]] = {}
+    extra: dict[str, Any] = {"max_temperature_c": {}, "fault_ticks": {}}
+    span = hi - lo
+    total = len(cfg.controllers) * len(refs)
+    done = 0
+    for row in cfg.controllers:
+        ctl = _controller(cfg, row, gains, model)
+        rms_true[row], rms_meas[row], nrmse[row] = {}, {}, {}
+        tmax = 0.0
+        for col, (ref, skip) in refs.items():
+            r = run_closed_loop(ctl, plant, ref)
+            e_true = (r["true_tension_n"] - ref)[skip:]
+            e_meas = (r["tension_n"] - ref)[skip:]
+            rms_true[row][col] = rms(e_true)
+            rms_meas[row][col] = rms(e_meas)
+            nrmse[row][col] = rms_true[row][col] / span
+            tmax = max(tmax, float(r["temperature_c"].max()))
+            extra["fault_ticks"][f"{row}@{col}"] = int(r["fault_ticks"])
+            if col == "step":
+                steps[row] = step_metrics(r["t_s"], r["true_tension_n"], lo, hi, cfg.step).to_dict()
+            if keep_traces:
+                traces[f"{row}@{col}"] = r
+            done += 1
+            say("run", done, total)
+        extra["max_temperature_c"][row] = tmax
+    timings["runs"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_start
+    extra["noise_floor_measured_n"] = float(cfg.plant.gauge_noise_v * cfg.plant.calib_n_per_v)
+    return ExperimentResult(
+        rms_n=rms_true,
+        rms_measured_n=rms_meas,
+        nrmse=nrmse,
+        tension_span_n=span,
+        lo_n=lo,
+        hi_n=hi,
+        gains=gains,
+        tuning=tuning_info,
+        step=steps,
+        model=model_info,
+        extra=extra,
+        timings_s=timings,
+        traces=traces,
+    )
+
+
+def format_table(res: ExperimentResult, which: str = "rms_n") -> str:
+    """Table 3.1 layout: rows controllers, columns frequencies + step."""
+    data = getattr(res, which)
+    head = ["controller", "1/10 Hz", "1/15 Hz", "1/20 Hz", "1/25 Hz", "1/50 Hz", "step"]
+    lines = ["  ".join(f"{h:>10}" for h in head)]
+    for row, cols in data.items():
+        cells = [f"{row:>10}"] + [f"{cols[c]:>10.3e}" for c in COLUMNS if c in cols]
+        lines.append("  ".join(cells))
+    return "\n".join(lines)
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if math.isfinite(x) else None

@@ -1,0 +1,229 @@
+"""Agent runtime benchmarks: 1 kHz loop jitter, start-to-ready time, 20-agent fleet deadlines.
+
+Every figure comes from real ``sma-agent run`` processes on loopback zenoh (a router hosted
+in this process), so it includes imports, warm-up, the DAQ backend and telemetry.
+
+- ``agent_1khz_jitter_p99_us``: one agent, sim backend, 1 kHz, wall clock, 10 s; p99 of the
+  tick-start lateness the agent measures itself (its exit summary).
+- ``agent_start_ready_s``: process start to its liveliness token, warm numba cache (median
+  of 5 starts, after one discarded start that warms the OS file cache).
+- ``fleet_20x100hz_missed_deadline_pct``: 20 agents (zenoh-sim backend) at 100 Hz against
+  ``sma-sim fleet`` for ``FLEET_S`` seconds, armed and following a supervisor's setpoint
+  stream; missed deadlines over all ticks of all agents.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from bench.common import Result
+
+BIN = Path(sys.executable).parent
+FLEET_S = float(os.environ.get("SMA_BENCH_FLEET_S", "60"))
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _router(ep: str):
+    import zenoh
+
+    from actuator_agent.zsession import ZenohSettings, make_config
+
+    return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+
+
+def _agent_argv(ep: str, fleet: str, sid: int, daq: str, rate_hz: float, *extra: str) -> list[str]:
+    return [
+        str(BIN / "sma-agent"),
+        "run",
+        "--fleet",
+        fleet,
+        "--set-id",
+        str(sid),
+        "--daq",
+        daq,
+        "--rate-hz",
+        f"{rate_hz:g}",
+        "--connect",
+        ep,
+        "--controller",
+        "pi",
+        *extra,
+    ]
+
+
+def _summary(p: subprocess.Popen, timeout_s: float) -> dict:
+    out, err = p.communicate(timeout=timeout_s)
+    lines = [ln for ln in out.decode().splitlines() if ln.startswith("{")]
+    if p.returncode != 0 or not lines:
+        raise RuntimeError(f"agent exited {p.returncode}: {err.decode()[-2000:]}")
+    return json.loads(lines[-1])
+
+
+def bench_jitter(duration_s: float = 10.0) -> Result:
+    ep = f"tcp/127.0.0.1:{_port()}"
+    with _router(ep):
+        argv = _agent_argv(
+            ep,
+            "bench1k",
+            0,
+            "sim",
+            1000.0,
+            "--duration-s",
+            str(duration_s),
+            "--state-every",
+            "10",
+            "--json",
+        )
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        s = _summary(p, duration_s + 60)
+    j = s["jitter_us"]
+    return Result(
+        "agent_1khz_jitter_p99_us",
+        j["p99"],
+        "us",
+        note=f"p50 {j['p50']:.0f} us, max {j['max']:.0f} us, {s['missed_deadlines']} missed of "
+        f"{s['ticks']} ticks, sim backend, wall clock",
+    )
+
+
+def bench_start(n: int = 5) -> Result:
+    import zenoh
+
+    from actuator_agent import wire
+    from actuator_agent.zsession import open_session
+
+    ep = f"tcp/127.0.0.1:{_port()}"
+    times = []
+    with _router(ep), open_session([ep], mode="client") as s:
+        seen = threading.Event()
+        s.liveliness().declare_subscriber(
+            wire.agent_alive_key("benchstart", 0),
+            lambda smp: seen.set() if smp.kind == zenoh.SampleKind.PUT else None,
+        )
+        for k in range(n + 1):
+            seen.clear()
+            t0 = time.monotonic()
+            p = subprocess.Popen(
+                _agent_argv(ep, "benchstart", 0, "sim", 100.0),
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            ok = seen.wait(60)
+            dt = time.monotonic() - t0
+            p.terminate()
+            p.wait(20)
+            if not ok:
+                raise RuntimeError("agent never declared its liveliness token")
+            if k:
+                times.append(dt)
+    return Result(
+        "agent_start_ready_s",
+        statistics.median(times),
+        "s",
+        note=f"process start -> liveliness token, warm cache, min {min(times):.2f} max {max(times):.2f} s",
+    )
+
+
+def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
+    from actuator_agent import wire
+    from actuator_agent.zsession import ZenohSettings
+    from supervisor.client import SupervisorClient
+
+    ep = f"tcp/127.0.0.1:{_port()}"
+    fleet = "benchfleet"
+    with _router(ep):
+        sim = subprocess.Popen(
+            [
+                str(BIN / "sma-sim"),
+                "fleet",
+                "--fleet",
+                fleet,
+                "--sets",
+                str(n_agents),
+                "--connect",
+                ep,
+                "--membrane-hz",
+                "0.2",
+                "--json",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        sup = SupervisorClient(fleet, range(n_agents), ZenohSettings(mode="client", connect=[ep]))
+        agents = [
+            subprocess.Popen(
+                _agent_argv(
+                    ep, fleet, i, "zenoh-sim", 100.0, "--duration-s", str(duration_s + 15), "--json"
+                ),
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+            )
+            for i in range(n_agents)
+        ]
+        try:
+            with sup:
+                deadline = time.monotonic() + 60
+                stop = threading.Event()
+
+                def stream():
+                    while not stop.is_set():
+                        for i in range(n_agents):
+                            sup.setpoint(i, 5.0)
+                        time.sleep(0.1)
+
+                th = threading.Thread(target=stream, daemon=True)
+                th.start()
+                time.sleep(5)  # agents start and see the supervisor token
+                for i in range(n_agents):
+                    sup.command(i, "arm")
+                time.sleep(max(0.0, min(duration_s + 10, deadline - time.monotonic() + duration_s)))
+                stop.set()
+                th.join(2)
+            summaries = [_summary(p, 60) for p in agents]
+        finally:
+            for p in agents:
+                if p.poll() is None:
+                    p.kill()
+            sim.terminate()
+            try:
+                sim.wait(10)
+            except subprocess.TimeoutExpired:
+                sim.kill()
+    ticks = sum(s["ticks"] for s in summaries)
+    missed = sum(s["missed_deadlines"] for s in summaries)
+    p99 = max(s["jitter_us"]["p99"] for s in summaries)
+    modes = {s["final_mode"] for s in summaries}
+    _ = wire
+    return Result(
+        "fleet_20x100hz_missed_deadline_pct",
+        100.0 * missed / max(ticks, 1),
+        "%",
+        target=0.1,
+        note=f"{missed} of {ticks} ticks over {n_agents} agents, worst agent p99 jitter "
+        f"{p99:.0f} us, final modes {sorted(modes)}",
+    )
+
+
+def run() -> list[Result]:
+    out = [bench_start(), bench_jitter()]
+    if os.environ.get("SMA_BENCH_SKIP_FLEET") != "1":
+        try:
+            import sim.fleet  # noqa: F401
+        except ImportError:
+            pass
+        else:
+            out.append(bench_fleet())
+    return out

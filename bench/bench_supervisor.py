@@ -1,0 +1,125 @@
+"""Supervisor benchmarks: setpoint fan-out latency to 20 agent processes over loopback.
+
+Per plan tick the supervisor publishes one Setpoint to each of 20 sets (reliable,
+CongestionControl.BLOCK, express) through a Python-hosted router; 20 receiver processes (one
+per set, client sessions like the agents) stamp each arrival with the shared wall clock.
+``setpoint_fanout_p50_ms`` / ``_p99_ms``: publish -> receipt per message, over all 20
+receivers. ``setpoint_fanout_last_of_20_*``: tick start -> the last of the 20 receipts (the
+whole fan-out, which on 2 cores is dominated by waking 20 processes). Lost messages counted.
+
+``fleet_20x100hz_missed_deadline_pct`` is engineer 6's (bench_agent.py) when it exists.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import Result
+
+N_AGENTS = 20
+RATE_HZ = 50.0
+DURATION_S = float(os.environ.get("SMA_BENCH_FANOUT_S", "20"))
+FLEET = "benchfan"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fanout() -> list[Result]:
+    from actuator_agent.zsession import ZenohSettings
+    from supervisor.cli_fleet import hosted_router
+    from supervisor.client import SupervisorClient
+
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    tmp = Path(tempfile.mkdtemp(prefix="sma-fanout-"))
+    stop_file = tmp / "stop"
+    procs: list[subprocess.Popen] = []
+    tick_starts: dict[int, int] = {}
+    try:
+        with hosted_router([ep]):
+            for i in range(N_AGENTS):
+                procs.append(subprocess.Popen(
+                    [sys.executable, "-m", "bench.fanout_receiver", ep, FLEET, str(i),
+                     str(tmp / f"rx_{i}.csv"), str(stop_file)],
+                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                ))
+            with SupervisorClient(FLEET, range(N_AGENTS), ZenohSettings(mode="client",
+                                  connect=[ep]), hold_token=True) as c:
+                missing = c.view.wait_live(range(N_AGENTS), 60.0)
+                # receivers publish no state; liveliness tokens suffice here
+                deadline = time.monotonic() + 60
+                while time.monotonic() < deadline:
+                    with c.view._lock:
+                        tok = [i for i, s in c.view._slots.items() if s.token]
+                    if len(tok) == N_AGENTS:
+                        break
+                    time.sleep(0.05)
+                else:
+                    raise RuntimeError(f"receivers not up: {missing}")
+                time.sleep(1.0)  # let subscriptions propagate
+                period = 1.0 / RATE_HZ
+                n_ticks = int(DURATION_S * RATE_HZ)
+                t_next = time.monotonic()
+                for k in range(n_ticks):
+                    t0 = time.time_ns()
+                    for i in range(N_AGENTS):
+                        seq = c.send_setpoint(i, 5.0 + 0.001 * (k % 100), plan_t_ns=k)
+                    tick_starts[seq] = t0  # seqs are equal across sets per tick
+                    t_next += period
+                    dt = t_next - time.monotonic()
+                    if dt > 0:
+                        time.sleep(dt)
+                time.sleep(0.5)
+            stop_file.write_text("stop")
+            for p in procs:
+                p.wait(timeout=20)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(timeout=5)
+    last_rx: dict[int, int] = {}
+    counts: dict[int, int] = {}
+    per_msg = []
+    for i in range(N_AGENTS):
+        f = tmp / f"rx_{i}.csv"
+        rows = np.loadtxt(f, delimiter=",", dtype=np.int64, ndmin=2) if f.stat().st_size else \
+            np.zeros((0, 3), dtype=np.int64)
+        for seq, t_ns, rx in rows:
+            seq = int(seq)
+            last_rx[seq] = max(last_rx.get(seq, 0), int(rx))
+            counts[seq] = counts.get(seq, 0) + 1
+            per_msg.append((rx - t_ns) / 1e6)
+    complete = [s for s in tick_starts if counts.get(s, 0) == N_AGENTS]
+    lat = np.array([(last_rx[s] - tick_starts[s]) / 1e6 for s in complete])
+    lost = sum(N_AGENTS - counts.get(s, 0) for s in tick_starts)
+    pm = np.asarray(per_msg)
+    note = (f"{len(tick_starts)} ticks x {N_AGENTS} receiver processes at {RATE_HZ:g} Hz, "
+            f"publish -> receipt per message; {lost} messages lost")
+    note_last = "tick start -> the last of the 20 receipts (the whole fan-out)"
+    return [
+        Result("setpoint_fanout_p50_ms", float(np.percentile(pm, 50)), "ms", 1.0, "lower", note),
+        Result("setpoint_fanout_p99_ms", float(np.percentile(pm, 99)), "ms", None, "lower", note),
+        Result("setpoint_fanout_last_of_20_p50_ms", float(np.percentile(lat, 50)), "ms", None,
+               "lower", note_last),
+        Result("setpoint_fanout_last_of_20_p99_ms", float(np.percentile(lat, 99)), "ms", None,
+               "lower", note_last),
+        Result("setpoint_fanout_lost_messages", float(lost), "msgs", 0.0, "lower", note),
+    ]
+
+
+def run() -> list[Result]:
+    return fanout()

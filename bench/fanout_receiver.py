@@ -1,0 +1,43 @@
+"""Receiver process for the setpoint fan-out benchmark: one per simulated agent.
+
+Subscribes to its set's setpoint key exactly like an agent (client session to the router),
+stamps each arrival with ``time.time_ns()`` and, when told to stop (a file appears), writes
+``seq,t_ns,rx_ns`` lines to its output file.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from actuator_agent import wire
+from actuator_agent.zsession import ZenohSettings, make_config
+
+
+def main(endpoint: str, fleet: str, set_id: int, out: str, stop_file: str) -> None:
+    rows: list[tuple[int, int, int]] = []
+    lock = threading.Lock()
+
+    def on_sample(s: zenoh.Sample) -> None:
+        rx = time.time_ns()
+        msg = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
+        with lock:
+            rows.append((msg.seq, msg.t_ns, rx))
+
+    with zenoh.open(make_config(ZenohSettings(mode="client", connect=[endpoint]))) as session:
+        sub = session.declare_subscriber(wire.setpoint_key(fleet, set_id), on_sample)
+        token = session.liveliness().declare_token(wire.agent_alive_key(fleet, set_id))
+        while not Path(stop_file).exists():
+            time.sleep(0.05)
+        token.undeclare()
+        sub.undeclare()
+    with lock:
+        Path(out).write_text("".join(f"{a},{b},{c}\n" for a, b, c in rows))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5])

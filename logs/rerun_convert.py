@@ -1,0 +1,208 @@
+"""Turn recorded (or live) fleet columns into a rerun recording with an engineer's blueprint.
+
+Everything is sent with ``rr.send_columns`` (one call per series), because per-sample
+``rr.log`` manages about 20k samples/s. Entity layout (timeline ``time`` = the sender's t_ns;
+``log_time`` is rerun's own and must not be used):
+
+- ``sets/set_NN/{setpoint,tension,error,voltage,u_ff,u_fb,temperature,mode}`` scalars
+- ``sets/set_NN/hysteresis`` 2D points (voltage, -tension), one batch per second of data
+- ``membrane/{stress,wrinkles}`` images, ``membrane/wrinkled_fraction`` scalars
+- ``events/set_NN`` and ``events/supervisor`` text logs
+
+The blueprint has a fleet tab (all tensions and errors, the membrane maps, the event log) and a
+tab per set (setpoint vs tension, voltage with its FF and FB parts, the hysteresis loop).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from actuator_agent import wire
+from logs.columns import Loaded, Table
+
+TIMELINE = "time"
+STATE_SERIES = {  # entity leaf -> (column, colour)
+    "setpoint": ("setpoint_n", (150, 150, 150)),
+    "tension": ("tension_n", (31, 119, 180)),
+    "error": ("error_n", (214, 39, 40)),
+    "voltage": ("voltage_v", (44, 160, 44)),
+    "u_ff": ("u_ff_v", (255, 127, 14)),
+    "u_fb": ("u_fb_v", (148, 103, 189)),
+    "temperature": ("temperature_c", (140, 86, 75)),
+    "mode": ("mode", (127, 127, 127)),
+}
+HYST_WINDOW_S = 1.0
+LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
+
+
+def set_path(set_id: int) -> str:
+    return f"sets/set_{set_id:02d}"
+
+
+def _time(t_ns: np.ndarray) -> rr.TimeColumn:
+    return rr.TimeColumn(TIMELINE, timestamp=np.asarray(t_ns, np.int64).view("datetime64[ns]"))
+
+
+def send_series_styles(rec: rr.RecordingStream, set_ids: Iterable[int]) -> None:
+    """Static names and colours of every per-set series."""
+    for sid in set_ids:
+        base = set_path(sid)
+        for leaf, (col, color) in STATE_SERIES.items():
+            rr.log(f"{base}/{leaf}", rr.SeriesLines(names=f"{leaf} {sid}", colors=[color]),
+                   static=True, recording=rec)
+        rr.log(f"{base}/hysteresis", rr.Points2D.from_fields(radii=0.02), static=True,
+               recording=rec)
+
+
+def send_state(rec: rr.RecordingStream, set_id: int, cols: dict[str, np.ndarray]) -> int:
+    """Send one set's State columns (t_ns, setpoint_n, tension_n, ...); returns samples sent."""
+    t = cols["t_ns"]
+    if t.shape[0] == 0:
+        return 0
+    order = np.argsort(t, kind="stable")
+    if not np.all(order == np.arange(order.shape[0])):
+        cols = {k: v[order] for k, v in cols.items()}
+        t = cols["t_ns"]
+    base = set_path(set_id)
+    idx = [_time(t)]
+    n = 0
+    for leaf, (col, _) in STATE_SERIES.items():
+        if col == "error_n":
+            v = cols["setpoint_n"] - cols["tension_n"]
+        else:
+            v = cols[col]
+        rr.send_columns(f"{base}/{leaf}", indexes=idx,
+                        columns=rr.Scalars.columns(scalars=np.asarray(v, np.float64)),
+                        recording=rec)
+        n += v.shape[0]
+    # hysteresis: (voltage, -tension) points, one batch per window ending at its last sample
+    win = (t - t[0]) // int(HYST_WINDOW_S * 1e9)
+    cuts = np.flatnonzero(np.diff(win)) + 1
+    lengths = np.diff(np.concatenate([[0], cuts, [t.shape[0]]]))
+    ends = np.concatenate([cuts, [t.shape[0]]]) - 1
+    pos = np.column_stack([cols["voltage_v"], -cols["tension_n"]]).astype(np.float32)
+    rr.send_columns(f"{base}/hysteresis", indexes=[_time(t[ends])],
+                    columns=rr.Points2D.columns(positions=pos).partition(lengths),
+                    recording=rec)
+    return n
+
+
+def _rgb(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
+    import matplotlib
+
+    a = np.asarray(values, float).reshape(n, n)
+    lo, hi = float(np.nanmin(a)), float(np.nanmax(a))
+    x = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
+    return (matplotlib.colormaps[cmap](x)[..., :3] * 255).astype(np.uint8)
+
+
+def send_membrane(rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState]) -> int:
+    """Wrinkled fraction as scalars (batched) and the stress / wrinkle maps as images."""
+    if not msgs:
+        return 0
+    t = np.array([m.t_ns for m in msgs], np.int64)
+    for name in ("wrinkled_fraction", "interior_wrinkled_fraction", "edge_wrinkled_fraction"):
+        rr.send_columns(f"membrane/{name}", indexes=[_time(t)],
+                        columns=rr.Scalars.columns(scalars=[getattr(m, name) for m in msgs]),
+                        recording=rec)
+    for m in msgs:  # ~1 Hz: per-message logging is fine here
+        if m.grid_n <= 0 or len(m.stress_grid_pa) != m.grid_n**2:
+            continue
+        rr.set_time(TIMELINE, timestamp=np.datetime64(m.t_ns, "ns"), recording=rec)
+        rr.log("membrane/stress", rr.Image(_rgb(m.stress_grid_pa, m.grid_n, "viridis")),
+               recording=rec)
+        if len(m.wrinkle_grid) == m.grid_n**2:
+            rr.log("membrane/wrinkles", rr.Image(_rgb(m.wrinkle_grid, m.grid_n, "magma")),
+                   recording=rec)
+    return len(msgs)
+
+
+def send_events(rec: rr.RecordingStream, entity: str, msgs: Sequence[wire.Message]) -> int:
+    """Agent or supervisor events as one batched text log."""
+    if not msgs:
+        return 0
+    t = np.array([m.t_ns for m in msgs], np.int64)
+    order = np.argsort(t, kind="stable")
+    text = [f"[{msgs[i].kind}] {msgs[i].message}" for i in order]  # type: ignore[attr-defined]
+    level = [LEVELS.get(msgs[i].level, "INFO") for i in order]  # type: ignore[attr-defined]
+    rr.send_columns(entity, indexes=[_time(t[order])],
+                    columns=rr.TextLog.columns(text=text, level=level), recording=rec)
+    return len(msgs)
+
+
+def state_columns(tab: Table) -> dict[str, np.ndarray]:
+    c = dict(tab.cols)
+    c["mode"] = c["mode"].astype(np.float64)
+    return c
+
+
+def convert(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
+    """Send a whole loaded recording; returns counts per kind."""
+    states = loaded.set_tables("state")
+    send_series_styles(rec, states)
+    counts = {"state_samples": 0, "membrane": 0, "events": 0}
+    for sid, tab in states.items():
+        counts["state_samples"] += send_state(rec, sid, state_columns(tab))
+    for tab in loaded.by_type("membrane_state"):
+        counts["membrane"] += send_membrane(rec, tab.messages)
+    for tab in loaded.by_type("event"):
+        sid = tab.set_id
+        counts["events"] += send_events(rec, f"events/set_{sid:02d}", tab.messages)
+    for tab in loaded.by_type("supervisor_event"):
+        counts["events"] += send_events(rec, "events/supervisor", tab.messages)
+    return counts
+
+
+def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
+    """Fleet overview tab + one tab per set."""
+    sids = list(set_ids)
+    fleet_views: list = [
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Fleet tensions (N)", origin="/sets",
+                               contents=[f"/{set_path(s)}/tension" for s in sids]),
+            rrb.TimeSeriesView(name="Fleet errors: setpoint - tension (N)", origin="/sets",
+                               contents=[f"/{set_path(s)}/error" for s in sids]),
+        )
+    ]
+    if membrane:
+        fleet_views.append(
+            rrb.Horizontal(
+                rrb.Spatial2DView(name="Membrane major stress", origin="/membrane",
+                                  contents=["/membrane/stress"]),
+                rrb.Spatial2DView(name="Wrinkle map", origin="/membrane",
+                                  contents=["/membrane/wrinkles"]),
+                rrb.TimeSeriesView(name="Wrinkled fraction", origin="/membrane",
+                                   contents=["/membrane/wrinkled_fraction",
+                                             "/membrane/interior_wrinkled_fraction",
+                                             "/membrane/edge_wrinkled_fraction"]),
+            )
+        )
+    fleet_views.append(rrb.TextLogView(name="Events", origin="/events"))
+    tabs = [rrb.Vertical(*fleet_views, name="Fleet", row_shares=[3, 2, 1][: len(fleet_views)])]
+    hyst_range = rrb.VisibleTimeRange(
+        TIMELINE,
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-30.0),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+    for s in sids:
+        b = f"/{set_path(s)}"
+        tabs.append(
+            rrb.Grid(
+                rrb.TimeSeriesView(name=f"Set {s}: setpoint vs tension (N)", origin=b,
+                                   contents=[f"{b}/setpoint", f"{b}/tension"]),
+                rrb.TimeSeriesView(name=f"Set {s}: voltage, FF and FB parts (V)", origin=b,
+                                   contents=[f"{b}/voltage", f"{b}/u_ff", f"{b}/u_fb"]),
+                rrb.Spatial2DView(name=f"Set {s}: hysteresis (x: V, y: -N, last 30 s)",
+                                  origin=b, contents=[f"{b}/hysteresis"],
+                                  time_ranges=[hyst_range]),
+                rrb.TimeSeriesView(name=f"Set {s}: temperature (°C)", origin=b,
+                                   contents=[f"{b}/temperature"]),
+                name=f"Set {s}",
+                grid_columns=2,
+            )
+        )
+    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
