@@ -46,6 +46,16 @@ def _low_latency_process() -> None:
     gc.freeze()
 
 
+def _realtime(cfg: AgentConfig) -> None:
+    """SCHED_FIFO for this process (the zenoh threads inherit nothing: they already run)."""
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+    except (PermissionError, OSError, AttributeError) as e:
+        click.echo(f"agent {cfg.fleet}/{cfg.set_id}: --realtime not applied: {e}", err=True)
+
+
 @click.command()
 @click.option("--fleet", help="Fleet name (key prefix sma/<fleet>/...).")
 @click.option("--set-id", type=int, help="Which SMA set this agent drives (0..999).")
@@ -65,6 +75,11 @@ def _low_latency_process() -> None:
 @click.option("--model-dir", help="Where `identify` stores new models (default ./models).")
 @click.option("--state-every", type=int, help="Publish State every N ticks (default 1).")
 @click.option("--duration-s", type=float, help="Stop after this long (tests, benchmarks).")
+@click.option(
+    "--realtime",
+    is_flag=True,
+    help="Run the loop with SCHED_FIFO priority 10 (needs the privilege; best effort).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the exit summary as JSON.")
 def run(**kw) -> None:
     """Run one agent: read -> update -> write on its DAQ channel, commanded over zenoh.
@@ -127,6 +142,8 @@ def run(**kw) -> None:
                 err=True,
             )
             _low_latency_process()
+            if kw.get("realtime"):
+                _realtime(cfg)
             if kw.get("duration_s"):
                 threading.Timer(kw["duration_s"], stop.set).start()
             node.run(stop)

@@ -41,6 +41,13 @@ KINDS = (
     "bang-bang",
 )
 
+#: What the feedforward's internal filter state follows: ``"own"`` = its own (clamped)
+#: output, so u_ff is the open-loop inverse of the reference, independent of the feedback
+#: (thesis Fig. 3.4); ``"applied"`` = the voltage really applied (FF + FB after the stage),
+#: which makes the FF cancel the feedback's effect on its estimate (measured: FF+PI then
+#: degenerates to PI).
+FF_SYNC_MODES = ("own", "applied")
+
 FAULT_BAD_SENSOR = "bad_sensor"
 FAULT_BAD_SETPOINT = "bad_setpoint"
 FAULT_FF_SINGULAR = "ff_singular"
@@ -77,6 +84,7 @@ class ControllerConfig:
     limits: OutputLimits = field(default_factory=OutputLimits)
     observer: ObserverParams | None = None
     ff_gate: bool = True
+    ff_sync: str = "own"
     tension_min_n: float = -10.0
     tension_max_n: float = 100.0
 
@@ -86,6 +94,10 @@ class ControllerConfig:
         if self.antiwindup not in ANTIWINDUP_MODES:
             raise ValueError(
                 f"ControllerConfig.antiwindup={self.antiwindup!r}: one of {list(ANTIWINDUP_MODES)}"
+            )
+        if self.ff_sync not in FF_SYNC_MODES:
+            raise ValueError(
+                f"ControllerConfig.ff_sync={self.ff_sync!r}: one of {list(FF_SYNC_MODES)}"
             )
         if not isinstance(self.limits, OutputLimits):
             raise ValueError(f"ControllerConfig.limits: an OutputLimits, got {self.limits!r}")
@@ -198,6 +210,7 @@ class Controller:
         "_ff",
         "_gate",
         "_has_fb",
+        "_sync_applied",
         "_t_hi",
         "_t_lo",
         "_u_max",
@@ -228,6 +241,7 @@ class Controller:
         self._has_fb = kind_feedback(config.kind) is not None
         self._bang = config.kind == "bang-bang"
         self._gate = config.ff_gate
+        self._sync_applied = config.ff_sync == "applied"
         self._t_lo = config.tension_min_n
         self._t_hi = config.tension_max_n
         self._u_min = config.limits.u_min_v
@@ -293,10 +307,12 @@ class Controller:
         extra = _NO_FAULTS
         if self._ff:
             u_ff, ok = self.ff.step(sp)
-            if not ok or u_ff != u_ff or u_ff in (math.inf, -math.inf):
+            finite = u_ff == u_ff and u_ff not in (math.inf, -math.inf)
+            u_ff_own = u_ff if finite else 0.0
+            if not ok or not finite:
                 u_ff = 0.0
                 extra = _F_SINGULAR
-            elif self._gate and y >= sp:
+            if self._gate and y >= sp:
                 u_ff = 0.0
         u_fb = self.pid.update(e, y) if self._has_fb else 0.0
         u = u_ff + u_fb
@@ -304,7 +320,7 @@ class Controller:
         if self._has_fb:
             self.pid.unwind(u - v)
         if self._ff:
-            self.ff.observe(v)
+            self.ff.observe(v if self._sync_applied else u_ff_own)
         faults = stage.faults
         if extra:
             faults = extra + faults if faults else extra

@@ -61,7 +61,7 @@ class IdentifyError(ValueError):
 class IdentifyOptions:
     """Knobs of :func:`identify` (defaults are what the CLI uses)."""
 
-    n_elements: int = 8  # Maxwell elements
+    n_elements: int = 6  # Maxwell elements
     levels: int = 100  # Preisach plane levels
     n_plays: int = 12  # Prandtl-Ishlinskii play operators
     max_nfev: int = 60  # least-squares iterations (function evaluations without Jacobian)
@@ -394,11 +394,16 @@ def _initial_models(
             dx, dy, _imaginary = initial_rising_curve(x0, y0)
             op = maxwell_from_rising_curve(dx, dy, opts.n_elements, x_rest=rest)
             offset = float(y0[0]) if not _imaginary else float(np.min(y0))
-            out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
+            tag = "imaginary initial curve" if _imaginary else "initial rising curve"
+            out.append(
+                SetModel(op, input_kind, probe.lag_tau_s, thermal, offset, fit={"init": tag})
+            )
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
             op, offset = maxwell_least_squares(x_all, y_all, opts.n_elements, rest, x_span)
-            out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
+            out.append(
+                SetModel(op, input_kind, probe.lag_tau_s, thermal, offset, fit={"init": "stop LSQ"})
+            )
         elif kind == "preisach":
             for eta in ETA_CANDIDATES:
                 op, offset = preisach_from_loop(x0, y0, x_lo, x_hi, opts.levels, eta)
@@ -458,7 +463,16 @@ def identify(
         scored.append((e if math.isfinite(e) else math.inf, cand))
     scored.sort(key=lambda c: c[0])
     best_init = scored[0][0]
-    starts = [c for _, c in scored[: max(1, opts.n_starts)]]
+    # diverse starts: the best candidate of each initialisation method first
+    starts: list[SetModel] = []
+    seen: set[str] = set()
+    for _, c in scored:
+        tag = str(c.fit.get("init", ""))
+        if tag not in seen:
+            seen.add(tag)
+            starts.append(c)
+    starts += [c for _, c in scored if all(c is not s_ for s_ in starts)]
+    starts = starts[: max(1, opts.n_starts)]
     deadline = t0 + opts.time_limit_s
     show = not opts.quiet and sys.stderr.isatty()
     best: tuple[float, SetModel, _Problem, str] | None = None
@@ -480,6 +494,7 @@ def identify(
         "initial_nrmse": best_init,
         "evaluations": calls,
         "starts": len(starts),
+        "init": model.fit.get("init", ""),
         "decimation": prob.q,
         "seconds": seconds,
         "optimizer": message,

@@ -71,17 +71,21 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     return Controller(ControllerConfig.from_dict(d), model, period_s), note
 
 
-def default_gains() -> dict[str, float]:
-    """Tuned feedback gains shipped by the control package, if it provides them."""
-    try:
-        from actuator_agent import tuning
+# Used only when neither the config nor the control package gives gains. Measured on the
+# default simulated plant at 100 Hz (6 N hold, 60 s): command std 0.016 V (bound 0.1 V),
+# within 0.3 N of the setpoint 2.6 s after a step from rest.
+FALLBACK_GAINS = {"kp_v_per_n": 0.8, "ki_v_per_ns": 0.5}
 
-        g = getattr(tuning, "DEFAULT_GAINS", None)
-        if isinstance(g, dict):
-            return dict(g)
-    except Exception:
-        pass
-    return {}
+
+def default_gains() -> dict[str, float]:
+    """Tuned feedback gains shipped by the control package (``controller.DEFAULT_GAINS``),
+    else :data:`FALLBACK_GAINS`."""
+    from actuator_agent import controller
+
+    g = getattr(controller, "DEFAULT_GAINS", None)
+    if isinstance(g, dict) and g:
+        return dict(g)
+    return dict(FALLBACK_GAINS)
 
 
 @dataclass

@@ -70,7 +70,7 @@ def set_series(cfg: SynthConfig, set_id: int) -> dict[str, np.ndarray]:
     wn, zeta = 6.0 * (1 + 0.05 * set_id / max(cfg.sets, 1)), 0.5
     y = np.empty(n)
     v = 0.0
-    yk = 0.0
+    yk = float(sp[0]) if n else 0.0
     for k in range(n):
         a = wn * wn * (sp[k] - yk) - 2 * zeta * wn * v
         v += a * dt

@@ -37,6 +37,46 @@ def _pdeathsig() -> None:  # runs in the child between fork and exec
         pass
 
 
+def spawn_process(
+    argv: list[str], log_path: Path, env: dict[str, str] | None = None, cwd: Path | None = None
+) -> subprocess.Popen:
+    """Start a child in its own session, output to ``log_path``, SIGTERM when we die."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    log = open(log_path, "ab")  # noqa: SIM115 - owned by the child
+    try:
+        return subprocess.Popen(
+            argv,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env if env is not None else {**os.environ, "PYTHONUNBUFFERED": "1"},
+            cwd=cwd,
+            start_new_session=True,
+            preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
+        )
+    finally:
+        log.close()
+
+
+def stop_process(p: subprocess.Popen, timeout_s: float = 5.0, sig: int = signal.SIGTERM) -> int:
+    """Signal one child by PID, wait ``timeout_s``, then SIGKILL; returns its exit code."""
+    if p.poll() is None:
+        try:
+            os.kill(p.pid, signal.SIGCONT)
+            os.kill(p.pid, sig)
+        except ProcessLookupError:
+            pass
+        try:
+            p.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            try:
+                os.kill(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait(timeout=5.0)
+    return p.returncode
+
+
 def agent_exe() -> str:
     """The ``sma-agent`` console script next to this interpreter (or on PATH)."""
     cand = Path(sys.executable).parent / "sma-agent"
@@ -190,19 +230,7 @@ class Launcher:
     # ------------------------------------------------------------------ processes
 
     def _spawn(self, ap: AgentProc) -> None:
-        log = open(ap.log_path, "ab")  # noqa: SIM115 - owned by the child
-        try:
-            ap.popen = subprocess.Popen(
-                ap.argv,
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=self.env,
-                start_new_session=True,
-                preexec_fn=_pdeathsig if sys.platform.startswith("linux") else None,
-            )
-        finally:
-            log.close()
+        ap.popen = spawn_process(ap.argv, ap.log_path, self.env)
         ap.started_mono = time.monotonic()
         ap.next_start_mono = None
 

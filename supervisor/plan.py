@@ -624,3 +624,24 @@ def plan_summary(plan: Plan) -> list[dict[str, Any]]:
             "resolved": not (ph.kind == "flatness" and ph.params.get("tensions_n") is None),
         })
     return rows
+
+
+def scaled(plan: Plan, factor: float) -> Plan:
+    """A copy of ``plan`` with every duration (and step time, CSV time) times ``factor``.
+
+    Frequencies and decay constants stay: a shorter demo shows fewer periods, not faster
+    ones (the plant cannot follow faster references anyway).
+    """
+    import copy
+
+    if not (math.isfinite(factor) and factor > 0):
+        raise ValueError(f"scale factor must be > 0, got {factor!r}")
+    q = copy.deepcopy(plan)
+    for ph in q.phases:
+        ph.duration_s *= factor
+        if "at_s" in ph.params:
+            ph.params["at_s"] *= factor
+        if ph.csv_t_s is not None:
+            ph.csv_t_s = ph.csv_t_s * factor
+    q._relink()
+    return q

@@ -53,7 +53,15 @@ def test_ff_gated_off_when_tension_above_setpoint():
     assert above.u_ff_v == 0.0
     assert above.voltage_v == 1.0  # clamped to u_min: FF off, nothing else
     assert ff.steps == 2  # the inverse still advances (its state follows the reference)
-    assert ff.observed == [4.0, 1.0]  # and learns what was really applied
+    assert ff.observed == [4.0, 4.0]  # default: its state follows its own output
+
+
+def test_ff_sync_applied_reports_the_real_voltage():
+    ff = FakeFF(4.0)
+    c = _ctl("ff+pi", ff, kp_v_per_n=1.0, ff_sync="applied")
+    c.update(5.0, 4.0, True)
+    c.update(5.0, 6.0, True)
+    assert ff.observed == [5.0, 1.0]
 
 
 def test_ff_gate_can_be_disabled():

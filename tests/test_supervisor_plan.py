@@ -250,3 +250,16 @@ def test_bad_csv_and_fleet_size(tmp_path: Path) -> None:
     good = write(tmp_path, '[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = 3.0\n')
     with pytest.raises(ConfigFileError, match="fleet has 20"):
         load_plan(good, n_sets=20)
+
+
+def test_scaled_plan_keeps_shape() -> None:
+    from supervisor.plan import scaled
+
+    p = load_plan(REPO / "supervisor/plans/demo.toml")
+    q = scaled(p, 0.25)
+    assert q.duration_s == pytest.approx(p.duration_s / 4)
+    step_p = next(ph for ph in p.phases if ph.kind == "step")
+    step_q = next(ph for ph in q.phases if ph.kind == "step")
+    assert step_q.params["at_s"] == pytest.approx(step_p.params["at_s"] / 4)
+    np.testing.assert_allclose(q.target_at(q.duration_s - 1e-6), p.target_at(p.duration_s - 1e-6))
+    assert p.phases[1].duration_s == 15.0  # the original is untouched

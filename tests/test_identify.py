@@ -1,0 +1,166 @@
+"""Identification: initial parameters (eq. 2.31-2.35, loop points) and known-model recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from actuator_agent.hysteresis.maxwell import MaxwellModel
+from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
+from actuator_agent.hysteresis.preisach import PreisachModel
+from actuator_agent.hysteresis.thermal import ThermalParams
+from actuator_agent.identify import (
+    IdentifyError,
+    IdentifyOptions,
+    identify,
+    initial_rising_curve,
+    loop_points,
+    maxwell_from_rising_curve,
+    nrmse,
+    preisach_from_loop,
+    validate,
+)
+from actuator_agent.records import Record
+from actuator_agent.set_model import SetModel
+
+PERIOD_S = 0.05
+
+
+def decaying_sine(duration_s=300.0, freq_hz=1 / 15, amp=3.0, offset=3.0, decay_s=120.0):
+    t = np.arange(int(duration_s / PERIOD_S)) * PERIOD_S
+    return offset - amp * np.exp(-t / decay_s) * np.cos(2 * np.pi * freq_hz * t)
+
+
+def sine(duration_s=100.0, freq_hz=1 / 20, amp=2.0, offset=2.5):
+    t = np.arange(int(duration_s / PERIOD_S)) * PERIOD_S
+    return offset - amp * np.cos(2 * np.pi * freq_hz * t)
+
+
+def record_from(model: SetModel, u: np.ndarray, seed: int, name: str) -> Record:
+    """A record of ``model`` with 1 % noise (std = 1 % of the output span)."""
+    y = model.simulate(u, PERIOD_S)
+    y = y + np.random.default_rng(seed).standard_normal(y.size) * 0.01 * np.ptp(y)
+    return Record.from_arrays(np.arange(u.size) * PERIOD_S, u, y, source=name)
+
+
+TRUTHS = {
+    "maxwell": lambda: SetModel(
+        MaxwellModel(
+            [0.3, 0.8, 1.2, 0.5], [0.6, 0.9, 0.7, 0.4], [0.3, 0.8, 1.5, 9.0], [-0.4, -1.0, -1.2, -9.0]
+        ),
+        "voltage",
+        3.0,
+        None,
+        1.0,
+    ),
+    "preisach": lambda: SetModel(
+        PreisachModel(0, 7, 60, a=0.5, h=1.5, sigma1=0.5, sigma2=0.7, eta=1.3, u_center=3.5),
+        "voltage",
+        3.0,
+        None,
+        1.0,
+    ),
+    "prandtl-ishlinskii": lambda: SetModel(
+        PrandtlIshlinskiiModel([0, 0.5, 1.0, 1.5, 2.0, 2.5], [0.5, 0.3, 0.2, 0.3, 0.1, 0.2]),
+        "voltage",
+        3.0,
+        None,
+        1.0,
+    ),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", sorted(TRUTHS))
+def test_recovers_known_model_on_a_different_amplitude(kind):
+    """Must show: 1 % noise, fit on a decaying sine, validation NRMSE < 2 % at another amplitude."""
+    truth = TRUTHS[kind]()
+    fit = record_from(truth, decaying_sine(), seed=1, name="fit")
+    val = record_from(truth, sine(), seed=2, name="val")
+    res = identify([fit], kind, "voltage", IdentifyOptions())
+    v = validate(res.model, [val])[0]
+    assert res.fit_nrmse < 0.02, res.model.fit
+    assert v < 0.02, (v, res.model.fit)
+    assert res.model.lag_tau_s == pytest.approx(3.0, rel=0.25)
+    assert res.model.fit["fit_nrmse"] == res.fit_nrmse
+
+
+@pytest.mark.slow
+def test_recovers_temperature_input_preisach_from_two_records():
+    th = ThermalParams(tau_s=2.5, gain_c_per_v2=5.0, ambient_c=20.0)
+    truth = SetModel(
+        PreisachModel(20.0, 265.0, 60, a=1e-3, h=30.0, sigma1=0.02, sigma2=0.04, eta=1.5, u_center=90),
+        "temperature",
+        None,
+        th,
+        0.8,
+    )
+    truth.operator.x_rest = 20.0
+    recs = [
+        record_from(truth, decaying_sine(200.0), 3, "a"),
+        record_from(truth, sine(80.0, 1 / 15, 3.0, 3.0), 4, "b"),
+    ]
+    val = record_from(truth, sine(100.0, 1 / 25, 2.5, 3.0), 5, "val")
+    res = identify(recs, "preisach", "temperature", IdentifyOptions(levels=60))
+    assert len(res.record_nrmse) == 2
+    assert validate(res.model, [val])[0] < 0.02
+    assert res.model.thermal.tau_s == pytest.approx(2.5, rel=0.25)
+
+
+def test_maxwell_initial_parameters_follow_eq_2_31_to_2_35():
+    """A classical model's virgin curve is piecewise linear: k = A^-1 s and f = K x recover it."""
+    k_true = np.array([0.5, 1.0, 0.25, 0.4])
+    x_sat = np.array([1.0, 2.0, 3.0])
+    truth = MaxwellModel.classical(k_true, np.append(k_true[:3] * x_sat, 1e3))
+    x = np.linspace(0.0, 4.0, 401)
+    y = truth.run(x)
+    dx, dy, imaginary = initial_rising_curve(x, y)
+    assert not imaginary
+    m = maxwell_from_rising_curve(dx, dy, 4, x_rest=0.0)
+    np.testing.assert_allclose(m.k_inc, k_true, atol=1e-9)
+    np.testing.assert_allclose(m.f_max[:3], k_true[:3] * x_sat, atol=1e-9)
+    assert m.f_max[3] > 10 * m.f_max[:3].max()  # the last breakaway force is large
+    np.testing.assert_allclose(m.f_min, -m.f_max)
+
+
+def test_imaginary_initial_curve_when_the_record_does_not_start_at_rest():
+    truth = MaxwellModel.classical([1.0, 0.5], [1.0, 50.0])
+    x = np.concatenate([np.linspace(3, 0, 100), np.linspace(0, 4, 200), np.linspace(4, 0, 200)])
+    y = truth.run(x)
+    dx, dy, imaginary = initial_rising_curve(x, y)
+    assert imaginary
+    # Masing: the virgin curve is the loop branch halved in both axes
+    assert dx.max() == pytest.approx(2.0) and dy.max() == pytest.approx(0.5 * np.ptp(y[100:300]))
+
+
+def test_preisach_initial_from_loop_points():
+    truth = PreisachModel(0, 7, 60, a=0.5, h=1.5, sigma1=0.5, sigma2=0.7, eta=1.3, u_center=3.5)
+    x = np.concatenate([np.linspace(0, 7, 300), np.linspace(7, 0, 300)])
+    y = truth.run(x) + 2.0
+    pts = loop_points(x, y)
+    assert pts["x_rise_half"] > pts["x_fall_half"]
+    m, offset = preisach_from_loop(x, y, 0.0, 7.0, 60)
+    assert offset == pytest.approx(2.0, abs=1e-9)
+    assert m.mu.sum() == pytest.approx(np.ptp(y), rel=1e-9)  # saturates at the loop span
+    assert m.params["u_center"] == pytest.approx(3.5, abs=0.3)
+    assert m.params["h"] == pytest.approx(pts["x_rise_half"] - pts["x_fall_half"])
+    assert nrmse(y, m.run(x) + offset) < 0.1  # a usable start before refinement
+
+
+def test_time_limit_keeps_best_parameters():
+    truth = TRUTHS["preisach"]()
+    fit = record_from(truth, decaying_sine(100.0), 1, "fit")
+    res = identify([fit], "preisach", "voltage", IdentifyOptions(time_limit_s=0.05))
+    assert "time limit" in res.message
+    assert res.fit_nrmse <= res.initial_nrmse + 1e-12
+
+
+def test_bad_options_are_reported():
+    truth = TRUTHS["maxwell"]()
+    fit = record_from(truth, decaying_sine(60.0), 1, "fit")
+    with pytest.raises(IdentifyError, match="unknown model kind"):
+        identify([fit], "bouc-wen")
+    with pytest.raises(IdentifyError, match="unknown input"):
+        identify([fit], "maxwell", "current")
+    with pytest.raises(IdentifyError, match="no records"):
+        identify([], "maxwell")
