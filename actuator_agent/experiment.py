@@ -69,6 +69,7 @@ class ExperimentConfig:
     seed: int = 0
     ident_duration_s: float = 240.0
     ident_decay_s: float = 120.0
+    ident_u_max_v: float = 5.0
     range_frac: tuple[float, float] = (0.1, 0.9)
     sine_periods: int = 3
     skip_periods: int = 1
@@ -148,7 +149,10 @@ def identification_run(cfg: ExperimentConfig) -> Any:
     from actuator_agent.records import Record
 
     t = signals.time_axis(cfg.ident_duration_s, cfg.period_s)
-    u = signals.decaying_sine(1.0 / 15.0, t, decay_s=cfg.ident_decay_s)
+    half = cfg.ident_u_max_v / 2.0
+    u = signals.decaying_sine(
+        1.0 / 15.0, t, decay_s=cfg.ident_decay_s, amplitude_v=half, offset_v=half
+    )
     r = run_openloop(u, cfg.period_s, params=cfg.plant, seed=cfg.seed + 101)
     return Record.from_arrays(
         r["t_s"], r["voltage_v"], r["tension_n"], source="sim openloop 1/15 Hz decaying sine"

@@ -50,7 +50,7 @@ INPUTS = ("voltage", "temperature")
 VOLTAGE_PLANE_MAX_V = 7.0  # the output stage's u_max: the model must cover it
 TAU_CANDIDATES_S = (0.7, 1.5, 3.0, 4.28, 6.0, 9.0)
 ETA_CANDIDATES = (0.7, 1.0, 1.5, 2.5)
-FIT_SAMPLES = 6000  # operator samples per fit (all records together) after decimation
+FIT_SAMPLES = 2000  # operator samples per fit (all records together) after decimation
 
 
 class IdentifyError(ValueError):
@@ -61,13 +61,14 @@ class IdentifyError(ValueError):
 class IdentifyOptions:
     """Knobs of :func:`identify` (defaults are what the CLI uses)."""
 
-    n_elements: int = 6  # Maxwell elements
+    n_elements: int = 8  # Maxwell elements
     levels: int = 100  # Preisach plane levels
     n_plays: int = 12  # Prandtl-Ishlinskii play operators
-    max_nfev: int = 60  # least-squares iterations (function evaluations without Jacobian)
+    max_nfev: int = 100  # least-squares iterations (function evaluations without Jacobian)
     fit_samples: int = FIT_SAMPLES
     time_limit_s: float = 60.0  # stop refining after this and keep the best parameters
-    n_starts: int = 2  # refine this many of the best initial candidates, keep the best
+    polish: bool = True  # one more refinement from the best result
+    n_starts: int = 3  # refine this many of the best initial candidates, keep the best
     thermal: ThermalParams = field(default_factory=ThermalParams)
     quiet: bool = True
 
@@ -485,6 +486,13 @@ def identify(
             best = (cost, model, prob, message)
     assert best is not None
     _, model, prob, message = best
+    if opts.polish and time.perf_counter() < deadline:
+        # a fresh trust region from the best point often leaves a stalled valley
+        calls = prob.calls
+        prob2, message2 = _refine(model, records, opts, deadline, show)
+        if prob2.best_cost <= prob.best_cost:
+            prob, message = prob2, message2
+        prob.calls += calls
     fit_e, per = records_nrmse(model, records)
     seconds = time.perf_counter() - t0
     calls = prob.calls

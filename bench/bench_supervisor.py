@@ -50,14 +50,26 @@ def fanout() -> list[Result]:
     try:
         with hosted_router([ep]):
             for i in range(N_AGENTS):
-                procs.append(subprocess.Popen(
-                    [sys.executable, "-m", "bench.fanout_receiver", ep, FLEET, str(i),
-                     str(tmp / f"rx_{i}.csv"), str(stop_file)],
-                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    start_new_session=True,
-                ))
-            with SupervisorClient(FLEET, range(N_AGENTS), ZenohSettings(mode="client",
-                                  connect=[ep]), hold_token=True) as c:
+                procs.append(
+                    subprocess.Popen(
+                        [
+                            sys.executable,
+                            "-m",
+                            "bench.fanout_receiver",
+                            ep,
+                            FLEET,
+                            str(i),
+                            str(tmp / f"rx_{i}.csv"),
+                            str(stop_file),
+                        ],
+                        stdout=subprocess.DEVNULL,
+                        stderr=subprocess.DEVNULL,
+                        start_new_session=True,
+                    )
+                )
+            with SupervisorClient(
+                FLEET, range(N_AGENTS), ZenohSettings(mode="client", connect=[ep]), hold_token=True
+            ) as c:
                 missing = c.view.wait_live(range(N_AGENTS), 60.0)
                 # receivers publish no state; liveliness tokens suffice here
                 deadline = time.monotonic() + 60
@@ -96,8 +108,11 @@ def fanout() -> list[Result]:
     per_msg = []
     for i in range(N_AGENTS):
         f = tmp / f"rx_{i}.csv"
-        rows = np.loadtxt(f, delimiter=",", dtype=np.int64, ndmin=2) if f.stat().st_size else \
-            np.zeros((0, 3), dtype=np.int64)
+        rows = (
+            np.loadtxt(f, delimiter=",", dtype=np.int64, ndmin=2)
+            if f.stat().st_size
+            else np.zeros((0, 3), dtype=np.int64)
+        )
         for seq, t_ns, rx in rows:
             seq = int(seq)
             last_rx[seq] = max(last_rx.get(seq, 0), int(rx))
@@ -107,16 +122,30 @@ def fanout() -> list[Result]:
     lat = np.array([(last_rx[s] - tick_starts[s]) / 1e6 for s in complete])
     lost = sum(N_AGENTS - counts.get(s, 0) for s in tick_starts)
     pm = np.asarray(per_msg)
-    note = (f"{len(tick_starts)} ticks x {N_AGENTS} receiver processes at {RATE_HZ:g} Hz, "
-            f"publish -> receipt per message; {lost} messages lost")
+    note = (
+        f"{len(tick_starts)} ticks x {N_AGENTS} receiver processes at {RATE_HZ:g} Hz, "
+        f"publish -> receipt per message; {lost} messages lost"
+    )
     note_last = "tick start -> the last of the 20 receipts (the whole fan-out)"
     return [
         Result("setpoint_fanout_p50_ms", float(np.percentile(pm, 50)), "ms", 1.0, "lower", note),
         Result("setpoint_fanout_p99_ms", float(np.percentile(pm, 99)), "ms", None, "lower", note),
-        Result("setpoint_fanout_last_of_20_p50_ms", float(np.percentile(lat, 50)), "ms", None,
-               "lower", note_last),
-        Result("setpoint_fanout_last_of_20_p99_ms", float(np.percentile(lat, 99)), "ms", None,
-               "lower", note_last),
+        Result(
+            "setpoint_fanout_last_of_20_p50_ms",
+            float(np.percentile(lat, 50)),
+            "ms",
+            None,
+            "lower",
+            note_last,
+        ),
+        Result(
+            "setpoint_fanout_last_of_20_p99_ms",
+            float(np.percentile(lat, 99)),
+            "ms",
+            None,
+            "lower",
+            note_last,
+        ),
         Result("setpoint_fanout_lost_messages", float(lost), "msgs", 0.0, "lower", note),
     ]
 

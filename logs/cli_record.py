@@ -21,6 +21,8 @@ from logs.reader import RecordingError, Summary, summarize
 @click.option("--fleet", default="demo", show_default=True, help="Fleet name.")
 @click.option("--keys", "keys", multiple=True,
               help="Key expression(s) to record (repeatable); default sma/<fleet>/**.")
+@click.option("--mode", type=click.Choice(["client", "peer"]), default="client", show_default=True,
+              help="Zenoh mode: client of the fleet's router, or peer.")
 @click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True,
               help="Zenoh endpoint(s) to connect to.")
 @click.option("--listen", multiple=True, help="Zenoh endpoint(s) to listen on.")
@@ -37,7 +39,7 @@ from logs.reader import RecordingError, Summary, summarize
 @click.option("--no-models", is_flag=True, help="Do not query the agents' model queryables.")
 @click.option("--flush-period", "flush_period_s", type=float, default=0.5, show_default=True,
               help="Flush the open chunk at least this often (crash loses at most this much).")
-def record(output, fleet, keys, connect, listen, split_size_mb, split_duration_s, duration_s,
+def record(output, fleet, keys, mode, connect, listen, split_size_mb, split_duration_s, duration_s,
            fleet_config, plan, attach, no_models, flush_period_s) -> None:
     """Record every message of the fleet to MCAP until SIGINT/SIGTERM (or --duration).
 
@@ -54,7 +56,7 @@ def record(output, fleet, keys, connect, listen, split_size_mb, split_duration_s
                          query_models=not no_models, flush_period_s=flush_period_s)
     try:
         rec = Recorder(cfg)
-        settings = ZenohSettings(mode="peer", connect=list(connect), listen=list(listen))
+        settings = ZenohSettings(mode=mode, connect=list(connect), listen=list(listen))
         settings.validate()
     except (ValueError, OSError) as e:
         fail(str(e))

@@ -24,8 +24,10 @@ from actuator_agent.clikit import fail
 @click.option("--allow-commands", is_flag=True,
               help="Also republish setpoint, cmd and daq/{ao,ai} keys (DANGEROUS next to a "
               "live fleet: they drive actuators). Off by default.")
+@click.option("--mode", type=click.Choice(["client", "peer"]), default="client", show_default=True,
+              help="Zenoh mode: client of the fleet's router, or peer.")
 @click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
-def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, connect) -> None:
+def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode, connect) -> None:
     """Republish PATH's messages at their recorded pace so status views and the live viewer can
     watch a recording as if it were live. Command keys are skipped unless --allow-commands.
     """
@@ -42,7 +44,7 @@ def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, conne
         cfg.validate()
         for k in keys:
             zenoh.KeyExpr(k)
-        settings = ZenohSettings(mode="peer", connect=list(connect))
+        settings = ZenohSettings(mode=mode, connect=list(connect))
         settings.validate()
     except Exception as e:
         fail(str(e))

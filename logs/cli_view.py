@@ -98,6 +98,8 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
 
 @click.command()
 @click.option("--fleet", default="demo", show_default=True)
+@click.option("--mode", type=click.Choice(["client", "peer"]), default="client", show_default=True,
+              help="Zenoh mode: client of the fleet's router, or peer.")
 @click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
 @click.option("--duration", "duration_s", type=float, help="Stop after S seconds.")
 @click.option("--period", "period_s", type=float, default=0.1, show_default=True,
@@ -105,7 +107,7 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
 @click.option("--sets", type=int, default=20, show_default=True,
               help="Set ids 0..N-1 in the blueprint.")
 @_sink_options
-def live(fleet, connect, duration_s, period_s, sets, save, web, spawn, web_port, grpc_port,
+def live(fleet, mode, connect, duration_s, period_s, sets, save, web, spawn, web_port, grpc_port,
          open_browser) -> None:
     """Stream the running fleet to rerun, batched every --period; viewer failures are counted,
     never passed on to the fleet. Stops on Ctrl-C/SIGTERM or after --duration.
@@ -119,7 +121,7 @@ def live(fleet, connect, duration_s, period_s, sets, save, web, spawn, web_port,
 
     try:
         wire.check_fleet(fleet)
-        settings = ZenohSettings(mode="peer", connect=list(connect))
+        settings = ZenohSettings(mode=mode, connect=list(connect))
         settings.validate()
     except ValueError as e:
         fail(str(e))

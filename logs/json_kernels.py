@@ -55,10 +55,10 @@ def scan_chunk(buf: np.ndarray) -> tuple:
         body = pos + 9
         if length < 0 or body + length > size:
             break
-        opcode[n] = op
+        opcode[n] = op if (op != OP_MESSAGE or length >= 22) else 0  # a too short message
         rec_start[n] = body
         rec_end[n] = body + length
-        if op == OP_MESSAGE and length >= 30:
+        if op == OP_MESSAGE and length >= 22:
             channel_id[n] = np.int64(buf[body]) | (np.int64(buf[body + 1]) << 8)
             s = np.int64(0)
             for i in range(4):
@@ -103,7 +103,7 @@ def scan_chunk_ref(data: bytes) -> list[tuple[int, int, int, int, int, int, int,
         body = pos + 9
         if body + length > len(data):
             break
-        if op == OP_MESSAGE and length >= 30:
+        if op == OP_MESSAGE and length >= 22:
             ch, seq, lt, pt = struct.unpack_from("<HIQQ", data, body)
             out.append((op, body, body + length, ch, seq, lt, pt, body + 22))
         else:

@@ -214,7 +214,7 @@ def publish(connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_of
     cfg = SynthConfig(fleet=fleet, sets=sets + set_offset, rate_hz=rate_hz,
                       duration_s=duration_s, t0_ns=time.time_ns())
     per_key: dict[str, int] = {}
-    with open_session([connect]) as s:
+    with open_session([connect], mode="client") as s:
         pubs: dict[str, zenoh.Publisher] = {}
 
         def pub(key: str) -> zenoh.Publisher:

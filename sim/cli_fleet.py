@@ -91,11 +91,24 @@ def fleet(
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
 
+    if n_sets % 4 and membrane_hz > 0:
+        fail(
+            f"--sets {n_sets}: the film holds 'n per edge' sets, use a multiple of 4 "
+            "(or --membrane-hz 0 for uncoupled sets)"
+        )
     worker = MembraneWorker(n_sets, mesh_div) if membrane_hz > 0 else None
     from sim.fleet import SimFleet
+    from sim.membrane import MembraneConfig
 
+    if n_sets % 4:
+        membrane = False
+    else:
+        kw = {"sets_per_edge": n_sets // 4}
+        if mesh_div is not None:
+            kw["mesh_div"] = mesh_div
+        membrane = MembraneConfig(**kw)
     try:
-        sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed)
+        sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
     except (ValueError, TypeError) as e:
         if worker is not None:
             worker.close()

@@ -58,7 +58,9 @@ def _membrane_worker(conn: Any, n_sets: int, mesh_div: int | None) -> None:
     """Separate process: solve the membrane for each tensions vector received."""
     from sim.membrane import Membrane, MembraneConfig
 
-    kw = {} if mesh_div is None else {"mesh_div": mesh_div}
+    kw = {"sets_per_edge": n_sets // 4}
+    if mesh_div is not None:
+        kw["mesh_div"] = mesh_div
     mem = Membrane(MembraneConfig(**kw))
     conn.send({"ready": True})
     while True:

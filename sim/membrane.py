@@ -44,7 +44,6 @@ from scipy.sparse.linalg import splu
 from sim import tension_field as tf
 from sim.membrane_mesh import Clamp, clamp_layout, p1_strain_operators, structured_mesh
 
-_DEBUG = False
 __all__ = [
     "Disturbance",
     "Membrane",
@@ -265,6 +264,8 @@ class MembraneResult:
     requested_tensions_n: np.ndarray
     tensions_n: np.ndarray  # what the film carries: requested + spring reactions
     state_changes: list[float] = field(default_factory=list)  # area fraction per pass
+    residuals: list[float] = field(default_factory=list)  # |gradient| / |load| per pass
+    steps: list[float] = field(default_factory=list)  # line-search step per pass
     # fields (per element) for viewing
     state: np.ndarray = field(default=None, repr=False)  # tf.TAUT/WRINKLED/SLACK
     wrinkled: np.ndarray = field(default=None, repr=False)  # metric mask (threshold)
@@ -314,8 +315,8 @@ class MembraneResult:
             converged=bool(self.converged),
             passes=int(min(self.passes, 10_000)),
             grid_n=int(self.grid_n),
-            stress_grid_pa=[float(x) for x in self.stress_grid_pa.ravel()],
-            wrinkle_grid=[float(x) for x in self.wrinkle_grid.ravel()],
+            stress_grid_pa=[round(float(x), 1) for x in self.stress_grid_pa.ravel()],
+            wrinkle_grid=[round(float(x), 4) for x in self.wrinkle_grid.ravel()],
         )
 
 
@@ -645,7 +646,7 @@ class Membrane:
             gg[pins] += pin_k * uu[pins]
             return gg
 
-        passes, changes, converged, residual = 0, [], linear, 0.0
+        passes, changes, converged, residual, history, steps = 0, [], linear, 0.0, [], []
         prev_state = None
         area_tot = float(self.area_m2.sum())
         while True:
@@ -657,6 +658,7 @@ class Membrane:
             g = self._internal_force(sig) - f
             g[pins] += pin_k * u[pins]
             residual = float(np.linalg.norm(g)) / ext_norm
+            history.append(residual)
             if prev_state is not None:
                 changes.append(float(self.area_m2[state != prev_state].sum()) / area_tot)
             prev_state = state
@@ -669,12 +671,13 @@ class Membrane:
             passes += 1
             alpha = self._line_search(u, d, float(g @ d), gradient)
             u = u + alpha * d
-            if _DEBUG:
-                print(f"pass {passes} residual {residual:.3e} step {alpha:.4f} changes {changes}")
+            steps.append(alpha)
 
-        return self._result(
+        out = self._result(
             u, eps, sig, state, tens, dist, passes, changes, converged, residual, t0
         )
+        out.residuals, out.steps = history, steps
+        return out
 
     @staticmethod
     def _line_search(u, d, slope0: float, gradient, max_evals: int = 12) -> float:
@@ -796,6 +799,19 @@ class Membrane:
         else:
             th = np.zeros((self.el_full.shape[0], 3))
         return LinearFields(per_set, th, self.tension_map(dist.dead_sets))
+
+    def thermal_clamp_displacement(self, disturbance: str | Disturbance | None) -> np.ndarray:
+        """Outward displacement of every clamp under the temperature field alone (m).
+
+        Linear model, tensions zero; defined up to a rigid-body motion (which the coupling
+        ``S (u - u_th) = T`` ignores).
+        """
+        dist = parse_disturbance(disturbance, self.n_sets)
+        eps_th = self._thermal_strain(dist)
+        if not np.any(eps_th):
+            return np.zeros(self.n_sets)
+        u = self.taut_factor().solve(self._internal_force(eps_th @ self.d_pa))
+        return u[self.cx] * self.normals[:, 0] + u[self.cy] * self.normals[:, 1]
 
     # ----------------------------------------------------------------- coupling
 

@@ -23,7 +23,7 @@ def stop_on_signals() -> Iterator[threading.Event]:
     stop = threading.Event()
     old = {}
 
-    def handler(signum, frame):  # noqa: ARG001
+    def handler(signum, frame):
         stop.set()
 
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -43,8 +43,9 @@ def hosted_router(listen: list[str], extra: dict | None = None):
     """A zenoh router session in this process (no zenohd needed)."""
     import zenoh
 
-    cfg = make_config(ZenohSettings(mode="router", connect=[], listen=list(listen),
-                                    extra=dict(extra or {})))
+    cfg = make_config(
+        ZenohSettings(mode="router", connect=[], listen=list(listen), extra=dict(extra or {}))
+    )
     with zenoh.open(cfg) as s:
         yield s
 
@@ -58,11 +59,21 @@ def load_fleet_or_fail(path: str) -> FleetConfig:
 
 
 @click.command()
-@click.option("--listen", "listen", multiple=True, default=None,
-              help="Endpoint to listen on (repeatable). Default: the fleet file's first "
-                   "connect endpoint, else tcp/127.0.0.1:7447.")
-@click.option("--fleet", "fleet_file", type=click.Path(dir_okay=False), default=None,
-              help="Take the endpoint from this fleet file's [zenoh] connect list.")
+@click.option(
+    "--listen",
+    "listen",
+    multiple=True,
+    default=None,
+    help="Endpoint to listen on (repeatable). Default: the fleet file's first "
+    "connect endpoint, else tcp/127.0.0.1:7447.",
+)
+@click.option(
+    "--fleet",
+    "fleet_file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Take the endpoint from this fleet file's [zenoh] connect list.",
+)
 def router(listen: tuple[str, ...], fleet_file: str | None) -> None:
     """Host a zenoh router in this Python process until Ctrl-C (no zenohd needed).
 
@@ -78,8 +89,9 @@ def router(listen: tuple[str, ...], fleet_file: str | None) -> None:
     except Exception as e:
         fail(f"cannot start the router on {', '.join(eps)}: {e}")
     try:
-        click.echo(f"zenoh router {s.info.zid()} listening on {', '.join(eps)} (Ctrl-C stops)",
-                   err=True)
+        click.echo(
+            f"zenoh router {s.info.zid()} listening on {', '.join(eps)} (Ctrl-C stops)", err=True
+        )
         with stop_on_signals() as stop:
             while not stop.wait(0.5):
                 pass
@@ -91,17 +103,37 @@ def router(listen: tuple[str, ...], fleet_file: str | None) -> None:
 @click.command()
 @click.argument("fleet_file", type=click.Path(dir_okay=False))
 @click.option("--connect", "connect", multiple=True, help="Override the fleet's endpoints.")
-@click.option("--run-dir", type=click.Path(file_okay=False), default=None,
-              help="Where agent files and logs go (default: out/launch/<fleet>-<time>).")
+@click.option(
+    "--run-dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Where agent files and logs go (default: out/launch/<fleet>-<time>).",
+)
 @click.option("--sets", "set_list", default=None, help="Only these set ids, e.g. 0,3,5.")
-@click.option("--router/--no-router", "with_router", default=False,
-              help="Also host a router on the fleet's first connect endpoint.")
-@click.option("--token/--no-token", "hold_token", default=True,
-              help="Hold the supervisor liveliness token (agents may be armed while it lives).")
+@click.option(
+    "--router/--no-router",
+    "with_router",
+    default=False,
+    help="Also host a router on the fleet's first connect endpoint.",
+)
+@click.option(
+    "--token/--no-token",
+    "hold_token",
+    default=True,
+    help="Hold the supervisor liveliness token (agents may be armed while it lives).",
+)
 @click.option("--ready-timeout-s", type=float, default=90.0, show_default=True)
 @click.option("--live/--no-live", default=True, help="Show the live fleet table.")
-def launch(fleet_file: str, connect: tuple[str, ...], run_dir: str | None, set_list: str | None,
-           with_router: bool, hold_token: bool, ready_timeout_s: float, live: bool) -> None:
+def launch(
+    fleet_file: str,
+    connect: tuple[str, ...],
+    run_dir: str | None,
+    set_list: str | None,
+    with_router: bool,
+    hold_token: bool,
+    ready_timeout_s: float,
+    live: bool,
+) -> None:
     """Start one agent process per set of FLEET_FILE; restart crashed ones; Ctrl-C stops all.
 
     Waits for every agent's liveliness token, then watches: a lost agent is reported within
@@ -123,26 +155,41 @@ def launch(fleet_file: str, connect: tuple[str, ...], run_dir: str | None, set_l
         unknown = sorted(set(ids) - set(fleet.set_ids))
         if unknown:
             fail(f"--sets: sets {unknown} are not in {fleet_file}")
-    missing = [str(fleet.set_by_id(i).model) for i in ids
-               if fleet.set_by_id(i).model is not None and not fleet.set_by_id(i).model.exists()]
+    missing = [
+        str(fleet.set_by_id(i).model)
+        for i in ids
+        if fleet.set_by_id(i).model is not None and not fleet.set_by_id(i).model.exists()
+    ]
     if missing:
-        fail(f"{fleet_file}: model files missing: {', '.join(missing[:3])}"
-             f"{' ...' if len(missing) > 3 else ''} (identify the sets or run the demo first)")
-    rd = Path(run_dir) if run_dir else Path("out/launch") / f"{fleet.fleet}-{time.strftime('%Y%m%d-%H%M%S')}"
+        fail(
+            f"{fleet_file}: model files missing: {', '.join(missing[:3])}"
+            f"{' ...' if len(missing) > 3 else ''} (identify the sets or run the demo first)"
+        )
+    rd = (
+        Path(run_dir)
+        if run_dir
+        else Path("out/launch") / f"{fleet.fleet}-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
     with contextlib.ExitStack() as stack:
         if with_router:
             stack.enter_context(hosted_router(eps[:1]))
-        client = stack.enter_context(SupervisorClient(
-            fleet.fleet, ids, fleet.zenoh.settings(user="supervisor" if fleet.zenoh.user else None,
-                                                   connect=eps),
-            hold_token=hold_token, lost_after_s=fleet.supervisor.lost_after_s))
+        client = stack.enter_context(
+            SupervisorClient(
+                fleet.fleet,
+                ids,
+                fleet.zenoh.settings(user="supervisor" if fleet.zenoh.user else None, connect=eps),
+                hold_token=hold_token,
+                lost_after_s=fleet.supervisor.lost_after_s,
+            )
+        )
 
         def on_event(kind: str, message: str, level: str, detail: dict) -> None:
             client.event(kind, message, level=level, detail=detail)
             click.echo(f"[launcher] {message}", err=True)
 
         client.add_change_listener(
-            lambda ch: click.echo(f"[fleet] set {ch.set_id} {ch.kind}: {ch.reason}", err=True))
+            lambda ch: click.echo(f"[fleet] set {ch.set_id} {ch.kind}: {ch.reason}", err=True)
+        )
         launcher = Launcher(fleet, rd, connect=eps, set_ids=ids, on_event=on_event)
         with stop_on_signals() as stop:
             try:
@@ -154,8 +201,11 @@ def launch(fleet_file: str, connect: tuple[str, ...], run_dir: str | None, set_l
                         break
                 missing_ids = client.view.wait_live(ids, 0.0)
                 if missing_ids and not stop.is_set():
-                    click.echo(f"warning: no liveliness from sets {missing_ids} after "
-                               f"{ready_timeout_s:g} s (see {rd}/logs)", err=True)
+                    click.echo(
+                        f"warning: no liveliness from sets {missing_ids} after "
+                        f"{ready_timeout_s:g} s (see {rd}/logs)",
+                        err=True,
+                    )
                 elif not stop.is_set():
                     click.echo(f"all {len(ids)} agents live", err=True)
                 _watch(client, stop, live, render_table)
@@ -178,9 +228,13 @@ def shutdown_fleet(client, launcher, ids: list[int], disarm_timeout_s: float = 1
     """Disarm every agent (0 V; acks awaited briefly), then stop the processes by PID."""
     acks = client.command_wait(ids, "disarm", timeout_s=disarm_timeout_s)
     n_ack = sum(1 for e in acks.values() if e is not None)
-    client.event("shutdown", f"disarmed {n_ack}/{len(ids)} agents; stopping them",
-                 detail={"acked": n_ack})
+    client.event(
+        "shutdown", f"disarmed {n_ack}/{len(ids)} agents; stopping them", detail={"acked": n_ack}
+    )
     codes = launcher.stop()
-    click.echo(f"disarmed {n_ack}/{len(ids)} agents (0 V), stopped "
-               f"{sum(1 for c in codes.values() if c is not None)} processes", err=True)
+    click.echo(
+        f"disarmed {n_ack}/{len(ids)} agents (0 V), stopped "
+        f"{sum(1 for c in codes.values() if c is not None)} processes",
+        err=True,
+    )
     return codes

@@ -50,8 +50,18 @@ def validate(plan_file: str, n_sets: int | None, resolve: bool, as_json: bool) -
             fail(f"{plan_file}: flatness phase: {e}")
     rows = plan_summary(p)
     if as_json:
-        click.echo(json.dumps({"plan": p.name, "duration_s": p.duration_s, "sets": p.n_sets,
-                               "rate_hz": p.rate_hz, "phases": rows}, indent=2))
+        click.echo(
+            json.dumps(
+                {
+                    "plan": p.name,
+                    "duration_s": p.duration_s,
+                    "sets": p.n_sets,
+                    "rate_hz": p.rate_hz,
+                    "phases": rows,
+                },
+                indent=2,
+            )
+        )
         return
     click.echo(
         f"{plan_file}: ok: plan {p.name!r}, {len(p.phases)} phases, {p.duration_s:g} s, "
@@ -73,15 +83,29 @@ def _print_rows(rows: list[dict]) -> None:
 
 @plan.command()
 @click.argument("plan_file", type=click.Path(dir_okay=False))
-@click.option("--png", "png", type=click.Path(dir_okay=False), default=None,
-              help="Write a plot of every set's setpoint over time to this PNG.")
+@click.option(
+    "--png",
+    "png",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Write a plot of every set's setpoint over time to this PNG.",
+)
 @click.option("--rate-hz", type=float, default=None, help="Sample rate of the plot/CSV.")
-@click.option("--csv", "csv_out", type=click.Path(dir_okay=False), default=None,
-              help="Also write the sampled setpoints (t_s, set_0..) as CSV.")
-@click.option("--resolve/--no-resolve", default=True,
-              help="Compute flatness phases with the membrane model (else they hold).")
-def show(plan_file: str, png: str | None, rate_hz: float | None, csv_out: str | None,
-         resolve: bool) -> None:
+@click.option(
+    "--csv",
+    "csv_out",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Also write the sampled setpoints (t_s, set_0..) as CSV.",
+)
+@click.option(
+    "--resolve/--no-resolve",
+    default=True,
+    help="Compute flatness phases with the membrane model (else they hold).",
+)
+def show(
+    plan_file: str, png: str | None, rate_hz: float | None, csv_out: str | None, resolve: bool
+) -> None:
     """Print the phase table and, with --png, plot every set's setpoint over time."""
     p = _load(plan_file)
     if resolve and p.unresolved_flatness():
@@ -96,8 +120,9 @@ def show(plan_file: str, png: str | None, rate_hz: float | None, csv_out: str | 
     t, sp = p.sample(rate_hz)
     if csv_out:
         header = "t_s," + ",".join(f"set_{i}" for i in range(p.n_sets))
-        np.savetxt(csv_out, np.column_stack([t, sp]), delimiter=",", header=header,
-                   comments="", fmt="%.6g")
+        np.savetxt(
+            csv_out, np.column_stack([t, sp]), delimiter=",", header=header, comments="", fmt="%.6g"
+        )
         click.echo(f"wrote {csv_out}")
     if png:
         plot_plan(p, t, sp, Path(png))
@@ -118,8 +143,14 @@ def plot_plan(p: Plan, t: np.ndarray, sp: np.ndarray, out: Path) -> None:
     for ph in p.phases:
         if ph.index % 2:
             ax.axvspan(ph.t0_s, ph.t1_s, color="0.93", zorder=0)
-        ax.text(ph.t0_s + 0.5, p.limits.tension_max_n, ph.name, fontsize=7, va="top",
-                rotation=90 if ph.duration_s < 0.08 * p.duration_s else 0)
+        ax.text(
+            ph.t0_s + 0.5,
+            p.limits.tension_max_n,
+            ph.name,
+            fontsize=7,
+            va="top",
+            rotation=90 if ph.duration_s < 0.08 * p.duration_s else 0,
+        )
     ax.axhline(p.limits.tension_min_n, color="r", lw=0.6, ls="--")
     ax.axhline(p.limits.tension_max_n, color="r", lw=0.6, ls="--")
     ax.set_xlabel("plan time (s)")
@@ -135,10 +166,15 @@ def plot_plan(p: Plan, t: np.ndarray, sp: np.ndarray, out: Path) -> None:
 
 
 @plan.command()
-@click.option("--disturbance", default="hot-spot", show_default=True,
-              help="none, hot-spot, quadratic or dead-set:N.")
-@click.option("--out", "out", type=click.Path(dir_okay=False), required=True,
-              help="Plan TOML to write.")
+@click.option(
+    "--disturbance",
+    default="hot-spot",
+    show_default=True,
+    help="none, hot-spot, quadratic or dead-set:N.",
+)
+@click.option(
+    "--out", "out", type=click.Path(dir_okay=False), required=True, help="Plan TOML to write."
+)
 @click.option("--sets", "n_sets", type=int, default=20, show_default=True)
 @click.option("--duration-s", type=float, default=30.0, show_default=True)
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")

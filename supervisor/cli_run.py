@@ -29,10 +29,19 @@ DEFAULT_FLEET = Path(__file__).resolve().parent / "fleets" / "sim20.toml"
 def fleet_options(fn):
     """--fleet FILE and --connect EP, shared by every command here."""
 
-    @click.option("--fleet", "fleet_file", type=click.Path(dir_okay=False), default=None,
-                  help=f"Fleet file (default: {DEFAULT_FLEET.name}, the simulated 20-set fleet).")
-    @click.option("--connect", "connect", multiple=True,
-                  help="Zenoh endpoint(s), overriding the fleet file's.")
+    @click.option(
+        "--fleet",
+        "fleet_file",
+        type=click.Path(dir_okay=False),
+        default=None,
+        help=f"Fleet file (default: {DEFAULT_FLEET.name}, the simulated 20-set fleet).",
+    )
+    @click.option(
+        "--connect",
+        "connect",
+        multiple=True,
+        help="Zenoh endpoint(s), overriding the fleet file's.",
+    )
     @functools.wraps(fn)
     def wrapper(*a, fleet_file=None, connect=(), **kw):
         try:
@@ -68,8 +77,10 @@ def _targets(fleet: FleetConfig, set_id: int | None, all_: bool, default_all: bo
         fail("give --set-id N or --all, not both")
     if set_id is not None:
         if set_id not in fleet.set_ids:
-            fail(f"set {set_id} is not in fleet {fleet.fleet!r} (sets {fleet.set_ids[0]}.."
-                 f"{fleet.set_ids[-1]})")
+            fail(
+                f"set {set_id} is not in fleet {fleet.fleet!r} (sets {fleet.set_ids[0]}.."
+                f"{fleet.set_ids[-1]})"
+            )
         return [set_id]
     if all_ or default_all:
         return fleet.set_ids
@@ -83,20 +94,41 @@ def _targets(fleet: FleetConfig, set_id: int | None, all_: bool, default_all: bo
 @click.command()
 @click.argument("plan_file", type=click.Path(dir_okay=False))
 @fleet_options
-@click.option("--policy", type=click.Choice(["hold", "continue", "abort"]), default=None,
-              help="A lost or faulted set: the others hold (default), continue, or abort.")
+@click.option(
+    "--policy",
+    type=click.Choice(["hold", "continue", "abort"]),
+    default=None,
+    help="A lost or faulted set: the others hold (default), continue, or abort.",
+)
 @click.option("--hold-timeout-s", type=float, default=None, help="Abort after holding this long.")
-@click.option("--launch/--no-launch", "do_launch", default=False,
-              help="Also start the fleet's agents (and stop them at the end).")
-@click.option("--router/--no-router", "with_router", default=False,
-              help="Also host a zenoh router on the first endpoint.")
+@click.option(
+    "--launch/--no-launch",
+    "do_launch",
+    default=False,
+    help="Also start the fleet's agents (and stop them at the end).",
+)
+@click.option(
+    "--router/--no-router",
+    "with_router",
+    default=False,
+    help="Also host a zenoh router on the first endpoint.",
+)
 @click.option("--arm/--no-arm", default=True, help="Arm every set at the start.")
 @click.option("--disarm-at-end/--keep-armed", default=True, show_default=True)
 @click.option("--live/--no-live", default=None, help="Live table (default: on a terminal).")
 @click.option("--json", "as_json", is_flag=True, help="Print the outcome as JSON.")
-def run(plan_file: str, fleet: FleetConfig, policy: str | None, hold_timeout_s: float | None,
-        do_launch: bool, with_router: bool, arm: bool, disarm_at_end: bool, live: bool | None,
-        as_json: bool) -> None:
+def run(
+    plan_file: str,
+    fleet: FleetConfig,
+    policy: str | None,
+    hold_timeout_s: float | None,
+    do_launch: bool,
+    with_router: bool,
+    arm: bool,
+    disarm_at_end: bool,
+    live: bool | None,
+    as_json: bool,
+) -> None:
     """Stream PLAN_FILE's setpoints to the fleet with a progress bar and a live table.
 
     Exit code: 0 the plan completed with every set tracking, 3 it completed but some set was
@@ -121,18 +153,40 @@ def run(plan_file: str, fleet: FleetConfig, policy: str | None, hold_timeout_s: 
             from supervisor.launcher import Launcher
 
             rd = Path("out/run") / f"{fleet.fleet}-{time.strftime('%Y%m%d-%H%M%S')}"
-            launcher = Launcher(fleet, rd, on_event=lambda k, m, lv, d: client.event(
-                k, m, level=lv, detail=d))
+            launcher = Launcher(
+                fleet, rd, on_event=lambda k, m, lv, d: client.event(k, m, level=lv, detail=d)
+            )
             stack.callback(launcher.stop)
             launcher.start()
-        result = run_plan(plan, client, fleet, policy=policy, hold_timeout_s=hold_timeout_s,
-                          arm=arm, disarm_at_end=disarm_at_end, live=live, stop=stop)
+        result = run_plan(
+            plan,
+            client,
+            fleet,
+            policy=policy,
+            hold_timeout_s=hold_timeout_s,
+            arm=arm,
+            disarm_at_end=disarm_at_end,
+            live=live,
+            stop=stop,
+        )
     print_result(result, as_json)
     sys.exit(result.exit_code)
 
 
-def run_plan(plan, client, fleet: FleetConfig, *, policy=None, hold_timeout_s=None, arm=True,
-             disarm_at_end=True, live=False, stop=None, log=None):
+def run_plan(
+    plan,
+    client,
+    fleet: FleetConfig,
+    *,
+    policy=None,
+    hold_timeout_s=None,
+    arm=True,
+    disarm_at_end=True,
+    live=False,
+    stop=None,
+    log=None,
+    on_runner=None,
+):
     """Run a plan with the fleet's policy; a rich progress bar and table when ``live``."""
     from supervisor.runner import PlanRunner
 
@@ -143,15 +197,23 @@ def run_plan(plan, client, fleet: FleetConfig, *, policy=None, hold_timeout_s=No
 
             solver = plan_solver()
         except ImportError as e:
-            click.echo(f"warning: no flatness planner ({e}); flatness phases cannot be "
-                       "computed", err=True)
+            click.echo(
+                f"warning: no flatness planner ({e}); flatness phases cannot be computed", err=True
+            )
     messages: list[str] = []
     log = log or (lambda m: messages.append(m) if live else click.echo(m, err=True))
     runner = PlanRunner(
-        plan, client, policy=policy or fleet.supervisor.policy,
+        plan,
+        client,
+        policy=policy or fleet.supervisor.policy,
         hold_timeout_s=hold_timeout_s or fleet.supervisor.hold_timeout_s,
-        flatness_solver=solver, arm=arm, disarm_at_end=disarm_at_end, log=log,
+        flatness_solver=solver,
+        arm=arm,
+        disarm_at_end=disarm_at_end,
+        log=log,
     )
+    if on_runner is not None:
+        on_runner(runner)
     if not live:
         return runner.run(stop)
     from rich.console import Group
@@ -161,21 +223,28 @@ def run_plan(plan, client, fleet: FleetConfig, *, policy=None, hold_timeout_s=No
 
     from supervisor.fleet_view import render_table
 
-    prog = Progress(TextColumn("[bold]{task.description}"), BarColumn(),
-                    TextColumn("{task.completed:>6.1f}/{task.total:.0f} s"), TimeRemainingColumn())
+    prog = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed:>6.1f}/{task.total:.0f} s"),
+        TimeRemainingColumn(),
+    )
     task = prog.add_task(plan.name, total=plan.duration_s)
 
     def frame():
         ph = plan.phases[max(runner.phase_index, 0)]
-        head = Text(f"phase {ph.index} {ph.name} ({ph.kind})"
-                    + ("  HOLDING" if runner.holding else "")
-                    + (f"  down: {sorted(runner.down)}" if runner.down else ""))
+        head = Text(
+            f"phase {ph.index} {ph.name} ({ph.kind})"
+            + ("  HOLDING" if runner.holding else "")
+            + (f"  down: {sorted(runner.down)}" if runner.down else "")
+        )
         sp = {i: float(runner.setpoints_n[i]) for i in runner.set_ids}
         tail = Text("\n".join(messages[-6:]), style="dim")
         return Group(prog, head, render_table(client.view, setpoints_n=sp), tail)
 
     last = [0.0]
     with Live(frame(), refresh_per_second=4, transient=False) as lv:
+
         def on_tick(r):
             prog.update(task, completed=r.plan_t_s)
             now = time.monotonic()
@@ -191,23 +260,40 @@ def run_plan(plan, client, fleet: FleetConfig, *, policy=None, hold_timeout_s=No
 
 
 def print_result(res, as_json: bool) -> None:
-    rows = {sid: {"rms_n": s.rms_n, "max_abs_n": s.max_abs_n, "samples": s.n}
-            for sid, s in res.stats.items()}
+    rows = {
+        sid: {"rms_n": s.rms_n, "max_abs_n": s.max_abs_n, "samples": s.n}
+        for sid, s in res.stats.items()
+    }
     if as_json:
-        click.echo(json.dumps({
-            "completed": res.completed, "exit_code": res.exit_code, "reason": res.reason,
-            "plan_t_s": res.plan_t_s, "wall_s": res.wall_s, "held_s": res.held_s,
-            "down_at_end": res.down_at_end, "recomputes": res.recomputes,
-            "late_ticks": res.late_ticks, "sets": rows,
-        }, default=lambda x: None if x != x else x))
+        click.echo(
+            json.dumps(
+                {
+                    "completed": res.completed,
+                    "exit_code": res.exit_code,
+                    "reason": res.reason,
+                    "plan_t_s": res.plan_t_s,
+                    "wall_s": res.wall_s,
+                    "held_s": res.held_s,
+                    "down_at_end": res.down_at_end,
+                    "recomputes": res.recomputes,
+                    "late_ticks": res.late_ticks,
+                    "sets": rows,
+                },
+                default=lambda x: None if x != x else x,
+            )
+        )
         return
-    click.echo(f"plan {'completed' if res.completed else 'NOT completed'}: {res.reason} "
-               f"(plan time {res.plan_t_s:.1f} s, wall {res.wall_s:.1f} s, held "
-               f"{res.held_s:.1f} s)", err=True)
+    click.echo(
+        f"plan {'completed' if res.completed else 'NOT completed'}: {res.reason} "
+        f"(plan time {res.plan_t_s:.1f} s, wall {res.wall_s:.1f} s, held "
+        f"{res.held_s:.1f} s)",
+        err=True,
+    )
     click.echo("set  rms error N  max |error| N  samples", err=True)
     for sid, r in rows.items():
-        click.echo(f"{sid:>3}  {r['rms_n']:>11.3f}  {r['max_abs_n']:>13.3f}  {r['samples']:>7}",
-                   err=True)
+        click.echo(
+            f"{sid:>3}  {r['rms_n']:>11.3f}  {r['max_abs_n']:>13.3f}  {r['samples']:>7}", err=True
+        )
 
 
 # ---------------------------------------------------------------------------------- one-offs
@@ -215,8 +301,13 @@ def print_result(res, as_json: bool) -> None:
 
 @click.command()
 @fleet_options
-@click.option("--wait-s", type=float, default=1.5, show_default=True,
-              help="How long to listen for tokens and states.")
+@click.option(
+    "--wait-s",
+    type=float,
+    default=1.5,
+    show_default=True,
+    help="How long to listen for tokens and states.",
+)
 @click.option("--json", "as_json", is_flag=True)
 def status(fleet: FleetConfig, wait_s: float, as_json: bool) -> None:
     """Show every set's link, mode, setpoint, tension, voltage and faults once."""
@@ -232,16 +323,20 @@ def status(fleet: FleetConfig, wait_s: float, as_json: bool) -> None:
             out = []
             for st in sts:
                 s = st.state
-                out.append({
-                    "set_id": st.set_id, "link": st.link, "mode": st.mode,
-                    "state_age_s": st.state_age_s,
-                    "setpoint_n": s.setpoint_n if s else None,
-                    "tension_n": s.tension_n if s else None,
-                    "voltage_v": s.voltage_v if s else None,
-                    "temperature_c": s.temperature_c if s else None,
-                    "faults": list(st.faults),
-                    "missed_deadlines": s.missed_deadlines if s else None,
-                })
+                out.append(
+                    {
+                        "set_id": st.set_id,
+                        "link": st.link,
+                        "mode": st.mode,
+                        "state_age_s": st.state_age_s,
+                        "setpoint_n": s.setpoint_n if s else None,
+                        "tension_n": s.tension_n if s else None,
+                        "voltage_v": s.voltage_v if s else None,
+                        "temperature_c": s.temperature_c if s else None,
+                        "faults": list(st.faults),
+                        "missed_deadlines": s.missed_deadlines if s else None,
+                    }
+                )
             click.echo(json.dumps({"fleet": fleet.fleet, "sets": out}))
         else:
             Console(stderr=False).print(render_table(c.view))
@@ -255,9 +350,13 @@ def status(fleet: FleetConfig, wait_s: float, as_json: bool) -> None:
 @fleet_options
 @click.option("--set-id", type=int, required=True)
 @click.option("--tension-n", type=float, required=True, help="Setpoint (N).")
-@click.option("--hold-s", type=float, default=0.0, show_default=True,
-              help="Keep streaming it this long at 10 Hz (holding the supervisor token); "
-                   "0 sends it once.")
+@click.option(
+    "--hold-s",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="Keep streaming it this long at 10 Hz (holding the supervisor token); 0 sends it once.",
+)
 def set_tension(fleet: FleetConfig, set_id: int, tension_n: float, hold_s: float) -> None:
     """Send one tension setpoint to one set.
 
@@ -283,8 +382,15 @@ def set_tension(fleet: FleetConfig, set_id: int, tension_n: float, hold_s: float
     click.echo(f"set {set_id}: setpoint {tension_n:g} N sent (seq {seq})")
 
 
-def _one_off(cmd: str, fleet: FleetConfig, set_id: int | None, all_: bool,
-             timeout_s: float, token: bool, as_json: bool) -> None:
+def _one_off(
+    cmd: str,
+    fleet: FleetConfig,
+    set_id: int | None,
+    all_: bool,
+    timeout_s: float,
+    token: bool,
+    as_json: bool,
+) -> None:
     ids = _targets(fleet, set_id, all_, default_all=False)
     with _client(fleet, token=token, ids=ids) as c:
         c.view.wait_live(ids, min(timeout_s, 1.5))
@@ -297,14 +403,22 @@ def _one_off(cmd: str, fleet: FleetConfig, set_id: int | None, all_: bool,
             rows.append({"set_id": sid, "result": "no answer", "message": ""})
         else:
             bad += ev.kind != "ack"
-            rows.append({"set_id": sid, "result": ev.kind, "message": ev.message,
-                         "mode": ev.detail.get("mode")})
+            rows.append(
+                {
+                    "set_id": sid,
+                    "result": ev.kind,
+                    "message": ev.message,
+                    "mode": ev.detail.get("mode"),
+                }
+            )
     if as_json:
         click.echo(json.dumps({"cmd": cmd, "sets": rows}))
     else:
         for r in rows:
-            click.echo(f"set {r['set_id']}: {cmd} {r['result']}"
-                       + (f": {r['message']}" if r["message"] else ""))
+            click.echo(
+                f"set {r['set_id']}: {cmd} {r['result']}"
+                + (f": {r['message']}" if r["message"] else "")
+            )
     sys.exit(1 if bad else 0)
 
 
@@ -313,10 +427,18 @@ def _lifecycle_command(cmd: str, doc: str):
     @fleet_options
     @click.option("--set-id", type=int, default=None)
     @click.option("--all", "all_", is_flag=True, help="Every set of the fleet.")
-    @click.option("--timeout-s", type=float, default=2.0, show_default=True,
-                  help="How long to wait for the acknowledgements.")
-    @click.option("--token/--no-token", default=False,
-                  help="Hold the supervisor token meanwhile (agents go safe when it goes).")
+    @click.option(
+        "--timeout-s",
+        type=float,
+        default=2.0,
+        show_default=True,
+        help="How long to wait for the acknowledgements.",
+    )
+    @click.option(
+        "--token/--no-token",
+        default=False,
+        help="Hold the supervisor token meanwhile (agents go safe when it goes).",
+    )
     @click.option("--json", "as_json", is_flag=True)
     def command(fleet, set_id, all_, timeout_s, token, as_json):
         _one_off(cmd, fleet, set_id, all_, timeout_s, token, as_json)
@@ -325,7 +447,8 @@ def _lifecycle_command(cmd: str, doc: str):
 
 
 arm = _lifecycle_command(
-    "arm", "Arm one set or all (closed loop on its setpoint). Needs a running supervisor.")
+    "arm", "Arm one set or all (closed loop on its setpoint). Needs a running supervisor."
+)
 disarm = _lifecycle_command("disarm", "Disarm one set or all: 0 V, still reading.")
 estop = _lifecycle_command("estop", "Emergency stop one set or all: 0 V, latched until reset.")
 
@@ -334,14 +457,28 @@ estop = _lifecycle_command("estop", "Emergency stop one set or all: 0 V, latched
 @fleet_options
 @click.option("--set-id", type=int, default=None)
 @click.option("--all", "all_", is_flag=True, help="Every set, one after the other.")
-@click.option("--parallel", is_flag=True,
-              help="All at once (the sets couple through the membrane: the models suffer).")
+@click.option(
+    "--parallel",
+    is_flag=True,
+    help="All at once (the sets couple through the membrane: the models suffer).",
+)
 @click.option("--duration-s", type=float, default=None, help="Experiment length (agent default).")
 @click.option("--model", "model_kind", default=None, help="maxwell, preisach, ...")
-@click.option("--timeout-s", type=float, default=None,
-              help="Give up on a set after this long (default: duration + 120 s).")
-def identify(fleet: FleetConfig, set_id: int | None, all_: bool, parallel: bool,
-             duration_s: float | None, model_kind: str | None, timeout_s: float | None) -> None:
+@click.option(
+    "--timeout-s",
+    type=float,
+    default=None,
+    help="Give up on a set after this long (default: duration + 120 s).",
+)
+def identify(
+    fleet: FleetConfig,
+    set_id: int | None,
+    all_: bool,
+    parallel: bool,
+    duration_s: float | None,
+    model_kind: str | None,
+    timeout_s: float | None,
+) -> None:
     """Identify one set's model (or all, one at a time): decaying-sine run, then the fit.
 
     One set at a time by default because the sets are coupled through the membrane: a
@@ -365,14 +502,22 @@ def identify(fleet: FleetConfig, set_id: int | None, all_: bool, parallel: bool,
             for sid, ev in acks.items():
                 if ev is None or ev.kind != "ack":
                     failures += 1
-                    click.echo(f"set {sid}: identify refused: "
-                               f"{ev.message if ev else 'no answer'}", err=True)
+                    click.echo(
+                        f"set {sid}: identify refused: {ev.message if ev else 'no answer'}",
+                        err=True,
+                    )
                 else:
                     running.append(sid)
                     click.echo(f"set {sid}: {ev.message}", err=True)
-            limit = timeout_s or ((duration_s or float(
-                next((e.detail.get("duration_s", 150.0) for e in acks.values() if e), 150.0)
-            )) + 120.0)
+            limit = timeout_s or (
+                (
+                    duration_s
+                    or float(
+                        next((e.detail.get("duration_s", 150.0) for e in acks.values() if e), 150.0)
+                    )
+                )
+                + 120.0
+            )
             deadline = time.monotonic() + limit
             while running and time.monotonic() < deadline:
                 time.sleep(0.5)
@@ -383,8 +528,7 @@ def identify(fleet: FleetConfig, set_id: int | None, all_: bool, parallel: bool,
                             running.remove(sid)
                             break
                         if ev.kind == "fault" or "aborted" in ev.message:
-                            click.echo(f"set {sid}: identification failed: {ev.message}",
-                                       err=True)
+                            click.echo(f"set {sid}: identification failed: {ev.message}", err=True)
                             failures += 1
                             running.remove(sid)
                             break

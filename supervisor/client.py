@@ -170,7 +170,11 @@ class SupervisorClient:
         done = threading.Event()
 
         def listener(ev: wire.Event) -> None:
-            if ev.set_id in seqs and got.get(ev.set_id) is None and is_ack_for(ev, seqs[ev.set_id], cmd):
+            if (
+                ev.set_id in seqs
+                and got.get(ev.set_id) is None
+                and is_ack_for(ev, seqs[ev.set_id], cmd)
+            ):
                 got[ev.set_id] = ev
                 if all(v is not None for v in got.values()):
                     done.set()
@@ -204,10 +208,18 @@ class SupervisorClient:
             self._ev_pub.put(wire.encode(msg))
         except wire.WireError:
             # a detail that does not fit the contract must not stop the supervisor
-            self._ev_pub.put(wire.encode(
-                wire.SupervisorEvent(fleet=self.fleet, seq=seq, t_ns=msg.t_ns, kind=msg.kind,
-                                     message=msg.message, level=level)
-            ))
+            self._ev_pub.put(
+                wire.encode(
+                    wire.SupervisorEvent(
+                        fleet=self.fleet,
+                        seq=seq,
+                        t_ns=msg.t_ns,
+                        kind=msg.kind,
+                        message=msg.message,
+                        level=level,
+                    )
+                )
+            )
 
 
 def is_ack_for(ev: wire.Event, seq: int, cmd: str) -> bool:

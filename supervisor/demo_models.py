@@ -1,10 +1,13 @@
 """Identified models for the simulated fleet, cached: fit once per plant, reuse afterwards.
 
-Each set of ``sma-sim fleet`` is a plant with its own manufacturing spread. The demo needs a
-model per set; identifying them live (150 s open loop each, one at a time because the sets
-couple) would take most of an hour, so the same experiment (the agent's decaying-sine run,
-:class:`actuator_agent.agent_config.IdentifyConfig`) is run on the *same* simulated plant
-offline and fitted with :func:`actuator_agent.identify.identify`. Models are cached under
+Each set of ``sma-sim fleet`` is a plant with its own manufacturing spread, coupled to the
+others through the membrane. The demo needs a model per set; identifying them live (150 s
+open loop each, one at a time because the sets couple) would take most of an hour, so the
+same experiment (the agent's decaying-sine run, :class:`actuator_agent.agent_config
+.IdentifyConfig`) is run on the *same* simulated fleet (:class:`sim.fleet.SimFleet`, same
+seed, membrane included) faster than real time: set i follows the decaying sine while the
+others sit at 0 V, read through the same noisy gauge and calibration the agents use, and the
+record is fitted with :func:`actuator_agent.identify.identify`. Models are cached under
 ``.cache/models/<key>/set_<i>.json`` where the key hashes the plant parameters, the
 experiment and the model kind, so a changed plant or experiment is never served a stale
 model. The cache folder ignores itself in git (its own ``.gitignore``).
@@ -37,11 +40,38 @@ def fleet_plant_params(n_sets: int, seed: int) -> list[Any]:
     """The PlantParams of every set exactly as ``sma-sim fleet --seed seed`` builds them."""
     from sim.fleet import SimFleet
 
-    fl = SimFleet(n_sets=n_sets, seed=seed)
-    params = getattr(fl, "set_params", None)
-    if params is None:
-        raise RuntimeError("sim.fleet.SimFleet exposes no per-set parameters (set_params)")
-    return list(params)
+    return list(SimFleet(n_sets=n_sets, seed=seed, membrane=False).params)
+
+
+_FLEETS: dict[tuple[int, int], Any] = {}
+
+
+def _fleet(n_sets: int, seed: int) -> Any:
+    """One coupled SimFleet per worker process (building the membrane takes a moment)."""
+    key = (n_sets, seed)
+    if key not in _FLEETS:
+        from sim.fleet import SimFleet
+
+        _FLEETS[key] = SimFleet(n_sets=n_sets, seed=seed)
+    return _FLEETS[key]
+
+
+def run_experiment(n_sets: int, seed: int, set_id: int, u_v: Any, period_s: float) -> dict:
+    """Set ``set_id`` of the coupled fleet follows ``u_v`` (others at 0 V), read per sample
+    through its gauge and calibration; returns t_s, voltage_v, tension_n arrays."""
+    import numpy as np
+
+    fl = _fleet(n_sets, seed)
+    fl.reset()
+    p = fl.params[set_id]
+    u = np.asarray(u_v, dtype=float)
+    y = np.empty_like(u)
+    volts = np.zeros(n_sets)
+    for k in range(len(u)):
+        y[k] = (fl.gauge_v()[set_id] - p.calib_offset_v) * p.calib_n_per_v
+        volts[set_id] = u[k]
+        fl.advance(volts, period_s)
+    return {"t_s": np.arange(len(u)) * period_s, "voltage_v": u, "tension_n": y}
 
 
 def experiment_config(model_kind: str | None = None, input_kind: str | None = None):
@@ -67,29 +97,33 @@ def cache_key(params: list[Any], icfg: Any, rate_hz: float) -> str:
 
 def _identify_one(args: tuple) -> tuple[int, str, float, float]:
     """Worker: open-loop experiment on one plant, fit, save; returns (i, path, nrmse, s)."""
-    i, params, seed, icfg, rate_hz, out = args
+    i, n_sets, seed, icfg, rate_hz, out = args
     import time
-
-    import numpy as np
 
     from actuator_agent import identify
     from actuator_agent.records import Record
-    from sim.plant import run_openloop
     from sim.signals import decaying_sine, time_axis
 
     t0 = time.perf_counter()
     period_s = 1.0 / rate_hz
     t = time_axis(icfg.duration_s, period_s)
-    u = decaying_sine(icfg.freq_hz, t, decay_s=icfg.decay_s, amplitude_v=icfg.amplitude_v,
-                      offset_v=icfg.offset_v)
-    r = run_openloop(np.asarray(u, dtype=float), period_s, params=params, seed=seed)
-    rec = Record.from_arrays(r["t_s"], r["voltage_v"], r["tension_n"],
-                             source=f"simulated set {i} (demo model cache)")
+    u = decaying_sine(
+        icfg.freq_hz, t, decay_s=icfg.decay_s, amplitude_v=icfg.amplitude_v, offset_v=icfg.offset_v
+    )
+    r = run_experiment(n_sets, seed, i, u, period_s)
+    rec = Record.from_arrays(
+        r["t_s"], r["voltage_v"], r["tension_n"], source=f"simulated set {i} (demo model cache)"
+    )
     res = identify.identify([rec], icfg.model, input_kind=icfg.input_kind)
     model = res.model
     prov = dict(getattr(model, "provenance", {}) or {})
-    prov.update(set_id=i, plant="sim.fleet.SimFleet set", plant_seed=seed,
-                experiment=dataclasses.asdict(icfg), fit_nrmse=float(res.fit_nrmse))
+    prov.update(
+        set_id=i,
+        plant="sim.fleet.SimFleet set",
+        plant_seed=seed,
+        experiment=dataclasses.asdict(icfg),
+        fit_nrmse=float(res.fit_nrmse),
+    )
     model.provenance = prov
     model.save(out)
     return i, str(out), float(res.fit_nrmse), time.perf_counter() - t0
@@ -115,7 +149,7 @@ def ensure_models(
     paths = [d / f"set_{i}.json" for i in range(n_sets)]
     todo = [i for i, p in enumerate(paths) if not p.exists()]
     if todo:
-        jobs = [(i, params[i], seed * 1000 + i, icfg, rate_hz, paths[i]) for i in todo]
+        jobs = [(i, n_sets, seed, icfg, rate_hz, paths[i]) for i in todo]
         n_workers = workers or max(1, min(len(todo), os.cpu_count() or 1))
         if n_workers == 1:
             results = map(_identify_one, jobs)

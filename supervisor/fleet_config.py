@@ -95,7 +95,9 @@ class ZenohFleetSettings:
     key: Path | None = None
     acl_file: Path | None = None
 
-    def settings(self, *, user: str | None = None, connect: list[str] | None = None) -> ZenohSettings:
+    def settings(
+        self, *, user: str | None = None, connect: list[str] | None = None
+    ) -> ZenohSettings:
         """A ZenohSettings for one process of the fleet (password read from its file)."""
         password = None
         if self.password_file is not None:
@@ -233,7 +235,7 @@ def load_fleet(path: str | Path) -> FleetConfig:
         c.fail(k, "unknown top-level key (expected fleet, zenoh, supervisor, defaults, set)")
     fleet = data.get("fleet")
     if fleet is None:
-        raise ConfigFileError(p, "missing the fleet name (fleet = \"...\")", key="fleet", line=1)
+        raise ConfigFileError(p, 'missing the fleet name (fleet = "...")', key="fleet", line=1)
     try:
         wire.check_fleet(fleet)
     except ValueError as e:
@@ -247,8 +249,13 @@ def load_fleet(path: str | Path) -> FleetConfig:
         c.fail("defaults", "must be a table")
     for k in defaults:
         if k not in SET_KEYS or k == "id":
-            c.fail(f"defaults.{k}", f"unknown key (expected one of {', '.join(SET_KEYS[1:])})",
-                   "defaults", None, k)
+            c.fail(
+                f"defaults.{k}",
+                f"unknown key (expected one of {', '.join(SET_KEYS[1:])})",
+                "defaults",
+                None,
+                k,
+            )
 
     raw_sets = data.get("set")
     if raw_sets is None:
@@ -260,8 +267,9 @@ def load_fleet(path: str | Path) -> FleetConfig:
     for i, raw in enumerate(raw_sets):
         s = _parse_set(c, i, {**defaults, **raw}, raw, defaults)
         if s.id in seen:
-            c.fail(f"set[{i}].id", f"duplicate set id {s.id} (also set[{seen[s.id]}])", "set", i,
-                   "id")
+            c.fail(
+                f"set[{i}].id", f"duplicate set id {s.id} (also set[{seen[s.id]}])", "set", i, "id"
+            )
         seen[s.id] = i
         sets.append(s)
     return FleetConfig(fleet=fleet, sets=sets, zenoh=zen, supervisor=sup, path=p.resolve())
@@ -271,23 +279,36 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
     if not isinstance(z, dict):
         c.fail("zenoh", "must be a table")
     out = ZenohFleetSettings()
-    allowed = {"connect", "listen", "mode", "lease_ms", "user", "password_file", "root_ca",
-               "cert", "key", "acl_file"}
+    allowed = {
+        "connect",
+        "listen",
+        "mode",
+        "lease_ms",
+        "user",
+        "password_file",
+        "root_ca",
+        "cert",
+        "key",
+        "acl_file",
+    }
     for k, v in z.items():
         key = f"zenoh.{k}"
         if k not in allowed:
-            c.fail(key, f"unknown key (expected one of {', '.join(sorted(allowed))})", "zenoh",
-                   None, k)
+            c.fail(
+                key, f"unknown key (expected one of {', '.join(sorted(allowed))})", "zenoh", None, k
+            )
         if k in ("connect", "listen"):
             if isinstance(v, str):
                 v = [v]
             if not isinstance(v, list) or not all(isinstance(e, str) for e in v):
-                c.fail(key, "must be a list of endpoints like \"tcp/127.0.0.1:7447\"", "zenoh",
-                       None, k)
+                c.fail(
+                    key, 'must be a list of endpoints like "tcp/127.0.0.1:7447"', "zenoh", None, k
+                )
             for e in v:
                 if not re.match(r"^(tcp|udp|tls|quic|unixsock-stream|ws)/.+", e):
-                    c.fail(key, f"endpoint {e!r} must look like tcp/127.0.0.1:7447", "zenoh",
-                           None, k)
+                    c.fail(
+                        key, f"endpoint {e!r} must look like tcp/127.0.0.1:7447", "zenoh", None, k
+                    )
             setattr(out, k, list(v))
         elif k == "mode":
             if v not in ("client", "peer"):
@@ -304,8 +325,13 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
         else:
             setattr(out, k, c.path_of(v, key, "zenoh", None, k))
     if (out.cert is None) != (out.key is None):
-        c.fail("zenoh.cert", "cert and key must be given together", "zenoh", None,
-               "cert" if out.cert else "key")
+        c.fail(
+            "zenoh.cert",
+            "cert and key must be given together",
+            "zenoh",
+            None,
+            "cert" if out.cert else "key",
+        )
     if not out.connect and not out.listen:
         c.fail("zenoh.connect", "give at least one connect or listen endpoint", "zenoh")
     return out
@@ -319,8 +345,9 @@ def _parse_supervisor(c: _Checker, s: Any) -> SupervisorSettings:
         key = f"supervisor.{k}"
         if k == "policy":
             if v not in POLICIES:
-                c.fail(key, f"must be one of {', '.join(POLICIES)}, got {v!r}", "supervisor",
-                       None, k)
+                c.fail(
+                    key, f"must be one of {', '.join(POLICIES)}, got {v!r}", "supervisor", None, k
+                )
             out.policy = v
         elif k == "max_restarts":
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 1000:
@@ -328,12 +355,19 @@ def _parse_supervisor(c: _Checker, s: Any) -> SupervisorSettings:
             out.max_restarts = v
         elif k in ("hold_timeout_s", "lost_after_s", "restart_backoff_s", "restart_backoff_max_s"):
             if not is_finite_number(v) or v <= 0:
-                c.fail(key, f"must be a positive number of seconds, got {v!r}", "supervisor",
-                       None, k)
+                c.fail(
+                    key, f"must be a positive number of seconds, got {v!r}", "supervisor", None, k
+                )
             setattr(out, k, float(v))
         else:
-            c.fail(key, "unknown key (expected policy, hold_timeout_s, lost_after_s, "
-                   "max_restarts, restart_backoff_s, restart_backoff_max_s)", "supervisor", None, k)
+            c.fail(
+                key,
+                "unknown key (expected policy, hold_timeout_s, lost_after_s, "
+                "max_restarts, restart_backoff_s, restart_backoff_max_s)",
+                "supervisor",
+                None,
+                k,
+            )
     return out
 
 

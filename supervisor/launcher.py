@@ -215,7 +215,7 @@ class Launcher:
             cfg_path = self.run_dir / "agents" / f"set_{sid}.toml"
             cfg_path.write_text(agent_file_text(fleet, s, self.connect))
             argv = fleet.agent_argv(s, connect=self.connect, exe=self.exe)
-            argv += ["--config", str(cfg_path)] + list(extra_args or [])
+            argv += ["--config", str(cfg_path), *(extra_args or [])]
             self.procs[sid] = AgentProc(sid, argv, self.run_dir / "logs" / f"agent_{sid}.log")
 
     # ------------------------------------------------------------------ events
@@ -234,14 +234,20 @@ class Launcher:
         ap.started_mono = time.monotonic()
         ap.next_start_mono = None
 
-    def start(self) -> None:
-        """Start every agent and the monitor thread (restarts happen there)."""
-        with self._lock:
-            for ap in self.procs.values():
+    def start(self, stagger_s: float = 0.0) -> None:
+        """Start every agent (``stagger_s`` apart, to spread their start-up CPU) and the
+        monitor thread (restarts happen there)."""
+        for k, ap in enumerate(self.procs.values()):
+            if k and stagger_s > 0:
+                time.sleep(stagger_s)
+            with self._lock:
                 if not ap.running():
                     self._spawn(ap)
-        self._emit("launch", f"started {len(self.procs)} agents",
-                   pids={str(k): v for k, v in self.pids().items()})
+        self._emit(
+            "launch",
+            f"started {len(self.procs)} agents",
+            pids={str(k): v for k, v in self.pids().items()},
+        )
         if self._monitor is None:
             self._monitor = threading.Thread(target=self._watch, name="launcher", daemon=True)
             self._monitor.start()
@@ -257,7 +263,11 @@ class Launcher:
             if self._stopping:
                 return
             for ap in self.procs.values():
-                if ap.popen is not None and ap.popen.poll() is not None and ap.next_start_mono is None:
+                if (
+                    ap.popen is not None
+                    and ap.popen.poll() is not None
+                    and ap.next_start_mono is None
+                ):
                     rc = ap.popen.returncode
                     ap.exits.append(rc)
                     ran_s = now - ap.started_mono
@@ -266,22 +276,40 @@ class Launcher:
                     if ap.restarts >= self.max_restarts:
                         if not ap.gave_up:
                             ap.gave_up = True
-                            self._emit("gave_up", f"agent {ap.set_id} exited (rc {rc}); "
-                                       f"{ap.restarts} restarts used, giving up", "error",
-                                       set_id=ap.set_id, rc=rc, log=str(ap.log_path))
+                            self._emit(
+                                "gave_up",
+                                f"agent {ap.set_id} exited (rc {rc}); "
+                                f"{ap.restarts} restarts used, giving up",
+                                "error",
+                                set_id=ap.set_id,
+                                rc=rc,
+                                log=str(ap.log_path),
+                            )
                         continue
                     delay = min(self.backoff_s * 2**ap.consecutive, self.backoff_max_s)
                     ap.next_start_mono = now + delay
-                    self._emit("agent_exit", f"agent {ap.set_id} exited with rc {rc} after "
-                               f"{ran_s:.1f} s; restart in {delay:.2f} s", "warning",
-                               set_id=ap.set_id, rc=rc, restart_in_s=delay)
+                    self._emit(
+                        "agent_exit",
+                        f"agent {ap.set_id} exited with rc {rc} after "
+                        f"{ran_s:.1f} s; restart in {delay:.2f} s",
+                        "warning",
+                        set_id=ap.set_id,
+                        rc=rc,
+                        restart_in_s=delay,
+                    )
                 if ap.next_start_mono is not None and now >= ap.next_start_mono and not ap.gave_up:
                     ap.restarts += 1
                     ap.consecutive += 1
                     self._spawn(ap)
-                    self._emit("restart", f"agent {ap.set_id} restarted (restart "
-                               f"{ap.restarts}/{self.max_restarts}, pid {ap.pid})", "info",
-                               set_id=ap.set_id, pid=ap.pid, restarts=ap.restarts)
+                    self._emit(
+                        "restart",
+                        f"agent {ap.set_id} restarted (restart "
+                        f"{ap.restarts}/{self.max_restarts}, pid {ap.pid})",
+                        "info",
+                        set_id=ap.set_id,
+                        pid=ap.pid,
+                        restarts=ap.restarts,
+                    )
 
     def _watch(self) -> None:
         while not self._stop_evt.wait(0.1):
@@ -328,10 +356,15 @@ class Launcher:
                     except ProcessLookupError:
                         pass
                     ap.popen.wait(timeout=5.0)  # type: ignore[union-attr]
-                    self._emit("killed", f"agent {ap.set_id} ignored SIGTERM for {timeout_s:g} s:"
-                               " killed", "warning", set_id=ap.set_id)
-            return {sid: (ap.popen.returncode if ap.popen else None)
-                    for sid, ap in self.procs.items()}
+                    self._emit(
+                        "killed",
+                        f"agent {ap.set_id} ignored SIGTERM for {timeout_s:g} s: killed",
+                        "warning",
+                        set_id=ap.set_id,
+                    )
+            return {
+                sid: (ap.popen.returncode if ap.popen else None) for sid, ap in self.procs.items()
+            }
 
     def __enter__(self) -> Launcher:
         return self

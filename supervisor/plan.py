@@ -280,7 +280,9 @@ class Plan:
         t = np.arange(n) / rate
         raw = self.targets(t)
         if self.limits.slew_n_per_s is not None:
-            lim = SlewLimiter(self.limits.slew_n_per_s, np.full(self.n_sets, self.initial_tension_n))
+            lim = SlewLimiter(
+                self.limits.slew_n_per_s, np.full(self.n_sets, self.initial_tension_n)
+            )
             raw = np.vstack([lim.step(r, 1.0 / rate) for r in raw])
         if rate_hz is None:
             self._sampled = (t, raw)
@@ -295,14 +297,21 @@ class Plan:
         return sp[k].copy()
 
     def unresolved_flatness(self) -> list[Phase]:
-        return [p for p in self.phases if p.kind == "flatness" and p.params.get("tensions_n") is None]
+        return [
+            p for p in self.phases if p.kind == "flatness" and p.params.get("tensions_n") is None
+        ]
 
     def resolve_flatness(self, solver: FlatnessSolver) -> None:
         """Fill in ``tensions_n`` of flatness phases that have none (calls the membrane model)."""
         for ph in self.unresolved_flatness():
             t = np.asarray(
-                solver(self.n_sets, ph.disturbance, ph.dead_sets(), self.limits,
-                       ph.params.get("mean_tension_n")),
+                solver(
+                    self.n_sets,
+                    ph.disturbance,
+                    ph.dead_sets(),
+                    self.limits,
+                    ph.params.get("mean_tension_n"),
+                ),
                 dtype=float,
             )
             if t.shape != (self.n_sets,) or not np.all(np.isfinite(t)):
@@ -329,8 +338,14 @@ class _PlanChecker:
         self.path = path
         self.text = text
 
-    def fail(self, key: str, why: str, index: int | None = None, name: str | None = None,
-             leaf: str | None = None):
+    def fail(
+        self,
+        key: str,
+        why: str,
+        index: int | None = None,
+        name: str | None = None,
+        leaf: str | None = None,
+    ):
         if index is None:
             table = "limits" if key.startswith("limits.") else None
             line = find_line(self.text, table, None, leaf or key.split(".")[-1])
@@ -340,8 +355,17 @@ class _PlanChecker:
         raise ConfigFileError(self.path, why, key=f"{label}.{leaf}" if leaf else label, line=line)
 
 
-def _num(c: _PlanChecker, v: Any, key: str, *, positive: bool = False, nonneg: bool = False,
-         index: int | None = None, name: str | None = None, leaf: str | None = None) -> float:
+def _num(
+    c: _PlanChecker,
+    v: Any,
+    key: str,
+    *,
+    positive: bool = False,
+    nonneg: bool = False,
+    index: int | None = None,
+    name: str | None = None,
+    leaf: str | None = None,
+) -> float:
     if not is_number(v):
         c.fail(key, f"must be a number, got {v!r}", index, name, leaf)
     if not math.isfinite(v):
@@ -368,8 +392,11 @@ def parse_plan(data: dict[str, Any], text: str, p: Path, *, n_sets: int | None =
     c = _PlanChecker(p, text)
     for k in data:
         if k not in ("name", "rate_hz", "sets", "limits", "phase", "initial_tension_n"):
-            c.fail(k, "unknown top-level key (expected name, rate_hz, sets, initial_tension_n, "
-                   "limits, phase)")
+            c.fail(
+                k,
+                "unknown top-level key (expected name, rate_hz, sets, initial_tension_n, "
+                "limits, phase)",
+            )
     name = data.get("name", p.stem)
     if not isinstance(name, str) or not name:
         c.fail("name", f"must be a non-empty string, got {name!r}")
@@ -378,7 +405,9 @@ def parse_plan(data: dict[str, Any], text: str, p: Path, *, n_sets: int | None =
         c.fail("rate_hz", f"{rate:g} Hz is above the maximum {MAX_RATE_HZ:g} Hz")
     ns = data.get("sets", n_sets if n_sets is not None else 20)
     if isinstance(ns, bool) or not isinstance(ns, int) or not 1 <= ns <= wire.MAX_SET_ID + 1:
-        c.fail("sets", f"must be the number of sets, an integer 1..{wire.MAX_SET_ID + 1}, got {ns!r}")
+        c.fail(
+            "sets", f"must be the number of sets, an integer 1..{wire.MAX_SET_ID + 1}, got {ns!r}"
+        )
     if n_sets is not None and ns != n_sets:
         c.fail("sets", f"the plan is for {ns} sets but the fleet has {n_sets}")
 
@@ -387,14 +416,19 @@ def parse_plan(data: dict[str, Any], text: str, p: Path, *, n_sets: int | None =
         c.fail("limits", "must be a table")
     for k in lim_raw:
         if k not in ("tension_min_n", "tension_max_n", "slew_n_per_s"):
-            c.fail(f"limits.{k}", "unknown key (expected tension_min_n, tension_max_n, slew_n_per_s)")
+            c.fail(
+                f"limits.{k}", "unknown key (expected tension_min_n, tension_max_n, slew_n_per_s)"
+            )
     tmin = _num(c, lim_raw.get("tension_min_n", 0.0), "limits.tension_min_n", nonneg=True)
-    tmax = _num(c, lim_raw.get("tension_max_n", wire.MAX_TENSION_N), "limits.tension_max_n",
-                positive=True)
+    tmax = _num(
+        c, lim_raw.get("tension_max_n", wire.MAX_TENSION_N), "limits.tension_max_n", positive=True
+    )
     if tmin >= tmax:
         c.fail("limits.tension_max_n", f"must be above tension_min_n ({tmax:g} <= {tmin:g})")
     if tmax > wire.MAX_TENSION_N:
-        c.fail("limits.tension_max_n", f"{tmax:g} N exceeds the wire limit {wire.MAX_TENSION_N:g} N")
+        c.fail(
+            "limits.tension_max_n", f"{tmax:g} N exceeds the wire limit {wire.MAX_TENSION_N:g} N"
+        )
     slew = lim_raw.get("slew_n_per_s")
     if slew is not None:
         slew = _num(c, slew, "limits.slew_n_per_s", positive=True)
@@ -413,19 +447,32 @@ def parse_plan(data: dict[str, Any], text: str, p: Path, *, n_sets: int | None =
     for i, raw in enumerate(raw_phases):
         ph = _parse_phase(c, i, raw, ns, p.parent)
         if ph.name in names:
-            c.fail("name", f"duplicate phase name (also phase[{names[ph.name]}])", i, ph.name,
-                   "name")
+            c.fail(
+                "name", f"duplicate phase name (also phase[{names[ph.name]}])", i, ph.name, "name"
+            )
         names[ph.name] = i
         phases.append(ph)
-    plan = Plan(name=name, rate_hz=rate, n_sets=ns, limits=limits, phases=phases,
-                initial_tension_n=init, path=p.resolve())
+    plan = Plan(
+        name=name,
+        rate_hz=rate,
+        n_sets=ns,
+        limits=limits,
+        phases=phases,
+        initial_tension_n=init,
+        path=p.resolve(),
+    )
     plan._relink()
     for ph in plan.phases:
         lo, hi = ph.bounds_n()
         if lo < tmin - 1e-9 or hi > tmax + 1e-9:
             which = _bound_key(ph, lo < tmin - 1e-9)
-            c.fail(which, f"targets span {lo:.4g}..{hi:.4g} N, outside the plan limits "
-                   f"{tmin:g}..{tmax:g} N", ph.index, ph.name, which)
+            c.fail(
+                which,
+                f"targets span {lo:.4g}..{hi:.4g} N, outside the plan limits {tmin:g}..{tmax:g} N",
+                ph.index,
+                ph.name,
+                which,
+            )
     if plan.duration_s > MAX_DURATION_S:
         c.fail("phase", f"total duration {plan.duration_s:g} s exceeds {MAX_DURATION_S:g} s")
     return plan
@@ -459,8 +506,13 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
     allowed = _COMMON_KEYS | _KIND_KEYS[kind]
     for k in raw:
         if k not in allowed:
-            c.fail(k, f"unknown key for a {kind} phase (expected {', '.join(sorted(allowed))})",
-                   i, name, k)
+            c.fail(
+                k,
+                f"unknown key for a {kind} phase (expected {', '.join(sorted(allowed))})",
+                i,
+                name,
+                k,
+            )
     for k in _REQUIRED[kind]:
         if k not in raw:
             c.fail(k, f"a {kind} phase needs {k}", i, name, None)
@@ -471,8 +523,13 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
         sets = tuple(range(ns))
     else:
         if not isinstance(sets_raw, list) or not sets_raw:
-            c.fail("sets", f"must be \"all\" or a non-empty list of set ids, got {sets_raw!r}",
-                   i, name, "sets")
+            c.fail(
+                "sets",
+                f'must be "all" or a non-empty list of set ids, got {sets_raw!r}',
+                i,
+                name,
+                "sets",
+            )
         for s in sets_raw:
             if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < ns:
                 c.fail("sets", f"unknown set {s!r}: the plan has sets 0..{ns - 1}", i, name, "sets")
@@ -489,8 +546,14 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
     def num_list(k: str, n: int) -> list[float]:
         v = raw[k]
         if not isinstance(v, list) or len(v) != n:
-            c.fail(k, f"must be a list of {n} numbers (one per addressed set), got "
-                   f"{len(v) if isinstance(v, list) else type(v).__name__}", i, name, k)
+            c.fail(
+                k,
+                f"must be a list of {n} numbers (one per addressed set), got "
+                f"{len(v) if isinstance(v, list) else type(v).__name__}",
+                i,
+                name,
+                k,
+            )
         for j, x in enumerate(v):
             if not is_finite_number(x):
                 c.fail(k, f"item {j} must be a finite number, got {x!r}", i, name, k)
@@ -511,8 +574,13 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
         params["amplitude_n"] = num("amplitude_n", nonneg=True)
         params["freq_hz"] = num("freq_hz", positive=True)
         if "phase_offsets_rad" in raw and "phase_step_rad" in raw:
-            c.fail("phase_step_rad", "give phase_offsets_rad or phase_step_rad, not both", i,
-                   name, "phase_step_rad")
+            c.fail(
+                "phase_step_rad",
+                "give phase_offsets_rad or phase_step_rad, not both",
+                i,
+                name,
+                "phase_step_rad",
+            )
         if "phase_offsets_rad" in raw:
             params["phase_offsets_rad"] = num_list("phase_offsets_rad", len(sets))
         if "phase_step_rad" in raw:
@@ -531,13 +599,23 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
         if not isinstance(d, str) or not (
             d in ("none", "hot-spot", "quadratic") or d.startswith("dead-set:")
         ):
-            c.fail("disturbance", f"must be none, hot-spot, quadratic or dead-set:N, got {d!r}",
-                   i, name, "disturbance")
+            c.fail(
+                "disturbance",
+                f"must be none, hot-spot, quadratic or dead-set:N, got {d!r}",
+                i,
+                name,
+                "disturbance",
+            )
         if d.startswith("dead-set:"):
             tail = d.split(":", 1)[1]
             if not tail.isdigit() or not 0 <= int(tail) < ns:
-                c.fail("disturbance", f"dead-set:N needs a set id 0..{ns - 1}, got {d!r}", i, name,
-                       "disturbance")
+                c.fail(
+                    "disturbance",
+                    f"dead-set:N needs a set id 0..{ns - 1}, got {d!r}",
+                    i,
+                    name,
+                    "disturbance",
+                )
         params["disturbance"] = d
         if "dead_sets" in raw:
             v = raw["dead_sets"]
@@ -563,8 +641,13 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
         c.fail("duration_s", "missing duration_s", i, name, None)
     ph.duration_s = dur
     if kind == "step" and params.get("at_s", 0.0) > dur:
-        c.fail("at_s", f"the step at {params['at_s']:g} s is after the phase end ({dur:g} s)",
-               i, name, "at_s")
+        c.fail(
+            "at_s",
+            f"the step at {params['at_s']:g} s is after the phase end ({dur:g} s)",
+            i,
+            name,
+            "at_s",
+        )
     return ph
 
 
@@ -598,8 +681,13 @@ def _load_csv(
         if not math.isfinite(tv) or not all(math.isfinite(x) for x in vv):
             c.fail("file", f"{fp}:{r}: NaN or infinite value", i, name, "file")
         if t and tv <= t[-1]:
-            c.fail("file", f"{fp}:{r}: t_s must increase strictly ({tv:g} after {t[-1]:g})", i,
-                   name, "file")
+            c.fail(
+                "file",
+                f"{fp}:{r}: t_s must increase strictly ({tv:g} after {t[-1]:g})",
+                i,
+                name,
+                "file",
+            )
         if tv < 0:
             c.fail("file", f"{fp}:{r}: negative t_s {tv:g}", i, name, "file")
         t.append(tv)
@@ -612,17 +700,19 @@ def plan_summary(plan: Plan) -> list[dict[str, Any]]:
     rows = []
     for ph in plan.phases:
         lo, hi = ph.bounds_n()
-        rows.append({
-            "index": ph.index,
-            "name": ph.name,
-            "kind": ph.kind,
-            "t0_s": ph.t0_s,
-            "duration_s": ph.duration_s,
-            "sets": "all" if len(ph.sets) == plan.n_sets else list(ph.sets),
-            "min_n": lo,
-            "max_n": hi,
-            "resolved": not (ph.kind == "flatness" and ph.params.get("tensions_n") is None),
-        })
+        rows.append(
+            {
+                "index": ph.index,
+                "name": ph.name,
+                "kind": ph.kind,
+                "t0_s": ph.t0_s,
+                "duration_s": ph.duration_s,
+                "sets": "all" if len(ph.sets) == plan.n_sets else list(ph.sets),
+                "min_n": lo,
+                "max_n": hi,
+                "resolved": not (ph.kind == "flatness" and ph.params.get("tensions_n") is None),
+            }
+        )
     return rows
 
 

@@ -194,10 +194,10 @@ class PlanRunner:
             return full
         if self.solver is None or len(all_dead) >= len(ph.sets):
             return None
-        if self._flat_thread is None or not self._flat_thread.is_alive():
-            if self._flat_pending != key:
-                self._flat_pending = key
-                self._start_recompute(index, ph, all_dead, key)
+        idle = self._flat_thread is None or not self._flat_thread.is_alive()
+        if idle and self._flat_pending != key:
+            self._flat_pending = key
+            self._start_recompute(index, ph, all_dead, key)
         return None
 
     def _start_recompute(self, index, ph, all_dead, key) -> None:
@@ -205,8 +205,13 @@ class PlanRunner:
             t0 = time.monotonic()
             try:
                 t = np.asarray(
-                    self.solver(self.plan.n_sets, ph.disturbance, all_dead, self.plan.limits,
-                                ph.params.get("mean_tension_n")),
+                    self.solver(
+                        self.plan.n_sets,
+                        ph.disturbance,
+                        all_dead,
+                        self.plan.limits,
+                        ph.params.get("mean_tension_n"),
+                    ),
                     dtype=float,
                 )
                 lim = self.plan.limits
@@ -215,15 +220,24 @@ class PlanRunner:
                 t = np.clip(t, lim.tension_min_n, lim.tension_max_n)
                 self._flat_cache[key] = t
                 self.recomputes += 1
-                self._note("recompute", f"flatness phase {ph.name!r} recomputed without sets "
-                           f"{list(all_dead)} in {time.monotonic() - t0:.2f} s",
-                           phase=ph.name, dead_sets=list(all_dead),
-                           tensions_n=[round(float(x), 4) for x in t])
+                self._note(
+                    "recompute",
+                    f"flatness phase {ph.name!r} recomputed without sets "
+                    f"{list(all_dead)} in {time.monotonic() - t0:.2f} s",
+                    phase=ph.name,
+                    dead_sets=list(all_dead),
+                    tensions_n=[round(float(x), 4) for x in t],
+                )
             except Exception as e:  # keep holding; say why
-                self._flat_cache[key] = self._flat_cache.get((index, ph.dead_sets()),
-                                                             self.setpoints_n.copy())
-                self._note("recompute_failed", f"flatness recompute failed: {e!r}"[:500],
-                           "error", phase=ph.name)
+                self._flat_cache[key] = self._flat_cache.get(
+                    (index, ph.dead_sets()), self.setpoints_n.copy()
+                )
+                self._note(
+                    "recompute_failed",
+                    f"flatness recompute failed: {e!r}"[:500],
+                    "error",
+                    phase=ph.name,
+                )
 
         self._flat_thread = threading.Thread(target=work, name="flatness", daemon=True)
         self._flat_thread.start()
@@ -248,23 +262,40 @@ class PlanRunner:
         t_wall0 = time.monotonic()
         missing = view.wait_live(self.set_ids, self.start_timeout_s)
         if missing and self.policy == "abort":
-            return self._finish(False, EXIT_ABORTED, f"sets {missing} not live at start", 0.0,
-                                t_wall0, 0)
+            return self._finish(
+                False, EXIT_ABORTED, f"sets {missing} not live at start", 0.0, t_wall0, 0
+            )
         if missing:
-            self._note("start_degraded", f"sets {missing} are not live at the start", "warning",
-                       sets=missing)
+            self._note(
+                "start_degraded",
+                f"sets {missing} are not live at the start",
+                "warning",
+                sets=missing,
+            )
         if plan.unresolved_flatness():
             if self.solver is None:
-                return self._finish(False, EXIT_ABORTED, "the plan has flatness phases but no "
-                                    "flatness solver is available", 0.0, t_wall0, 0)
+                return self._finish(
+                    False,
+                    EXIT_ABORTED,
+                    "the plan has flatness phases but no flatness solver is available",
+                    0.0,
+                    t_wall0,
+                    0,
+                )
             t0 = time.monotonic()
             plan.resolve_flatness(self.solver)
             self.log(f"flatness phases computed in {time.monotonic() - t0:.2f} s")
         slew = SlewLimiter(plan.limits.slew_n_per_s, np.full(plan.n_sets, plan.initial_tension_n))
         self.setpoints_n = slew.value_n.copy()
-        self._note("plan_start", f"plan {plan.name!r} starts: {len(plan.phases)} phases, "
-                   f"{plan.duration_s:g} s, policy {self.policy}", plan=plan.name,
-                   duration_s=plan.duration_s, policy=self.policy, n_sets=plan.n_sets)
+        self._note(
+            "plan_start",
+            f"plan {plan.name!r} starts: {len(plan.phases)} phases, "
+            f"{plan.duration_s:g} s, policy {self.policy}",
+            plan=plan.name,
+            duration_s=plan.duration_s,
+            policy=self.policy,
+            n_sets=plan.n_sets,
+        )
         # prime every agent with a fresh setpoint, then arm
         for _ in range(3):
             self._publish(0.0)
@@ -277,8 +308,7 @@ class PlanRunner:
                     self._armed_once.add(sid)
                 else:
                     why = ev.message if ev is not None else "no answer"
-                    self._note("arm_failed", f"set {sid} did not arm: {why}", "warning",
-                               set_id=sid)
+                    self._note("arm_failed", f"set {sid} did not arm: {why}", "warning", set_id=sid)
                 self._last_arm_try[sid] = time.monotonic()
         plan_t = 0.0
         held_s = 0.0
@@ -302,9 +332,13 @@ class PlanRunner:
             newly = sorted(set(down) - set(self.down))
             back = sorted(set(self.down) - set(down))
             if newly:
-                self._note("set_down", f"sets {newly} down: "
-                           + "; ".join(f"{s}: {down[s]}" for s in newly), "warning", sets=newly,
-                           policy=self.policy)
+                self._note(
+                    "set_down",
+                    f"sets {newly} down: " + "; ".join(f"{s}: {down[s]}" for s in newly),
+                    "warning",
+                    sets=newly,
+                    policy=self.policy,
+                )
             if back:
                 self._note("set_back", f"sets {back} back in the plan", sets=back)
             self.down = down
@@ -316,9 +350,12 @@ class PlanRunner:
                 rearm = []
                 for sid in self.set_ids:
                     st = view.status(sid)
-                    if st.link == "live" and st.state is not None and st.state.mode in (
-                        "inactive", "safe"
-                    ) and "estop" not in st.state.faults:
+                    if (
+                        st.link == "live"
+                        and st.state is not None
+                        and st.state.mode in ("inactive", "safe")
+                        and "estop" not in st.state.faults
+                    ):
                         rearm.append(sid)
                 if rearm:
                     self._try_arm(rearm, now)
@@ -332,8 +369,13 @@ class PlanRunner:
             if hold:
                 if hold_since is None:
                     hold_since = now
-                    self._note("hold", f"holding every setpoint at plan time {plan_t:.1f} s "
-                               f"while sets {list(dead)} are down", "warning", sets=list(dead))
+                    self._note(
+                        "hold",
+                        f"holding every setpoint at plan time {plan_t:.1f} s "
+                        f"while sets {list(dead)} are down",
+                        "warning",
+                        sets=list(dead),
+                    )
                 if now - hold_since > self.hold_timeout_s:
                     reason = f"sets {list(dead)} down for more than {self.hold_timeout_s:g} s"
                     code = EXIT_ABORTED
@@ -341,15 +383,25 @@ class PlanRunner:
                 held_s += dt
             else:
                 if hold_since is not None:
-                    self._note("resume", f"resuming at plan time {plan_t:.1f} s after holding "
-                               f"{now - hold_since:.1f} s")
+                    self._note(
+                        "resume",
+                        f"resuming at plan time {plan_t:.1f} s after holding "
+                        f"{now - hold_since:.1f} s",
+                    )
                     hold_since = None
                 if idx != self.phase_index:
                     self.phase_index = idx
-                    self._note("phase", f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time "
-                               f"{ph.t0_s:g} s", name=ph.name, index=idx, t0_ns=now_ns(),
-                               phase_kind=ph.kind, plan_t0_s=ph.t0_s, duration_s=ph.duration_s,
-                               sets=list(ph.sets))
+                    self._note(
+                        "phase",
+                        f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time {ph.t0_s:g} s",
+                        name=ph.name,
+                        index=idx,
+                        t0_ns=now_ns(),
+                        phase_kind=ph.kind,
+                        plan_t0_s=ph.t0_s,
+                        duration_s=ph.duration_s,
+                        sets=list(ph.sets),
+                    )
                 target = self._targets(plan_t, idx, dead if ph.kind == "flatness" else ())
                 self.setpoints_n = slew.step(target, dt)
             self.holding = hold
@@ -385,8 +437,16 @@ class PlanRunner:
             ):
                 self.stats[sid].add(phase, s.tension_n - s.setpoint_n)
 
-    def _finish(self, completed: bool, code: int, reason: str, plan_t: float, t_wall0: float,
-                late: int, held_s: float = 0.0) -> RunResult:
+    def _finish(
+        self,
+        completed: bool,
+        code: int,
+        reason: str,
+        plan_t: float,
+        t_wall0: float,
+        late: int,
+        held_s: float = 0.0,
+    ) -> RunResult:
         down = sorted(self._down_sets()) if completed else sorted(self.down)
         if completed and down:
             code = EXIT_DEGRADED
@@ -395,9 +455,15 @@ class PlanRunner:
             acks = self.client.command_wait(self.set_ids, "disarm", timeout_s=2.0)
             n_ack = sum(1 for e in acks.values() if e is not None)
             self.log(f"disarmed {n_ack}/{len(self.set_ids)} sets")
-        self._note("plan_end", f"plan {self.plan.name!r} ended: {reason}",
-                   "info" if code == EXIT_COMPLETED else "warning", plan=self.plan.name,
-                   exit_code=code, plan_t_s=round(plan_t, 3), completed=completed)
+        self._note(
+            "plan_end",
+            f"plan {self.plan.name!r} ended: {reason}",
+            "info" if code == EXIT_COMPLETED else "warning",
+            plan=self.plan.name,
+            exit_code=code,
+            plan_t_s=round(plan_t, 3),
+            completed=completed,
+        )
         return RunResult(
             completed=completed and code != EXIT_ABORTED,
             exit_code=code,

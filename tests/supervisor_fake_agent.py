@@ -81,9 +81,15 @@ class FakeAgent:
             elif msg.cmd == "estop":
                 self.mode = "safe"
             self._seq += 1
-            ev = wire.Event(fleet=self.fleet, set_id=self.set_id, seq=self._seq,
-                            t_ns=time.time_ns(), kind="ack", message=msg.cmd,
-                            detail={"cmd": msg.cmd, "seq": msg.seq, "mode": self.mode})
+            ev = wire.Event(
+                fleet=self.fleet,
+                set_id=self.set_id,
+                seq=self._seq,
+                t_ns=time.time_ns(),
+                kind="ack",
+                message=msg.cmd,
+                detail={"cmd": msg.cmd, "seq": msg.seq, "mode": self.mode},
+            )
         self._pub_event.put(wire.encode(ev))
 
     def _loop(self) -> None:
@@ -95,10 +101,16 @@ class FakeAgent:
                 target = self.setpoint_n if self.mode == "active" else 0.0
                 self.tension_n += (target - self.tension_n) * min(1.0, dt / self.tau_s)
                 self._seq += 1
-                st = wire.State(fleet=self.fleet, set_id=self.set_id, seq=self._seq,
-                                t_ns=time.time_ns(), mode=self.mode,
-                                setpoint_n=max(0.0, self.setpoint_n), tension_n=self.tension_n,
-                                voltage_v=3.0 if self.mode == "active" else 0.0)
+                st = wire.State(
+                    fleet=self.fleet,
+                    set_id=self.set_id,
+                    seq=self._seq,
+                    t_ns=time.time_ns(),
+                    mode=self.mode,
+                    setpoint_n=max(0.0, self.setpoint_n),
+                    tension_n=self.tension_n,
+                    voltage_v=3.0 if self.mode == "active" else 0.0,
+                )
             self._pub_state.put(wire.encode(st))
 
     def close(self) -> None:

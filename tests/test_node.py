@@ -9,6 +9,7 @@ import json
 import time
 
 import pytest
+from conftest import wait_for
 
 from actuator_agent import wire
 from actuator_agent.agent_config import AgentConfig
@@ -19,7 +20,6 @@ from actuator_agent.daq.sim import SimDaq
 from actuator_agent.lifecycle import Mode
 from actuator_agent.node import AgentNode
 from actuator_agent.zsession import open_session
-from conftest import wait_for
 
 FLEET = "nodetest"
 SID = 3
@@ -71,13 +71,17 @@ class Harness:
         if seq is None:
             self.seq += 1
             seq = self.seq
-        msg = wire.Setpoint(fleet=FLEET, set_id=SID, seq=seq, t_ns=time.time_ns(), tension_n=tension_n)
+        msg = wire.Setpoint(
+            fleet=FLEET, set_id=SID, seq=seq, t_ns=time.time_ns(), tension_n=tension_n
+        )
         self.pub_sp.put(wire.encode(msg))
         return seq
 
     def command(self, cmd, **args):
         self.seq += 1
-        msg = wire.Command(fleet=FLEET, set_id=SID, seq=self.seq, t_ns=time.time_ns(), cmd=cmd, args=args)
+        msg = wire.Command(
+            fleet=FLEET, set_id=SID, seq=self.seq, t_ns=time.time_ns(), cmd=cmd, args=args
+        )
         self.pub_cmd.put(wire.encode(msg))
         return self.seq
 
@@ -149,10 +153,26 @@ BAD_SETPOINTS = [
     b'{"schema":"sma.setpoint/1","fleet":"nodetest","set_id":3,"seq":999,"t_ns":1}',
     b'{"schema":"sma.setpoint/1","fleet":"nodetest","set_id":3,"seq":999,"t_ns":1,"tension_n":4,"x":1}',
     b"[" * 100000,
-    json.dumps({"schema": "sma.setpoint/1", "fleet": "nodetest", "set_id": 3, "seq": 999,
-                "t_ns": 1, "tension_n": 50.0}).encode(),  # wire-valid, above this set's 15 N
-    json.dumps({"schema": "sma.setpoint/1", "fleet": "nodetest", "set_id": 3, "seq": -1,
-                "t_ns": 1, "tension_n": 4.0}).encode(),
+    json.dumps(
+        {
+            "schema": "sma.setpoint/1",
+            "fleet": "nodetest",
+            "set_id": 3,
+            "seq": 999,
+            "t_ns": 1,
+            "tension_n": 50.0,
+        }
+    ).encode(),  # wire-valid, above this set's 15 N
+    json.dumps(
+        {
+            "schema": "sma.setpoint/1",
+            "fleet": "nodetest",
+            "set_id": 3,
+            "seq": -1,
+            "t_ns": 1,
+            "tension_n": 4.0,
+        }
+    ).encode(),
 ]
 
 
@@ -226,9 +246,11 @@ def test_setpoint_stream_stopping_goes_safe(h):
     assert h.node.loop.mode is Mode.ACTIVE
     h.tick(15)
     assert h.node.loop.mode is Mode.SAFE and h.daq.last_voltage_v == 0.0
-    assert any(e.kind == "lifecycle" and e.detail.get("code") == "setpoint_stale" for e in h.events
-               ) or wait_for(
-        lambda: any(e.detail.get("code") == "setpoint_stale" for e in h.events), 5, "event")
+    assert any(
+        e.kind == "lifecycle" and e.detail.get("code") == "setpoint_stale" for e in h.events
+    ) or wait_for(
+        lambda: any(e.detail.get("code") == "setpoint_stale" for e in h.events), 5, "event"
+    )
 
 
 def test_armed_without_setpoint_holds_zero_then_times_out(h):
@@ -257,7 +279,9 @@ def test_commands_estop_reset_configure(h):
     assert h.reply_to(h.command("identify", freq_hz=-1.0)).kind == "nack"
     # an unknown command is not even a valid message: rejected, not acked
     n = h.node.rejected_inputs
-    h.pub_cmd.put(b'{"schema":"sma.command/1","fleet":"nodetest","set_id":3,"seq":1,"t_ns":1,"cmd":"selfdestruct"}')
+    h.pub_cmd.put(
+        b'{"schema":"sma.command/1","fleet":"nodetest","set_id":3,"seq":1,"t_ns":1,"cmd":"selfdestruct"}'
+    )
     wait_for(lambda: h.node.rejected_inputs == n + 1, 5, "unknown command rejected")
 
 

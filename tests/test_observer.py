@@ -91,3 +91,20 @@ def test_nan_voltage_and_bad_dt_do_not_poison_estimate():
     obs.update(3.0, math.nan)
     obs.update(3.0, -1.0)
     assert np.isfinite(obs.temperature_c)
+
+
+def test_output_stage_keeps_the_simulated_wire_below_damage():
+    """Holding 7 V burns the simulated wire (>200 C); the observer-derated stage does not."""
+    from actuator_agent.output_stage import OutputLimits, OutputStage
+    from sim.plant import SmaPlant
+
+    def hold_7v(limits: OutputLimits) -> float:
+        plant = SmaPlant()
+        stage = OutputStage(limits)
+        for _ in range(4000):  # 40 s at 100 Hz
+            plant.advance(stage.apply(7.0, True, 0.01), 0.01)
+        return plant.max_temperature_c
+
+    damage = SmaPlant().params.damage_temperature_c
+    assert hold_7v(OutputLimits(max_temperature_c=None)) > damage
+    assert hold_7v(OutputLimits()) < damage - 20.0

@@ -140,3 +140,70 @@ def test_over_temperature_estimate_cuts_the_current():
 def test_bad_limits_rejected(kw):
     with pytest.raises(ValueError):
         OutputLimits(**kw)
+
+
+# --------------------------------------------------------------------------------------------
+# the same invariant seen through the whole controller (every kind, real models, wild input)
+
+
+def _models():
+    from actuator_agent.hysteresis.maxwell import MaxwellModel
+    from actuator_agent.hysteresis.thermal import ThermalParams
+    from actuator_agent.set_model import SetModel
+
+    k = [0.5, 1.0, 2.0]
+    f = [0.5, 1.5, 50.0]
+    volt = SetModel(MaxwellModel.classical(k, f), "voltage", lag_tau_s=4.28, y_offset_n=1.0)
+    temp = SetModel(
+        MaxwellModel.classical([0.05, 0.1, 0.2], [0.5, 1.5, 50.0]),
+        "temperature",
+        lag_tau_s=None,
+        thermal=ThermalParams(tau_s=3.0, gain_c_per_v2=5.0, ambient_c=20.0),
+        y_offset_n=1.0,
+    )
+    return {"voltage": volt, "temperature": temp}
+
+
+_MODELS = None
+
+
+def _model(name):
+    global _MODELS
+    if _MODELS is None:
+        _MODELS = _models()
+    return _MODELS[name]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    kind=st.sampled_from(
+        ["ff", "pi", "pi-p3", "pid", "pid-p3", "ff+pi", "ff+pi-p3", "ff+pid", "ff+pid-p3", "bang-bang"]
+    ),
+    model=st.sampled_from(["voltage", "temperature"]),
+    gains=st.tuples(*(st.floats(min_value=0.0, max_value=1e3) for _ in range(4))),
+    ticks=st.lists(st.tuples(wild_floats, wild_floats, st.booleans()), min_size=1, max_size=40),
+)
+def test_controller_output_is_always_within_limits(kind, model, gains, ticks):
+    from actuator_agent.controller import Controller, ControllerConfig
+
+    lim = OutputLimits()
+    cfg = ControllerConfig(
+        kind=kind,
+        kp_v_per_n=gains[0],
+        ki_v_per_ns=gains[1],
+        kd_v_s_per_n=gains[2],
+        kt_v_per_n3=gains[3],
+        limits=lim,
+    )
+    ctl = Controller(cfg, _model(model), 0.01)
+    for sp, y, armed in ticks:
+        out = ctl.update(sp, y, armed)
+        v = out.voltage_v
+        assert isinstance(v, float) and math.isfinite(v)
+        assert 0.0 <= v <= lim.u_max_v
+        if not armed:
+            assert v == 0.0
+        elif not (math.isfinite(y) and -10.0 <= y <= 100.0):
+            assert v == 0.0 and "bad_sensor" in out.faults
+        elif v != 0.0:
+            assert lim.u_min_v <= v

@@ -34,8 +34,9 @@ def test_plan_validate_ok_and_json() -> None:
 
 def test_plan_validate_rejects_bad_plan_cleanly(tmp_path: Path) -> None:
     p = tmp_path / "bad.toml"
-    p.write_text('sets = 2\n[[phase]]\nname = "x"\nkind = "uniform"\nduration_s = 1\n'
-                 'tension_n = nan\n')
+    p.write_text(
+        'sets = 2\n[[phase]]\nname = "x"\nkind = "uniform"\nduration_s = 1\ntension_n = nan\n'
+    )
     r = CliRunner().invoke(main, ["plan", "validate", str(p)])
     assert r.exit_code == 2
     assert f"error: {p}:6: phase[0] 'x'.tension_n: must be finite" in r.output
@@ -44,8 +45,10 @@ def test_plan_validate_rejects_bad_plan_cleanly(tmp_path: Path) -> None:
 
 def test_plan_show_png_and_csv(tmp_path: Path) -> None:
     plan = tmp_path / "p.toml"
-    plan.write_text('sets = 3\nrate_hz = 5\n[[phase]]\nkind = "sine"\nduration_s = 10\n'
-                    'offset_n = 5\namplitude_n = 2\nfreq_hz = 0.1\nphase_step_rad = 1.0\n')
+    plan.write_text(
+        'sets = 3\nrate_hz = 5\n[[phase]]\nkind = "sine"\nduration_s = 10\n'
+        "offset_n = 5\namplitude_n = 2\nfreq_hz = 0.1\nphase_step_rad = 1.0\n"
+    )
     png, csv = tmp_path / "p.png", tmp_path / "p.csv"
     r = cli("plan", "show", str(plan), "--png", str(png), "--csv", str(csv))
     assert r.exit_code == 0, r.output
@@ -66,15 +69,18 @@ def test_one_off_errors_are_clean(tmp_path: Path) -> None:
     bad.write_text('fleet = "x"\n[[set]]\nid = 0\ndaq = "usb"\n')
     r = CliRunner().invoke(main, ["launch", str(bad)])
     assert r.exit_code == 2 and f"{bad}:4: set[0].daq: must be one of" in r.output
-    r = CliRunner().invoke(main, ["launch", str(REPO / "supervisor/fleets/sim20.toml"),
-                                  "--sets", "99"])
+    r = CliRunner().invoke(
+        main, ["launch", str(REPO / "supervisor/fleets/sim20.toml"), "--sets", "99"]
+    )
     assert r.exit_code == 2 and "not in" in r.output
 
 
 def _fleet_file(tmp_path: Path, ep: str, n: int) -> Path:
     f = tmp_path / "fleet.toml"
-    f.write_text(f'fleet = "clitest"\n[zenoh]\nconnect = ["{ep}"]\n'
-                 + "".join(f"[[set]]\nid = {i}\n" for i in range(n)))
+    f.write_text(
+        f'fleet = "clitest"\n[zenoh]\nconnect = ["{ep}"]\n'
+        + "".join(f"[[set]]\nid = {i}\n" for i in range(n))
+    )
     return f
 
 

@@ -68,7 +68,7 @@ def test_good_file_with_defaults_and_relative_paths(tmp_path: Path) -> None:
     ("old", "new", "key", "line"),
     [
         ('daq = "nidaqmx"', 'daq = "labview"', "defaults.daq", 5),
-        ('id = 3', 'id = 0', "set[1].id", 17),
+        ("id = 3", "id = 0", "set[1].id", 17),
         ('ao = "Dev1/ao3"', 'ao = "ao3"', "set[1].ao", 18),
         ('ai = "Dev1/ai3"\n', "", "set[1].ai", 16),  # nidaqmx needs an ai channel
         ("calib_n_per_v = 2.5", "calib_n_per_v = nan", "set[0].calib_n_per_v", 12),
@@ -78,7 +78,7 @@ def test_good_file_with_defaults_and_relative_paths(tmp_path: Path) -> None:
         ('fleet = "lab"', 'fleet = "my lab!"', "fleet", 1),
         ('connect = ["tcp/127.0.0.1:7447"]', 'connect = ["localhost"]', "zenoh.connect", 3),
         ("id = 0", "id = -1", "set[0].id", 8),
-        ('calib_offset_v = 0.1', 'calib_offset_v = 0.1\nvoltage = 3', "set[0].voltage", 12),
+        ("calib_offset_v = 0.1", "calib_offset_v = 0.1\nvoltage = 3", "set[0].voltage", 12),
     ],
 )
 def test_bad_fleet_files_name_key_and_line(

@@ -42,7 +42,10 @@ def test_bundled_demo_plan() -> None:
 
 
 def test_uniform_step_hold_and_sine_eq_3_4(tmp_path: Path) -> None:
-    p = load_plan(write(tmp_path, """
+    p = load_plan(
+        write(
+            tmp_path,
+            """
 [[phase]]
 name = "u"
 kind = "uniform"
@@ -64,7 +67,9 @@ amplitude_n = 2
 freq_hz = 0.25
 sets = [0, 3]
 phase_offsets_rad = [0.0, 1.0]
-"""))
+""",
+        )
+    )
     assert p.duration_s == 12.0
     assert [ph.t0_s for ph in p.phases] == [0.0, 2.0, 4.0]
     np.testing.assert_allclose(p.target_at(0.0), [6, 6, 6, 6])
@@ -84,7 +89,10 @@ phase_offsets_rad = [0.0, 1.0]
 
 
 def test_ramp_decaying_sine_table(tmp_path: Path) -> None:
-    p = load_plan(write(tmp_path, """
+    p = load_plan(
+        write(
+            tmp_path,
+            """
 [[phase]]
 kind = "ramp"
 duration_s = 4
@@ -101,7 +109,9 @@ phase_step_rad = 0.5
 kind = "table"
 duration_s = 1
 tensions_n = [1, 2, 3, 4]
-"""))
+""",
+        )
+    )
     np.testing.assert_allclose(p.target_at(0.0), [2, 2, 2, 2])  # from the initial tension
     np.testing.assert_allclose(p.target_at(2.0), [4, 4, 4, 4])
     t = 4.0 + 3.0
@@ -114,12 +124,17 @@ tensions_n = [1, 2, 3, 4]
 
 def test_csv_phase_interpolates(tmp_path: Path) -> None:
     (tmp_path / "sp.csv").write_text("t_s,set_0,set_2\n0,1,2\n2,3,6\n4,3,2\n")
-    p = load_plan(write(tmp_path, """
+    p = load_plan(
+        write(
+            tmp_path,
+            """
 [[phase]]
 kind = "csv"
 file = "sp.csv"
 sets = [0, 2]
-"""))
+""",
+        )
+    )
     assert p.duration_s == 4.0
     np.testing.assert_allclose(p.target_at(1.0), [2, 2, 4, 2])
     np.testing.assert_allclose(p.target_at(3.0), [3, 2, 4, 2])
@@ -127,13 +142,19 @@ sets = [0, 2]
 
 def test_slew_limit_in_sample_and_setpoints_at(tmp_path: Path) -> None:
     head = HEAD + "slew_n_per_s = 2.0\n"
-    p = load_plan(write(tmp_path, """
+    p = load_plan(
+        write(
+            tmp_path,
+            """
 [[phase]]
 kind = "uniform"
 duration_s = 5
 tension_n = 8.0
-""", head))
-    t, sp = p.sample()
+""",
+            head,
+        )
+    )
+    _, sp = p.sample()
     assert sp.shape == (50, 4)
     d = np.diff(np.vstack([np.full(4, 2.0), sp]), axis=0)
     assert np.all(np.abs(d) <= 2.0 / 10 + 1e-12)  # never faster than the slew limit
@@ -144,7 +165,10 @@ tension_n = 8.0
 
 
 def test_flatness_phase_resolves_with_solver(tmp_path: Path) -> None:
-    p = load_plan(write(tmp_path, """
+    p = load_plan(
+        write(
+            tmp_path,
+            """
 [[phase]]
 kind = "uniform"
 duration_s = 1
@@ -154,7 +178,9 @@ name = "flat"
 kind = "flatness"
 duration_s = 2
 disturbance = "dead-set:2"
-"""))
+""",
+        )
+    )
     assert [ph.name for ph in p.unresolved_flatness()] == ["flat"]
     np.testing.assert_allclose(p.target_at(1.5), [5, 5, 5, 5])  # unresolved: holds
     seen = {}
@@ -173,33 +199,98 @@ disturbance = "dead-set:2"
 
 BAD = [
     # (phase body, expected key in the message, expected line, message fragment)
-    ('[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = nan\n',
-     "phase[0] 'uniform-0'", "phase[0] 'uniform-0'.tension_n", 11, "finite"),
-    ('[[phase]]\nname = "big"\nkind = "uniform"\nduration_s = 2\ntension_n = 13.0\n',
-     "'big'", "phase[0] 'big'.tension_n", 12, "outside the plan limits"),
-    ('[[phase]]\nkind = "uniform"\nduration_s = -2\ntension_n = 3.0\n',
-     "phase[0]", "phase[0] 'uniform-0'.duration_s", 10, "must be > 0"),
-    ('[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = 3.0\nsets = [1, 9]\n',
-     "unknown set 9", "phase[0] 'uniform-0'.sets", 12, "0..3"),
-    ('[[phase]]\nkind = "wiggle"\nduration_s = 2\n',
-     "wiggle", "phase[0].kind", 9, "must be one of"),
-    ('[[phase]]\nkind = "sine"\nduration_s = 2\noffset_n = 6\namplitude_n = 7\nfreq_hz = 0.1\n',
-     "sine", "phase[0] 'sine-0'.amplitude_n", 12, "outside the plan limits"),
-    ('[[phase]]\nkind = "sine"\nduration_s = 2\noffset_n = 6\namplitude_n = 1\n',
-     "freq_hz", "phase[0] 'sine-0'", 8, "needs freq_hz"),
-    ('[[phase]]\nkind = "table"\nduration_s = 2\ntensions_n = [1, 2, 3]\n',
-     "4 numbers", "phase[0] 'table-0'.tensions_n", 11, "list of 4"),
-    ('[[phase]]\nkind = "table"\nduration_s = 2\ntensions_n = [1, 2, inf, 3]\n',
-     "item 2", "phase[0] 'table-0'.tensions_n", 11, "finite"),
-    ('[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = 3.0\ncolour = "red"\n',
-     "colour", "phase[0] 'uniform-0'.colour", 12, "unknown key"),
-    ('[[phase]]\nkind = "uniform"\nduration_s = 1\ntension_n = 3.0\n'
-     '[[phase]]\nkind = "step"\nduration_s = 2\nto_n = 4\nat_s = 3\n',
-     "after the phase end", "phase[1] 'step-1'.at_s", 16, "3 s"),
-    ('[[phase]]\nkind = "flatness"\nduration_s = 2\ndisturbance = "dead-set:7"\n',
-     "dead-set", "phase[0] 'flatness-0'.disturbance", 11, "0..3"),
-    ('[[phase]]\nkind = "uniform"\ntension_n = 3.0\n', "duration", "phase[0] 'uniform-0'", 8,
-     "missing duration_s"),
+    (
+        '[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = nan\n',
+        "phase[0] 'uniform-0'",
+        "phase[0] 'uniform-0'.tension_n",
+        11,
+        "finite",
+    ),
+    (
+        '[[phase]]\nname = "big"\nkind = "uniform"\nduration_s = 2\ntension_n = 13.0\n',
+        "'big'",
+        "phase[0] 'big'.tension_n",
+        12,
+        "outside the plan limits",
+    ),
+    (
+        '[[phase]]\nkind = "uniform"\nduration_s = -2\ntension_n = 3.0\n',
+        "phase[0]",
+        "phase[0] 'uniform-0'.duration_s",
+        10,
+        "must be > 0",
+    ),
+    (
+        '[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = 3.0\nsets = [1, 9]\n',
+        "unknown set 9",
+        "phase[0] 'uniform-0'.sets",
+        12,
+        "0..3",
+    ),
+    (
+        '[[phase]]\nkind = "wiggle"\nduration_s = 2\n',
+        "wiggle",
+        "phase[0].kind",
+        9,
+        "must be one of",
+    ),
+    (
+        '[[phase]]\nkind = "sine"\nduration_s = 2\noffset_n = 6\namplitude_n = 7\nfreq_hz = 0.1\n',
+        "sine",
+        "phase[0] 'sine-0'.amplitude_n",
+        12,
+        "outside the plan limits",
+    ),
+    (
+        '[[phase]]\nkind = "sine"\nduration_s = 2\noffset_n = 6\namplitude_n = 1\n',
+        "freq_hz",
+        "phase[0] 'sine-0'",
+        8,
+        "needs freq_hz",
+    ),
+    (
+        '[[phase]]\nkind = "table"\nduration_s = 2\ntensions_n = [1, 2, 3]\n',
+        "4 numbers",
+        "phase[0] 'table-0'.tensions_n",
+        11,
+        "list of 4",
+    ),
+    (
+        '[[phase]]\nkind = "table"\nduration_s = 2\ntensions_n = [1, 2, inf, 3]\n',
+        "item 2",
+        "phase[0] 'table-0'.tensions_n",
+        11,
+        "finite",
+    ),
+    (
+        '[[phase]]\nkind = "uniform"\nduration_s = 2\ntension_n = 3.0\ncolour = "red"\n',
+        "colour",
+        "phase[0] 'uniform-0'.colour",
+        12,
+        "unknown key",
+    ),
+    (
+        '[[phase]]\nkind = "uniform"\nduration_s = 1\ntension_n = 3.0\n'
+        '[[phase]]\nkind = "step"\nduration_s = 2\nto_n = 4\nat_s = 3\n',
+        "after the phase end",
+        "phase[1] 'step-1'.at_s",
+        16,
+        "3 s",
+    ),
+    (
+        '[[phase]]\nkind = "flatness"\nduration_s = 2\ndisturbance = "dead-set:7"\n',
+        "dead-set",
+        "phase[0] 'flatness-0'.disturbance",
+        11,
+        "0..3",
+    ),
+    (
+        '[[phase]]\nkind = "uniform"\ntension_n = 3.0\n',
+        "duration",
+        "phase[0] 'uniform-0'",
+        8,
+        "missing duration_s",
+    ),
 ]
 
 
@@ -222,12 +313,21 @@ def test_bad_plans_are_rejected_naming_phase_key_line(
     ("head", "key", "frag"),
     [
         (HEAD.replace("rate_hz = 10", "rate_hz = 0"), "rate_hz", "> 0"),
-        (HEAD.replace("tension_max_n = 12.0", "tension_max_n = nan"), "limits.tension_max_n",
-         "finite"),
-        (HEAD.replace("tension_max_n = 12.0", "tension_max_n = 0.2"), "limits.tension_max_n",
-         "above tension_min_n"),
-        (HEAD.replace("initial_tension_n = 2.0", "initial_tension_n = 20.0"), "initial_tension_n",
-         "outside the limits"),
+        (
+            HEAD.replace("tension_max_n = 12.0", "tension_max_n = nan"),
+            "limits.tension_max_n",
+            "finite",
+        ),
+        (
+            HEAD.replace("tension_max_n = 12.0", "tension_max_n = 0.2"),
+            "limits.tension_max_n",
+            "above tension_min_n",
+        ),
+        (
+            HEAD.replace("initial_tension_n = 2.0", "initial_tension_n = 20.0"),
+            "initial_tension_n",
+            "outside the limits",
+        ),
         (HEAD.replace("sets = 4", "sets = 0"), "sets", "integer"),
         (HEAD + "slew = 3\n", "limits.slew", "unknown key"),
     ],

@@ -47,8 +47,11 @@ def plan_file(tmp_path: Path, body: str) -> Path:
 
 
 def test_runner_streams_plan_with_phase_events_and_tracks(fleet3, tmp_path) -> None:
-    ep, agents, client = fleet3
-    plan = load_plan(plan_file(tmp_path, """
+    _, agents, client = fleet3
+    plan = load_plan(
+        plan_file(
+            tmp_path,
+            """
 [[phase]]
 name = "a"
 kind = "uniform"
@@ -60,11 +63,14 @@ kind = "step"
 duration_s = 1.0
 to_n = 6.0
 sets = [1]
-"""))
+""",
+        )
+    )
     events: list[wire.SupervisorEvent] = []
     sub = client.session.declare_subscriber(
         wire.supervisor_event_key(FLEET),
-        lambda s: events.append(wire.decode("supervisor_event", s.payload.to_bytes())))
+        lambda s: events.append(wire.decode("supervisor_event", s.payload.to_bytes())),
+    )
     res = PlanRunner(plan, client, start_timeout_s=10).run()
     sub.undeclare()
     assert res.completed and res.exit_code == EXIT_COMPLETED, res.reason
@@ -84,12 +90,17 @@ sets = [1]
 
 def test_hold_policy_pauses_plan_until_the_set_returns(fleet3, tmp_path) -> None:
     _, agents, client = fleet3
-    plan = load_plan(plan_file(tmp_path, """
+    plan = load_plan(
+        plan_file(
+            tmp_path,
+            """
 [[phase]]
 kind = "ramp"
 duration_s = 2.0
 to_n = 6.0
-"""))
+""",
+        )
+    )
     runner = PlanRunner(plan, client, policy="hold", start_timeout_s=10, rearm_every_s=0.2)
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("r", runner.run()))
@@ -114,13 +125,18 @@ to_n = 6.0
 
 def test_flatness_phase_recomputes_without_the_lost_set(fleet3, tmp_path) -> None:
     _, agents, client = fleet3
-    plan = load_plan(plan_file(tmp_path, """
+    plan = load_plan(
+        plan_file(
+            tmp_path,
+            """
 [[phase]]
 name = "flat"
 kind = "flatness"
 duration_s = 2.5
 disturbance = "hot-spot"
-"""))
+""",
+        )
+    )
     calls = []
 
     def solver(n, disturbance, dead, limits, mean):
@@ -150,8 +166,9 @@ disturbance = "hot-spot"
 
 def test_abort_policy_disarms_and_fails(fleet3, tmp_path) -> None:
     _, agents, client = fleet3
-    plan = load_plan(plan_file(tmp_path, '[[phase]]\nkind = "uniform"\nduration_s = 5\n'
-                               'tension_n = 3.0\n'))
+    plan = load_plan(
+        plan_file(tmp_path, '[[phase]]\nkind = "uniform"\nduration_s = 5\ntension_n = 3.0\n')
+    )
     runner = PlanRunner(plan, client, policy="abort", start_timeout_s=10)
     out = {}
     th = threading.Thread(target=lambda: out.setdefault("r", runner.run()))

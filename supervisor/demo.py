@@ -1,0 +1,329 @@
+"""``sma-supervisor demo`` (``make demo``): the whole simulated 20-set membrane, one command.
+
+Steps: models (cached, else identified on the same simulated plants), an in-process zenoh
+router, ``sma-sim fleet`` (20 plants + membrane), the recorder (``sma-logs record``), 20
+agents (``sma-agent run --daq zenoh-sim``), then the bundled plan
+(supervisor/plans/demo.toml: uniform, step, a sine on some sets, the flatness plan against a
+hot spot) during which one agent is killed (SIGKILL) and restarted by the launcher. At the
+end: every agent disarmed and stopped, the recording closed, converted to rerun
+(``sma-logs view --save``) and reported (``sma-logs report``). Every child is stopped by PID
+and checked gone before the demo returns; children also get SIGTERM if the demo dies.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import click
+
+from actuator_agent.clikit import fail
+
+REPO = Path(__file__).resolve().parent.parent
+PLAN = Path(__file__).resolve().parent / "plans" / "demo.toml"
+FLEET = Path(__file__).resolve().parent / "fleets" / "sim20.toml"
+BIN = Path(sys.executable).parent
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _exe(name: str) -> str:
+    p = BIN / name
+    return str(p) if p.exists() else name
+
+
+def _wait_log(path: Path, needle: str, timeout_s: float, proc: subprocess.Popen) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and needle in path.read_text(errors="replace"):
+            return True
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.1)
+    return False
+
+
+@click.command()
+@click.option(
+    "--duration-scale",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Scale every phase duration (the bundled plan is about two minutes).",
+)
+@click.option("--short", is_flag=True, help="A quick run: --duration-scale 0.3.")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="Output folder (default out/demo/<time>).",
+)
+@click.option(
+    "--plan",
+    "plan_file",
+    type=click.Path(dir_okay=False),
+    default=str(PLAN),
+    show_default=False,
+    help="Plan to run (default: the bundled demo plan).",
+)
+@click.option(
+    "--kill-set",
+    type=int,
+    default=7,
+    show_default=True,
+    help="The agent killed (SIGKILL) during the flatness phase; -1: none.",
+)
+@click.option(
+    "--kill-after-s",
+    type=float,
+    default=6.0,
+    show_default=True,
+    help="Seconds into the flatness phase (scaled) when it is killed.",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Plant spread seed.")
+@click.option("--record/--no-record", default=True, show_default=True)
+@click.option("--live/--no-live", default=None, help="Live table (default: on a terminal).")
+@click.option("--model-kind", default=None, help="maxwell (default), preisach, ...")
+@click.option("--model-input", default=None, help="voltage (default) or temperature.")
+def demo(
+    duration_scale: float,
+    short: bool,
+    out_dir: str | None,
+    plan_file: str,
+    kill_set: int,
+    kill_after_s: float,
+    seed: int,
+    record: bool,
+    live: bool | None,
+    model_kind: str | None,
+    model_input: str | None,
+) -> None:
+    """Run the simulated 20-set membrane end to end and print where the results went."""
+    from supervisor.cli_fleet import hosted_router, stop_on_signals
+    from supervisor.cli_run import print_result, run_plan
+    from supervisor.client import SupervisorClient
+    from supervisor.demo_models import ensure_models
+    from supervisor.fleet_config import load_fleet
+    from supervisor.launcher import Launcher, spawn_process, stop_process
+    from supervisor.plan import load_plan, scaled
+    from supervisor.tomlfile import ConfigFileError
+
+    t_demo = time.monotonic()
+    scale = 0.3 if short else duration_scale
+    live = sys.stderr.isatty() if live is None else live
+    out = Path(out_dir) if out_dir else REPO / "out" / "demo" / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        fleet = load_fleet(FLEET)
+        plan = scaled(load_plan(plan_file, n_sets=len(fleet.sets)), scale)
+    except (ConfigFileError, ValueError) as e:
+        fail(str(e))
+    n = len(fleet.sets)
+    if kill_set >= n:
+        fail(f"--kill-set {kill_set}: the fleet has sets 0..{n - 1}")
+
+    def say(msg: str) -> None:
+        click.echo(f"[demo {time.monotonic() - t_demo:6.1f} s] {msg}", err=True)
+
+    # 1. models
+    say(f"models for {n} simulated sets (cache: .cache/models/)")
+    try:
+        paths, fitted = ensure_models(
+            n,
+            seed,
+            model_kind=model_kind,
+            input_kind=model_input,
+            progress=lambda i, p, e, s: say(
+                f"  set {i}: identified, fit NRMSE {100 * e:.1f} % ({s:.1f} s)"
+            ),
+        )
+    except Exception as e:
+        fail(f"identifying the simulated sets failed: {e!r}", code=1)
+    say(f"models ready ({fitted} identified now, {n - fitted} from the cache) in {paths[0].parent}")
+    for s, p in zip(fleet.sets, paths, strict=True):
+        s.model = p
+
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    fleet.zenoh.connect = [ep]
+    children: list[subprocess.Popen] = []
+    mcap = out / "demo.mcap"
+    rrd = out / "demo.rrd"
+    result = None
+    with contextlib.ExitStack() as stack, stop_on_signals() as stop:
+        # 2. router
+        stack.enter_context(hosted_router([ep]))
+        say(f"zenoh router on {ep} (in this process)")
+
+        def stop_children() -> None:
+            for p in reversed(children):
+                stop_process(p, timeout_s=10.0, sig=2)  # SIGINT: recorder closes its file
+
+        stack.callback(stop_children)
+        # 3. simulated fleet (peer with its own listen endpoint, see the report on modes)
+        sim_log = out / "logs" / "sim_fleet.log"
+        sim = spawn_process(
+            [
+                _exe("sma-sim"),
+                "fleet",
+                "--fleet",
+                fleet.fleet,
+                "--sets",
+                str(n),
+                "--connect",
+                ep,
+                "--listen",
+                f"tcp/127.0.0.1:{_free_port()}",
+                "--seed",
+                str(seed),
+            ],
+            sim_log,
+        )
+        children.append(sim)
+        if not _wait_log(sim_log, "served", 60, sim):
+            fail(f"sma-sim fleet did not start; see {sim_log}", code=1)
+        say(f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})")
+        # 4. recorder
+        if record:
+            rec_log = out / "logs" / "recorder.log"
+            rec = spawn_process(
+                [
+                    _exe("sma-logs"),
+                    "record",
+                    "-o",
+                    str(mcap),
+                    "--fleet",
+                    fleet.fleet,
+                    "--connect",
+                    ep,
+                    "--listen",
+                    f"tcp/127.0.0.1:{_free_port()}",
+                    "--plan",
+                    str(plan_file),
+                    "--config",
+                    str(FLEET),
+                ],
+                rec_log,
+            )
+            children.append(rec)
+            if not _wait_log(rec_log, "recording", 30, rec):
+                fail(f"sma-logs record did not start; see {rec_log}", code=1)
+            say(f"recorder -> {mcap} (pid {rec.pid})")
+        # 5. supervisor + agents
+        client = stack.enter_context(
+            SupervisorClient(
+                fleet.fleet,
+                fleet.set_ids,
+                fleet.zenoh.settings(),
+                hold_token=True,
+                lost_after_s=fleet.supervisor.lost_after_s,
+            )
+        )
+        launcher = Launcher(
+            fleet,
+            out / "launch",
+            connect=[ep],
+            on_event=lambda k, m, lv, d: (client.event(k, m, level=lv, detail=d), say(m)),
+        )
+        stack.callback(launcher.stop)
+        w = subprocess.run([_exe("sma-agent"), "warmup"], capture_output=True, text=True,
+                           timeout=600)
+        if w.returncode != 0:
+            fail(f"sma-agent warmup failed: {w.stdout[-500:]} {w.stderr[-500:]}", code=1)
+        say("numba kernels compiled/cached (sma-agent warmup)")
+        launcher.start(stagger_s=0.25)
+        say(f"{n} agents starting (logs in {out / 'launch' / 'logs'})")
+        missing = client.view.wait_live(fleet.set_ids, 120.0)
+        if missing:
+            fail(f"agents {missing} did not come up; see {out / 'launch' / 'logs'}", code=1)
+        say(f"all {n} agents live")
+        # 6. fault injection: kill one agent during the flatness phase
+        flat = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
+        if kill_set >= 0 and flat is not None:
+
+            def killer() -> None:
+                while not stop.is_set():
+                    r = runner_ref.get("r")
+                    if r is not None and r.plan_t_s >= flat.t0_s + kill_after_s * scale:
+                        pid = launcher.kill(kill_set)
+                        say(
+                            f"FAULT INJECTION: killed agent {kill_set} (pid {pid}) at plan time "
+                            f"{r.plan_t_s:.1f} s"
+                        )
+                        client.event(
+                            "fault_injection",
+                            f"demo killed agent {kill_set}",
+                            level="warning",
+                            detail={"set_id": kill_set, "pid": pid},
+                        )
+                        return
+                    time.sleep(0.05)
+
+            runner_ref: dict = {}
+            threading.Thread(target=killer, daemon=True).start()
+        else:
+            runner_ref = {}
+        # 7. the plan
+        say(f"plan {plan.name!r}: {len(plan.phases)} phases, {plan.duration_s:.0f} s")
+
+        def log(m: str) -> None:
+            if not live:
+                say(m)
+
+        result = run_plan(
+            plan,
+            client,
+            fleet,
+            live=live,
+            stop=stop,
+            log=None if live else log,
+            on_runner=lambda r: runner_ref.__setitem__("r", r),
+        )
+        say(f"plan ended: {result.reason}")
+        lr = launcher.procs[kill_set] if kill_set >= 0 else None
+        if lr is not None:
+            say(f"agent {kill_set}: {lr.restarts} restart(s), exits {lr.exits}")
+        codes = launcher.stop()
+        say(f"agents stopped: exit codes {sorted(set(codes.values()), key=str)}")
+    # everything above is closed: the router, the client, the children
+    left = [p.pid for p in children if p.poll() is None]
+    left += [ap.pid for ap in launcher.procs.values() if ap.running()]
+    if result is not None:
+        print_result(result, as_json=False)
+    if record and mcap.exists():
+        view_log = out / "logs" / "view.log"
+        say("converting the recording to rerun ...")
+        v = subprocess.run(
+            [_exe("sma-logs"), "view", str(mcap), "--save", str(rrd)],
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        view_log.write_text(v.stdout + v.stderr)
+        if v.returncode != 0:
+            say(f"sma-logs view failed (rc {v.returncode}); see {view_log}")
+        r = subprocess.run(
+            [_exe("sma-logs"), "report", str(mcap)], capture_output=True, text=True, timeout=600
+        )
+        click.echo(r.stdout)
+        if r.returncode != 0:
+            say(f"sma-logs report failed (rc {r.returncode}): {r.stderr.strip()[-500:]}")
+    click.echo(f"recording (MCAP): {mcap if mcap.exists() else '(none)'}")
+    click.echo(
+        f"rerun file (.rrd): {rrd if rrd.exists() else '(none)'}"
+        + (f"   view it: rerun {rrd}" if rrd.exists() else "")
+    )
+    click.echo(f"logs: {out / 'logs'} and {out / 'launch' / 'logs'}")
+    click.echo(f"processes left behind: {len(left)}" + (f" {left}" if left else ""))
+    if left:
+        sys.exit(1)
+    sys.exit(result.exit_code if result is not None else 1)

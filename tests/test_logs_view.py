@@ -1,0 +1,147 @@
+"""MCAP -> rerun: the .rrd verifies and holds exactly the recorded samples."""
+
+from __future__ import annotations
+
+import subprocess
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from actuator_agent import wire
+from logs import columns, synth
+from logs.cli import main as cli
+from conftest import BIN
+
+RERUN = BIN / "rerun"
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("view") / "demo.mcap"
+    synth.write_mcap(p, synth.SynthConfig(sets=4, duration_s=6))
+    return p
+
+
+def _read_rrd(path: Path) -> dict[str, list]:
+    import rerun.chunk as rc
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reader = rc.RrdReader(str(path))
+        out: dict[str, list] = {}
+        for ch in reader.stream().to_chunks():
+            out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
+    return out
+
+
+def _column(batches: list, name: str, time_name: str = "time") -> tuple[np.ndarray, list]:
+    ts, vals = [], []
+    for rb in batches:
+        if name not in rb.schema.names:
+            continue
+        ts.append(rb.column(time_name).cast("int64").to_numpy())
+        vals.extend(rb.column(name).to_pylist())
+    order = np.argsort(np.concatenate(ts), kind="stable")
+    return np.concatenate(ts)[order], [vals[i] for i in order]
+
+
+def test_view_rrd_verifies_and_reads_back_the_same_samples(recording, tmp_path) -> None:
+    out = tmp_path / "demo.rrd"
+    r = CliRunner().invoke(cli, ["view", str(recording), "--save", str(out)])
+    assert r.exit_code == 0, r.output
+    v = subprocess.run([str(RERUN), "rrd", "verify", str(out)], capture_output=True, text=True,
+                       timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
+    rrd = _read_rrd(out)
+    ref = columns.decode_ref(recording)
+    for sid in range(4):
+        msgs = ref[wire.state_key("demo", sid)]
+        t_ref = np.array([m.t_ns for m in msgs])
+        for leaf, field in [("tension", "tension_n"), ("setpoint", "setpoint_n"),
+                            ("voltage", "voltage_v"), ("u_ff", "u_ff_v"), ("u_fb", "u_fb_v")]:
+            t, vals = _column(rrd[f"/sets/set_{sid:02d}/{leaf}"], "Scalars:scalars")
+            assert np.array_equal(t, t_ref)
+            assert np.array_equal(np.array([x[0] for x in vals]),
+                                  np.array([getattr(m, field) for m in msgs])), (sid, leaf)
+        t, vals = _column(rrd[f"/sets/set_{sid:02d}/error"], "Scalars:scalars")
+        assert np.array_equal(np.array([x[0] for x in vals]),
+                              np.array([m.setpoint_n - m.tension_n for m in msgs]))
+        t, pts = _column(rrd[f"/sets/set_{sid:02d}/hysteresis"], "Points2D:positions")
+        flat = np.array([p for batch in pts for p in batch])
+        assert flat.shape == (len(msgs), 2)  # every sample appears once in the loop plot
+        assert np.allclose(flat[:, 0], [m.voltage_v for m in msgs], atol=1e-5)
+    n_events = sum(len(v) for k, v in ref.items() if k.endswith("event"))
+    got = sum(len(_column(b, "TextLog:text")[1]) for e, b in rrd.items()
+              if e.startswith("/events"))
+    assert got == n_events > 0
+    memb = ref[wire.membrane_state_key("demo")]
+    t, vals = _column(rrd["/membrane/wrinkled_fraction"], "Scalars:scalars")
+    assert [x[0] for x in vals] == [m.wrinkled_fraction for m in memb]
+    assert "/membrane/stress" in rrd and "/membrane/wrinkles" in rrd
+    # the blueprint is in the file
+    import rerun.chunk as rc
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert rc.RrdReader(str(out)).blueprints()
+
+
+def test_columns_load_equals_the_reference_decoder(recording) -> None:
+    loaded = columns.load(recording)
+    ref = columns.decode_ref(recording)
+    assert set(loaded.tables) == set(ref)
+    for topic, tab in loaded.tables.items():
+        assert len(tab) == len(ref[topic]) and tab.invalid == 0
+        if tab.msg_type == "state":
+            for f in ("t_ns", "seq", "setpoint_n", "tension_n", "voltage_v", "temperature_c",
+                      "missed_deadlines"):
+                assert np.array_equal(tab.cols[f], [getattr(m, f) for m in ref[topic]]), f
+            assert [wire.MODES[i] for i in tab.cols["mode"]] == [m.mode for m in ref[topic]]
+
+
+def test_columns_rejects_out_of_contract_messages(tmp_path) -> None:
+    from logs.recorder import Recorder, RecorderConfig
+
+    p = tmp_path / "mixed.mcap"
+    rec = Recorder(RecorderConfig(output=p, query_models=False))
+    rec._open_next()
+    _, pays = synth.state_payloads(synth.SynthConfig(sets=1, duration_s=0.05), 0)
+    key = wire.state_key("demo", 0)
+    good = pays[0].decode()
+    bad = [good.replace('"tension_n":', '"tension_n":1e9,"x":'),  # unknown field
+           good.replace('"mode":"active"', '"mode":"flying"'),
+           good.replace('"setpoint_n":6.0', '"setpoint_n":-1.0'),
+           good.replace('"seq":0', '"seq":0.5'),
+           good.replace('"faults":[]', '"faults":"none"')]
+    for i, b in enumerate([good, *bad]):
+        rec._write_one(1000 + i, key, b.encode())
+    rec._file.finish(None)
+    tab = columns.load(p).tables[key]
+    assert len(tab) == 1 and tab.invalid == 5
+    for b in bad:
+        with pytest.raises(wire.WireError):
+            wire.decode("state", b.encode())
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_web_viewer_renders_in_headless_chromium(recording, tmp_path) -> None:
+    import shutil
+
+    chrome = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chrome is None:
+        pytest.skip("no chromium installed (Debian: apt-get install chromium)")
+    from scripts.readme_screenshot import screenshot
+
+    png = tmp_path / "view.png"
+    rrd = tmp_path / "v.rrd"
+    assert CliRunner().invoke(cli, ["view", str(recording), "--save", str(rrd)]).exit_code == 0
+    stats = screenshot(rrd, png, chrome=chrome, size=(1280, 800), wait_s=12.0)
+    assert png.stat().st_size > 10_000
+    # not blank: many distinct colours and a real spread of brightness
+    assert stats["distinct_colours"] > 200, stats
+    assert stats["std"] > 10, stats
