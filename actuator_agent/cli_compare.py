@@ -74,15 +74,15 @@ def _json_safe(x: Any) -> Any:
     "--model",
     "model_kind",
     type=click.Choice(["maxwell", "preisach", "prandtl-ishlinskii"]),
-    default="maxwell",
+    default="preisach",
     show_default=True,
-    help="Hysteresis model identified for the feedforward.",
+    help="Hysteresis model identified for the feedforward (default: the one that tracks best, measured).",
 )
 @click.option(
     "--input",
     "input_kind",
     type=click.Choice(["voltage", "temperature"]),
-    default="temperature",
+    default="voltage",
     show_default=True,
     help="Model input: lagged voltage (thesis) or estimated wire temperature (eq. 2.1).",
 )

@@ -63,13 +63,13 @@ class ExperimentConfig:
     """Everything the experiment depends on (defaults reproduce ``sma-agent compare``)."""
 
     plant: PlantParams = field(default_factory=PlantParams)
-    model_kind: str = "maxwell"
-    input_kind: str = "temperature"
+    model_kind: str = "preisach"
+    input_kind: str = "voltage"
     period_s: float = 0.01
     seed: int = 0
     ident_duration_s: float = 240.0
     ident_decay_s: float = 120.0
-    ident_u_max_v: float = 5.0
+    ident_u_max_v: float = 6.0
     range_frac: tuple[float, float] = (0.1, 0.9)
     sine_periods: int = 3
     skip_periods: int = 1

@@ -360,6 +360,9 @@ def warmup() -> None:
     lag.warmup()
     thermal.warmup()
     prandtl_ishlinskii.warmup()
+    from actuator_agent.hysteresis import preisach
+
+    preisach.warmup()
     for sm in (
         SetModel(MaxwellModel.classical([1.0], [1.0]), "voltage", 4.28),
         SetModel(MaxwellModel.classical([0.1], [1.0]), "temperature", None, ThermalParams()),

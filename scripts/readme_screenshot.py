@@ -121,7 +121,12 @@ def image_stats(png: bytes) -> dict:
     a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     flat = a.reshape(-1, 3)
     distinct = len(np.unique(flat[:: max(1, flat.shape[0] // 200_000)], axis=0))
+    # pixels drawn in the blueprint's series colours (tension blue, error red, voltage green,
+    # FF orange): the plots are really there, not just the viewer's chrome
+    series = np.array([(31, 119, 180), (214, 39, 40), (44, 160, 44), (255, 127, 14)])
+    d = np.abs(flat[:, None, :].astype(int) - series[None, :, :]).max(axis=2)
     return {"distinct_colours": int(distinct), "std": float(a.std()),
+            "series_pixels": int((d.min(axis=1) <= 24).sum()),
             "width": int(a.shape[1]), "height": int(a.shape[0])}
 
 
@@ -153,7 +158,7 @@ def _stop(p: subprocess.Popen) -> None:
 
 def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
                size: tuple[int, int] = (1280, 800), wait_s: float = 20.0,
-               min_colours: int = 400) -> dict:
+               min_series_pixels: int = 2000) -> dict:
     """Serve ``rrd`` with the rerun web viewer, screenshot it headless, write ``out_png``."""
     chrome = chrome or shutil.which("chromium") or shutil.which("chromium-browser")
     if chrome is None:
@@ -209,9 +214,9 @@ def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
                     time.sleep(2.0)
                     png = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
                     stats = image_stats(png)
-                    if stats["distinct_colours"] >= min_colours or time.monotonic() > t_end:
+                    if stats["series_pixels"] >= min_series_pixels or time.monotonic() > t_end:
                         break
-                time.sleep(1.0)  # let the plots finish drawing, then the final shot
+                time.sleep(2.0)  # let the plots finish drawing, then the final shot
                 png = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
                 stats = image_stats(png)
             finally:

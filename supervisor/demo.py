@@ -235,10 +235,10 @@ def demo(
             on_event=lambda k, m, lv, d: (client.event(k, m, level=lv, detail=d), say(m)),
         )
         stack.callback(launcher.stop)
-        w = subprocess.run([_exe("sma-agent"), "warmup"], capture_output=True, text=True,
-                           timeout=600)
-        if w.returncode != 0:
-            fail(f"sma-agent warmup failed: {w.stdout[-500:]} {w.stderr[-500:]}", code=1)
+        try:
+            launcher.prewarm()
+        except (RuntimeError, subprocess.TimeoutExpired) as e:
+            fail(str(e), code=1)
         say("numba kernels compiled/cached (sma-agent warmup)")
         launcher.start(stagger_s=0.25)
         say(f"{n} agents starting (logs in {out / 'launch' / 'logs'})")

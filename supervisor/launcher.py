@@ -205,6 +205,7 @@ class Launcher:
         self._stopping = False
         self._monitor: threading.Thread | None = None
         self._stop_evt = threading.Event()
+        self._prewarmed = False
         ids = list(set_ids) if set_ids is not None else fleet.set_ids
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (self.run_dir / "agents").mkdir(parents=True, exist_ok=True)
@@ -229,8 +230,28 @@ class Launcher:
 
     # ------------------------------------------------------------------ processes
 
+    def prewarm(self, timeout_s: float = 600.0) -> None:
+        """Compile/load every numba kernel once (``sma-agent warmup``) before the agents start,
+        so they only load from the cache."""
+        exe = self.exe
+        r = subprocess.run([exe, "warmup"], capture_output=True, text=True, timeout=timeout_s,
+                           env=self.env)
+        if r.returncode != 0:
+            raise RuntimeError(f"sma-agent warmup failed: {(r.stdout + r.stderr)[-800:]}")
+        self._prewarmed = True
+
+    def _env_for(self, ap: AgentProc) -> dict[str, str]:
+        if not self._prewarmed:
+            return self.env
+        # After a prewarm the cache is warm: give each agent its own TMPDIR so the agents'
+        # cross-process warm-up lock (actuator_agent.warmup, in the temp dir) does not
+        # serialise 20 starts that only load from the cache.
+        tmp = self.run_dir / "tmp" / f"set_{ap.set_id}"
+        tmp.mkdir(parents=True, exist_ok=True)
+        return {**self.env, "TMPDIR": str(tmp)}
+
     def _spawn(self, ap: AgentProc) -> None:
-        ap.popen = spawn_process(ap.argv, ap.log_path, self.env)
+        ap.popen = spawn_process(ap.argv, ap.log_path, self._env_for(ap))
         ap.started_mono = time.monotonic()
         ap.next_start_mono = None
 

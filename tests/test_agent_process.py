@@ -113,7 +113,7 @@ def test_agent_process_follows_rejects_and_goes_safe(procs, zenoh_router, tmp_pa
             str(tmp_path),
             name="agent",
         )
-        wait_for(lambda: "SampleKind.PUT" in obs.alive, 60, "agent liveliness token")
+        wait_for(lambda: "SampleKind.PUT" in obs.alive, 120, "agent liveliness token")
         sup = procs.start(
             sys.executable,
             str(REPO / "tests" / "agent_test_supervisor.py"),

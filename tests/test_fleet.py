@@ -77,7 +77,7 @@ def test_dead_set_and_faults(membrane: Membrane) -> None:
     assert "dead" in f.faults(7) and "dead" not in f.faults(6)
     assert f.dead_sets == (7,)
     s = f.film_stiffness_n_per_m
-    np.testing.assert_allclose(s @ f.attach_disp_m, f.tensions_n, atol=1e-4)
+    np.testing.assert_allclose(s @ f.attach_disp_m, f.tensions_n, atol=2e-3)  # 1 ms lag, heating
     hot = SimFleet(seed=2, membrane=False)
     hot.advance(np.full(20, 7.0), 40.0)
     assert "over_temperature" in hot.faults(0)

@@ -73,17 +73,8 @@ TRUTHS = {
 }
 
 
-MAXWELL_SHORT = pytest.mark.xfail(
-    reason="known gap: the Maxwell refit stalls in a local minimum here "
-    "(fit 1.6 %, validation 2.5 % measured; target < 2 %); see the engineer-2 report",
-    strict=False,
-)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "kind", [pytest.param("maxwell", marks=MAXWELL_SHORT), "prandtl-ishlinskii", "preisach"]
-)
+@pytest.mark.parametrize("kind", sorted(TRUTHS))
 def test_recovers_known_model_on_a_different_amplitude(kind):
     """Must show: 1 % noise, fit on a decaying sine, validation NRMSE < 2 % at another amplitude."""
     truth = TRUTHS[kind]()
@@ -92,6 +83,7 @@ def test_recovers_known_model_on_a_different_amplitude(kind):
     res = identify([fit], kind, "voltage", IdentifyOptions())
     v = validate(res.model, [val])[0]
     assert res.fit_nrmse < 0.02, res.model.fit
+    print(f"{kind}: fit {res.fit_nrmse:.4f} validation {v:.4f}")
     assert v < 0.02, (v, res.model.fit)
     assert res.model.lag_tau_s == pytest.approx(3.0, rel=0.25)
     assert res.model.fit["fit_nrmse"] == res.fit_nrmse

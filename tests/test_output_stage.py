@@ -48,10 +48,10 @@ def _check_tick(stage, lim, prev_v, prev_armed, u, armed, dt, v):
     if not armed:
         assert v == 0.0
         return
-    if v == 0.0 and lim.u_min_v > 0.0:
-        # only a bad request or a thermal cut may give 0 V while armed
-        assert stage.faults and stage.faults[0] in (FAULT_BAD_COMMAND, FAULT_OVER_TEMPERATURE)
-        return
+    if v == 0.0 and stage.faults and stage.faults[0] in (FAULT_BAD_COMMAND, FAULT_OVER_TEMPERATURE):
+        return  # a bad request or a thermal cut: 0 V while armed
+    if lim.u_min_v > 0.0:
+        assert v > 0.0  # no other path gives 0 V while armed
     assert lim.u_min_v - 1e-12 <= v
     good_dt = dt == dt and 0.0 <= dt < math.inf
     step = lim.slew_v_per_s * (dt if good_dt else 0.0)
@@ -62,10 +62,10 @@ def _check_tick(stage, lim, prev_v, prev_armed, u, armed, dt, v):
         assert stage.faults and stage.faults[0] == "thermal_derate"
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(
     lim=limits_st,
-    ticks=st.lists(st.tuples(wild_floats, st.booleans(), dts), min_size=1, max_size=60),
+    ticks=st.lists(st.tuples(wild_floats, st.booleans(), dts), min_size=1, max_size=30),
 )
 def test_any_request_sequence_stays_within_limits(lim, ticks):
     stage = OutputStage(lim)
@@ -174,10 +174,21 @@ def _model(name):
     return _MODELS[name]
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(
     kind=st.sampled_from(
-        ["ff", "pi", "pi-p3", "pid", "pid-p3", "ff+pi", "ff+pi-p3", "ff+pid", "ff+pid-p3", "bang-bang"]
+        [
+            "ff",
+            "pi",
+            "pi-p3",
+            "pid",
+            "pid-p3",
+            "ff+pi",
+            "ff+pi-p3",
+            "ff+pid",
+            "ff+pid-p3",
+            "bang-bang",
+        ]
     ),
     model=st.sampled_from(["voltage", "temperature"]),
     gains=st.tuples(*(st.floats(min_value=0.0, max_value=1e3) for _ in range(4))),

@@ -265,9 +265,9 @@ def test_inverse_out_of_range_and_singular():
     inv = PreisachInverse(m)
     top = m.mu.sum()
     r = inv.step(top + 1.0)
-    assert not r.ok and "above" in r.reason and r.x == pytest.approx(7.0)
+    assert r.ok and "saturated" in r.reason and "above" in r.reason and r.x == pytest.approx(7.0)
     r = inv.step(-1.0)
-    assert not r.ok and "below" in r.reason and r.x == pytest.approx(0.0)
+    assert r.ok and "saturated" in r.reason and "below" in r.reason and r.x == pytest.approx(0.0)
     assert not inv.step(float("nan")).ok
     flat = PreisachModel(0.0, 7.0, 20, a=0.0)
     r = PreisachInverse(flat).step(0.5)

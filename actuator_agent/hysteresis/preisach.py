@@ -311,8 +311,8 @@ class PreisachInverse:
 
     From the current memory state the output after one more input x is monotone in x, so
     bisection over ``[u_min, u_max]`` finds the x whose output is ``y_d``. Targets outside the
-    reachable range (or a degenerate, zero weight) give ``InverseResult(ok=False)`` with the
-    nearest admissible input. ``step`` commits x to the inverse's own model copy; ``sync(x)``
+    reachable range give ``ok=True, reason="saturated: ..."`` with the nearest admissible input
+    (as MaxwellInverse does); a degenerate, zero weight gives ``ok=False`` (singular). ``step`` commits x to the inverse's own model copy; ``sync(x)``
     replaces that commit with the input really applied (clamped, fed back-only, ...).
     """
 
@@ -338,10 +338,11 @@ class PreisachInverse:
         m.step(x)
         if code == 0:
             return InverseResult(x, ok=True)
-        reason = {1: "target above reachable output", 2: "target below reachable output"}.get(
-            int(code), "singular: output does not depend on the input"
-        )
-        return InverseResult(x, ok=False, reason=reason)
+        if code in (1, 2):
+            # like MaxwellInverse: beyond the range, the nearest input is the right command
+            side = "above" if code == 1 else "below"
+            return InverseResult(x, ok=True, reason=f"saturated: target {side} reachable output")
+        return InverseResult(x, ok=False, reason="singular: output does not depend on the input")
 
     def sync(self, x: float) -> None:
         """Align with the forward model after ``x`` was really applied (replaces the last step)."""

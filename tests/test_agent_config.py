@@ -1,0 +1,123 @@
+"""Agent configuration: TOML layouts, errors that name the file and the key."""
+
+from __future__ import annotations
+
+import pytest
+
+from actuator_agent.agent_config import AgentConfig, ConfigError, load_agent_config
+
+AGENT_FILE = """
+fleet = "lab"
+set_id = 7
+rate_hz = 200
+tension_min_n = 0.5
+tension_max_n = 12.0
+controller = "ff+pi-p3"
+model = "models/set7.json"
+gains = { kp_v_per_n = 0.9, ki_v_per_ns = 0.4 }
+limits = { u_max_v = 6.5 }
+[daq]
+backend = "nidaqmx"
+ao_channel = "Dev3/ao1"
+ai_channel = "Dev3/ai1"
+calib_offset_v = 0.3
+calib_n_per_v = 2.1
+hardware_timed = true
+[watchdog]
+setpoint_timeout_s = 0.5
+[zenoh]
+mode = "client"
+connect = ["tcp/127.0.0.1:7000"]
+lease_ms = 1000
+"""
+
+FLEET_FILE = """
+fleet = "demo"
+[zenoh]
+connect = ["tcp/127.0.0.1:7447"]
+[[set]]
+id = 0
+daq = "sim"
+[[set]]
+id = 4
+daq = "nidaqmx"
+ao = "Dev1/ao4"
+ai = "Dev1/ai4"
+calib_offset_v = 0.2
+calib_n_per_v = 1.9
+controller = "pi"
+gains = { kp_v_per_n = 1.1 }
+host = "lab-pc-2"
+"""
+
+
+def test_agent_file(tmp_path):
+    p = tmp_path / "agent.toml"
+    p.write_text(AGENT_FILE)
+    c = load_agent_config(p)
+    assert (c.fleet, c.set_id, c.rate_hz) == ("lab", 7, 200.0)
+    assert c.daq.backend == "nidaqmx" and c.daq.ao_channel == "Dev3/ao1"
+    assert c.daq.hardware_timed and c.daq.calib_n_per_v == 2.1
+    assert c.daq.fleet == "lab" and c.daq.set_id == 7  # propagated to the channel config
+    assert c.gains == {"kp_v_per_n": 0.9, "ki_v_per_ns": 0.4} and c.limits == {"u_max_v": 6.5}
+    assert c.watchdog.setpoint_timeout_s == 0.5 and c.zenoh.connect == ["tcp/127.0.0.1:7000"]
+
+
+def test_fleet_file_picks_the_set(tmp_path):
+    p = tmp_path / "fleet.toml"
+    p.write_text(FLEET_FILE)
+    c = load_agent_config(p, set_id=4)
+    assert c.fleet == "demo" and c.set_id == 4 and c.controller == "pi"
+    assert c.daq.backend == "nidaqmx" and c.daq.ai_channel == "Dev1/ai4"
+    assert c.daq.calib_offset_v == 0.2 and c.gains == {"kp_v_per_n": 1.1}
+    with pytest.raises(ConfigError, match=r"fleet\.toml: set: no \[\[set\]\] entry with id = 9"):
+        load_agent_config(p, set_id=9)
+
+
+def test_launcher_generated_file_loads(tmp_path):
+    from supervisor.fleet_config import minimal_fleet
+    from supervisor.launcher import agent_file_text
+
+    fl = minimal_fleet("gen", 2, ["tcp/127.0.0.1:7447"])
+    p = tmp_path / "a.toml"
+    p.write_text(agent_file_text(fl, fl.sets[1], ["tcp/127.0.0.1:7447"]))
+    c = load_agent_config(p)
+    assert c.fleet == "gen" and c.set_id == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "key"),
+    [
+        ("rate_hz = 'fast'", "rate_hz: must be a number"),
+        ("rate_hz = 5000", "rate_hz: must be in (0, 1000]"),
+        ("bogus = 1", "bogus: unknown key"),
+        ("[daq]\nbackend = 'labjack'", "daq: daq backend 'labjack' unknown"),
+        ("[daq]\nwat = 1", "daq.wat: unknown key"),
+        ("[watchdog]\nsetpoint_timeout_s = 0.0", "watchdog.setpoint_timeout_s"),
+        ("controller = 'magic'", "controller: must be one of"),
+        ("gains = { kp_v_per_n = 'x' }", "gains.kp_v_per_n: must be a finite number"),
+        ("fleet = 'bad fleet!'", "fleet:"),
+        ("set_id = 5000", "set_id"),
+        ("tension_min_n = 10.0\ntension_max_n = 5.0", "tension_min_n/tension_max_n"),
+        ("[zenoh]\nmode = 'mesh'", "zenoh:"),
+        ("daq = 3", "daq: must be a table"),
+        ("this is not toml", "not valid TOML"),
+    ],
+)
+def test_errors_name_file_and_key(tmp_path, text, key):
+    p = tmp_path / "bad.toml"
+    p.write_text(text + "\n")
+    with pytest.raises(ConfigError) as ei:
+        load_agent_config(p)
+    assert str(ei.value).startswith(str(p)) and key in str(ei.value)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="file not found"):
+        load_agent_config(tmp_path / "nope.toml")
+
+
+def test_defaults_validate():
+    c = AgentConfig()
+    c.validate()
+    assert c.zenoh.mode == "client" and c.rate_hz == 100.0

@@ -1,0 +1,90 @@
+"""``sma-sim fleet`` as a real process, driven over loopback zenoh by this test as a client.
+
+The test plays the agents' side: it commands one set's AO, reads every set's AI, sends bad
+AO messages, then stops commanding and checks the simulator's own AO watchdog.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import pytest
+from conftest import wait_for
+
+from actuator_agent import wire
+from actuator_agent.zsession import open_session
+
+pytestmark = [pytest.mark.processes, pytest.mark.slow]
+
+FLEET = "fleetsrv"
+N = 8
+
+
+def test_fleet_serves_channels_membrane_and_watchdog(procs, zenoh_router):
+    ep = zenoh_router
+    lock = threading.Lock()
+    ai: dict[int, list[wire.DaqAi]] = {i: [] for i in range(N)}
+    mem: list[wire.MembraneState] = []
+
+    def on_ai(smp):
+        m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
+        with lock:
+            ai[m.set_id].append((time.monotonic(), m))
+
+    def on_mem(smp):
+        mem.append(wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes()))
+
+    with open_session([ep], mode="client") as s:
+        s.declare_subscriber(f"sma/{FLEET}/set/*/daq/ai", on_ai)
+        s.declare_subscriber(wire.membrane_state_key(FLEET), on_mem)
+        fleet = procs.start(
+            "sma-sim", "fleet", "--fleet", FLEET, "--sets", str(N), "--connect", ep,
+            "--mesh-div", "30", "--membrane-hz", "2", "--ao-timeout-s", "0.5", "--json",
+            name="fleet",
+        )  # fmt: skip
+        wait_for(lambda: all(ai[i] for i in range(N)), 90, "AI from every set")
+        pub = s.declare_publisher(wire.daq_ao_key(FLEET, 1))
+        # bad AO: garbage, above the wire's 7 V, a set the fleet does not serve
+        pub.put(b"\x00garbage")
+        pub.put(b'{"schema":"sma.daq_ao/1","set_id":1,"seq":1,"t_ns":1,"voltage_v":9.0}')
+        s.put(
+            wire.daq_ao_key(FLEET, 50),
+            wire.encode(wire.DaqAo(set_id=50, seq=1, t_ns=1, voltage_v=7.0)),
+        )
+        # drive set 1 at 6.5 V for 4 s at 100 Hz: one AI answers every AO
+        with lock:
+            n0 = len(ai[1])
+        t0 = time.monotonic()
+        seq = 0
+        while time.monotonic() - t0 < 4.0:
+            seq += 1
+            pub.put(wire.encode(wire.DaqAo(set_id=1, seq=seq, t_ns=time.time_ns(), voltage_v=6.5)))
+            time.sleep(0.01)
+        with lock:
+            driven = [m for _, m in ai[1][n0:]]
+            idle = [m for _, m in ai[5]]
+        assert len(driven) >= 0.5 * seq  # AI follows the AO rate (load tolerant)
+        first, last = driven[0], driven[-1]
+        assert last.true_temperature_c > first.true_temperature_c + 30
+        assert last.true_tension_n > first.true_tension_n + 1.0
+        # the gauge volts carry the same tension through the default calibration
+        assert (last.gauge_v - 0.25) * 2.0 == pytest.approx(last.true_tension_n, abs=0.2)
+        assert idle[-1].true_temperature_c < 30.0  # an undriven set stays cold
+        # stop commanding: the simulator's watchdog puts set 1 to 0 V, so it cools
+        t_stop = time.monotonic()
+        time.sleep(2.5)
+        with lock:
+            after = [(t, m) for t, m in ai[1] if t > t_stop + 1.0]
+        assert after and after[-1][1].true_temperature_c < last.true_temperature_c - 10
+        wait_for(lambda: len(mem) >= 1, 30, "a MembraneState")
+        m = mem[-1]
+        assert len(m.tensions_n) == N and 0.0 <= m.interior_wrinkled_fraction <= 1.0
+        assert m.grid_n > 0 and len(m.stress_grid_pa) == m.grid_n**2
+        assert procs.stop(fleet, signal.SIGTERM) == 0
+    out = procs.log(fleet)
+    counters = json.loads(next(ln for ln in out.splitlines() if ln.startswith("{")))
+    assert counters["ao_invalid"] == 3 and counters["ao_timeouts"] >= 1
+    assert counters["ao_ok"] >= seq * 0.9
