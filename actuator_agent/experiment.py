@@ -16,11 +16,13 @@
    ``rms_measured_n``), step overshoot and settling with and without feedforward.
 
 Every run uses the production :class:`Controller` and output stage at the agent period.
+Default model: Preisach with voltage input, chosen by measurement (every kind/input was run;
+the identified Maxwell and Prandtl-Ishlinskii inverses were singular on every tick, so their
+FF rows fell back to feedback alone).
 """
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -312,5 +314,52 @@ def format_table(res: ExperimentResult, which: str = "rms_n") -> str:
     return "\n".join(lines)
 
 
-def _finite_or_none(x: float) -> float | None:
-    return x if math.isfinite(x) else None
+class ReplayFeedforward:
+    """A feedforward that replays a given voltage trajectory (the Feedforward interface)."""
+
+    def __init__(self, u_v: np.ndarray) -> None:
+        self.u = np.asarray(u_v, dtype=np.float64)
+        self.k = 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def step(self, tension_desired_n: float) -> tuple[float, bool]:
+        v = float(self.u[min(self.k, self.u.shape[0] - 1)])
+        self.k += 1
+        return v, True
+
+    def observe(self, u_applied_v: float) -> None:
+        pass
+
+
+def oracle_ff_rms(
+    freq_hz: float,
+    lo_n: float,
+    hi_n: float,
+    gains: dict[str, float],
+    cfg: ExperimentConfig | None = None,
+    smooth_s: float = 0.5,
+) -> dict[str, float]:
+    """What a near-perfect feedforward could give: u_ff = the command PI itself needed on
+    this reference (centred moving average over ``smooth_s``, i.e. noise-free and without
+    lag), replayed with the same PI gains. Returns the RMS (true tension) of pi and of this
+    oracle ff+pi with and without the gate: a bound on what any identified model can reach.
+    """
+    cfg = cfg or ExperimentConfig()
+    dt = cfg.period_s
+    t = np.arange(round(cfg.sine_periods / freq_hz / dt)) * dt
+    ref = sine_reference(freq_hz, t, lo_n, hi_n)
+    skip = round(cfg.skip_periods / freq_hz / dt)
+    plant = SmaPlant(cfg.plant, seed=cfg.seed + 7)
+    pi = Controller(ControllerConfig(kind="pi", limits=cfg.limits, **gains), None, dt)
+    r = run_closed_loop(pi, plant, ref)
+    w = max(1, round(smooth_s / dt))
+    u_or = np.convolve(r["voltage_v"], np.ones(w) / w, mode="same")
+    out = {"pi": rms((r["true_tension_n"] - ref)[skip:])}
+    for gate in (True, False):
+        cc = ControllerConfig(kind="ff+pi", limits=cfg.limits, ff_gate=gate, **gains)
+        ctl = Controller(cc, None, dt, feedforward=ReplayFeedforward(u_or))
+        rr = run_closed_loop(ctl, plant, ref)
+        out["oracle_ff+pi" + ("" if gate else "_nogate")] = rms((rr["true_tension_n"] - ref)[skip:])
+    return out

@@ -550,6 +550,8 @@ class AgentNode:
             return False, f"identify needs mode inactive, not {loop.mode.value}", {}
         if self._fit_thread is not None:
             return False, "a model fit is already running", {}
+        if self.cfg.watchdog.require_supervisor and not self._sup_alive:
+            return False, "cannot identify: no supervisor liveliness token", {}
         try:
             icfg = experiment_args(self.cfg.identify, c.args)
         except ValueError as e:

@@ -138,82 +138,86 @@ def bench_start(n: int = 5) -> Result:
 
 
 def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
+    import signal
+
     from actuator_agent import wire
-    from actuator_agent.zsession import ZenohSettings
-    from supervisor.client import SupervisorClient
+    from actuator_agent.zsession import open_session
 
     ep = f"tcp/127.0.0.1:{_port()}"
     fleet = "benchfleet"
-    with _router(ep):
-        sim = subprocess.Popen(
-            [
-                str(BIN / "sma-sim"),
-                "fleet",
-                "--fleet",
-                fleet,
-                "--sets",
-                str(n_agents),
-                "--connect",
-                ep,
-                "--membrane-hz",
-                "0.2",
-                "--json",
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+    procs: list[subprocess.Popen] = []
+    with _router(ep), open_session([ep], mode="client") as s:
+        alive: set[str] = set()
+        s.liveliness().declare_subscriber(
+            f"sma/{fleet}/alive/agent/*", lambda smp: alive.add(str(smp.key_expr)), history=True
         )
-        sup = SupervisorClient(fleet, range(n_agents), ZenohSettings(mode="client", connect=[ep]))
+        token = s.liveliness().declare_token(wire.supervisor_alive_key(fleet))
+        sp_pub = [s.declare_publisher(wire.setpoint_key(fleet, i)) for i in range(n_agents)]
+        cmd_pub = [s.declare_publisher(wire.cmd_key(fleet, i)) for i in range(n_agents)]
+        sim = subprocess.Popen(
+            [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", str(n_agents),
+             "--connect", ep, "--membrane-hz", "0.2", "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        )  # fmt: skip
+        procs.append(sim)
         agents = [
             subprocess.Popen(
-                _agent_argv(
-                    ep, fleet, i, "zenoh-sim", 100.0, "--duration-s", str(duration_s + 15), "--json"
-                ),
+                _agent_argv(ep, fleet, i, "zenoh-sim", 100.0, "--json"),
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
             )
             for i in range(n_agents)
         ]
+        procs += agents
+        seq = time.time_ns() // 1000
         try:
-            with sup:
-                deadline = time.monotonic() + 60
-                stop = threading.Event()
-
-                def stream():
-                    while not stop.is_set():
-                        for i in range(n_agents):
-                            sup.setpoint(i, 5.0)
-                        time.sleep(0.1)
-
-                th = threading.Thread(target=stream, daemon=True)
-                th.start()
-                time.sleep(5)  # agents start and see the supervisor token
+            t0 = time.monotonic()
+            while len(alive) < n_agents and time.monotonic() - t0 < 180:
+                time.sleep(0.1)
+            start_s = time.monotonic() - t0
+            if len(alive) < n_agents:
+                raise RuntimeError(f"only {len(alive)} of {n_agents} agents came up")
+            t_end = time.monotonic() + duration_s
+            armed_at = time.monotonic() + 1.0
+            armed = False
+            while time.monotonic() < t_end:
+                seq += 1
                 for i in range(n_agents):
-                    sup.command(i, "arm")
-                time.sleep(max(0.0, min(duration_s + 10, deadline - time.monotonic() + duration_s)))
-                stop.set()
-                th.join(2)
-            summaries = [_summary(p, 60) for p in agents]
-        finally:
+                    sp = wire.Setpoint(fleet=fleet, set_id=i, seq=seq, t_ns=time.time_ns(),
+                                       tension_n=3.0)  # fmt: skip
+                    sp_pub[i].put(wire.encode(sp))
+                if not armed and time.monotonic() >= armed_at:
+                    seq += 1
+                    for i in range(n_agents):
+                        c = wire.Command(fleet=fleet, set_id=i, seq=seq, t_ns=time.time_ns(),
+                                         cmd="arm")  # fmt: skip
+                        cmd_pub[i].put(wire.encode(c))
+                    armed = True
+                time.sleep(0.1)
             for p in agents:
+                p.send_signal(signal.SIGTERM)
+            summaries = [_summary(p, 60) for p in agents]
+            token.undeclare()
+        finally:
+            for p in procs:
                 if p.poll() is None:
+                    p.terminate()
+            for p in procs:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
                     p.kill()
-            sim.terminate()
-            try:
-                sim.wait(10)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-    ticks = sum(s["ticks"] for s in summaries)
-    missed = sum(s["missed_deadlines"] for s in summaries)
-    p99 = max(s["jitter_us"]["p99"] for s in summaries)
-    modes = {s["final_mode"] for s in summaries}
-    _ = wire
+    ticks = sum(x["ticks"] for x in summaries)
+    missed = sum(x["missed_deadlines"] for x in summaries)
+    p99 = max(x["jitter_us"]["p99"] for x in summaries)
+    modes = sorted({x["final_mode"] for x in summaries})
     return Result(
         "fleet_20x100hz_missed_deadline_pct",
         100.0 * missed / max(ticks, 1),
         "%",
         target=0.1,
-        note=f"{missed} of {ticks} ticks over {n_agents} agents, worst agent p99 jitter "
-        f"{p99:.0f} us, final modes {sorted(modes)}",
+        note=f"{missed} of {ticks} ticks, {n_agents} agents + sma-sim fleet, {duration_s:g} s "
+        f"armed at 3 N; all up in {start_s:.1f} s; worst p99 jitter {p99:.0f} us; modes {modes}",
     )
 
 

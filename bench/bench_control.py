@@ -1,9 +1,11 @@
 """Benchmarks of the CONTROL share: one FF+FB control step, the whole thesis experiment.
 
-``agent_step_us``: ``Controller.update`` for ff+pi-p3 with the identified default model
-(Maxwell, temperature input) and the output stage with its thermal observer, replayed over a
-recorded closed-loop run at 1/15 Hz (so the inverse takes its real paths), no I/O.
-``compare_s``: ``run_experiment()`` with the defaults (identify, tune, 36 runs).
+``agent_step_us``: ``Controller.update`` for ff+pi-p3 with an invertible 8-element Maxwell
+model (the agent's default model type; voltage input through the lead) and the output stage
+with its thermal observer, replayed over a recorded closed-loop run at 1/15 Hz, no I/O. The
+note gives the share of ticks whose inverse was trusted (ok), so a singular shortcut cannot
+pass for speed. ``agent_step_preisach_us``: the same with the experiment's default model
+(identified Preisach, voltage input). ``compare_s``: ``run_experiment()`` with the defaults.
 """
 
 from __future__ import annotations
@@ -27,11 +29,21 @@ from sim.plant import SmaPlant
 GAINS = {"kp_v_per_n": 7.5, "ki_v_per_ns": 6.6, "kt_v_per_n3": 1.6}
 
 
-def _step_us() -> float:
+def _maxwell_model():
+    from actuator_agent.hysteresis.maxwell import MaxwellModel
+    from actuator_agent.set_model import SetModel
+
+    k = np.array([0.3, 0.5, 0.8, 1.2, 1.6, 1.2, 0.6, 0.3])
+    f = np.array([0.2, 0.4, 0.7, 1.0, 1.5, 2.0, 2.5, 50.0])
+    return SetModel(MaxwellModel.classical(k, f), "voltage", lag_tau_s=4.28, y_offset_n=1.0)
+
+
+def _step_us(model=None) -> tuple[float, float]:
     cfg = ExperimentConfig()
     rec = identification_run(cfg)
     lo, hi = reference_range(rec, cfg.range_frac)
-    model, _ = identify_model(cfg, rec)
+    if model is None:
+        model, _ = identify_model(cfg, rec)
     ctl = Controller(ControllerConfig(kind="ff+pi-p3", **GAINS), model, cfg.period_s)
     t = np.arange(3000) * cfg.period_s
     ref = sine_reference(1 / 15, t, lo, hi)
@@ -44,17 +56,34 @@ def _step_us() -> float:
         for sp, y in pairs:
             upd(sp, y, True)
 
-    return median_time_s(replay, repeats=7, warmup=1) / len(pairs) * 1e6
+    us = median_time_s(replay, repeats=5, warmup=1) / len(pairs) * 1e6
+    ctl.reset()
+    ok = sum("ff_singular" not in upd(sp, y, True).faults for sp, y in pairs) / len(pairs)
+    return us, ok
 
 
 def run() -> list[Result]:
-    step_us = _step_us()
+    step_us, ok = _step_us(_maxwell_model())
+    pre_us, pre_ok = _step_us()
     t0 = time.perf_counter()
     res = run_experiment()
     compare_s = time.perf_counter() - t0
     t = res.timings_s
     return [
-        Result("agent_step_us", step_us, "us", target=20.0, note="ff+pi-p3 update, no I/O"),
+        Result(
+            "agent_step_us",
+            step_us,
+            "us",
+            target=20.0,
+            note=f"ff+pi-p3, Maxwell n=8, no I/O; inverse ok {ok:.0%}",
+        ),
+        Result(
+            "agent_step_preisach_us",
+            pre_us,
+            "us",
+            target=20.0,
+            note=f"ff+pi-p3, identified Preisach (experiment default); inverse ok {pre_ok:.0%}",
+        ),
         Result(
             "compare_s",
             compare_s,

@@ -205,4 +205,9 @@ def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
                 grid_columns=2,
             )
         )
-    return rrb.Blueprint(rrb.Tabs(*tabs), collapse_panels=True)
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs),
+        rrb.TimePanel(timeline=TIMELINE, play_state="paused"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )

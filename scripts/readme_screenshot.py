@@ -130,19 +130,6 @@ def image_stats(png: bytes) -> dict:
             "width": int(a.shape[1]), "height": int(a.shape[0])}
 
 
-_CORS_SERVER = """
-import functools, http.server, sys
-class H(http.server.SimpleHTTPRequestHandler):
-    def end_headers(self):
-        self.send_header("Access-Control-Allow-Origin", "*")
-        super().end_headers()
-    def log_message(self, *a):
-        pass
-http.server.ThreadingHTTPServer(("127.0.0.1", int(sys.argv[1])),
-    functools.partial(H, directory=sys.argv[2])).serve_forever()
-"""
-
-
 def _stop(p: subprocess.Popen) -> None:
     if p.poll() is None:
         try:
@@ -169,14 +156,10 @@ def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
         try:
             procs.append(subprocess.Popen(
                 [str(BIN / "rerun"), "--serve-web", "--bind", "127.0.0.1", "--port",
-                 str(grpc_port), "--web-viewer-port", str(web_port)],
+                 str(grpc_port), "--web-viewer-port", str(web_port), str(rrd)],
                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-            http_port = _free_port()
-            procs.append(subprocess.Popen(
-                [sys.executable, "-c", _CORS_SERVER, str(http_port), str(Path(rrd).parent)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-            url = (f"http://127.0.0.1:{web_port}/?url=http%3A%2F%2F127.0.0.1%3A{http_port}%2F"
-                   f"{Path(rrd).name}")
+            url = (f"http://127.0.0.1:{web_port}?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A"
+                   f"{grpc_port}%2Fproxy")
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline:
                 try:

@@ -1,13 +1,21 @@
 """The bridge between plans/runner and the flatness planner (:mod:`supervisor.flatness`).
 
 The plan and the runner ask for "the setpoints of this flatness phase without these sets";
-:func:`plan_solver` answers with :func:`supervisor.flatness.compute_flatness_setpoints`
-(confirmed by the full wrinkle iteration). A dead set gets the plan's minimum tension: it
-receives no useful setpoint anyway, and the minimum keeps the plan inside its limits.
+:func:`solve` answers with :func:`supervisor.flatness.compute_flatness_setpoints` (confirmed by
+the full wrinkle iteration). A dead set gets the plan's minimum tension: it receives no useful
+setpoint anyway, and the minimum keeps the plan inside its limits.
+
+Answers are cached on disk (``.cache/flatness/<key>.json``, the key hashing the request and
+the membrane configuration), so a plan's flatness phases and the contingencies already met
+are instant the next time. :func:`solve` is a top-level function so the runner can run it in
+a worker process (a recompute must not take the GIL from the setpoint stream).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,36 +24,78 @@ import numpy as np
 
 from supervisor.plan import FlatnessSolver, Limits
 
+CACHE_DIR = Path(__file__).resolve().parent.parent / ".cache" / "flatness"
 
-def plan_solver(compare_uniform: bool = False) -> FlatnessSolver:
-    """A solver for :meth:`supervisor.plan.Plan.resolve_flatness` and the runner."""
+
+def _key(n_sets, disturbance, dead_sets, limits: Limits, mean_tension_n) -> str:
+    from sim.membrane import MembraneConfig
+
+    d = {
+        "n": n_sets,
+        "disturbance": disturbance,
+        "dead": sorted(int(i) for i in dead_sets),
+        "min": limits.tension_min_n,
+        "max": limits.tension_max_n,
+        "mean": mean_tension_n,
+        "membrane": {k: str(v) for k, v in dataclasses.asdict(MembraneConfig()).items()},
+        "v": 1,
+    }
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def solve(
+    n_sets: int,
+    disturbance: str,
+    dead_sets: Sequence[int],
+    limits: Limits,
+    mean_tension_n: float | None,
+    cache_dir: Path | None = CACHE_DIR,
+) -> np.ndarray:
+    """Flatness setpoints (N, one per set) for a phase with ``dead_sets`` lost (cached)."""
     from supervisor import flatness
 
-    def solve(
-        n_sets: int,
-        disturbance: str,
-        dead_sets: Sequence[int],
-        limits: Limits,
-        mean_tension_n: float | None,
-    ) -> np.ndarray:
-        mem = flatness.default_membrane()
-        if mem.n_sets != n_sets:
-            raise ValueError(
-                f"the membrane model holds {mem.n_sets} sets, the plan addresses {n_sets}"
-            )
-        res = flatness.compute_flatness_setpoints(
-            None if disturbance in ("none", "") else disturbance,
-            tension_min_n=limits.tension_min_n,
-            tension_max_n=limits.tension_max_n,
-            mean_tension_n=mean_tension_n,
-            dead_sets=tuple(dead_sets),
-            membrane=mem,
-            compare_uniform=compare_uniform,
-        )
-        t = np.asarray(res.tensions_n, dtype=float).copy()
-        dead = sorted(set(dead_sets) | {i for i in range(n_sets) if t[i] <= 0.0})
-        t[dead] = limits.tension_min_n
-        return t
+    path = None
+    if cache_dir is not None:
+        path = cache_dir / f"{_key(n_sets, disturbance, dead_sets, limits, mean_tension_n)}.json"
+        if path.exists():
+            try:
+                t = np.asarray(json.loads(path.read_text())["tensions_n"], dtype=float)
+                if t.shape == (n_sets,) and np.all(np.isfinite(t)):
+                    return t
+            except (ValueError, KeyError, OSError):
+                pass
+    mem = flatness.default_membrane()
+    if mem.n_sets != n_sets:
+        raise ValueError(f"the membrane model holds {mem.n_sets} sets, the plan addresses {n_sets}")
+    t0 = time.perf_counter()
+    res = flatness.compute_flatness_setpoints(
+        None if disturbance in ("none", "") else disturbance,
+        tension_min_n=limits.tension_min_n,
+        tension_max_n=limits.tension_max_n,
+        mean_tension_n=mean_tension_n,
+        dead_sets=tuple(dead_sets),
+        membrane=mem,
+        compare_uniform=False,
+    )
+    t = np.asarray(res.tensions_n, dtype=float).copy()
+    dead = sorted(set(dead_sets) | {i for i in range(n_sets) if t[i] <= 0.0})
+    t[dead] = limits.tension_min_n
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        gi = path.parent.parent / ".gitignore"
+        if not gi.exists():
+            gi.write_text("# generated: cached models and flatness plans\n*\n")
+        path.write_text(json.dumps({
+            "tensions_n": [float(x) for x in t], "disturbance": disturbance,
+            "dead_sets": list(dead), "seconds": time.perf_counter() - t0,
+            "metrics_planned": res.metrics_planned,
+        }))
+    return t
+
+
+def plan_solver() -> FlatnessSolver:
+    """The solver for :meth:`supervisor.plan.Plan.resolve_flatness` and the runner."""
+    import supervisor.flatness  # noqa: F401 - fail early (ImportError) if it is missing
 
     return solve
 

@@ -130,7 +130,7 @@ class PlanRunner:
         self._lock = threading.Lock()
         self._flat_cache: dict[tuple[int, tuple[int, ...]], np.ndarray] = {}
         self._flat_pending: tuple[int, tuple[int, ...]] | None = None
-        self._flat_thread: threading.Thread | None = None
+        self._flat_job: _Recompute | None = None
         self._events: list[str] = []
         self.stats = {i: SetStats() for i in self.set_ids}
         self.recomputes = 0
@@ -194,53 +194,42 @@ class PlanRunner:
             return full
         if self.solver is None or len(all_dead) >= len(ph.sets):
             return None
-        idle = self._flat_thread is None or not self._flat_thread.is_alive()
-        if idle and self._flat_pending != key:
+        if self._flat_job is None and self._flat_pending != key:
             self._flat_pending = key
             self._start_recompute(index, ph, all_dead, key)
         return None
 
     def _start_recompute(self, index, ph, all_dead, key) -> None:
-        def work() -> None:
-            t0 = time.monotonic()
-            try:
-                t = np.asarray(
-                    self.solver(
-                        self.plan.n_sets,
-                        ph.disturbance,
-                        all_dead,
-                        self.plan.limits,
-                        ph.params.get("mean_tension_n"),
-                    ),
-                    dtype=float,
-                )
-                lim = self.plan.limits
-                if t.shape != (self.plan.n_sets,) or not np.all(np.isfinite(t)):
-                    raise ValueError(f"solver returned {t!r}")
-                t = np.clip(t, lim.tension_min_n, lim.tension_max_n)
-                self._flat_cache[key] = t
-                self.recomputes += 1
-                self._note(
-                    "recompute",
-                    f"flatness phase {ph.name!r} recomputed without sets "
-                    f"{list(all_dead)} in {time.monotonic() - t0:.2f} s",
-                    phase=ph.name,
-                    dead_sets=list(all_dead),
-                    tensions_n=[round(float(x), 4) for x in t],
-                )
-            except Exception as e:  # keep holding; say why
-                self._flat_cache[key] = self._flat_cache.get(
-                    (index, ph.dead_sets()), self.setpoints_n.copy()
-                )
-                self._note(
-                    "recompute_failed",
-                    f"flatness recompute failed: {e!r}"[:500],
-                    "error",
-                    phase=ph.name,
-                )
+        """Recompute in a worker process when the solver pickles (it must not hold the GIL
+        the setpoint stream needs), else in a thread; :meth:`_poll_recompute` collects it."""
+        args = (self.plan.n_sets, ph.disturbance, all_dead, self.plan.limits,
+                ph.params.get("mean_tension_n"))
+        job = _Recompute(self.solver, args, key, ph.name, index)
+        job.start()
+        self._flat_job = job
 
-        self._flat_thread = threading.Thread(target=work, name="flatness", daemon=True)
-        self._flat_thread.start()
+    def _poll_recompute(self) -> None:
+        job = self._flat_job
+        if job is None or not job.done():
+            return
+        self._flat_job = None
+        index, ph_name, all_dead = job.index, job.phase, job.args[2]
+        try:
+            t = job.result()
+            lim = self.plan.limits
+            if t.shape != (self.plan.n_sets,) or not np.all(np.isfinite(t)):
+                raise ValueError(f"solver returned {t!r}")
+            t = np.clip(t, lim.tension_min_n, lim.tension_max_n)
+            self._flat_cache[job.key] = t
+            self.recomputes += 1
+            self._note("recompute", f"flatness phase {ph_name!r} recomputed without sets "
+                       f"{list(all_dead)} in {job.seconds:.2f} s", phase=ph_name,
+                       dead_sets=list(all_dead), seconds=round(job.seconds, 3),
+                       tensions_n=[round(float(x), 4) for x in t])
+        except Exception as e:  # keep holding; say why
+            self._flat_cache[job.key] = self.setpoints_n.copy()
+            self._note("recompute_failed", f"flatness recompute failed: {e!r}"[:500], "error",
+                       phase=ph_name)
 
     def _targets(self, t_s: float, index: int, dead: tuple[int, ...]) -> np.ndarray:
         ph = self.plan.phases[index]
@@ -362,6 +351,7 @@ class PlanRunner:
                     for sid in rearm:
                         self._armed_once.add(sid)
             # -- plan time and phase
+            self._poll_recompute()
             idx = plan.phase_index_at(plan_t)
             ph = plan.phases[idx]
             dead = tuple(sorted(down))
@@ -477,3 +467,88 @@ class PlanRunner:
             recomputes=self.recomputes,
             late_ticks=late,
         )
+
+
+def _recompute_worker(conn, solver, args) -> None:
+    """Worker process: run the flatness solver once and send the answer back."""
+    try:
+        conn.send(("ok", np.asarray(solver(*args), dtype=float)))
+    except Exception as e:
+        conn.send(("error", repr(e)[:500]))
+    finally:
+        conn.close()
+
+
+class _Recompute:
+    """One flatness recompute, in a spawned process (picklable solver) or a thread."""
+
+    def __init__(self, solver, args, key, phase: str, index: int) -> None:
+        self.solver, self.args, self.key, self.phase, self.index = solver, args, key, phase, index
+        self.seconds = 0.0
+        self._t0 = 0.0
+        self._proc = None
+        self._conn = None
+        self._thread: threading.Thread | None = None
+        self._out: tuple[str, object] | None = None
+
+    def start(self) -> None:
+        import pickle
+
+        self._t0 = time.monotonic()
+        try:
+            pickle.dumps(self.solver)
+            picklable = True
+        except Exception:
+            picklable = False
+        if picklable:
+            import multiprocessing as mp
+
+            ctx = mp.get_context("spawn")
+            parent, child = ctx.Pipe(duplex=False)
+            self._conn = parent
+            self._proc = ctx.Process(target=_recompute_worker, args=(child, self.solver,
+                                     self.args), daemon=True, name="flatness-recompute")
+            self._proc.start()
+            child.close()
+        else:
+            def work() -> None:
+                try:
+                    self._out = ("ok", np.asarray(self.solver(*self.args), dtype=float))
+                except Exception as e:
+                    self._out = ("error", repr(e)[:500])
+
+            self._thread = threading.Thread(target=work, daemon=True, name="flatness")
+            self._thread.start()
+
+    def done(self) -> bool:
+        if self._out is not None:
+            return True
+        if self._conn is not None:
+            if self._conn.poll():
+                try:
+                    self._out = self._conn.recv()
+                except EOFError:
+                    self._out = ("error", "the recompute process died")
+            elif self._proc is not None and not self._proc.is_alive():
+                self._out = ("error", f"the recompute process exited ({self._proc.exitcode})")
+        if self._out is not None:
+            self.seconds = time.monotonic() - self._t0
+            if self._proc is not None:
+                self._proc.join(timeout=1.0)
+        return self._out is not None
+
+    def result(self) -> np.ndarray:
+        assert self._out is not None
+        kind, val = self._out
+        if kind != "ok":
+            raise RuntimeError(str(val))
+        return val  # type: ignore[return-value]
+
+    def cancel(self) -> None:
+        """Stop a running worker process (a thread just finishes in the background)."""
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(timeout=2.0)

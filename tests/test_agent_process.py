@@ -74,7 +74,8 @@ class Observer:
         )
 
 
-def test_agent_process_follows_rejects_and_goes_safe(procs, zenoh_router, tmp_path):
+@pytest.mark.parametrize("kill", [signal.SIGKILL, signal.SIGSTOP], ids=["SIGKILL", "SIGSTOP"])
+def test_agent_process_follows_rejects_and_goes_safe(procs, zenoh_router, tmp_path, kill):
     ep = zenoh_router
     with open_session([ep], mode="client") as s:
         obs = Observer(s)
@@ -150,19 +151,19 @@ def test_agent_process_follows_rejects_and_goes_safe(procs, zenoh_router, tmp_pa
         assert obs.states[-1].seq > seq0 + 30  # the loop kept publishing at ~100 Hz
         assert obs.tracking(3.0, 0.4, 30)  # and kept following the real setpoint
 
-        # the supervisor dies: the AO the fleet receives must reach 0 V within 1.5 s
+        # the supervisor dies (or hangs): the AO the fleet receives must reach 0 V within 1.5 s
         with obs.lock:
             n_ao = len(obs.ao)
         t_kill = time.monotonic()
-        os.kill(sup.pid, signal.SIGKILL)
+        os.kill(sup.pid, kill)
 
         def zero_after_kill():
             with obs.lock:
                 return next((t for t, v in obs.ao[n_ao:] if v == 0.0 and t >= t_kill), None)
 
-        t_zero = wait_for(zero_after_kill, 3.0, "0 V on the AO after the supervisor SIGKILL")
+        t_zero = wait_for(zero_after_kill, 3.0, f"0 V on the AO after the supervisor {kill.name}")
         latency_s = t_zero - t_kill
-        print(f"\nsupervisor SIGKILL -> agent AO at 0 V: {1000 * latency_s:.1f} ms")
+        print(f"\nsupervisor {kill.name} -> agent AO at 0 V: {1000 * latency_s:.1f} ms")
         (tmp_path / "latency.txt").write_text(f"{latency_s:.4f}\n")
         assert latency_s < 1.5
         time.sleep(0.5)
@@ -170,7 +171,13 @@ def test_agent_process_follows_rejects_and_goes_safe(procs, zenoh_router, tmp_pa
             after = [v for t, v in obs.ao if t > t_zero]
         assert after and set(after) == {0.0}  # it stays at 0 V
         assert obs.states[-1].mode == "safe"
-        assert any(e.kind == "lost" for e in obs.events)
+        codes = {e.detail.get("code") for e in obs.events if e.kind == "lifecycle"}
+        # killed: the router drops its token at once; hung: the 1 s lease and the 1 s setpoint
+        # timeout race, either may fire first
+        if kill == signal.SIGKILL:
+            assert "supervisor_lost" in codes
+        else:
+            assert codes & {"supervisor_lost", "setpoint_stale"}
 
         # SIGTERM: a clean exit at 0 V
         assert procs.stop(agent, signal.SIGTERM) == 0

@@ -155,3 +155,33 @@ def test_every_kind_constructs():
         c = _ctl(kind, FakeFF(3.0), kp_v_per_n=1.0)
         out = c.update(5.0, 4.0, True)
         assert 1.0 <= out.voltage_v <= 7.0
+
+
+@pytest.mark.slow
+def test_feedforward_improves_tracking_on_the_simulated_plant():
+    """Identified model (the experiment's default), same PI gains, 1/15 Hz sine."""
+    import numpy as np
+
+    from actuator_agent.closed_loop import rms, run_closed_loop, sine_reference
+    from actuator_agent.experiment import (
+        ExperimentConfig,
+        identification_run,
+        identify_model,
+        reference_range,
+    )
+    from sim.plant import SmaPlant
+
+    cfg = ExperimentConfig()
+    rec = identification_run(cfg)
+    lo, hi = reference_range(rec, cfg.range_frac)
+    model, _ = identify_model(cfg, rec)
+    t = np.arange(3000) * DT
+    ref = sine_reference(1 / 15, t, lo, hi)
+    gains = {"kp_v_per_n": 7.5, "ki_v_per_ns": 6.8}
+    err = {}
+    for kind in ("pi", "ff+pi"):
+        ctl = Controller(ControllerConfig(kind=kind, **gains), model, DT)
+        r = run_closed_loop(ctl, SmaPlant(seed=4), ref)
+        err[kind] = rms((r["true_tension_n"] - ref)[1500:])
+        assert r["voltage_v"].max() <= 7.0
+    assert err["ff+pi"] < 0.6 * err["pi"]

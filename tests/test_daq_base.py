@@ -18,7 +18,9 @@ from actuator_agent.daq.base import (
 )
 
 
-@given(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(), st.none(), st.text()))
+@given(
+    st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(), st.none(), st.text())
+)
 def test_clamp_is_always_within_0_and_umax(v):
     out = clamp_voltage(v, 7.0)
     assert math.isfinite(out) and 0.0 <= out <= 7.0

@@ -68,10 +68,14 @@ class FakeTask:
         self.name = new_task_name
         self.log: list = []
         self.ao_channels = SimpleNamespace(
-            add_ao_voltage_chan=_Recorder(self.log, "add_ao", AOChannelCollection.add_ao_voltage_chan)
+            add_ao_voltage_chan=_Recorder(
+                self.log, "add_ao", AOChannelCollection.add_ao_voltage_chan
+            )
         )
         self.ai_channels = SimpleNamespace(
-            add_ai_voltage_chan=_Recorder(self.log, "add_ai", AIChannelCollection.add_ai_voltage_chan)
+            add_ai_voltage_chan=_Recorder(
+                self.log, "add_ai", AIChannelCollection.add_ai_voltage_chan
+            )
         )
         self.timing = SimpleNamespace(
             cfg_samp_clk_timing=_Recorder(self.log, "timing", Timing.cfg_samp_clk_timing)

@@ -38,8 +38,9 @@ def files(tmp_path_factory) -> dict[str, Path]:
         w = Writer(f)
         w.start()
         sid = w.register_schema(name="sma.state/2", encoding="jsonschema", data=b"{}")
-        cid = w.register_channel(topic="sma/demo/set/0/state", message_encoding="json",
-                                 schema_id=sid)
+        cid = w.register_channel(
+            topic="sma/demo/set/0/state", message_encoding="json", schema_id=sid
+        )
         w.add_message(cid, log_time=1, publish_time=1, data=b"{}")
         w.finish()
     out["future_schema"] = d / "v2.mcap"
@@ -48,12 +49,19 @@ def files(tmp_path_factory) -> dict[str, Path]:
 
 
 COMMANDS = [
-    ["info"], ["view", "--save", "{tmp}/x.rrd"], ["report"], ["report", "--json"],
-    ["export", "--csv", "{tmp}/csv"], ["replay", "--connect", "tcp/127.0.0.1:1"],
+    ["info"],
+    ["view", "--save", "{tmp}/x.rrd"],
+    ["report"],
+    ["report", "--json"],
+    ["export", "--csv", "{tmp}/csv"],
+    ["replay", "--connect", "tcp/127.0.0.1:1"],
 ]
 EXPECT = {
-    "not_mcap": "not an MCAP file", "empty": "file is empty", "missing": "no such file",
-    "truncated": "not closed cleanly", "unknown_schema": "no channel with a known schema",
+    "not_mcap": "not an MCAP file",
+    "empty": "file is empty",
+    "missing": "no such file",
+    "truncated": "not closed cleanly",
+    "unknown_schema": "no channel with a known schema",
     "future_schema": "no channel with a known schema",
 }
 

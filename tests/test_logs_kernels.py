@@ -29,8 +29,19 @@ def _records(payloads: list[bytes]) -> bytes:
 def test_scan_chunk_matches_reference_and_stops_at_a_cut_record() -> None:
     data = _records([b'{"a":1}', b"xyz", b"", b'{"b":[1,2]}'])
     n, op, rs, re_, cid, seq, lt, pt, ds = jk.scan_chunk(np.frombuffer(data, np.uint8))
-    got = list(zip(op.tolist(), rs.tolist(), re_.tolist(), cid.tolist(), seq.tolist(),
-                   lt.tolist(), pt.tolist(), ds.tolist(), strict=True))
+    got = list(
+        zip(
+            op.tolist(),
+            rs.tolist(),
+            re_.tolist(),
+            cid.tolist(),
+            seq.tolist(),
+            lt.tolist(),
+            pt.tolist(),
+            ds.tolist(),
+            strict=True,
+        )
+    )
     assert got == jk.scan_chunk_ref(data)
     assert n == 5 and op.tolist().count(0x05) == 4
     cut = data[:-3]
@@ -65,24 +76,39 @@ def test_parse_numbers_is_exact_where_it_claims(vals: list[float]) -> None:
 
 def test_parse_numbers_fast_path_covers_typical_values_and_rejects_bad_ones() -> None:
     rng = np.random.default_rng(0)
-    vals = np.concatenate([rng.normal(6, 2, 5000), rng.uniform(0, 7, 5000),
-                           rng.normal(0, 1e-7, 2000)]).tolist()
+    vals = np.concatenate(
+        [rng.normal(6, 2, 5000), rng.uniform(0, 7, 5000), rng.normal(0, 1e-7, 2000)]
+    ).tolist()
     v, _, status, _ = _parse(_decimal_texts(vals))
     assert (status == 1).mean() > 0.999  # the exact fallback is for rare values only
     assert np.array_equal(v[status == 1], np.array(vals)[status == 1])
     bad = [b"01", b"1.", b"-", b"1e", b"+1", b"NaN", b"true", b'"1"', b"1.5x", b".5"]
     _, _, status, _ = _parse(bad)
     assert (status == -1).all()
-    _, iv, _, iok = _parse([b"9223372036854775807", b"-9223372036854775808",
-                            b"9223372036854775808", b"1.0", b"1700000000123456789"])
+    _, iv, _, iok = _parse(
+        [
+            b"9223372036854775807",
+            b"-9223372036854775808",
+            b"9223372036854775808",
+            b"1.0",
+            b"1700000000123456789",
+        ]
+    )
     assert iok.tolist() == [True, True, False, False, True]
     assert iv[0] == 2**63 - 1 and iv[1] == -(2**63) and iv[4] == 1700000000123456789
 
 
 def test_extract_matches_json_loads() -> None:
-    objs = [b'{"schema":"x","a":1,"b":2.5,"c":"s\\"}","d":[1,{"e":"]"}]}',
-            b' { "b" : -3e2 , "a" : 7 } ', b'{"a":1,}', b"[1,2]", b'{"a":"1"}', b'{"zz":1}',
-            b'{"a":1.5}', b"{}"]
+    objs = [
+        b'{"schema":"x","a":1,"b":2.5,"c":"s\\"}","d":[1,{"e":"]"}]}',
+        b' { "b" : -3e2 , "a" : 7 } ',
+        b'{"a":1,}',
+        b"[1,2]",
+        b'{"a":"1"}',
+        b'{"zz":1}',
+        b'{"a":1.5}',
+        b"{}",
+    ]
     data = b"".join(objs)
     starts, ends, pos = [], [], 0
     for o in objs:
@@ -96,8 +122,9 @@ def test_extract_matches_json_loads() -> None:
     lo = np.full(5, -np.inf)
     hi = np.full(5, np.inf)
     buf = np.frombuffer(data, np.uint8)
-    fval, ival, spans, status, reason = jk.extract(buf, np.array(starts), np.array(ends), km, kl,
-                                                   kinds, req, lo, hi)
+    fval, ival, spans, status, reason = jk.extract(
+        buf, np.array(starts), np.array(ends), km, kl, kinds, req, lo, hi
+    )
     ref = jk.find_fields_ref(data, starts, ends, keys)
     assert reason.tolist()[:3] == [0, 0, jk.R_NOT_OBJECT]
     assert reason[3] == jk.R_NOT_OBJECT and ref[3] == ["BAD"] * 5

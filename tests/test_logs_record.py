@@ -23,8 +23,16 @@ RERUN = BIN / "rerun"
 
 
 def _publisher(procs, endpoint: str, *args: str) -> subprocess.Popen:
-    return procs.start(sys.executable, "-m", "logs.synth", "publish", "--connect", endpoint,
-                       *args, name=f"pub-{len(procs.procs)}")
+    return procs.start(
+        sys.executable,
+        "-m",
+        "logs.synth",
+        "publish",
+        "--connect",
+        endpoint,
+        *args,
+        name=f"pub-{len(procs.procs)}",
+    )
 
 
 def _published(procs, p: subprocess.Popen) -> dict:
@@ -35,18 +43,32 @@ def _published(procs, p: subprocess.Popen) -> dict:
 
 
 def _start_recorder(procs, endpoint: str, out: Path, *extra: str) -> subprocess.Popen:
-    rec = procs.start("sma-logs", "record", "-o", str(out), "--fleet", "demo", "--connect",
-                      endpoint, *extra, name=f"rec-{len(procs.procs)}")
-    wait_for(lambda: "recording" in procs.log(rec) or rec.poll() is not None, 30,
-             "the recorder to subscribe")
+    rec = procs.start(
+        "sma-logs",
+        "record",
+        "-o",
+        str(out),
+        "--fleet",
+        "demo",
+        "--connect",
+        endpoint,
+        *extra,
+        name=f"rec-{len(procs.procs)}",
+    )
+    wait_for(
+        lambda: "recording" in procs.log(rec) or rec.poll() is not None,
+        30,
+        "the recorder to subscribe",
+    )
     assert rec.poll() is None, procs.log(rec)
     return rec
 
 
 @pytest.mark.processes
 @pytest.mark.slow
-def test_record_fleet_run_counts_match_and_rerun_mcap_check_passes(procs, zenoh_router,
-                                                                  tmp_path) -> None:
+def test_record_fleet_run_counts_match_and_rerun_mcap_check_passes(
+    procs, zenoh_router, tmp_path
+) -> None:
     plan = tmp_path / "plan.toml"
     plan.write_text('name = "demo"\nrate_hz = 10\nsets = 20\n')
     out = tmp_path / "run.mcap"
@@ -62,16 +84,19 @@ def test_record_fleet_run_counts_match_and_rerun_mcap_check_passes(procs, zenoh_
         got[c.topic] = got.get(c.topic, 0) + c.count
     assert got == sent["per_key"]  # every published message, per key, nothing else
     assert sent["published"] == s.message_count >= 20 * 200
-    assert all(c.schema_name.startswith("sma.") and c.message_encoding == "json"
-               for c in s.channels.values())
+    assert all(
+        c.schema_name.startswith("sma.") and c.message_encoding == "json"
+        for c in s.channels.values()
+    )
     assert [a.name for a in s.attachments] == ["config/plan.toml"]
     stats = s.recorder_stats()
     assert stats and stats["written"] == s.message_count and stats["invalid"] == 0
     # publish_time is the sender's t_ns, log_time the receive time (after it)
     m = next(m for m in iter_messages(out) if m.msg_type == "state")
     assert m.publish_time == json.loads(m.data)["t_ns"] <= m.log_time
-    chk = subprocess.run([str(RERUN), "mcap", "check", str(out)], capture_output=True,
-                         text=True, timeout=120)
+    chk = subprocess.run(
+        [str(RERUN), "mcap", "check", str(out)], capture_output=True, text=True, timeout=120
+    )
     assert chk.returncode == 0, chk.stdout + chk.stderr
     assert "sma/demo/set/19/state" in chk.stdout
     info = CliRunner().invoke(cli, ["info", str(out), "--json"])
@@ -80,8 +105,9 @@ def test_record_fleet_run_counts_match_and_rerun_mcap_check_passes(procs, zenoh_
 
 @pytest.mark.processes
 @pytest.mark.slow
-def test_sigkill_recorder_loses_at_most_a_second_and_recover_rebuilds(procs, zenoh_router,
-                                                                     tmp_path) -> None:
+def test_sigkill_recorder_loses_at_most_a_second_and_recover_rebuilds(
+    procs, zenoh_router, tmp_path
+) -> None:
     out = tmp_path / "crash.mcap"
     rec = _start_recorder(procs, zenoh_router, out)
     pub = _publisher(procs, zenoh_router, "--sets", "10", "--rate-hz", "100", "--duration", "4")
@@ -98,8 +124,9 @@ def test_sigkill_recorder_loses_at_most_a_second_and_recover_rebuilds(procs, zen
     assert r.exit_code == 0, r.output
     s = summarize(fixed)
     assert s.closed_cleanly
-    have = {(m.topic, json.loads(m.data)["seq"]) for m in iter_messages(fixed)
-            if m.msg_type == "state"}
+    have = {
+        (m.topic, json.loads(m.data)["seq"]) for m in iter_messages(fixed) if m.msg_type == "state"
+    }
     # every state message sent more than 1 s before the kill is in the recovered file
     lost = []
     for sid in range(10):
@@ -116,8 +143,9 @@ def test_sigkill_recorder_loses_at_most_a_second_and_recover_rebuilds(procs, zen
             lost.append((key, n_due - n_have))
     assert not lost, lost
     assert len(have) < 10 * 400  # the kill did cut the recording
-    chk = subprocess.run([str(RERUN), "mcap", "check", str(fixed)], capture_output=True,
-                         text=True, timeout=120)
+    chk = subprocess.run(
+        [str(RERUN), "mcap", "check", str(fixed)], capture_output=True, text=True, timeout=120
+    )
     assert chk.returncode == 0, chk.stdout + chk.stderr
 
 
@@ -125,8 +153,7 @@ def test_invalid_payloads_and_unknown_keys_are_recorded_raw_and_counted(tmp_path
     out = tmp_path / "raw.mcap"
     r = Recorder(RecorderConfig(output=out, query_models=False))
     r.start()
-    good = wire.encode(wire.Event(fleet="demo", set_id=1, seq=0, t_ns=5, kind="info",
-                                  message="hi"))
+    good = wire.encode(wire.Event(fleet="demo", set_id=1, seq=0, t_ns=5, kind="info", message="hi"))
     r.enqueue(wire.event_key("demo", 1), good)
     r.enqueue(wire.event_key("demo", 1), b"{not json")
     r.enqueue(wire.event_key("demo", 2), good)  # set id does not match the key
@@ -137,10 +164,12 @@ def test_invalid_payloads_and_unknown_keys_are_recorded_raw_and_counted(tmp_path
     s = summarize(out)
     assert s.message_count == 5
     raw = {(c.topic, c.metadata.get("sma.raw")): c.count for c in s.channels.values() if c.raw}
-    assert raw == {(wire.event_key("demo", 1), "invalid"): 1,
-                   (wire.event_key("demo", 2), "invalid"): 1,
-                   (wire.state_key("demo", 1), "invalid"): 1,
-                   ("sma/demo/something/else", "unknown_key"): 1}
+    assert raw == {
+        (wire.event_key("demo", 1), "invalid"): 1,
+        (wire.event_key("demo", 2), "invalid"): 1,
+        (wire.state_key("demo", 1), "invalid"): 1,
+        ("sma/demo/something/else", "unknown_key"): 1,
+    }
     good_ch = [c for c in s.channels.values() if not c.raw]
     assert len(good_ch) == 1 and good_ch[0].count == 1 and good_ch[0].schema_name == "sma.event/1"
     m = next(m for m in iter_messages(out) if m.msg_type == "event")
@@ -151,8 +180,15 @@ def test_split_size_rotates_files_each_self_contained(tmp_path) -> None:
     att = tmp_path / "fleet.toml"
     att.write_text('fleet = "demo"\n')
     out = tmp_path / "big.mcap"
-    r = Recorder(RecorderConfig(output=out, query_models=False, split_size_mb=0.05,
-                                flush_period_s=0.05, attachments=[att]))
+    r = Recorder(
+        RecorderConfig(
+            output=out,
+            query_models=False,
+            split_size_mb=0.05,
+            flush_period_s=0.05,
+            attachments=[att],
+        )
+    )
     r.start()
     from logs import synth
 

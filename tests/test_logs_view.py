@@ -53,30 +53,37 @@ def test_view_rrd_verifies_and_reads_back_the_same_samples(recording, tmp_path) 
     out = tmp_path / "demo.rrd"
     r = CliRunner().invoke(cli, ["view", str(recording), "--save", str(out)])
     assert r.exit_code == 0, r.output
-    v = subprocess.run([str(RERUN), "rrd", "verify", str(out)], capture_output=True, text=True,
-                       timeout=120)
+    v = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(out)], capture_output=True, text=True, timeout=120
+    )
     assert v.returncode == 0, v.stdout + v.stderr
     rrd = _read_rrd(out)
     ref = columns.decode_ref(recording)
     for sid in range(4):
         msgs = ref[wire.state_key("demo", sid)]
         t_ref = np.array([m.t_ns for m in msgs])
-        for leaf, field in [("tension", "tension_n"), ("setpoint", "setpoint_n"),
-                            ("voltage", "voltage_v"), ("u_ff", "u_ff_v"), ("u_fb", "u_fb_v")]:
+        for leaf, field in [
+            ("tension", "tension_n"),
+            ("setpoint", "setpoint_n"),
+            ("voltage", "voltage_v"),
+            ("u_ff", "u_ff_v"),
+            ("u_fb", "u_fb_v"),
+        ]:
             t, vals = _column(rrd[f"/sets/set_{sid:02d}/{leaf}"], "Scalars:scalars")
             assert np.array_equal(t, t_ref)
-            assert np.array_equal(np.array([x[0] for x in vals]),
-                                  np.array([getattr(m, field) for m in msgs])), (sid, leaf)
+            assert np.array_equal(
+                np.array([x[0] for x in vals]), np.array([getattr(m, field) for m in msgs])
+            ), (sid, leaf)
         t, vals = _column(rrd[f"/sets/set_{sid:02d}/error"], "Scalars:scalars")
-        assert np.array_equal(np.array([x[0] for x in vals]),
-                              np.array([m.setpoint_n - m.tension_n for m in msgs]))
+        assert np.array_equal(
+            np.array([x[0] for x in vals]), np.array([m.setpoint_n - m.tension_n for m in msgs])
+        )
         t, pts = _column(rrd[f"/sets/set_{sid:02d}/hysteresis"], "Points2D:positions")
         flat = np.array([p for batch in pts for p in batch])
         assert flat.shape == (len(msgs), 2)  # every sample appears once in the loop plot
         assert np.allclose(flat[:, 0], [m.voltage_v for m in msgs], atol=1e-5)
     n_events = sum(len(v) for k, v in ref.items() if k.endswith("event"))
-    got = sum(len(_column(b, "TextLog:text")[1]) for e, b in rrd.items()
-              if e.startswith("/events"))
+    got = sum(len(_column(b, "TextLog:text")[1]) for e, b in rrd.items() if e.startswith("/events"))
     assert got == n_events > 0
     memb = ref[wire.membrane_state_key("demo")]
     t, vals = _column(rrd["/membrane/wrinkled_fraction"], "Scalars:scalars")
@@ -97,8 +104,15 @@ def test_columns_load_equals_the_reference_decoder(recording) -> None:
     for topic, tab in loaded.tables.items():
         assert len(tab) == len(ref[topic]) and tab.invalid == 0
         if tab.msg_type == "state":
-            for f in ("t_ns", "seq", "setpoint_n", "tension_n", "voltage_v", "temperature_c",
-                      "missed_deadlines"):
+            for f in (
+                "t_ns",
+                "seq",
+                "setpoint_n",
+                "tension_n",
+                "voltage_v",
+                "temperature_c",
+                "missed_deadlines",
+            ):
                 assert np.array_equal(tab.cols[f], [getattr(m, f) for m in ref[topic]]), f
             assert [wire.MODES[i] for i in tab.cols["mode"]] == [m.mode for m in ref[topic]]
 
@@ -112,11 +126,13 @@ def test_columns_rejects_out_of_contract_messages(tmp_path) -> None:
     _, pays = synth.state_payloads(synth.SynthConfig(sets=1, duration_s=0.05), 0)
     key = wire.state_key("demo", 0)
     good = pays[0].decode()
-    bad = [good.replace('"tension_n":', '"tension_n":1e9,"x":'),  # unknown field
-           good.replace('"mode":"active"', '"mode":"flying"'),
-           good.replace('"setpoint_n":6.0', '"setpoint_n":-1.0'),
-           good.replace('"seq":0', '"seq":0.5'),
-           good.replace('"faults":[]', '"faults":"none"')]
+    bad = [
+        good.replace('"tension_n":', '"tension_n":1e9,"x":'),  # unknown field
+        good.replace('"mode":"active"', '"mode":"flying"'),
+        good.replace('"setpoint_n":6.0', '"setpoint_n":-1.0'),
+        good.replace('"seq":0', '"seq":0.5'),
+        good.replace('"faults":[]', '"faults":"none"'),
+    ]
     for i, b in enumerate([good, *bad]):
         rec._write_one(1000 + i, key, b.encode())
     rec._file.finish(None)

@@ -142,7 +142,11 @@ def test_telemetry_failure_does_not_break_control():
 
 @pytest.mark.parametrize(
     ("fault", "code"),
-    [("read_error", "daq_read_error"), ("out_of_range", "sensor_out_of_range"), ("stuck", "sensor_stuck")],
+    [
+        ("read_error", "daq_read_error"),
+        ("out_of_range", "sensor_out_of_range"),
+        ("stuck", "sensor_stuck"),
+    ],
 )
 def test_daq_fault_goes_safe_in_the_same_tick_with_an_event(fault, code):
     loop, daq, _, events = _loop()

@@ -246,10 +246,8 @@ def test_setpoint_stream_stopping_goes_safe(h):
     assert h.node.loop.mode is Mode.ACTIVE
     h.tick(15)
     assert h.node.loop.mode is Mode.SAFE and h.daq.last_voltage_v == 0.0
-    assert any(
-        e.kind == "lifecycle" and e.detail.get("code") == "setpoint_stale" for e in h.events
-    ) or wait_for(
-        lambda: any(e.detail.get("code") == "setpoint_stale" for e in h.events), 5, "event"
+    wait_for(
+        lambda: any(e.detail.get("code") == "setpoint_stale" for e in h.events), 5, "stale event"
     )
 
 
@@ -294,3 +292,40 @@ def test_model_queryable_replies_with_its_concrete_key(h):
         (r,) = replies
         assert str(r.ok.key_expr) == wire.model_key(FLEET, SID)
         assert json.loads(r.ok.payload.to_bytes())["x"] == 1
+
+
+@pytest.mark.slow
+def test_identify_on_the_channel_stores_and_serves_the_model(zenoh_router, tmp_path):
+    h = Harness(zenoh_router, model_dir=str(tmp_path))
+    try:
+        assert h.reply_to(h.command("identify")).kind == "nack"  # no supervisor
+        h.supervisor(True)
+        seq = h.command("identify", freq_hz=0.1, duration_s=60.0, decay_s=40.0)
+        ev = h.reply_to(seq)
+        assert ev.kind == "ack" and h.node.loop.mode is Mode.IDENTIFYING
+        volts = []
+        for _ in range(6100):  # 61 s of simulated time: the experiment plus a margin
+            volts.append(h.tick().voltage_v)
+        assert h.node.loop.mode is Mode.INACTIVE
+        assert min(volts) >= 0.0 and max(volts) <= 6.0 + 1e-9 and max(volts) > 5.0
+        ev = h.reply_to(h.command("arm"))
+        assert ev.kind == "nack" and "fit in progress" in ev.message
+
+        def stored():
+            h.tick()
+            return next((e for e in h.events if e.message.startswith("model identified")), None)
+
+        ev = wait_for(stored, 120, "the fitted model")
+        path = ev.detail["model_file"]
+        with open(path) as fh:
+            saved = json.load(fh)
+        prov = saved["provenance"]
+        assert prov["fleet"] == FLEET and prov["set_id"] == SID and prov["samples"] >= 5900
+        assert len(prov["record_sha256"]) == 64 and prov["experiment"]["freq_hz"] == 0.1
+        assert h.node.model is not None and h.node.model.kind == "maxwell"
+        with open_session(h.cfg.zenoh.connect, mode="client") as s:
+            (r,) = list(s.get(wire.model_key(FLEET, SID), timeout=5.0))
+            served = json.loads(r.ok.payload.to_bytes())
+        assert served["provenance"]["record_sha256"] == prov["record_sha256"]
+    finally:
+        h.close()

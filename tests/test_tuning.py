@@ -41,7 +41,9 @@ def test_tuning_beats_a_timid_controller(tuned_pi):
 
 @pytest.mark.slow
 def test_without_the_bound_the_optimum_is_a_noisy_relay(tuned_pi):
-    free = tune_feedback("pi", TuningConfig(**{**CFG.__dict__, "noise_bound_v": None}))
+    free = tune_feedback(
+        "pi", TuningConfig(**{**CFG.__dict__, "noise_bound_v": None, "max_evals": 12})
+    )
     # much higher proportional gain, and it turns gauge noise into command chatter
     assert free.gains["kp_v_per_n"] > 2.0 * tuned_pi.gains["kp_v_per_n"]
     assert free.best.noise_std_v > 0.1

@@ -1,0 +1,93 @@
+"""Membrane, in-process fleet and flatness planning figures (DESIGN.md section 7).
+
+- ``membrane_dof``: unknowns of the default film (0.5 m, 100 x 100 cells).
+- ``membrane_solve_s``: one assembly + factorisation + solve of that system (linear model).
+- ``membrane_wrinkle_s``: the converged wrinkle state for uniform 6 N.
+- ``sim_fleet_realtime_factor``: simulated seconds per wall second, 20 sets + membrane
+  coupling at the 1 ms plant step.
+- ``flatness_plan_s``: one flatness plan against a dead set (screening + confirmation, the
+  run-time recompute path) on the default film.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from bench.common import Result, median_time_s
+
+
+def run() -> list[Result]:
+    from sim.fleet import SimFleet
+    from sim.membrane import Membrane, MembraneConfig
+    from supervisor.flatness import compute_flatness_setpoints
+
+    out: list[Result] = []
+    mem = Membrane(MembraneConfig())
+    out.append(Result("membrane_dof", float(mem.n_dof), "dof", note="P1, 100x100 cells"))
+    tan = np.broadcast_to(mem.d_pa, (mem.el_full.shape[0], 3, 3))
+    rhs = mem._load(np.full(20, 6.0))
+
+    def one_solve() -> None:
+        mem._factor(tan).solve(rhs)
+
+    out.append(
+        Result(
+            "membrane_solve_s",
+            median_time_s(one_solve, repeats=7),
+            "s",
+            target=0.5,
+            note="assemble + SuperLU (fixed MMD order) + solve",
+        )
+    )
+    passes = []
+
+    def wrinkle() -> None:
+        passes.append(mem.solve(np.full(20, 6.0)).passes)
+
+    out.append(
+        Result(
+            "membrane_wrinkle_s",
+            median_time_s(wrinkle, repeats=3),
+            "s",
+            target=3.0,
+            note=f"uniform 6 N, {passes[-1]} Newton passes",
+        )
+    )
+
+    fleet = SimFleet(membrane=mem)
+    volts = 2.0 + 4.0 * np.linspace(0.0, 1.0, 20)
+    sim_s = 20.0
+
+    def fleet_run() -> None:
+        fleet.advance(volts, sim_s)
+
+    wall = median_time_s(fleet_run, repeats=5)
+    out.append(
+        Result(
+            "sim_fleet_realtime_factor",
+            sim_s / wall,
+            "x",
+            target=1000.0,
+            better="higher",
+            note="20 sets + coupling, 1 ms step",
+        )
+    )
+
+    compute_flatness_setpoints("dead-set:7", membrane=mem, compare_uniform=False)  # fields
+    ts = []
+    for spec in ("dead-set:7", "dead-set:0", "hot-spot"):
+        t0 = time.perf_counter()
+        compute_flatness_setpoints(spec, membrane=mem, compare_uniform=False)
+        ts.append(time.perf_counter() - t0)
+    out.append(
+        Result(
+            "flatness_plan_s",
+            float(np.median(ts)),
+            "s",
+            target=5.0,
+            note="median of dead-set:7, dead-set:0, hot-spot (plan + confirm)",
+        )
+    )
+    return out

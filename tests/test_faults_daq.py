@@ -1,0 +1,123 @@
+"""DAQ faults on the simulated backend, through the real agent node and loop.
+
+An armed agent tracks 6 N on a simulated set; then the DAQ read fails, the gauge sticks, the
+amplifier rails, or the wire-temperature estimate passes its limit. Each must end at 0 V in a
+safe (or fault) mode with a fault event, and no tick after detection may write anything but
+0 V. Detection is counted in ticks of the 100 Hz loop (simulated clock: deterministic).
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from conftest import wait_for
+
+from actuator_agent import wire
+from actuator_agent.agent_config import AgentConfig
+from actuator_agent.clock import SimClock
+from actuator_agent.daq.base import DaqConfig
+from actuator_agent.daq.sim import SimDaq
+from actuator_agent.lifecycle import Mode
+from actuator_agent.node import AgentNode
+from actuator_agent.zsession import open_session
+
+FLEET = "fzd"
+SID = 1
+PERIOD_NS = 10_000_000
+
+
+class _S:
+    def __init__(self, key: str, b: bytes) -> None:
+        self.key_expr = key
+        self.payload = type("P", (), {"to_bytes": lambda _self: b})()
+
+
+def make_agent(router: str, limits: dict | None = None):
+    clk = SimClock(start_ns=1_000_000_000)
+    cfg = AgentConfig(fleet=FLEET, set_id=SID, controller="pi", limits=dict(limits or {}))
+    cfg.watchdog.setpoint_timeout_s = 60.0
+    cfg.validate()
+    s = open_session([router], mode="client")
+    daq = SimDaq(DaqConfig(fleet=FLEET, set_id=SID), clock=clk)
+    node = AgentNode(cfg, s, daq, clk)
+    events: list[wire.Event] = []
+    sub = s.declare_subscriber(
+        wire.event_key(FLEET, SID),
+        lambda x: events.append(wire.decode_for_key(str(x.key_expr), x.payload.to_bytes())),
+    )
+    node.start()
+    tok = s.liveliness().declare_token(wire.supervisor_alive_key(FLEET))
+    wait_for(lambda: node.supervisor_alive, 10, "supervisor token")
+    seq = [time.time_ns()]
+
+    def put(kind: str, **kw):
+        seq[0] += 1
+        if kind == "sp":
+            node._on_setpoint(_S(wire.setpoint_key(FLEET, SID), wire.encode(wire.Setpoint(
+                fleet=FLEET, set_id=SID, seq=seq[0], t_ns=time.time_ns(), **kw))))  # fmt: skip
+        else:
+            node._on_cmd(_S(wire.cmd_key(FLEET, SID), wire.encode(wire.Command(
+                fleet=FLEET, set_id=SID, seq=seq[0], t_ns=time.time_ns(), cmd=kind))))  # fmt: skip
+
+    def tick(n=1):
+        for _ in range(n):
+            node.loop.tick()
+            clk.advance_ns(PERIOD_NS)
+        return node.loop.last
+
+    def close():
+        node.close()
+        tok.undeclare()
+        sub.undeclare()
+        s.close()
+
+    return node, daq, events, put, tick, close
+
+
+@pytest.mark.parametrize("fault", ["read_error", "stuck", "out_of_range", "over_temperature"])
+def test_daq_fault_goes_safe_with_an_event(zenoh_router, fault):
+    limits = {"max_temperature_c": 45.0} if fault == "over_temperature" else None
+    node, daq, events, put, tick, close = make_agent(zenoh_router, limits)
+    try:
+        put("arm")
+        tension = 12.0 if fault == "over_temperature" else 6.0
+        put("sp", tension_n=tension)
+        tick()
+        assert node.loop.mode is Mode.ACTIVE
+        for _ in range(300 if fault != "over_temperature" else 0):  # 3 s: tracking, energised
+            put("sp", tension_n=tension)
+            rec = tick()
+        if fault != "over_temperature":
+            assert rec.voltage_v > 0.5 and rec.reading_ok
+            daq.inject(fault)
+        n_detect = None
+        writes_after: list[float] = []
+        for k in range(6000):  # up to 60 s of simulated time (over-temperature heats slowly)
+            if k % 10 == 0:
+                put("sp", tension_n=tension)
+            rec = tick()
+            if n_detect is not None:
+                writes_after.append(daq.last_voltage_v)
+            elif node.loop.mode in (Mode.SAFE, Mode.FAULT):
+                n_detect = k + 1
+                assert daq.last_voltage_v == 0.0
+            if n_detect is not None and len(writes_after) >= 50:
+                break
+        assert n_detect is not None, f"{fault}: never went safe (last {rec})"
+        assert all(v == 0.0 for v in writes_after), writes_after[:10]
+        assert node.loop.setpoint_n is None
+        print(f"{fault}: safe after {n_detect} ticks ({n_detect * PERIOD_NS / 1e6:.0f} ms after "
+              f"{'injection' if fault != 'over_temperature' else 'arming'}), mode {node.loop.mode.value}")  # fmt: skip
+        # re-arming while the fault persists must not energise the set
+        if fault != "over_temperature":
+            put("arm")
+            tick(5)
+            assert daq.last_voltage_v == 0.0
+        wait_for(
+            lambda: [e for e in events if e.kind == "fault" or "safe" in e.message.lower()],
+            5,
+            f"a fault event for {fault}",
+        )
+    finally:
+        close()
