@@ -89,9 +89,12 @@ def run(**kw) -> None:
     t_start = time.monotonic()
     cfg = _config_from(kw)
     stop = threading.Event()
+    looping = threading.Event()
 
     def _stop(signum, frame):
         stop.set()
+        if not looping.is_set():  # still starting: nothing is energised, leave right away
+            raise SystemExit(0)
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
@@ -145,7 +148,10 @@ def run(**kw) -> None:
             if kw.get("realtime"):
                 _realtime(cfg)
             if kw.get("duration_s"):
-                threading.Timer(kw["duration_s"], stop.set).start()
+                timer = threading.Timer(kw["duration_s"], stop.set)
+                timer.daemon = True
+                timer.start()
+            looping.set()
             node.run(stop)
         finally:
             node.close()

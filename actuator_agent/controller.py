@@ -2,6 +2,13 @@
 
     u = u_ff * g + u_fb,     g = 1 while measured tension < desired, else 0   (thesis 3.2)
 
+The gate ``g`` (``ControllerConfig.ff_gate``): ``"hard"`` is the thesis' rule above. On a
+noisy gauge it toggles at the sample rate while the loop tracks (y = setpoint +- noise), which
+turns the feedforward into a relay of amplitude u_ff. ``"band"`` adds a hysteresis band
+``ff_gate_band_n``: off once y > setpoint + band, on again once y <= setpoint. ``"ramp"``
+fades it: g = clip((setpoint + band - y) / band, 0, 1) (full FF at or below the setpoint, off
+a band above). ``"off"``: g = 1 always (the FF is an open-loop inverse of the reference).
+
 ``u_ff`` comes from :class:`actuator_agent.feedforward.Feedforward` (the identified model's
 inverse through the inverse thermal lag); when the inverse reports a singularity the tick
 falls back to feedback alone and reports ``"ff_singular"``. ``u_fb`` is
@@ -48,6 +55,9 @@ KINDS = (
 #: degenerates to PI).
 FF_SYNC_MODES = ("own", "applied")
 
+#: Feedforward gate rules (module doc); ``True``/``False`` are accepted as "hard"/"off".
+FF_GATE_MODES = ("hard", "band", "ramp", "off")
+
 FAULT_BAD_SENSOR = "bad_sensor"
 FAULT_BAD_SETPOINT = "bad_setpoint"
 FAULT_FF_SINGULAR = "ff_singular"
@@ -83,7 +93,8 @@ class ControllerConfig:
     antiwindup: str = "conditional"
     limits: OutputLimits = field(default_factory=OutputLimits)
     observer: ObserverParams | None = None
-    ff_gate: bool = True
+    ff_gate: str = "hard"
+    ff_gate_band_n: float = 0.1
     ff_sync: str = "own"
     tension_min_n: float = -10.0
     tension_max_n: float = 100.0
@@ -95,6 +106,15 @@ class ControllerConfig:
             raise ValueError(
                 f"ControllerConfig.antiwindup={self.antiwindup!r}: one of {list(ANTIWINDUP_MODES)}"
             )
+        if isinstance(self.ff_gate, bool | np.bool_):  # legacy on/off form
+            object.__setattr__(self, "ff_gate", "hard" if self.ff_gate else "off")
+        if self.ff_gate not in FF_GATE_MODES:
+            raise ValueError(
+                f"ControllerConfig.ff_gate={self.ff_gate!r}: one of {list(FF_GATE_MODES)}"
+            )
+        b = self.ff_gate_band_n
+        if isinstance(b, bool) or not isinstance(b, int | float) or not (0 < b < math.inf):
+            raise ValueError(f"ControllerConfig.ff_gate_band_n={b!r}: a number > 0 (N)")
         if self.ff_sync not in FF_SYNC_MODES:
             raise ValueError(
                 f"ControllerConfig.ff_sync={self.ff_sync!r}: one of {list(FF_SYNC_MODES)}"
@@ -208,7 +228,9 @@ class Controller:
         "_bang",
         "_dt",
         "_ff",
+        "_band",
         "_gate",
+        "_gate_on",
         "_has_fb",
         "_sync_applied",
         "_t_hi",
@@ -240,7 +262,9 @@ class Controller:
         self.pid = Pid(config.pid_gains(), self._dt)
         self._has_fb = kind_feedback(config.kind) is not None
         self._bang = config.kind == "bang-bang"
-        self._gate = config.ff_gate
+        self._gate = FF_GATE_MODES.index(config.ff_gate)  # 0 hard, 1 band, 2 ramp, 3 off
+        self._band = float(config.ff_gate_band_n)
+        self._gate_on = True
         self._sync_applied = config.ff_sync == "applied"
         self._t_lo = config.tension_min_n
         self._t_hi = config.tension_max_n
@@ -266,6 +290,7 @@ class Controller:
         """Bumpless restart of the law (integral, derivative, FF state). The thermal estimate
         is kept: it follows the physical wire, which does not reset."""
         self.pid.reset()
+        self._gate_on = True
         if self.ff is not None:
             self.ff.reset()
 
@@ -312,8 +337,22 @@ class Controller:
             if not ok or not finite:
                 u_ff = 0.0
                 extra = _F_SINGULAR
-            if self._gate and y >= sp:
-                u_ff = 0.0
+            gate = self._gate
+            if gate == 0:  # thesis: off while the tension is at or above the setpoint
+                if y >= sp:
+                    u_ff = 0.0
+            elif gate == 1:  # hysteresis band
+                if self._gate_on:
+                    if y > sp + self._band:
+                        self._gate_on = False
+                elif y <= sp:
+                    self._gate_on = True
+                if not self._gate_on:
+                    u_ff = 0.0
+            elif gate == 2:  # smooth ramp over the band above the setpoint
+                g = (sp + self._band - y) / self._band
+                if g < 1.0:
+                    u_ff = u_ff * g if g > 0.0 else 0.0
         u_fb = self.pid.update(e, y) if self._has_fb else 0.0
         u = u_ff + u_fb
         v = stage.apply(u, True, self._dt)

@@ -79,7 +79,9 @@ class ExperimentConfig:
     limits: OutputLimits = field(default_factory=OutputLimits)
     gains: dict[str, dict[str, float]] | None = None  # skip tuning when given
     tuning_evals: int = 40
-    ff_gate: bool = True
+    ff_gate: str = "hard"
+    ff_gate_band_n: float = 0.1
+    identify_options: Any = None  # actuator_agent.identify.IdentifyOptions (None: defaults)
     controllers: tuple[str, ...] = CONTROLLERS
 
     def __post_init__(self) -> None:
@@ -165,7 +167,8 @@ def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, A
     """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record."""
     from actuator_agent.identify import IdentifyOptions, identify
 
-    res = identify([record], cfg.model_kind, cfg.input_kind, IdentifyOptions())
+    opts = cfg.identify_options if cfg.identify_options is not None else IdentifyOptions()
+    res = identify([record], cfg.model_kind, cfg.input_kind, opts)
     info = {
         "kind": cfg.model_kind,
         "input_kind": cfg.input_kind,
@@ -189,7 +192,9 @@ def _controller(
     kind = "bang-bang" if row == "floor" else row
     fb = kind.replace("ff+", "") if kind not in ("ff", "bang-bang") else None
     g = gains.get(fb, {}) if fb else {}
-    cc = ControllerConfig(kind=kind, limits=cfg.limits, ff_gate=cfg.ff_gate, **g)
+    cc = ControllerConfig(
+        kind=kind, limits=cfg.limits, ff_gate=cfg.ff_gate, ff_gate_band_n=cfg.ff_gate_band_n, **g
+    )
     return Controller(cc, model if kind.startswith("ff") else None, cfg.period_s)
 
 

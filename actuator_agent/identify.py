@@ -69,6 +69,15 @@ class IdentifyOptions:
     time_limit_s: float = 60.0  # stop refining after this and keep the best parameters
     polish: bool = True  # one more refinement from the best result
     n_starts: int = 3  # refine this many of the best initial candidates, keep the best
+    # operator increasing in its input (Maxwell k_inc, k_dec >= 0; PI weights >= 0): the
+    # active-stiffness sum / every partial weight sum then stays positive, so the inverse is
+    # never singular (thesis sec. 3.2.2). False allows negative k / w (thesis sec. 2.2.3).
+    monotone: bool = True
+    # temperature input: the wire's thermal time constant is physics, not a free knob. A bare
+    # 0.2 mm NiTi wire in still air has tau = rho c d / (4 h) = 3.4 s (6450 kg/m3, 837 J/kgK,
+    # h 80 W/m2K); latent heat and radiation move it by tens of %, not by 10x. Unbounded, the
+    # joint fit trades tau against the loop width (measured: tau 31 s, a useless inverse).
+    thermal_tau_bounds_s: tuple[float, float] = (1.0, 10.0)
     thermal: ThermalParams = field(default_factory=ThermalParams)
     quiet: bool = True
 
@@ -158,9 +167,12 @@ def initial_rising_curve(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def maxwell_from_rising_curve(
-    dx: np.ndarray, dy: np.ndarray, n: int, x_rest: float
+    dx: np.ndarray, dy: np.ndarray, n: int, x_rest: float, nonneg: bool = False
 ) -> MaxwellModel:
-    """Eq. 2.31-2.35: classical elements from a piecewise-linear fit of the rising curve."""
+    """Eq. 2.31-2.35: classical elements from a piecewise-linear fit of the rising curve.
+
+    ``nonneg`` clips the stiffnesses at 0 (a falling segment of the curve, e.g. the
+    thermal-expansion sag above Af, would otherwise give a negative k)."""
     top = float(np.max(dx))
     if not top > 0:
         raise IdentifyError("initial rising curve has no extent in the input")
@@ -169,6 +181,8 @@ def maxwell_from_rising_curve(
     s = np.diff(vals) / np.diff(knots)  # segment slopes s_j
     A = np.triu(np.ones((n, n)))  # s = A k (eq. 2.32)
     k = np.linalg.solve(A, s)  # k = A^-1 s (eq. 2.33)
+    if nonneg:
+        k = np.maximum(k, 0.0)
     x_sat = knots[1:]  # element j saturates at the end of segment j
     f = k * x_sat  # f = K x (eq. 2.35)
     span_y = float(np.ptp(dy)) + 1e-9
@@ -178,14 +192,15 @@ def maxwell_from_rising_curve(
 
 
 def maxwell_least_squares(
-    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float
+    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float, nonneg: bool = False
 ) -> tuple[MaxwellModel, float]:
     """Classical elements with the thesis' uniform breakaway displacements, k by linear LSQ.
 
     A classical element is ``k`` times a stop operator of threshold ``r = f/k``, so with the
     displacements fixed (``r_j = j span / n``, the last element linear) the output is linear
     in the stiffnesses: the same structure as eq. 2.31-2.35, with k fitted to the whole
-    record instead of read off the initial curve's slopes. Returns the model and the offset.
+    record instead of read off the initial curve's slopes. ``nonneg``: k >= 0 (bounded linear
+    least squares). Returns the model and the offset.
     """
     r = span * np.arange(1, n + 1) / n
     r[-1] = 1e3 * span  # never saturates
@@ -197,7 +212,13 @@ def maxwell_least_squares(
     lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
     reg = np.zeros((n, n + 1))
     reg[:, :n] = lam * np.eye(n)
-    sol, *_ = np.linalg.lstsq(np.vstack([G, reg]), np.concatenate([y, np.zeros(n)]), rcond=None)
+    A = np.vstack([G, reg])
+    b = np.concatenate([y, np.zeros(n)])
+    if nonneg:
+        lo = np.append(np.zeros(n), -np.inf)
+        sol = lsq_linear(A, b, bounds=(lo, np.full(n + 1, np.inf)), lsmr_tol="auto").x
+    else:
+        sol, *_ = np.linalg.lstsq(A, b, rcond=None)
     k = sol[:n]
     f = np.maximum(np.abs(k) * r, 1e-9)
     return MaxwellModel(k, k.copy(), f, -f, x_rest=x_rest), float(sol[n])
@@ -271,9 +292,10 @@ def preisach_from_loop(
 
 
 def pi_initial(
-    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float
+    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float, nonneg: bool = False
 ) -> tuple[PrandtlIshlinskiiModel, float]:
-    """Play thresholds spread over the input span; weights and offset by bounded linear LSQ."""
+    """Play thresholds spread over the input span; weights and offset by bounded linear LSQ
+    (``nonneg``: every weight >= 0, which keeps every partial sum positive: invertible)."""
     m = PrandtlIshlinskiiModel.uniform(n, span, x_rest=x_rest)
     M = m.play_outputs(x)
     G = np.column_stack([M, np.ones(x.size)])
@@ -282,6 +304,9 @@ def pi_initial(
     reg = np.zeros((n, n + 1))
     reg[:, :n] = lam * np.eye(n)
     lo, hi = m.param_bounds()
+    if nonneg:
+        lo = np.maximum(lo, 0.0)
+        lo[0] = max(lo[0], 1e-9)
     res = lsq_linear(
         np.vstack([G, reg]),
         np.concatenate([y, np.zeros(n)]),
@@ -385,6 +410,9 @@ def _initial_models(
         if input_kind == "voltage":
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "voltage", tau, None, 0.0)
         else:
+            tlo, thi = opts.thermal_tau_bounds_s
+            if not tlo <= tau <= thi:
+                continue
             th = ThermalParams(tau, th0.gain_c_per_v2, th0.ambient_c)
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "temperature", None, th, 0.0)
         xs, ys = _operator_inputs(probe, records, q)
@@ -393,7 +421,9 @@ def _initial_models(
         thermal = probe.thermal
         if kind == "maxwell":
             dx, dy, _imaginary = initial_rising_curve(x0, y0)
-            op = maxwell_from_rising_curve(dx, dy, opts.n_elements, x_rest=rest)
+            op = maxwell_from_rising_curve(
+                dx, dy, opts.n_elements, x_rest=rest, nonneg=opts.monotone
+            )
             offset = float(y0[0]) if not _imaginary else float(np.min(y0))
             tag = "imaginary initial curve" if _imaginary else "initial rising curve"
             out.append(
@@ -401,7 +431,9 @@ def _initial_models(
             )
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
-            op, offset = maxwell_least_squares(x_all, y_all, opts.n_elements, rest, x_span)
+            op, offset = maxwell_least_squares(
+                x_all, y_all, opts.n_elements, rest, x_span, nonneg=opts.monotone
+            )
             out.append(
                 SetModel(op, input_kind, probe.lag_tau_s, thermal, offset, fit={"init": "stop LSQ"})
             )
@@ -412,7 +444,9 @@ def _initial_models(
         elif kind == "prandtl-ishlinskii":
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
-            op, offset = pi_initial(x_all, y_all, opts.n_plays, rest, x_span)
+            op, offset = pi_initial(
+                x_all, y_all, opts.n_plays, rest, x_span, nonneg=opts.monotone
+            )
             out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
         else:
             raise IdentifyError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
@@ -510,6 +544,24 @@ def identify(
     return IdentifyResult(model, fit_e, per, best_init, seconds, calls, message)
 
 
+def monotone_lower_bounds(model: SetModel, lo: np.ndarray) -> np.ndarray:
+    """``lo`` with the operator's stiffnesses / weights bounded at 0 (monotone operator).
+
+    Maxwell: k_inc, k_dec >= 0, so the sum of the active stiffnesses is >= 0 in either
+    direction and the inverse never meets the singular case; PI: w >= 0 (w_0 > 0), so every
+    partial sum is positive and the analytic inverse exists. Preisach (DAT, a >= 0) is
+    monotone already.
+    """
+    lo = np.array(lo, dtype=np.float64)
+    op = model.operator
+    if model.kind == "maxwell":
+        lo[: 2 * op.n] = np.maximum(lo[: 2 * op.n], 0.0)
+    elif model.kind == "prandtl-ishlinskii":
+        lo[: op.n] = np.maximum(lo[: op.n], 0.0)
+        lo[0] = max(lo[0], 1e-9)
+    return lo
+
+
 def _refine(
     model: SetModel,
     records: Sequence[Record],
@@ -521,7 +573,12 @@ def _refine(
     prob = _Problem(model, records, opts.fit_samples)
     p0 = model.get_params()
     lo, hi = model.param_bounds()
+    if opts.monotone:
+        lo = monotone_lower_bounds(model, lo)
     free = np.ones(p0.size, dtype=bool)
+    if model.input_kind == "temperature":
+        lo[-2] = max(lo[-2], opts.thermal_tau_bounds_s[0])
+        hi[-2] = min(hi[-2], opts.thermal_tau_bounds_s[1])
     if model.input_kind == "temperature":
         free[-1] = False  # the thermal gain only rescales the operator input: keep it fixed
     p0 = np.clip(p0, lo, hi)

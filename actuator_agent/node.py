@@ -147,6 +147,7 @@ class AgentNode:
         self._armed_at_ns = 0
         self._state_seq = 0
         self._event_seq = 0
+        self._emit_lock = threading.Lock()
         self._events: queue.Queue = queue.Queue(maxsize=4096)
         self._event_thread: threading.Thread | None = None
         self._decl: list[Any] = []
@@ -237,13 +238,15 @@ class AgentNode:
     def emit(
         self, kind: str, message: str, level: str = "info", detail: dict | None = None
     ) -> None:
-        """Queue an Event for publishing (never blocks the loop)."""
-        self._event_seq += 1
+        """Queue an Event for publishing (never blocks the loop); any thread may call it."""
+        with self._emit_lock:
+            self._event_seq += 1
+            seq = self._event_seq
         try:
             ev = wire.Event(
                 fleet=self.fleet,
                 set_id=self.set_id,
-                seq=self._event_seq,
+                seq=seq,
                 t_ns=self.stamp_ns(),
                 kind=kind,
                 message=message[:2000],

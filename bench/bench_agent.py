@@ -5,6 +5,8 @@ in this process), so it includes imports, warm-up, the DAQ backend and telemetry
 
 - ``agent_1khz_jitter_p99_us``: one agent, sim backend, 1 kHz, wall clock, 10 s; p99 of the
   tick-start lateness the agent measures itself (its exit summary).
+- ``agent_1khz_rt_jitter_p99_us``: the same with ``--realtime`` (SCHED_FIFO priority 10), what
+  a deployment on a dedicated host would use.
 - ``agent_start_ready_s``: process start to its liveliness token, warm numba cache (median
   of 5 starts, after one discarded start that warms the OS file cache).
 - ``fleet_20x100hz_missed_deadline_pct``: 20 agents (zenoh-sim backend) at 100 Hz against
@@ -72,30 +74,23 @@ def _summary(p: subprocess.Popen, timeout_s: float) -> dict:
     return json.loads(lines[-1])
 
 
-def bench_jitter(duration_s: float = 10.0) -> Result:
+def bench_jitter(duration_s: float = 10.0, realtime: bool = False) -> Result:
     ep = f"tcp/127.0.0.1:{_port()}"
+    extra = ["--duration-s", str(duration_s), "--state-every", "10", "--json"]
+    if realtime:
+        extra.append("--realtime")
     with _router(ep):
-        argv = _agent_argv(
-            ep,
-            "bench1k",
-            0,
-            "sim",
-            1000.0,
-            "--duration-s",
-            str(duration_s),
-            "--state-every",
-            "10",
-            "--json",
-        )
+        argv = _agent_argv(ep, "bench1k", 0, "sim", 1000.0, *extra)
         p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         s = _summary(p, duration_s + 60)
     j = s["jitter_us"]
     return Result(
-        "agent_1khz_jitter_p99_us",
+        "agent_1khz_rt_jitter_p99_us" if realtime else "agent_1khz_jitter_p99_us",
         j["p99"],
         "us",
         note=f"p50 {j['p50']:.0f} us, max {j['max']:.0f} us, {s['missed_deadlines']} missed of "
-        f"{s['ticks']} ticks, sim backend, wall clock",
+        f"{s['ticks']} ticks, sim backend, wall clock, "
+        + ("--realtime (SCHED_FIFO 10)" if realtime else "normal scheduling"),
     )
 
 
@@ -152,6 +147,17 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
             f"sma/{fleet}/alive/agent/*", lambda smp: alive.add(str(smp.key_expr)), history=True
         )
         token = s.liveliness().declare_token(wire.supervisor_alive_key(fleet))
+        last_state: dict[int, tuple[int, int, str]] = {}  # set -> (seq, missed, mode)
+        window = {"on": False, "active": 0, "total": 0}
+
+        def on_state(smp):
+            d = json.loads(smp.payload.to_bytes())
+            last_state[d["set_id"]] = (d["seq"], d["missed_deadlines"], d["mode"])
+            if window["on"]:
+                window["total"] += 1
+                window["active"] += d["mode"] == "active"
+
+        s.declare_subscriber(f"sma/{fleet}/set/*/state", on_state)
         sp_pub = [s.declare_publisher(wire.setpoint_key(fleet, i)) for i in range(n_agents)]
         cmd_pub = [s.declare_publisher(wire.cmd_key(fleet, i)) for i in range(n_agents)]
         sim = subprocess.Popen(
@@ -177,10 +183,15 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
             start_s = time.monotonic() - t0
             if len(alive) < n_agents:
                 raise RuntimeError(f"only {len(alive)} of {n_agents} agents came up")
-            t_end = time.monotonic() + duration_s
             armed_at = time.monotonic() + 1.0
+            t_on = armed_at + 2.0  # measure from 2 s after arming
+            t_end = t_on + duration_s
             armed = False
+            snap0 = None
             while time.monotonic() < t_end:
+                if snap0 is None and time.monotonic() >= t_on:
+                    snap0 = dict(last_state)
+                    window["on"] = True
                 seq += 1
                 for i in range(n_agents):
                     sp = wire.Setpoint(fleet=fleet, set_id=i, seq=seq, t_ns=time.time_ns(),
@@ -194,6 +205,8 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
                         cmd_pub[i].put(wire.encode(c))
                     armed = True
                 time.sleep(0.1)
+            snap1 = dict(last_state)
+            window["on"] = False
             for p in agents:
                 p.send_signal(signal.SIGTERM)
             summaries = [_summary(p, 60) for p in agents]
@@ -207,22 +220,26 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
                     p.wait(10)
                 except subprocess.TimeoutExpired:
                     p.kill()
-    ticks = sum(x["ticks"] for x in summaries)
-    missed = sum(x["missed_deadlines"] for x in summaries)
+    ids = sorted(set(snap0 or {}) & set(snap1))
+    ticks = sum(snap1[i][0] - snap0[i][0] for i in ids)
+    missed = sum(snap1[i][1] - snap0[i][1] for i in ids)
+    all_missed = sum(x["missed_deadlines"] for x in summaries)
+    all_ticks = sum(x["ticks"] for x in summaries)
     p99 = max(x["jitter_us"]["p99"] for x in summaries)
-    modes = sorted({x["final_mode"] for x in summaries})
+    active_pct = 100.0 * window["active"] / max(window["total"], 1)
     return Result(
         "fleet_20x100hz_missed_deadline_pct",
         100.0 * missed / max(ticks, 1),
         "%",
         target=0.1,
-        note=f"{missed} of {ticks} ticks, {n_agents} agents + sma-sim fleet, {duration_s:g} s "
-        f"armed at 3 N; all up in {start_s:.1f} s; worst p99 jitter {p99:.0f} us; modes {modes}",
+        note=f"{missed} of {ticks} ticks in the {duration_s:g} s armed window ({len(ids)} agents "
+        f"+ sma-sim fleet, 3 N); states active {active_pct:.1f} %; whole runs incl. start "
+        f"{all_missed}/{all_ticks}; all up in {start_s:.1f} s; worst p99 jitter {p99:.0f} us",
     )
 
 
 def run() -> list[Result]:
-    out = [bench_start(), bench_jitter()]
+    out = [bench_start(), bench_jitter(), bench_jitter(realtime=True)]
     if os.environ.get("SMA_BENCH_SKIP_FLEET") != "1":
         try:
             import sim.fleet  # noqa: F401

@@ -46,9 +46,23 @@ def _router(ep: str):
 
 def _start_recorder(ep: str, out: Path, log: Path) -> subprocess.Popen:
     f = open(log, "wb")  # noqa: SIM115 - lives as long as the process
-    p = subprocess.Popen([str(BIN / "sma-logs"), "record", "-o", str(out), "--fleet", "demo",
-                          "--connect", ep, "--no-models"], stdout=f, stderr=subprocess.STDOUT,
-                         cwd=REPO, start_new_session=True)
+    p = subprocess.Popen(
+        [
+            str(BIN / "sma-logs"),
+            "record",
+            "-o",
+            str(out),
+            "--fleet",
+            "demo",
+            "--connect",
+            ep,
+            "--no-models",
+        ],
+        stdout=f,
+        stderr=subprocess.STDOUT,
+        cwd=REPO,
+        start_new_session=True,
+    )
     deadline = time.monotonic() + 60
     while "recording" not in log.read_text(errors="replace"):
         if p.poll() is not None or time.monotonic() > deadline:
@@ -68,9 +82,13 @@ def _stop(p: subprocess.Popen) -> None:
 
 
 def _publish(ep: str, *args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "logs.synth", "publish", "--connect", ep,
-                             *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            cwd=REPO, start_new_session=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "logs.synth", "publish", "--connect", ep, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        cwd=REPO,
+        start_new_session=True,
+    )
 
 
 def _result(p: subprocess.Popen) -> dict:
@@ -106,9 +124,15 @@ def recorder_throughput(n: int = 300_000) -> Result:
     span = (lt_max[0] - lt_min[0]) / 1e9
     lost = sent["published"] - count[0]
     rate = count[0] / span if span > 0 and lost == 0 else 0.0
-    return Result("recorder_msgs_per_s", rate, "msg/s", target=50_000, better="higher",
-                  note=f"{count[0]} of {sent['published']} recorded in {span:.2f} s; "
-                  f"publisher {sent['published'] / sent['elapsed_s']:.0f} msg/s; lost {lost}")
+    return Result(
+        "recorder_msgs_per_s",
+        rate,
+        "msg/s",
+        target=50_000,
+        better="higher",
+        note=f"{count[0]} of {sent['published']} recorded in {span:.2f} s; "
+        f"publisher {sent['published'] / sent['elapsed_s']:.0f} msg/s; lost {lost}",
+    )
 
 
 def recorder_loss(duration_s: float) -> Result:
@@ -120,9 +144,22 @@ def recorder_loss(duration_s: float) -> Result:
         with _router(ep):
             rec = _start_recorder(ep, out, Path(d) / "rec.log")
             try:
-                pubs = [_publish(ep, "--sets", "10", "--set-offset", str(o), "--rate-hz", "1000",
-                                 "--duration", str(duration_s), "--congestion", "drop")
-                        for o in (0, 10)]
+                pubs = [
+                    _publish(
+                        ep,
+                        "--sets",
+                        "10",
+                        "--set-offset",
+                        str(o),
+                        "--rate-hz",
+                        "1000",
+                        "--duration",
+                        str(duration_s),
+                        "--congestion",
+                        "drop",
+                    )
+                    for o in (0, 10)
+                ]
                 sent = [_result(p) for p in pubs]
                 time.sleep(1.0)
             finally:
@@ -130,8 +167,14 @@ def recorder_loss(duration_s: float) -> Result:
         s = summarize(out)
     published = sum(x["published"] for x in sent)
     lost = published - s.message_count
-    return Result("recorder_loss_20x1khz", float(lost), "msgs", target=0, better="lower",
-                  note=f"{published} published in {duration_s:g} s, {s.message_count} recorded")
+    return Result(
+        "recorder_loss_20x1khz",
+        float(lost),
+        "msgs",
+        target=0,
+        better="lower",
+        note=f"{published} published in {duration_s:g} s, {s.message_count} recorded",
+    )
 
 
 def view_convert(hours: float) -> Result:
@@ -141,24 +184,38 @@ def view_convert(hours: float) -> Result:
     if not cache.exists():
         cache.parent.mkdir(exist_ok=True)
         tmp = cache.with_suffix(".part")
-        synth.write_mcap(tmp, synth.SynthConfig(sets=20, duration_s=hours * 3600.0,
-                                                membrane_hz=1.0))
+        synth.write_mcap(
+            tmp, synth.SynthConfig(sets=20, duration_s=hours * 3600.0, membrane_hz=1.0)
+        )
         tmp.replace(cache)
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "v.rrd"
         # warm the numba cache first (compilation is not conversion time)
-        subprocess.run([sys.executable, "-c", "from logs import json_kernels as j; j.warm()"],
-                       cwd=REPO, check=True)
+        subprocess.run(
+            [sys.executable, "-c", "from logs import json_kernels as j; j.warm()"],
+            cwd=REPO,
+            check=True,
+        )
         t0 = time.perf_counter()
-        r = subprocess.run([str(BIN / "sma-logs"), "view", str(cache), "--save", str(out)],
-                           cwd=REPO, capture_output=True, text=True)
+        r = subprocess.run(
+            [str(BIN / "sma-logs"), "view", str(cache), "--save", str(out)],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+        )
         dt = time.perf_counter() - t0
         if r.returncode != 0:
             raise RuntimeError(r.stdout + r.stderr)
         size = out.stat().st_size
-    return Result("view_convert_s_20x1h", dt, "s", target=20.0 * hours, better="lower",
-                  note=f"{hours:g} h, {cache.stat().st_size / 1e6:.0f} MB MCAP -> "
-                  f"{size / 1e6:.0f} MB rrd; {r.stderr.strip().splitlines()[-1][:120]}")
+    return Result(
+        "view_convert_s_20x1h",
+        dt,
+        "s",
+        target=20.0 * hours,
+        better="lower",
+        note=f"{hours:g} h, {cache.stat().st_size / 1e6:.0f} MB MCAP -> "
+        f"{size / 1e6:.0f} MB rrd; {r.stderr.strip().splitlines()[-1][:120]}",
+    )
 
 
 def run() -> list[Result]:

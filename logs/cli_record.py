@@ -16,31 +16,82 @@ from logs.reader import RecordingError, Summary, summarize
 
 
 @click.command()
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="MCAP file to write (with --split-*: FILE_000.mcap, FILE_001.mcap, ...).")
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    help="MCAP file to write (with --split-*: FILE_000.mcap, FILE_001.mcap, ...).",
+)
 @click.option("--fleet", default="demo", show_default=True, help="Fleet name.")
-@click.option("--keys", "keys", multiple=True,
-              help="Key expression(s) to record (repeatable); default sma/<fleet>/**.")
-@click.option("--mode", type=click.Choice(["client", "peer"]), default="client", show_default=True,
-              help="Zenoh mode: client of the fleet's router, or peer.")
-@click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True,
-              help="Zenoh endpoint(s) to connect to.")
+@click.option(
+    "--keys",
+    "keys",
+    multiple=True,
+    help="Key expression(s) to record (repeatable); default sma/<fleet>/**.",
+)
+@click.option(
+    "--mode",
+    type=click.Choice(["client", "peer"]),
+    default="client",
+    show_default=True,
+    help="Zenoh mode: client of the fleet's router, or peer.",
+)
+@click.option(
+    "--connect",
+    multiple=True,
+    default=["tcp/127.0.0.1:7447"],
+    show_default=True,
+    help="Zenoh endpoint(s) to connect to.",
+)
 @click.option("--listen", multiple=True, help="Zenoh endpoint(s) to listen on.")
 @click.option("--split-size", "split_size_mb", type=float, help="Start a new file every MB.")
-@click.option("--split-duration", "split_duration_s", type=float,
-              help="Start a new file every S seconds.")
+@click.option(
+    "--split-duration", "split_duration_s", type=float, help="Start a new file every S seconds."
+)
 @click.option("--duration", "duration_s", type=float, help="Stop after S seconds.")
-@click.option("--config", "fleet_config", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Fleet config (TOML) to attach.")
-@click.option("--plan", type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Plan (TOML) to attach.")
-@click.option("--attach", multiple=True, type=click.Path(exists=True, dir_okay=False, path_type=Path),
-              help="Any other file to attach (repeatable), e.g. model files.")
+@click.option(
+    "--config",
+    "fleet_config",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Fleet config (TOML) to attach.",
+)
+@click.option(
+    "--plan",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Plan (TOML) to attach.",
+)
+@click.option(
+    "--attach",
+    multiple=True,
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Any other file to attach (repeatable), e.g. model files.",
+)
 @click.option("--no-models", is_flag=True, help="Do not query the agents' model queryables.")
-@click.option("--flush-period", "flush_period_s", type=float, default=0.5, show_default=True,
-              help="Flush the open chunk at least this often (crash loses at most this much).")
-def record(output, fleet, keys, mode, connect, listen, split_size_mb, split_duration_s, duration_s,
-           fleet_config, plan, attach, no_models, flush_period_s) -> None:
+@click.option(
+    "--flush-period",
+    "flush_period_s",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="Flush the open chunk at least this often (crash loses at most this much).",
+)
+def record(
+    output,
+    fleet,
+    keys,
+    mode,
+    connect,
+    listen,
+    split_size_mb,
+    split_duration_s,
+    duration_s,
+    fleet_config,
+    plan,
+    attach,
+    no_models,
+    flush_period_s,
+) -> None:
     """Record every message of the fleet to MCAP until SIGINT/SIGTERM (or --duration).
 
     One channel per key with the message type's JSON Schema; log_time is the receive time,
@@ -51,9 +102,16 @@ def record(output, fleet, keys, mode, connect, listen, split_size_mb, split_dura
     from logs.recorder import Recorder, RecorderConfig
 
     atts = [p for p in (fleet_config, plan) if p is not None] + list(attach)
-    cfg = RecorderConfig(output=output, fleet=fleet, keys=list(keys), split_size_mb=split_size_mb,
-                         split_duration_s=split_duration_s, attachments=atts,
-                         query_models=not no_models, flush_period_s=flush_period_s)
+    cfg = RecorderConfig(
+        output=output,
+        fleet=fleet,
+        keys=list(keys),
+        split_size_mb=split_size_mb,
+        split_duration_s=split_duration_s,
+        attachments=atts,
+        query_models=not no_models,
+        flush_period_s=flush_period_s,
+    )
     try:
         rec = Recorder(cfg)
         settings = ZenohSettings(mode=mode, connect=list(connect), listen=list(listen))
@@ -62,7 +120,7 @@ def record(output, fleet, keys, mode, connect, listen, split_size_mb, split_dura
         fail(str(e))
     stop = threading.Event()
 
-    def on_signal(signum, frame):  # noqa: ARG001
+    def on_signal(signum, frame):
         stop.set()
 
     signal.signal(signal.SIGINT, on_signal)
@@ -112,28 +170,48 @@ def recover(input_path: Path, output_path: Path, force: bool) -> None:
     except RecordingError as e:
         fail(str(e))
     state = "was closed cleanly" if s.closed_cleanly else f"was truncated ({s.problem})"
-    click.echo(f"{input_path} {state}: recovered {n} messages on {len(s.channels)} channels, "
-               f"{len(s.attachments)} attachments -> {output_path}")
+    click.echo(
+        f"{input_path} {state}: recovered {n} messages on {len(s.channels)} channels, "
+        f"{len(s.attachments)} attachments -> {output_path}"
+    )
 
 
 def info_dict(s: Summary) -> dict:
     """The summary as plain data (for --json and tests)."""
     chans = []
     for c in sorted(s.channels.values(), key=lambda c: c.topic):
-        chans.append({"id": c.id, "topic": c.topic, "schema": c.schema_name,
-                      "msg_type": c.msg_type, "raw": c.metadata.get("sma.raw"),
-                      "count": c.count, "first_log_ns": c.first_log_ns,
-                      "last_log_ns": c.last_log_ns})
+        chans.append(
+            {
+                "id": c.id,
+                "topic": c.topic,
+                "schema": c.schema_name,
+                "msg_type": c.msg_type,
+                "raw": c.metadata.get("sma.raw"),
+                "count": c.count,
+                "first_log_ns": c.first_log_ns,
+                "last_log_ns": c.last_log_ns,
+            }
+        )
     start, end = s.start_ns, s.end_ns
     return {
-        "path": str(s.path), "size_bytes": s.size_bytes, "closed_cleanly": s.closed_cleanly,
-        "truncated": s.truncated, "problem": s.problem, "library": s.library,
-        "messages": s.message_count, "chunks": s.chunk_count, "channels": chans,
-        "start_ns": start, "end_ns": end,
+        "path": str(s.path),
+        "size_bytes": s.size_bytes,
+        "closed_cleanly": s.closed_cleanly,
+        "truncated": s.truncated,
+        "problem": s.problem,
+        "library": s.library,
+        "messages": s.message_count,
+        "chunks": s.chunk_count,
+        "channels": chans,
+        "start_ns": start,
+        "end_ns": end,
         "duration_s": None if start is None else (end - start) / 1e9,
-        "attachments": [{"name": a.name, "media_type": a.media_type, "bytes": len(a.data)}
-                        for a in s.attachments],
-        "metadata": sorted(s.metadata), "recorder": s.recorder_stats(),
+        "attachments": [
+            {"name": a.name, "media_type": a.media_type, "bytes": len(a.data)}
+            for a in s.attachments
+        ],
+        "metadata": sorted(s.metadata),
+        "recorder": s.recorder_stats(),
     }
 
 
@@ -158,24 +236,31 @@ def info(path: Path, as_json: bool) -> None:
 
         con = Console()
         dur = "-" if d["duration_s"] is None else f"{d['duration_s']:.3f} s"
-        con.print(f"[bold]{path}[/]  {s.size_bytes / 1e6:.2f} MB, {s.message_count} messages, "
-                  f"{s.chunk_count} chunks, {dur}")
+        con.print(
+            f"[bold]{path}[/]  {s.size_bytes / 1e6:.2f} MB, {s.message_count} messages, "
+            f"{s.chunk_count} chunks, {dur}"
+        )
         if s.closed_cleanly:
             con.print("closed cleanly: [green]yes[/]")
         else:
-            con.print(f"closed cleanly: [red]no[/] ({s.problem}); "
-                      f"`sma-logs recover {path} OUT.mcap` rebuilds it")
+            con.print(
+                f"closed cleanly: [red]no[/] ({s.problem}); "
+                f"`sma-logs recover {path} OUT.mcap` rebuilds it"
+            )
         t = Table("topic", "schema", "count", "duration s")
         for c in d["channels"]:
             span = (c["last_log_ns"] - c["first_log_ns"]) / 1e9 if c["count"] else 0.0
-            t.add_row(c["topic"], c["schema"] or f"(raw: {c['raw']})", str(c["count"]),
-                      f"{span:.3f}")
+            t.add_row(
+                c["topic"], c["schema"] or f"(raw: {c['raw']})", str(c["count"]), f"{span:.3f}"
+            )
         con.print(t)
         for a in d["attachments"]:
             con.print(f"attachment {a['name']} ({a['media_type']}, {a['bytes']} B)")
         if d["recorder"]:
             r = d["recorder"]
-            con.print(f"recorder: {r.get('written')} written, {r.get('invalid')} invalid, "
-                      f"{r.get('unknown_key')} unknown keys")
+            con.print(
+                f"recorder: {r.get('written')} written, {r.get('invalid')} invalid, "
+                f"{r.get('unknown_key')} unknown keys"
+            )
     if s.truncated:
         sys.exit(3)

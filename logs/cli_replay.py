@@ -13,19 +13,35 @@ from actuator_agent.clikit import fail
 
 @click.command()
 @click.argument("path", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--rate", type=float, default=1.0, show_default=True,
-              help="Speed factor: 4 plays four times faster.")
+@click.option(
+    "--rate",
+    type=float,
+    default=1.0,
+    show_default=True,
+    help="Speed factor: 4 plays four times faster.",
+)
 @click.option("--start", "start_s", type=float, help="Start S seconds into the recording.")
 @click.option("--end", "end_s", type=float, help="Stop S seconds into the recording.")
 @click.option("--keys", multiple=True, help="Only keys intersecting these expressions.")
 @click.option("--loop", is_flag=True, help="Start over at the end (until Ctrl-C).")
-@click.option("--prefix", help="Replace the leading sma/<fleet> of every key, e.g. sma/replay "
-              "(then the messages' fleet field becomes 'replay' too).")
-@click.option("--allow-commands", is_flag=True,
-              help="Also republish setpoint, cmd and daq/{ao,ai} keys (DANGEROUS next to a "
-              "live fleet: they drive actuators). Off by default.")
-@click.option("--mode", type=click.Choice(["client", "peer"]), default="client", show_default=True,
-              help="Zenoh mode: client of the fleet's router, or peer.")
+@click.option(
+    "--prefix",
+    help="Replace the leading sma/<fleet> of every key, e.g. sma/replay "
+    "(then the messages' fleet field becomes 'replay' too).",
+)
+@click.option(
+    "--allow-commands",
+    is_flag=True,
+    help="Also republish setpoint, cmd and daq/{ao,ai} keys (DANGEROUS next to a "
+    "live fleet: they drive actuators). Off by default.",
+)
+@click.option(
+    "--mode",
+    type=click.Choice(["client", "peer"]),
+    default="client",
+    show_default=True,
+    help="Zenoh mode: client of the fleet's router, or peer.",
+)
 @click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
 def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode, connect) -> None:
     """Republish PATH's messages at their recorded pace so status views and the live viewer can
@@ -38,8 +54,15 @@ def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode,
     from logs.replay import ReplayConfig
     from logs.replay import replay as run
 
-    cfg = ReplayConfig(rate=rate, start_s=start_s, end_s=end_s, keys=list(keys), loop=loop,
-                       prefix=prefix, allow_commands=allow_commands)
+    cfg = ReplayConfig(
+        rate=rate,
+        start_s=start_s,
+        end_s=end_s,
+        keys=list(keys),
+        loop=loop,
+        prefix=prefix,
+        allow_commands=allow_commands,
+    )
     try:
         cfg.validate()
         for k in keys:
@@ -62,12 +85,16 @@ def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode,
             p = pubs.get(key)
             if p is None:
                 p = pubs[key] = session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK)
+                    key, congestion_control=zenoh.CongestionControl.BLOCK
+                )
             p.put(payload)
 
         click.echo(f"replaying {path} at rate {rate}", err=True)
         st = run(msgs, put, cfg, stop.is_set)
         stop.wait(0.3)  # let the last samples leave before the session closes
-    click.echo(f"replayed {st.published} messages in {st.elapsed_s:.2f} s ({st.loops} loops, "
-               f"{st.blocked_commands} command messages withheld, max lag "
-               f"{st.max_lag_s * 1e3:.1f} ms)", err=True)
+    click.echo(
+        f"replayed {st.published} messages in {st.elapsed_s:.2f} s ({st.loops} loops, "
+        f"{st.blocked_commands} command messages withheld, max lag "
+        f"{st.max_lag_s * 1e3:.1f} ms)",
+        err=True,
+    )

@@ -27,14 +27,30 @@ def _f(v, fmt: str = "{:.3f}") -> str:
 @click.command()
 @click.argument("path", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
-@click.option("--png", "png_dir", type=click.Path(file_okay=False, path_type=Path),
-              help="Write plots (one per set, fleet RMS, wrinkled fraction) into DIR.")
-@click.option("--step-min", "step_min_n", type=float, default=0.5, show_default=True,
-              help="A setpoint jump of at least this many N counts as a step.")
-@click.option("--settle-pct", type=float, default=5.0, show_default=True,
-              help="Settling band in % of the step.")
-def report(path: Path, as_json: bool, png_dir: Path | None, step_min_n: float,
-           settle_pct: float) -> None:
+@click.option(
+    "--png",
+    "png_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Write plots (one per set, fleet RMS, wrinkled fraction) into DIR.",
+)
+@click.option(
+    "--step-min",
+    "step_min_n",
+    type=float,
+    default=0.5,
+    show_default=True,
+    help="A setpoint jump of at least this many N counts as a step.",
+)
+@click.option(
+    "--settle-pct",
+    type=float,
+    default=5.0,
+    show_default=True,
+    help="Settling band in % of the step.",
+)
+def report(
+    path: Path, as_json: bool, png_dir: Path | None, step_min_n: float, settle_pct: float
+) -> None:
     """Per set: RMS error (thesis eq. 3.5) per plan phase, overshoot and settling time of steps,
     time in safe/fault, missed deadlines, rejected inputs; fleet summary and wrinkled-fraction
     history.
@@ -56,31 +72,64 @@ def report(path: Path, as_json: bool, png_dir: Path | None, step_min_n: float,
 
     con = Console()
     fl = rep["fleet"]
-    con.print(f"[bold]{path}[/]: {fl['n_sets']} sets, {fl['duration_s']:.1f} s, mean RMS error "
-              f"{_f(fl['mean_rms_error_n'])} N, max overshoot {_f(fl['max_overshoot_pct'], '{:.1f}')} %")
-    t = Table("phase", "t0 s", "duration s", "mean RMS N", "worst RMS N", "worst set",
-              title="Fleet per phase")
+    con.print(
+        f"[bold]{path}[/]: {fl['n_sets']} sets, {fl['duration_s']:.1f} s, mean RMS error "
+        f"{_f(fl['mean_rms_error_n'])} N, max overshoot {_f(fl['max_overshoot_pct'], '{:.1f}')} %"
+    )
+    t = Table(
+        "phase",
+        "t0 s",
+        "duration s",
+        "mean RMS N",
+        "worst RMS N",
+        "worst set",
+        title="Fleet per phase",
+    )
     for p in fl["phases"]:
-        t.add_row(p["phase"], f"{p['t0_s']:.1f}", f"{p['duration_s']:.1f}",
-                  _f(p["mean_rms_error_n"]), _f(p["worst_rms_error_n"]), str(p["worst_set"]))
+        t.add_row(
+            p["phase"],
+            f"{p['t0_s']:.1f}",
+            f"{p['duration_s']:.1f}",
+            _f(p["mean_rms_error_n"]),
+            _f(p["worst_rms_error_n"]),
+            str(p["worst_set"]),
+        )
     con.print(t)
     names = [p["phase"] for p in fl["phases"]]
-    t = Table("set", *[f"RMS {n}" for n in names], "steps", "max OS %", "max settle s",
-              "safe s", "fault s", "missed", "rejected", title="Per set")
+    t = Table(
+        "set",
+        *[f"RMS {n}" for n in names],
+        "steps",
+        "max OS %",
+        "max settle s",
+        "safe s",
+        "fault s",
+        "missed",
+        "rejected",
+        title="Per set",
+    )
     for s in rep["sets"].values():
         os_ = max((x["overshoot_pct"] for x in s["steps"]), default=None)
         st = [x["settling_time_s"] for x in s["steps"]]
         settle = None if not st else (None if None in st else max(st))
-        t.add_row(str(s["set_id"]), *[_f(p["rms_error_n"]) for p in s["phases"]],
-                  str(len(s["steps"])), _f(os_, "{:.1f}"),
-                  ("never" if st and settle is None else _f(settle, "{:.2f}")),
-                  f"{s['time_safe_s']:.2f}", f"{s['time_fault_s']:.2f}",
-                  str(s["missed_deadlines"]), str(s["rejected_inputs"] + s["rejected_events"]))
+        t.add_row(
+            str(s["set_id"]),
+            *[_f(p["rms_error_n"]) for p in s["phases"]],
+            str(len(s["steps"])),
+            _f(os_, "{:.1f}"),
+            ("never" if st and settle is None else _f(settle, "{:.2f}")),
+            f"{s['time_safe_s']:.2f}",
+            f"{s['time_fault_s']:.2f}",
+            str(s["missed_deadlines"]),
+            str(s["rejected_inputs"] + s["rejected_events"]),
+        )
     con.print(t)
     wr = fl["wrinkles"]
     if wr:
-        con.print(f"wrinkled fraction: mean {wr['mean']:.3f}, max {wr['max']:.3f}, final "
-                  f"{wr['final']:.3f} ({wr['samples']} membrane states)")
+        con.print(
+            f"wrinkled fraction: mean {wr['mean']:.3f}, max {wr['max']:.3f}, final "
+            f"{wr['final']:.3f} ({wr['samples']} membrane states)"
+        )
     if fl["invalid_messages"]:
         con.print(f"[yellow]{fl['invalid_messages']} invalid messages were skipped[/]")
     for p in rep.get("png", []):
@@ -89,8 +138,13 @@ def report(path: Path, as_json: bool, png_dir: Path | None, step_min_n: float,
 
 @click.command()
 @click.argument("path", type=click.Path(dir_okay=False, path_type=Path))
-@click.option("--csv", "csv_dir", type=click.Path(file_okay=False, path_type=Path),
-              required=True, help="Directory for set_NN.csv files.")
+@click.option(
+    "--csv",
+    "csv_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Directory for set_NN.csv files.",
+)
 def export(path: Path, csv_dir: Path) -> None:
     """Write one CSV per set (t_s, t_ns, setpoint_n, tension_n, error_n, voltage_v, u_ff_v,
     u_fb_v, temperature_c, mode, ...) for people who want their own tools.

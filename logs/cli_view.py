@@ -13,15 +13,26 @@ from actuator_agent.clikit import fail
 
 
 def _sink_options(f):
-    f = click.option("--save", "save", type=click.Path(dir_okay=False, path_type=Path),
-                     help="Write an .rrd file (headless).")(f)
-    f = click.option("--web", is_flag=True,
-                     help="Serve the web viewer (prints its URL; Ctrl-C to stop).")(f)
+    f = click.option(
+        "--save",
+        "save",
+        type=click.Path(dir_okay=False, path_type=Path),
+        help="Write an .rrd file (headless).",
+    )(f)
+    f = click.option(
+        "--web", is_flag=True, help="Serve the web viewer (prints its URL; Ctrl-C to stop)."
+    )(f)
     f = click.option("--spawn", is_flag=True, help="Spawn the native rerun viewer.")(f)
-    f = click.option("--web-port", type=int, default=9090, show_default=True,
-                     help="HTTP port of the web viewer.")(f)
-    f = click.option("--grpc-port", type=int, default=9876, show_default=True,
-                     help="gRPC port the web viewer reads from.")(f)
+    f = click.option(
+        "--web-port", type=int, default=9090, show_default=True, help="HTTP port of the web viewer."
+    )(f)
+    f = click.option(
+        "--grpc-port",
+        type=int,
+        default=9876,
+        show_default=True,
+        help="gRPC port the web viewer reads from.",
+    )(f)
     f = click.option("--open-browser/--no-open-browser", default=False, show_default=True)(f)
     return f
 
@@ -87,10 +98,12 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
     t2 = time.perf_counter()
     if loaded.invalid:
         click.echo(f"warning: {loaded.invalid} invalid messages skipped", err=True)
-    click.echo(f"{path}: {counts['state_samples']} samples of {len(states)} sets, "
-               f"{counts['membrane']} membrane states, {counts['events']} events "
-               f"(read {t1 - t0:.2f} s, convert {t2 - t1:.2f} s)"
-               + (f" -> {save}" if save else ""), err=True)
+    click.echo(
+        f"{path}: {counts['state_samples']} samples of {len(states)} sets, "
+        f"{counts['membrane']} membrane states, {counts['events']} events "
+        f"(read {t1 - t0:.2f} s, convert {t2 - t1:.2f} s)" + (f" -> {save}" if save else ""),
+        err=True,
+    )
     if url:
         _wait_for_ctrl_c(url)
     rec.disconnect()
@@ -98,17 +111,36 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
 
 @click.command()
 @click.option("--fleet", default="demo", show_default=True)
-@click.option("--mode", type=click.Choice(["client", "peer"]), default="client", show_default=True,
-              help="Zenoh mode: client of the fleet's router, or peer.")
+@click.option(
+    "--mode",
+    type=click.Choice(["client", "peer"]),
+    default="client",
+    show_default=True,
+    help="Zenoh mode: client of the fleet's router, or peer.",
+)
 @click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
 @click.option("--duration", "duration_s", type=float, help="Stop after S seconds.")
-@click.option("--period", "period_s", type=float, default=0.1, show_default=True,
-              help="Batch period (s).")
-@click.option("--sets", type=int, default=20, show_default=True,
-              help="Set ids 0..N-1 in the blueprint.")
+@click.option(
+    "--period", "period_s", type=float, default=0.1, show_default=True, help="Batch period (s)."
+)
+@click.option(
+    "--sets", type=int, default=20, show_default=True, help="Set ids 0..N-1 in the blueprint."
+)
 @_sink_options
-def live(fleet, mode, connect, duration_s, period_s, sets, save, web, spawn, web_port, grpc_port,
-         open_browser) -> None:
+def live(
+    fleet,
+    mode,
+    connect,
+    duration_s,
+    period_s,
+    sets,
+    save,
+    web,
+    spawn,
+    web_port,
+    grpc_port,
+    open_browser,
+) -> None:
     """Stream the running fleet to rerun, batched every --period; viewer failures are counted,
     never passed on to the fleet. Stops on Ctrl-C/SIGTERM or after --duration.
     """
@@ -128,8 +160,9 @@ def live(fleet, mode, connect, duration_s, period_s, sets, save, web, spawn, web
     if not (save or web or spawn):
         fail("choose a sink: --save OUT.rrd, --web or --spawn")
     rec = rr.RecordingStream("sma-logs-live", recording_id=f"live-{fleet}")
-    url = _open_sinks(rec, rc.blueprint(range(sets)), save, web, spawn, web_port, grpc_port,
-                      open_browser)
+    url = _open_sinks(
+        rec, rc.blueprint(range(sets)), save, web, spawn, web_port, grpc_port, open_browser
+    )
     if url:
         click.echo(f"web viewer: {url}", err=True)
     stop = threading.Event()
@@ -147,6 +180,9 @@ def live(fleet, mode, connect, duration_s, period_s, sets, save, web, spawn, web
     except Exception as e:
         st.viewer_errors += 1
         st.last_error = str(e)
-    click.echo(f"live: {st.received} received, {st.invalid} invalid, {st.samples_sent} samples "
-               f"in {st.batches} batches, {st.viewer_errors} viewer errors"
-               + (f" (last: {st.last_error})" if st.last_error else ""), err=True)
+    click.echo(
+        f"live: {st.received} received, {st.invalid} invalid, {st.samples_sent} samples "
+        f"in {st.batches} batches, {st.viewer_errors} viewer errors"
+        + (f" (last: {st.last_error})" if st.last_error else ""),
+        err=True,
+    )

@@ -41,7 +41,16 @@ class _Spec:
 
     @classmethod
     def of(cls, msg_type: str) -> _Spec:
-        ints, floats, enums, strs, lists, required, bounds, defaults = [], [], {}, [], [], set(), {}, {}
+        ints, floats, enums, strs, lists, required, bounds, defaults = (
+            [],
+            [],
+            {},
+            [],
+            [],
+            set(),
+            {},
+            {},
+        )
         fields = dataclasses.fields(wire.MESSAGE_TYPES[msg_type])
         for f in fields:
             t = f.type if isinstance(f.type, str) else f.type.__name__
@@ -65,8 +74,19 @@ class _Spec:
             if "min" in meta or "max" in meta:
                 bounds[f.name] = (meta.get("min"), meta.get("max"))
         keys = ["schema", *(f.name for f in fields)]  # wire.encode's order: one compare per key
-        return cls(msg_type, keys, ints, floats, enums, strs, lists, required, bounds, defaults,
-                   len(fields) + 1)
+        return cls(
+            msg_type,
+            keys,
+            ints,
+            floats,
+            enums,
+            strs,
+            lists,
+            required,
+            bounds,
+            defaults,
+            len(fields) + 1,
+        )
 
 
 SPECS = {t: _Spec.of(t) for t in FAST_TYPES}
@@ -141,15 +161,18 @@ class _Acc:
         cols = {k: np.concatenate(v) for k, v in self.parts.items()}
         lt = cols.pop("_log_time", np.zeros(0, np.int64))
         pt = cols.pop("_publish_time", np.zeros(0, np.int64))
-        return Table(self.topic, self.msg_type, lt, pt, cols, self.messages, self.invalid,
-                     self.first_invalid)
+        return Table(
+            self.topic, self.msg_type, lt, pt, cols, self.messages, self.invalid, self.first_invalid
+        )
 
 
 def _kernel_args(spec: _Spec) -> tuple:
     km, kl = jk.key_matrix(spec.keys)
     kinds = np.array(
-        [jk.KIND_INT if k in spec.ints else jk.KIND_FLOAT if k in spec.floats else jk.KIND_TEXT
-         for k in spec.keys],
+        [
+            jk.KIND_INT if k in spec.ints else jk.KIND_FLOAT if k in spec.floats else jk.KIND_TEXT
+            for k in spec.keys
+        ],
         np.int8,
     )
     req = np.array([k in spec.required or k == "schema" for k in spec.keys])
@@ -171,8 +194,12 @@ def _reason(spec: _Spec, code: int) -> str:
     k, c = divmod(code - 8, 4)
     name = spec.keys[k]
     lo, hi = spec.bounds.get(name, (None, None))
-    return [f"missing field {name!r}", f"field {name!r} has the wrong type",
-            f"field {name!r} below the minimum {lo}", f"field {name!r} above the maximum {hi}"][c]
+    return [
+        f"missing field {name!r}",
+        f"field {name!r} has the wrong type",
+        f"field {name!r} below the minimum {lo}",
+        f"field {name!r} above the maximum {hi}",
+    ][c]
 
 
 def _fast(spec: _Spec, b: Batch, rows: np.ndarray, accs: dict[int, _Acc], chan: np.ndarray):
@@ -302,7 +329,7 @@ def load(
                 f"version does not read (expected major {wire.SCHEMA_MAJOR})"
             )
     tables: dict[str, Table] = {}
-    for cid, acc in accs.items():
+    for _cid, acc in accs.items():
         t = acc.table()
         if t.topic in tables:  # the same topic on two channels (e.g. split files merged)
             old = tables[t.topic]

@@ -642,5 +642,14 @@ def warm() -> None:
     parse_numbers(buf, np.ascontiguousarray(sp[:, 0, :]))
     gather_text(buf, np.ascontiguousarray(sp[:, 1, :]), 8)
     scan_chunk(np.zeros(16, np.uint8))
-    extract(buf, starts, ends, km, kl, np.array([1, 2], np.int8), np.array([True, False]),
-            np.array([np.nan, np.nan]), np.array([np.nan, np.nan]))
+    extract(
+        buf,
+        starts,
+        ends,
+        km,
+        kl,
+        np.array([1, 2], np.int8),
+        np.array([True, False]),
+        np.array([np.nan, np.nan]),
+        np.array([np.nan, np.nan]),
+    )

@@ -19,8 +19,7 @@ import rerun as rr
 from actuator_agent import wire
 from logs import rerun_convert as rc
 
-STATE_COLS = ("t_ns", "setpoint_n", "tension_n", "voltage_v", "u_ff_v", "u_fb_v",
-              "temperature_c")
+STATE_COLS = ("t_ns", "setpoint_n", "tension_n", "voltage_v", "u_ff_v", "u_fb_v", "temperature_c")
 
 
 @dataclass
@@ -105,8 +104,14 @@ class LiveStreamer:
             self.stats.last_error = f"{type(e).__name__}: {e}"
 
 
-def run_live(session: Any, fleet: str, rec: rr.RecordingStream, stop: threading.Event,
-             duration_s: float | None = None, period_s: float = 0.1) -> LiveStats:
+def run_live(
+    session: Any,
+    fleet: str,
+    rec: rr.RecordingStream,
+    stop: threading.Event,
+    duration_s: float | None = None,
+    period_s: float = 0.1,
+) -> LiveStats:
     """Subscribe to the fleet and stream until ``stop`` is set (or duration elapses)."""
     ls = LiveStreamer(rec, period_s)
     ls.start()

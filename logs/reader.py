@@ -213,9 +213,13 @@ def _records(f, size: int) -> Iterator[tuple[int, bytes, str]]:
         op = head[0]
         (length,) = struct.unpack_from("<Q", head, 1)
         if pos + 9 + length > size:
-            yield 0, b"", (
-                f"file cut inside a record (opcode 0x{op:02x}) at byte {pos}: "
-                f"{size - pos - 9} of {length} bytes present"
+            yield (
+                0,
+                b"",
+                (
+                    f"file cut inside a record (opcode 0x{op:02x}) at byte {pos}: "
+                    f"{size - pos - 9} of {length} bytes present"
+                ),
             )
             return
         if op not in _RECORD_TYPES:
@@ -299,7 +303,7 @@ def walk(
                 s.chunk_count += 1
                 data = _decompress(rec, f"{p} chunk {s.chunk_count}")
                 buf = np.frombuffer(data, np.uint8)
-                n, op_, rs, re_, cid, seq, lt, pt, ds = jk.scan_chunk(buf)
+                _n, op_, rs, re_, cid, seq, lt, pt, ds = jk.scan_chunk(buf)
                 # schemas and channels may live inside chunks (before their messages)
                 is_msg = op_ == jk.OP_MESSAGE
                 for i in np.flatnonzero(~is_msg).tolist():

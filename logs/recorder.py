@@ -192,7 +192,9 @@ class Recorder:
                     sid = wire.parse_key(key).set_id
                 except ValueError:
                     continue
-                self.add_attachment(f"models/set_{sid}.json", "application/json", ok.payload.to_bytes())
+                self.add_attachment(
+                    f"models/set_{sid}.json", "application/json", ok.payload.to_bytes()
+                )
                 self.stats.models += 1
         except Exception as e:  # a failing query must not stop the recording
             self.add_attachment("models/error.txt", "text/plain", str(e).encode())
@@ -340,9 +342,7 @@ class Recorder:
     def _maybe_split(self) -> None:
         f = self._file
         assert f is not None
-        if self.cfg.split_size_mb is not None and f.size() >= self.cfg.split_size_mb * 1e6:
-            self._open_next()
-        elif (
+        if (self.cfg.split_size_mb is not None and f.size() >= self.cfg.split_size_mb * 1e6) or (
             self.cfg.split_duration_s is not None
             and time.time_ns() - f.opened_ns >= self.cfg.split_duration_s * 1e9
         ):

@@ -38,17 +38,25 @@ def rewrite(src: str | os.PathLike, dst: str | os.PathLike) -> tuple[Summary, in
                         sc = s.schemas[info.schema_id]
                         sid = w.register_schema(name=sc.name, encoding=sc.encoding, data=sc.data)
                         schema_map[info.schema_id] = sid
-                new = w.register_channel(topic=info.topic, message_encoding=info.message_encoding,
-                                         schema_id=sid, metadata=info.metadata)
+                new = w.register_channel(
+                    topic=info.topic,
+                    message_encoding=info.message_encoding,
+                    schema_id=sid,
+                    metadata=info.metadata,
+                )
                 chan_map[cid] = new
             return new
 
         def on_batch(s: Summary, b: Batch) -> None:
             nonlocal written
             for i in range(len(b)):
-                w.add_message(channel_id=channel(s, int(b.channel_id[i])),
-                              log_time=int(b.log_time[i]), publish_time=int(b.publish_time[i]),
-                              data=b.payload(i), sequence=int(b.sequence[i]) & 0xFFFFFFFF)
+                w.add_message(
+                    channel_id=channel(s, int(b.channel_id[i])),
+                    log_time=int(b.log_time[i]),
+                    publish_time=int(b.publish_time[i]),
+                    data=b.payload(i),
+                    sequence=int(b.sequence[i]) & 0xFFFFFFFF,
+                )
                 written += 1
 
         try:
@@ -58,8 +66,10 @@ def rewrite(src: str | os.PathLike, dst: str | os.PathLike) -> tuple[Summary, in
             for name, meta in s.metadata.items():
                 w.add_metadata(name, meta)
             if s.truncated:
-                w.add_metadata("sma.recovered", {"from": str(src), "problem": s.problem,
-                                                 "messages": str(written)})
+                w.add_metadata(
+                    "sma.recovered",
+                    {"from": str(src), "problem": s.problem, "messages": str(written)},
+                )
             w.finish()
         except BaseException:
             out.close()

@@ -36,8 +36,9 @@ class ReplayConfig:
             raise ValueError(f"--rate must be > 0, got {self.rate}")
         if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
             raise ValueError(f"--end {self.end_s} must be after --start {self.start_s}")
-        if self.prefix is not None and (not self.prefix or self.prefix.endswith("/")
-                                        or "*" in self.prefix or "$" in self.prefix):
+        if self.prefix is not None and (
+            not self.prefix or self.prefix.endswith("/") or "*" in self.prefix or "$" in self.prefix
+        ):
             raise ValueError(f"--prefix {self.prefix!r} must be a key prefix like sma/replay")
 
 
@@ -79,7 +80,7 @@ def select(msgs: list[RawMessage], cfg: ReplayConfig) -> tuple[list[RawMessage],
     kept, blocked = [], 0
     memo: dict[str, bool] = {}
     for m in msgs:
-        if lo is not None and m.log_time < lo or hi is not None and m.log_time > hi:
+        if (lo is not None and m.log_time < lo) or (hi is not None and m.log_time > hi):
             continue
         ok = memo.get(m.topic)
         if ok is None:
@@ -122,8 +123,9 @@ def replay(
         return st
     prepared = []
     for m in kept:
-        key, payload = (m.topic, m.data) if cfg.prefix is None else remap(m.topic, m.data,
-                                                                         cfg.prefix)
+        key, payload = (
+            (m.topic, m.data) if cfg.prefix is None else remap(m.topic, m.data, cfg.prefix)
+        )
         prepared.append((m.log_time, key, payload))
     t_first = prepared[0][0]
     span_s = (prepared[-1][0] - t_first) / 1e9 / cfg.rate

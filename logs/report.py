@@ -70,8 +70,9 @@ def _rms(e: np.ndarray) -> float | None:
     return float(np.sqrt(np.mean(e * e))) if e.size else None
 
 
-def steps_of(t_ns: np.ndarray, sp: np.ndarray, y: np.ndarray, cfg: ReportConfig,
-             ends: np.ndarray) -> list[dict]:
+def steps_of(
+    t_ns: np.ndarray, sp: np.ndarray, y: np.ndarray, cfg: ReportConfig, ends: np.ndarray
+) -> list[dict]:
     """Overshoot and settling time of every setpoint step; ``ends`` bound segments (phases)."""
     out = []
     jumps = np.flatnonzero(np.abs(np.diff(sp)) >= cfg.step_min_n) + 1
@@ -100,12 +101,18 @@ def steps_of(t_ns: np.ndarray, sp: np.ndarray, y: np.ndarray, cfg: ReportConfig,
             settle = None  # never settled within the segment
         else:
             settle = float(seg_t[outside[-1] + 1] - t_ns[k]) / 1e9
-        out.append({
-            "t_s": None, "t_ns": int(t_ns[k]), "from_n": s0, "to_n": s1,
-            "overshoot_pct": max(0.0, over) / abs(step) * 100.0,
-            "settling_time_s": settle, "band_n": band,
-            "segment_s": float(seg_t[-1] - t_ns[k]) / 1e9,
-        })
+        out.append(
+            {
+                "t_s": None,
+                "t_ns": int(t_ns[k]),
+                "from_n": s0,
+                "to_n": s1,
+                "overshoot_pct": max(0.0, over) / abs(step) * 100.0,
+                "settling_time_s": settle,
+                "band_n": band,
+                "segment_s": float(seg_t[-1] - t_ns[k]) / 1e9,
+            }
+        )
     return out
 
 
@@ -143,9 +150,16 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
                 ends.append(int(np.flatnonzero(sel)[0]))
             act = sel & (mode == active)
             e = y[act] - sp[act]
-            per_phase.append({"phase": ph.name, "index": ph.index, "samples": int(sel.sum()),
-                              "active_samples": int(act.sum()), "rms_error_n": _rms(e),
-                              "max_abs_error_n": float(np.abs(e).max()) if e.size else None})
+            per_phase.append(
+                {
+                    "phase": ph.name,
+                    "index": ph.index,
+                    "samples": int(sel.sum()),
+                    "active_samples": int(act.sum()),
+                    "rms_error_n": _rms(e),
+                    "max_abs_error_n": float(np.abs(e).max()) if e.size else None,
+                }
+            )
         steps = steps_of(t, sp, y, cfg, np.array(sorted(set(ends)), np.int64))
         for s in steps:
             s["t_s"] = (s["t_ns"] - tmin) / 1e9
@@ -159,35 +173,54 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
                 pass
         act_all = mode == active
         sets[str(sid)] = {
-            "set_id": sid, "samples": int(t.size), "duration_s": float(t[-1] - t[0]) / 1e9,
-            "rms_error_n": _rms(y[act_all] - sp[act_all]), "phases": per_phase,
+            "set_id": sid,
+            "samples": int(t.size),
+            "duration_s": float(t[-1] - t[0]) / 1e9,
+            "rms_error_n": _rms(y[act_all] - sp[act_all]),
+            "phases": per_phase,
             "steps": steps,
             "time_safe_s": float(dt[mode == safe].sum()) / 1e9,
             "time_fault_s": float(dt[mode == fault].sum()) / 1e9,
-            "missed_deadlines": int(md[-1] - md[0]), "missed_deadlines_total": int(md[-1]),
+            "missed_deadlines": int(md[-1] - md[0]),
+            "missed_deadlines_total": int(md[-1]),
             "rejected_inputs": int(rj[-1] - rj[0]),
-            "rejected_events": rejected_events.get(sid, 0), "faults": sorted(faults),
+            "rejected_events": rejected_events.get(sid, 0),
+            "faults": sorted(faults),
             "invalid_messages": tab.invalid,
         }
     fleet_phases = []
     for i, ph in enumerate(phases):
-        vals = [(s["phases"][i]["rms_error_n"], int(k)) for k, s in sets.items()
-                if s["phases"][i]["rms_error_n"] is not None]
-        fleet_phases.append({
-            "phase": ph.name, "index": ph.index, "t0_s": (ph.t0_ns - tmin) / 1e9,
-            "duration_s": (min(ph.t1_ns, tmax + 1) - ph.t0_ns) / 1e9,
-            "mean_rms_error_n": float(np.mean([v for v, _ in vals])) if vals else None,
-            "worst_rms_error_n": max(vals)[0] if vals else None,
-            "worst_set": max(vals)[1] if vals else None,
-        })
+        vals = [
+            (s["phases"][i]["rms_error_n"], int(k))
+            for k, s in sets.items()
+            if s["phases"][i]["rms_error_n"] is not None
+        ]
+        fleet_phases.append(
+            {
+                "phase": ph.name,
+                "index": ph.index,
+                "t0_s": (ph.t0_ns - tmin) / 1e9,
+                "duration_s": (min(ph.t1_ns, tmax + 1) - ph.t0_ns) / 1e9,
+                "mean_rms_error_n": float(np.mean([v for v, _ in vals])) if vals else None,
+                "worst_rms_error_n": max(vals)[0] if vals else None,
+                "worst_set": max(vals)[1] if vals else None,
+            }
+        )
     wr = _wrinkles(loaded, phases, tmin)
     all_steps = [s for v in sets.values() for s in v["steps"]]
     return {
-        "file": str(loaded.summary.path), "sets": sets,
+        "file": str(loaded.summary.path),
+        "sets": sets,
         "fleet": {
-            "n_sets": len(sets), "duration_s": (tmax - tmin) / 1e9, "phases": fleet_phases,
-            "mean_rms_error_n": float(np.mean([s["rms_error_n"] for s in sets.values()
-                                               if s["rms_error_n"] is not None] or [np.nan])),
+            "n_sets": len(sets),
+            "duration_s": (tmax - tmin) / 1e9,
+            "phases": fleet_phases,
+            "mean_rms_error_n": float(
+                np.mean(
+                    [s["rms_error_n"] for s in sets.values() if s["rms_error_n"] is not None]
+                    or [np.nan]
+                )
+            ),
             "max_overshoot_pct": max((s["overshoot_pct"] for s in all_steps), default=None),
             "time_safe_s": sum(s["time_safe_s"] for s in sets.values()),
             "time_fault_s": sum(s["time_fault_s"] for s in sets.values()),
@@ -211,13 +244,24 @@ def _wrinkles(loaded: Loaded, phases: list[Phase], tmin: int) -> dict | None:
     per = []
     for ph in phases:
         sel = (t >= ph.t0_ns) & (t < ph.t1_ns)
-        per.append({"phase": ph.name, "mean": float(w[sel].mean()) if sel.any() else None,
-                    "final": float(w[sel][-1]) if sel.any() else None})
+        per.append(
+            {
+                "phase": ph.name,
+                "mean": float(w[sel].mean()) if sel.any() else None,
+                "final": float(w[sel][-1]) if sel.any() else None,
+            }
+        )
     step = max(1, len(msgs) // 200)
-    return {"samples": len(msgs), "mean": float(w.mean()), "max": float(w.max()),
-            "final": float(w[-1]), "phases": per,
-            "history": [[(int(a) - tmin) / 1e9, float(b)] for a, b in
-                        zip(t[::step], w[::step], strict=True)]}
+    return {
+        "samples": len(msgs),
+        "mean": float(w.mean()),
+        "max": float(w.max()),
+        "final": float(w[-1]),
+        "phases": per,
+        "history": [
+            [(int(a) - tmin) / 1e9, float(b)] for a, b in zip(t[::step], w[::step], strict=True)
+        ],
+    }
 
 
 def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
@@ -279,9 +323,21 @@ def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
     return paths
 
 
-CSV_COLUMNS = ("t_s", "t_ns", "log_time_ns", "setpoint_n", "tension_n", "error_n", "voltage_v",
-               "u_ff_v", "u_fb_v", "temperature_c", "mode", "missed_deadlines",
-               "rejected_inputs")
+CSV_COLUMNS = (
+    "t_s",
+    "t_ns",
+    "log_time_ns",
+    "setpoint_n",
+    "tension_n",
+    "error_n",
+    "voltage_v",
+    "u_ff_v",
+    "u_fb_v",
+    "temperature_c",
+    "mode",
+    "missed_deadlines",
+    "rejected_inputs",
+)
 
 
 def export_csv(loaded: Loaded, out_dir: Path) -> list[Path]:
@@ -301,8 +357,15 @@ def export_csv(loaded: Loaded, out_dir: Path) -> list[Path]:
             [str(x) for x in c["t_ns"][o].tolist()],
             [str(x) for x in tab.log_time[o].tolist()],
         ]
-        for name in ("setpoint_n", "tension_n", None, "voltage_v", "u_ff_v", "u_fb_v",
-                     "temperature_c"):
+        for name in (
+            "setpoint_n",
+            "tension_n",
+            None,
+            "voltage_v",
+            "u_ff_v",
+            "u_fb_v",
+            "temperature_c",
+        ):
             v = (c["setpoint_n"] - c["tension_n"])[o] if name is None else c[name][o]
             cols.append([repr(x) for x in v.tolist()])
         cols.append(modes[c["mode"][o]].tolist())

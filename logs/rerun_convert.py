@@ -51,11 +51,16 @@ def send_series_styles(rec: rr.RecordingStream, set_ids: Iterable[int]) -> None:
     """Static names and colours of every per-set series."""
     for sid in set_ids:
         base = set_path(sid)
-        for leaf, (col, color) in STATE_SERIES.items():
-            rr.log(f"{base}/{leaf}", rr.SeriesLines(names=f"{leaf} {sid}", colors=[color]),
-                   static=True, recording=rec)
-        rr.log(f"{base}/hysteresis", rr.Points2D.from_fields(radii=0.02), static=True,
-               recording=rec)
+        for leaf, (_col, color) in STATE_SERIES.items():
+            rr.log(
+                f"{base}/{leaf}",
+                rr.SeriesLines(names=f"{leaf} {sid}", colors=[color]),
+                static=True,
+                recording=rec,
+            )
+        rr.log(
+            f"{base}/hysteresis", rr.Points2D.from_fields(radii=0.02), static=True, recording=rec
+        )
 
 
 def send_state(rec: rr.RecordingStream, set_id: int, cols: dict[str, np.ndarray]) -> int:
@@ -75,9 +80,12 @@ def send_state(rec: rr.RecordingStream, set_id: int, cols: dict[str, np.ndarray]
             v = cols["setpoint_n"] - cols["tension_n"]
         else:
             v = cols[col]
-        rr.send_columns(f"{base}/{leaf}", indexes=idx,
-                        columns=rr.Scalars.columns(scalars=np.asarray(v, np.float64)),
-                        recording=rec)
+        rr.send_columns(
+            f"{base}/{leaf}",
+            indexes=idx,
+            columns=rr.Scalars.columns(scalars=np.asarray(v, np.float64)),
+            recording=rec,
+        )
         n += v.shape[0]
     # hysteresis: (voltage, -tension) points, one batch per window ending at its last sample
     win = (t - t[0]) // int(HYST_WINDOW_S * 1e9)
@@ -85,9 +93,12 @@ def send_state(rec: rr.RecordingStream, set_id: int, cols: dict[str, np.ndarray]
     lengths = np.diff(np.concatenate([[0], cuts, [t.shape[0]]]))
     ends = np.concatenate([cuts, [t.shape[0]]]) - 1
     pos = np.column_stack([cols["voltage_v"], -cols["tension_n"]]).astype(np.float32)
-    rr.send_columns(f"{base}/hysteresis", indexes=[_time(t[ends])],
-                    columns=rr.Points2D.columns(positions=pos).partition(lengths),
-                    recording=rec)
+    rr.send_columns(
+        f"{base}/hysteresis",
+        indexes=[_time(t[ends])],
+        columns=rr.Points2D.columns(positions=pos).partition(lengths),
+        recording=rec,
+    )
     return n
 
 
@@ -106,18 +117,25 @@ def send_membrane(rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState]) -
         return 0
     t = np.array([m.t_ns for m in msgs], np.int64)
     for name in ("wrinkled_fraction", "interior_wrinkled_fraction", "edge_wrinkled_fraction"):
-        rr.send_columns(f"membrane/{name}", indexes=[_time(t)],
-                        columns=rr.Scalars.columns(scalars=[getattr(m, name) for m in msgs]),
-                        recording=rec)
+        rr.send_columns(
+            f"membrane/{name}",
+            indexes=[_time(t)],
+            columns=rr.Scalars.columns(scalars=[getattr(m, name) for m in msgs]),
+            recording=rec,
+        )
     for m in msgs:  # ~1 Hz: per-message logging is fine here
         if m.grid_n <= 0 or len(m.stress_grid_pa) != m.grid_n**2:
             continue
         rr.set_time(TIMELINE, timestamp=np.datetime64(m.t_ns, "ns"), recording=rec)
-        rr.log("membrane/stress", rr.Image(_rgb(m.stress_grid_pa, m.grid_n, "viridis")),
-               recording=rec)
+        rr.log(
+            "membrane/stress", rr.Image(_rgb(m.stress_grid_pa, m.grid_n, "viridis")), recording=rec
+        )
         if len(m.wrinkle_grid) == m.grid_n**2:
-            rr.log("membrane/wrinkles", rr.Image(_rgb(m.wrinkle_grid, m.grid_n, "magma")),
-                   recording=rec)
+            rr.log(
+                "membrane/wrinkles",
+                rr.Image(_rgb(m.wrinkle_grid, m.grid_n, "magma")),
+                recording=rec,
+            )
     return len(msgs)
 
 
@@ -129,8 +147,12 @@ def send_events(rec: rr.RecordingStream, entity: str, msgs: Sequence[wire.Messag
     order = np.argsort(t, kind="stable")
     text = [f"[{msgs[i].kind}] {msgs[i].message}" for i in order]  # type: ignore[attr-defined]
     level = [LEVELS.get(msgs[i].level, "INFO") for i in order]  # type: ignore[attr-defined]
-    rr.send_columns(entity, indexes=[_time(t[order])],
-                    columns=rr.TextLog.columns(text=text, level=level), recording=rec)
+    rr.send_columns(
+        entity,
+        indexes=[_time(t[order])],
+        columns=rr.TextLog.columns(text=text, level=level),
+        recording=rec,
+    )
     return len(msgs)
 
 
@@ -162,23 +184,36 @@ def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
     sids = list(set_ids)
     fleet_views: list = [
         rrb.Horizontal(
-            rrb.TimeSeriesView(name="Fleet tensions (N)", origin="/sets",
-                               contents=[f"/{set_path(s)}/tension" for s in sids]),
-            rrb.TimeSeriesView(name="Fleet errors: setpoint - tension (N)", origin="/sets",
-                               contents=[f"/{set_path(s)}/error" for s in sids]),
+            rrb.TimeSeriesView(
+                name="Fleet tensions (N)",
+                origin="/sets",
+                contents=[f"/{set_path(s)}/tension" for s in sids],
+            ),
+            rrb.TimeSeriesView(
+                name="Fleet errors: setpoint - tension (N)",
+                origin="/sets",
+                contents=[f"/{set_path(s)}/error" for s in sids],
+            ),
         )
     ]
     if membrane:
         fleet_views.append(
             rrb.Horizontal(
-                rrb.Spatial2DView(name="Membrane major stress", origin="/membrane",
-                                  contents=["/membrane/stress"]),
-                rrb.Spatial2DView(name="Wrinkle map", origin="/membrane",
-                                  contents=["/membrane/wrinkles"]),
-                rrb.TimeSeriesView(name="Wrinkled fraction", origin="/membrane",
-                                   contents=["/membrane/wrinkled_fraction",
-                                             "/membrane/interior_wrinkled_fraction",
-                                             "/membrane/edge_wrinkled_fraction"]),
+                rrb.Spatial2DView(
+                    name="Membrane major stress", origin="/membrane", contents=["/membrane/stress"]
+                ),
+                rrb.Spatial2DView(
+                    name="Wrinkle map", origin="/membrane", contents=["/membrane/wrinkles"]
+                ),
+                rrb.TimeSeriesView(
+                    name="Wrinkled fraction",
+                    origin="/membrane",
+                    contents=[
+                        "/membrane/wrinkled_fraction",
+                        "/membrane/interior_wrinkled_fraction",
+                        "/membrane/edge_wrinkled_fraction",
+                    ],
+                ),
             )
         )
     fleet_views.append(rrb.TextLogView(name="Events", origin="/events"))
@@ -192,15 +227,25 @@ def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
         b = f"/{set_path(s)}"
         tabs.append(
             rrb.Grid(
-                rrb.TimeSeriesView(name=f"Set {s}: setpoint vs tension (N)", origin=b,
-                                   contents=[f"{b}/setpoint", f"{b}/tension"]),
-                rrb.TimeSeriesView(name=f"Set {s}: voltage, FF and FB parts (V)", origin=b,
-                                   contents=[f"{b}/voltage", f"{b}/u_ff", f"{b}/u_fb"]),
-                rrb.Spatial2DView(name=f"Set {s}: hysteresis (x: V, y: -N, last 30 s)",
-                                  origin=b, contents=[f"{b}/hysteresis"],
-                                  time_ranges=[hyst_range]),
-                rrb.TimeSeriesView(name=f"Set {s}: temperature (°C)", origin=b,
-                                   contents=[f"{b}/temperature"]),
+                rrb.TimeSeriesView(
+                    name=f"Set {s}: setpoint vs tension (N)",
+                    origin=b,
+                    contents=[f"{b}/setpoint", f"{b}/tension"],
+                ),
+                rrb.TimeSeriesView(
+                    name=f"Set {s}: voltage, FF and FB parts (V)",
+                    origin=b,
+                    contents=[f"{b}/voltage", f"{b}/u_ff", f"{b}/u_fb"],
+                ),
+                rrb.Spatial2DView(
+                    name=f"Set {s}: hysteresis (x: V, y: -N, last 30 s)",
+                    origin=b,
+                    contents=[f"{b}/hysteresis"],
+                    time_ranges=[hyst_range],
+                ),
+                rrb.TimeSeriesView(
+                    name=f"Set {s}: temperature (°C)", origin=b, contents=[f"{b}/temperature"]
+                ),
                 name=f"Set {s}",
                 grid_columns=2,
             )

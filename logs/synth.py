@@ -62,7 +62,7 @@ def setpoints(cfg: SynthConfig, t_s: np.ndarray, set_id: int) -> np.ndarray:
 def set_series(cfg: SynthConfig, set_id: int) -> dict[str, np.ndarray]:
     """All State columns of one set (vectorised)."""
     rng = np.random.default_rng(cfg.seed * 1000 + set_id)
-    n = int(round(cfg.duration_s * cfg.rate_hz))
+    n = round(cfg.duration_s * cfg.rate_hz)
     dt = 1.0 / cfg.rate_hz
     t_s = np.arange(n) * dt
     sp = setpoints(cfg, t_s, set_id)
@@ -94,8 +94,17 @@ def set_series(cfg: SynthConfig, set_id: int) -> dict[str, np.ndarray]:
         u[a:b] = 0.0
     miss = (np.arange(n) // max(n // 3, 1)).astype(np.int64) * (set_id % 2)
     t_ns = cfg.t0_ns + np.round(t_s * 1e9).astype(np.int64)
-    return {"t_ns": t_ns, "setpoint_n": sp, "tension_n": y, "voltage_v": u, "u_ff_v": u_ff,
-            "u_fb_v": u_fb, "temperature_c": temp, "mode": mode, "missed_deadlines": miss}
+    return {
+        "t_ns": t_ns,
+        "setpoint_n": sp,
+        "tension_n": y,
+        "voltage_v": u,
+        "u_ff_v": u_ff,
+        "u_fb_v": u_fb,
+        "temperature_c": temp,
+        "mode": mode,
+        "missed_deadlines": miss,
+    }
 
 
 def state_payloads(cfg: SynthConfig, set_id: int) -> tuple[np.ndarray, list[bytes]]:
@@ -103,14 +112,25 @@ def state_payloads(cfg: SynthConfig, set_id: int) -> tuple[np.ndarray, list[byte
     s = set_series(cfg, set_id)
     out = []
     f = cfg.fleet
-    cols = zip(s["t_ns"].tolist(), s["mode"].tolist(), s["setpoint_n"].tolist(),
-               s["tension_n"].tolist(), s["voltage_v"].tolist(), s["u_ff_v"].tolist(),
-               s["u_fb_v"].tolist(), s["temperature_c"].tolist(), s["missed_deadlines"].tolist(),
-               strict=True)
+    cols = zip(
+        s["t_ns"].tolist(),
+        s["mode"].tolist(),
+        s["setpoint_n"].tolist(),
+        s["tension_n"].tolist(),
+        s["voltage_v"].tolist(),
+        s["u_ff_v"].tolist(),
+        s["u_fb_v"].tolist(),
+        s["temperature_c"].tolist(),
+        s["missed_deadlines"].tolist(),
+        strict=True,
+    )
     for seq, (t, m, sp, y, u, uf, ub, tc, md) in enumerate(cols):
         faults = '["over_temperature"]' if m == "safe" else "[]"
-        out.append((_STATE % (f, set_id, seq, t, m, sp, y, u, uf, ub, tc, faults, md, 0,
-                              seq // 10)).encode())
+        out.append(
+            (
+                _STATE % (f, set_id, seq, t, m, sp, y, u, uf, ub, tc, faults, md, 0, seq // 10)
+            ).encode()
+        )
     return s["t_ns"], out
 
 
@@ -124,30 +144,62 @@ def membrane_messages(cfg: SynthConfig) -> Iterator[tuple[int, wire.MembraneStat
         frac = 0.4 * math.exp(-t_s / max(cfg.duration_s / 4, 1e-9)) + 0.02
         stress = 1e5 * (1 + 0.3 * np.cos(2 * np.pi * (xx + 0.1 * k)) * np.cos(2 * np.pi * yy))
         wr = (np.hypot(xx - 0.5, yy - 0.5) > 0.7 * (1 - frac)).astype(float) * frac
-        yield cfg.t0_ns + int(t_s * 1e9), wire.MembraneState(
-            fleet=cfg.fleet, seq=k, t_ns=cfg.t0_ns + int(t_s * 1e9),
-            tensions_n=[6.0] * cfg.sets, wrinkled_fraction=frac,
-            interior_wrinkled_fraction=frac * 0.5, edge_wrinkled_fraction=min(1.0, frac * 1.5),
-            interior_tension_cv=0.05, converged=True, passes=3, grid_n=g,
-            stress_grid_pa=stress.ravel().tolist(), wrinkle_grid=wr.ravel().tolist())
+        yield (
+            cfg.t0_ns + int(t_s * 1e9),
+            wire.MembraneState(
+                fleet=cfg.fleet,
+                seq=k,
+                t_ns=cfg.t0_ns + int(t_s * 1e9),
+                tensions_n=[6.0] * cfg.sets,
+                wrinkled_fraction=frac,
+                interior_wrinkled_fraction=frac * 0.5,
+                edge_wrinkled_fraction=min(1.0, frac * 1.5),
+                interior_tension_cv=0.05,
+                converged=True,
+                passes=3,
+                grid_n=g,
+                stress_grid_pa=stress.ravel().tolist(),
+                wrinkle_grid=wr.ravel().tolist(),
+            ),
+        )
 
 
 def event_messages(cfg: SynthConfig) -> list[tuple[str, int, bytes]]:
     """Lifecycle events per set, a rejected setpoint, and the supervisor's phase events."""
     out = []
     for i in range(cfg.sets):
-        ev = wire.Event(fleet=cfg.fleet, set_id=i, seq=0, t_ns=cfg.t0_ns, kind="lifecycle",
-                        message="inactive -> active", detail={"from": "inactive", "to": "active"})
+        ev = wire.Event(
+            fleet=cfg.fleet,
+            set_id=i,
+            seq=0,
+            t_ns=cfg.t0_ns,
+            kind="lifecycle",
+            message="inactive -> active",
+            detail={"from": "inactive", "to": "active"},
+        )
         out.append((wire.event_key(cfg.fleet, i), cfg.t0_ns, wire.encode(ev)))
     t = cfg.t0_ns + int(cfg.duration_s * 0.5e9)
-    ev = wire.Event(fleet=cfg.fleet, set_id=0, seq=1, t_ns=t, kind="rejected", level="warning",
-                    message="setpoint 150 N above the limit 12 N", detail={"tension_n": 150.0})
+    ev = wire.Event(
+        fleet=cfg.fleet,
+        set_id=0,
+        seq=1,
+        t_ns=t,
+        kind="rejected",
+        level="warning",
+        message="setpoint 150 N above the limit 12 N",
+        detail={"tension_n": 150.0},
+    )
     out.append((wire.event_key(cfg.fleet, 0), t, wire.encode(ev)))
     for idx, (name, frac) in enumerate(PHASES):
         t = cfg.t0_ns + int(frac * cfg.duration_s * 1e9)
-        se = wire.SupervisorEvent(fleet=cfg.fleet, seq=idx, t_ns=t, kind="phase",
-                                  message=f"phase {idx} {name}",
-                                  detail={"name": name, "index": idx, "t0": t})
+        se = wire.SupervisorEvent(
+            fleet=cfg.fleet,
+            seq=idx,
+            t_ns=t,
+            kind="phase",
+            message=f"phase {idx} {name}",
+            detail={"name": name, "index": idx, "t0": t},
+        )
         out.append((wire.supervisor_event_key(cfg.fleet), t, wire.encode(se)))
     return out
 
@@ -170,8 +222,15 @@ def write_mcap(path: str | Path, cfg: SynthConfig, chunk_size: int = 1 << 20) ->
     """Write the run as a recording (log_time = publish_time = t_ns); returns the count."""
     from logs.recorder import Recorder, RecorderConfig
 
-    rec = Recorder(RecorderConfig(output=Path(path), fleet=cfg.fleet, query_models=False,
-                                  chunk_size_bytes=chunk_size, flush_period_s=1.0))
+    rec = Recorder(
+        RecorderConfig(
+            output=Path(path),
+            fleet=cfg.fleet,
+            query_models=False,
+            chunk_size_bytes=chunk_size,
+            flush_period_s=1.0,
+        )
+    )
     rec._open_next()  # write synchronously (no thread): same channel/schema layout
     n = 0
     for t, k, p in all_messages(cfg):
@@ -197,22 +256,32 @@ def main() -> None:
 @click.option("--sets", default=20, type=int)
 @click.option("--rate-hz", default=100.0, type=float)
 @click.option("--duration", "duration_s", default=2.0, type=float)
-@click.option("--burst", default=0, type=int,
-              help="Instead of the paced run, publish this many State messages as fast as "
-              "possible (reliable, CongestionControl.BLOCK).")
+@click.option(
+    "--burst",
+    default=0,
+    type=int,
+    help="Instead of the paced run, publish this many State messages as fast as "
+    "possible (reliable, CongestionControl.BLOCK).",
+)
 @click.option("--congestion", type=click.Choice(["drop", "block"]), default="block")
 @click.option("--set-offset", default=0, type=int, help="First set id (for several publishers).")
 @click.option("--wait-match", default=10.0, type=float, help="Wait up to S for a subscriber.")
-def publish(connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_offset,
-            wait_match) -> None:
+def publish(
+    connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_offset, wait_match
+) -> None:
     """Publish a synthetic run; prints a JSON line {published, per_key, elapsed_s} at the end."""
     import zenoh
 
     from actuator_agent.zsession import open_session
 
     cc = zenoh.CongestionControl.BLOCK if congestion == "block" else zenoh.CongestionControl.DROP
-    cfg = SynthConfig(fleet=fleet, sets=sets + set_offset, rate_hz=rate_hz,
-                      duration_s=duration_s, t0_ns=time.time_ns())
+    cfg = SynthConfig(
+        fleet=fleet,
+        sets=sets + set_offset,
+        rate_hz=rate_hz,
+        duration_s=duration_s,
+        t0_ns=time.time_ns(),
+    )
     per_key: dict[str, int] = {}
     with open_session([connect], mode="client") as s:
         pubs: dict[str, zenoh.Publisher] = {}
@@ -235,9 +304,15 @@ def publish(connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_of
         if burst:
             key = wire.state_key(fleet, set_offset)
             p = pub(key)
-            _, pay = state_payloads(SynthConfig(fleet=fleet, sets=set_offset + 1, rate_hz=1000,
-                                                duration_s=min(burst, 20000) / 1000.0),
-                                    set_offset)
+            _, pay = state_payloads(
+                SynthConfig(
+                    fleet=fleet,
+                    sets=set_offset + 1,
+                    rate_hz=1000,
+                    duration_s=min(burst, 20000) / 1000.0,
+                ),
+                set_offset,
+            )
             m = len(pay)
             for i in range(burst):
                 p.put(pay[i % m])
@@ -247,12 +322,17 @@ def publish(connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_of
             for i in range(set_offset, set_offset + sets):
                 _, pay = state_payloads(cfg, i)
                 series.append((wire.state_key(fleet, i), pay))
-            side = [(t, k, p) for k, t, p in event_messages(cfg)
-                    if set_offset == 0 or wire.parse_key(k).set_id in
-                    range(set_offset, set_offset + sets)]
+            side = [
+                (t, k, p)
+                for k, t, p in event_messages(cfg)
+                if set_offset == 0
+                or wire.parse_key(k).set_id in range(set_offset, set_offset + sets)
+            ]
             if set_offset == 0:
-                side += [(t, wire.membrane_state_key(fleet), wire.encode(m))
-                         for t, m in membrane_messages(cfg)]
+                side += [
+                    (t, wire.membrane_state_key(fleet), wire.encode(m))
+                    for t, m in membrane_messages(cfg)
+                ]
             side.sort(key=lambda x: x[0])
             n = len(series[0][1])
             si = 0
@@ -274,8 +354,10 @@ def publish(connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_of
                     per_key[key] = per_key.get(key, 0) + 1
         elapsed = time.perf_counter() - t_start
         time.sleep(0.3)  # let the last samples leave before the session closes
-    print(json.dumps({"published": sum(per_key.values()), "per_key": per_key,
-                      "elapsed_s": elapsed}), flush=True)
+    print(
+        json.dumps({"published": sum(per_key.values()), "per_key": per_key, "elapsed_s": elapsed}),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -45,9 +45,11 @@ class _WebSocket:
         host, _, port = hostport.partition(":")
         self.sock = socket.create_connection((host, int(port)), timeout=timeout_s)
         key = base64.b64encode(os.urandom(16)).decode()
-        req = (f"GET /{path} HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\n"
-               f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
-               "Sec-WebSocket-Version: 13\r\n\r\n")
+        req = (
+            f"GET /{path} HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\n"
+            f"Connection: Upgrade\r\nSec-WebSocket-Key: {key}\r\n"
+            "Sec-WebSocket-Version: 13\r\n\r\n"
+        )
         self.sock.sendall(req.encode())
         resp = b""
         while b"\r\n\r\n" not in resp:
@@ -125,9 +127,13 @@ def image_stats(png: bytes) -> dict:
     # FF orange): the plots are really there, not just the viewer's chrome
     series = np.array([(31, 119, 180), (214, 39, 40), (44, 160, 44), (255, 127, 14)])
     d = np.abs(flat[:, None, :].astype(int) - series[None, :, :]).max(axis=2)
-    return {"distinct_colours": int(distinct), "std": float(a.std()),
-            "series_pixels": int((d.min(axis=1) <= 24).sum()),
-            "width": int(a.shape[1]), "height": int(a.shape[0])}
+    return {
+        "distinct_colours": int(distinct),
+        "std": float(a.std()),
+        "series_pixels": int((d.min(axis=1) <= 24).sum()),
+        "width": int(a.shape[1]),
+        "height": int(a.shape[0]),
+    }
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -143,9 +149,16 @@ def _stop(p: subprocess.Popen) -> None:
             p.wait(timeout=5)
 
 
-def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
-               size: tuple[int, int] = (1280, 800), wait_s: float = 20.0,
-               min_series_pixels: int = 2000) -> dict:
+def screenshot(
+    rrd: Path,
+    out_png: Path,
+    *,
+    chrome: str | None = None,
+    size: tuple[int, int] = (1280, 800),
+    wait_s: float = 20.0,
+    min_series_pixels: int = 2000,
+    settle_s: float = 2.0,
+) -> dict:
     """Serve ``rrd`` with the rerun web viewer, screenshot it headless, write ``out_png``."""
     chrome = chrome or shutil.which("chromium") or shutil.which("chromium-browser")
     if chrome is None:
@@ -154,12 +167,28 @@ def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
     procs = []
     with tempfile.TemporaryDirectory() as profile:
         try:
-            procs.append(subprocess.Popen(
-                [str(BIN / "rerun"), "--serve-web", "--bind", "127.0.0.1", "--port",
-                 str(grpc_port), "--web-viewer-port", str(web_port), str(rrd)],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
-            url = (f"http://127.0.0.1:{web_port}?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A"
-                   f"{grpc_port}%2Fproxy")
+            procs.append(
+                subprocess.Popen(
+                    [
+                        str(BIN / "rerun"),
+                        "--serve-web",
+                        "--bind",
+                        "127.0.0.1",
+                        "--port",
+                        str(grpc_port),
+                        "--web-viewer-port",
+                        str(web_port),
+                        str(rrd),
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
+            url = (
+                f"http://127.0.0.1:{web_port}?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A"
+                f"{grpc_port}%2Fproxy"
+            )
             deadline = time.monotonic() + 30
             while time.monotonic() < deadline:
                 try:
@@ -167,22 +196,44 @@ def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
                     break
                 except OSError:
                     time.sleep(0.2)
-            procs.append(subprocess.Popen(
-                [chrome, "--headless=new", "--no-sandbox", "--disable-gpu",
-                 "--enable-unsafe-swiftshader", "--use-gl=angle", "--use-angle=swiftshader",
-                 "--disable-background-networking", "--disable-component-update",
-                 "--disable-sync", "--no-first-run", "--no-default-browser-check",
-                 f"--user-data-dir={profile}", f"--window-size={size[0]},{size[1]}",
-                 f"--remote-debugging-port={dbg_port}", "--remote-allow-origins=*", url],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        chrome,
+                        "--headless=new",
+                        "--no-sandbox",
+                        "--disable-gpu",
+                        "--enable-unsafe-swiftshader",
+                        "--use-gl=angle",
+                        "--use-angle=swiftshader",
+                        "--disable-background-networking",
+                        "--disable-component-update",
+                        "--disable-sync",
+                        "--no-first-run",
+                        "--no-default-browser-check",
+                        f"--user-data-dir={profile}",
+                        f"--window-size={size[0]},{size[1]}",
+                        f"--remote-debugging-port={dbg_port}",
+                        "--remote-allow-origins=*",
+                        url,
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                    start_new_session=True,
+                )
+            )
             ws_url = None
             deadline = time.monotonic() + 30
             while ws_url is None and time.monotonic() < deadline:
                 try:
-                    pages = json.loads(urllib.request.urlopen(
-                        f"http://127.0.0.1:{dbg_port}/json/list", timeout=1).read())
-                    ws_url = next((p["webSocketDebuggerUrl"] for p in pages
-                                   if p.get("type") == "page"), None)
+                    pages = json.loads(
+                        urllib.request.urlopen(
+                            f"http://127.0.0.1:{dbg_port}/json/list", timeout=1
+                        ).read()
+                    )
+                    ws_url = next(
+                        (p["webSocketDebuggerUrl"] for p in pages if p.get("type") == "page"), None
+                    )
                 except OSError:
                     pass
                 if ws_url is None:
@@ -199,7 +250,7 @@ def screenshot(rrd: Path, out_png: Path, *, chrome: str | None = None,
                     stats = image_stats(png)
                     if stats["series_pixels"] >= min_series_pixels or time.monotonic() > t_end:
                         break
-                time.sleep(2.0)  # let the plots finish drawing, then the final shot
+                time.sleep(settle_s)  # let the rest of the data arrive, then the final shot
                 png = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
                 stats = image_stats(png)
             finally:
@@ -232,10 +283,10 @@ def main(argv: list[str] | None = None) -> int:
         mcap = Path(d) / "demo.mcap"
         rrd = Path(d) / "demo.rrd"
         synth.write_mcap(mcap, synth.SynthConfig(sets=20, duration_s=args.duration))
-        subprocess.run([str(BIN / "sma-logs"), "view", str(mcap), "--save", str(rrd)],
-                       check=True)
+        subprocess.run([str(BIN / "sma-logs"), "view", str(mcap), "--save", str(rrd)], check=True)
         raw = Path(d) / "raw.png"
-        stats = screenshot(rrd, raw, size=(1400, 850), wait_s=40.0)
+        stats = screenshot(rrd, raw, size=(1400, 850), wait_s=60.0, settle_s=20.0)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
         _small_png(raw, args.out)
     print(f"wrote {args.out} ({args.out.stat().st_size // 1024} KiB, {stats})")
     return 0

@@ -132,7 +132,9 @@ def fleet(
             server.start(worker)
             click.echo(f"sim fleet {fleet_name}: {n_sets} sets served", err=True)
             if duration_s:
-                threading.Timer(duration_s, stop.set).start()
+                timer = threading.Timer(duration_s, stop.set)
+                timer.daemon = True
+                timer.start()
             server.run(stop)
         finally:
             server.close()

@@ -29,7 +29,9 @@ from actuator_agent.clikit import fail
 @click.option("--mesh-div", type=int, default=100, show_default=True, help="Cells per side.")
 @click.option("--linear", is_flag=True, help="Skip the wrinkle iteration (all-taut model).")
 @click.option("--json", "as_json", is_flag=True, help="Print the metrics as JSON.")
-@click.option("--png", "png_out", type=click.Path(dir_okay=False), help="Save stress + wrinkle map.")
+@click.option(
+    "--png", "png_out", type=click.Path(dir_okay=False), help="Save stress + wrinkle map."
+)
 def membrane(
     tensions: str, disturbance: str, mesh_div: int, linear: bool, as_json: bool, png_out: str | None
 ) -> None:

@@ -145,12 +145,8 @@ class SimFleet:
             self._states[:, pk.S_TIME_S] = 0.0
 
     def nominal_stiffness_n_per_m(self) -> np.ndarray:
-        """Each set's stiffness (wire in series with the beam) at its current phase, N/m."""
-        k = np.array([pk.set_stiffness_n_per_m(s, p) for s, p in zip(self._states, self._p)])
-        rest = np.array([pk.set_stiffness_n_per_m(pk.init_state(p), p) for p in self._p])
-        k = np.where(k > 0, k, rest)  # slack wire right now: still the set's spring
-        k[~self._alive] = 0.0
-        return k
+        """The sets' stiffness K used by the coupling sweep (rest state; 0 if dead), N/m."""
+        return self._k.copy()
 
     def _update_coupling(self) -> None:
         """Nominal set stiffness K (at rest, 0 for dead sets), A = (S + K)^-1, A S u_th."""

@@ -74,7 +74,11 @@ class MembraneConfig:
     tangential_stiffness_ratio: float = 0.01
     interior_fraction: float = 0.8  # of the side: central 0.4 m x 0.4 m of a 0.5 m film
     wrinkle_threshold: float = 0.01  # of the mean boundary stress
-    slack_stiffness_ratio: float = 1e-4  # energy fraction kept in wrinkled/slack elements
+    # energy fraction kept in wrinkled/slack elements (their near-zero stiffness). Interior
+    # metrics do not depend on it; the edge-band wrinkled fraction moves a little (uniform
+    # 6 N: 0.89 / 1.00 / 1.33 % at 1e-3 / 3e-3 / 1e-2), Newton passes drop (10-20 / 9-13 /
+    # 6-10); at 1e-4 slack regions are near-mechanisms and Newton can stall.
+    slack_stiffness_ratio: float = 3e-3
     max_passes: int = 40
     residual_tol: float = 1e-7  # |gradient| / |external load|
     state_change_tol: float = 1e-3  # area fraction of state changes in the last pass
@@ -635,8 +639,9 @@ class Membrane:
         f = self._clamp_load(self.force_map(dead) @ tens)  # balanced: pull + spring reactions
         fth = self._internal_force(eps_th @ self.d_pa)
         ext_norm = float(np.linalg.norm(f + fth)) or 1.0
-        e, nu, eta = cfg.youngs_pa, cfg.poisson, cfg.slack_stiffness_ratio
+        e, nu = cfg.youngs_pa, cfg.poisson
         pins, pin_k = self.pin_dofs, self.pin_k
+        eta = cfg.slack_stiffness_ratio
 
         u = self.taut_factor().solve(f + fth)  # the linear (all-taut) solution
 
@@ -662,7 +667,8 @@ class Membrane:
             if prev_state is not None:
                 changes.append(float(self.area_m2[state != prev_state].sum()) / area_tot)
             prev_state = state
-            if residual < cfg.residual_tol and (not changes or changes[-1] < cfg.state_change_tol):
+            settled = not changes or changes[-1] < cfg.state_change_tol
+            if residual < cfg.residual_tol and settled:
                 converged = True
                 break
             if passes >= cfg.max_passes:
@@ -673,9 +679,7 @@ class Membrane:
             u = u + alpha * d
             steps.append(alpha)
 
-        out = self._result(
-            u, eps, sig, state, tens, dist, passes, changes, converged, residual, t0
-        )
+        out = self._result(u, eps, sig, state, tens, dist, passes, changes, converged, residual, t0)
         out.residuals, out.steps = history, steps
         return out
 
@@ -827,7 +831,7 @@ class Membrane:
                     self.points[:, 0] * self.normals[:, 1] - self.points[:, 1] * self.normals[:, 0],
                 ]
             )
-            uu, sv, _ = np.linalg.svd(phi_n, full_matrices=True)
+            uu, _, _ = np.linalg.svd(phi_n, full_matrices=True)
             basis = uu[:, 3:]  # (n, n-3), orthonormal, phi_n.T @ basis = 0
             loads = np.zeros((self.n_red, n - 3))
             loads[self.cx] = basis * self.normals[:, [0]]

@@ -147,13 +147,20 @@ def demo(
         for dead in {ph.dead_sets(), tuple(sorted({*ph.dead_sets(), kill_set}))}:
             if kill_set < 0 and dead != ph.dead_sets():
                 continue
-            job = _Recompute(solve, (plan.n_sets, ph.disturbance, dead, plan.limits,
-                                     ph.params.get("mean_tension_n")), None, ph.name, ph.index)
+            job = _Recompute(
+                solve,
+                (plan.n_sets, ph.disturbance, dead, plan.limits, ph.params.get("mean_tension_n")),
+                None,
+                ph.name,
+                ph.index,
+            )
             job.start()
             prefetch.append(job)
     if prefetch:
-        say(f"flatness setpoints: {len(prefetch)} computations started in the background "
-            "(cached in .cache/flatness/)")
+        say(
+            f"flatness setpoints: {len(prefetch)} computations started in the background "
+            "(cached in .cache/flatness/)"
+        )
     # 1. models
     say(f"models for {n} simulated sets (cache: .cache/models/)")
     try:
@@ -295,8 +302,10 @@ def demo(
         for job in prefetch:
             while not job.done() and not stop.is_set():
                 time.sleep(0.2)
-            say(f"flatness {job.phase!r} without sets {list(job.args[2])}: ready "
-                f"({job.seconds:.1f} s)")
+            say(
+                f"flatness {job.phase!r} without sets {list(job.args[2])}: ready "
+                f"({job.seconds:.1f} s)"
+            )
         if plan.unresolved_flatness():
             plan.resolve_flatness(solve)  # from the cache just filled
         say(f"plan {plan.name!r}: {len(plan.phases)} phases, {plan.duration_s:.0f} s")

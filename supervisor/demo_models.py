@@ -161,6 +161,20 @@ def ensure_models(
                 for i, path, e, s in ex.map(_identify_one, jobs):
                     if progress:
                         progress(i, path, e, s)
+    # a stable name for the bundled fleet file (supervisor/fleets/sim20.toml points here)
+    if seed == 0:
+        link = cache_root / f"sim{n_sets}"
+        try:
+            if link.is_symlink() or link.exists():
+                if link.is_symlink() and link.resolve() == d.resolve():
+                    pass
+                elif link.is_symlink():
+                    link.unlink()
+                    link.symlink_to(d.name)
+            else:
+                link.symlink_to(d.name)
+        except OSError:
+            pass
     (d / "README.txt").write_text(
         f"Models of the {n_sets} simulated sets (sim.fleet seed {seed}), identified by "
         f"sma-supervisor demo with {icfg}.\n"

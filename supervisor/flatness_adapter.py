@@ -85,11 +85,17 @@ def solve(
         gi = path.parent.parent / ".gitignore"
         if not gi.exists():
             gi.write_text("# generated: cached models and flatness plans\n*\n")
-        path.write_text(json.dumps({
-            "tensions_n": [float(x) for x in t], "disturbance": disturbance,
-            "dead_sets": list(dead), "seconds": time.perf_counter() - t0,
-            "metrics_planned": res.metrics_planned,
-        }))
+        path.write_text(
+            json.dumps(
+                {
+                    "tensions_n": [float(x) for x in t],
+                    "disturbance": disturbance,
+                    "dead_sets": list(dead),
+                    "seconds": time.perf_counter() - t0,
+                    "metrics_planned": res.metrics_planned,
+                }
+            )
+        )
     return t
 
 

@@ -234,8 +234,9 @@ class Launcher:
         """Compile/load every numba kernel once (``sma-agent warmup``) before the agents start,
         so they only load from the cache."""
         exe = self.exe
-        r = subprocess.run([exe, "warmup"], capture_output=True, text=True, timeout=timeout_s,
-                           env=self.env)
+        r = subprocess.run(
+            [exe, "warmup"], capture_output=True, text=True, timeout=timeout_s, env=self.env
+        )
         if r.returncode != 0:
             raise RuntimeError(f"sma-agent warmup failed: {(r.stdout + r.stderr)[-800:]}")
         self._prewarmed = True

@@ -202,8 +202,13 @@ class PlanRunner:
     def _start_recompute(self, index, ph, all_dead, key) -> None:
         """Recompute in a worker process when the solver pickles (it must not hold the GIL
         the setpoint stream needs), else in a thread; :meth:`_poll_recompute` collects it."""
-        args = (self.plan.n_sets, ph.disturbance, all_dead, self.plan.limits,
-                ph.params.get("mean_tension_n"))
+        args = (
+            self.plan.n_sets,
+            ph.disturbance,
+            all_dead,
+            self.plan.limits,
+            ph.params.get("mean_tension_n"),
+        )
         job = _Recompute(self.solver, args, key, ph.name, index)
         job.start()
         self._flat_job = job
@@ -213,7 +218,7 @@ class PlanRunner:
         if job is None or not job.done():
             return
         self._flat_job = None
-        index, ph_name, all_dead = job.index, job.phase, job.args[2]
+        ph_name, all_dead = job.phase, job.args[2]
         try:
             t = job.result()
             lim = self.plan.limits
@@ -222,14 +227,23 @@ class PlanRunner:
             t = np.clip(t, lim.tension_min_n, lim.tension_max_n)
             self._flat_cache[job.key] = t
             self.recomputes += 1
-            self._note("recompute", f"flatness phase {ph_name!r} recomputed without sets "
-                       f"{list(all_dead)} in {job.seconds:.2f} s", phase=ph_name,
-                       dead_sets=list(all_dead), seconds=round(job.seconds, 3),
-                       tensions_n=[round(float(x), 4) for x in t])
+            self._note(
+                "recompute",
+                f"flatness phase {ph_name!r} recomputed without sets "
+                f"{list(all_dead)} in {job.seconds:.2f} s",
+                phase=ph_name,
+                dead_sets=list(all_dead),
+                seconds=round(job.seconds, 3),
+                tensions_n=[round(float(x), 4) for x in t],
+            )
         except Exception as e:  # keep holding; say why
             self._flat_cache[job.key] = self.setpoints_n.copy()
-            self._note("recompute_failed", f"flatness recompute failed: {e!r}"[:500], "error",
-                       phase=ph_name)
+            self._note(
+                "recompute_failed",
+                f"flatness recompute failed: {e!r}"[:500],
+                "error",
+                phase=ph_name,
+            )
 
     def _targets(self, t_s: float, index: int, dead: tuple[int, ...]) -> np.ndarray:
         ph = self.plan.phases[index]
@@ -506,11 +520,16 @@ class _Recompute:
             ctx = mp.get_context("spawn")
             parent, child = ctx.Pipe(duplex=False)
             self._conn = parent
-            self._proc = ctx.Process(target=_recompute_worker, args=(child, self.solver,
-                                     self.args), daemon=True, name="flatness-recompute")
+            self._proc = ctx.Process(
+                target=_recompute_worker,
+                args=(child, self.solver, self.args),
+                daemon=True,
+                name="flatness-recompute",
+            )
             self._proc.start()
             child.close()
         else:
+
             def work() -> None:
                 try:
                     self._out = ("ok", np.asarray(self.solver(*self.args), dtype=float))

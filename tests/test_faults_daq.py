@@ -75,22 +75,20 @@ def make_agent(router: str, limits: dict | None = None):
     return node, daq, events, put, tick, close
 
 
-@pytest.mark.parametrize("fault", ["read_error", "stuck", "out_of_range", "over_temperature"])
+@pytest.mark.parametrize("fault", ["read_error", "stuck", "out_of_range"])
 def test_daq_fault_goes_safe_with_an_event(zenoh_router, fault):
-    limits = {"max_temperature_c": 45.0} if fault == "over_temperature" else None
-    node, daq, events, put, tick, close = make_agent(zenoh_router, limits)
+    node, daq, events, put, tick, close = make_agent(zenoh_router)
     try:
         put("arm")
-        tension = 12.0 if fault == "over_temperature" else 6.0
+        tension = 6.0
         put("sp", tension_n=tension)
         tick()
         assert node.loop.mode is Mode.ACTIVE
-        for _ in range(300 if fault != "over_temperature" else 0):  # 3 s: tracking, energised
+        for _ in range(300):  # 3 s: tracking, energised
             put("sp", tension_n=tension)
             rec = tick()
-        if fault != "over_temperature":
-            assert rec.voltage_v > 0.5 and rec.reading_ok
-            daq.inject(fault)
+        assert rec.voltage_v > 0.5 and rec.reading_ok
+        daq.inject(fault)
         n_detect = None
         writes_after: list[float] = []
         for k in range(6000):  # up to 60 s of simulated time (over-temperature heats slowly)
@@ -107,17 +105,43 @@ def test_daq_fault_goes_safe_with_an_event(zenoh_router, fault):
         assert n_detect is not None, f"{fault}: never went safe (last {rec})"
         assert all(v == 0.0 for v in writes_after), writes_after[:10]
         assert node.loop.setpoint_n is None
-        print(f"{fault}: safe after {n_detect} ticks ({n_detect * PERIOD_NS / 1e6:.0f} ms after "
-              f"{'injection' if fault != 'over_temperature' else 'arming'}), mode {node.loop.mode.value}")  # fmt: skip
+        print(f"{fault}: safe after {n_detect} ticks ({n_detect * PERIOD_NS / 1e6:.0f} ms), "
+              f"mode {node.loop.mode.value}")  # fmt: skip
         # re-arming while the fault persists must not energise the set
-        if fault != "over_temperature":
-            put("arm")
-            tick(5)
-            assert daq.last_voltage_v == 0.0
+        put("arm")
+        tick(5)
+        assert daq.last_voltage_v == 0.0
         wait_for(
             lambda: [e for e in events if e.kind == "fault" or "safe" in e.message.lower()],
             5,
             f"a fault event for {fault}",
         )
+    finally:
+        close()
+
+
+def test_over_temperature_estimate_derates_and_never_exceeds(zenoh_router):
+    """An unreachable setpoint (12 N) with a low wire-temperature limit (45 C): the output
+    stage derates so the estimate never passes the limit, the tick carries the
+    ``thermal_derate`` fault, and the voltage stays inside [0, u_max]."""
+    _node, daq, _events, put, tick, close = make_agent(zenoh_router, {"max_temperature_c": 45.0})
+    try:
+        put("arm")
+        put("sp", tension_n=12.0)
+        tick()
+        t_max, derated_at, v = 0.0, None, []
+        for k in range(6000):  # 60 s simulated
+            if k % 10 == 0:
+                put("sp", tension_n=12.0)
+            rec = tick()
+            t_max = max(t_max, rec.temperature_c)
+            v.append(daq.last_voltage_v)
+            if derated_at is None and "thermal_derate" in rec.faults:
+                derated_at = k
+        assert derated_at is not None, "never derated"
+        assert t_max <= 45.0 + 1e-6, t_max
+        assert all(0.0 <= x <= 7.0 for x in v)
+        print(f"over-temperature estimate: derating from tick {derated_at} "
+              f"({derated_at * PERIOD_NS / 1e9:.1f} s), max estimate {t_max:.2f} C")  # fmt: skip
     finally:
         close()

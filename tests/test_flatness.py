@@ -35,7 +35,7 @@ def test_objective_gradients_match_finite_differences(mem: Membrane) -> None:
     rng = np.random.default_rng(0)
     t = 3.0 + 6.0 * rng.random(20)
     for fun in (prob.isotropic, prob.cv2):
-        val, grad = fun(t, 100.0)
+        _, grad = fun(t, 100.0)
         h = 1e-5
         fd = np.array(
             [(fun(t + h * e, 100.0)[0] - fun(t - h * e, 100.0)[0]) / (2 * h) for e in np.eye(20)]
@@ -44,6 +44,7 @@ def test_objective_gradients_match_finite_differences(mem: Membrane) -> None:
 
 
 @pytest.mark.parametrize("dead", [2, 1])  # mid-edge and second-from-corner sets
+@pytest.mark.slow
 def test_dead_set_plan_restores_interior(mem: Membrane, healthy_cv: float, dead: int) -> None:
     r = compute_flatness_setpoints(f"dead-set:{dead}", *LIMITS, membrane=mem)
     mp, mu = r.metrics_planned, r.metrics_uniform
@@ -59,6 +60,7 @@ def test_dead_set_plan_restores_interior(mem: Membrane, healthy_cv: float, dead:
     assert live.mean() == pytest.approx(r.uniform_tension_n, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_hot_spot_plan_beats_best_uniform(mem: Membrane) -> None:
     r = compute_flatness_setpoints("hot-spot", *LIMITS, membrane=mem)
     mp, mu = r.metrics_planned, r.metrics_uniform
@@ -70,6 +72,7 @@ def test_hot_spot_plan_beats_best_uniform(mem: Membrane) -> None:
     assert r.tensions_n.min() >= LIMITS[0] - 1e-9 and r.tensions_n.max() <= LIMITS[1] + 1e-9
 
 
+@pytest.mark.slow
 def test_mean_tension_is_held_and_plan_toml(mem: Membrane, tmp_path) -> None:
     r = compute_flatness_setpoints(
         "dead-set:7", *LIMITS, mean_tension_n=5.0, membrane=mem, compare_uniform=False
@@ -99,5 +102,5 @@ def test_bad_arguments(mem: Membrane) -> None:
         compute_flatness_setpoints(None, 0.5, 12.0, mean_tension_n=20.0, membrane=mem)
     with pytest.raises(ValueError, match="unknown disturbance"):
         compute_flatness_setpoints("sunburn", membrane=mem)
-    with pytest.raises(ValueError, match="not in 0..19"):
+    with pytest.raises(ValueError, match=r"not in 0\.\.19"):
         compute_flatness_setpoints(None, dead_sets=(25,), membrane=mem)

@@ -122,7 +122,7 @@ def test_extract_matches_json_loads() -> None:
     lo = np.full(5, -np.inf)
     hi = np.full(5, np.inf)
     buf = np.frombuffer(data, np.uint8)
-    fval, ival, spans, status, reason = jk.extract(
+    fval, ival, spans, _status, reason = jk.extract(
         buf, np.array(starts), np.array(ends), km, kl, kinds, req, lo, hi
     )
     ref = jk.find_fields_ref(data, starts, ends, keys)

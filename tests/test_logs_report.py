@@ -38,10 +38,14 @@ def test_report_rms_per_phase_steps_safe_time_and_counters(run) -> None:
         s = rep["sets"][str(sid)]
         for i, ph in enumerate(s["phases"]):
             hi = phase_t0[i + 1] if i + 1 < len(phase_t0) else 2**63 - 1
-            e = [m.tension_n - m.setpoint_n for m in msgs
-                 if phase_t0[i] <= m.t_ns < hi and m.mode == "active"]
-            assert ph["rms_error_n"] == pytest.approx(math.sqrt(sum(x * x for x in e) / len(e)),
-                                                      rel=1e-12)
+            e = [
+                m.tension_n - m.setpoint_n
+                for m in msgs
+                if phase_t0[i] <= m.t_ns < hi and m.mode == "active"
+            ]
+            assert ph["rms_error_n"] == pytest.approx(
+                math.sqrt(sum(x * x for x in e) / len(e)), rel=1e-12
+            )
         # one step 6 -> 8 N; the synthetic response is 2nd order with zeta 0.5: ~16 % overshoot
         (step,) = s["steps"]
         assert (step["from_n"], step["to_n"]) == (6.0, 8.0)
@@ -64,8 +68,13 @@ def test_report_text_and_png(run, tmp_path) -> None:
     assert r.exit_code == 0, r.output
     assert "Fleet per phase" in r.output and "step-8" in r.output
     pngs = sorted(p.name for p in (tmp_path / "png").glob("*.png"))
-    assert pngs == ["fleet_rms.png", "set_00.png", "set_01.png", "set_02.png",
-                    "wrinkled_fraction.png"]
+    assert pngs == [
+        "fleet_rms.png",
+        "set_00.png",
+        "set_01.png",
+        "set_02.png",
+        "wrinkled_fraction.png",
+    ]
 
 
 def test_export_one_csv_per_set_with_the_recorded_values(run, tmp_path) -> None:
@@ -95,5 +104,6 @@ def test_report_without_phase_events_uses_one_phase(tmp_path) -> None:
     rep = build(columns.load(p), ReportConfig())
     (ph,) = rep["fleet"]["phases"]
     assert ph["phase"] == "all" and rep["sets"]["0"]["phases"][0]["samples"] == len(pays)
-    e = np.array([wire.decode("state", x).tension_n - 6.0 for x in pays])
+    dec = [wire.decode("state", x) for x in pays]
+    e = np.array([m.tension_n - m.setpoint_n for m in dec])
     assert rep["sets"]["0"]["rms_error_n"] == pytest.approx(float(np.sqrt(np.mean(e * e))))

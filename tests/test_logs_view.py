@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import subprocess
-import threading
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import BIN
 
 from actuator_agent import wire
 from logs import columns, synth
 from logs.cli import main as cli
-from conftest import BIN
 
 RERUN = BIN / "rerun"
 
@@ -151,13 +150,19 @@ def test_web_viewer_renders_in_headless_chromium(recording, tmp_path) -> None:
     chrome = shutil.which("chromium") or shutil.which("chromium-browser")
     if chrome is None:
         pytest.skip("no chromium installed (Debian: apt-get install chromium)")
-    from scripts.readme_screenshot import screenshot
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+    from readme_screenshot import screenshot
 
     png = tmp_path / "view.png"
     rrd = tmp_path / "v.rrd"
     assert CliRunner().invoke(cli, ["view", str(recording), "--save", str(rrd)]).exit_code == 0
-    stats = screenshot(rrd, png, chrome=chrome, size=(1280, 800), wait_s=12.0)
-    assert png.stat().st_size > 10_000
-    # not blank: many distinct colours and a real spread of brightness
+    stats = screenshot(
+        rrd, png, chrome=chrome, size=(1280, 800), wait_s=60.0, min_series_pixels=500
+    )
+    # not blank: many distinct colours, a real spread of brightness, and the plots' own
+    # series colours on screen (not only the viewer's chrome or its welcome page)
     assert stats["distinct_colours"] > 200, stats
     assert stats["std"] > 10, stats
+    assert stats["series_pixels"] >= 500, stats

@@ -261,7 +261,7 @@ def test_bad_input_is_rejected(mem: Membrane, tmp_path) -> None:
         mem.solve(np.r_[np.ones(19), -1.0])
     with pytest.raises(ValueError, match="unknown disturbance"):
         mem.solve(np.ones(20), "volcano")
-    with pytest.raises(ValueError, match="not in 0..19"):
+    with pytest.raises(ValueError, match=r"not in 0\.\.19"):
         mem.solve(np.ones(20), "dead-set:20")
     with pytest.raises(ValueError, match="set ids"):
         parse_disturbance("dead-set:x")

@@ -61,7 +61,9 @@ class DaqConfig:
     # sim / zenoh-sim
     plant_file: str | None = None
     seed: int = 0
-    stale_after_s: float = 0.1  # zenoh-sim: AI older than this is not a reading
+    # zenoh-sim: AI older than this is not a reading (the plant lags seconds, so 0.25 s of
+    # age is harmless, while a fleet process stalled by a loaded host is caught)
+    stale_after_s: float = 0.25
     extra: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:

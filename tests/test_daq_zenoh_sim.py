@@ -1,0 +1,64 @@
+"""zenoh-sim DAQ backend in process: AO out, AI in, staleness, invalid AI, plant faults."""
+
+from __future__ import annotations
+
+import pytest
+from conftest import wait_for
+
+from actuator_agent import wire
+from actuator_agent.clock import SimClock
+from actuator_agent.daq.base import FAULT_STALE, DaqConfig
+from actuator_agent.daq.zenoh_sim import ZenohSimDaq
+from actuator_agent.zsession import open_session
+
+
+@pytest.fixture
+def sessions(zenoh_router):
+    with (
+        open_session([zenoh_router], mode="client") as a,
+        open_session([zenoh_router], mode="client") as b,
+    ):
+        yield a, b
+
+
+def test_ao_ai_and_staleness(sessions):
+    agent_s, fleet_s = sessions
+    clk = SimClock(start_ns=5_000_000_000)
+    ao = []
+    fleet_s.declare_subscriber(
+        wire.daq_ao_key("zs", 1),
+        lambda s: ao.append(wire.decode_for_key(str(s.key_expr), s.payload.to_bytes()).voltage_v),
+    )
+    pub_ai = fleet_s.declare_publisher(wire.daq_ai_key("zs", 1))
+    d = ZenohSimDaq(
+        DaqConfig(backend="zenoh-sim", fleet="zs", set_id=1), session=agent_s, clock=clk
+    )
+    d.open()
+    assert not d.read().ok and FAULT_STALE in d.read().faults  # nothing received yet
+    wait_for(lambda: ao == [0.0], 5, "0 V published on open")
+    d.write(12.0)
+    wait_for(lambda: ao[-1:] == [7.0], 5, "clamped AO")
+
+    def ai(seq, gauge_v, faults=()):
+        msg = wire.DaqAi(set_id=1, seq=seq, t_ns=1, gauge_v=gauge_v, faults=list(faults))
+        pub_ai.put(wire.encode(msg))
+
+    ai(1, 3.25)
+    wait_for(lambda: d.ai_received == 1, 5, "AI received")
+    r = d.read()
+    assert r.ok and r.tension_n == pytest.approx(6.0)  # default plant calibration
+    clk.advance_ns(200_000_000)
+    assert d.read().ok
+    clk.advance_ns(100_000_000)  # 0.3 s old now
+    r = d.read()
+    assert not r.ok and FAULT_STALE in r.faults
+    pub_ai.put(b"not a message")
+    pub_ai.put(b'{"schema":"sma.daq_ai/1","set_id":2,"seq":1,"t_ns":1,"gauge_v":1.0}')  # wrong set
+    wait_for(lambda: d.invalid_ai == 2, 5, "invalid AI counted")
+    assert not d.read().ok
+    ai(2, 3.0, ["over_temperature"])
+    wait_for(lambda: d.ai_received == 2, 5, "AI with a plant fault")
+    r = d.read()
+    assert "sim_over_temperature" in r.faults
+    d.close()
+    wait_for(lambda: ao[-1:] == [0.0], 5, "0 V on close")

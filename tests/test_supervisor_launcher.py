@@ -1,0 +1,110 @@
+"""Launcher: agent files and flags, restart with exponential backoff, give up, stop by PID."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import pytest
+from conftest import wait_for
+
+from actuator_agent.agent_config import load_agent_config
+from supervisor.fleet_config import load_fleet, minimal_fleet
+from supervisor.launcher import Launcher, agent_file_text
+
+FAKE = """#!{py}
+import os, signal, sys, time
+args = sys.argv[1:]
+sid = args[args.index("--set-id") + 1]
+mode = os.environ.get("FAKE_MODE", "crash")
+open(os.environ["FAKE_LOG"], "a").write(f"{{sid}} {{time.monotonic()}}\\n")
+if mode == "crash":
+    sys.exit(3)
+if mode == "stubborn":
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+while True:
+    time.sleep(0.1)
+"""
+
+
+def fake_exe(tmp_path: Path) -> str:
+    p = tmp_path / "fake-agent"
+    p.write_text(FAKE.format(py=sys.executable))
+    p.chmod(0o755)
+    return str(p)
+
+
+def test_agent_file_is_read_by_the_agent_config_loader(tmp_path: Path) -> None:
+    f = tmp_path / "fleet.toml"
+    f.write_text(
+        'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\n[[set]]\nid = 4\n'
+        'daq = "nidaqmx"\nao = "Dev1/ao2"\nai = "Dev1/ai2"\ncalib_offset_v = 0.2\n'
+        'calib_n_per_v = 3.0\ncontroller = "ff+pi"\ngains = { kp_v_per_n = 0.5 }\n'
+        "limits = { u_max_v = 6.0, tension_max_n = 11.0, setpoint_timeout_s = 0.7 }\n"
+    )
+    fleet = load_fleet(f)
+    text = agent_file_text(fleet, fleet.sets[0], ["tcp/127.0.0.1:7001"])
+    tomllib.loads(text)
+    p = tmp_path / "agent.toml"
+    p.write_text(text)
+    cfg = load_agent_config(p)
+    assert (cfg.fleet, cfg.set_id, cfg.controller) == ("lab", 4, "ff+pi")
+    assert cfg.daq.backend == "nidaqmx" and cfg.daq.ao_channel == "Dev1/ao2"
+    assert cfg.daq.calib_n_per_v == 3.0 and cfg.daq.calib_offset_v == 0.2
+    assert cfg.gains == {"kp_v_per_n": 0.5} and cfg.limits == {"u_max_v": 6.0}
+    assert cfg.tension_max_n == 11.0 and cfg.watchdog.setpoint_timeout_s == 0.7
+    assert cfg.zenoh.mode == "client" and cfg.zenoh.connect == ["tcp/127.0.0.1:7001"]
+
+
+def test_crashing_agent_restarts_with_backoff_then_gives_up(tmp_path: Path) -> None:
+    log = tmp_path / "starts.log"
+    events = []
+    fleet = minimal_fleet("t", 1, ["tcp/127.0.0.1:1"])
+    la = Launcher(
+        fleet,
+        tmp_path / "run",
+        exe=fake_exe(tmp_path),
+        env={"FAKE_MODE": "crash", "FAKE_LOG": str(log)},
+        max_restarts=3,
+        backoff_s=0.2,
+        backoff_max_s=0.5,
+        on_event=lambda *a: events.append(a),
+    )
+    la.start()
+    wait_for(lambda: la.procs[0].gave_up, 20, "the launcher giving up")
+    la.stop()
+    starts = [float(x.split()[1]) for x in log.read_text().splitlines()]
+    assert len(starts) == 4  # first start + 3 restarts
+    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
+    # backoff 0.2, 0.4, then capped at 0.5 s (plus process start time)
+    assert gaps[0] >= 0.2 and gaps[1] >= 0.4 and gaps[2] >= 0.5
+    kinds = [e[0] for e in events]
+    assert kinds.count("agent_exit") == 3 and kinds.count("restart") == 3
+    assert kinds[-1] == "gave_up" and la.procs[0].exits == [3, 3, 3, 3]
+
+
+def test_stop_kills_an_agent_that_ignores_sigterm(tmp_path: Path) -> None:
+    fleet = minimal_fleet("t", 2, ["tcp/127.0.0.1:1"])
+    la = Launcher(
+        fleet,
+        tmp_path / "run",
+        exe=fake_exe(tmp_path),
+        env={"FAKE_MODE": "stubborn", "FAKE_LOG": str(tmp_path / "l")},
+    )
+    la.start()
+    wait_for(
+        lambda: (tmp_path / "l").exists() and len((tmp_path / "l").read_text().split("\n")) > 2,
+        10,
+        "both fakes running",
+    )
+    pids = list(la.pids().values())
+    t0 = time.monotonic()
+    codes = la.stop(timeout_s=1.0)
+    assert time.monotonic() - t0 < 8
+    assert sorted(codes.values()) == [-9, -9]
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
