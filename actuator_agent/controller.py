@@ -211,10 +211,16 @@ def _num(x: Any) -> float:
 def _observer_params(config: ControllerConfig, set_model: Any) -> ObserverParams:
     if config.observer is not None:
         return config.observer
+    # A temperature-input model's ThermalParams come from a fit with the gain held at its
+    # nominal value, so the fitted tau is an effective heat capacity (latent heat included),
+    # not a convection coefficient: rescaling the observer's convection by it made the
+    # observer predict 150 C at 3 V (tau 9.4 s fitted) and derate every tick. Only the ambient
+    # is taken; the observer keeps the physical wire (it over-predicts while heating: safe).
     thermal = getattr(set_model, "thermal", None) if set_model is not None else None
-    if thermal is not None:
+    amb = getattr(thermal, "ambient_c", None)
+    if isinstance(amb, int | float) and math.isfinite(amb):
         try:
-            return ObserverParams.from_thermal(thermal)
+            return ObserverParams.from_thermal({"ambient_c": float(amb)})
         except (ValueError, TypeError):
             pass
     return ObserverParams()

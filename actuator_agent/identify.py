@@ -78,6 +78,12 @@ class IdentifyOptions:
     # h 80 W/m2K); latent heat and radiation move it by tens of %, not by 10x. Unbounded, the
     # joint fit trades tau against the loop width (measured: tau 31 s, a useless inverse).
     thermal_tau_bounds_s: tuple[float, float] = (1.0, 10.0)
+    # Focus the fit on the useful range: samples whose measured tension lies outside
+    # [lo, hi] fractions of the records' span (the dead band at the bottom, the saturation and
+    # the thermal-expansion sag above Af at the top) weigh ``outside_weight`` in the residual.
+    # The inverse is only ever asked for tensions inside the range. None: uniform weights.
+    focus: tuple[float, float] | None = None
+    outside_weight: float = 0.2
     thermal: ThermalParams = field(default_factory=ThermalParams)
     quiet: bool = True
 
@@ -343,13 +349,28 @@ class _Stop(Exception):
 class _Problem:
     """Residuals of a SetModel over decimated records, with best-so-far bookkeeping."""
 
-    def __init__(self, model: SetModel, records: Sequence[Record], fit_samples: int) -> None:
+    def __init__(
+        self,
+        model: SetModel,
+        records: Sequence[Record],
+        fit_samples: int,
+        focus: tuple[float, float] | None = None,
+        outside_weight: float = 1.0,
+    ) -> None:
         self.model = model
         self.records = records
         total = sum(r.n for r in records)
         self.q = max(1, math.ceil(total / max(fit_samples, 100)))
         self.y = [r.tension_n[:: self.q] for r in records]
-        self.span = float(np.ptp(np.concatenate([r.tension_n for r in records])))
+        y_all = np.concatenate([r.tension_n for r in records])
+        self.span = float(np.ptp(y_all))
+        self.sw: np.ndarray | None = None
+        if focus is not None:
+            y0, y1 = float(np.percentile(y_all, 0.5)), float(np.percentile(y_all, 99.5))
+            a, b = y0 + focus[0] * (y1 - y0), y0 + focus[1] * (y1 - y0)
+            yd = np.concatenate(self.y)
+            w = np.where((yd >= a) & (yd <= b), 1.0, float(outside_weight))
+            self.sw = np.sqrt(w / w.mean())
         self.calls = 0
         self.best_cost = math.inf
         self.best_p: np.ndarray | None = None
@@ -371,6 +392,8 @@ class _Problem:
             m.operator.reset()
             out.append((m.operator.run(xin) + m.y_offset_n - y) / self.span)
         res = np.concatenate(out)
+        if self.sw is not None:
+            res *= self.sw
         cost = float(res @ res)
         if not math.isfinite(cost):
             res = np.nan_to_num(res, nan=1e3, posinf=1e3, neginf=-1e3)
@@ -382,6 +405,10 @@ class _Problem:
     def nrmse_of(self, p: np.ndarray) -> float:
         r = self.residual(p)
         return float(np.sqrt(np.mean(r * r)))
+
+
+def _problem(model: SetModel, records: Sequence[Record], opts: IdentifyOptions) -> _Problem:
+    return _Problem(model, records, opts.fit_samples, opts.focus, opts.outside_weight)
 
 
 def _operator_inputs(
@@ -494,7 +521,7 @@ def identify(
     candidates = _initial_models(kind, input_kind, records, opts)
     scored = []
     for cand in candidates:
-        e = _Problem(cand, records, opts.fit_samples).nrmse_of(cand.get_params())
+        e = _problem(cand, records, opts).nrmse_of(cand.get_params())
         scored.append((e if math.isfinite(e) else math.inf, cand))
     scored.sort(key=lambda c: c[0])
     best_init = scored[0][0]
@@ -570,7 +597,7 @@ def _refine(
     show: bool,
 ) -> tuple[_Problem, str]:
     """Bounded least squares from ``model``'s parameters; leaves the best ones set."""
-    prob = _Problem(model, records, opts.fit_samples)
+    prob = _problem(model, records, opts)
     p0 = model.get_params()
     lo, hi = model.param_bounds()
     if opts.monotone:

@@ -36,7 +36,7 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent import wire
+from actuator_agent import fastenc, wire
 from actuator_agent.agent_config import AgentConfig
 from actuator_agent.clock import WallClock
 from actuator_agent.daq.base import DaqBackend, DaqError
@@ -272,24 +272,24 @@ class AgentNode:
         if st.ticks % self.cfg.state_every:
             return
         self._state_seq += 1
-        msg = wire.State(
-            fleet=self.fleet,
-            set_id=self.set_id,
-            seq=self._state_seq,
-            t_ns=self.stamp_ns(),
-            mode=rec.mode,
-            setpoint_n=_finite(rec.setpoint_n, 0.0, wire.MAX_TENSION_N),
-            tension_n=_finite(rec.tension_n, -1e6, 1e6),
-            voltage_v=_finite(rec.voltage_v, 0.0, wire.MAX_VOLTAGE_V),
-            u_ff_v=_finite(rec.u_ff_v, -1e3, 1e3),
-            u_fb_v=_finite(rec.u_fb_v, -1e3, 1e3),
-            temperature_c=_finite(rec.temperature_c, -300.0, 5000.0),
-            faults=list(dict.fromkeys(rec.faults))[:32],
-            missed_deadlines=st.missed_deadlines,
-            rejected_inputs=self.rejected_inputs,
-            setpoint_seq=max(self._sp.seq, 0),
+        payload = fastenc.state_json(
+            self.fleet,
+            self.set_id,
+            self._state_seq,
+            self.stamp_ns(),
+            rec.mode,
+            _finite(rec.setpoint_n, 0.0, wire.MAX_TENSION_N),
+            _finite(rec.tension_n, -1e6, 1e6),
+            _finite(rec.voltage_v, 0.0, wire.MAX_VOLTAGE_V),
+            _finite(rec.u_ff_v, -1e3, 1e3),
+            _finite(rec.u_fb_v, -1e3, 1e3),
+            _finite(rec.temperature_c, -300.0, 5000.0),
+            [f[:200] for f in dict.fromkeys(rec.faults)][:32],
+            st.missed_deadlines,
+            self.rejected_inputs,
+            max(self._sp.seq, 0),
         )
-        self._pub_state.put(wire.encode(msg))
+        self._pub_state.put(payload)
 
     def _reject(self, what: str, reason: str, detail: dict | None = None) -> None:
         """Count a rejected input; publish an event unless rejections are flooding."""

@@ -335,9 +335,13 @@ class SetModel:
         """Read a model file; ModelFileError naming the file and the problem."""
         p = Path(path)
         try:
-            text = p.read_text()
+            text = p.read_text(encoding="utf-8")
         except OSError as e:
             raise ModelFileError(f"{p}: cannot read model file: {e}") from e
+        except UnicodeDecodeError as e:
+            raise ModelFileError(
+                f"{p}: not a UTF-8 JSON model file ({e.reason} at byte {e.start})"
+            ) from None
         return cls.from_json(text, source=str(p))
 
     def copy(self) -> SetModel:

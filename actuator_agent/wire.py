@@ -443,7 +443,10 @@ def decode(msg_type: str, payload: bytes | bytearray | memoryview | str) -> Mess
 
 def decode_for_key(key: str, payload: bytes) -> Message:
     """Decode a sample by its key; also checks that the key's set id matches the message's."""
-    info = parse_key(key)
+    try:
+        info = parse_key(key)
+    except ValueError as e:
+        raise WireError("unknown", str(e)) from None
     if info.msg_type is None or info.msg_type == "model":
         raise WireError(str(info.msg_type), f"key {key!r} carries no wire message")
     msg = decode(info.msg_type, payload)

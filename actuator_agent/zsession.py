@@ -20,7 +20,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 class ZenohSettings:
     """How a process joins the fleet's zenoh network."""
 
-    mode: str = "peer"  # peer | client | router
+    mode: str = "client"  # client | peer | router
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
     listen: list[str] = field(default_factory=list)
     lease_ms: int = 1000
@@ -53,6 +53,9 @@ def make_config(settings: ZenohSettings | None = None, **overrides: object) -> z
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/delay", "0")
     c.insert_json5("transport/link/tx/lease", str(int(s.lease_ms)))
+    c.insert_json5(
+        "transport/link/tx/queue/congestion_control/block/wait_before_close", str(500_000)
+    )
     c.insert_json5("connect/endpoints", json.dumps(list(s.connect)))
     c.insert_json5("listen/endpoints", json.dumps(list(s.listen)))
     if s.user is not None:
@@ -74,7 +77,7 @@ def make_config(settings: ZenohSettings | None = None, **overrides: object) -> z
 def open_session(
     connect: Sequence[str] | None = None,
     *,
-    mode: str = "peer",
+    mode: str = "client",
     listen: Sequence[str] | None = None,
     settings: ZenohSettings | None = None,
 ) -> zenoh.Session:

@@ -187,6 +187,8 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
             t_on = armed_at + 2.0  # measure from 2 s after arming
             t_end = t_on + duration_s
             armed = False
+            next_arm = 0.0
+            rearms = 0
             snap0 = None
             while time.monotonic() < t_end:
                 if snap0 is None and time.monotonic() >= t_on:
@@ -197,13 +199,19 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
                     sp = wire.Setpoint(fleet=fleet, set_id=i, seq=seq, t_ns=time.time_ns(),
                                        tension_n=3.0)  # fmt: skip
                     sp_pub[i].put(wire.encode(sp))
-                if not armed and time.monotonic() >= armed_at:
+                now = time.monotonic()
+                if now >= armed_at and now >= next_arm:
+                    # arm every set not active (as a supervisor's re-arm policy would)
                     seq += 1
                     for i in range(n_agents):
+                        if armed and last_state.get(i, (0, 0, ""))[2] == "active":
+                            continue
                         c = wire.Command(fleet=fleet, set_id=i, seq=seq, t_ns=time.time_ns(),
                                          cmd="arm")  # fmt: skip
                         cmd_pub[i].put(wire.encode(c))
+                        rearms += armed
                     armed = True
+                    next_arm = now + 1.0
                 time.sleep(0.1)
             snap1 = dict(last_state)
             window["on"] = False
@@ -233,7 +241,8 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
         "%",
         target=0.1,
         note=f"{missed} of {ticks} ticks in the {duration_s:g} s armed window ({len(ids)} agents "
-        f"+ sma-sim fleet, 3 N); states active {active_pct:.1f} %; whole runs incl. start "
+        f"+ sma-sim fleet, 3 N); states active {active_pct:.1f} %, {rearms} re-arms; whole runs "
+        f"incl. start "
         f"{all_missed}/{all_ticks}; all up in {start_s:.1f} s; worst p99 jitter {p99:.0f} us",
     )
 

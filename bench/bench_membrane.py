@@ -5,8 +5,9 @@
 - ``membrane_wrinkle_s``: the converged wrinkle state for uniform 6 N.
 - ``sim_fleet_realtime_factor``: simulated seconds per wall second, 20 sets + membrane
   coupling at the 1 ms plant step.
-- ``flatness_plan_s``: one flatness plan against a dead set (screening + confirmation, the
-  run-time recompute path) on the default film.
+- ``flatness_plan_s``: one flatness plan (screening, confirmation, and the best uniform
+  setpoint confirmed for comparison) on the default film; ``flatness_recompute_s``: the
+  run-time recompute when a set is lost (no comparison solve).
 """
 
 from __future__ import annotations
@@ -76,18 +77,22 @@ def run() -> list[Result]:
     )
 
     compute_flatness_setpoints("dead-set:7", membrane=mem, compare_uniform=False)  # fields
-    ts = []
-    for spec in ("dead-set:7", "dead-set:0", "hot-spot"):
-        t0 = time.perf_counter()
-        compute_flatness_setpoints(spec, membrane=mem, compare_uniform=False)
-        ts.append(time.perf_counter() - t0)
-    out.append(
-        Result(
-            "flatness_plan_s",
-            float(np.median(ts)),
-            "s",
-            target=5.0,
-            note="median of dead-set:7, dead-set:0, hot-spot (plan + confirm)",
+    for name, compare, note in (
+        ("flatness_plan_s", True, "plan + confirm + best-uniform confirm"),
+        ("flatness_recompute_s", False, "run-time recompute (no uniform comparison)"),
+    ):
+        ts = []
+        for spec in ("dead-set:7", "dead-set:0", "hot-spot"):
+            t0 = time.perf_counter()
+            compute_flatness_setpoints(spec, membrane=mem, compare_uniform=compare)
+            ts.append(time.perf_counter() - t0)
+        out.append(
+            Result(
+                name,
+                float(np.median(ts)),
+                "s",
+                target=5.0,
+                note=f"median of dead-set:7, dead-set:0, hot-spot; {note}",
+            )
         )
-    )
     return out

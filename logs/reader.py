@@ -165,10 +165,29 @@ def _parse_record(cls, body: bytes):
     return cls.read(ReadDataStream(io.BytesIO(body)))
 
 
+def _parse_inner(cls, body: bytes, where: str):
+    """Parse a record found inside a chunk; damage becomes a RecordingError naming the chunk."""
+    try:
+        return _parse_record(cls, body)
+    except Exception as e:  # struct.error, UnicodeDecodeError, EndOfFile from a damaged chunk
+        raise RecordingError(f"{where}: damaged {cls.__name__} record: {e!r}") from None
+
+
 _ZSTD = zstandard.ZstdDecompressor()
 
 
 def _decompress(chunk: Chunk, where: str) -> bytes:
+    try:
+        return _decompress_raw(chunk, where)
+    except RecordingError:
+        raise
+    except Exception as e:  # zstandard.ZstdError, lz4 errors: a corrupted chunk
+        raise RecordingError(
+            f"{where}: corrupted {chunk.compression or 'raw'} chunk: {e}"
+        ) from None
+
+
+def _decompress_raw(chunk: Chunk, where: str) -> bytes:
     if chunk.compression == "zstd":
         return _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     if chunk.compression == "":
@@ -308,10 +327,11 @@ def walk(
                 is_msg = op_ == jk.OP_MESSAGE
                 for i in np.flatnonzero(~is_msg).tolist():
                     inner = data[int(rs[i]) : int(re_[i])]
+                    where = f"{p} chunk {s.chunk_count}"
                     if op_[i] == OP_SCHEMA:
-                        add_schema(_parse_record(Schema, inner))
+                        add_schema(_parse_inner(Schema, inner, where))
                     elif op_[i] == OP_CHANNEL:
-                        add_channel(_parse_record(Channel, inner))
+                        add_channel(_parse_inner(Channel, inner, where))
                 if is_msg.any():
                     emit(
                         Batch(

@@ -285,7 +285,10 @@ def main(argv: list[str] | None = None) -> int:
         synth.write_mcap(mcap, synth.SynthConfig(sets=20, duration_s=args.duration))
         subprocess.run([str(BIN / "sma-logs"), "view", str(mcap), "--save", str(rrd)], check=True)
         raw = Path(d) / "raw.png"
-        stats = screenshot(rrd, raw, size=(1400, 850), wait_s=60.0, settle_s=20.0)
+        stats = screenshot(rrd, raw, size=(1400, 850), wait_s=180.0, settle_s=20.0)
+        if stats["series_pixels"] < 2000:
+            print(f"warning: the plots had not appeared yet ({stats}); try again", file=sys.stderr)
+            return 1
         args.out.parent.mkdir(parents=True, exist_ok=True)
         _small_png(raw, args.out)
     print(f"wrote {args.out} ({args.out.stat().st_size // 1024} KiB, {stats})")

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from actuator_agent import wire
+from actuator_agent import fastenc, wire
 
 
 @dataclass
@@ -239,21 +239,19 @@ class FleetServer:
         tens = np.asarray(self.fleet.tensions_n)
         temps = np.asarray(self.fleet.temperatures_c)
         t_ns = time.time_ns()
-        for i in ids:
-            i = int(i)
+        for i in ids.tolist():
             self._ai_seq[i] += 1
-            faults = sorted(self.fleet.faults(i))
-            msg = wire.DaqAi(
-                set_id=i,
-                seq=int(self._ai_seq[i]),
-                t_ns=t_ns,
-                gauge_v=float(g[i]),
-                true_tension_n=float(np.clip(tens[i], -1e6, 1e6)),
-                true_temperature_c=float(np.clip(temps[i], -300.0, 5000.0)),
-                faults=faults,
-            )
             try:
-                self._pub_ai[i].put(wire.encode(msg))
+                payload = fastenc.daq_ai_json(
+                    i,
+                    int(self._ai_seq[i]),
+                    t_ns,
+                    min(max(float(g[i]), -100.0), 100.0),
+                    min(max(float(tens[i]), -1e6), 1e6),
+                    min(max(float(temps[i]), -300.0), 5000.0),
+                    sorted(self.fleet.faults(i)),
+                )
+                self._pub_ai[i].put(payload)
                 self.counters["ai_sent"] += 1
             except Exception:
                 self.counters["ai_failures"] = self.counters.get("ai_failures", 0) + 1

@@ -6,17 +6,14 @@ model (:meth:`sim.membrane.Membrane.linear_fields`, one factorisation for all 20
 optimises with analytic gradients; the chosen setpoints are then confirmed by the full
 wrinkle iteration (:meth:`sim.membrane.Membrane.solve`).
 
-Optimisation (scipy SLSQP, variables: the live sets' tensions within the limits):
-
-1. a smooth stage: the interior stress tensor as close as possible to uniform isotropic
-   tension at the mean boundary stress (area-weighted relative squared deviation);
-2. the metric itself: the area-weighted squared coefficient of variation of the interior's
-   major principal stress, from stage 1's answer.
-
-Both stages add a penalty where the interior's minor principal stress falls below
-``taut_margin`` (10 %) of the mean boundary stress, and keep the tensions in equilibrium
+Optimisation (scipy SLSQP from the best uniform setpoint; variables: the live sets'
+tensions within the limits): the metric itself, the area-weighted squared coefficient of
+variation of the interior's major principal stress (a smoothed principal value so the
+gradient exists at isotropic points), plus a penalty where the interior's minor principal
+stress falls below ``taut_margin`` (10 %) of the mean boundary stress, subject to equilibrium
 (net force and moment zero: the controllers hold their tensions only if the film can balance
-them). Without ``mean_tension_n`` the level is free within the limits (higher tension makes a
+them). A first stage pulling the stress tensor toward uniform isotropic tension was tried
+and dropped: it never ended lower and cost 40-90 SLSQP iterations. Without ``mean_tension_n`` the level is free within the limits (higher tension makes a
 thermal disturbance relatively smaller); with it, the live sets' mean is held there.
 The reference is the best *uniform* setpoint: the one level, within the limits (or at
 ``mean_tension_n``), with the lowest interior CV in the linear model, confirmed the same way.
@@ -29,11 +26,14 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.optimize import minimize
 
 from sim.membrane import Disturbance, Membrane, MembraneConfig, parse_disturbance
 
 _DEFAULT: dict[tuple, Membrane] = {}
+SCREEN_BLOCK_M = 0.01  # screening resolution (block averages of the interior stress)
+OBJECTIVE_SCALE = 1e4  # CV^2 of a few 1e-4 -> O(1) for SLSQP's absolute ftol
 
 
 def default_membrane(config: MembraneConfig | None = None) -> Membrane:
@@ -58,7 +58,7 @@ class FlatnessResult:
     seconds: float
     tension_min_n: float
     tension_max_n: float
-    screening: dict = field(default_factory=dict)  # linear-model figures of the stages
+    screening: dict = field(default_factory=dict)  # linear-model figures of the optimisation
 
     def summary(self) -> dict:
         """JSON-ready summary."""
@@ -76,13 +76,31 @@ class FlatnessResult:
 class _Problem:
     """Interior stress of the linear model as a function of the live sets' tensions."""
 
-    def __init__(self, mem: Membrane, dist: Disturbance, live: np.ndarray, margin: float):
+    def __init__(
+        self,
+        mem: Membrane,
+        dist: Disturbance,
+        live: np.ndarray,
+        margin: float,
+        block_m: float = SCREEN_BLOCK_M,
+    ):
         fields = mem.linear_fields(dist)
-        inn = mem.interior
+        inn = np.flatnonzero(mem.interior)
+        # screen on area-weighted block averages (stress is linear in T: averaging is exact
+        # for the averaged field); the 50-100 mm clamp ripple is resolved by 10 mm blocks
+        side = mem.config.side_m
+        nb = max(1, int(round(side / block_m)))
+        ij = np.clip(((mem.centroids_m[inn] + side / 2) / side * nb).astype(int), 0, nb - 1)
+        _, blk = np.unique(ij[:, 1] * nb + ij[:, 0], return_inverse=True)
         a = mem.area_m2[inn]
-        self.w = a / a.sum()
-        self.unit = np.ascontiguousarray(fields.unit_pa[live][:, inn, :])  # (k, m, 3)
-        self.thermal = fields.thermal_pa[inn]
+        wb = np.bincount(blk, weights=a)
+        avg = sp.csr_matrix((a / wb[blk], (blk, np.arange(len(inn)))), shape=(len(wb), len(inn)))
+        self.w = wb / wb.sum()
+        unit = fields.unit_pa[live][:, inn, :]  # (k, m, 3)
+        self.unit = np.ascontiguousarray(
+            np.stack([avg @ unit[i] for i in range(len(live))])
+        )  # (k, blocks, 3)
+        self.thermal = avg @ fields.thermal_pa[inn]
         self.live = live
         cfg = mem.config
         self.per_n = 1.0 / (4 * cfg.side_m * cfg.thickness_m)  # mean boundary stress per N
@@ -124,22 +142,6 @@ class _Problem:
         grad = -2.0 * (ds2n @ (self.w[act] * short[act]))
         return val, grad
 
-    def isotropic(self, t: np.ndarray, weight: float) -> tuple[float, np.ndarray]:
-        """Stage 1: sum w |sigma / sbar - I|^2 (Voigt, shear counted twice) + taut penalty."""
-        sig = self.stress(t)
-        sbar = self.per_n * t.sum()
-        dev = sig / sbar
-        dev[:, :2] -= 1.0
-        cw = np.array([1.0, 1.0, 2.0])
-        val = float(self.w @ (dev * dev) @ cw)
-        # d dev / d t_k = unit_k / sbar - sig * per_n / sbar^2
-        g_unit = np.einsum("kmj,mj->k", self.unit, self.w[:, None] * dev * cw)
-        g_sig = float(np.sum(self.w[:, None] * dev * cw * sig))
-        grad = 2.0 * (g_unit / sbar - self.per_n * g_sig / sbar**2)
-        m, r, p, q = self._principal(sig, 1e-6 * sbar)
-        pv, pg = self._taut_penalty(t, m, r, p, q, sbar)
-        return val + weight * pv, grad + weight * pg
-
     def cv2(self, t: np.ndarray, weight: float) -> tuple[float, np.ndarray]:
         """Stage 2: squared CV of the major principal stress + taut penalty, with gradient."""
         sig = self.stress(t)
@@ -156,7 +158,8 @@ class _Problem:
         val = var / mu**2
         grad = d_var / mu**2 - 2.0 * var * d_mu / mu**3
         pv, pg = self._taut_penalty(t, m, r, p, q, sbar)
-        return val + weight * pv, grad + weight * pg
+        k = OBJECTIVE_SCALE
+        return k * (val + weight * pv), k * (grad + weight * pg)
 
 
 def _scan_uniform(prob: _Problem, lo: float, hi: float, fixed: float | None) -> float:
@@ -240,7 +243,7 @@ def compute_flatness_setpoints(
     screening = {"uniform_linear_cv": prob.cv(x0)[0]}
     candidates = [x0]
     x = x0
-    for stage, fun in (("isotropic", prob.isotropic), ("cv", prob.cv2)):
+    for stage, fun in (("cv", prob.cv2),):
         res = minimize(
             fun,
             x,
@@ -249,7 +252,7 @@ def compute_flatness_setpoints(
             method="SLSQP",
             bounds=bounds,
             constraints=cons,
-            options={"maxiter": 200, "ftol": 1e-12},
+            options={"maxiter": 200, "ftol": 1e-7},
         )
         x = np.clip(res.x, tension_min_n, tension_max_n)
         screening[f"{stage}_linear_cv"] = prob.cv(x)[0]

@@ -69,6 +69,57 @@ def test_ff_gate_can_be_disabled():
     assert c.update(5.0, 6.0, True).u_ff_v == 4.0
 
 
+def test_legacy_bool_gate_maps_to_hard_and_off():
+    assert ControllerConfig(ff_gate=True).ff_gate == "hard"
+    assert ControllerConfig(ff_gate=False).ff_gate == "off"
+    with pytest.raises(ValueError, match="ff_gate"):
+        ControllerConfig(ff_gate="soft")
+    with pytest.raises(ValueError, match="ff_gate_band_n"):
+        ControllerConfig(ff_gate="band", ff_gate_band_n=0.0)
+
+
+def test_band_gate_switches_with_hysteresis():
+    """Off only once y > sp + band, on again only once y <= sp: noise inside the band does
+    not toggle it (the thesis' hard gate toggles on every crossing)."""
+    c = _ctl("ff", FakeFF(4.0), ff_gate="band", ff_gate_band_n=0.1)
+    seq = [(4.95, 4.0), (5.05, 4.0), (5.11, 0.0), (5.05, 0.0), (5.01, 0.0), (5.0, 4.0), (5.09, 4.0)]
+    for y, want in seq:
+        assert c.update(5.0, y, True).u_ff_v == want, y
+    hard = _ctl("ff", FakeFF(4.0), ff_gate="hard")
+    assert [hard.update(5.0, y, True).u_ff_v for y, _ in seq[:2]] == [4.0, 0.0]
+
+
+def test_band_gate_starts_on_after_reset():
+    c = _ctl("ff", FakeFF(4.0), ff_gate="band", ff_gate_band_n=0.1)
+    assert c.update(5.0, 5.5, True).u_ff_v == 0.0
+    c.reset()
+    assert c.update(5.0, 5.05, True).u_ff_v == 4.0
+
+
+def test_ramp_gate_fades_over_the_band():
+    c = _ctl("ff", FakeFF(4.0), ff_gate="ramp", ff_gate_band_n=0.2)
+    assert c.update(5.0, 4.9, True).u_ff_v == 4.0
+    assert c.update(5.0, 5.0, True).u_ff_v == 4.0
+    assert c.update(5.0, 5.1, True).u_ff_v == pytest.approx(2.0)
+    assert c.update(5.0, 5.2, True).u_ff_v == 0.0
+    assert c.update(5.0, 6.0, True).u_ff_v == 0.0
+
+
+def test_observer_keeps_the_physical_wire_for_a_fitted_thermal_model():
+    """A temperature model's fitted tau (gain held nominal) must not rescale the observer's
+    convection: with tau 9.4 s it predicted 150 C at 3 V and derated every tick."""
+    from actuator_agent.hysteresis.maxwell import MaxwellModel
+    from actuator_agent.hysteresis.thermal import ThermalParams
+    from actuator_agent.observer import ObserverParams
+    from actuator_agent.set_model import SetModel
+
+    sm = SetModel(MaxwellModel.classical([0.1], [1.0]), "temperature", None, ThermalParams(9.4))
+    c = Controller(ControllerConfig(kind="ff+pi"), sm, DT)
+    phys = ObserverParams()
+    assert c.stage.observer.params.convection_w_m2_k == phys.convection_w_m2_k
+    assert c.stage.observer.params.ambient_c == 20.0
+
+
 def test_singular_inverse_falls_back_to_feedback():
     c = _ctl("ff+pi", FakeFF(4.0, ok=False), kp_v_per_n=1.0)
     out = c.update(5.0, 3.0, True)

@@ -15,8 +15,8 @@ import nidaqmx.constants as C
 import nidaqmx.errors
 import nidaqmx.system.watchdog as W
 import pytest
-from nidaqmx.task.collections import AIChannelCollection, AOChannelCollection
 from nidaqmx.task._timing import Timing
+from nidaqmx.task.collections import AIChannelCollection, AOChannelCollection
 
 from actuator_agent.daq import nidaqmx_backend as nb
 from actuator_agent.daq.base import FAULT_READ_ERROR, DaqConfig, DaqError

@@ -34,7 +34,7 @@ def test_objective_gradients_match_finite_differences(mem: Membrane) -> None:
     prob = _Problem(mem, parse_disturbance("hot-spot"), live, margin=0.5)  # penalty active
     rng = np.random.default_rng(0)
     t = 3.0 + 6.0 * rng.random(20)
-    for fun in (prob.isotropic, prob.cv2):
+    for fun in (prob.cv2,):
         _, grad = fun(t, 100.0)
         h = 1e-5
         fd = np.array(

@@ -140,12 +140,12 @@ def _write(text: str | bytes, suffix: str) -> Path:
     return Path(f.name)
 
 
-# Bugs these fuzzers found in other owners' loaders (reported to the lead). Each has a strict
-# xfail test below that turns red once fixed, so this tuple can then be emptied.
+# Bugs these fuzzers found in other owners' loaders: fixed (non-UTF-8 model files, corrupted
+# zstd chunks); the regression tests below keep them fixed. Empty means none known.
 import zstandard  # noqa: E402
 
-KNOWN_MODEL_BUGS: tuple[type[BaseException], ...] = (UnicodeDecodeError,)
-KNOWN_MCAP_BUGS: tuple[type[BaseException], ...] = (zstandard.ZstdError,)
+KNOWN_MODEL_BUGS: tuple[type[BaseException], ...] = ()
+KNOWN_MCAP_BUGS: tuple[type[BaseException], ...] = ()
 
 
 # --------------------------------------------------------------------------- plans
@@ -296,9 +296,6 @@ def test_model_files_random_bytes(data):
         p.unlink()
 
 
-@pytest.mark.xfail(
-    strict=True, reason="SetModel.load lets UnicodeDecodeError escape (owner: MODELS)"
-)
 def test_model_file_not_utf8_is_a_model_file_error(tmp_path):
     p = tmp_path / "m.json"
     p.write_bytes(b"\xff\xfe{")
@@ -366,9 +363,6 @@ def mcap_bytes() -> bytes:
     return _MCAP[0]
 
 
-@pytest.mark.xfail(
-    strict=True, reason="logs/reader.py lets zstandard.ZstdError escape (owner: LOGS)"
-)
 def test_mcap_corrupt_chunk_is_a_recording_error():
     from logs.reader import RecordingError, summarize
 

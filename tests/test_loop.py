@@ -84,7 +84,7 @@ class SlowController:
 
 
 def test_missed_deadlines_are_counted_and_the_loop_realigns():
-    loop, daq, clk, _ = _loop()
+    loop, _daq, clk, _ = _loop()
     loop.controller = SlowController(clk, 25_000_000)  # 25 ms step at a 10 ms period
     t0 = clk.now_ns()
     loop.run(lambda: False, max_ticks=10)
@@ -129,7 +129,7 @@ def test_telemetry_failure_does_not_break_control():
         raise RuntimeError("network down")
 
     ref, ref_daq, _, _ = _loop()
-    bad, bad_daq, _, events = _loop(telemetry=bad_telemetry)
+    bad, bad_daq, _, _events = _loop(telemetry=bad_telemetry)
     bad.on_event = lambda *e: (_ for _ in ()).throw(OSError("event sink down"))
     for lp in (ref, bad):
         lp.request("arm")
@@ -239,7 +239,7 @@ class Ramp:
 
 
 def test_identifying_plays_the_source_clamped_then_returns_inactive():
-    loop, daq, _, events = _loop()
+    loop, daq, _, _events = _loop()
     assert loop.request("identify").accepted
     src = Ramp()
     loop.open_loop = src

@@ -123,3 +123,42 @@ def test_router_command_hosts_a_router(procs, endpoint: str) -> None:
         sub.undeclare()
     assert procs.stop(p, signal.SIGINT) == 0
     assert "router stopped" in procs.log(p)
+
+
+@pytest.mark.slow
+@pytest.mark.processes
+def test_launch_status_arm_and_ctrl_c(procs, endpoint: str, tmp_path: Path) -> None:
+    """`launch` starts real agents (sim backend), one-offs reach them, Ctrl-C stops all at 0 V."""
+    import psutil
+
+    f = tmp_path / "fleet.toml"
+    f.write_text(
+        f'fleet = "launchtest"\n[zenoh]\nconnect = ["{endpoint}"]\n'
+        '[defaults]\ndaq = "sim"\ncontroller = "pi-p3"\n'
+        + "".join(f"[[set]]\nid = {i}\n" for i in range(3))
+    )
+    p = procs.start(
+        "sma-supervisor",
+        "launch",
+        str(f),
+        "--router",
+        "--no-live",
+        "--run-dir",
+        str(tmp_path / "run"),
+    )
+    wait_for(lambda: "all 3 agents live" in procs.log(p), 120, "3 agents live")
+    kids = psutil.Process(p.pid).children(recursive=True)
+    assert len([k for k in kids if "sma-agent" in " ".join(k.cmdline())]) == 3
+    r = cli("status", "--fleet", str(f), "--json")
+    d = json.loads(r.output)
+    assert [s["link"] for s in d["sets"]] == ["live"] * 3, r.output
+    assert all(s["voltage_v"] == 0.0 for s in d["sets"])
+    r = cli("arm", "--fleet", str(f), "--set-id", "1")  # launch holds the supervisor token
+    assert r.exit_code == 0 and "arm ack" in r.output, r.output
+    assert procs.stop(p, signal.SIGINT, timeout_s=30) == 0
+    log = procs.log(p)
+    assert "disarmed 3/3 agents (0 V), stopped 3 processes" in log, log[-1500:]
+    for k in kids:
+        assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE
+    for i in range(3):
+        assert "stopped at 0 V" in (tmp_path / "run" / "logs" / f"agent_{i}.log").read_text()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import sys
 import time
@@ -78,7 +79,7 @@ def test_crashing_agent_restarts_with_backoff_then_gives_up(tmp_path: Path) -> N
     la.stop()
     starts = [float(x.split()[1]) for x in log.read_text().splitlines()]
     assert len(starts) == 4  # first start + 3 restarts
-    gaps = [b - a for a, b in zip(starts, starts[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(starts)]
     # backoff 0.2, 0.4, then capped at 0.5 s (plus process start time)
     assert gaps[0] >= 0.2 and gaps[1] >= 0.4 and gaps[2] >= 0.5
     kinds = [e[0] for e in events]

@@ -19,7 +19,6 @@ from conftest import wait_for
 
 from actuator_agent import wire
 from supervisor.client import SupervisorClient
-from supervisor.demo_models import ensure_models
 from supervisor.fleet_config import load_fleet
 from supervisor.launcher import Launcher
 
@@ -47,13 +46,15 @@ tension_n = 5.0
 """
 
 
-def _fleet_file(tmp: Path, ep: str, models: list[Path]) -> Path:
+def _fleet_file(tmp: Path, ep: str) -> Path:
     text = f'fleet = "{FLEET}"\n[zenoh]\nconnect = ["{ep}"]\nmode = "client"\n'
     text += '[supervisor]\npolicy = "hold"\nhold_timeout_s = 60.0\nrestart_backoff_s = 0.2\n'
-    text += '[defaults]\ndaq = "zenoh-sim"\ncontroller = "ff+pi-p3"\n'
+    # feedback only: identifying 20 models first would double the test's time (the demo
+    # runs ff+pi-p3 with identified models)
+    text += '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi-p3"\n'
     text += "limits = { tension_min_n = 0.0, tension_max_n = 15.0 }\n"
-    for i, m in enumerate(models):
-        text += f'[[set]]\nid = {i}\nmodel = "{m}"\n'
+    for i in range(N):
+        text += f"[[set]]\nid = {i}\n"
     p = tmp / "fleet.toml"
     p.write_text(text)
     return p
@@ -68,8 +69,7 @@ def _rms(xs: list[float]) -> float:
 def test_fleet_of_20_real_agents(procs, zenoh_router: str, tmp_path: Path) -> None:
     ep = zenoh_router
     figures: dict = {}
-    models, _ = ensure_models(N, seed=0)
-    fleet_file = _fleet_file(tmp_path, ep, models)
+    fleet_file = _fleet_file(tmp_path, ep)
     fleet = load_fleet(fleet_file)
     sim = procs.start(
         "sma-sim",

@@ -16,7 +16,7 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent import wire
+from actuator_agent import fastenc, wire
 from actuator_agent.clock import WallClock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
@@ -93,11 +93,9 @@ class ZenohSimDaq(DaqBackend):
         if self._pub is None:
             return
         self._seq += 1
-        msg = wire.DaqAo(
-            set_id=self.config.set_id, seq=self._seq, t_ns=self.clock.now_ns(), voltage_v=voltage_v
-        )
+        payload = fastenc.daq_ao_json(self.config.set_id, self._seq, self.clock.now_ns(), voltage_v)
         try:
-            self._pub.put(wire.encode(msg))
+            self._pub.put(payload)
         except Exception as e:
             raise DaqError(f"zenoh-sim set {self.config.set_id}: AO publish failed: {e}") from e
 

@@ -1,0 +1,99 @@
+"""Hot-path encoders for the messages sent every tick (State, DaqAo, DaqAi).
+
+:func:`actuator_agent.wire.encode` builds the dataclass and validates every field, which costs
+far more than the control step itself (hundreds of microseconds per State on a loaded host,
+times 100 Hz times 20 agents). The senders here already hold values that satisfy the
+contract (clamped, finite, known mode), so these functions build the same JSON directly.
+They produce byte-identical output to ``wire.encode`` (tests/test_fastenc.py checks this
+over random valid values), and they still refuse non-finite numbers (``allow_nan=False``).
+Receivers always validate with ``wire.decode``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+from actuator_agent import wire
+
+_dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
+_STATE = wire.State.schema_id()
+_AO = wire.DaqAo.schema_id()
+_AI = wire.DaqAi.schema_id()
+_MODES = frozenset(wire.MODES)
+
+
+def state_json(
+    fleet: str,
+    set_id: int,
+    seq: int,
+    t_ns: int,
+    mode: str,
+    setpoint_n: float,
+    tension_n: float,
+    voltage_v: float,
+    u_ff_v: float,
+    u_fb_v: float,
+    temperature_c: float,
+    faults: Sequence[str],
+    missed_deadlines: int,
+    rejected_inputs: int,
+    setpoint_seq: int,
+) -> bytes:
+    """``wire.encode(wire.State(...))`` for values already inside the contract's bounds."""
+    if mode not in _MODES:
+        raise wire.WireError("state", f"field 'mode' must be one of {', '.join(wire.MODES)}")
+    return _dumps(
+        {
+            "schema": _STATE,
+            "fleet": fleet,
+            "set_id": set_id,
+            "seq": seq,
+            "t_ns": t_ns,
+            "mode": mode,
+            "setpoint_n": float(setpoint_n),
+            "tension_n": float(tension_n),
+            "voltage_v": float(voltage_v),
+            "u_ff_v": float(u_ff_v),
+            "u_fb_v": float(u_fb_v),
+            "temperature_c": float(temperature_c),
+            "faults": list(faults),
+            "missed_deadlines": missed_deadlines,
+            "rejected_inputs": rejected_inputs,
+            "setpoint_seq": setpoint_seq,
+        }
+    ).encode()
+
+
+def daq_ao_json(set_id: int, seq: int, t_ns: int, voltage_v: float) -> bytes:
+    """``wire.encode(wire.DaqAo(...))`` for a voltage already clamped to [0, 7] V."""
+    v = float(voltage_v)
+    if not 0.0 <= v <= wire.MAX_VOLTAGE_V:
+        raise wire.WireError("daq_ao", f"field 'voltage_v' is {v}, outside [0, 7]")
+    return _dumps(
+        {"schema": _AO, "set_id": set_id, "seq": seq, "t_ns": t_ns, "voltage_v": v}
+    ).encode()
+
+
+def daq_ai_json(
+    set_id: int,
+    seq: int,
+    t_ns: int,
+    gauge_v: float,
+    true_tension_n: float,
+    true_temperature_c: float,
+    faults: Sequence[str],
+) -> bytes:
+    """``wire.encode(wire.DaqAi(...))`` for values already inside the contract's bounds."""
+    return _dumps(
+        {
+            "schema": _AI,
+            "set_id": set_id,
+            "seq": seq,
+            "t_ns": t_ns,
+            "gauge_v": float(gauge_v),
+            "true_tension_n": float(true_tension_n),
+            "true_temperature_c": float(true_temperature_c),
+            "faults": list(faults),
+        }
+    ).encode()
