@@ -142,7 +142,6 @@ def _write(text: str | bytes, suffix: str) -> Path:
 
 # Bugs these fuzzers found in other owners' loaders: fixed (non-UTF-8 model files, corrupted
 # zstd chunks); the regression tests below keep them fixed. Empty means none known.
-import zstandard  # noqa: E402
 
 KNOWN_MODEL_BUGS: tuple[type[BaseException], ...] = ()
 KNOWN_MCAP_BUGS: tuple[type[BaseException], ...] = ()
