@@ -13,6 +13,9 @@ import click
 
 from actuator_agent.clikit import fail
 
+#: the gates the FF rows are also run with (``--compare-gates``), beside the chosen one
+ALT_GATES = ("hard", "band", "off")
+
 
 def _load_plant(path: str | None) -> Any:
     from sim.plant_params import PlantParams, PlantParamsError
@@ -93,9 +96,29 @@ def _json_safe(x: Any) -> Any:
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
 @click.option(
+    "--gate",
+    type=click.Choice(["hard", "band", "ramp", "off"]),
+    default=None,
+    help="Feedforward gate: hard = thesis (off while tension >= setpoint), band = with a "
+    "hysteresis band, ramp = faded over the band, off = always on. [default: hard]",
+)
+@click.option(
+    "--gate-band-n",
+    type=click.FloatRange(min=1e-6, max=100.0),
+    default=0.1,
+    show_default=True,
+    help="Band of the band/ramp gates (N).",
+)
+@click.option(
     "--no-gate",
     is_flag=True,
-    help="Keep the feedforward on above the setpoint (the thesis gates it off).",
+    help="Same as --gate off (keep the feedforward on above the setpoint).",
+)
+@click.option(
+    "--compare-gates/--no-compare-gates",
+    default=True,
+    show_default=True,
+    help="Also run the FF rows with the other gates (printed below the table, in --report).",
 )
 @click.option(
     "--json", "as_json", is_flag=True, help="Print {rms_n, nrmse, tension_span_n, gains} as JSON."
@@ -111,7 +134,10 @@ def compare(
     input_kind: str,
     model_file: str | None,
     seed: int,
+    gate: str | None,
+    gate_band_n: float,
     no_gate: bool,
+    compare_gates: bool,
     as_json: bool,
     report: str | None,
 ) -> None:
@@ -134,8 +160,17 @@ def compare(
         except ModelFileError as e:
             fail(str(e))
         model_kind, input_kind = model.kind, model.input_kind
+    if no_gate and gate not in (None, "off"):
+        fail(f"--no-gate contradicts --gate {gate}")
+    gate = "off" if no_gate else (gate or ExperimentConfig.ff_gate)
     cfg = ExperimentConfig(
-        plant=plant, model_kind=model_kind, input_kind=input_kind, seed=seed, ff_gate=not no_gate
+        plant=plant,
+        model_kind=model_kind,
+        input_kind=input_kind,
+        seed=seed,
+        ff_gate=gate,
+        ff_gate_band_n=gate_band_n,
+        alt_gates=ALT_GATES if compare_gates else (),
     )
     with _progress(sys.stderr.isatty()) as cb:
         res = run_experiment(cfg, progress=cb, model=model)
@@ -153,6 +188,21 @@ def compare(
     click.echo(format_table(res, "rms_n"))
     click.echo("\nNRMSE (RMS / span):")
     click.echo(format_table(res, "nrmse"))
+    gates = res.extra.get("gates", {})
+    if gates:
+        click.echo(f"\nRMS error (N) of the FF rows with other gates (table above: {gate}):")
+        head = ["controller", "1/10 Hz", "1/15 Hz", "1/20 Hz", "1/25 Hz", "1/50 Hz", "step"]
+        click.echo("  ".join(f"{h:>14}" for h in head))
+        for g, rows in gates.items():
+            for row, cols in rows.items():
+                cells = [f"{row + '[' + g + ']':>14}"] + [f"{v:>14.3e}" for v in cols.values()]
+                click.echo("  ".join(cells))
+    ch = res.extra.get("chatter_v", {})
+    if ch:
+        click.echo(
+            "\ncommand chatter at 1/15 Hz (V, RMS of u minus its 0.5 s moving average): "
+            + ", ".join(f"{k} {v.get('0.0667', float('nan')):.3f}" for k, v in ch.items())
+        )
     click.echo("\nstep: overshoot up/down (%), settling up/down (s, 2 % band)")
     for row, m in res.step.items():
         click.echo(

@@ -231,10 +231,10 @@ class Controller:
 
     __slots__ = (
         "_armed_prev",
+        "_band",
         "_bang",
         "_dt",
         "_ff",
-        "_band",
         "_gate",
         "_gate_on",
         "_has_fb",

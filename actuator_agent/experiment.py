@@ -50,6 +50,8 @@ FREQS_HZ = (1 / 10, 1 / 15, 1 / 20, 1 / 25, 1 / 50)
 FREQ_KEYS = ("0.1", "0.0667", "0.05", "0.04", "0.02")
 COLUMNS = (*FREQ_KEYS, "step")
 MODEL_KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
+#: command chatter = RMS of (u - its centred moving average over this window)
+CHATTER_WINDOW_S = 0.5
 INPUT_KINDS = ("voltage", "temperature")
 
 Progress = Callable[[str, int, int], None]
@@ -81,7 +83,12 @@ class ExperimentConfig:
     tuning_evals: int = 40
     ff_gate: str = "hard"
     ff_gate_band_n: float = 0.1
-    identify_options: Any = None  # actuator_agent.identify.IdentifyOptions (None: defaults)
+    # identification in the useful range: residual weight 1 for tensions within 5-95 % of the
+    # record's span, ``IdentifyOptions.outside_weight`` outside (dead band, saturation, sag)
+    ident_focus: tuple[float, float] | None = (0.05, 0.95)
+    identify_options: Any = None  # an IdentifyOptions; overrides ident_focus when given
+    # the FF rows again with these gates (thesis gate vs the alternatives), into extra["gates"]
+    alt_gates: tuple[str, ...] = ()
     controllers: tuple[str, ...] = CONTROLLERS
 
     def __post_init__(self) -> None:
@@ -167,7 +174,9 @@ def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, A
     """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record."""
     from actuator_agent.identify import IdentifyOptions, identify
 
-    opts = cfg.identify_options if cfg.identify_options is not None else IdentifyOptions()
+    opts = cfg.identify_options
+    if opts is None:
+        opts = IdentifyOptions(focus=cfg.ident_focus)
     res = identify([record], cfg.model_kind, cfg.input_kind, opts)
     info = {
         "kind": cfg.model_kind,
@@ -187,13 +196,21 @@ def reference_range(record: Any, frac: tuple[float, float]) -> tuple[float, floa
 
 
 def _controller(
-    cfg: ExperimentConfig, row: str, gains: dict[str, dict[str, float]], model: Any
+    cfg: ExperimentConfig,
+    row: str,
+    gains: dict[str, dict[str, float]],
+    model: Any,
+    gate: str | None = None,
 ) -> Controller:
     kind = "bang-bang" if row == "floor" else row
     fb = kind.replace("ff+", "") if kind not in ("ff", "bang-bang") else None
     g = gains.get(fb, {}) if fb else {}
     cc = ControllerConfig(
-        kind=kind, limits=cfg.limits, ff_gate=cfg.ff_gate, ff_gate_band_n=cfg.ff_gate_band_n, **g
+        kind=kind,
+        limits=cfg.limits,
+        ff_gate=cfg.ff_gate if gate is None else gate,
+        ff_gate_band_n=cfg.ff_gate_band_n,
+        **g,
     )
     return Controller(cc, model if kind.startswith("ff") else None, cfg.period_s)
 
@@ -264,30 +281,51 @@ def run_experiment(
     nrmse: dict[str, dict[str, float]] = {}
     steps: dict[str, dict[str, float]] = {}
     traces: dict[str, dict[str, np.ndarray]] = {}
-    extra: dict[str, Any] = {"max_temperature_c": {}, "fault_ticks": {}}
+    extra: dict[str, Any] = {
+        "max_temperature_c": {},
+        "fault_ticks": {},
+        "chatter_v": {},
+        "ff_gate": cfg.ff_gate,
+        "gates": {},
+    }
     span = hi - lo
-    total = len(cfg.controllers) * len(refs)
+    jobs: list[tuple[str, str | None]] = [(row, None) for row in cfg.controllers]
+    ff_rows = [r for r in cfg.controllers if r.startswith("ff+")]
+    jobs += [(row, g) for g in cfg.alt_gates if g != cfg.ff_gate for row in ff_rows]
+    total = len(jobs) * len(refs)
     done = 0
-    for row in cfg.controllers:
-        ctl = _controller(cfg, row, gains, model)
-        rms_true[row], rms_meas[row], nrmse[row] = {}, {}, {}
+    w_ch = max(1, round(CHATTER_WINDOW_S / dt))
+    for row, gate in jobs:
+        ctl = _controller(cfg, row, gains, model, gate)
+        name = row if gate is None else f"{row}[{gate}]"
+        rms_row: dict[str, float] = {}
+        chatter: dict[str, float] = {}
         tmax = 0.0
         for col, (ref, skip) in refs.items():
             r = run_closed_loop(ctl, plant, ref)
             e_true = (r["true_tension_n"] - ref)[skip:]
-            e_meas = (r["tension_n"] - ref)[skip:]
-            rms_true[row][col] = rms(e_true)
-            rms_meas[row][col] = rms(e_meas)
-            nrmse[row][col] = rms_true[row][col] / span
+            rms_row[col] = rms(e_true)
+            v = r["voltage_v"]
+            smooth = np.convolve(v, np.ones(w_ch) / w_ch, mode="same")
+            chatter[col] = rms((v - smooth)[max(skip, w_ch) : v.size - w_ch])
             tmax = max(tmax, float(r["temperature_c"].max()))
-            extra["fault_ticks"][f"{row}@{col}"] = int(r["fault_ticks"])
-            if col == "step":
-                steps[row] = step_metrics(r["t_s"], r["true_tension_n"], lo, hi, cfg.step).to_dict()
+            extra["fault_ticks"][f"{name}@{col}"] = int(r["fault_ticks"])
+            if gate is None:
+                rms_meas.setdefault(row, {})[col] = rms((r["tension_n"] - ref)[skip:])
+                if col == "step":
+                    m = step_metrics(r["t_s"], r["true_tension_n"], lo, hi, cfg.step)
+                    steps[row] = m.to_dict()
             if keep_traces:
-                traces[f"{row}@{col}"] = r
+                traces[f"{name}@{col}"] = r
             done += 1
             say("run", done, total)
-        extra["max_temperature_c"][row] = tmax
+        extra["chatter_v"][name] = chatter
+        extra["max_temperature_c"][name] = tmax
+        if gate is None:
+            rms_true[row] = rms_row
+            nrmse[row] = {c: v / span for c, v in rms_row.items()}
+        else:
+            extra["gates"].setdefault(gate, {})[row] = rms_row
     timings["runs"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     extra["noise_floor_measured_n"] = float(cfg.plant.gauge_noise_v * cfg.plant.calib_n_per_v)

@@ -471,9 +471,7 @@ def _initial_models(
         elif kind == "prandtl-ishlinskii":
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
-            op, offset = pi_initial(
-                x_all, y_all, opts.n_plays, rest, x_span, nonneg=opts.monotone
-            )
+            op, offset = pi_initial(x_all, y_all, opts.n_plays, rest, x_span, nonneg=opts.monotone)
             out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
         else:
             raise IdentifyError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")

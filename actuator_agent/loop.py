@@ -306,7 +306,7 @@ class ControlLoop:
         if fatal and self.lifecycle.mode is not Mode.FAULT:
             self.go_safe(fatal[0], f"DAQ reports {', '.join(fatal)}", retryable=False)
         elif not reading.ok:
-            self.daq.safe()
+            # not energised: this tick writes 0 V anyway; energised: go_safe writes it now
             if self.lifecycle.energised:
                 self.go_safe(
                     faults[0] if faults else "daq_read_error",

@@ -1,16 +1,19 @@
 """Benchmarks of the CONTROL share: one FF+FB control step, the whole thesis experiment.
 
-``agent_step_us``: ``Controller.update`` for ff+pi-p3 with an invertible 8-element Maxwell
-model (the agent's default model type; voltage input through the lead) and the output stage
-with its thermal observer, replayed over a recorded closed-loop run at 1/15 Hz, no I/O. The
-note gives the share of ticks whose inverse was trusted (ok), so a singular shortcut cannot
-pass for speed. ``agent_step_preisach_us``: the same with the experiment's default model
-(identified Preisach, voltage input). ``compare_s``: ``run_experiment()`` with the defaults.
+``agent_step_us``: ``Controller.update`` of the DEFAULT controller (``ControllerConfig()``:
+ff+pi-p3 with the default gate) with the model identified the DEFAULT way (the experiment's
+open-loop 1/15 Hz record, ``ExperimentConfig()``'s model kind, input and identification
+options), the output stage with its thermal observer, replayed over a recorded closed-loop
+run at 1/15 Hz, no I/O. The note gives the model and the share of ticks whose inverse was
+trusted (ok), so a singular shortcut cannot pass for speed. ``agent_step_maxwell_us``: the
+same with an identified Maxwell model (the thesis' model, voltage input through the lead).
+``compare_s``: ``run_experiment()`` with the defaults.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -26,25 +29,15 @@ from actuator_agent.experiment import (
 from bench.common import Result, median_time_s
 from sim.plant import SmaPlant
 
-GAINS = {"kp_v_per_n": 7.5, "ki_v_per_ns": 6.6, "kt_v_per_n3": 1.6}
+# the gains `sma-agent tune` finds on the default plant (pi-p3); they do not change the cost
+GAINS = {"kp_v_per_n": 7.524, "ki_v_per_ns": 6.621, "kt_v_per_n3": 1.608}
 
 
-def _maxwell_model():
-    from actuator_agent.hysteresis.maxwell import MaxwellModel
-    from actuator_agent.set_model import SetModel
-
-    k = np.array([0.3, 0.5, 0.8, 1.2, 1.6, 1.2, 0.6, 0.3])
-    f = np.array([0.2, 0.4, 0.7, 1.0, 1.5, 2.0, 2.5, 50.0])
-    return SetModel(MaxwellModel.classical(k, f), "voltage", lag_tau_s=4.28, y_offset_n=1.0)
-
-
-def _step_us(model=None) -> tuple[float, float]:
-    cfg = ExperimentConfig()
+def _step_us(cfg: ExperimentConfig) -> tuple[float, float, str]:
     rec = identification_run(cfg)
     lo, hi = reference_range(rec, cfg.range_frac)
-    if model is None:
-        model, _ = identify_model(cfg, rec)
-    ctl = Controller(ControllerConfig(kind="ff+pi-p3", **GAINS), model, cfg.period_s)
+    model, _ = identify_model(cfg, rec)
+    ctl = Controller(replace(ControllerConfig(), **GAINS), model, cfg.period_s)
     t = np.arange(3000) * cfg.period_s
     ref = sine_reference(1 / 15, t, lo, hi)
     r = run_closed_loop(ctl, SmaPlant(), ref)
@@ -59,30 +52,33 @@ def _step_us(model=None) -> tuple[float, float]:
     us = median_time_s(replay, repeats=5, warmup=1) / len(pairs) * 1e6
     ctl.reset()
     ok = sum("ff_singular" not in upd(sp, y, True).faults for sp, y in pairs) / len(pairs)
-    return us, ok
+    return us, ok, f"{model.kind}/{model.input_kind}"
 
 
 def run() -> list[Result]:
-    step_us, ok = _step_us(_maxwell_model())
-    pre_us, pre_ok = _step_us()
+    cfg = ExperimentConfig()
+    step_us, ok, what = _step_us(cfg)
+    mx_us, mx_ok, _ = _step_us(replace(cfg, model_kind="maxwell", input_kind="voltage"))
     t0 = time.perf_counter()
     res = run_experiment()
     compare_s = time.perf_counter() - t0
     t = res.timings_s
+    gate = ControllerConfig().ff_gate
     return [
         Result(
             "agent_step_us",
             step_us,
             "us",
             target=20.0,
-            note=f"ff+pi-p3, Maxwell n=8, no I/O; inverse ok {ok:.0%}",
+            note=f"default controller (ff+pi-p3, gate {gate}), identified {what}, no I/O; "
+            f"inverse ok {ok:.0%}",
         ),
         Result(
-            "agent_step_preisach_us",
-            pre_us,
+            "agent_step_maxwell_us",
+            mx_us,
             "us",
             target=20.0,
-            note=f"ff+pi-p3, identified Preisach (experiment default); inverse ok {pre_ok:.0%}",
+            note=f"ff+pi-p3, identified Maxwell n=8 (voltage); inverse ok {mx_ok:.0%}",
         ),
         Result(
             "compare_s",

@@ -89,7 +89,7 @@ class _Problem:
         # screen on area-weighted block averages (stress is linear in T: averaging is exact
         # for the averaged field); the 50-100 mm clamp ripple is resolved by 10 mm blocks
         side = mem.config.side_m
-        nb = max(1, int(round(side / block_m)))
+        nb = max(1, round(side / block_m))
         ij = np.clip(((mem.centroids_m[inn] + side / 2) / side * nb).astype(int), 0, nb - 1)
         _, blk = np.unique(ij[:, 1] * nb + ij[:, 0], return_inverse=True)
         a = mem.area_m2[inn]

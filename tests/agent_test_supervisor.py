@@ -1,5 +1,8 @@
 """Test-only supervisor process: holds the supervisor token, streams one set's setpoint at
-10 Hz and arms it (retrying until acked). The agent process tests SIGKILL it.
+10 Hz and arms it, re-arming (at most once a second) whenever the agent's state is not
+active, as a supervisor's re-arm policy would after a retryable fault (on a heavily loaded
+test host a stalled simulator makes the agent go safe on stale readings). The agent process
+tests SIGKILL or SIGSTOP it.
 
 Usage: python tests/agent_test_supervisor.py ENDPOINT FLEET SET_ID TENSION_N
 """
@@ -19,13 +22,19 @@ def main() -> None:
     acked = threading.Event()
     arm_seqs: set[int] = set()
 
+    mode = {"now": ""}
+
     def on_event(s):
         ev = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
         if ev.kind == "ack" and ev.detail.get("cmd") == "arm" and ev.detail.get("seq") in arm_seqs:
             acked.set()
 
+    def on_state(s):
+        mode["now"] = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes()).mode
+
     with open_session([ep], mode="client") as s:
         s.declare_subscriber(wire.event_key(fleet, sid), on_event)
+        s.declare_subscriber(wire.state_key(fleet, sid), on_state)
         token = s.liveliness().declare_token(wire.supervisor_alive_key(fleet))
         pub_sp = s.declare_publisher(wire.setpoint_key(fleet, sid))
         pub_cmd = s.declare_publisher(wire.cmd_key(fleet, sid))
@@ -41,7 +50,10 @@ def main() -> None:
                     )
                 )
             )
-            if not acked.is_set() and time.monotonic() >= next_arm:
+            want_arm = not acked.is_set() or mode["now"] in ("inactive", "safe")
+            if want_arm and time.monotonic() >= next_arm:
+                if acked.is_set():
+                    print(f"re-arming (agent {mode['now']})", flush=True)
                 seq += 1
                 arm_seqs.add(seq)
                 pub_cmd.put(

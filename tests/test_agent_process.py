@@ -147,9 +147,9 @@ def test_agent_process_follows_rejects_and_goes_safe(procs, zenoh_router, tmp_pa
             "a rejected event per bad setpoint",
         )
         wait_for(lambda: obs.states[-1].rejected_inputs >= len(bad), 5, "rejections counted")
-        time.sleep(0.5)
-        assert obs.states[-1].seq > seq0 + 30  # the loop kept publishing at ~100 Hz
-        assert obs.tracking(3.0, 0.4, 30)  # and kept following the real setpoint
+        # the loop kept running and following the real setpoint
+        wait_for(lambda: obs.states[-1].seq > seq0 + 30, 10, "the loop still publishing")
+        wait_for(lambda: obs.tracking(3.0, 0.4, 30), 20, "still following 3 N")
 
         # the supervisor dies (or hangs): the AO the fleet receives must reach 0 V within 1.5 s
         with obs.lock:

@@ -170,3 +170,72 @@ def test_bad_options_are_reported():
         identify([fit], "maxwell", "current")
     with pytest.raises(IdentifyError, match="no records"):
         identify([], "maxwell")
+
+
+def test_monotone_bounds_keep_stiffnesses_and_weights_non_negative():
+    from actuator_agent.identify import monotone_lower_bounds
+
+    mx = TRUTHS["maxwell"]()
+    lo, _ = mx.param_bounds()
+    assert lo[0] < 0  # the operator itself allows negative k (thesis sec. 2.2.3)
+    lo_m = monotone_lower_bounds(mx, lo)
+    n = mx.operator.n
+    assert np.all(lo_m[: 2 * n] == 0.0) and np.array_equal(lo_m[2 * n :], lo[2 * n :])
+    pi = TRUTHS["prandtl-ishlinskii"]()
+    lo_p = monotone_lower_bounds(pi, pi.param_bounds()[0])
+    assert lo_p[0] > 0 and np.all(lo_p[: pi.operator.n] >= 0)
+
+
+def test_focus_weights_the_useful_range():
+    """Samples outside the focus band count ``outside_weight``; a model that is wrong only
+    there costs less with focus than without."""
+    from actuator_agent.identify import _Problem
+
+    truth = TRUTHS["maxwell"]()
+    fit = record_from(truth, decaying_sine(100.0), 1, "fit")
+    p = truth.get_params()
+    p[-2] += 0.3  # offset error everywhere
+    plain = _Problem(truth, [fit], 2000)
+    focus = _Problem(truth, [fit], 2000, focus=(0.05, 0.95), outside_weight=0.2)
+    w = focus.sw**2
+    assert w.mean() == pytest.approx(1.0) and w.min() < w.max()
+    assert np.isfinite(plain.nrmse_of(p)) and np.isfinite(focus.nrmse_of(p))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("kind", "input_kind"),
+    [("maxwell", "voltage"), ("prandtl-ishlinskii", "voltage"), ("maxwell", "temperature")],
+)
+def test_identified_inverse_is_usable_on_the_simulated_plant(kind, input_kind):
+    """The plant's 0-6 V record sags above Af (thermal expansion): unconstrained, the fit
+    went to negative k / w and the inverse was singular on 100 % of ticks. Monotone now."""
+    from actuator_agent.closed_loop import sine_reference
+    from actuator_agent.experiment import (
+        ExperimentConfig,
+        identification_run,
+        identify_model,
+        reference_range,
+    )
+    from actuator_agent.feedforward import Feedforward
+
+    cfg = ExperimentConfig(model_kind=kind, input_kind=input_kind)
+    rec = identification_run(cfg)
+    lo, hi = reference_range(rec, cfg.range_frac)
+    model, info = identify_model(cfg, rec)
+    op = model.operator
+    if kind == "maxwell":
+        assert np.all(op.k_inc >= 0) and np.all(op.k_dec >= 0)
+    else:
+        assert np.all(np.cumsum(op.w) > 0)
+    if input_kind == "temperature":
+        assert 1.0 <= model.thermal.tau_s <= 10.0
+    ff = Feedforward(model, cfg.period_s)
+    ref = sine_reference(1 / 15, np.arange(3000) * cfg.period_s, lo, hi)
+    ok = []
+    for y in ref:
+        u, good = ff.step(float(y))
+        ok.append(good)
+        assert 0.0 <= u <= 7.0
+    assert all(ok), ff.last_reason
+    assert info["fit_nrmse"] < 0.3

@@ -218,7 +218,7 @@ def test_coupling_symmetric_consistent_and_signs(mem: Membrane) -> None:
         assert col[i - 1] < 0 and col[i + 1] < 0  # same-edge neighbours are dragged along
 
 
-def test_one_factorisation_and_speed_figures_exist(mem: Membrane) -> None:
+def test_one_factorisation_serves_coupling_and_fields(mem: Membrane) -> None:
     assert mem.n_dof == 2 * (51 * 51 - sum(len(c.nodes) for c in mem.clamps)) + 60
     f1 = mem.taut_factor()
     mem.boundary_stiffness()

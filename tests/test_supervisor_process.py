@@ -102,7 +102,7 @@ def test_fleet_of_20_real_agents(procs, zenoh_router: str, tmp_path: Path) -> No
 
             # ---- 1. a short plan, one agent killed mid-plan: reported, restarted, re-armed
             plan = tmp_path / "plan.toml"
-            plan.write_text(PLAN.format(d1=20.0, d2=15.0))
+            plan.write_text(PLAN.format(d1=25.0, d2=10.0))
             run = procs.start(
                 "sma-supervisor",
                 "run",
@@ -119,8 +119,8 @@ def test_fleet_of_20_real_agents(procs, zenoh_router: str, tmp_path: Path) -> No
                 "every set armed by the supervisor",
             )
             # steady state of the first phase: sample tension - setpoint per set
-            time.sleep(8.0)
-            errs = _sample_errors(obs, 4.0)
+            time.sleep(14.0)
+            errs = _sample_errors(obs, 5.0)
             figures["rms_uniform4_n"] = {i: round(_rms(e), 4) for i, e in errs.items()}
             victim = 7
             t_kill = time.monotonic()
@@ -153,18 +153,25 @@ def test_fleet_of_20_real_agents(procs, zenoh_router: str, tmp_path: Path) -> No
                 60,
                 "every set armed again",
             )
-            time.sleep(2.0)
-            t_kill = time.monotonic()
+            # every set energised (active, >= u_min) right before the kill
+            wait_for(
+                lambda: all(_energised(obs, i) for i in range(N)),
+                60,
+                "every set active with a voltage",
+            )
             zero_at: dict[int, float] = {}
+            t_kill = math.inf
 
             def on_state(sample) -> None:
                 st = wire.decode("state", sample.payload.to_bytes())
-                if st.voltage_v == 0.0 and st.set_id not in zero_at:
-                    zero_at[st.set_id] = time.monotonic() - t_kill
+                t = time.monotonic() - t_kill
+                if t >= 0 and st.voltage_v == 0.0 and st.set_id not in zero_at:
+                    zero_at[st.set_id] = t
 
-            procs.stop(run2, signal.SIGKILL)
             sub = obs.session.declare_subscriber(f"sma/{FLEET}/set/*/state", on_state)
             try:
+                t_kill = time.monotonic()
+                procs.stop(run2, signal.SIGKILL)
                 wait_for(lambda: len(zero_at) == N, 1.5, "every agent at 0 V")
             finally:
                 sub.undeclare()
@@ -189,6 +196,12 @@ def _port() -> int:
 def _mode(obs: SupervisorClient, i: int) -> str:
     st = obs.view.status(i)
     return st.state.mode if st.state is not None and st.link == "live" else "-"
+
+
+def _energised(obs: SupervisorClient, i: int) -> bool:
+    st = obs.view.status(i)
+    s = st.state
+    return s is not None and st.link == "live" and s.mode == "active" and s.voltage_v > 0.0
 
 
 def _sample_errors(obs: SupervisorClient, duration_s: float) -> dict[int, list[float]]:
