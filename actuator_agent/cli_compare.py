@@ -77,9 +77,10 @@ def _json_safe(x: Any) -> Any:
     "--model",
     "model_kind",
     type=click.Choice(["maxwell", "preisach", "prandtl-ishlinskii"]),
-    default="preisach",
+    default="prandtl-ishlinskii",
     show_default=True,
-    help="Hysteresis model identified for the feedforward (default: the one that tracks best, measured).",
+    help="Hysteresis model identified for the feedforward (default: the one that tracks best, "
+    "measured).",
 )
 @click.option(
     "--input",

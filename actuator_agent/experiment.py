@@ -16,9 +16,21 @@
    ``rms_measured_n``), step overshoot and settling with and without feedforward.
 
 Every run uses the production :class:`Controller` and output stage at the agent period.
-Default model: Preisach with voltage input, chosen by measurement (every kind/input was run;
-the identified Maxwell and Prandtl-Ishlinskii inverses were singular on every tick, so their
-FF rows fell back to feedback alone).
+
+Identification in the useful range: the record is the thesis' 0-6 V decaying sine; its top
+cycles pass Af, where thermal expansion makes the tension sag (8.9 -> 8.65 N at 120 C), so
+the fit is (a) monotone (Maxwell k >= 0, PI weights >= 0: the inverse is never singular)
+and (b) focused: samples outside 5-95 % of the record's tension span (dead band, saturation,
+sag) weigh 0.2 in the residual (``ident_focus``).
+
+Default model: Prandtl-Ishlinskii, voltage input, thesis gate, chosen by measurement (every
+kind x input was run with ``sma-agent compare``; lowest summed FF+PI-P3 RMS over the five
+sines and the closest to the floor at 1/10 Hz). Measured caveat: every FF row's gain over
+feedback alone comes with the thesis gate, which toggles u_ff at the sample rate on gauge
+noise (command chatter 1.5-1.9 V RMS vs 0.13 V for PI); with the gate off the identified
+feedforward does not improve on PI (open-loop FF alone is 0.6-3.5 N RMS: the plant's static
+gain in the transformation band is about 20 N/V, so 0.03 V of model error is 0.6 N).
+``alt_gates`` re-runs the FF rows with other gates so both are reported.
 """
 
 from __future__ import annotations
@@ -67,7 +79,7 @@ class ExperimentConfig:
     """Everything the experiment depends on (defaults reproduce ``sma-agent compare``)."""
 
     plant: PlantParams = field(default_factory=PlantParams)
-    model_kind: str = "preisach"
+    model_kind: str = "prandtl-ishlinskii"
     input_kind: str = "voltage"
     period_s: float = 0.01
     seed: int = 0

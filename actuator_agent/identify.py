@@ -21,6 +21,14 @@ Two stages, as in the thesis:
    temperature input: the thermal time constant; the steady-state gain only rescales the
    operator's input axis, so it stays at the physical value), on one or more records.
 
+Constraints that make the inverse usable (``IdentifyOptions``): ``monotone`` (default) bounds
+the Maxwell stiffnesses k_inc, k_dec and the PI weights at 0, so the active-stiffness sum and
+every partial weight sum stay positive: the inverse is never singular. Unconstrained, a record
+whose top sags (the simulated set's tension peaks at 8.9 N just above Af and falls with
+thermal expansion beyond) drove k and w negative and the inverse was singular on 100 % of
+ticks. ``thermal_tau_bounds_s`` keeps a temperature model's time constant physical, and
+``focus`` down-weights samples outside the useful tension range (dead band, saturation, sag).
+
 Speed: the filter runs over the whole record in numba; the operator runs on a decimated copy
 of its input (the operators are rate independent, so this only drops what happens between
 kept samples), so a residual costs well under a millisecond even for 60k samples.

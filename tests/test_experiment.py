@@ -1,10 +1,9 @@
 """The thesis experiment (Table 3.1) on the default simulated set: the Must-show targets.
 
-One default run (identify at 1/15 Hz, tune feedback alone under the noise bound, 36 runs)
-is shared by every test here. Targets that the default plant does not reach are marked
-xfail with the measured figures in the reason (they stay visible in the report, they are
-not loosened); ``test_low_frequency_target_is_out_of_reach_even_for_an_oracle`` shows why
-the 1/50 Hz one is physical, not a tuning accident.
+One default run (identify a Prandtl-Ishlinskii voltage model at 1/15 Hz, tune feedback alone
+under the noise bound, 36 runs) is shared by every test here. Targets the default reaches are
+plain assertions; the two it does not reach are xfail(strict=False) with the measured
+figures and the reason in the text (they stay visible in the report, they are not loosened).
 """
 
 from __future__ import annotations
@@ -19,7 +18,6 @@ from actuator_agent.experiment import (
     CONTROLLERS,
     FREQ_KEYS,
     ExperimentConfig,
-    oracle_ff_rms,
     run_experiment,
 )
 
@@ -51,11 +49,21 @@ def test_table_shape_and_sanity(res):
         assert res.tuning[k]["feasible"] and res.tuning[k]["noise_std_v"] <= 0.1
     # the observer kept every run below the wire's damage temperature
     assert max(res.extra["max_temperature_c"].values()) < 200.0
+    # the identified inverse was trusted on every tick (no singular fallback to FB alone)
+    assert res.model["kind"] == "prandtl-ishlinskii" and res.model["input_kind"] == "voltage"
+    ff_faults = {k: v for k, v in res.extra["fault_ticks"].items() if k.startswith("ff+")}
+    assert sum(ff_faults.values()) == 0, ff_faults
 
 
 def test_feedforward_lowers_rms_by_half_at_1_15_hz(res):
     assert _red(res, "ff+pi-p3", "pi-p3", "0.0667") >= 0.50
     assert _red(res, "ff+pi", "pi", "0.0667") >= 0.50
+
+
+@pytest.mark.parametrize("col", ["0.05", "0.04"])
+def test_feedforward_lowers_rms_by_60_percent_at_1_20_and_1_25_hz(res, col):
+    assert _red(res, "ff+pi-p3", "pi-p3", col) >= 0.60
+    assert _red(res, "ff+pi", "pi", col) >= 0.60
 
 
 def test_ff_pi_p3_nrmse_at_1_50_hz_within_one_percent(res):
@@ -64,35 +72,28 @@ def test_ff_pi_p3_nrmse_at_1_50_hz_within_one_percent(res):
 
 @pytest.mark.xfail(
     strict=False,
-    reason="measured on the default plant (preisach, voltage input, FF fit NRMSE 5.4 %): "
-    "FF+PI-P3 lowers PI-P3 by 72 % at 1/10, 60 % at 1/15, 45 % at 1/20, 32 % at 1/25 and "
-    "-26 % at 1/50 Hz. An oracle FF (PI's own command) reaches 81 / 77 / 48 % at 1/20, "
-    "1/25, 1/50 Hz: model quality limits 1/20-1/25 Hz, physics (PI already at 0.27 % NRMSE, "
-    "noise-driven jitter) limits 1/50 Hz",
+    reason="measured (default: PI voltage, thesis gate): FF+PI-P3 lowers PI-P3 by 27 % at "
+    "1/50 Hz (0.0127 vs 0.0175 N; FF+PI vs PI 25 %). PI-P3's error there sits at the two "
+    "reversals (0.038 N RMS in those tenths of the cycle, 0.003-0.006 N elsewhere); the gated "
+    "FF removes them but leaves the gate's relay ripple (~0.013 N). Other models: Maxwell "
+    "temperature 47 %, Maxwell voltage 45 % (one unfocused Maxwell fit reached 60 %, not "
+    "robust); an oracle FF (PI's own smoothed command) 45 % gated. Ungated, no identified "
+    "model improves on PI (open-loop FF alone is 0.6-3.5 N RMS)",
 )
-@pytest.mark.parametrize("col", ["0.05", "0.04", "0.02"])
-def test_feedforward_lowers_rms_by_60_percent_at_low_frequency(res, col):
-    assert _red(res, "ff+pi-p3", "pi-p3", col) >= 0.60
-    assert _red(res, "ff+pi", "pi", col) >= 0.60
+def test_feedforward_lowers_rms_by_60_percent_at_1_50_hz(res):
+    assert _red(res, "ff+pi-p3", "pi-p3", "0.02") >= 0.60
+    assert _red(res, "ff+pi", "pi", "0.02") >= 0.60
 
 
 @pytest.mark.xfail(
     strict=False,
-    reason="measured: FF+PI-P3 at 1/10 Hz is 1.9x the bang-bang floor (0.040 vs 0.021 N); the "
-    "default plant cools fast enough to follow 1/10 Hz (the floor is relay ripple), and an "
-    "oracle FF reaches 0.8x the floor, so the gap is the identified model's accuracy",
+    reason="measured: FF+PI-P3 at 1/10 Hz is 1.45x the bang-bang floor (0.030 vs 0.021 N; "
+    "Maxwell 2.5-2.7x, Preisach 1.9-2.3x). The floor heats at 7 V whenever the tension is "
+    "below the setpoint; FF+PI-P3 adds u_ff (2.7-4.4 V) and Kp e, so on the rising edge "
+    "after the bottom reversal it heats more slowly (0.067 N RMS in that tenth of the cycle)",
 )
 def test_ff_pi_p3_within_1_3x_of_the_floor_at_1_10_hz(res):
     assert res.rms_n["ff+pi-p3"]["0.1"] <= 1.3 * res.rms_n["floor"]["0.1"]
-
-
-def test_low_frequency_target_is_out_of_reach_even_for_an_oracle(res):
-    """Replay, as feedforward, the very command PI needed at 1/50 Hz: even this oracle
-    cannot lower the RMS by 60 %, gated (thesis) or not."""
-    o = oracle_ff_rms(0.02, res.lo_n, res.hi_n, res.gains["pi"])
-    assert o["pi"] == pytest.approx(res.rms_n["pi"]["0.02"], rel=0.3)
-    assert o["oracle_ff+pi"] > 0.4 * o["pi"]
-    assert o["oracle_ff+pi_nogate"] > 0.4 * o["pi"]
 
 
 def test_step_report_with_and_without_ff(res):
@@ -103,21 +104,42 @@ def test_step_report_with_and_without_ff(res):
         assert m["settling_up_s"] < 30.0 and m["settling_down_s"] < 30.0
 
 
+def test_chatter_is_reported_per_row(res):
+    """The command chatter (u minus its 0.5 s moving average) is in the report: the thesis
+    gate's price is visible beside its RMS gain."""
+    ch = res.extra["chatter_v"]
+    assert set(ch) == set(CONTROLLERS)
+    for row in CONTROLLERS:
+        assert all(math.isfinite(v) and v >= 0 for v in ch[row].values())
+    assert ch["pi"]["0.0667"] < 0.5  # the tuning bound keeps FB alone quiet
+
+
 def test_cli_json_has_exactly_the_contract_keys(res, monkeypatch):
     from click.testing import CliRunner
 
     import actuator_agent.experiment as ex
     from actuator_agent.cli import main
 
-    monkeypatch.setattr(ex, "run_experiment", lambda *a, **k: res)
+    seen = {}
+
+    def fake(cfg, *a, **k):
+        seen["cfg"] = cfg
+        return res
+
+    monkeypatch.setattr(ex, "run_experiment", fake)
     out = CliRunner().invoke(main, ["compare", "--json"])
     assert out.exit_code == 0, out.output
     d = json.loads(out.output)
     assert set(d) == {"rms_n", "nrmse", "tension_span_n", "gains"}
     assert set(d["rms_n"]) == set(CONTROLLERS)
     assert set(d["rms_n"]["ff+pi-p3"]) == {*FREQ_KEYS, "step"}
-    table = CliRunner().invoke(main, ["compare"])
+    assert seen["cfg"].model_kind == ExperimentConfig().model_kind
+    assert seen["cfg"].ff_gate == "hard"
+    table = CliRunner().invoke(main, ["compare", "--gate", "band", "--gate-band-n", "0.05"])
     assert table.exit_code == 0 and "ff+pi-p3" in table.output and "1/50 Hz" in table.output
+    assert seen["cfg"].ff_gate == "band" and seen["cfg"].ff_gate_band_n == 0.05
+    clash = CliRunner().invoke(main, ["compare", "--no-gate", "--gate", "hard"])
+    assert clash.exit_code == 2 and "Traceback" not in clash.output
 
 
 def test_cli_bad_plant_file_is_a_clean_error(tmp_path):
