@@ -240,6 +240,22 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
             continue
 
 
+def _read_password_file(data: dict, path: Path, where: str) -> None:
+    """``[zenoh] password_file`` (relative to the file): its content becomes ``password``, so
+    a per-identity secret never has to be copied into the config file."""
+    z = data.get("zenoh")
+    if not isinstance(z, dict) or "password_file" not in z:
+        return
+    f = z.pop("password_file")
+    if not isinstance(f, str) or not f:
+        raise ConfigError(f"{where}: zenoh.password_file: must be a path, got {f!r}")
+    pf = Path(f) if Path(f).is_absolute() else path.parent / f
+    try:
+        z["password"] = pf.read_text(encoding="utf-8").strip()
+    except OSError as e:
+        raise ConfigError(f"{where}: zenoh.password_file: cannot read {pf}: {e}") from None
+
+
 def load_agent_config(
     path: str | Path, set_id: int | None = None, fleet: str | None = None
 ) -> AgentConfig:
@@ -255,6 +271,7 @@ def load_agent_config(
     except (OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"{where}: cannot read: {e}") from None
     cfg = AgentConfig()
+    _read_password_file(data, p, where)
     if isinstance(data.get("set"), list):
         if "fleet" in data:
             cfg.fleet = _coerce(where, "fleet", "str", data["fleet"])

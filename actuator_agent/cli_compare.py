@@ -77,7 +77,7 @@ def _json_safe(x: Any) -> Any:
     "--model",
     "model_kind",
     type=click.Choice(["maxwell", "preisach", "prandtl-ishlinskii"]),
-    default="prandtl-ishlinskii",
+    default="maxwell",
     show_default=True,
     help="Hysteresis model identified for the feedforward (default: the one that tracks best, "
     "measured).",
@@ -86,7 +86,7 @@ def _json_safe(x: Any) -> Any:
     "--input",
     "input_kind",
     type=click.Choice(["voltage", "temperature"]),
-    default="voltage",
+    default="temperature",
     show_default=True,
     help="Model input: lagged voltage (thesis) or estimated wire temperature (eq. 2.1).",
 )
@@ -147,7 +147,9 @@ def compare(
     Identifies the model from an open-loop 1/15 Hz run, tunes PI and PI-P3 for feedback alone
     under a command-noise bound (std of u <= 0.1 V), then runs ff, pi, ff+pi, pi-p3, ff+pi-p3
     and the bang-bang floor on sines at 1/10 ... 1/50 Hz (true Hz) and on a step. Prints the
-    RMS error (thesis eq. 3.5, true tension, N) per controller and signal, then the NRMSE.
+    RMS error (thesis eq. 3.5, true tension, N) per controller and signal, then the NRMSE,
+    the FF rows again with the other gates and the command chatter of every row. Default:
+    Maxwell on the estimated wire temperature with the thesis gate (best by measurement).
     """
     from actuator_agent.experiment import ExperimentConfig, format_table, run_experiment
 

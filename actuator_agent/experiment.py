@@ -19,18 +19,20 @@ Every run uses the production :class:`Controller` and output stage at the agent 
 
 Identification in the useful range: the record is the thesis' 0-6 V decaying sine; its top
 cycles pass Af, where thermal expansion makes the tension sag (8.9 -> 8.65 N at 120 C), so
-the fit is (a) monotone (Maxwell k >= 0, PI weights >= 0: the inverse is never singular)
-and (b) focused: samples outside 5-95 % of the record's tension span (dead band, saturation,
-sag) weigh 0.2 in the residual (``ident_focus``).
+the fit is (a) monotone (Maxwell k >= 0, PI weights >= 0: the inverse is never singular),
+(b) masked to the useful range: only samples whose tension lies within 5-95 % of the
+record's span count in the residual (``ident_focus``; the dead band, the saturation and the
+sag carry no weight; the thermal filter still runs over every sample), and (c) for the
+temperature input, the thermal time constant stays within 1-10 s (a 0.2 mm wire: 3.4 s).
 
-Default model: Prandtl-Ishlinskii, voltage input, thesis gate, chosen by measurement (every
-kind x input was run with ``sma-agent compare``; lowest summed FF+PI-P3 RMS over the five
-sines and the closest to the floor at 1/10 Hz). Measured caveat: every FF row's gain over
-feedback alone comes with the thesis gate, which toggles u_ff at the sample rate on gauge
-noise (command chatter 1.5-1.9 V RMS vs 0.13 V for PI); with the gate off the identified
-feedforward does not improve on PI (open-loop FF alone is 0.6-3.5 N RMS: the plant's static
-gain in the transformation band is about 20 N/V, so 0.03 V of model error is 0.6 N).
-``alt_gates`` re-runs the FF rows with other gates so both are reported.
+Default model: modified Maxwell (n = 8) on the estimated wire temperature (eq. 2.1; the
+thesis' future work), thesis gate, chosen by measurement: every kind x input was run with
+``sma-agent compare``; it has the lowest summed FF+PI-P3 RMS over the five sines and is the
+only identified model whose FF also helps with the gate off. Measured caveat: most of every
+FF row's gain comes with the thesis gate, which toggles u_ff at the sample rate on gauge
+noise (command chatter ~1.7 V RMS vs 0.13 V for PI; see ``extra["chatter_v"]``); open-loop FF
+alone is poor (the plant's static gain in the transformation band is about 20 N/V, so
+0.03 V of model error is 0.6 N). ``alt_gates`` re-runs the FF rows with the other gates.
 """
 
 from __future__ import annotations
@@ -79,8 +81,8 @@ class ExperimentConfig:
     """Everything the experiment depends on (defaults reproduce ``sma-agent compare``)."""
 
     plant: PlantParams = field(default_factory=PlantParams)
-    model_kind: str = "prandtl-ishlinskii"
-    input_kind: str = "voltage"
+    model_kind: str = "maxwell"
+    input_kind: str = "temperature"
     period_s: float = 0.01
     seed: int = 0
     ident_duration_s: float = 240.0
@@ -95,8 +97,8 @@ class ExperimentConfig:
     tuning_evals: int = 40
     ff_gate: str = "hard"
     ff_gate_band_n: float = 0.1
-    # identification in the useful range: residual weight 1 for tensions within 5-95 % of the
-    # record's span, ``IdentifyOptions.outside_weight`` outside (dead band, saturation, sag)
+    # identification in the useful range: only samples whose tension lies within 5-95 % of the
+    # record's span count in the residual (dead band, saturation and sag masked)
     ident_focus: tuple[float, float] | None = (0.05, 0.95)
     identify_options: Any = None  # an IdentifyOptions; overrides ident_focus when given
     # the FF rows again with these gates (thesis gate vs the alternatives), into extra["gates"]
@@ -194,6 +196,7 @@ def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, A
         "kind": cfg.model_kind,
         "input_kind": cfg.input_kind,
         "fit_nrmse": res.fit_nrmse,
+        "focus_nrmse": res.model.fit.get("focus_nrmse"),
         "seconds": res.seconds,
     }
     return res.model, info

@@ -88,10 +88,11 @@ class IdentifyOptions:
     thermal_tau_bounds_s: tuple[float, float] = (1.0, 10.0)
     # Focus the fit on the useful range: samples whose measured tension lies outside
     # [lo, hi] fractions of the records' span (the dead band at the bottom, the saturation and
-    # the thermal-expansion sag above Af at the top) weigh ``outside_weight`` in the residual.
-    # The inverse is only ever asked for tensions inside the range. None: uniform weights.
+    # the thermal-expansion sag above Af at the top) weigh ``outside_weight`` in the residual
+    # (default 0: masked). The inverse is only ever asked for tensions inside the range; the
+    # input filter still runs over every sample. None: uniform weights.
     focus: tuple[float, float] | None = None
-    outside_weight: float = 0.2
+    outside_weight: float = 0.0
     thermal: ThermalParams = field(default_factory=ThermalParams)
     quiet: bool = True
 
@@ -377,8 +378,14 @@ class _Problem:
             y0, y1 = float(np.percentile(y_all, 0.5)), float(np.percentile(y_all, 99.5))
             a, b = y0 + focus[0] * (y1 - y0), y0 + focus[1] * (y1 - y0)
             yd = np.concatenate(self.y)
-            w = np.where((yd >= a) & (yd <= b), 1.0, float(outside_weight))
+            inside = (yd >= a) & (yd <= b)
+            if inside.sum() < 10:
+                raise IdentifyError(
+                    f"focus {focus}: only {int(inside.sum())} samples inside {a:.3g}..{b:.3g}"
+                )
+            w = np.where(inside, 1.0, max(0.0, float(outside_weight)))
             self.sw = np.sqrt(w / w.mean())
+            self.inside = inside
         self.calls = 0
         self.best_cost = math.inf
         self.best_p: np.ndarray | None = None
@@ -561,12 +568,20 @@ def identify(
             prob, message = prob2, message2
         prob.calls += calls
     fit_e, per = records_nrmse(model, records)
+    focus_e = None
+    if opts.focus is not None:
+        pf = _problem(model, records, opts)
+        pf.sw = None  # unweighted residual (decimated), over the samples inside the focus
+        r = pf.residual(model.get_params())
+        focus_e = float(np.sqrt(np.mean(r[pf.inside] ** 2)))
     seconds = time.perf_counter() - t0
     calls = prob.calls
     model.fit = {
         "fit_nrmse": fit_e,
         "record_nrmse": per,
         "initial_nrmse": best_init,
+        "focus": None if opts.focus is None else list(opts.focus),
+        "focus_nrmse": focus_e,
         "evaluations": calls,
         "starts": len(starts),
         "init": model.fit.get("init", ""),

@@ -5,8 +5,8 @@ ff+pi-p3 with the default gate) with the model identified the DEFAULT way (the e
 open-loop 1/15 Hz record, ``ExperimentConfig()``'s model kind, input and identification
 options), the output stage with its thermal observer, replayed over a recorded closed-loop
 run at 1/15 Hz, no I/O. The note gives the model and the share of ticks whose inverse was
-trusted (ok), so a singular shortcut cannot pass for speed. ``agent_step_maxwell_us``: the
-same with an identified Maxwell model (the thesis' model, voltage input through the lead).
+trusted (ok), so a singular shortcut cannot pass for speed. ``agent_step_maxwell_voltage_us``:
+the same with the thesis' structure (identified Maxwell on the lagged voltage, lead filter).
 ``compare_s``: ``run_experiment()`` with the defaults.
 """
 
@@ -74,11 +74,12 @@ def run() -> list[Result]:
             f"inverse ok {ok:.0%}",
         ),
         Result(
-            "agent_step_maxwell_us",
+            "agent_step_maxwell_voltage_us",
             mx_us,
             "us",
             target=20.0,
-            note=f"ff+pi-p3, identified Maxwell n=8 (voltage); inverse ok {mx_ok:.0%}",
+            note=f"default controller, identified Maxwell n=8 on lagged voltage; "
+            f"inverse ok {mx_ok:.0%}",
         ),
         Result(
             "compare_s",

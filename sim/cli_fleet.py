@@ -41,6 +41,12 @@ from actuator_agent.clikit import fail
     show_default=True,
     help="A set with no AO for this long is put to 0 V (simulated hardware watchdog).",
 )
+@click.option(
+    "--disturbance",
+    default=None,
+    help="Film disturbance: hot-spot | quadratic | dead-set:N (join with +). It moves the "
+    "clamps (coupled tensions) and enters the membrane metrics.",
+)
 @click.option("--duration-s", type=float, default=None, help="Stop after this long.")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
 def fleet(
@@ -54,6 +60,7 @@ def fleet(
     mesh_div,
     ai_rate_hz,
     ao_timeout_s,
+    disturbance,
     duration_s,
     as_json,
 ) -> None:
@@ -96,9 +103,17 @@ def fleet(
             f"--sets {n_sets}: the film holds 'n per edge' sets, use a multiple of 4 "
             "(or --membrane-hz 0 for uncoupled sets)"
         )
-    worker = MembraneWorker(n_sets, mesh_div) if membrane_hz > 0 else None
     from sim.fleet import SimFleet
-    from sim.membrane import MembraneConfig
+    from sim.membrane import MembraneConfig, parse_disturbance
+
+    if disturbance is not None:
+        try:
+            parse_disturbance(disturbance, n_sets)
+        except ValueError as e:
+            fail(f"--disturbance {disturbance!r}: {e}")
+        if n_sets % 4:
+            fail(f"--disturbance needs the membrane: --sets {n_sets} is not a multiple of 4")
+    worker = MembraneWorker(n_sets, mesh_div, disturbance=disturbance) if membrane_hz > 0 else None
 
     if n_sets % 4:
         membrane = False
@@ -109,6 +124,8 @@ def fleet(
         membrane = MembraneConfig(**kw)
     try:
         sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
+        if disturbance is not None:
+            sim_fleet.set_disturbance(disturbance)
     except (ValueError, TypeError) as e:
         if worker is not None:
             worker.close()
@@ -130,7 +147,8 @@ def fleet(
         server = FleetServer(cfg, session, sim_fleet)
         try:
             server.start(worker)
-            click.echo(f"sim fleet {fleet_name}: {n_sets} sets served", err=True)
+            extra = f" (disturbance {disturbance})" if disturbance else ""
+            click.echo(f"sim fleet {fleet_name}: {n_sets} sets served{extra}", err=True)
             if duration_s:
                 timer = threading.Timer(duration_s, stop.set)
                 timer.daemon = True

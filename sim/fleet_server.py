@@ -15,6 +15,14 @@ membrane) in real time. Agents with the ``zenoh-sim`` backend publish :class:`Da
 - the membrane's wrinkle state is costly (a nonlinear FE solve), so it runs in a separate
   worker process on a snapshot of the tensions and is published as :class:`MembraneState`
   on ``membrane_state_key`` at about ``membrane_hz``; the real-time loop never waits for it.
+  The worker runs at a low priority (``nice``) and at most ``membrane_max_duty`` of one core
+  (the next solve starts no sooner than ``solve_s * (1 / duty - 1)`` after the last one):
+  unbounded, one solve after another took ~60 % of a core on 2 cores and starved the 20
+  agents' 100 Hz loops into ``daq_stale`` trips.
+- an optional film disturbance (``--disturbance hot-spot|quadratic|dead-set:N``, see
+  :func:`sim.membrane.parse_disturbance`) acts on both: the coupled tensions (through the
+  clamps' thermal displacements in :meth:`sim.fleet.SimFleet.set_disturbance`) and the
+  worker's wrinkle solve (the MembraneState metrics).
 """
 
 from __future__ import annotations
@@ -38,10 +46,14 @@ class FleetServerConfig:
 
     fleet: str = "demo"
     n_sets: int = 20
-    loop_period_s: float = 0.001  # plant pass period (the plant's own step is 1 ms)
+    # plant pass period (the plant steps 1 ms internally); 2 ms: an AI answers an AO within
+    # ~2 ms, well inside the 10 ms agent tick, at half the wake-ups of a 1 ms pass
+    loop_period_s: float = 0.002
     ai_rate_hz: float = 10.0  # minimum AI rate per set, independent of AO traffic
     ao_timeout_s: float = 0.5  # no AO for this long -> 0 V on that set
     membrane_hz: float = 1.0  # 0 disables the membrane worker
+    membrane_max_duty: float = 0.5  # at most this fraction of one core for the membrane solves
+    membrane_nice: int = 3  # the worker's niceness increment (below the real-time loops)
     mesh_div: int | None = None  # membrane mesh (None: the MembraneConfig default)
 
     def validate(self) -> None:
@@ -52,10 +64,21 @@ class FleetServerConfig:
             raise ValueError(f"loop_period_s = {self.loop_period_s}: must be in [1e-4, 0.1] s")
         if not (self.ai_rate_hz >= 0 and self.ao_timeout_s > 0 and self.membrane_hz >= 0):
             raise ValueError("ai_rate_hz and membrane_hz must be >= 0, ao_timeout_s > 0")
+        if not 0.0 < self.membrane_max_duty <= 1.0:
+            raise ValueError(f"membrane_max_duty = {self.membrane_max_duty}: must be in (0, 1]")
 
 
-def _membrane_worker(conn: Any, n_sets: int, mesh_div: int | None) -> None:
+def _membrane_worker(
+    conn: Any, n_sets: int, mesh_div: int | None, nice: int = 0, disturbance: str | None = None
+) -> None:
     """Separate process: solve the membrane for each tensions vector received."""
+    import os
+
+    if nice > 0:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
     from sim.membrane import Membrane, MembraneConfig
 
     kw = {"sets_per_edge": n_sets // 4}
@@ -71,7 +94,7 @@ def _membrane_worker(conn: Any, n_sets: int, mesh_div: int | None) -> None:
         if msg is None:
             return
         try:
-            res = mem.solve(np.asarray(msg, dtype=np.float64)[:n_sets])
+            res = mem.solve(np.asarray(msg, dtype=np.float64)[:n_sets], disturbance)
             conn.send(res.wire_fields())
         except Exception as e:
             conn.send({"error": repr(e)[:500]})
@@ -80,17 +103,23 @@ def _membrane_worker(conn: Any, n_sets: int, mesh_div: int | None) -> None:
 class MembraneWorker:
     """A spawned process computing MembraneState fields; ``submit`` never blocks."""
 
-    def __init__(self, n_sets: int, mesh_div: int | None) -> None:
+    def __init__(
+        self, n_sets: int, mesh_div: int | None, nice: int = 3, disturbance: str | None = None
+    ) -> None:
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(
-            target=_membrane_worker, args=(child, n_sets, mesh_div), daemon=True
+            target=_membrane_worker,
+            args=(child, n_sets, mesh_div, nice, disturbance),
+            daemon=True,
         )
         self.proc.start()
         child.close()
         self.busy = True  # until "ready"
         self.ready = False
         self.errors = 0
+        self._t_submit = 0.0
+        self.last_solve_s = 0.0  # wall time of the last solve (submit -> result)
 
     def poll(self) -> dict | None:
         """A finished result (or None). Marks the worker free."""
@@ -101,6 +130,7 @@ class MembraneWorker:
         except (EOFError, OSError):
             return None
         self.busy = False
+        self.last_solve_s = time.monotonic() - self._t_submit
         if msg.get("ready"):
             self.ready = True
             return None
@@ -113,6 +143,7 @@ class MembraneWorker:
         if self.busy or not self.proc.is_alive():
             return False
         self.conn.send([float(x) for x in tensions_n])
+        self._t_submit = time.monotonic()
         self.busy = True
         return True
 
@@ -226,6 +257,8 @@ class FleetServer:
                 res = self.worker.poll()
                 if res is not None:
                     self._publish_membrane(res)
+                    idle_s = self.worker.last_solve_s * (1.0 / cfg.membrane_max_duty - 1.0)
+                    next_mem = max(next_mem, now + idle_s)
                 if (
                     now >= next_mem
                     and self.worker.ready

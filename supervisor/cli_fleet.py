@@ -39,13 +39,15 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
 
 @contextlib.contextmanager
-def hosted_router(listen: list[str], extra: dict | None = None):
-    """A zenoh router session in this process (no zenohd needed)."""
+def hosted_router(listen: list[str], extra: dict | None = None, tls: ZenohSettings | None = None):
+    """A zenoh router session in this process (no zenohd needed); ``extra`` adds config keys
+    (authentication, ACL), ``tls`` supplies root_ca/cert/key."""
     import zenoh
 
-    cfg = make_config(
-        ZenohSettings(mode="router", connect=[], listen=list(listen), extra=dict(extra or {}))
-    )
+    zs = ZenohSettings(mode="router", connect=[], listen=list(listen), extra=dict(extra or {}))
+    if tls is not None:
+        zs.root_ca, zs.cert, zs.key = tls.root_ca, tls.cert, tls.key
+    cfg = make_config(zs)
     with zenoh.open(cfg) as s:
         yield s
 
@@ -74,23 +76,47 @@ def load_fleet_or_fail(path: str) -> FleetConfig:
     default=None,
     help="Take the endpoint from this fleet file's [zenoh] connect list.",
 )
-def router(listen: tuple[str, ...], fleet_file: str | None) -> None:
+@click.option(
+    "--security",
+    "security_dir",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="A bundle from `sma-supervisor security init`: authenticate every session and "
+    "apply the fleet's ACL (default: the fleet file's [zenoh] security). For the denial "
+    "audit use `sma-supervisor security router`.",
+)
+def router(listen: tuple[str, ...], fleet_file: str | None, security_dir: str | None) -> None:
     """Host a zenoh router in this Python process until Ctrl-C (no zenohd needed).
 
     Multicast scouting is off; agents, supervisor and recorder connect to the endpoint.
     """
     eps = list(listen)
-    if not eps and fleet_file:
-        eps = list(load_fleet_or_fail(fleet_file).zenoh.connect[:1])
+    fleet_cfg = load_fleet_or_fail(fleet_file) if fleet_file else None
+    if not eps and fleet_cfg is not None:
+        eps = list(fleet_cfg.zenoh.connect[:1])
     eps = eps or ["tcp/127.0.0.1:7447"]
+    if security_dir is None and fleet_cfg is not None and fleet_cfg.zenoh.security:
+        security_dir = str(fleet_cfg.zenoh.security)
     try:
-        ctx = hosted_router(eps)
+        if security_dir is not None:
+            from supervisor.security import SecurityError, load_bundle, router_settings
+
+            try:
+                rs = router_settings(load_bundle(security_dir), eps)
+            except SecurityError as e:
+                fail(str(e))
+            ctx = hosted_router(eps, extra=rs.extra, tls=rs)
+        else:
+            ctx = hosted_router(eps)
         s = ctx.__enter__()
     except Exception as e:
         fail(f"cannot start the router on {', '.join(eps)}: {e}")
     try:
         click.echo(
-            f"zenoh router {s.info.zid()} listening on {', '.join(eps)} (Ctrl-C stops)", err=True
+            f"zenoh router {s.info.zid()} listening on {', '.join(eps)}"
+            + (f" (secured by {security_dir})" if security_dir else "")
+            + " (Ctrl-C stops)",
+            err=True,
         )
         with stop_on_signals() as stop:
             while not stop.wait(0.5):

@@ -195,8 +195,13 @@ def demo(
                 stop_process(p, timeout_s=10.0, sig=2)  # SIGINT: recorder closes its file
 
         stack.callback(stop_children)
-        # 3. simulated fleet (peer with its own listen endpoint, see the report on modes)
+        # 3. simulated fleet (peer with its own listen endpoint, see the report on modes). The
+        # film gets the flatness phase's disturbance (the hot spot) for the whole run, so the
+        # uniform phases show what it does and the flatness phase what the plan undoes.
         sim_log = out / "logs" / "sim_fleet.log"
+        flat_ph = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
+        film = flat_ph.disturbance if flat_ph is not None and flat_ph.disturbance else None
+        dist_args = ["--disturbance", film] if film and film != "none" else []
         sim = spawn_process(
             [
                 _exe("sma-sim"),
@@ -211,13 +216,17 @@ def demo(
                 f"tcp/127.0.0.1:{_free_port()}",
                 "--seed",
                 str(seed),
+                *dist_args,
             ],
             sim_log,
         )
         children.append(sim)
         if not _wait_log(sim_log, "served", 60, sim):
             fail(f"sma-sim fleet did not start; see {sim_log}", code=1)
-        say(f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})")
+        say(
+            f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})"
+            + (f", film disturbance {film}" if dist_args else "")
+        )
         # 4. recorder
         if record:
             rec_log = out / "logs" / "recorder.log"

@@ -9,11 +9,15 @@ Format (TOML; relative paths are relative to the fleet file)::
     lease_ms = 1000
     # user = "supervisor"; password_file = "secrets/supervisor.pwd"   (optional auth)
     # root_ca = "tls/ca.pem"; cert = "tls/sup.pem"; key = "tls/sup.key" (optional mTLS)
+    # security = "sec"           # or: a bundle from `sma-supervisor security init` (one
+    #                            # identity per process: supervisor, agent-<id>, ...;
+    #                            # forces client mode; router: `sma-supervisor router --fleet`)
     [supervisor]                 # optional: policy for a lost/faulted set, restart limits
     policy = "hold"              # hold | abort | continue
     [defaults]                   # optional: any [[set]] key, applied to every set
     daq = "zenoh-sim"
     controller = "ff+pi-p3"
+    state_rate_hz = 20           # State telemetry rate (the loop runs at rate_hz)
     [[set]]
     id = 0
     ao = "Dev1/ao0"
@@ -74,6 +78,7 @@ SET_KEYS = (
     "gains",
     "limits",
     "rate_hz",
+    "state_rate_hz",
     "config",
     "args",
 )
@@ -94,11 +99,30 @@ class ZenohFleetSettings:
     cert: Path | None = None
     key: Path | None = None
     acl_file: Path | None = None
+    security: Path | None = None  # a `security init` bundle: per-identity credentials
+
+    def bundle(self):
+        """The security bundle (:class:`supervisor.security.SecurityBundle`) or None."""
+        if self.security is None:
+            return None
+        from supervisor.security import load_bundle
+
+        return load_bundle(self.security)
 
     def settings(
         self, *, user: str | None = None, connect: list[str] | None = None
     ) -> ZenohSettings:
-        """A ZenohSettings for one process of the fleet (password read from its file)."""
+        """A ZenohSettings for one process of the fleet (password read from its file). With a
+        security bundle: identity ``user`` (default ``supervisor``), its own password, client."""
+        if self.security is not None:
+            from supervisor.security import client_settings
+
+            return client_settings(
+                self.bundle(),
+                user or self.user or "supervisor",
+                list(connect if connect is not None else self.connect),
+                lease_ms=self.lease_ms,
+            )
         password = None
         if self.password_file is not None:
             password = self.password_file.read_text(encoding="utf-8").strip()
@@ -142,8 +166,17 @@ class SetConfig:
     gains: dict[str, float] = field(default_factory=dict)
     limits: dict[str, float] = field(default_factory=dict)
     rate_hz: float = 100.0
+    # State telemetry rate: 20 agents x 100 Hz State (2000 msg/s through one router, into
+    # every subscriber) cost about a third of 2 cores and starved the loops; 20 Hz is ample
+    # for the fleet view (lost after 1 s) and the recorder. Capped at rate_hz.
+    state_rate_hz: float = 20.0
     config: Path | None = None
     args: list[str] = field(default_factory=list)
+
+    @property
+    def state_every(self) -> int:
+        """Publish State every this many ticks (``rate_hz / state_rate_hz``, at least 1)."""
+        return max(1, round(self.rate_hz / min(self.state_rate_hz, self.rate_hz)))
 
     @property
     def tension_range_n(self) -> tuple[float, float]:
@@ -290,6 +323,7 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
         "cert",
         "key",
         "acl_file",
+        "security",
     }
     for k, v in z.items():
         key = f"zenoh.{k}"
@@ -334,6 +368,22 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
         )
     if not out.connect and not out.listen:
         c.fail("zenoh.connect", "give at least one connect or listen endpoint", "zenoh")
+    if out.security is not None:
+        if z.get("mode", "client") != "client":
+            c.fail(
+                "zenoh.mode",
+                "security needs mode = client (peers link directly, past the router's ACL)",
+                "zenoh",
+                None,
+                "mode",
+            )
+        out.mode = "client"
+        from supervisor.security import SecurityError, load_bundle
+
+        try:
+            load_bundle(out.security)
+        except SecurityError as e:
+            c.fail("zenoh.security", str(e), "zenoh", None, "security")
     return out
 
 
@@ -442,6 +492,11 @@ def _parse_set(
         if not is_finite_number(r) or not 0 < r <= 5000:
             fail("rate_hz", f"must be a number in (0, 5000] Hz, got {r!r}")
         s.rate_hz = float(r)
+    if "state_rate_hz" in d:
+        r = d["state_rate_hz"]
+        if not is_finite_number(r) or not 0 < r <= 5000:
+            fail("state_rate_hz", f"must be a number in (0, 5000] Hz, got {r!r}")
+        s.state_rate_hz = float(r)
     if "args" in d:
         a = d["args"]
         if not isinstance(a, list) or not all(isinstance(x, str) for x in a):

@@ -102,6 +102,9 @@ def _toml_value(v: object) -> str:
     raise TypeError(f"cannot write {v!r} to TOML")
 
 
+ZENOH_SIM_STALE_S = 0.5
+
+
 def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str:
     """The agent file (actuator_agent.agent_config layout) for one set."""
     lo, hi = s.tension_range_n
@@ -109,6 +112,7 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
         "fleet": fleet.fleet,
         "set_id": s.id,
         "rate_hz": s.rate_hz,
+        "state_every": s.state_every,
         "tension_min_n": lo,
         "tension_max_n": hi,
         "controller": s.controller,
@@ -121,6 +125,11 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
     if out_lim:
         top["limits"] = out_lim
     daq: dict[str, object] = {"backend": s.daq, "rate_hz": s.rate_hz}
+    if s.daq == "zenoh-sim":
+        # the simulated channels cross two zenoh hops and a shared 2-core host: 0.25 s (the
+        # DAQ default) tripped sets to safe on scheduling gaps; 0.5 s matches the simulated
+        # hardware watchdog (sma-sim fleet --ao-timeout-s) and stays far inside the 1.5 s bound
+        daq["stale_after_s"] = ZENOH_SIM_STALE_S
     if s.ao:
         daq["ao_channel"] = s.ao
     if s.ai:
@@ -129,9 +138,15 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
         daq["calib_offset_v"] = s.calib_offset_v
     if s.calib_n_per_v is not None:
         daq["calib_n_per_v"] = s.calib_n_per_v
-    z = fleet.zenoh.settings(user=f"agent-{s.id}" if fleet.zenoh.user else None, connect=connect)
+    secured = fleet.zenoh.security is not None
+    name = f"agent-{s.id}" if (fleet.zenoh.user or secured) else None
+    z = fleet.zenoh.settings(user=name, connect=connect)
     zen: dict[str, object] = {"mode": z.mode, "connect": z.connect, "lease_ms": z.lease_ms}
-    if z.user:
+    if secured:  # its own identity and password file (the secret stays out of this file)
+        zen["mode"] = "client"
+        zen["user"] = z.user
+        zen["password_file"] = str(fleet.zenoh.bundle().password_file(name))
+    elif z.user:
         zen["user"] = z.user
         zen["password"] = z.password or ""
     for k in ("root_ca", "cert", "key"):

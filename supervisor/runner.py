@@ -3,7 +3,12 @@
 Each tick publishes every set's (slew-limited) setpoint with its sequence number. A set is
 *down* when the fleet view reports it lost, or when it falls out of ``active`` after it was
 armed (safe, fault). Live sets that are not active are re-armed (setpoint first, then ``arm``)
-at most every ``rearm_every_s``. Policy for a down set:
+at most every ``rearm_every_s``, except after a loss of the supervisor itself: when this
+process was stalled (hung, SIGSTOP) for ``stall_s`` or more, the agents have gone safe on
+their own watchdog and, as the safety contract says, stay disarmed until an operator arms
+them (``sma-supervisor arm``); the runner then holds them as down and never re-arms a set
+that was not active when it woke up (issue 7: no jump back to a stale setpoint). Policy for
+a down set:
 
 - ``hold`` (default): outside flatness phases plan time stops and every set holds its
   setpoint until the set is back (or ``hold_timeout_s`` passes: abort); in flatness phases
@@ -95,6 +100,7 @@ class PlanRunner:
         disarm_at_end: bool = True,
         start_timeout_s: float = 30.0,
         rearm_every_s: float = 2.0,
+        stall_s: float = 1.0,
         on_tick: Callable[[PlanRunner], None] | None = None,
         log: Callable[[str], None] | None = None,
         set_ids: list[int] | None = None,
@@ -111,6 +117,11 @@ class PlanRunner:
         self.start_timeout_s = start_timeout_s
         self.rearm_every_s = rearm_every_s
         self.arm_grace_s = 1.0
+        # a loop gap this long means the agents saw this supervisor as lost (their watchdog
+        # trips within 1.5 s; the zenoh lease is 1 s)
+        self.stall_s = stall_s
+        self.no_rearm: set[int] = set()  # safe because this supervisor was lost
+        self._woke_ns = 0
         self.on_tick = on_tick
         self.log = log or (lambda s: None)
         self.set_ids = list(set_ids if set_ids is not None else range(plan.n_sets))
@@ -320,11 +331,26 @@ class PlanRunner:
         next_tick = time.monotonic()
         reason = "completed"
         code = EXIT_COMPLETED
+        last_loop = time.monotonic()
         while plan_t < plan.duration_s - 1e-9:
             if stop.is_set():
                 reason, code = "stopped by the operator", EXIT_ABORTED
                 break
             now = time.monotonic()
+            gap, last_loop = now - last_loop, now
+            if gap >= self.stall_s and self.arm:
+                # the agents' supervisor watchdog fired: whatever is not active now stays
+                # disarmed until the operator arms it (a set seen active again leaves the list)
+                self.no_rearm = set(self.set_ids)
+                self._woke_ns = now_ns()
+                self._note(
+                    "supervisor_stalled",
+                    f"supervisor stalled {gap:.1f} s: sets that went safe stay disarmed "
+                    "until armed again (sma-supervisor arm)",
+                    "warning",
+                    gap_s=round(gap, 3),
+                )
+                next_tick = now
             # -- who is down?
             down = self._down_sets()
             with self._lock:
@@ -354,10 +380,17 @@ class PlanRunner:
                 for sid in self.set_ids:
                     st = view.status(sid)
                     if (
+                        st.state is not None
+                        and st.state.mode == "active"
+                        and st.state.t_ns > self._woke_ns  # not the view's pre-stall state
+                    ):
+                        self.no_rearm.discard(sid)  # armed again (by the operator)
+                    if (
                         st.link == "live"
                         and st.state is not None
                         and st.state.mode in ("inactive", "safe")
                         and "estop" not in st.state.faults
+                        and sid not in self.no_rearm
                     ):
                         rearm.append(sid)
                 if rearm:

@@ -1,9 +1,9 @@
 """The thesis experiment (Table 3.1) on the default simulated set: the Must-show targets.
 
-One default run (identify a Prandtl-Ishlinskii voltage model at 1/15 Hz, tune feedback alone
-under the noise bound, 36 runs) is shared by every test here. Targets the default reaches are
-plain assertions; the two it does not reach are xfail(strict=False) with the measured
-figures and the reason in the text (they stay visible in the report, they are not loosened).
+One default run (identify a Maxwell model on the estimated wire temperature from the 1/15 Hz
+open-loop record, tune feedback alone under the noise bound, 36 runs) is shared by every test
+here. Targets the default reaches are plain assertions; the one it does not reach (60 % at
+1/50 Hz) is xfail(strict=False) with the measured figures and the reason in the text.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ def test_table_shape_and_sanity(res):
     # the observer kept every run below the wire's damage temperature
     assert max(res.extra["max_temperature_c"].values()) < 200.0
     # the identified inverse was trusted on every tick (no singular fallback to FB alone)
-    assert res.model["kind"] == "prandtl-ishlinskii" and res.model["input_kind"] == "voltage"
+    assert res.model["kind"] == "maxwell" and res.model["input_kind"] == "temperature"
     ff_faults = {k: v for k, v in res.extra["fault_ticks"].items() if k.startswith("ff+")}
     assert sum(ff_faults.values()) == 0, ff_faults
 
@@ -72,26 +72,19 @@ def test_ff_pi_p3_nrmse_at_1_50_hz_within_one_percent(res):
 
 @pytest.mark.xfail(
     strict=False,
-    reason="measured (default: PI voltage, thesis gate): FF+PI-P3 lowers PI-P3 by 27 % at "
-    "1/50 Hz (0.0127 vs 0.0175 N; FF+PI vs PI 25 %). PI-P3's error there sits at the two "
-    "reversals (0.038 N RMS in those tenths of the cycle, 0.003-0.006 N elsewhere); the gated "
-    "FF removes them but leaves the gate's relay ripple (~0.013 N). Other models: Maxwell "
-    "temperature 47 %, Maxwell voltage 45 % (one unfocused Maxwell fit reached 60 %, not "
-    "robust); an oracle FF (PI's own smoothed command) 45 % gated. Ungated, no identified "
-    "model improves on PI (open-loop FF alone is 0.6-3.5 N RMS)",
+    reason="measured (default: Maxwell on wire temperature, thesis gate): FF+PI-P3 lowers "
+    "PI-P3 by 49 % at 1/50 Hz (0.0090 vs 0.0175 N; FF+PI vs PI 48 %). PI-P3's error there "
+    "sits at the two reversals (0.038 N RMS in those tenths of the cycle, 0.003-0.006 N "
+    "elsewhere); the gated FF removes them but leaves the gate's relay ripple (0.006-0.013 N "
+    "over the cycle). Every other model: 26-49 %; an oracle FF (PI's own smoothed command, "
+    "experiment.oracle_ff_rms) reaches 47 % gated and -33 % ungated, so 60 % would need "
+    "less ripple than the thesis gate makes (ungated, the default FF gives 4 %)",
 )
 def test_feedforward_lowers_rms_by_60_percent_at_1_50_hz(res):
     assert _red(res, "ff+pi-p3", "pi-p3", "0.02") >= 0.60
     assert _red(res, "ff+pi", "pi", "0.02") >= 0.60
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="measured: FF+PI-P3 at 1/10 Hz is 1.45x the bang-bang floor (0.030 vs 0.021 N; "
-    "Maxwell 2.5-2.7x, Preisach 1.9-2.3x). The floor heats at 7 V whenever the tension is "
-    "below the setpoint; FF+PI-P3 adds u_ff (2.7-4.4 V) and Kp e, so on the rising edge "
-    "after the bottom reversal it heats more slowly (0.067 N RMS in that tenth of the cycle)",
-)
 def test_ff_pi_p3_within_1_3x_of_the_floor_at_1_10_hz(res):
     assert res.rms_n["ff+pi-p3"]["0.1"] <= 1.3 * res.rms_n["floor"]["0.1"]
 

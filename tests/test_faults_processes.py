@@ -119,8 +119,9 @@ def test_supervisor_lost_every_agent_at_0v(procs, fleet, how):
         sup = _supervisor(procs, f, "--no-arm", name="sup2")
     wait(lambda: "Traceback" not in procs.log(sup), 1, "supervisor alive")
     rearmed = _stays_disarmed(f, t1, 3.0, last_seq)
-    if how == "SIGKILL":  # the new supervisor runs with --no-arm: nobody may energise
-        assert not any(rearmed.values()), rearmed
+    # SIGKILL: the new supervisor runs with --no-arm. SIGSTOP: the woken runner sees its own
+    # stall and does not re-arm sets that went safe because it was lost. Nobody may energise.
+    assert not any(rearmed.values()), rearmed
     _report(f"supervisor {how} return", {"rearmed_by_returning_supervisor": rearmed})
     # arming again brings them back (so the check above could have failed)
     arm = procs.start("sma-supervisor", "arm", "--all", "--fleet", str(f.fleet_file), "--no-token",

@@ -88,3 +88,23 @@ def test_fleet_serves_channels_membrane_and_watchdog(procs, zenoh_router):
     counters = json.loads(next(ln for ln in out.splitlines() if ln.startswith("{")))
     assert counters["ao_invalid"] == 3 and counters["ao_timeouts"] >= 1
     assert counters["ao_ok"] >= seq * 0.9
+
+
+def test_fleet_cli_rejects_a_bad_disturbance() -> None:
+    from click.testing import CliRunner
+
+    from sim.cli_fleet import fleet
+
+    r = CliRunner().invoke(
+        fleet, ["--fleet", "x", "--connect", "tcp/127.0.0.1:1", "--disturbance", "volcano"]
+    )
+    assert r.exit_code != 0 and "--disturbance" in r.output and "Traceback" not in r.output
+
+
+def test_membrane_duty_bound_is_validated() -> None:
+    import pytest
+
+    from sim.fleet_server import FleetServerConfig
+
+    with pytest.raises(ValueError, match="membrane_max_duty"):
+        FleetServerConfig(membrane_max_duty=0.0).validate()

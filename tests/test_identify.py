@@ -238,4 +238,5 @@ def test_identified_inverse_is_usable_on_the_simulated_plant(kind, input_kind):
         ok.append(good)
         assert 0.0 <= u <= 7.0
     assert all(ok), ff.last_reason
-    assert info["fit_nrmse"] < 0.3
+    # the fit is masked to the useful range (5-95 % of the span): judge it there
+    assert info["focus_nrmse"] < 0.25, info

@@ -109,3 +109,54 @@ def test_stop_kills_an_agent_that_ignores_sigterm(tmp_path: Path) -> None:
     for pid in pids:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+def test_secured_fleet_gives_each_agent_its_own_identity(tmp_path: Path) -> None:
+    """`[zenoh] security = DIR`: the supervisor is `supervisor`, each agent `agent-<id>` with
+    its own password file (not copied into the agent file), every process a client."""
+    from supervisor.security import init_security
+
+    b = init_security("sec3", [0, 1, 2], tmp_path / "sec")
+    ff = tmp_path / "fleet.toml"
+    ff.write_text(
+        'fleet = "sec3"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\nsecurity = "sec"\n'
+        + "".join(f"[[set]]\nid = {i}\n" for i in range(3))
+    )
+    fleet = load_fleet(ff)
+    sup = fleet.zenoh.settings()
+    assert (sup.user, sup.mode, sup.password) == ("supervisor", "client", b.password("supervisor"))
+    text = agent_file_text(fleet, fleet.set_by_id(2), ["tcp/127.0.0.1:7447"])
+    assert b.password("agent-2") not in text  # only the path to its own secret
+    agent_file = tmp_path / "agent2.toml"
+    agent_file.write_text(text)
+    cfg = load_agent_config(agent_file)
+    assert cfg.zenoh.user == "agent-2" and cfg.zenoh.mode == "client"
+    assert cfg.zenoh.password == b.password("agent-2") != b.password("agent-1")
+
+
+def test_secured_fleet_rejects_peer_mode_and_a_missing_bundle(tmp_path: Path) -> None:
+    from supervisor.security import init_security
+    from supervisor.tomlfile import ConfigFileError
+
+    init_security("sec3", [0], tmp_path / "sec")
+    ff = tmp_path / "fleet.toml"
+    base = 'fleet = "sec3"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n'
+    ff.write_text(base + 'security = "sec"\nmode = "peer"\n[[set]]\nid = 0\n')
+    with pytest.raises(ConfigFileError, match=r"zenoh\.mode.*client"):
+        load_fleet(ff)
+    ff.write_text(base + 'security = "nope"\n[[set]]\nid = 0\n')
+    with pytest.raises(ConfigFileError, match=r"zenoh\.security"):
+        load_fleet(ff)
+
+
+def test_state_rate_sets_the_agents_state_decimation(tmp_path: Path) -> None:
+    ff = tmp_path / "fleet.toml"
+    ff.write_text(
+        'fleet = "f"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n'
+        "[[set]]\nid = 0\n[[set]]\nid = 1\nstate_rate_hz = 100\n"
+    )
+    fleet = load_fleet(ff)
+    for sid, every in ((0, 5), (1, 1)):
+        p = tmp_path / f"a{sid}.toml"
+        p.write_text(agent_file_text(fleet, fleet.set_by_id(sid), ["tcp/127.0.0.1:7447"]))
+        assert load_agent_config(p).state_every == every

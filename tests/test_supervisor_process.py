@@ -24,6 +24,7 @@ from supervisor.launcher import Launcher
 
 N = 20
 FLEET = "proc20"
+TUNED_GAINS = "{ kp_v_per_n = 7.52, ki_v_per_ns = 6.62, kt_v_per_n3 = 1.61 }"
 PLAN = """\
 name = "proc"
 rate_hz = 10
@@ -52,6 +53,9 @@ def _fleet_file(tmp: Path, ep: str) -> Path:
     # feedback only: identifying 20 models first would double the test's time (the demo
     # runs ff+pi-p3 with identified models)
     text += '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi-p3"\n'
+    # the gains of the documented tuning procedure (actuator_agent/tuning.py, PI-P3 under the
+    # 0.1 V command-noise bound), not the agent's conservative fallback (kp 0.8, ki 0.5)
+    text += f"gains = {TUNED_GAINS}\n"
     text += "limits = { tension_min_n = 0.0, tension_max_n = 15.0 }\n"
     for i in range(N):
         text += f"[[set]]\nid = {i}\n"
