@@ -14,7 +14,7 @@ import click
 from actuator_agent.clikit import fail
 
 #: the gates the FF rows are also run with (``--compare-gates``), beside the chosen one
-ALT_GATES = ("hard", "band", "off")
+ALT_GATES = ("hard", "band", "ramp", "off")
 
 
 def _load_plant(path: str | None) -> Any:
@@ -106,9 +106,8 @@ def _json_safe(x: Any) -> Any:
 @click.option(
     "--gate-band-n",
     type=click.FloatRange(min=1e-6, max=100.0),
-    default=0.1,
-    show_default=True,
-    help="Band of the band/ramp gates (N).",
+    default=None,
+    help="Band of the band/ramp gates (N). [default: 2x the gauge noise in N, 0.02 N]",
 )
 @click.option(
     "--no-gate",
@@ -136,7 +135,7 @@ def compare(
     model_file: str | None,
     seed: int,
     gate: str | None,
-    gate_band_n: float,
+    gate_band_n: float | None,
     no_gate: bool,
     compare_gates: bool,
     as_json: bool,
@@ -151,7 +150,12 @@ def compare(
     the FF rows again with the other gates and the command chatter of every row. Default:
     Maxwell on the estimated wire temperature with the thesis gate (best by measurement).
     """
-    from actuator_agent.experiment import ExperimentConfig, format_table, run_experiment
+    from actuator_agent.experiment import (
+        ExperimentConfig,
+        format_table,
+        noise_band_n,
+        run_experiment,
+    )
 
     plant = _load_plant(plant_file)
     model = None
@@ -172,7 +176,7 @@ def compare(
         input_kind=input_kind,
         seed=seed,
         ff_gate=gate,
-        ff_gate_band_n=gate_band_n,
+        ff_gate_band_n=(gate_band_n if gate_band_n is not None else noise_band_n(plant)),
         alt_gates=ALT_GATES if compare_gates else (),
     )
     with _progress(sys.stderr.isatty()) as cb:

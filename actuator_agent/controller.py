@@ -94,7 +94,7 @@ class ControllerConfig:
     limits: OutputLimits = field(default_factory=OutputLimits)
     observer: ObserverParams | None = None
     ff_gate: str = "hard"
-    ff_gate_band_n: float = 0.1
+    ff_gate_band_n: float = 0.02  # 2x the default set's gauge noise (0.01 N rms)
     ff_sync: str = "own"
     tension_min_n: float = -10.0
     tension_max_n: float = 100.0

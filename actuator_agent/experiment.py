@@ -71,6 +71,12 @@ INPUT_KINDS = ("voltage", "temperature")
 Progress = Callable[[str, int, int], None]
 
 
+def noise_band_n(plant: PlantParams) -> float:
+    """Band of the band/ramp gates: twice the gauge noise in newtons (0.02 N by default), so
+    the gate acts on tension errors the sensor can tell apart from noise."""
+    return 2.0 * plant.gauge_noise_v * plant.calib_n_per_v
+
+
 def freq_key(freq_hz: float) -> str:
     """JSON column name of a frequency: 4 significant digits ("0.0667" for 1/15 Hz)."""
     return f"{freq_hz:.4g}"
@@ -96,7 +102,7 @@ class ExperimentConfig:
     gains: dict[str, dict[str, float]] | None = None  # skip tuning when given
     tuning_evals: int = 40
     ff_gate: str = "hard"
-    ff_gate_band_n: float = 0.1
+    ff_gate_band_n: float = 0.02  # band/ramp gates: 2x the default gauge noise (0.01 N)
     # identification in the useful range: only samples whose tension lies within 5-95 % of the
     # record's span count in the residual (dead band, saturation and sag masked)
     ident_focus: tuple[float, float] | None = (0.05, 0.95)

@@ -2,8 +2,10 @@
 
 One default run (identify a Maxwell model on the estimated wire temperature from the 1/15 Hz
 open-loop record, tune feedback alone under the noise bound, 36 runs) is shared by every test
-here. Targets the default reaches are plain assertions; the one it does not reach (60 % at
-1/50 Hz) is xfail(strict=False) with the measured figures and the reason in the text.
+here, with the FF rows also run with the ramp gate. Targets the default reaches are plain
+assertions; the one it does not reach (60 % at 1/50 Hz with the thesis gate) is
+xfail(strict=False) with the measured figures and the reason in the text; the ramp-gate
+option reaches it (asserted).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def res():
-    return run_experiment(ExperimentConfig())
+    return run_experiment(ExperimentConfig(alt_gates=("ramp",)))
 
 
 def _red(res, ff, fb, col):
@@ -78,11 +80,23 @@ def test_ff_pi_p3_nrmse_at_1_50_hz_within_one_percent(res):
     "elsewhere); the gated FF removes them but leaves the gate's relay ripple (0.006-0.013 N "
     "over the cycle). Every other model: 26-49 %; an oracle FF (PI's own smoothed command, "
     "experiment.oracle_ff_rms) reaches 47 % gated and -33 % ungated, so 60 % would need "
-    "less ripple than the thesis gate makes (ungated, the default FF gives 4 %)",
+    "less ripple than the thesis gate makes (ungated, the default FF gives 4 %). The ramp "
+    "gate (band 0.02 N = 2x gauge noise) reaches 63 / 62 % (asserted below) but is 1.5x the "
+    "floor at 1/10 Hz, so it is not the default",
 )
 def test_feedforward_lowers_rms_by_60_percent_at_1_50_hz(res):
     assert _red(res, "ff+pi-p3", "pi-p3", "0.02") >= 0.60
     assert _red(res, "ff+pi", "pi", "0.02") >= 0.60
+
+
+def test_ramp_gate_option_lowers_rms_by_60_percent_at_1_50_hz(res):
+    """The smooth gate (FF faded over 2x the gauge noise above the setpoint) is the option
+    that meets the 1/50 Hz target; reported beside the thesis gate."""
+    ramp = res.extra["gates"]["ramp"]
+    assert 1.0 - ramp["ff+pi-p3"]["0.02"] / res.rms_n["pi-p3"]["0.02"] >= 0.60
+    assert 1.0 - ramp["ff+pi"]["0.02"] / res.rms_n["pi"]["0.02"] >= 0.60
+    for col in ("0.0667", "0.05", "0.04"):  # and it keeps the other reductions
+        assert 1.0 - ramp["ff+pi-p3"][col] / res.rms_n["pi-p3"][col] >= 0.50
 
 
 def test_ff_pi_p3_within_1_3x_of_the_floor_at_1_10_hz(res):
@@ -101,7 +115,7 @@ def test_chatter_is_reported_per_row(res):
     """The command chatter (u minus its 0.5 s moving average) is in the report: the thesis
     gate's price is visible beside its RMS gain."""
     ch = res.extra["chatter_v"]
-    assert set(ch) == set(CONTROLLERS)
+    assert set(CONTROLLERS) <= set(ch)
     for row in CONTROLLERS:
         assert all(math.isfinite(v) and v >= 0 for v in ch[row].values())
     assert ch["pi"]["0.0667"] < 0.5  # the tuning bound keeps FB alone quiet
