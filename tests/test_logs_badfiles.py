@@ -66,13 +66,22 @@ EXPECT = {
 }
 
 
-@pytest.mark.parametrize("kind", sorted(EXPECT))
-@pytest.mark.parametrize("cmd", COMMANDS, ids=lambda c: c[0] + ("-json" if "--json" in c else ""))
+# combinations that are not errors by design: `info` summarises truncated files and foreign
+# schemas (tested below), and `replay` republishes any channel
+NOT_ERRORS = {
+    ("info", "truncated"), ("info", "unknown_schema"), ("info", "future_schema"),
+    ("replay", "unknown_schema"), ("replay", "future_schema"),
+}  # fmt: skip
+CASES = [
+    pytest.param(kind, cmd, id=f"{cmd[0]}{'-json' if '--json' in cmd else ''}-{kind}")
+    for cmd in COMMANDS
+    for kind in sorted(EXPECT)
+    if (cmd[0], kind) not in NOT_ERRORS
+]
+
+
+@pytest.mark.parametrize(("kind", "cmd"), CASES)
 def test_bad_file_clear_error_nonzero_exit(files, kind, cmd, tmp_path) -> None:
-    if cmd[0] == "info" and kind in ("truncated", "unknown_schema", "future_schema"):
-        pytest.skip("info summarises these (see the tests below)")
-    if cmd[0] == "replay" and kind in ("unknown_schema", "future_schema"):
-        pytest.skip("replay republishes any channel")
     args = [cmd[0], str(files[kind]), *[a.format(tmp=tmp_path) for a in cmd[1:]]]
     r = CliRunner().invoke(cli, args)
     assert r.exit_code != 0, r.output
