@@ -305,13 +305,12 @@ class ControlLoop:
         fatal = [f for f in faults if f in FATAL_READING_FAULTS]
         if fatal and self.lifecycle.mode is not Mode.FAULT:
             self.go_safe(fatal[0], f"DAQ reports {', '.join(fatal)}", retryable=False)
-        elif not reading.ok:
-            # not energised: this tick writes 0 V anyway; energised: go_safe writes it now
-            if self.lifecycle.energised:
-                self.go_safe(
-                    faults[0] if faults else "daq_read_error",
-                    f"bad DAQ reading: {', '.join(faults)}",
-                )
+        elif not reading.ok and self.lifecycle.energised:
+            # energised: go_safe writes 0 V now (not energised: this tick writes 0 V anyway)
+            self.go_safe(
+                faults[0] if faults else "daq_read_error",
+                f"bad DAQ reading: {', '.join(faults)}",
+            )
 
     # ------------------------------------------------------------------ running
 
