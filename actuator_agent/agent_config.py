@@ -20,21 +20,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from actuator_agent.controller import KINDS as CONTROLLER_KINDS
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.zsession import ZenohSettings
-
-CONTROLLER_KINDS = (
-    "ff",
-    "pi",
-    "pi-p3",
-    "pid",
-    "pid-p3",
-    "ff+pi",
-    "ff+pi-p3",
-    "ff+pid",
-    "ff+pid-p3",
-    "bang-bang",
-)
 
 
 class ConfigError(ValueError):

@@ -39,22 +39,12 @@ from pathlib import Path
 from typing import Any
 
 from actuator_agent import wire
+from actuator_agent.controller import KINDS as CONTROLLER_KINDS
 from actuator_agent.zsession import ZenohSettings
 from supervisor.tomlfile import ConfigFileError, find_line, is_finite_number, load_toml
 
 DAQ_BACKENDS = ("zenoh-sim", "sim", "nidaqmx")
-CONTROLLERS = (
-    "ff",
-    "pi",
-    "pi-p3",
-    "pid",
-    "pid-p3",
-    "ff+pi",
-    "ff+pi-p3",
-    "ff+pid",
-    "ff+pid-p3",
-    "bang-bang",
-)
+CONTROLLERS = CONTROLLER_KINDS  # owned by actuator_agent.controller
 POLICIES = ("hold", "abort", "continue")
 GAIN_KEYS = ("kp_v_per_n", "ki_v_per_ns", "kd_v_s_per_n", "kt_v_per_n3")
 LIMIT_KEYS = (
