@@ -1,9 +1,10 @@
 """Logs benchmarks: recorder throughput and loss through zenoh, MCAP -> rerun conversion.
 
-- ``recorder_msgs_per_s``: one publisher process sends State messages as fast as it can
-  (reliable, CongestionControl.BLOCK) through a router to an ``sma-logs record`` process;
-  messages written / time from first to last receive. Zero loss is checked (the figure is
-  reported as 0 if any message is missing).
+- ``recorder_msgs_per_s``: two publisher processes send State messages as fast as they can
+  (reliable, CongestionControl.BLOCK, one key each) through a router to an ``sma-logs record``
+  process (one publisher alone is slower than the recorder); messages written / time while all
+  publishers were being received. Zero loss is checked (the figure is reported as 0 if any
+  message is missing).
 - ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets, default
   congestion control DROP as agents use for state) for LOGS_BENCH_LOSS_S seconds (default 60);
   published minus recorded.
@@ -99,39 +100,61 @@ def _result(p: subprocess.Popen) -> dict:
     return json.loads(lines[-1])
 
 
-def recorder_throughput(n: int = 300_000) -> Result:
+def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
+    """Sustained zero-loss rate of the recorder under the load of several publishers.
+
+    One publisher process alone cannot saturate the recorder, so ``publishers`` processes
+    each burst ``n / publishers`` States on their own key; the rate is counted over the window
+    where all of them were being received (from the latest first message to the earliest last
+    one), so start-up skew between the publishers does not dilute it.
+    """
+    import numpy as np
+
     from logs.reader import walk
 
+    per_pub = n // publishers
     with tempfile.TemporaryDirectory() as d:
         ep = f"tcp/127.0.0.1:{_port()}"
         out = Path(d) / "tp.mcap"
         with _router(ep):
             rec = _start_recorder(ep, out, Path(d) / "rec.log")
             try:
-                sent = _result(_publish(ep, "--burst", str(n), "--sets", "1"))
+                procs = [
+                    _publish(ep, "--burst", str(per_pub), "--sets", "1", "--set-offset", str(i))
+                    for i in range(publishers)
+                ]
+                sent = [_result(p) for p in procs]
                 time.sleep(1.0)
             finally:
                 _stop(rec)
-        lt_min, lt_max, count = [None], [None], [0]
+        times: dict[int, list[np.ndarray]] = {}
 
         def on_batch(s, b) -> None:
-            count[0] += len(b)
-            lo, hi = int(b.log_time.min()), int(b.log_time.max())
-            lt_min[0] = lo if lt_min[0] is None else min(lt_min[0], lo)
-            lt_max[0] = hi if lt_max[0] is None else max(lt_max[0], hi)
+            for cid in np.unique(b.channel_id).tolist():
+                times.setdefault(cid, []).append(b.log_time[b.channel_id == cid])
 
         walk(out, on_batch)
-    span = (lt_max[0] - lt_min[0]) / 1e9
-    lost = sent["published"] - count[0]
-    rate = count[0] / span if span > 0 and lost == 0 else 0.0
+    per_chan = [np.concatenate(v) for v in times.values()]
+    count = sum(int(t.shape[0]) for t in per_chan)
+    published = sum(x["published"] for x in sent)
+    lost = published - count
+    offered = sum(x["published"] / x["elapsed_s"] for x in sent)
+    rate, span = 0.0, 0.0
+    if len(per_chan) == publishers:
+        lo = max(int(t.min()) for t in per_chan)
+        hi = min(int(t.max()) for t in per_chan)
+        span = (hi - lo) / 1e9
+        inside = sum(int(((t >= lo) & (t <= hi)).sum()) for t in per_chan)
+        if span > 0 and lost == 0:
+            rate = inside / span
     return Result(
         "recorder_msgs_per_s",
         rate,
         "msg/s",
         target=50_000,
         better="higher",
-        note=f"{count[0]} of {sent['published']} recorded in {span:.2f} s; "
-        f"publisher {sent['published'] / sent['elapsed_s']:.0f} msg/s; lost {lost}",
+        note=f"{count} of {published} recorded from {publishers} publishers; all active for "
+        f"{span:.2f} s; publishers offered {offered:.0f} msg/s in total; lost {lost}",
     )
 
 

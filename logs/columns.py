@@ -10,8 +10,11 @@ that fail validation are counted per topic and left out; raw channels are skippe
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -202,7 +205,11 @@ def _reason(spec: _Spec, code: int) -> str:
     ][c]
 
 
-def _fast(spec: _Spec, b: Batch, rows: np.ndarray, accs: dict[int, _Acc], chan: np.ndarray):
+def _fast_compute(spec: _Spec, b: Batch, rows: np.ndarray) -> tuple:
+    """Parse and check one batch's messages of one fast type: (col, reason).
+
+    Touches no shared state, so it runs in worker threads (the kernel releases the GIL).
+    """
     km, kl, kinds, req, lo, hi = _ARGS[spec.msg_type]
     starts = np.ascontiguousarray(b.data_start[rows])
     ends = np.ascontiguousarray(b.data_end[rows])
@@ -255,22 +262,54 @@ def _fast(spec: _Spec, b: Batch, rows: np.ndarray, accs: dict[int, _Acc], chan: 
             kind = b'"' if name in spec.strs else b"["
             reason[(reason == 0) & pj & (first != kind)] = 8 + 4 * j + 1
             col[name] = txt
+    return col, reason
+
+
+def _fast_store(
+    spec: _Spec,
+    b: Batch,
+    rows: np.ndarray,
+    col: dict[str, np.ndarray],
+    reason: np.ndarray,
+    accs: dict[int, _Acc],
+) -> None:
+    """Append the valid rows of one computed batch to their channels' accumulators.
+
+    One stable sort by channel per batch, then contiguous slices (views) per channel, instead
+    of a boolean mask and a copy per channel and column.
+    """
+    chan = b.channel_id[rows]
     ok = reason == 0
-    uniq = np.unique(chan)
-    for cid in uniq.tolist():
-        acc = accs[cid]
-        sel = chan == cid if uniq.size > 1 else np.ones(chan.shape[0], bool)
-        good = sel & ok
-        nb = int(sel.sum() - good.sum())
-        if nb:
-            acc.bad(nb, _reason(spec, int(reason[sel & ~ok][0])))
-        if not good.any():
-            continue
-        r = rows[good]
-        acc.add("_log_time", b.log_time[r])
-        acc.add("_publish_time", b.publish_time[r])
+    if not ok.all():
+        for cid in np.unique(chan[~ok]).tolist():
+            sel = (chan == cid) & ~ok
+            accs[cid].bad(int(sel.sum()), _reason(spec, int(reason[sel][0])))
+        keep = np.flatnonzero(ok)
+        rows, chan = rows[keep], chan[keep]
+        col = {k: v[keep] for k, v in col.items()}
+    if rows.shape[0] == 0:
+        return
+    if chan.shape[0] > 1 and np.any(chan[1:] != chan[:-1]):
+        order = np.argsort(chan, kind="stable")
+        rows, chan = rows[order], chan[order]
+        col = {k: v[order] for k, v in col.items()}
+        cuts = np.flatnonzero(chan[1:] != chan[:-1]) + 1
+    else:
+        cuts = np.zeros(0, np.int64)
+    lt = b.log_time[rows]
+    pt = b.publish_time[rows]
+    bounds = [0, *cuts.tolist(), int(rows.shape[0])]
+    for a, e in itertools.pairwise(bounds):
+        acc = accs[int(chan[a])]
+        acc.add("_log_time", lt[a:e])
+        acc.add("_publish_time", pt[a:e])
         for name, v in col.items():
-            acc.add(name, v[good])
+            acc.add(name, v[a:e])
+
+
+def _fast(spec: _Spec, b: Batch, rows: np.ndarray, accs: dict[int, _Acc]) -> None:
+    col, reason = _fast_compute(spec, b, rows)
+    _fast_store(spec, b, rows, col, reason, accs)
 
 
 def load(
@@ -302,7 +341,9 @@ def load(
             m = np.isin(b.channel_id, ids)
             if m.any():
                 rows = np.flatnonzero(m)
-                _fast(SPECS[t], b, rows, accs, b.channel_id[rows])
+                spec = SPECS[t]
+                pending.append((spec, b, rows, pool.submit(_fast_compute, spec, b, rows)))
+        drain(2 * workers)
         slow = np.flatnonzero(
             np.isin(b.channel_id, [c for c, ty in chan_type.items() if ty not in FAST_TYPES])
         )
@@ -318,7 +359,24 @@ def load(
             acc.add("_log_time", b.log_time[i : i + 1])
             acc.add("_publish_time", b.publish_time[i : i + 1])
 
-    s = walk(path, on_batch)
+    # fast-type batches are parsed in worker threads while the main thread reads and
+    # decompresses the next chunks; results are stored in file order (FIFO)
+    workers = max(1, min(4, os.cpu_count() or 1))
+    pending: deque[tuple] = deque()
+
+    def drain(limit: int) -> None:
+        while len(pending) > limit:
+            spec, b, rows, fut = pending.popleft()
+            col, reason = fut.result()
+            _fast_store(spec, b, rows, col, reason, accs)
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="logs-load") as pool:
+        try:
+            s = walk(path, on_batch)
+            drain(0)
+        finally:
+            for *_, fut in pending:
+                fut.cancel()
     if s.truncated and not allow_truncated:
         raise RecordingError(truncated_hint(s))
     require_sma(s)

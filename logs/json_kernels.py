@@ -26,7 +26,7 @@ _POW10 = np.array([10.0**i for i in range(23)], dtype=np.float64)
 # --------------------------------------------------------------------------- chunk records
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def scan_chunk(buf: np.ndarray) -> tuple:
     """Split the records of a decompressed chunk.
 
@@ -616,7 +616,7 @@ def parse_numbers_ref(texts: list[bytes | None]) -> list[float | None]:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def gather_text(buf: np.ndarray, spans: np.ndarray, width: int) -> np.ndarray:
     """Copy each span into a fixed-width zero-padded row (n, width) (longer spans are cut)."""
     n = spans.shape[0]

@@ -13,7 +13,10 @@ import io
 import json
 import os
 import struct
+import threading
+from collections import deque
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -173,7 +176,14 @@ def _parse_inner(cls, body: bytes, where: str):
         raise RecordingError(f"{where}: damaged {cls.__name__} record: {e!r}") from None
 
 
-_ZSTD = zstandard.ZstdDecompressor()
+_TLS = threading.local()  # a ZstdDecompressor is not safe to share between threads
+
+
+def _zstd() -> zstandard.ZstdDecompressor:
+    d = getattr(_TLS, "zstd", None)
+    if d is None:
+        d = _TLS.zstd = zstandard.ZstdDecompressor()
+    return d
 
 
 def _decompress(chunk: Chunk, where: str) -> bytes:
@@ -189,7 +199,7 @@ def _decompress(chunk: Chunk, where: str) -> bytes:
 
 def _decompress_raw(chunk: Chunk, where: str) -> bytes:
     if chunk.compression == "zstd":
-        return _ZSTD.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        return _zstd().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
     if chunk.compression == "":
         return chunk.data
     if chunk.compression == "lz4":
@@ -201,6 +211,15 @@ def _decompress_raw(chunk: Chunk, where: str) -> bytes:
             ) from None
         return lz4.frame.decompress(chunk.data)
     raise RecordingError(f"{where}: unknown chunk compression {chunk.compression!r}")
+
+
+_WORKERS = max(1, min(4, os.cpu_count() or 1))
+
+
+def _decode_chunk(chunk: Chunk, where: str) -> tuple[bytes, tuple]:
+    """Decompress and scan one chunk (runs in a worker thread)."""
+    data = _decompress(chunk, where)
+    return data, jk.scan_chunk(np.frombuffer(data, np.uint8))
 
 
 _RECORD_TYPES = {
@@ -296,76 +315,114 @@ def walk(
         if on_batch is not None:
             on_batch(s, b)
 
-    with open(p, "rb") as f:
-        f.seek(len(MAGIC))
-        for op, body, err in _records(f, s.size_bytes):
-            if err:
-                s.truncated = True
-                s.problem = err
-                break
-            s.bytes_read = f.tell()
-            try:
-                rec = _parse_record(_RECORD_TYPES[op], body)
-            except RecordingError:
-                raise
-            except Exception as e:  # a damaged record: keep what was read before it
-                s.truncated = True
-                s.problem = f"damaged record (opcode 0x{op:02x}) at byte {s.bytes_read}: {e}"
-                break
-            if isinstance(rec, Header):
-                s.library, s.profile = rec.library, rec.profile
-            elif isinstance(rec, Schema):
-                add_schema(rec)
-            elif isinstance(rec, Channel):
-                add_channel(rec)
-            elif isinstance(rec, Chunk):
-                s.chunk_count += 1
-                data = _decompress(rec, f"{p} chunk {s.chunk_count}")
-                buf = np.frombuffer(data, np.uint8)
-                _n, op_, rs, re_, cid, seq, lt, pt, ds = jk.scan_chunk(buf)
-                # schemas and channels may live inside chunks (before their messages)
-                is_msg = op_ == jk.OP_MESSAGE
-                for i in np.flatnonzero(~is_msg).tolist():
-                    inner = data[int(rs[i]) : int(re_[i])]
-                    where = f"{p} chunk {s.chunk_count}"
-                    if op_[i] == OP_SCHEMA:
-                        add_schema(_parse_inner(Schema, inner, where))
-                    elif op_[i] == OP_CHANNEL:
-                        add_channel(_parse_inner(Channel, inner, where))
-                if is_msg.any():
-                    emit(
-                        Batch(
-                            buf,
-                            data,
-                            cid[is_msg],
-                            seq[is_msg],
-                            lt[is_msg],
-                            pt[is_msg],
-                            ds[is_msg],
-                            re_[is_msg],
-                        )
-                    )
-            elif isinstance(rec, Message):
-                raw = bytes(rec.data)
-                emit(
-                    Batch(
-                        np.frombuffer(raw, np.uint8),
-                        raw,
-                        np.array([rec.channel_id], np.int64),
-                        np.array([rec.sequence], np.int64),
-                        np.array([rec.log_time], np.int64),
-                        np.array([rec.publish_time], np.int64),
-                        np.array([0], np.int64),
-                        np.array([len(raw)], np.int64),
-                    )
+    def finish_chunk(data: bytes, scanned: tuple, where: str) -> None:
+        buf = np.frombuffer(data, np.uint8)
+        _n, op_, rs, re_, cid, seq, lt, pt, ds = scanned
+        # schemas and channels may live inside chunks (before their messages)
+        is_msg = op_ == jk.OP_MESSAGE
+        for i in np.flatnonzero(~is_msg).tolist():
+            inner = data[int(rs[i]) : int(re_[i])]
+            if op_[i] == OP_SCHEMA:
+                add_schema(_parse_inner(Schema, inner, where))
+            elif op_[i] == OP_CHANNEL:
+                add_channel(_parse_inner(Channel, inner, where))
+        if is_msg.all():
+            emit(Batch(buf, data, cid, seq, lt, pt, ds, re_))
+        elif is_msg.any():
+            emit(
+                Batch(
+                    buf,
+                    data,
+                    cid[is_msg],
+                    seq[is_msg],
+                    lt[is_msg],
+                    pt[is_msg],
+                    ds[is_msg],
+                    re_[is_msg],
                 )
-            elif isinstance(rec, Attachment):
-                s.attachments.append(rec)
-            elif isinstance(rec, Metadata):
-                s.metadata[rec.name] = dict(rec.metadata)
-            elif isinstance(rec, Footer):
-                s.closed_cleanly = True
-                break
+            )
+
+    def handle(rec) -> bool:
+        """Apply one non-chunk record in file order; True at the footer."""
+        if isinstance(rec, Header):
+            s.library, s.profile = rec.library, rec.profile
+        elif isinstance(rec, Schema):
+            add_schema(rec)
+        elif isinstance(rec, Channel):
+            add_channel(rec)
+        elif isinstance(rec, Message):
+            raw = bytes(rec.data)
+            emit(
+                Batch(
+                    np.frombuffer(raw, np.uint8),
+                    raw,
+                    np.array([rec.channel_id], np.int64),
+                    np.array([rec.sequence], np.int64),
+                    np.array([rec.log_time], np.int64),
+                    np.array([rec.publish_time], np.int64),
+                    np.array([0], np.int64),
+                    np.array([len(raw)], np.int64),
+                )
+            )
+        elif isinstance(rec, Attachment):
+            s.attachments.append(rec)
+        elif isinstance(rec, Metadata):
+            s.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Footer):
+            s.closed_cleanly = True
+            return True
+        return False
+
+    # chunks are decompressed and scanned in worker threads (zstd and the kernel release the
+    # GIL) a few chunks ahead; every record is still applied on this thread in file order
+    pending: deque[tuple] = deque()
+
+    def drain(limit: int) -> None:
+        while len(pending) > limit:
+            item = pending.popleft()
+            if item[0] == "chunk":
+                data, scanned = item[1].result()
+                finish_chunk(data, scanned, item[2])
+            else:
+                handle(item[1])
+
+    with (
+        open(p, "rb") as f,
+        ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="mcap-read") as pool,
+    ):
+        try:
+            f.seek(len(MAGIC))
+            for op, body, err in _records(f, s.size_bytes):
+                if err:
+                    s.truncated = True
+                    s.problem = err
+                    break
+                s.bytes_read = f.tell()
+                try:
+                    rec = _parse_record(_RECORD_TYPES[op], body)
+                except RecordingError:
+                    raise
+                except Exception as e:  # a damaged record: keep what was read before it
+                    s.truncated = True
+                    s.problem = f"damaged record (opcode 0x{op:02x}) at byte {s.bytes_read}: {e}"
+                    break
+                if isinstance(rec, Chunk):
+                    s.chunk_count += 1
+                    where = f"{p} chunk {s.chunk_count}"
+                    pending.append(("chunk", pool.submit(_decode_chunk, rec, where), where))
+                    drain(2 * _WORKERS)
+                elif isinstance(rec, Footer):
+                    drain(0)
+                    handle(rec)
+                    break
+                else:
+                    pending.append(("rec", rec))
+                    drain(2 * _WORKERS)
+            drain(0)
+        finally:
+            for item in pending:
+                if item[0] == "chunk":
+                    item[1].cancel()
     if not s.closed_cleanly and not s.truncated:
         s.truncated = True
         s.problem = s.problem or "file ends without a footer"

@@ -35,11 +35,14 @@ DEAD = "dead"
 
 
 @njit(cache=True)
-def fleet_run(states, params, volts, alive, u, k_nom, offset, a_mat, n_steps, dt_s, coupled):
+def fleet_run(states, params, volts, alive, u, k_nom, offset, a_t, n_steps, dt_s, coupled):
     """Advance all sets ``n_steps`` plant steps in lockstep, holding ``volts`` (in place).
 
     After every step the attachment displacements take one relaxation sweep
     ``u = A (T + K u) + offset``; its fixed point is ``S (u - u_th) = T`` (module doc).
+    ``a_t`` is ``A`` transposed (C-contiguous): the mat-vec runs column by column, so every
+    ``u[i]`` still sums ``offset[i] + A[i, 0] x[0] + A[i, 1] x[1] + ...`` in that order (same
+    rounding as the row-wise loop) while the inner loop over ``i`` vectorises.
     """
     n = states.shape[0]
     x = np.empty(n)
@@ -52,10 +55,11 @@ def fleet_run(states, params, volts, alive, u, k_nom, offset, a_mat, n_steps, dt
                 x[i] = 0.0
         if coupled:
             for i in range(n):
-                acc = offset[i]
-                for j in range(n):
-                    acc += a_mat[i, j] * x[j]
-                u[i] = acc
+                u[i] = offset[i]
+            for j in range(n):
+                xj = x[j]
+                for i in range(n):
+                    u[i] += a_t[j, i] * xj
 
 
 def fleet_step_ref(plants, volts, alive, u, u_th, s_mat, a_mat, dt_s) -> None:
@@ -125,7 +129,7 @@ class SimFleet:
         # compile / load the kernel now, never on the caller's control path
         fleet_run(
             self._states.copy(), self._p, np.zeros(n_sets), self._alive, self._u.copy(),
-            self._k, self._offset, self._a, 1, self.dt_s, self.membrane is not None,
+            self._k, self._offset, self._a_t, 1, self.dt_s, self.membrane is not None,
         )  # fmt: skip
 
     # ----------------------------------------------------------------- state
@@ -156,9 +160,11 @@ class SimFleet:
         self._k = np.ascontiguousarray(k)
         if self.membrane is None:
             self._a = np.zeros((n, n))
+            self._a_t = self._a
             self._offset = np.zeros(n)
             return
         self._a = np.ascontiguousarray(np.linalg.inv(self._s + np.diag(k)))
+        self._a_t = np.ascontiguousarray(self._a.T)  # fleet_run's column-wise mat-vec
         self._offset = np.ascontiguousarray(self._a @ (self._s @ self._u_th))
 
     @property
@@ -247,7 +253,7 @@ class SimFleet:
             return
         fleet_run(
             self._states, self._p, np.ascontiguousarray(v), self._alive, self._u, self._k,
-            self._offset, self._a, n, self.dt_s, self.membrane is not None,
+            self._offset, self._a_t, n, self.dt_s, self.membrane is not None,
         )  # fmt: skip
         self._steps_done += n
 

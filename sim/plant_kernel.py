@@ -82,7 +82,17 @@ P_CAL_N_PER_V = 29
 P_NOISE_V = 30
 P_ADC_RANGE_V = 31
 P_ADC_LSB_V = 32
-N_PARAMS = 33
+# derived constants, precomputed at pack time so the kernel does not redo them every step
+P_INV_R_CONV = 33  # 1 / R_conv
+P_DR_OHM = 34  # R_A - R_M
+P_T0K4 = 35  # (T0 + 273.15)^4
+P_INV_MC = 36  # 1 / (m c)
+P_DE_PA = 37  # E_M - E_A
+P_DALPHA = 38  # alpha_M - alpha_A
+P_NAK = 39  # n A / k_beam
+P_INV_C = 40  # 1 / C
+P_NA_M2 = 41  # n A (stress -> tension)
+N_PARAMS = 42
 
 SIGMA_SB = 5.670374419e-8  # Stefan-Boltzmann, W/(m2 K4)
 KELVIN = 273.15
@@ -134,6 +144,16 @@ def pack_params(p: PlantParams) -> np.ndarray:
     a[P_NOISE_V] = p.gauge_noise_v
     a[P_ADC_RANGE_V] = p.adc_range_v
     a[P_ADC_LSB_V] = 2.0 * p.adc_range_v / (2.0**p.adc_bits)
+    a[P_INV_R_CONV] = 1.0 / a[P_R_CONV_OHM]
+    a[P_DR_OHM] = a[P_R_A_OHM] - a[P_R_M_OHM]
+    t0k2 = (a[P_T0_C] + KELVIN) * (a[P_T0_C] + KELVIN)
+    a[P_T0K4] = t0k2 * t0k2
+    a[P_INV_MC] = 1.0 / a[P_MC_J_K]
+    a[P_DE_PA] = a[P_E_M_PA] - a[P_E_A_PA]
+    a[P_DALPHA] = a[P_ALPHA_M] - a[P_ALPHA_A]
+    a[P_NAK] = a[P_N_WIRES] * a[P_AREA_M2] / a[P_K_BEAM]
+    a[P_INV_C] = 1.0 / a[P_C_PA_K]
+    a[P_NA_M2] = a[P_N_WIRES] * a[P_AREA_M2]
     return a
 
 
@@ -142,23 +162,39 @@ def pack_params(p: PlantParams) -> np.ndarray:
 
 @njit(cache=True, inline="always")
 def _stress(p, xi, temp_c, disp_m):
-    """Wire stress (Pa) and its partial derivatives d/dxi, d/dT at fixed assembly."""
-    de = p[P_E_M_PA] - p[P_E_A_PA]
+    """Wire stress (Pa), its partial derivatives d/dxi, d/dT at fixed assembly, and
+    1 / (L0 + n A E(xi) / k_b) (reused by the caller while xi does not change)."""
+    de = p[P_DE_PA]
     e = p[P_E_A_PA] + xi * de
-    dalpha = p[P_ALPHA_M] - p[P_ALPHA_A]
+    dalpha = p[P_DALPHA]
     alpha = p[P_ALPHA_A] + xi * dalpha
     l0 = p[P_L0_M]
     dtemp = temp_c - p[P_T0_C]
     num = p[P_C_ASSEMBLY_M] - disp_m - l0 * (p[P_EPS_L] * xi + alpha * dtemp)
+    nak = p[P_NAK]
+    inv_den = 1.0 / (l0 + nak * e)
     if num <= 0.0:
-        return 0.0, 0.0, 0.0
-    nak = p[P_N_WIRES] * p[P_AREA_M2] / p[P_K_BEAM]
-    den = l0 + nak * e
-    sigma = e * num / den
+        return 0.0, 0.0, 0.0, inv_den
+    sigma = e * num * inv_den
     dnum_dxi = -l0 * (p[P_EPS_L] + dalpha * dtemp)
-    dsig_dxi = (de * num + e * dnum_dxi) / den - e * num * nak * de / (den * den)
-    dsig_dt = -e * l0 * alpha / den
-    return sigma, dsig_dxi, dsig_dt
+    dsig_dxi = ((de * num + e * dnum_dxi) - sigma * nak * de) * inv_den
+    dsig_dt = -e * l0 * alpha * inv_den
+    return sigma, dsig_dxi, dsig_dt, inv_den
+
+
+@njit(cache=True, inline="always")
+def _stress_only(p, xi, temp_c, disp_m, xi_old, inv_den_old):
+    """Wire stress (Pa) alone (no derivatives), same formula as :func:`_stress`; reuses
+    ``inv_den_old`` (computed at ``xi_old``) when ``xi == xi_old`` instead of dividing again."""
+    e = p[P_E_A_PA] + xi * p[P_DE_PA]
+    alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
+    l0 = p[P_L0_M]
+    num = p[P_C_ASSEMBLY_M] - disp_m - l0 * (p[P_EPS_L] * xi + alpha * (temp_c - p[P_T0_C]))
+    if num <= 0.0:
+        return 0.0
+    if xi == xi_old:
+        return e * num * inv_den_old
+    return e * num / (l0 + p[P_NAK] * e)
 
 
 @njit(cache=True, inline="always")
@@ -185,9 +221,14 @@ def _cool_k(p, te):
     return 0.5 * (1.0 - c), 0.5 * p[P_A_M] * s
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath={"contract"}, inline="always")
 def step_set(state, p, voltage_v, attach_disp_m, dt_s):
-    """Advance one set by one fixed step ``dt_s`` in place (see module docstring)."""
+    """Advance one set by one fixed step ``dt_s`` in place (see module docstring).
+
+    Inlined into its njit callers (``fleet_run``, ``run_steps``, ...): the call itself cost
+    as much as the physics. Only FMA contraction is allowed (no nnan/ninf: NaN volts must
+    still map to 0 V); results stay within 1e-12 relative of ``step_set_ref``.
+    """
     temp = state[S_TEMP_C]
     xi = state[S_XI]
     # electrical
@@ -196,21 +237,19 @@ def step_set(state, p, voltage_v, attach_disp_m, dt_s):
         u = 0.0
     if u > p[P_U_MAX_V]:
         u = p[P_U_MAX_V]
-    cur = u / p[P_R_CONV_OHM]
-    res = p[P_R_M_OHM] + (p[P_R_A_OHM] - p[P_R_M_OHM]) * (1.0 - xi)
+    cur = u * p[P_INV_R_CONV]
+    res = p[P_R_M_OHM] + p[P_DR_OHM] * (1.0 - xi)
     power = cur * cur * res
     # thermal, without latent heat (added implicitly below)
     tk = temp + KELVIN
     t0 = p[P_T0_C]
-    t0k = t0 + KELVIN
     tk2 = tk * tk
-    t0k2 = t0k * t0k
-    q_loss = p[P_HA_W_K] * (temp - t0) + p[P_RAD_W_K4] * (tk2 * tk2 - t0k2 * t0k2)
-    t_star = temp + dt_s * (power - q_loss) / p[P_MC_J_K]
+    q_loss = p[P_HA_W_K] * (temp - t0) + p[P_RAD_W_K4] * (tk2 * tk2 - p[P_T0K4])
+    t_star = temp + dt_s * (power - q_loss) * p[P_INV_MC]
     # trial effective temperature at frozen xi -> direction, reversal bookkeeping
-    sig, dsig_dxi, dsig_dt = _stress(p, xi, t_star, attach_disp_m)
-    cc = p[P_C_PA_K]
-    te_trial = t_star - sig / cc
+    sig, dsig_dxi, dsig_dt, inv_den = _stress(p, xi, t_star, attach_disp_m)
+    inv_c = p[P_INV_C]
+    te_trial = t_star - sig * inv_c
     te_prev = state[S_TE_C]
     mode = state[S_MODE]
     if te_trial > te_prev and mode < 0.0:
@@ -231,11 +270,11 @@ def step_set(state, p, voltage_v, attach_disp_m, dt_s):
         f = 1.0 - scale * k
         df = -scale * dk
     lam = p[P_LAMBDA_K]
-    dte_dxi = lam - (dsig_dxi + dsig_dt * lam) / cc
+    dte_dxi = lam - (dsig_dxi + dsig_dt * lam) * inv_c
     hp = 1.0 - df * dte_dxi
-    if hp < 1.0:
-        hp = 1.0
-    dxi = -(xi - f) / hp
+    dxi = -(xi - f)
+    if hp > 1.0:  # hp is clamped to >= 1; dividing by exactly 1 is skipped (same result)
+        dxi = dxi / hp
     if mode > 0.0:
         if dxi > 0.0:
             dxi = 0.0
@@ -247,13 +286,13 @@ def step_set(state, p, voltage_v, attach_disp_m, dt_s):
     elif xi_new > 1.0:
         xi_new = 1.0
     temp_new = t_star + lam * (xi_new - xi)
-    sig_new, _, _ = _stress(p, xi_new, temp_new, attach_disp_m)
+    sig_new = _stress_only(p, xi_new, temp_new, attach_disp_m, xi, inv_den)
     state[S_TEMP_C] = temp_new
     state[S_XI] = xi_new
     state[S_MODE] = mode
-    state[S_TE_C] = temp_new - sig_new / cc
+    state[S_TE_C] = temp_new - sig_new * inv_c
     state[S_STRESS_PA] = sig_new
-    state[S_TENSION_N] = sig_new * p[P_N_WIRES] * p[P_AREA_M2]
+    state[S_TENSION_N] = sig_new * p[P_NA_M2]
     if temp_new > state[S_TMAX_C]:
         state[S_TMAX_C] = temp_new
     if temp_new > p[P_T_DAMAGE_C]:
