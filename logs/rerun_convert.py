@@ -102,7 +102,39 @@ def send_state(rec: rr.RecordingStream, set_id: int, cols: dict[str, np.ndarray]
     return n
 
 
+_LUTS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _lut(cmap: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) uint8 table of a matplotlib colormap and its 'bad' (NaN) colour, built once."""
+    lut = _LUTS.get(cmap)
+    if lut is None:
+        import matplotlib
+
+        cm = matplotlib.colormaps[cmap]
+        table = (cm(np.arange(cm.N))[:, :3] * 255).astype(np.uint8)
+        bad = (np.asarray(cm.get_bad())[:3] * 255).astype(np.uint8)
+        lut = _LUTS[cmap] = (table, bad)
+    return lut
+
+
 def _rgb(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
+    """Values normalised to [0, 1] then coloured; same bins as ``colormap(x)`` (x * N, floor,
+    1.0 into the last bin) via a cached table, since calling matplotlib per image dominated."""
+    a = np.asarray(values, float).reshape(n, n)
+    lo, hi = float(np.nanmin(a)), float(np.nanmax(a))
+    x = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
+    table, bad = _lut(cmap)
+    nan = np.isnan(x)
+    idx = np.clip(np.where(nan, 0.0, x) * table.shape[0], 0, table.shape[0] - 1).astype(np.intp)
+    out = table[idx]
+    if nan.any():
+        out[nan] = bad
+    return out
+
+
+def _rgb_ref(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
+    """Reference of :func:`_rgb`: matplotlib's colormap call."""
     import matplotlib
 
     a = np.asarray(values, float).reshape(n, n)

@@ -166,3 +166,20 @@ def test_web_viewer_renders_in_headless_chromium(recording, tmp_path) -> None:
     assert stats["distinct_colours"] > 200, stats
     assert stats["std"] > 10, stats
     assert stats["series_pixels"] >= 500, stats
+
+
+def test_rgb_lookup_table_matches_matplotlib_colormap() -> None:
+    """The cached colour table gives the same pixels as calling matplotlib (NaN, flat maps)."""
+    import numpy as np
+
+    from logs.rerun_convert import _rgb, _rgb_ref
+
+    rng = np.random.default_rng(0)
+    for cmap in ("viridis", "magma"):
+        for k in range(30):
+            v = rng.normal(size=400) * rng.uniform(0.1, 1e6)
+            if k % 5 == 0:
+                v[rng.integers(0, 400, 5)] = np.nan
+            if k % 7 == 0:
+                v[:] = 3.0
+            assert np.array_equal(_rgb(v, 20, cmap), _rgb_ref(v, 20, cmap)), (cmap, k)
