@@ -24,6 +24,9 @@ class ZenohSettings:
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ENDPOINT])
     listen: list[str] = field(default_factory=list)
     lease_ms: int = 1000
+    # how long a link may stay blocked (BLOCK congestion control) before it is closed;
+    # None: 500 ms for routers, 5000 ms (zenoh's default) otherwise
+    block_close_ms: int | None = None
     user: str | None = None
     password: str | None = None
     # TLS (optional): paths to PEM files
@@ -53,8 +56,12 @@ def make_config(settings: ZenohSettings | None = None, **overrides: object) -> z
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/delay", "0")
     c.insert_json5("transport/link/tx/lease", str(int(s.lease_ms)))
+    close_ms = (
+        s.block_close_ms if s.block_close_ms is not None else (500 if s.mode == "router" else 5000)
+    )
     c.insert_json5(
-        "transport/link/tx/queue/congestion_control/block/wait_before_close", str(500_000)
+        "transport/link/tx/queue/congestion_control/block/wait_before_close",
+        str(int(close_ms) * 1000),
     )
     c.insert_json5("connect/endpoints", json.dumps(list(s.connect)))
     c.insert_json5("listen/endpoints", json.dumps(list(s.listen)))
