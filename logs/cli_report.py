@@ -67,10 +67,13 @@ def report(
     if as_json:
         click.echo(json.dumps(rep, indent=2))
         return
+    import shutil
+
     from rich.console import Console
     from rich.table import Table
 
-    con = Console()
+    # the per-set table has 14 columns: give it room when the output is a pipe or a log file
+    con = Console(width=max(shutil.get_terminal_size((160, 40)).columns, 160))
     fl = rep["fleet"]
     con.print(
         f"[bold]{path}[/]: {fl['n_sets']} sets, {fl['duration_s']:.1f} s, mean RMS error "
