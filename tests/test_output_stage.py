@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from actuator_agent.controller import KINDS as CONTROLLER_KINDS
 from actuator_agent.observer import ObserverParams
 from actuator_agent.output_stage import (
     FAULT_BAD_COMMAND,
@@ -176,20 +177,7 @@ def _model(name):
 
 @settings(max_examples=40, deadline=None)
 @given(
-    kind=st.sampled_from(
-        [
-            "ff",
-            "pi",
-            "pi-p3",
-            "pid",
-            "pid-p3",
-            "ff+pi",
-            "ff+pi-p3",
-            "ff+pid",
-            "ff+pid-p3",
-            "bang-bang",
-        ]
-    ),
+    kind=st.sampled_from(CONTROLLER_KINDS),  # every controller kind the agent accepts
     model=st.sampled_from(["voltage", "temperature"]),
     gains=st.tuples(*(st.floats(min_value=0.0, max_value=1e3) for _ in range(4))),
     ticks=st.lists(st.tuples(wild_floats, wild_floats, st.booleans()), min_size=1, max_size=40),
