@@ -537,22 +537,38 @@ class _Recompute:
         self._conn = None
         self._thread: threading.Thread | None = None
         self._out: tuple[str, object] | None = None
+        self._lock = threading.Lock()
+        self._cancelled = False
 
     def start(self) -> None:
+        """Launch in a helper thread: pickling the solver (membrane factorisations) and
+        spawning a process took 1-1.5 s, long enough on the setpoint loop to trip every
+        agent's setpoint watchdog (measured in the full demo)."""
+        self._t0 = time.monotonic()
+        self._thread = threading.Thread(target=self._launch, daemon=True, name="flatness")
+        self._thread.start()
+
+    def _launch(self) -> None:
         import pickle
 
-        self._t0 = time.monotonic()
         try:
             pickle.dumps(self.solver)
             picklable = True
         except Exception:
             picklable = False
-        if picklable:
-            import multiprocessing as mp
+        if not picklable:
+            try:
+                self._out = ("ok", np.asarray(self.solver(*self.args), dtype=float))
+            except Exception as e:
+                self._out = ("error", repr(e)[:500])
+            return
+        import multiprocessing as mp
 
-            ctx = mp.get_context("spawn")
-            parent, child = ctx.Pipe(duplex=False)
-            self._conn = parent
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=False)
+        with self._lock:
+            if self._cancelled:
+                return
             self._proc = ctx.Process(
                 target=_recompute_worker,
                 args=(child, self.solver, self.args),
@@ -560,33 +576,22 @@ class _Recompute:
                 name="flatness-recompute",
             )
             self._proc.start()
-            child.close()
-        else:
-
-            def work() -> None:
-                try:
-                    self._out = ("ok", np.asarray(self.solver(*self.args), dtype=float))
-                except Exception as e:
-                    self._out = ("error", repr(e)[:500])
-
-            self._thread = threading.Thread(target=work, daemon=True, name="flatness")
-            self._thread.start()
+        child.close()
+        try:
+            out = parent.recv()
+        except (EOFError, OSError):
+            self._proc.join(timeout=5.0)
+            out = ("error", f"the recompute process exited ({self._proc.exitcode})")
+        finally:
+            parent.close()
+        self._out = out
+        self._proc.join(timeout=10.0)
 
     def done(self) -> bool:
-        if self._out is not None:
-            return True
-        if self._conn is not None:
-            if self._conn.poll():
-                try:
-                    self._out = self._conn.recv()
-                except EOFError:
-                    self._out = ("error", "the recompute process died")
-            elif self._proc is not None and not self._proc.is_alive():
-                self._out = ("error", f"the recompute process exited ({self._proc.exitcode})")
-        if self._out is not None:
+        # never joins here: a spawned process can take a second to exit after answering, and
+        # done() runs on the setpoint loop (the helper thread reaps the process)
+        if self._out is not None and not self.seconds:
             self.seconds = time.monotonic() - self._t0
-            if self._proc is not None:
-                self._proc.join(timeout=1.0)
         return self._out is not None
 
     def result(self) -> np.ndarray:
@@ -598,6 +603,8 @@ class _Recompute:
 
     def cancel(self) -> None:
         """Stop a running worker process (a thread just finishes in the background)."""
+        with self._lock:
+            self._cancelled = True
         if self._proc is not None and self._proc.is_alive():
             self._proc.terminate()
             self._proc.join(timeout=2.0)
