@@ -159,45 +159,26 @@ class PreisachModel:
             cum[: self._cum.shape[0]] = self._cum
             self._vals, self._cum = vals, cum
 
+    def _advance(self, u: np.ndarray, out: np.ndarray) -> None:
+        """Advance the staircase over ``u`` (capacity already ensured), outputs into ``out``."""
+        pk.staircase_run(
+            u, self.u_min, self.inv_d, self._vals, self._cum, self._istate, self._fstate,
+            self.S, self.RC, self.CC, self.mu, out,
+        )  # fmt: skip
+
     def run(self, u: np.ndarray) -> np.ndarray:
         """Outputs for the input array ``u`` from the current state (state advances)."""
         u = np.ascontiguousarray(u, dtype=np.float64)
         self._ensure_capacity(u.shape[0])
         out = np.empty(u.shape[0])
-        pk.staircase_run(
-            u,
-            self.u_min,
-            self.inv_d,
-            self._vals,
-            self._cum,
-            self._istate,
-            self._fstate,
-            self.S,
-            self.RC,
-            self.CC,
-            self.mu,
-            out,
-        )
+        self._advance(u, out)
         return out
 
     def step(self, x: float) -> float:
         """One sample."""
         self._ensure_capacity(1)
         self._one_in[0] = x
-        pk.staircase_run(
-            self._one_in,
-            self.u_min,
-            self.inv_d,
-            self._vals,
-            self._cum,
-            self._istate,
-            self._fstate,
-            self.S,
-            self.RC,
-            self.CC,
-            self.mu,
-            self._one_out,
-        )
+        self._advance(self._one_in, self._one_out)
         return float(self._one_out[0])
 
     @property
