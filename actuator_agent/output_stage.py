@@ -11,6 +11,17 @@ limit (thesis Table 1.1).
 Priorities, strongest first: not armed / bad request -> 0 V; hard ceiling u_max; thermal
 ceiling (cuts to 0 V when even u_min would overheat); slew limit; u_min floor. Going to 0 V
 (disarm, estop, cut) is never slew limited; arming starts the slew from u_min.
+
+Over-temperature is handled in two stages, like a drive's I^2t protection: the thermal
+ceiling first *derates* the command so the estimate cannot pass ``max_temperature_c``
+(fault ``thermal_derate``, the loop keeps running); if the estimate then stays within
+``THERMAL_TRIP_BAND_C`` of the limit for ``thermal_trip_s`` (a setpoint the wire cannot hold
+within its temperature limit, or a wire heated by something else), the stage cuts to 0 V
+with fault ``over_temperature``, which the loop turns into the safe state and an event. The
+cut latches until the estimate has cooled ``THERMAL_RESET_C`` below the limit, so the stage
+never pulses the wire at its limit even on its own.
+Holding an SMA wire at its thermal limit for long is what ages it, so derating alone is not
+a safe steady state.
 """
 
 from __future__ import annotations
@@ -31,16 +42,24 @@ FAULT_BAD_COMMAND = "bad_command"
 FAULT_THERMAL_DERATE = "thermal_derate"
 FAULT_OVER_TEMPERATURE = "over_temperature"
 
+#: how close to ``max_temperature_c`` counts as "at the limit" for the trip timer
+THERMAL_TRIP_BAND_C = 1.0
+#: after a trip, the estimate must fall this far below ``max_temperature_c`` before current
+#: may flow again
+THERMAL_RESET_C = 10.0
+
 
 @dataclass(frozen=True)
 class OutputLimits:
-    """Limits of one channel. ``max_temperature_c=None`` disables the thermal observer."""
+    """Limits of one channel. ``max_temperature_c=None`` disables the thermal observer;
+    ``thermal_trip_s=None`` keeps derating without ever tripping (not recommended)."""
 
     u_min_v: float = 1.0
     u_max_v: float = 7.0
     slew_v_per_s: float = 600.0
     max_temperature_c: float | None = 150.0
     thermal_horizon_s: float = 0.5
+    thermal_trip_s: float | None = 5.0
 
     def __post_init__(self) -> None:
         for name in ("u_min_v", "u_max_v", "slew_v_per_s", "thermal_horizon_s"):
@@ -62,6 +81,14 @@ class OutputLimits:
                 f"OutputLimits: slew_v_per_s={self.slew_v_per_s!r} and thermal_horizon_s="
                 f"{self.thermal_horizon_s!r} must be > 0"
             )
+        trip = self.thermal_trip_s
+        if trip is not None and (
+            isinstance(trip, bool)
+            or not isinstance(trip, (int, float))
+            or not math.isfinite(trip)
+            or trip <= 0
+        ):
+            raise ValueError(f"OutputLimits.thermal_trip_s: a number > 0 or None, got {trip!r}")
         t = self.max_temperature_c
         if t is not None and (
             isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t)
@@ -89,7 +116,17 @@ _F_OVER = (FAULT_OVER_TEMPERATURE,)
 class OutputStage:
     """Clamp, slew-limit and thermally derate one channel's command (see module doc)."""
 
-    __slots__ = ("faults", "limits", "observer", "voltage_v")
+    __slots__ = (
+        "_hot_s",
+        "_reset_c",
+        "_trip_c",
+        "_trip_s",
+        "_tripped",
+        "faults",
+        "limits",
+        "observer",
+        "voltage_v",
+    )
 
     def __init__(self, limits: OutputLimits, observer_params: ObserverParams | None = None) -> None:
         self.limits = limits
@@ -102,6 +139,15 @@ class OutputStage:
             )
         self.voltage_v = 0.0
         self.faults: tuple[str, ...] = _NO_FAULTS
+        self._hot_s = 0.0  # how long the estimate has been at the limit
+        self._trip_c = (
+            math.inf
+            if limits.max_temperature_c is None or limits.thermal_trip_s is None
+            else limits.max_temperature_c - THERMAL_TRIP_BAND_C
+        )
+        self._trip_s = math.inf if limits.thermal_trip_s is None else limits.thermal_trip_s
+        self._reset_c = self._trip_c + THERMAL_TRIP_BAND_C - THERMAL_RESET_C
+        self._tripped = False
 
     @property
     def temperature_c(self) -> float:
@@ -112,6 +158,8 @@ class OutputStage:
         """0 V, estimate back to ambient (use only when the wire is known to be cold)."""
         self.voltage_v = 0.0
         self.faults = _NO_FAULTS
+        self._hot_s = 0.0
+        self._tripped = False
         if self.observer is not None:
             self.observer.reset()
 
@@ -141,10 +189,11 @@ class OutputStage:
                     if c < hi:
                         hi = c
                         faults = _F_DERATE
-                if hi < lo:
-                    # even u_min would overheat the wire: cut the current
+                if hi < lo or self._tripped or self._hot_s >= self._trip_s:
+                    # even u_min would overheat the wire, or it sat at the limit too long
                     v = 0.0
                     faults = _F_OVER
+                    self._tripped = True
                 else:
                     prev = self.voltage_v if self.voltage_v > lo else lo
                     step = lim.slew_v_per_s * dt_s
@@ -168,4 +217,11 @@ class OutputStage:
         self.faults = faults
         if self.observer is not None:
             self.observer.update(v, dt_s)
+            t_c = self.observer.temperature_c
+            if t_c >= self._trip_c:
+                self._hot_s += dt_s
+            else:
+                self._hot_s = 0.0
+            if self._tripped and t_c < self._reset_c:
+                self._tripped = False
         return v

@@ -12,6 +12,7 @@ whole fan-out, which on 2 cores is dominated by waking 20 processes). Lost messa
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -28,6 +29,7 @@ from bench.common import Result
 N_AGENTS = 20
 RATE_HZ = 50.0
 DURATION_S = float(os.environ.get("SMA_BENCH_FANOUT_S", "20"))
+ROUTER = os.environ.get("SMA_BENCH_FANOUT_ROUTER", "inproc")  # inproc | process
 FLEET = "benchfan"
 
 
@@ -37,9 +39,44 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def fanout() -> list[Result]:
+@contextlib.contextmanager
+def _router(ep: str, where: str):
+    """The router: hosted in this (the supervisor's) process, or its own process."""
+    if where == "inproc":
+        from supervisor.cli_fleet import hosted_router
+
+        with hosted_router([ep]):
+            yield
+        return
+    p = subprocess.Popen(
+        [str(Path(sys.executable).parent / "sma-supervisor"), "router", "--listen", ep],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        host, port = ep.split("/")[1].rsplit(":", 1)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                socket.create_connection((host, int(port)), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        yield
+    finally:
+        p.send_signal(signal.SIGINT)
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+
+
+def fanout(
+    n_agents: int = N_AGENTS, duration_s: float = DURATION_S, router: str = ROUTER
+) -> list[Result]:
     from actuator_agent.zsession import ZenohSettings
-    from supervisor.cli_fleet import hosted_router
     from supervisor.client import SupervisorClient
 
     ep = f"tcp/127.0.0.1:{_free_port()}"
@@ -48,8 +85,8 @@ def fanout() -> list[Result]:
     procs: list[subprocess.Popen] = []
     tick_starts: dict[int, int] = {}
     try:
-        with hosted_router([ep]):
-            for i in range(N_AGENTS):
+        with _router(ep, router):
+            for i in range(n_agents):
                 procs.append(
                     subprocess.Popen(
                         [
@@ -68,26 +105,26 @@ def fanout() -> list[Result]:
                     )
                 )
             with SupervisorClient(
-                FLEET, range(N_AGENTS), ZenohSettings(mode="client", connect=[ep]), hold_token=True
+                FLEET, range(n_agents), ZenohSettings(mode="client", connect=[ep]), hold_token=True
             ) as c:
-                missing = c.view.wait_live(range(N_AGENTS), 60.0)
+                missing = c.view.wait_live(range(n_agents), 60.0)
                 # receivers publish no state; liveliness tokens suffice here
                 deadline = time.monotonic() + 60
                 while time.monotonic() < deadline:
                     with c.view._lock:
                         tok = [i for i, s in c.view._slots.items() if s.token]
-                    if len(tok) == N_AGENTS:
+                    if len(tok) == n_agents:
                         break
                     time.sleep(0.05)
                 else:
                     raise RuntimeError(f"receivers not up: {missing}")
                 time.sleep(1.0)  # let subscriptions propagate
                 period = 1.0 / RATE_HZ
-                n_ticks = int(DURATION_S * RATE_HZ)
+                n_ticks = int(duration_s * RATE_HZ)
                 t_next = time.monotonic()
                 for k in range(n_ticks):
                     t0 = time.time_ns()
-                    for i in range(N_AGENTS):
+                    for i in range(n_agents):
                         seq = c.send_setpoint(i, 5.0 + 0.001 * (k % 100), plan_t_ns=k)
                     tick_starts[seq] = t0  # seqs are equal across sets per tick
                     t_next += period
@@ -106,7 +143,7 @@ def fanout() -> list[Result]:
     last_rx: dict[int, int] = {}
     counts: dict[int, int] = {}
     per_msg = []
-    for i in range(N_AGENTS):
+    for i in range(n_agents):
         f = tmp / f"rx_{i}.csv"
         rows = (
             np.loadtxt(f, delimiter=",", dtype=np.int64, ndmin=2)
@@ -118,15 +155,15 @@ def fanout() -> list[Result]:
             last_rx[seq] = max(last_rx.get(seq, 0), int(rx))
             counts[seq] = counts.get(seq, 0) + 1
             per_msg.append((rx - t_ns) / 1e6)
-    complete = [s for s in tick_starts if counts.get(s, 0) == N_AGENTS]
+    complete = [s for s in tick_starts if counts.get(s, 0) == n_agents]
     lat = np.array([(last_rx[s] - tick_starts[s]) / 1e6 for s in complete])
-    lost = sum(N_AGENTS - counts.get(s, 0) for s in tick_starts)
+    lost = sum(n_agents - counts.get(s, 0) for s in tick_starts)
     pm = np.asarray(per_msg)
     note = (
-        f"{len(tick_starts)} ticks x {N_AGENTS} receiver processes at {RATE_HZ:g} Hz, "
+        f"{len(tick_starts)} ticks x {n_agents} receiver processes at {RATE_HZ:g} Hz, "
         f"publish -> receipt per message; {lost} messages lost"
     )
-    note_last = "tick start -> the last of the 20 receipts (the whole fan-out)"
+    note_last = f"tick start -> the last of the {n_agents} receipts (the whole fan-out)"
     return [
         Result("setpoint_fanout_p50_ms", float(np.percentile(pm, 50)), "ms", 1.0, "lower", note),
         Result("setpoint_fanout_p99_ms", float(np.percentile(pm, 99)), "ms", None, "lower", note),

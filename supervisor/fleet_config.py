@@ -52,6 +52,7 @@ LIMIT_KEYS = (
     "u_max_v",
     "slew_v_per_s",
     "max_temperature_c",
+    "thermal_trip_s",
     "tension_min_n",
     "tension_max_n",
     "setpoint_timeout_s",

@@ -26,7 +26,13 @@ from pathlib import Path
 from supervisor.fleet_config import FleetConfig, SetConfig
 
 EventFn = Callable[[str, str, str, dict], None]  # (kind, message, level, detail)
-_OUTPUT_LIMIT_KEYS = ("u_min_v", "u_max_v", "slew_v_per_s", "max_temperature_c")
+_OUTPUT_LIMIT_KEYS = (
+    "u_min_v",
+    "u_max_v",
+    "slew_v_per_s",
+    "max_temperature_c",
+    "thermal_trip_s",
+)
 
 
 def _pdeathsig() -> None:  # runs in the child between fork and exec

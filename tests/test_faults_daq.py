@@ -120,17 +120,21 @@ def test_daq_fault_goes_safe_with_an_event(zenoh_router, fault):
         close()
 
 
-def test_over_temperature_estimate_derates_and_never_exceeds(zenoh_router):
+def test_over_temperature_estimate_derates_then_goes_safe(zenoh_router):
     """An unreachable setpoint (12 N) with a low wire-temperature limit (45 C): the output
-    stage derates so the estimate never passes the limit, the tick carries the
-    ``thermal_derate`` fault, and the voltage stays inside [0, u_max]."""
-    _node, daq, _events, put, tick, close = make_agent(zenoh_router, {"max_temperature_c": 45.0})
+    stage first derates (the estimate never passes the limit, ``thermal_derate`` on the tick),
+    then, after ``thermal_trip_s`` at the limit, the agent goes safe with an
+    ``over_temperature`` fault event and writes nothing but 0 V from then on."""
+    trip_s = 3.0
+    _node, daq, events, put, tick, close = make_agent(
+        zenoh_router, {"max_temperature_c": 45.0, "thermal_trip_s": trip_s}
+    )
     try:
         put("arm")
         put("sp", tension_n=12.0)
         tick()
-        t_max, derated_at, v = 0.0, None, []
-        for k in range(6000):  # 60 s simulated
+        t_max, derated_at, safe_at, v = 0.0, None, None, []
+        for k in range(3000):  # 30 s simulated
             if k % 10 == 0:
                 put("sp", tension_n=12.0)
             rec = tick()
@@ -138,10 +142,21 @@ def test_over_temperature_estimate_derates_and_never_exceeds(zenoh_router):
             v.append(daq.last_voltage_v)
             if derated_at is None and "thermal_derate" in rec.faults:
                 derated_at = k
+            if safe_at is None and _node.loop.mode in (Mode.SAFE, Mode.FAULT):
+                safe_at = k
         assert derated_at is not None, "never derated"
+        assert safe_at is not None, "derated for 30 s without going safe"
         assert t_max <= 45.0 + 1e-6, t_max
         assert all(0.0 <= x <= 7.0 for x in v)
+        assert (safe_at - derated_at) * PERIOD_NS / 1e9 >= trip_s - 0.5
+        assert set(v[safe_at:]) == {0.0}
+        wait_for(
+            lambda: [e for e in events if "over_temperature" in (e.message + str(e.detail))],
+            5,
+            "an over_temperature event",
+        )
         print(f"over-temperature estimate: derating from tick {derated_at} "
-              f"({derated_at * PERIOD_NS / 1e9:.1f} s), max estimate {t_max:.2f} C")  # fmt: skip
+              f"({derated_at * PERIOD_NS / 1e9:.2f} s), safe at tick {safe_at} "
+              f"({safe_at * PERIOD_NS / 1e9:.2f} s), max estimate {t_max:.2f} C")  # fmt: skip
     finally:
         close()

@@ -18,7 +18,10 @@ from actuator_agent.observer import ObserverParams
 from actuator_agent.output_stage import (
     FAULT_BAD_COMMAND,
     FAULT_OVER_TEMPERATURE,
+    FAULT_THERMAL_DERATE,
     HARD_MAX_V,
+    THERMAL_RESET_C,
+    THERMAL_TRIP_BAND_C,
     OutputLimits,
     OutputStage,
 )
@@ -40,6 +43,7 @@ limits_st = st.builds(
     slew_v_per_s=st.floats(min_value=1.0, max_value=1e4),
     max_temperature_c=st.one_of(st.none(), st.floats(min_value=40.0, max_value=300.0)),
     thermal_horizon_s=st.floats(min_value=0.01, max_value=5.0),
+    thermal_trip_s=st.one_of(st.none(), st.floats(min_value=0.01, max_value=30.0)),
 )
 
 
@@ -111,7 +115,7 @@ def test_over_temperature_estimate_cuts_the_current():
     """Holding 7 V would heat the wire to about 250 C; the observer caps it at the limit."""
     p = ObserverParams()
     assert p.steady_temperature_c(7.0) > 200.0
-    lim = OutputLimits(max_temperature_c=120.0)
+    lim = OutputLimits(max_temperature_c=120.0, thermal_trip_s=None)  # derate only
     stage = OutputStage(lim, p)
     vs, temps = [], []
     for _ in range(3000):
@@ -127,10 +131,45 @@ def test_over_temperature_estimate_cuts_the_current():
     assert stage.faults == (FAULT_OVER_TEMPERATURE,)
 
 
+def test_estimate_held_at_the_limit_trips_to_zero_volts():
+    """Derating first; after ``thermal_trip_s`` at the limit the stage cuts to 0 V with
+    ``over_temperature`` (the loop's safe state), and a cooled wire may be energised again."""
+    lim = OutputLimits(max_temperature_c=120.0, thermal_trip_s=2.0)
+    stage = OutputStage(lim)
+    dt = 0.01
+    vs, temps, faults = [], [], []
+    for _ in range(6000):
+        vs.append(stage.apply(7.0, True, dt))
+        temps.append(stage.temperature_c)
+        faults.append(stage.faults)
+    assert max(temps) <= 120.0 + 1e-6
+    first_derate = faults.index((FAULT_THERMAL_DERATE,))
+    first_trip = faults.index((FAULT_OVER_TEMPERATURE,))
+    at_limit = next(k for k, t in enumerate(temps) if t >= 120.0 - THERMAL_TRIP_BAND_C)
+    assert first_derate < first_trip
+    # tripped once the estimate had sat in the band for the trip time (one tick of slack)
+    assert (first_trip - at_limit) * dt == pytest.approx(2.0, abs=2 * dt)
+    # latched at 0 V until the estimate has cooled THERMAL_RESET_C below the limit
+    cooled = next(k for k in range(first_trip, len(temps)) if temps[k] < 120.0 - THERMAL_RESET_C)
+    assert cooled > first_trip + 5
+    assert all(v == 0.0 for v in vs[first_trip : cooled + 1])
+    assert all(f == (FAULT_OVER_TEMPERATURE,) for f in faults[first_trip : cooled + 1])
+    assert vs[cooled + 1] > 0.0  # then current may flow again (the loop has gone safe anyway)
+    stage.reset()
+    assert stage.apply(7.0, True, dt) == 7.0
+
+
+def test_thermal_trip_disabled_without_observer():
+    stage = OutputStage(OutputLimits(max_temperature_c=None, thermal_trip_s=1.0))
+    assert all(stage.apply(7.0, True, 0.01) == 7.0 for _ in range(1000))
+
+
 @pytest.mark.parametrize(
     "kw",
     [
         {"u_max_v": 8.0},
+        {"thermal_trip_s": 0.0},
+        {"thermal_trip_s": math.nan},
         {"u_min_v": 5.0, "u_max_v": 4.0},
         {"u_min_v": -0.5},
         {"slew_v_per_s": 0.0},
