@@ -4,7 +4,7 @@
 - ``membrane_solve_s``: one assembly + factorisation + solve of that system (linear model).
 - ``membrane_wrinkle_s``: the converged wrinkle state for uniform 6 N.
 - ``sim_fleet_realtime_factor``: simulated seconds per wall second, 20 sets + membrane
-  coupling at the 1 ms plant step.
+  coupling at the 1 ms plant step (median of 9 one-call advances of 20 s, steady state).
 - ``flatness_plan_s``: one flatness plan (screening, confirmation, and the best uniform
   setpoint confirmed for comparison) on the default film; ``flatness_recompute_s``: the
   run-time recompute when a set is lost (no comparison solve).
@@ -13,14 +13,50 @@
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bench.common import Result, median_time_s
 
+if TYPE_CHECKING:
+    from sim.fleet import SimFleet
+    from sim.membrane import Membrane
+
+
+FLEET_VOLTS_V = 2.0 + 4.0 * np.linspace(0.0, 1.0, 20)  # cold .. hot, some mid-transformation
+
+
+def fleet_realtime_factor(
+    mem: Membrane, sim_s: float = 20.0, repeats: int = 9
+) -> tuple[Result, SimFleet]:
+    """``sim_fleet_realtime_factor`` on the film ``mem``: median over ``repeats`` calls of
+    ``advance(volts, sim_s)`` (one numba call each) after one untimed call of the same length
+    (kernel loaded at construction, thermal transient over: steady state). Returns the
+    Result and the fleet, so a test can check what was simulated."""
+    from sim.fleet import SimFleet
+
+    fleet = SimFleet(membrane=mem)
+    if fleet.n_sets != 20 or fleet.membrane is None:
+        raise ValueError(f"fleet benchmark needs 20 coupled sets, got {fleet.n_sets}")
+
+    def advance() -> None:
+        fleet.advance(FLEET_VOLTS_V, sim_s)
+
+    wall = median_time_s(advance, repeats=repeats)
+    res = Result(
+        "sim_fleet_realtime_factor",
+        sim_s / wall,
+        "x",
+        target=1000.0,
+        better="higher",
+        note=f"20 sets + coupling, {fleet.dt_s * 1e3:g} ms step, median of {repeats} x "
+        f"{sim_s:g} s held",
+    )
+    return res, fleet
+
 
 def run() -> list[Result]:
-    from sim.fleet import SimFleet
     from sim.membrane import Membrane, MembraneConfig
     from supervisor.flatness import compute_flatness_setpoints
 
@@ -57,24 +93,7 @@ def run() -> list[Result]:
         )
     )
 
-    fleet = SimFleet(membrane=mem)
-    volts = 2.0 + 4.0 * np.linspace(0.0, 1.0, 20)
-    sim_s = 20.0
-
-    def fleet_run() -> None:
-        fleet.advance(volts, sim_s)
-
-    wall = median_time_s(fleet_run, repeats=5)
-    out.append(
-        Result(
-            "sim_fleet_realtime_factor",
-            sim_s / wall,
-            "x",
-            target=1000.0,
-            better="higher",
-            note="20 sets + coupling, 1 ms step",
-        )
-    )
+    out.append(fleet_realtime_factor(mem)[0])
 
     compute_flatness_setpoints("dead-set:7", membrane=mem, compare_uniform=False)  # fields
     for name, compare, note in (

@@ -21,7 +21,8 @@ in series so each carries the converter current, mechanically in parallel):
 
 State layout (``S_*`` indices into the state array, length ``N_STATE``) and the packed
 parameter layout (``P_*``, length ``N_PARAMS``) are the binding interface for
-``sim.fleet`` (MEMBRANE), which calls ``step_set`` inside its own njit loop.
+``sim.fleet`` (MEMBRANE), which calls ``step_row`` on its 2-D arrays inside its own njit
+loop.
 """
 
 from __future__ import annotations
@@ -160,116 +161,155 @@ def pack_params(p: PlantParams) -> np.ndarray:
 # ============================ numba kernel ============================
 
 
+# The helpers below take scalars, not the parameter array, and ``step_row`` reads its rows
+# into locals first and writes the state back in one block at the end. Reason: numba inlines
+# ``inline="always"`` functions at IR level, binding every array argument to a new variable
+# with an atomic incref/decref; LLVM's refcount pruning drops the pair only when the array's
+# last use sits in a single block. Array accesses inside branches kept three such pairs
+# (function calls with atomic adds) per set-step in ``fleet_run``, about a fifth of its time.
+
+
 @njit(cache=True, inline="always")
-def _stress(p, xi, temp_c, disp_m):
+def _stress(de, e_a, dalpha, alpha_a, l0, t0, c_asm, eps_l, nak, xi, temp_c, disp_m):
     """Wire stress (Pa), its partial derivatives d/dxi, d/dT at fixed assembly, and
-    1 / (L0 + n A E(xi) / k_b) (reused by the caller while xi does not change)."""
-    de = p[P_DE_PA]
-    e = p[P_E_A_PA] + xi * de
-    dalpha = p[P_DALPHA]
-    alpha = p[P_ALPHA_A] + xi * dalpha
-    l0 = p[P_L0_M]
-    dtemp = temp_c - p[P_T0_C]
-    num = p[P_C_ASSEMBLY_M] - disp_m - l0 * (p[P_EPS_L] * xi + alpha * dtemp)
-    nak = p[P_NAK]
+    1 / (L0 + n A E(xi) / k_b) (reused by the caller while xi does not change).
+    Arguments: the ``P_DE_PA .. P_NAK`` parameters (see ``step_row``), then the state."""
+    e = e_a + xi * de
+    alpha = alpha_a + xi * dalpha
+    dtemp = temp_c - t0
+    num = c_asm - disp_m - l0 * (eps_l * xi + alpha * dtemp)
     inv_den = 1.0 / (l0 + nak * e)
     if num <= 0.0:
         return 0.0, 0.0, 0.0, inv_den
     sigma = e * num * inv_den
-    dnum_dxi = -l0 * (p[P_EPS_L] + dalpha * dtemp)
+    dnum_dxi = -l0 * (eps_l + dalpha * dtemp)
     dsig_dxi = ((de * num + e * dnum_dxi) - sigma * nak * de) * inv_den
     dsig_dt = -e * l0 * alpha * inv_den
     return sigma, dsig_dxi, dsig_dt, inv_den
 
 
 @njit(cache=True, inline="always")
-def _stress_only(p, xi, temp_c, disp_m, xi_old, inv_den_old):
+def _stress_only(
+    de, e_a, dalpha, alpha_a, l0, t0, c_asm, eps_l, nak, xi, temp_c, disp_m, xi_old, inv_den_old
+):
     """Wire stress (Pa) alone (no derivatives), same formula as :func:`_stress`; reuses
     ``inv_den_old`` (computed at ``xi_old``) when ``xi == xi_old`` instead of dividing again."""
-    e = p[P_E_A_PA] + xi * p[P_DE_PA]
-    alpha = p[P_ALPHA_A] + xi * p[P_DALPHA]
-    l0 = p[P_L0_M]
-    num = p[P_C_ASSEMBLY_M] - disp_m - l0 * (p[P_EPS_L] * xi + alpha * (temp_c - p[P_T0_C]))
+    e = e_a + xi * de
+    alpha = alpha_a + xi * dalpha
+    num = c_asm - disp_m - l0 * (eps_l * xi + alpha * (temp_c - t0))
     if num <= 0.0:
         return 0.0
     if xi == xi_old:
         return e * num * inv_den_old
-    return e * num / (l0 + p[P_NAK] * e)
+    return e * num / (l0 + nak * e)
 
 
 @njit(cache=True, inline="always")
-def _heat_g(p, te):
+def _heat_g(as_c, af_c, a_a, te):
     """Heating shape g_A(Te) in [0, 1] (1 below As, 0 above Af) and its derivative."""
-    if te <= p[P_AS_C]:
+    if te <= as_c:
         return 1.0, 0.0
-    if te >= p[P_AF_C]:
+    if te >= af_c:
         return 0.0, 0.0
-    c = math.cos(p[P_A_A] * (te - p[P_AS_C]))
+    c = math.cos(a_a * (te - as_c))
     s = math.sqrt(max(0.0, 1.0 - c * c))  # argument in (0, pi): sin >= 0
-    return 0.5 * (c + 1.0), -0.5 * p[P_A_A] * s
+    return 0.5 * (c + 1.0), -0.5 * a_a * s
 
 
 @njit(cache=True, inline="always")
-def _cool_k(p, te):
+def _cool_k(mf_c, ms_c, a_m, te):
     """Cooling shape k_M(Te) in [0, 1] (1 above Ms, 0 below Mf) and its derivative."""
-    if te >= p[P_MS_C]:
+    if te >= ms_c:
         return 1.0, 0.0
-    if te <= p[P_MF_C]:
+    if te <= mf_c:
         return 0.0, 0.0
-    c = math.cos(p[P_A_M] * (te - p[P_MF_C]))
+    c = math.cos(a_m * (te - mf_c))
     s = math.sqrt(max(0.0, 1.0 - c * c))
-    return 0.5 * (1.0 - c), 0.5 * p[P_A_M] * s
+    return 0.5 * (1.0 - c), 0.5 * a_m * s
 
 
-@njit(cache=True, fastmath={"contract"}, inline="always")
-def step_set(state, p, voltage_v, attach_disp_m, dt_s):
-    """Advance one set by one fixed step ``dt_s`` in place (see module docstring).
+@njit(cache=True, inline="always")
+def step_row(states, i, p, voltage_v, attach_disp_m, dt_s):
+    """Advance set ``i`` (state row ``states[i]``, parameter row ``p[i]`` of 2-D arrays) by
+    one fixed step ``dt_s`` in place: the physics of :func:`step_set`.
 
-    Inlined into its njit callers (``fleet_run``, ``run_steps``, ...): the call itself cost
-    as much as the physics. Only FMA contraction is allowed (no nnan/ninf: NaN volts must
-    still map to 0 V); results stay within 1e-12 relative of ``step_set_ref``.
+    Rows are indexed in place (a slice ``states[i]`` would be a new array view per step)
+    and touched only at the top and the bottom (see the note above ``_stress``). Inlined at
+    numba IR level, so it compiles with its caller's flags: ``sim.fleet.fleet_run`` allows
+    FMA contraction, the single-set loops here do not (never nnan/ninf: NaN volts must
+    still map to 0 V). Results stay within 1e-12 relative of ``step_set_ref``.
     """
-    temp = state[S_TEMP_C]
-    xi = state[S_XI]
-    # electrical
+    # ---- read the rows (one block: no branch may touch ``p`` or ``states`` below)
+    u_max = p[i, P_U_MAX_V]
+    inv_r_conv = p[i, P_INV_R_CONV]
+    r_m = p[i, P_R_M_OHM]
+    dr = p[i, P_DR_OHM]
+    t0 = p[i, P_T0_C]
+    ha = p[i, P_HA_W_K]
+    rad = p[i, P_RAD_W_K4]
+    t0k4 = p[i, P_T0K4]
+    inv_mc = p[i, P_INV_MC]
+    de = p[i, P_DE_PA]
+    e_a = p[i, P_E_A_PA]
+    dalpha = p[i, P_DALPHA]
+    alpha_a = p[i, P_ALPHA_A]
+    l0 = p[i, P_L0_M]
+    c_asm = p[i, P_C_ASSEMBLY_M]
+    eps_l = p[i, P_EPS_L]
+    nak = p[i, P_NAK]
+    inv_c = p[i, P_INV_C]
+    as_c = p[i, P_AS_C]
+    af_c = p[i, P_AF_C]
+    a_a = p[i, P_A_A]
+    mf_c = p[i, P_MF_C]
+    ms_c = p[i, P_MS_C]
+    a_m = p[i, P_A_M]
+    lam = p[i, P_LAMBDA_K]
+    na = p[i, P_NA_M2]
+    t_damage = p[i, P_T_DAMAGE_C]
+    temp = states[i, S_TEMP_C]
+    xi = states[i, S_XI]
+    mode = states[i, S_MODE]
+    scale = states[i, S_SCALE]
+    te_prev = states[i, S_TE_C]
+    t_max = states[i, S_TMAX_C]
+    overtemp_s = states[i, S_OVERTEMP_S]
+    time_s = states[i, S_TIME_S]
+    # ---- electrical
     u = voltage_v
     if not (u > 0.0):  # also maps NaN to 0 V
         u = 0.0
-    if u > p[P_U_MAX_V]:
-        u = p[P_U_MAX_V]
-    cur = u * p[P_INV_R_CONV]
-    res = p[P_R_M_OHM] + p[P_DR_OHM] * (1.0 - xi)
+    if u > u_max:
+        u = u_max
+    cur = u * inv_r_conv
+    res = r_m + dr * (1.0 - xi)
     power = cur * cur * res
-    # thermal, without latent heat (added implicitly below)
+    # ---- thermal, without latent heat (added implicitly below)
     tk = temp + KELVIN
-    t0 = p[P_T0_C]
     tk2 = tk * tk
-    q_loss = p[P_HA_W_K] * (temp - t0) + p[P_RAD_W_K4] * (tk2 * tk2 - p[P_T0K4])
-    t_star = temp + dt_s * (power - q_loss) * p[P_INV_MC]
-    # trial effective temperature at frozen xi -> direction, reversal bookkeeping
-    sig, dsig_dxi, dsig_dt, inv_den = _stress(p, xi, t_star, attach_disp_m)
-    inv_c = p[P_INV_C]
+    q_loss = ha * (temp - t0) + rad * (tk2 * tk2 - t0k4)
+    t_star = temp + dt_s * (power - q_loss) * inv_mc
+    # ---- trial effective temperature at frozen xi -> direction, reversal bookkeeping
+    sig, dsig_dxi, dsig_dt, inv_den = _stress(
+        de, e_a, dalpha, alpha_a, l0, t0, c_asm, eps_l, nak, xi, t_star, attach_disp_m
+    )
     te_trial = t_star - sig * inv_c
-    te_prev = state[S_TE_C]
-    mode = state[S_MODE]
     if te_trial > te_prev and mode < 0.0:
         mode = 1.0
-        g_r, _ = _heat_g(p, te_prev)
-        state[S_SCALE] = xi / g_r if g_r > 1e-12 else 0.0
+        g_r, _ = _heat_g(as_c, af_c, a_a, te_prev)
+        scale = xi / g_r if g_r > 1e-12 else 0.0
     elif te_trial < te_prev and mode > 0.0:
         mode = -1.0
-        k_r, _ = _cool_k(p, te_prev)
-        state[S_SCALE] = (1.0 - xi) / k_r if k_r > 1e-12 else 0.0
-    scale = state[S_SCALE]
+        k_r, _ = _cool_k(mf_c, ms_c, a_m, te_prev)
+        scale = (1.0 - xi) / k_r if k_r > 1e-12 else 0.0
     if mode > 0.0:
-        g, dg = _heat_g(p, te_trial)
+        g, dg = _heat_g(as_c, af_c, a_a, te_trial)
         f = scale * g
         df = scale * dg
     else:
-        k, dk = _cool_k(p, te_trial)
+        k, dk = _cool_k(mf_c, ms_c, a_m, te_trial)
         f = 1.0 - scale * k
         df = -scale * dk
-    lam = p[P_LAMBDA_K]
     dte_dxi = lam - (dsig_dxi + dsig_dt * lam) * inv_c
     hp = 1.0 - df * dte_dxi
     dxi = -(xi - f)
@@ -286,46 +326,69 @@ def step_set(state, p, voltage_v, attach_disp_m, dt_s):
     elif xi_new > 1.0:
         xi_new = 1.0
     temp_new = t_star + lam * (xi_new - xi)
-    sig_new = _stress_only(p, xi_new, temp_new, attach_disp_m, xi, inv_den)
-    state[S_TEMP_C] = temp_new
-    state[S_XI] = xi_new
-    state[S_MODE] = mode
-    state[S_TE_C] = temp_new - sig_new * inv_c
-    state[S_STRESS_PA] = sig_new
-    state[S_TENSION_N] = sig_new * p[P_NA_M2]
-    if temp_new > state[S_TMAX_C]:
-        state[S_TMAX_C] = temp_new
-    if temp_new > p[P_T_DAMAGE_C]:
-        state[S_OVERTEMP_S] += dt_s
-    state[S_TIME_S] += dt_s
-    state[S_POWER_W] = power
-    state[S_CURRENT_A] = cur
+    sig_new = _stress_only(
+        de, e_a, dalpha, alpha_a, l0, t0, c_asm, eps_l, nak,
+        xi_new, temp_new, attach_disp_m, xi, inv_den,
+    )  # fmt: skip
+    if temp_new > t_max:
+        t_max = temp_new
+    if temp_new > t_damage:
+        overtemp_s += dt_s
+    # ---- write the row back (one block)
+    states[i, S_TEMP_C] = temp_new
+    states[i, S_XI] = xi_new
+    states[i, S_MODE] = mode
+    states[i, S_SCALE] = scale
+    states[i, S_TE_C] = temp_new - sig_new * inv_c
+    states[i, S_TENSION_N] = sig_new * na
+    states[i, S_STRESS_PA] = sig_new
+    states[i, S_TMAX_C] = t_max
+    states[i, S_OVERTEMP_S] = overtemp_s
+    states[i, S_TIME_S] = time_s + dt_s
+    states[i, S_POWER_W] = power
+    states[i, S_CURRENT_A] = cur
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
+def step_set(state, p, voltage_v, attach_disp_m, dt_s):
+    """Advance one set (1-D ``state``, 1-D ``p``) by one fixed step ``dt_s`` in place (see the
+    module docstring); :func:`step_row` on 1-row views. In a loop over many sets call
+    :func:`step_row` on the 2-D arrays instead (no per-step views)."""
+    step_row(state[np.newaxis, :], 0, p[np.newaxis, :], voltage_v, attach_disp_m, dt_s)
+
+
+@njit(cache=True, error_model="numpy")
 def run_steps(state, p, voltage_v, attach_disp_m, n_steps):
-    """Hold ``voltage_v`` for ``n_steps`` internal steps of ``p[P_DT_S]`` (in place)."""
+    """Hold ``voltage_v`` for ``n_steps`` internal steps of ``p[P_DT_S]`` (in place).
+
+    numpy's error model drops the ZeroDivisionError checks, a branch per division in the
+    loop; every divisor in ``step_row`` is guarded or positive, so results are unchanged."""
     dt = p[P_DT_S]
+    s2 = state[np.newaxis, :]
+    p2 = p[np.newaxis, :]
     for _ in range(n_steps):
-        step_set(state, p, voltage_v, attach_disp_m, dt)
+        step_row(s2, 0, p2, voltage_v, attach_disp_m, dt)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_open_loop_kernel(
     state, p, voltage_v, steps_per_sample, attach_disp_m, out_tension_n, out_temp_c
 ):
     """Hold ``voltage_v[k]`` for ``steps_per_sample[k]`` internal steps, for every sample k.
 
     Records the state at the *start* of each sample (what a controller reads before it
-    writes), i.e. ``out_*[k]`` is the plant before ``voltage_v[k]`` is applied.
+    writes), i.e. ``out_*[k]`` is the plant before ``voltage_v[k]`` is applied. Error model
+    as in :func:`run_steps`.
     """
     dt = p[P_DT_S]
+    s2 = state[np.newaxis, :]
+    p2 = p[np.newaxis, :]
     for k in range(voltage_v.shape[0]):
         out_tension_n[k] = state[S_TENSION_N]
         out_temp_c[k] = state[S_TEMP_C]
         u = voltage_v[k]
         for _ in range(steps_per_sample[k]):
-            step_set(state, p, u, attach_disp_m, dt)
+            step_row(s2, 0, p2, u, attach_disp_m, dt)
 
 
 @njit(cache=True)

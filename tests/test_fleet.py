@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -126,3 +128,20 @@ def test_bad_input(membrane: Membrane) -> None:
     small = SimFleet(n_sets=3, membrane=False)
     small.advance(np.full(3, 5.0), 1.0)
     assert small.tensions_n.shape == (3,)
+
+
+def test_fleet_benchmark_simulates_what_it_reports(membrane: Membrane, monkeypatch) -> None:
+    """The ``sim_fleet_realtime_factor`` entry really steps 20 coupled sets for the simulated
+    time it divides by (no timing assertion: the figure itself is the benchmark's)."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))  # the bench/ package
+    from bench.bench_membrane import FLEET_VOLTS_V, fleet_realtime_factor
+
+    res, fleet = fleet_realtime_factor(membrane, sim_s=0.5, repeats=3)
+    assert res.name == "sim_fleet_realtime_factor" and res.unit == "x"
+    assert res.target == 1000.0 and res.better == "higher"
+    assert np.isfinite(res.value) and res.value > 0.0
+    assert fleet.n_sets == 20 and fleet.dt_s == 1e-3 and fleet.membrane is membrane
+    assert fleet.t_s == pytest.approx((1 + 3) * 0.5)  # one untimed call + three timed
+    rest = SimFleet(membrane=membrane)
+    assert np.all(fleet.temperatures_c[FLEET_VOLTS_V > 3.0] > rest.temperatures_c.max() + 5.0)
+    assert np.any(fleet.attach_disp_m != rest.attach_disp_m)  # the coupling moved
