@@ -14,7 +14,7 @@ import click
 from actuator_agent.clikit import fail
 
 #: the gates the FF rows are also run with (``--compare-gates``), beside the chosen one
-ALT_GATES = ("hard", "band", "ramp", "off")
+ALT_GATES = ("fade", "hard", "band", "ramp", "off")
 
 
 def _load_plant(path: str | None) -> Any:
@@ -98,16 +98,35 @@ def _json_safe(x: Any) -> Any:
 @click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
 @click.option(
     "--gate",
-    type=click.Choice(["hard", "band", "ramp", "off"]),
+    type=click.Choice(["fade", "hard", "band", "ramp", "off"]),
     default=None,
-    help="Feedforward gate: hard = thesis (off while tension >= setpoint), band = with a "
-    "hysteresis band, ramp = faded over the band, off = always on. [default: hard]",
+    help="Feedforward gate. fade = while the setpoint moves, full FF below setpoint - 3 sigma, "
+    "none above setpoint + 1 sigma, linear between; on a held setpoint full up to + 3 sigma, "
+    "none from + 6 sigma (sigma = gauge noise in N); hard = thesis (off while tension >= "
+    "setpoint); band = off above setpoint + band until back at the setpoint; ramp = faded "
+    "from the setpoint to a band above; off = always on. [default: fade: the only gate tried "
+    "that meets every Table 3.1 target on the default plant (FF+PI-P3 -84/-81/-78/-66 % at "
+    "1/15..1/50 Hz, 1.11x the floor at 1/10 Hz), with 0.85-1.12 V chatter on the sines vs "
+    "1.7 V for hard (which misses 1/50 Hz: -49 %) and std(u) <= 0.1 V on holds vs 1.4-1.5 V]",
 )
 @click.option(
     "--gate-band-n",
     type=click.FloatRange(min=1e-6, max=100.0),
     default=None,
     help="Band of the band/ramp gates (N). [default: 2x the gauge noise in N, 0.02 N]",
+)
+@click.option(
+    "--fade-width-n",
+    type=click.FloatRange(min=1e-6, max=100.0),
+    default=None,
+    help="Width of the fade gate, moving setpoint (N). [default: 4x the gauge noise in N, 0.04 N]",
+)
+@click.option(
+    "--fade-off-n",
+    type=click.FloatRange(min=0.0, max=100.0),
+    default=None,
+    help="Tension above a moving setpoint where the fade gate is fully off (N; <= width). "
+    "[default: 1x the gauge noise in N, 0.01 N]",
 )
 @click.option(
     "--no-gate",
@@ -136,6 +155,8 @@ def compare(
     seed: int,
     gate: str | None,
     gate_band_n: float | None,
+    fade_width_n: float | None,
+    fade_off_n: float | None,
     no_gate: bool,
     compare_gates: bool,
     as_json: bool,
@@ -147,13 +168,14 @@ def compare(
     under a command-noise bound (std of u <= 0.1 V), then runs ff, pi, ff+pi, pi-p3, ff+pi-p3
     and the bang-bang floor on sines at 1/10 ... 1/50 Hz (true Hz) and on a step. Prints the
     RMS error (thesis eq. 3.5, true tension, N) per controller and signal, then the NRMSE,
-    the FF rows again with the other gates and the command chatter of every row. Default:
-    Maxwell on the estimated wire temperature with the thesis gate (best by measurement).
+    the FF rows again with the other gates, the command chatter (RMS of u minus its 0.5 s
+    moving mean) of every row and the step metrics. Default: Maxwell on the estimated wire
+    temperature with the fade gate (both best by measurement; see --gate).
     """
     from actuator_agent.experiment import (
         ExperimentConfig,
         format_table,
-        noise_band_n,
+        gauge_noise_n,
         run_experiment,
     )
 
@@ -170,13 +192,20 @@ def compare(
     if no_gate and gate not in (None, "off"):
         fail(f"--no-gate contradicts --gate {gate}")
     gate = "off" if no_gate else (gate or ExperimentConfig.ff_gate)
+    sigma = gauge_noise_n(plant)
+    width = fade_width_n if fade_width_n is not None else 4.0 * sigma
+    off = fade_off_n if fade_off_n is not None else min(sigma, width)
+    if off > width:
+        fail(f"--fade-off-n {off:g} must not exceed the fade width {width:g} N")
     cfg = ExperimentConfig(
         plant=plant,
         model_kind=model_kind,
         input_kind=input_kind,
         seed=seed,
         ff_gate=gate,
-        ff_gate_band_n=(gate_band_n if gate_band_n is not None else noise_band_n(plant)),
+        ff_gate_band_n=gate_band_n,
+        ff_fade_width_n=width,
+        ff_fade_off_n=off,
         alt_gates=ALT_GATES if compare_gates else (),
     )
     with _progress(sys.stderr.isatty()) as cb:
@@ -206,10 +235,21 @@ def compare(
                 click.echo("  ".join(cells))
     ch = res.extra.get("chatter_v", {})
     if ch:
+        click.echo("\ncommand chatter (V, RMS of u minus its 0.5 s moving average):")
+        head = ["controller", "1/10 Hz", "1/15 Hz", "1/20 Hz", "1/25 Hz", "1/50 Hz", "step"]
+        click.echo("  ".join(f"{h:>14}" for h in head))
+        for row, cols in ch.items():
+            click.echo("  ".join([f"{row:>14}"] + [f"{v:>14.3f}" for v in cols.values()]))
+    hs, hr = res.extra.get("hold_std_u_v", {}), res.extra.get("hold_rms_n", {})
+    if hs:
         click.echo(
-            "\ncommand chatter at 1/15 Hz (V, RMS of u minus its 0.5 s moving average): "
-            + ", ".join(f"{k} {v.get('0.0667', float('nan')):.3f}" for k, v in ch.items())
+            "\nconstant-setpoint holds at 25/50/75 % of the range (last 15 s of 30 s): "
+            "std of u (V) and RMS error (mN)"
         )
+        for row, d in hs.items():
+            cells = " ".join(f"{v:6.3f}" for v in d.values())
+            errs = " ".join(f"{1000 * v:5.1f}" for v in hr[row].values())
+            click.echo(f"  {row:>14}: std(u) {cells} V   rms {errs} mN")
     click.echo("\nstep: overshoot up/down (%), settling up/down (s, 2 % band)")
     for row, m in res.step.items():
         click.echo(

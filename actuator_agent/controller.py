@@ -1,13 +1,44 @@
 """One set's control law: feedforward (inverse model) + feedback (PI/PI-P3/PID) + output stage.
 
-    u = u_ff * g + u_fb,     g = 1 while measured tension < desired, else 0   (thesis 3.2)
+    u = u_ff * g + u_fb,     g = the feedforward gate (thesis 3.2: the wire cannot be cooled
+                             actively, so the FF must not push heat while the tension is above
+                             the setpoint)
 
-The gate ``g`` (``ControllerConfig.ff_gate``): ``"hard"`` is the thesis' rule above. On a
-noisy gauge it toggles at the sample rate while the loop tracks (y = setpoint +- noise), which
-turns the feedforward into a relay of amplitude u_ff. ``"band"`` adds a hysteresis band
-``ff_gate_band_n``: off once y > setpoint + band, on again once y <= setpoint. ``"ramp"``
-fades it: g = clip((setpoint + band - y) / band, 0, 1) (full FF at or below the setpoint, off
-a band above). ``"off"``: g = 1 always (the FF is an open-loop inverse of the reference).
+The gate ``g`` (``ControllerConfig.ff_gate``):
+
+* ``"fade"`` (DEFAULT), in two modes blended by how fast the setpoint moves (its |slope|,
+  low-passed over ``ff_motion_tau_s`` = 5 s, against ``ff_motion_n_per_s`` = 0.05 N/s):
+  - moving: g = clip((setpoint + off - y) / width, 0, 1), ``ff_fade_width_n`` = 4 sigma,
+    ``ff_fade_off_n`` = 1 sigma of the gauge noise (0.04 / 0.01 N for the default set, sigma
+    = 0.01 N rms; :func:`fade_gate_for_noise`): full FF while the tension is clearly below
+    the setpoint (y <= setpoint - 3 sigma), none once it is above it by more than the noise
+    (y >= setpoint + 1 sigma), linear in between, where the gauge cannot tell above from
+    below. This is what tracks: chosen by measurement (``sma-agent compare``, default plant,
+    the feedback-alone gains), the only gate tried that meets every Table 3.1 target at once
+    (FF+PI-P3 vs PI-P3 -84/-81/-78/-66 % at 1/15..1/50 Hz, 1.11x the bang-bang floor at
+    1/10 Hz) and it chatters less than the thesis gate (0.85-1.12 V vs 1.7 V RMS of u minus
+    its 0.5 s mean). The thesis gate misses 1/50 Hz (-49 %); filtering the gate or its
+    input, a hysteresis band, or freezing the integrator while gated all lose at 1/10 or
+    1/50 Hz. Any gate that removes u_ff (~3 V) over a few sigma adds a loop gain of about
+    u_ff / width on the noisy gauge: that gain is what beats PI at the reversals, and it is
+    also the chatter.
+  - held: g = clip((setpoint + hold_off - y) / hold_width, 0, 1) with 3 sigma / 6 sigma:
+    full FF up to 3 sigma above the setpoint, none from 6 sigma: gauge noise alone almost
+    never reaches it, so on a constant setpoint the command is as quiet as feedback alone
+    (measured, default plant, 3.2-6.5 N holds: std(u) 0.093-0.099 V and 5.3-5.8 mN true
+    error, vs 0.77-0.88 V / 8-9 mN with the moving gate and 1.36-1.53 V / 10 mN with the
+    thesis gate; PI-P3 alone 0.09 V / 5-6 mN), while a real overshoot still withholds the FF.
+  Every sine of the experiment stays in the moving mode (m = 1 throughout);
+  ``ff_motion_n_per_s = 0`` keeps it there always.
+* ``"hard"``: the thesis' rule, g = 1 while y < setpoint, else 0. On a noisy gauge it toggles
+  at the sample rate while the loop tracks (y = setpoint +- noise), which turns the FF into a
+  relay of amplitude u_ff (~1.7 V chatter).
+* ``"band"``: hysteresis band ``ff_gate_band_n``: off once y > setpoint + band, on again once
+  y <= setpoint. ``"ramp"``: g = clip((setpoint + band - y) / band, 0, 1) (full FF at or below
+  the setpoint, off a band above). ``"off"``: g = 1 always (the open-loop inverse).
+
+Every gate only ever removes FF effort (0 <= g <= 1): whatever extra loop gain it adds acts by
+withholding heat, never by adding more than the inverse model asks for.
 
 ``u_ff`` comes from :class:`actuator_agent.feedforward.Feedforward` (the identified model's
 inverse through the inverse thermal lag); when the inverse reports a singularity the tick
@@ -56,7 +87,29 @@ KINDS = (
 FF_SYNC_MODES = ("own", "applied")
 
 #: Feedforward gate rules (module doc); ``True``/``False`` are accepted as "hard"/"off".
-FF_GATE_MODES = ("hard", "band", "ramp", "off")
+FF_GATE_MODES = ("hard", "band", "ramp", "off", "fade")
+
+#: The fade gate's widths and off points in units of the gauge noise (sigma, N rms):
+#: moving setpoint 4 sigma wide, off 1 sigma above; held setpoint 3 sigma wide, off 6 sigma.
+FADE_WIDTH_SIGMA = 4.0
+FADE_OFF_SIGMA = 1.0
+HOLD_WIDTH_SIGMA = 3.0
+HOLD_OFF_SIGMA = 6.0
+
+
+def fade_gate_for_noise(gauge_noise_n: float) -> dict[str, float]:
+    """The fade gate's four band fields for a set whose gauge noise is ``gauge_noise_n``
+    (N rms); the defaults of :class:`ControllerConfig` are this for 0.01 N."""
+    s = float(gauge_noise_n)
+    if not (0.0 < s < math.inf):
+        raise ValueError(f"fade_gate_for_noise: gauge_noise_n must be > 0 (N), got {s!r}")
+    return {
+        "ff_fade_width_n": FADE_WIDTH_SIGMA * s,
+        "ff_fade_off_n": FADE_OFF_SIGMA * s,
+        "ff_hold_width_n": HOLD_WIDTH_SIGMA * s,
+        "ff_hold_off_n": HOLD_OFF_SIGMA * s,
+    }
+
 
 FAULT_BAD_SENSOR = "bad_sensor"
 FAULT_BAD_SETPOINT = "bad_setpoint"
@@ -93,8 +146,17 @@ class ControllerConfig:
     antiwindup: str = "conditional"
     limits: OutputLimits = field(default_factory=OutputLimits)
     observer: ObserverParams | None = None
-    ff_gate: str = "hard"
-    ff_gate_band_n: float = 0.02  # 2x the default set's gauge noise (0.01 N rms)
+    ff_gate: str = "fade"
+    ff_gate_band_n: float = 0.02  # band/ramp gates: 2x the default set's gauge noise (0.01 N)
+    # fade gate (default), sigma = the default set's gauge noise 0.01 N: moving setpoint 4 sigma
+    # wide, fully off 1 sigma above; held setpoint 3 sigma wide, off 6 sigma above; the blend
+    # follows the setpoint's |slope| low-passed over ff_motion_tau_s against ff_motion_n_per_s
+    ff_fade_width_n: float = FADE_WIDTH_SIGMA * 0.01
+    ff_fade_off_n: float = FADE_OFF_SIGMA * 0.01
+    ff_hold_width_n: float = HOLD_WIDTH_SIGMA * 0.01
+    ff_hold_off_n: float = HOLD_OFF_SIGMA * 0.01
+    ff_motion_n_per_s: float = 0.05
+    ff_motion_tau_s: float = 5.0
     ff_sync: str = "own"
     tension_min_n: float = -10.0
     tension_max_n: float = 100.0
@@ -115,6 +177,27 @@ class ControllerConfig:
         b = self.ff_gate_band_n
         if isinstance(b, bool) or not isinstance(b, int | float) or not (0 < b < math.inf):
             raise ValueError(f"ControllerConfig.ff_gate_band_n={b!r}: a number > 0 (N)")
+        w, o = self.ff_fade_width_n, self.ff_fade_off_n
+        if isinstance(w, bool) or not isinstance(w, int | float) or not (0 < w < math.inf):
+            raise ValueError(f"ControllerConfig.ff_fade_width_n={w!r}: a number > 0 (N)")
+        if isinstance(o, bool) or not isinstance(o, int | float) or not (0 <= o <= w):
+            raise ValueError(
+                f"ControllerConfig.ff_fade_off_n={o!r}: a number in [0, ff_fade_width_n={w!r}] "
+                "(N; the FF must be fully on somewhere at or below the setpoint and fully off "
+                "somewhere at or above it)"
+            )
+        for name, lo_ok in (
+            ("ff_hold_width_n", False),
+            ("ff_hold_off_n", True),
+            ("ff_motion_n_per_s", True),
+            ("ff_motion_tau_s", False),
+        ):
+            v = getattr(self, name)
+            bad = isinstance(v, bool) or not isinstance(v, int | float) or not v < math.inf
+            if bad or not (v >= 0 if lo_ok else v > 0):
+                raise ValueError(
+                    f"ControllerConfig.{name}={v!r}: a finite number {'>=' if lo_ok else '>'} 0"
+                )
         if self.ff_sync not in FF_SYNC_MODES:
             raise ValueError(
                 f"ControllerConfig.ff_sync={self.ff_sync!r}: one of {list(FF_SYNC_MODES)}"
@@ -238,11 +321,19 @@ class Controller:
         "_gate",
         "_gate_on",
         "_has_fb",
+        "_hold_off",
+        "_hold_width",
+        "_motion",
+        "_motion_a",
+        "_motion_ref",
+        "_off",
+        "_sp_prev",
         "_sync_applied",
         "_t_hi",
         "_t_lo",
         "_u_max",
         "_u_min",
+        "_width",
         "config",
         "ff",
         "pid",
@@ -268,8 +359,16 @@ class Controller:
         self.pid = Pid(config.pid_gains(), self._dt)
         self._has_fb = kind_feedback(config.kind) is not None
         self._bang = config.kind == "bang-bang"
-        self._gate = FF_GATE_MODES.index(config.ff_gate)  # 0 hard, 1 band, 2 ramp, 3 off
+        self._gate = FF_GATE_MODES.index(config.ff_gate)  # 0 hard 1 band 2 ramp 3 off 4 fade
         self._band = float(config.ff_gate_band_n)
+        self._width = float(config.ff_fade_width_n)
+        self._off = float(config.ff_fade_off_n)
+        self._hold_width = float(config.ff_hold_width_n)
+        self._hold_off = float(config.ff_hold_off_n)
+        self._motion_ref = float(config.ff_motion_n_per_s)
+        self._motion_a = min(1.0, self._dt / float(config.ff_motion_tau_s))
+        self._motion = 0.0
+        self._sp_prev = math.nan
         self._gate_on = True
         self._sync_applied = config.ff_sync == "applied"
         self._t_lo = config.tension_min_n
@@ -297,6 +396,8 @@ class Controller:
         is kept: it follows the physical wire, which does not reset."""
         self.pid.reset()
         self._gate_on = True
+        self._motion = 0.0
+        self._sp_prev = math.nan
         if self.ff is not None:
             self.ff.reset()
 
@@ -328,6 +429,8 @@ class Controller:
         if not self._armed_prev:  # bumpless start on arming
             self._armed_prev = True
             self.pid.reset()
+            self._motion = 0.0
+            self._sp_prev = math.nan
         stage = self.stage
         if self._bang:
             u = self._u_max if y < sp else self._u_min
@@ -344,7 +447,23 @@ class Controller:
                 u_ff = 0.0
                 extra = _F_SINGULAR
             gate = self._gate
-            if gate == 0:  # thesis: off while the tension is at or above the setpoint
+            if gate == 4:  # fade (default), module doc
+                sp_prev = self._sp_prev
+                if sp_prev == sp_prev:  # not NaN: the setpoint's low-passed |slope| (N/s)
+                    d = sp - sp_prev if sp >= sp_prev else sp_prev - sp
+                    self._motion += (d / self._dt - self._motion) * self._motion_a
+                self._sp_prev = sp
+                g = (sp + self._off - y) / self._width  # moving: 1 at sp+off-width, 0 at sp+off
+                g = 1.0 if g > 1.0 else (g if g > 0.0 else 0.0)
+                ref = self._motion_ref
+                if ref > 0.0 and self._motion < ref:  # blend toward the held-setpoint gate
+                    m = self._motion / ref
+                    g0 = (sp + self._hold_off - y) / self._hold_width
+                    g0 = 1.0 if g0 > 1.0 else (g0 if g0 > 0.0 else 0.0)
+                    g = m * g + (1.0 - m) * g0
+                if g < 1.0:
+                    u_ff *= g
+            elif gate == 0:  # thesis: off while the tension is at or above the setpoint
                 if y >= sp:
                     u_ff = 0.0
             elif gate == 1:  # hysteresis band

@@ -26,13 +26,37 @@ sag carry no weight; the thermal filter still runs over every sample), and (c) f
 temperature input, the thermal time constant stays within 1-10 s (a 0.2 mm wire: 3.4 s).
 
 Default model: modified Maxwell (n = 8) on the estimated wire temperature (eq. 2.1; the
-thesis' future work), thesis gate, chosen by measurement: every kind x input was run with
-``sma-agent compare``; it has the lowest summed FF+PI-P3 RMS over the five sines and is the
-only identified model whose FF also helps with the gate off. Measured caveat: most of every
-FF row's gain comes with the thesis gate, which toggles u_ff at the sample rate on gauge
-noise (command chatter ~1.7 V RMS vs 0.13 V for PI; see ``extra["chatter_v"]``); open-loop FF
-alone is poor (the plant's static gain in the transformation band is about 20 N/V, so
-0.03 V of model error is 0.6 N). ``alt_gates`` re-runs the FF rows with the other gates.
+thesis' future work), chosen by measurement: every kind x input was run with ``sma-agent
+compare``; it has the lowest summed FF+PI-P3 RMS over the five sines and is the only
+identified model whose FF also helps with the gate off.
+
+Default gate: ``"fade"`` (``actuator_agent.controller``): while the setpoint moves, 4 sigma
+wide and fully off 1 sigma above the setpoint; on a held setpoint 3 sigma wide and off 6 sigma
+above (as quiet as feedback alone); sigma = this plant's gauge noise in N (``gauge_noise_n``).
+Every sine here is in the moving mode after its first (skipped) period. Measured on the default plant (seed 0; FF+PI-P3 vs
+PI-P3 at 1/15, 1/20, 1/25, 1/50 Hz; 1/10 Hz vs the floor; chatter = RMS of u minus its 0.5 s
+moving mean, ``extra["chatter_v"]``):
+
+======================  ========================  ==========  ===========
+gate                    reduction 1/15..1/50 Hz   1/10 Hz     chatter (V)
+======================  ========================  ==========  ===========
+fade 4 sigma, +1 sigma  84 / 81 / 78 / 66 %       1.11x       0.85-1.12
+hard (thesis)           85 / 82 / 77 / 49 %       1.25x       1.69-1.72
+ramp 2 sigma            76 / 77 / 77 / 63 %       1.50x       1.13-1.32
+band 2 sigma            67 / 61 / 59 / 16 %       1.62x       1.61-1.64
+hard, low-passed 50 ms  78 / 77 / 73 / 50 %       1.55x       0.45-0.66
+fade 6 sigma, +1.5 sig  80 / 78 / 77 / 69 %       1.31x       0.64-0.86
+off (open-loop FF)      24 / 16 / 12 / 4 %        4.33x       0.08-0.17
+======================  ========================  ==========  ===========
+
+Every FF gain above the "off" row is feedback by another name: a gate that removes u_ff (~3 V)
+over a band of b newtons adds a loop gain of about u_ff / b, which is why its chatter scales
+with 1/b. The open-loop FF is poor because the identified Maxwell inverse has no flat
+reversal (all elements stick: steepest slope), while the plant needs a ~0.45 V step of u at
+each reversal at 1/50 Hz. Even the exact required voltage (from a noise-free high-gain run)
+as FF, ungated, with these gains gives only 0.0084-0.018 N at 1/50 Hz (PI-P3: 0.0175 N), so
+60 % at 1/50 Hz needs the gate's loop gain; the fade gate gets it with half the chatter.
+``alt_gates`` re-runs the FF rows with the other gates (``sma-agent compare``).
 """
 
 from __future__ import annotations
@@ -52,7 +76,7 @@ from actuator_agent.closed_loop import (
     step_metrics,
     step_reference,
 )
-from actuator_agent.controller import Controller, ControllerConfig
+from actuator_agent.controller import Controller, ControllerConfig, fade_gate_for_noise
 from actuator_agent.output_stage import OutputLimits
 from actuator_agent.tuning import TuningConfig, tune_all
 from sim import signals
@@ -66,15 +90,25 @@ COLUMNS = (*FREQ_KEYS, "step")
 MODEL_KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
 #: command chatter = RMS of (u - its centred moving average over this window)
 CHATTER_WINDOW_S = 0.5
+#: constant-setpoint holds (fractions of the reference range, as the tuning's noise probes):
+#: std of the command and RMS of the true tension over the last HOLD_WINDOW_S of HOLD_S
+HOLD_LEVELS = (0.25, 0.5, 0.75)
+HOLD_S = 30.0
+HOLD_WINDOW_S = 15.0
 INPUT_KINDS = ("voltage", "temperature")
 
 Progress = Callable[[str, int, int], None]
 
 
+def gauge_noise_n(plant: PlantParams) -> float:
+    """The gauge noise of the plant in newtons rms (0.01 N for the default set)."""
+    return plant.gauge_noise_v * plant.calib_n_per_v
+
+
 def noise_band_n(plant: PlantParams) -> float:
     """Band of the band/ramp gates: twice the gauge noise in newtons (0.02 N by default), so
     the gate acts on tension errors the sensor can tell apart from noise."""
-    return 2.0 * plant.gauge_noise_v * plant.calib_n_per_v
+    return 2.0 * gauge_noise_n(plant)
 
 
 def freq_key(freq_hz: float) -> str:
@@ -101,8 +135,13 @@ class ExperimentConfig:
     limits: OutputLimits = field(default_factory=OutputLimits)
     gains: dict[str, dict[str, float]] | None = None  # skip tuning when given
     tuning_evals: int = 40
-    ff_gate: str = "hard"
-    ff_gate_band_n: float = 0.02  # band/ramp gates: 2x the default gauge noise (0.01 N)
+    ff_gate: str = "fade"
+    # band/ramp gates; None = 2x this plant's gauge noise (0.02 N by default)
+    ff_gate_band_n: float | None = None
+    # fade gate (moving-setpoint band); None = 4x / 1x this plant's gauge noise (0.04 / 0.01 N
+    # by default); the held-setpoint band is always 3x / 6x the gauge noise
+    ff_fade_width_n: float | None = None
+    ff_fade_off_n: float | None = None
     # identification in the useful range: only samples whose tension lies within 5-95 % of the
     # record's span count in the residual (dead band, saturation and sag masked)
     ident_focus: tuple[float, float] | None = (0.05, 0.95)
@@ -226,11 +265,19 @@ def _controller(
     kind = "bang-bang" if row == "floor" else row
     fb = kind.replace("ff+", "") if kind not in ("ff", "bang-bang") else None
     g = gains.get(fb, {}) if fb else {}
+    fade = fade_gate_for_noise(gauge_noise_n(cfg.plant))
     cc = ControllerConfig(
         kind=kind,
         limits=cfg.limits,
         ff_gate=cfg.ff_gate if gate is None else gate,
-        ff_gate_band_n=cfg.ff_gate_band_n,
+        ff_gate_band_n=(
+            noise_band_n(cfg.plant) if cfg.ff_gate_band_n is None else cfg.ff_gate_band_n
+        ),
+        **{
+            **fade,
+            **({} if cfg.ff_fade_width_n is None else {"ff_fade_width_n": cfg.ff_fade_width_n}),
+            **({} if cfg.ff_fade_off_n is None else {"ff_fade_off_n": cfg.ff_fade_off_n}),
+        },
         **g,
     )
     return Controller(cc, model if kind.startswith("ff") else None, cfg.period_s)
@@ -306,6 +353,8 @@ def run_experiment(
         "max_temperature_c": {},
         "fault_ticks": {},
         "chatter_v": {},
+        "hold_std_u_v": {},
+        "hold_rms_n": {},
         "ff_gate": cfg.ff_gate,
         "gates": {},
     }
@@ -341,6 +390,17 @@ def run_experiment(
             done += 1
             say("run", done, total)
         extra["chatter_v"][name] = chatter
+        if row != "ff":  # holds: what a wire sees on a constant setpoint (FF alone: no loop)
+            n_hold, n_win = round(HOLD_S / dt), round(HOLD_WINDOW_S / dt)
+            std_u: dict[str, float] = {}
+            rms_h: dict[str, float] = {}
+            for lv in HOLD_LEVELS:
+                ref = np.full(n_hold, lo + lv * span)
+                r = run_closed_loop(ctl, plant, ref)
+                std_u[f"{lv:g}"] = float(np.std(r["voltage_v"][-n_win:]))
+                rms_h[f"{lv:g}"] = rms((r["true_tension_n"] - ref)[-n_win:])
+            extra["hold_std_u_v"][name] = std_u
+            extra["hold_rms_n"][name] = rms_h
         extra["max_temperature_c"][name] = tmax
         if gate is None:
             rms_true[row] = rms_row
@@ -349,7 +409,7 @@ def run_experiment(
             extra["gates"].setdefault(gate, {})[row] = rms_row
     timings["runs"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
-    extra["noise_floor_measured_n"] = float(cfg.plant.gauge_noise_v * cfg.plant.calib_n_per_v)
+    extra["noise_floor_measured_n"] = float(gauge_noise_n(cfg.plant))
     return ExperimentResult(
         rms_n=rms_true,
         rms_measured_n=rms_meas,

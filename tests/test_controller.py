@@ -105,6 +105,115 @@ def test_ramp_gate_fades_over_the_band():
     assert c.update(5.0, 6.0, True).u_ff_v == 0.0
 
 
+def test_default_gate_is_the_fade_gate_tied_to_the_gauge_noise():
+    from actuator_agent.controller import fade_gate_for_noise
+
+    cfg = ControllerConfig()
+    assert cfg.ff_gate == "fade"
+    # moving: 4 sigma wide, fully off 1 sigma above the setpoint; held: 3 sigma wide, off 6 sigma
+    # above; sigma = the default set's 0.01 N
+    assert cfg.ff_fade_width_n == pytest.approx(0.04)
+    assert cfg.ff_fade_off_n == pytest.approx(0.01)
+    assert cfg.ff_hold_width_n == pytest.approx(0.03)
+    assert cfg.ff_hold_off_n == pytest.approx(0.06)
+    assert fade_gate_for_noise(0.02) == pytest.approx(
+        {
+            "ff_fade_width_n": 0.08,
+            "ff_fade_off_n": 0.02,
+            "ff_hold_width_n": 0.06,
+            "ff_hold_off_n": 0.12,
+        }
+    )
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError, match="gauge_noise_n"):
+            fade_gate_for_noise(bad)
+
+
+def test_fade_gate_full_below_none_above_linear_between():
+    """Moving mode (motion blend off): full FF at y <= sp + off - width, none at y >= sp +
+    off, linear in between."""
+    c = _ctl(
+        "ff",
+        FakeFF(4.0),
+        ff_gate="fade",
+        ff_fade_width_n=0.4,
+        ff_fade_off_n=0.1,
+        ff_motion_n_per_s=0.0,
+    )
+    for y, want in [
+        (4.0, 4.0),
+        (4.7, 4.0),  # sp + off - width
+        (4.8, 3.0),
+        (5.0, 1.0),  # at the setpoint: a quarter of the FF is left
+        (5.1, 0.0),  # sp + off
+        (6.0, 0.0),
+    ]:
+        assert c.update(5.0, y, True).u_ff_v == pytest.approx(want), y
+    # it never adds effort: 0 <= u_ff_gated <= u_ff for any tension
+    for y in (-5.0, 4.99, 5.0001, 50.0):
+        assert 0.0 <= c.update(5.0, y, True).u_ff_v <= 4.0
+
+
+def _ramp_setpoint(c: Controller, y_offset_n: float, rate_n_per_s: float, seconds: float):
+    out = None
+    for k in range(round(seconds / DT)):
+        sp = 5.0 + rate_n_per_s * k * DT
+        out = c.update(sp, sp + y_offset_n, True)
+    return out
+
+
+def test_fade_gate_held_setpoint_ignores_noise_moving_setpoint_fades():
+    """On a held setpoint the gate stays fully open up to 3 sigma above it (gauge noise does
+    not modulate the FF) and closes by 6 sigma; once the setpoint moves faster than
+    ff_motion_n_per_s (low-passed over ff_motion_tau_s) the moving band applies."""
+    sigma = 0.01
+    c = _ctl("ff", FakeFF(4.0))  # defaults: sigma = 0.01 N
+    held = _ramp_setpoint(c, 2 * sigma, 0.0, 1.0)
+    assert held.u_ff_v == pytest.approx(4.0)  # 2 sigma above a held setpoint: full FF
+    assert c.update(5.0, 5.0 + 4.5 * sigma, True).u_ff_v == pytest.approx(2.0)
+    assert c.update(5.0, 5.0 + 6 * sigma, True).u_ff_v == 0.0
+    c.reset()
+    moving = _ramp_setpoint(c, 2 * sigma, 0.2, 30.0)  # 0.2 N/s for 30 s: motion saturated
+    assert moving.u_ff_v == 0.0  # 2 sigma above a moving setpoint: off (moving off = 1 sigma)
+    below = _ramp_setpoint(c, -sigma, 0.2, 1.0)
+    assert below.u_ff_v == pytest.approx(4.0 * 2 / 4)  # halfway down the 4 sigma band
+    # slow motion blends: 0.025 N/s is half of ff_motion_n_per_s
+    c.reset()
+    half = _ramp_setpoint(c, 2 * sigma, 0.025, 40.0)
+    assert half.u_ff_v == pytest.approx(0.5 * 4.0, abs=0.05)
+    # reset (and re-arming) forgets the motion: back to the held band
+    c.reset()
+    assert c.update(5.0, 5.0 + 2 * sigma, True).u_ff_v == pytest.approx(4.0)
+
+
+def test_fade_gate_parameters_are_validated():
+    for kw, key in [
+        ({"ff_fade_width_n": 0.0}, "ff_fade_width_n"),
+        ({"ff_fade_width_n": math.inf}, "ff_fade_width_n"),
+        ({"ff_fade_width_n": True}, "ff_fade_width_n"),
+        ({"ff_fade_off_n": -0.01}, "ff_fade_off_n"),
+        ({"ff_fade_width_n": 0.04, "ff_fade_off_n": 0.05}, "ff_fade_off_n"),
+        ({"ff_fade_off_n": math.nan}, "ff_fade_off_n"),
+        ({"ff_hold_width_n": 0.0}, "ff_hold_width_n"),
+        ({"ff_hold_off_n": -1.0}, "ff_hold_off_n"),
+        ({"ff_motion_n_per_s": -0.1}, "ff_motion_n_per_s"),
+        ({"ff_motion_n_per_s": math.inf}, "ff_motion_n_per_s"),
+        ({"ff_motion_tau_s": 0.0}, "ff_motion_tau_s"),
+        ({"ff_motion_tau_s": "5"}, "ff_motion_tau_s"),
+    ]:
+        with pytest.raises(ValueError, match=key):
+            ControllerConfig(**kw)
+    d = ControllerConfig(ff_fade_width_n=0.05, ff_fade_off_n=0.02).to_dict()
+    back = ControllerConfig.from_dict(d)
+    assert (back.ff_fade_width_n, back.ff_fade_off_n) == (0.05, 0.02)
+
+
+def test_fade_gate_nan_tension_is_still_a_bad_sensor():
+    c = _ctl("ff+pi-p3", FakeFF(4.0), kp_v_per_n=1.0, ki_v_per_ns=1.0)
+    out = c.update(5.0, math.nan, True)
+    assert out.voltage_v == 0.0 and FAULT_BAD_SENSOR in out.faults
+
+
 def test_observer_keeps_the_physical_wire_for_a_fitted_thermal_model():
     """A temperature model's fitted tau (gain held nominal) must not rescale the observer's
     convection: with tau 9.4 s it predicted 150 C at 3 V and derated every tick."""

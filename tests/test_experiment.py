@@ -1,11 +1,10 @@
 """The thesis experiment (Table 3.1) on the default simulated set: the Must-show targets.
 
 One default run (identify a Maxwell model on the estimated wire temperature from the 1/15 Hz
-open-loop record, tune feedback alone under the noise bound, 36 runs) is shared by every test
-here, with the FF rows also run with the ramp gate. Targets the default reaches are plain
-assertions; the one it does not reach (60 % at 1/50 Hz with the thesis gate) is
-xfail(strict=False) with the measured figures and the reason in the text; the ramp-gate
-option reaches it (asserted).
+open-loop record, tune feedback alone under the noise bound, default fade gate, 36 runs) is
+shared by every test here, with the FF rows also run with the thesis' hard gate (12 runs).
+Every target of issue 4 is a plain assertion on the default; the thesis gate is kept as an
+option and compared (it misses 1/50 Hz and chatters more: asserted as what was measured).
 """
 
 from __future__ import annotations
@@ -28,7 +27,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def res():
-    return run_experiment(ExperimentConfig(alt_gates=("ramp",)))
+    return run_experiment(ExperimentConfig(alt_gates=("hard",)))
 
 
 def _red(res, ff, fb, col):
@@ -72,31 +71,37 @@ def test_ff_pi_p3_nrmse_at_1_50_hz_within_one_percent(res):
     assert res.nrmse["ff+pi-p3"]["0.02"] <= 0.01
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="measured (default: Maxwell on wire temperature, thesis gate): FF+PI-P3 lowers "
-    "PI-P3 by 49 % at 1/50 Hz (0.0090 vs 0.0175 N; FF+PI vs PI 48 %). PI-P3's error there "
-    "sits at the two reversals (0.038 N RMS in those tenths of the cycle, 0.003-0.006 N "
-    "elsewhere); the gated FF removes them but leaves the gate's relay ripple (0.006-0.013 N "
-    "over the cycle). Every other model: 26-49 %; an oracle FF (PI's own smoothed command, "
-    "experiment.oracle_ff_rms) reaches 47 % gated and -33 % ungated, so 60 % would need "
-    "less ripple than the thesis gate makes (ungated, the default FF gives 4 %). The ramp "
-    "gate (band 0.02 N = 2x gauge noise) reaches 63 / 62 % (asserted below) but is 1.5x the "
-    "floor at 1/10 Hz, so it is not the default",
-)
 def test_feedforward_lowers_rms_by_60_percent_at_1_50_hz(res):
     assert _red(res, "ff+pi-p3", "pi-p3", "0.02") >= 0.60
     assert _red(res, "ff+pi", "pi", "0.02") >= 0.60
 
 
-def test_ramp_gate_option_lowers_rms_by_60_percent_at_1_50_hz(res):
-    """The smooth gate (FF faded over 2x the gauge noise above the setpoint) is the option
-    that meets the 1/50 Hz target; reported beside the thesis gate."""
-    ramp = res.extra["gates"]["ramp"]
-    assert 1.0 - ramp["ff+pi-p3"]["0.02"] / res.rms_n["pi-p3"]["0.02"] >= 0.60
-    assert 1.0 - ramp["ff+pi"]["0.02"] / res.rms_n["pi"]["0.02"] >= 0.60
-    for col in ("0.0667", "0.05", "0.04"):  # and it keeps the other reductions
-        assert 1.0 - ramp["ff+pi-p3"][col] / res.rms_n["pi-p3"][col] >= 0.50
+def test_default_gate_is_fade_and_chatters_less_than_the_thesis_gate(res):
+    """The default (fade) gate meets the targets with less command chatter than the thesis'
+    hard gate, which toggles u_ff on gauge noise; the hard gate stays available and is worse
+    at 1/50 Hz on this plant (measured: -49 %, short of the 60 % target)."""
+    assert res.extra["ff_gate"] == "fade"
+    hard = res.extra["gates"]["hard"]
+    ch = res.extra["chatter_v"]
+    for row in ("ff+pi", "ff+pi-p3"):
+        for col in FREQ_KEYS:
+            assert ch[row][col] < ch[f"{row}[hard]"][col], (row, col)
+        assert res.rms_n[row]["0.02"] < hard[row]["0.02"]
+
+
+def test_default_gate_is_as_quiet_as_feedback_alone_on_a_held_setpoint(res):
+    """On a constant setpoint the default gate does not turn gauge noise into command
+    chatter (its held band starts 3 sigma above the setpoint): std(u) stays close to the
+    feedback-alone rows, which the tuning held under the 0.1 V bound; the thesis gate's is
+    several times larger."""
+    hs = res.extra["hold_std_u_v"]
+    for row, fb in (("ff+pi", "pi"), ("ff+pi-p3", "pi-p3")):
+        assert hs[fb].keys() == hs[row].keys() and len(hs[row]) == 3
+        for lv, std in hs[row].items():
+            assert std <= 1.25 * hs[fb][lv], (row, lv, std, hs[fb][lv])
+            assert hs[f"{row}[hard]"][lv] >= 5.0 * hs[fb][lv], (row, lv)
+        for lv, e in res.extra["hold_rms_n"][row].items():
+            assert e <= 1.25 * res.extra["hold_rms_n"][fb][lv], (row, lv)
 
 
 def test_ff_pi_p3_within_1_3x_of_the_floor_at_1_10_hz(res):
@@ -141,12 +146,19 @@ def test_cli_json_has_exactly_the_contract_keys(res, monkeypatch):
     assert set(d["rms_n"]) == set(CONTROLLERS)
     assert set(d["rms_n"]["ff+pi-p3"]) == {*FREQ_KEYS, "step"}
     assert seen["cfg"].model_kind == ExperimentConfig().model_kind
-    assert seen["cfg"].ff_gate == "hard"
+    assert seen["cfg"].ff_gate == "fade" == ExperimentConfig().ff_gate
+    assert seen["cfg"].ff_fade_width_n == pytest.approx(0.04)
+    assert seen["cfg"].ff_fade_off_n == pytest.approx(0.01)
     table = CliRunner().invoke(main, ["compare", "--gate", "band", "--gate-band-n", "0.05"])
     assert table.exit_code == 0 and "ff+pi-p3" in table.output and "1/50 Hz" in table.output
+    assert "command chatter" in table.output and "floor" in table.output.split("chatter")[1]
     assert seen["cfg"].ff_gate == "band" and seen["cfg"].ff_gate_band_n == 0.05
+    hard = CliRunner().invoke(main, ["compare", "--gate", "hard", "--json"])
+    assert hard.exit_code == 0 and seen["cfg"].ff_gate == "hard"
     clash = CliRunner().invoke(main, ["compare", "--no-gate", "--gate", "hard"])
     assert clash.exit_code == 2 and "Traceback" not in clash.output
+    bad = CliRunner().invoke(main, ["compare", "--fade-width-n", "0.02", "--fade-off-n", "0.03"])
+    assert bad.exit_code == 2 and "error:" in bad.output and "Traceback" not in bad.output
 
 
 def test_cli_bad_plant_file_is_a_clean_error(tmp_path):
