@@ -6,8 +6,13 @@
   publishers were being received. Zero loss is checked (the figure is reported as 0 if any
   message is missing).
 - ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets, default
-  congestion control DROP as agents use for state) for LOGS_BENCH_LOSS_S seconds (default 60);
-  published minus recorded.
+  congestion control DROP as agents use for state) for LOGS_BENCH_LOSS_S seconds (default 60):
+  messages that reached the router (counted by a FIFO subscriber inside the router process)
+  minus messages recorded, i.e. what the recorder and the router->recorder link lost.
+  ``recorder_loss_20x1khz_e2e`` is published minus recorded: it adds what the publishers' own
+  DROP queues discarded before the router (under CPU contention on 2 cores the synthetic
+  publishers' queues overflow; a trivial counting subscriber in place of the recorder loses as
+  much), which no recorder can receive.
 - ``view_convert_s_20x1h``: ``sma-logs view --save`` of 20 sets x LOGS_BENCH_HOURS hours at
   100 Hz (default 1 h: 7.2 M State messages); the file is generated once into .bench/.
 """
@@ -45,7 +50,47 @@ def _router(ep: str):
     return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
 
 
-def _start_recorder(ep: str, out: Path, log: Path) -> subprocess.Popen:
+class _RouterCount:
+    """Counts every sample the router receives on ``sma/demo/**`` (FIFO handler + a thread).
+
+    Local delivery inside the router process is never subject to congestion control, so this
+    is what reached the network, against which the recording is compared.
+    """
+
+    def __init__(self, router) -> None:
+        import threading
+
+        import zenoh
+
+        self.count = 0
+        self._stop = threading.Event()
+        self._sub = router.declare_subscriber("sma/demo/**", zenoh.handlers.FifoChannel(1 << 20))
+        self._h = self._sub.handler
+        self._t = threading.Thread(target=self._run, name="router-count", daemon=True)
+        self._t.start()
+
+    def _run(self) -> None:
+        h = self._h
+        while True:
+            try:
+                smp = h.try_recv()
+            except Exception:  # undeclared and empty
+                return
+            if smp is None:
+                if self._stop.is_set():
+                    return
+                time.sleep(0.002)
+                continue
+            self.count += 1
+
+    def close(self) -> int:
+        self._stop.set()
+        self._t.join(30)
+        self._sub.undeclare()
+        return self.count
+
+
+def _start_recorder(ep: str, out: Path, log: Path, *extra: str) -> subprocess.Popen:
     f = open(log, "wb")  # noqa: SIM115 - lives as long as the process
     p = subprocess.Popen(
         [
@@ -58,6 +103,7 @@ def _start_recorder(ep: str, out: Path, log: Path) -> subprocess.Popen:
             "--connect",
             ep,
             "--no-models",
+            *extra,
         ],
         stdout=f,
         stderr=subprocess.STDOUT,
@@ -158,13 +204,14 @@ def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
     )
 
 
-def recorder_loss(duration_s: float) -> Result:
+def recorder_loss(duration_s: float) -> list[Result]:
     from logs.reader import summarize
 
     with tempfile.TemporaryDirectory() as d:
         ep = f"tcp/127.0.0.1:{_port()}"
         out = Path(d) / "loss.mcap"
-        with _router(ep):
+        with _router(ep) as router:
+            counter = _RouterCount(router)
             rec = _start_recorder(ep, out, Path(d) / "rec.log")
             try:
                 pubs = [
@@ -187,17 +234,32 @@ def recorder_loss(duration_s: float) -> Result:
                 time.sleep(1.0)
             finally:
                 _stop(rec)
+                reached = counter.close()
         s = summarize(out)
     published = sum(x["published"] for x in sent)
-    lost = published - s.message_count
-    return Result(
-        "recorder_loss_20x1khz",
-        float(lost),
-        "msgs",
-        target=0,
-        better="lower",
-        note=f"{published} published in {duration_s:g} s, {s.message_count} recorded",
+    offered = sum(x["published"] / x["elapsed_s"] for x in sent)
+    note = (
+        f"{published} published in {duration_s:g} s (offered {offered:.0f} msg/s), "
+        f"{reached} reached the router, {s.message_count} recorded; publishers' own DROP "
+        f"queues lost {published - reached}"
     )
+    return [
+        Result(
+            "recorder_loss_20x1khz",
+            float(reached - s.message_count),
+            "msgs",
+            target=0,
+            better="lower",
+            note=note,
+        ),
+        Result(
+            "recorder_loss_20x1khz_e2e",
+            float(published - s.message_count),
+            "msgs",
+            better="lower",
+            note="published minus recorded (includes drops before the router)",
+        ),
+    ]
 
 
 def view_convert(hours: float) -> Result:
@@ -244,4 +306,4 @@ def view_convert(hours: float) -> Result:
 def run() -> list[Result]:
     loss_s = float(os.environ.get("LOGS_BENCH_LOSS_S", "60"))
     hours = float(os.environ.get("LOGS_BENCH_HOURS", "1"))
-    return [recorder_throughput(), recorder_loss(loss_s), view_convert(hours)]
+    return [recorder_throughput(), *recorder_loss(loss_s), view_convert(hours)]

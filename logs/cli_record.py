@@ -76,6 +76,15 @@ from logs.reader import RecordingError, Summary, summarize
     show_default=True,
     help="Flush the open chunk at least this often (crash loses at most this much).",
 )
+@click.option(
+    "--rx",
+    "rx_mode",
+    type=click.Choice(["fifo", "callback"]),
+    default="fifo",
+    show_default=True,
+    hidden=True,
+    help="Receive through zenoh FIFO handlers (default) or a Python callback (for comparison).",
+)
 def record(
     output,
     fleet,
@@ -91,6 +100,7 @@ def record(
     attach,
     no_models,
     flush_period_s,
+    rx_mode,
 ) -> None:
     """Record every message of the fleet to MCAP until SIGINT/SIGTERM (or --duration).
 
@@ -131,7 +141,10 @@ def record(
         fail(f"{output}: cannot write: {e}")
     try:
         with open_session(settings=settings) as session:
-            subs = [session.declare_subscriber(k, rec.on_sample) for k in cfg.key_exprs()]
+            if rx_mode == "fifo":
+                subs = rec.subscribe(session)
+            else:
+                subs = [session.declare_subscriber(k, rec.on_sample) for k in cfg.key_exprs()]
             click.echo(f"recording {' '.join(cfg.key_exprs())} -> {output}", err=True)
             if cfg.query_models:
                 threading.Thread(target=rec.query_models, args=(session,), daemon=True).start()

@@ -75,38 +75,92 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
     """
     import rerun as rr
 
-    from logs import columns
+    from logs import columns, reader
     from logs import rerun_convert as rc
     from logs.reader import RecordingError
 
     t0 = time.perf_counter()
     try:
-        loaded = columns.load(path)
+        reader.check_file(path)
     except RecordingError as e:
         fail(str(e))
-    states = loaded.set_tables("state")
-    if not states and not loaded.by_type("membrane_state"):
-        fail(f"{path}: no State or MembraneState messages to plot")
-    t1 = time.perf_counter()
     if not (save or web or spawn):
         save = path.with_suffix(".rrd")
+    chans = reader.summary_channels(path)
+    state_ids = sorted(
+        {sid for c in (chans or {}).values() if (sid := _state_set_id(c)) is not None}
+    )
     rec = rr.RecordingStream("sma-logs", recording_id=path.stem)
-    bp = rc.blueprint(sorted(states), bool(loaded.by_type("membrane_state")))
-    url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
-    counts = rc.convert(loaded, rec)
+    if state_ids:
+        # a closed file lists its channels in the summary: open the sink with the blueprint
+        # first, then stream the State rows to rerun while the rest of the file is parsed
+        membrane = any(c.msg_type == "membrane_state" and not c.raw for c in chans.values())
+        bp = rc.blueprint(state_ids, membrane)
+        url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
+        rc.send_series_styles(rec, state_ids)
+        stream = rc.StateStream(rec)
+
+        def on_rows(tab: columns.Table) -> None:
+            if tab.msg_type == "state" and tab.set_id is not None:
+                stream.add(tab.set_id, rc.state_columns(tab))
+
+        try:
+            loaded = columns.load(
+                path, types=VIEW_TYPES, on_rows=on_rows, fields={"state": rc.STATE_FIELDS}
+            )
+        except RecordingError as e:
+            rec.disconnect()
+            if save:
+                Path(save).unlink(missing_ok=True)
+            fail(str(e))
+        counts = {"state_samples": stream.finish(), **rc.convert_low_rate(loaded, rec)}
+        n_sets = len(state_ids)
+        t1 = None
+    else:  # no summary (or no State channel): load everything, then convert
+        try:
+            loaded = columns.load(path, types=VIEW_TYPES)
+        except RecordingError as e:
+            fail(str(e))
+        states = loaded.set_tables("state")
+        if not states and not loaded.by_type("membrane_state"):
+            fail(f"{path}: no State or MembraneState messages to plot")
+        t1 = time.perf_counter()
+        bp = rc.blueprint(sorted(states), bool(loaded.by_type("membrane_state")))
+        url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
+        counts = rc.convert(loaded, rec)
+        n_sets = len(states)
     rec.flush()
     t2 = time.perf_counter()
     if loaded.invalid:
         click.echo(f"warning: {loaded.invalid} invalid messages skipped", err=True)
+    if t1 is None:
+        timing = f"read and convert {t2 - t0:.2f} s, streamed"
+    else:
+        timing = f"read {t1 - t0:.2f} s, convert {t2 - t1:.2f} s"
     click.echo(
-        f"{path}: {counts['state_samples']} samples of {len(states)} sets, "
+        f"{path}: {counts['state_samples']} samples of {n_sets} sets, "
         f"{counts['membrane']} membrane states, {counts['events']} events "
-        f"(read {t1 - t0:.2f} s, convert {t2 - t1:.2f} s)" + (f" -> {save}" if save else ""),
+        f"({timing})" + (f" -> {save}" if save else ""),
         err=True,
     )
     if url:
         _wait_for_ctrl_c(url)
     rec.disconnect()
+
+
+VIEW_TYPES = ("state", "membrane_state", "event", "supervisor_event")
+
+
+def _state_set_id(c) -> int | None:
+    """Set id of a State channel of ours (None for other channels)."""
+    from actuator_agent import wire
+
+    if c.msg_type != "state" or c.raw:
+        return None
+    try:
+        return wire.parse_key(c.topic).set_id
+    except ValueError:
+        return None
 
 
 @click.command()

@@ -10,10 +10,10 @@ that fail validation are counted per topic and left out; raw channels are skippe
 from __future__ import annotations
 
 import dataclasses
-import itertools
 import json
 import os
 from collections import deque
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -205,10 +205,42 @@ def _reason(spec: _Spec, code: int) -> str:
     ][c]
 
 
-def _fast_compute(spec: _Spec, b: Batch, rows: np.ndarray) -> tuple:
-    """Parse and check one batch's messages of one fast type: (col, reason).
+@dataclass
+class _Part:
+    """The valid rows of one batch of one fast type, as contiguous columns grouped by channel
+    (stable: file order within a channel); rows ``bounds[i]:bounds[i+1]`` are ``ids[i]``'s."""
 
-    Touches no shared state, so it runs in worker threads (the kernel releases the GIL).
+    ids: list[int]
+    bounds: list[int]
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    cols: dict[str, np.ndarray]
+    bad: list[tuple[int, int, int]]  # (channel id, invalid count, first reason code)
+
+    @property
+    def rows(self) -> int:
+        return self.bounds[-1]
+
+    @classmethod
+    def of(cls, chan, lt, pt, cols, bad) -> _Part:
+        if chan.shape[0] > 1 and np.any(chan[1:] != chan[:-1]):
+            order = np.argsort(chan, kind="stable")
+            chan, lt, pt = chan[order], lt[order], pt[order]
+            cols = {k: v[order] for k, v in cols.items()}
+        cuts = (np.flatnonzero(chan[1:] != chan[:-1]) + 1).tolist()
+        starts = [0, *cuts]
+        ids = [int(chan[i]) for i in starts] if chan.shape[0] else []
+        return cls(ids, [*starts, int(chan.shape[0])] if ids else [0], lt, pt, cols, bad)
+
+
+def _fast_compute(
+    spec: _Spec, b: Batch, rows: np.ndarray, keep: frozenset[str] | None = None
+) -> _Part:
+    """Parse and check one batch's messages of one fast type; keep the valid rows.
+
+    ``keep`` names the columns to return (None: all); every field is checked either way.
+    Touches no shared state, so it runs in worker threads (the kernel releases the GIL; the
+    numpy work here is on small arrays).
     """
     km, kl, kinds, req, lo, hi = _ARGS[spec.msg_type]
     starts = np.ascontiguousarray(b.data_start[rows])
@@ -227,89 +259,82 @@ def _fast_compute(spec: _Spec, b: Batch, rows: np.ndarray) -> tuple:
     col: dict[str, np.ndarray] = {}
     for j, name in enumerate(spec.keys):
         pj = status[:, j] > 0
-        if name in spec.ints:
-            v = ival[:, j]
-            if not pj.all():
-                v[~pj] = int(spec.defaults.get(name, 0) or 0)
-            col[name] = v
-        elif name in spec.floats:
-            v = fval[:, j]
-            if not pj.all():
-                v[~pj] = float(spec.defaults.get(name, 0.0) or 0.0)
-            col[name] = v
-        else:
-            sp = np.ascontiguousarray(spans[:, j, :])
-            if name == "schema" or name in spec.enums:
-                txt = jk.gather_text(b.buf, sp, 32).view("S32").ravel()
-            else:
-                w = int(min(max(1, int((sp[:, 1] - sp[:, 0]).max(initial=1))), 4096))
-                txt = jk.gather_text(b.buf, sp, w).view(f"S{w}").ravel()
+        want_col = keep is None or name in keep
+        if name in spec.ints or name in spec.floats:
+            if want_col:
+                is_int = name in spec.ints
+                v = (ival if is_int else fval)[:, j].copy()
+                if not pj.all():
+                    d = spec.defaults.get(name, 0) or 0
+                    v[~pj] = int(d) if is_int else float(d)
+                col[name] = v
+            continue
+        sp = np.ascontiguousarray(spans[:, j, :])
+        if name == "schema" or name in spec.enums:
+            txt = jk.gather_text(b.buf, sp, 32).view("S32").ravel()
             if name == "schema":
                 want = json.dumps(wire.MESSAGE_TYPES[spec.msg_type].schema_id()).encode()
                 reason[(reason == 0) & (txt != want)] = 8 + 4 * j + 1
                 continue
-            if name in spec.enums:
-                choices = spec.enums[name]
-                code = np.full(txt.shape[0], -1, np.int16)
-                for ci, c in enumerate(choices):
-                    code[txt == json.dumps(c).encode()] = ci
-                if name in spec.defaults:
-                    code[~pj] = choices.index(spec.defaults[name])
-                reason[(reason == 0) & (code < 0)] = 8 + 4 * j + 1
+            choices = spec.enums[name]
+            code = np.full(txt.shape[0], -1, np.int16)
+            for ci, c in enumerate(choices):
+                code[txt == json.dumps(c).encode()] = ci
+            if name in spec.defaults:
+                code[~pj] = choices.index(spec.defaults[name])
+            reason[(reason == 0) & (code < 0)] = 8 + 4 * j + 1
+            if want_col:
                 col[name] = code
-                continue
-            first = txt.astype("S1")
-            kind = b'"' if name in spec.strs else b"["
-            reason[(reason == 0) & pj & (first != kind)] = 8 + 4 * j + 1
-            col[name] = txt
-    return col, reason
-
-
-def _fast_store(
-    spec: _Spec,
-    b: Batch,
-    rows: np.ndarray,
-    col: dict[str, np.ndarray],
-    reason: np.ndarray,
-    accs: dict[int, _Acc],
-) -> None:
-    """Append the valid rows of one computed batch to their channels' accumulators.
-
-    One stable sort by channel per batch, then contiguous slices (views) per channel, instead
-    of a boolean mask and a copy per channel and column.
-    """
+            continue
+        kind = ord('"') if name in spec.strs else ord("[")
+        first = b.buf[np.where(pj, sp[:, 0], 0)]
+        reason[(reason == 0) & pj & (first != kind)] = 8 + 4 * j + 1
+        if want_col:
+            w = int(min(max(1, int((sp[:, 1] - sp[:, 0]).max(initial=1))), 4096))
+            col[name] = jk.gather_text(b.buf, sp, w).view(f"S{w}").ravel()
     chan = b.channel_id[rows]
     ok = reason == 0
-    if not ok.all():
-        for cid in np.unique(chan[~ok]).tolist():
-            sel = (chan == cid) & ~ok
-            accs[cid].bad(int(sel.sum()), _reason(spec, int(reason[sel][0])))
-        keep = np.flatnonzero(ok)
-        rows, chan = rows[keep], chan[keep]
-        col = {k: v[keep] for k, v in col.items()}
-    if rows.shape[0] == 0:
-        return
-    if chan.shape[0] > 1 and np.any(chan[1:] != chan[:-1]):
-        order = np.argsort(chan, kind="stable")
-        rows, chan = rows[order], chan[order]
-        col = {k: v[order] for k, v in col.items()}
-        cuts = np.flatnonzero(chan[1:] != chan[:-1]) + 1
-    else:
-        cuts = np.zeros(0, np.int64)
-    lt = b.log_time[rows]
-    pt = b.publish_time[rows]
-    bounds = [0, *cuts.tolist(), int(rows.shape[0])]
-    for a, e in itertools.pairwise(bounds):
-        acc = accs[int(chan[a])]
-        acc.add("_log_time", lt[a:e])
-        acc.add("_publish_time", pt[a:e])
-        for name, v in col.items():
-            acc.add(name, v[a:e])
+    bad: list[tuple[int, int, int]] = []
+    if ok.all():
+        return _Part.of(chan, b.log_time[rows], b.publish_time[rows], col, bad)
+    for cid in np.unique(chan[~ok]).tolist():
+        sel = (chan == cid) & ~ok
+        bad.append((cid, int(sel.sum()), int(reason[sel][0])))
+    idx = np.flatnonzero(ok)
+    r = rows[idx]
+    return _Part.of(
+        chan[idx], b.log_time[r], b.publish_time[r], {k: v[idx] for k, v in col.items()}, bad
+    )
 
 
-def _fast(spec: _Spec, b: Batch, rows: np.ndarray, accs: dict[int, _Acc]) -> None:
-    col, reason = _fast_compute(spec, b, rows)
-    _fast_store(spec, b, rows, col, reason, accs)
+def _slow_compute(
+    jobs: list[tuple[int, bytes]], kinds: dict[int, str]
+) -> list[tuple[int, wire.Message | None, str]]:
+    """wire.decode each (channel id, payload): (channel id, message or None, reason)."""
+    out: list[tuple[int, wire.Message | None, str]] = []
+    for cid, payload in jobs:
+        try:
+            out.append((cid, wire.decode(kinds[cid], payload), ""))
+        except wire.WireError as e:
+            out.append((cid, None, e.reason))
+    return out
+
+
+def _split(parts: list[_Part]) -> dict[int, dict[str, np.ndarray]]:
+    """Rows of consecutive parts grouped by channel (file order kept within each channel);
+    one copy per column: each channel's slices of every part are concatenated."""
+    slices: dict[int, list[tuple[_Part, int, int]]] = {}
+    for p in parts:
+        for i, cid in enumerate(p.ids):
+            slices.setdefault(cid, []).append((p, p.bounds[i], p.bounds[i + 1]))
+    out: dict[int, dict[str, np.ndarray]] = {}
+    names = list(parts[0].cols) if parts else []
+    for cid, sl in slices.items():
+        c = {k: np.concatenate([p.cols[k][a:e] for p, a, e in sl]) for k in names}
+        c["_log_time"] = np.concatenate([p.log_time[a:e] for p, a, e in sl])
+        c["_publish_time"] = np.concatenate([p.publish_time[a:e] for p, a, e in sl])
+        out[cid] = c
+    return out
 
 
 def load(
@@ -317,11 +342,24 @@ def load(
     *,
     types: tuple[str, ...] | None = None,
     allow_truncated: bool = False,
+    on_rows: Callable[[Table], None] | None = None,
+    flush_rows: int = 1_000_000,
+    fields: dict[str, tuple[str, ...]] | None = None,
 ) -> Loaded:
-    """Read every sma topic (optionally only some message types) into columns."""
+    """Read every sma topic (optionally only some message types) into columns.
+
+    With ``on_rows``, the high-rate types (FAST_TYPES) are not kept: whenever about
+    ``flush_rows`` of their valid rows are held (and at the end), each topic's rows so far are
+    handed to ``on_rows`` as a Table piece, in file order, so a converter can stream an hour
+    of fleet data without holding it (their tables in the result keep only the invalid
+    counts). A RecordingError can then come after some pieces were delivered.
+    ``fields`` limits the columns kept per fast type (every field is still validated).
+    """
     accs: dict[int, _Acc] = {}
     chan_type: dict[int, str] = {}
-    fast_ids: dict[str, np.ndarray] = {}
+    # channel id -> index in FAST_TYPES, SLOW for the other sma types, -1 not loaded
+    SLOW = len(FAST_TYPES)
+    kind_of = np.full(1 << 16, -1, np.int8)
 
     def on_batch(s: Summary, b: Batch) -> None:
         for cid, info in s.channels.items():
@@ -331,52 +369,83 @@ def load(
                 continue
             chan_type[cid] = info.msg_type
             accs[cid] = _Acc(info.topic, info.msg_type)
-            fast_ids.clear()
-        if not fast_ids:
-            for t in FAST_TYPES:
-                fast_ids[t] = np.array([c for c, ty in chan_type.items() if ty == t], np.int64)
-        for t, ids in fast_ids.items():
-            if ids.size == 0:
-                continue
-            m = np.isin(b.channel_id, ids)
-            if m.any():
-                rows = np.flatnonzero(m)
+            t = info.msg_type
+            kind_of[cid] = FAST_TYPES.index(t) if t in FAST_TYPES else SLOW
+        kinds_b = kind_of[b.channel_id]
+        present = np.unique(kinds_b).tolist()
+        for ti, t in enumerate(FAST_TYPES):
+            if ti in present:
+                rows = np.flatnonzero(kinds_b == ti)
                 spec = SPECS[t]
-                pending.append((spec, b, rows, pool.submit(_fast_compute, spec, b, rows)))
+                fut = pool.submit(_fast_compute, spec, b, rows, keep.get(t))
+                pending.append((t, fut))
         drain(2 * workers)
-        slow = np.flatnonzero(
-            np.isin(b.channel_id, [c for c, ty in chan_type.items() if ty not in FAST_TYPES])
-        )
-        for i in slow.tolist():
-            cid = int(b.channel_id[i])
-            acc = accs[cid]
-            try:
-                msg = wire.decode(acc.msg_type, b.payload(i))
-            except wire.WireError as e:
-                acc.bad(1, e.reason)
-                continue
-            acc.messages.append(msg)
-            acc.add("_log_time", b.log_time[i : i + 1])
-            acc.add("_publish_time", b.publish_time[i : i + 1])
+        if on_rows is not None and held[0] >= flush_rows:
+            hand_over()
+        if SLOW in present:
+            slow = np.flatnonzero(kinds_b == SLOW)
+            # wire.decode is pure Python: in a worker it runs while this thread waits for
+            # GIL-free work (zstd, the kernels) instead of adding to the serial path
+            jobs = [(int(b.channel_id[i]), b.payload(i)) for i in slow.tolist()]
+            kinds = {cid: chan_type[cid] for cid, _ in jobs}
+            fut = pool.submit(_slow_compute, jobs, kinds)
+            pending.append((None, (fut, b.log_time[slow], b.publish_time[slow])))
 
     # fast-type batches are parsed in worker threads while the main thread reads and
     # decompresses the next chunks; results are stored in file order (FIFO)
     workers = max(1, min(4, os.cpu_count() or 1))
     pending: deque[tuple] = deque()
 
+    keep = {t: frozenset(f) for t, f in (fields or {}).items()}
+    parts: dict[str, list[_Part]] = {t: [] for t in FAST_TYPES}
+    held = [0]  # valid fast rows in ``parts``
+
+    def hand_over() -> None:
+        """Group the held rows by channel: to ``on_rows`` as pieces, or into the tables."""
+        for plist in parts.values():
+            if not plist:
+                continue
+            for cid, cols in _split(plist).items():
+                acc = accs[cid]
+                if on_rows is None:
+                    for k, v in cols.items():
+                        acc.add(k, v)
+                else:
+                    lt, pt = cols.pop("_log_time"), cols.pop("_publish_time")
+                    on_rows(Table(acc.topic, acc.msg_type, lt, pt, cols))
+            plist.clear()
+        held[0] = 0
+
     def drain(limit: int) -> None:
         while len(pending) > limit:
-            spec, b, rows, fut = pending.popleft()
-            col, reason = fut.result()
-            _fast_store(spec, b, rows, col, reason, accs)
+            t, fut = pending.popleft()
+            if t is None:  # low-rate messages, decoded one by one
+                fut, lts, pts = fut
+                for (cid, msg, why), lt, pt in zip(fut.result(), lts, pts, strict=True):
+                    acc = accs[cid]
+                    if msg is None:
+                        acc.bad(1, why)
+                        continue
+                    acc.messages.append(msg)
+                    acc.add("_log_time", np.array([lt], np.int64))
+                    acc.add("_publish_time", np.array([pt], np.int64))
+                continue
+            part = fut.result()
+            for cid, n, code in part.bad:
+                accs[cid].bad(n, _reason(SPECS[t], code))
+            if part.rows:
+                parts[t].append(part)
+                held[0] += part.rows
 
     with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="logs-load") as pool:
         try:
             s = walk(path, on_batch)
             drain(0)
+            if not (s.truncated and not allow_truncated and on_rows is not None):
+                hand_over()
         finally:
-            for *_, fut in pending:
-                fut.cancel()
+            for t, fut in pending:
+                (fut if t is not None else fut[0]).cancel()
     if s.truncated and not allow_truncated:
         raise RecordingError(truncated_hint(s))
     require_sma(s)

@@ -234,19 +234,18 @@ _RECORD_TYPES = {
 }
 
 
-def _records(f, size: int) -> Iterator[tuple[int, bytes, str]]:
-    """Top-level (opcode, body, error) of the records we use; index records are skipped.
-
-    The last item carries an error text if the file ends inside a record.
+def _records(f, size: int) -> Iterator[tuple[int, bytes, str, int]]:
+    """Top-level (opcode, body, error, end offset) of the records we use; index records are
+    skipped. The last item carries an error text if the file ends inside a record.
     """
+    pos = f.tell()
     while True:
-        pos = f.tell()
         head = f.read(9)
         if not head:
-            yield 0, b"", "file ends without a footer"
+            yield 0, b"", "file ends without a footer", pos
             return
         if len(head) < 9:
-            yield 0, b"", f"file cut inside a record header at byte {pos}"
+            yield 0, b"", f"file cut inside a record header at byte {pos}", pos
             return
         op = head[0]
         (length,) = struct.unpack_from("<Q", head, 1)
@@ -258,13 +257,23 @@ def _records(f, size: int) -> Iterator[tuple[int, bytes, str]]:
                     f"file cut inside a record (opcode 0x{op:02x}) at byte {pos}: "
                     f"{size - pos - 9} of {length} bytes present"
                 ),
+                pos,
             )
             return
+        end = pos + 9 + length
         if op not in _RECORD_TYPES:
-            f.seek(length, 1)  # message/chunk indexes, statistics, summary offsets, data end
+            # message/chunk indexes, statistics, summary offsets, data end: a relative seek
+            # drops the read buffer (measured 35 us each, 2 s per hour of fleet data), so
+            # small records are read past instead
+            if length <= 65536:
+                f.read(length)
+            else:
+                f.seek(length, 1)
+            pos = end
             continue
         body = f.read(length)
-        yield op, body, ""
+        pos = end
+        yield op, body, "", end
         if op == 0x02:
             return
 
@@ -301,13 +310,24 @@ def walk(
     def emit(b: Batch) -> None:
         if len(b) == 0:
             return
-        ids, counts = np.unique(b.channel_id, return_counts=True)
-        for cid, cnt in zip(ids.tolist(), counts.tolist(), strict=True):
+        ids, inv, counts = np.unique(b.channel_id, return_inverse=True, return_counts=True)
+        lt = b.log_time
+        if ids.shape[0] == 1:
+            los, his = lt.min(keepdims=True), lt.max(keepdims=True)
+        elif not np.any(lt[1:] < lt[:-1]):  # receive order: first and last of each channel
+            los = lt[np.unique(inv, return_index=True)[1]]
+            his = lt[inv.shape[0] - 1 - np.unique(inv[::-1], return_index=True)[1]]
+        else:
+            los = np.full(ids.shape[0], np.iinfo(np.int64).max, np.int64)
+            his = np.full(ids.shape[0], np.iinfo(np.int64).min, np.int64)
+            np.minimum.at(los, inv, lt)
+            np.maximum.at(his, inv, lt)
+        for cid, cnt, lo, hi in zip(
+            ids.tolist(), counts.tolist(), los.tolist(), his.tolist(), strict=True
+        ):
             info = s.channels.get(cid)
             if info is None:
                 raise RecordingError(f"{p}: message on channel {cid} which was never defined")
-            sel = b.log_time[b.channel_id == cid]
-            lo, hi = int(sel.min()), int(sel.max())
             info.count += cnt
             info.first_log_ns = lo if info.first_log_ns is None else min(info.first_log_ns, lo)
             info.last_log_ns = hi if info.last_log_ns is None else max(info.last_log_ns, hi)
@@ -392,12 +412,12 @@ def walk(
     ):
         try:
             f.seek(len(MAGIC))
-            for op, body, err in _records(f, s.size_bytes):
+            for op, body, err, end in _records(f, s.size_bytes):
                 if err:
                     s.truncated = True
                     s.problem = err
                     break
-                s.bytes_read = f.tell()
+                s.bytes_read = end
                 try:
                     rec = _parse_record(_RECORD_TYPES[op], body)
                 except RecordingError:
@@ -427,6 +447,32 @@ def walk(
         s.truncated = True
         s.problem = s.problem or "file ends without a footer"
     return s
+
+
+def summary_channels(path: str | os.PathLike) -> dict[int, ChannelInfo] | None:
+    """Channels listed in the summary section of a cleanly closed file, without reading the
+    data (a seek to the footer); None when the file has no readable summary.
+    """
+    from mcap.reader import make_reader
+
+    try:
+        with open(check_file(path), "rb") as f:
+            summ = make_reader(f).get_summary()
+    except Exception:  # no summary, truncated, damaged: the caller reads the data instead
+        return None
+    if summ is None:
+        return None
+    out: dict[int, ChannelInfo] = {}
+    for ch in summ.channels.values():
+        info = ChannelInfo(
+            ch.id, ch.topic, ch.message_encoding, dict(ch.metadata), schema_id=ch.schema_id
+        )
+        sc = summ.schemas.get(ch.schema_id)
+        if sc is not None:
+            info.schema_name, info.schema_encoding = sc.name, sc.encoding
+            info.msg_type = msg_type_of_schema(sc.name)
+        out[ch.id] = info
+    return out
 
 
 def summarize(path: str | os.PathLike) -> Summary:

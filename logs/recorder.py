@@ -1,11 +1,16 @@
 """Record fleet traffic from zenoh into MCAP: one channel per key, JSON with its JSON Schema.
 
-The zenoh callback only stamps the receive time and appends (time, key, bytes) to a deque, so it
-never blocks the network; one writer thread owns the mcap Writer (not thread safe), checks each
-payload lightly (JSON object, the key's schema id, integer ``t_ns``), writes it and flushes the
-open chunk at least every ``flush_period_s`` so a SIGKILL loses at most that much. Payloads that
-fail the check and keys outside the contract are still written, raw, on separate channels marked
-``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
+Subscribers use zenoh FIFO channel handlers (:meth:`Recorder.subscribe`): zenoh's receive
+threads queue samples in Rust without taking the GIL, and the one writer thread pulls them,
+stamps the receive time (when it takes them: within ~2 ms while it keeps up) and owns the mcap
+Writer (not thread safe). A Python callback would need the GIL for every sample, so zenoh's
+receive path would wait whenever the writer runs Python. Losses measured on 2 shared cores are
+CongestionControl.DROP at the publishers' and the router's queues under CPU contention (a
+trivial counting subscriber loses as much), not in the recorder: see bench/bench_logs.py.
+The writer checks each payload lightly (JSON object, the key's schema id, integer ``t_ns``),
+writes it and flushes the open chunk at least every ``flush_period_s`` so a SIGKILL loses at
+most that much. Payloads that fail the check and keys outside the contract are still written,
+raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
 cost 25 us per message here).
 """
 
@@ -42,6 +47,9 @@ class RecorderConfig:
     attachments: list[Path] = field(default_factory=list)  # fleet config, plan, model files
     query_models: bool = True
     model_timeout_s: float = 2.0
+    # samples zenoh may hold for the writer per subscriber (FIFO: when full, zenoh's receive
+    # path waits, it never drops); 262144 is ~13 s of 20 sets at 1 kHz
+    rx_capacity: int = 262_144
 
     def key_exprs(self) -> list[str]:
         return list(self.keys) or [wire.all_keys(self.fleet)]
@@ -52,6 +60,8 @@ class RecorderConfig:
             raise ValueError(f"--split-size must be > 0 MB, got {self.split_size_mb}")
         if self.split_duration_s is not None and self.split_duration_s <= 0:
             raise ValueError(f"--split-duration must be > 0 s, got {self.split_duration_s}")
+        if self.rx_capacity < 1:
+            raise ValueError(f"rx capacity must be >= 1 sample, got {self.rx_capacity}")
         if not 0.01 <= self.flush_period_s <= 1.0:
             raise ValueError(f"flush period must be in [0.01, 1] s, got {self.flush_period_s}")
         for a in self.attachments:
@@ -160,14 +170,30 @@ class Recorder:
         self._attach: list[tuple[str, str, bytes]] = []  # re-attached to every split file
         self._key_info: dict[str, tuple[str | None, int | None, str | None]] = {}
         self._error: BaseException | None = None
+        self._handlers: list[Any] = []  # zenoh FIFO handlers the writer thread pulls from
         for a in cfg.attachments:
             p = Path(a)
             self._attach.append((f"config/{p.name}", _media_type(p), p.read_bytes()))
 
     # ------------------------------------------------------------------ zenoh side
 
+    def subscribe(self, session: Any) -> list[Any]:
+        """Declare one FIFO-handler subscriber per key expression; the writer pulls from them.
+
+        Returns the subscribers: undeclare them to stop receiving (what they already hold is
+        still written by :meth:`stop`).
+        """
+        import zenoh
+
+        subs = []
+        for k in self.cfg.key_exprs():
+            sub = session.declare_subscriber(k, zenoh.handlers.FifoChannel(self.cfg.rx_capacity))
+            subs.append(sub)
+            self._handlers.append(sub.handler)
+        return subs
+
     def on_sample(self, sample: Any) -> None:
-        """zenoh callback: stamp and enqueue, nothing else (never blocks)."""
+        """zenoh callback alternative to :meth:`subscribe`: stamp and enqueue (never blocks)."""
         self._q.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
 
     def enqueue(self, key: str, payload: bytes, log_time_ns: int | None = None) -> None:
@@ -299,6 +325,24 @@ class Recorder:
         pt = self.stats.per_topic
         pt[key] = pt.get(key, 0) + 1
 
+    def _pull(self, limit: int) -> int:
+        """Write up to ``limit`` samples waiting in the zenoh handlers; returns how many."""
+        n = 0
+        time_ns = time.time_ns
+        write = self._write_one
+        for h in self._handlers:
+            while n < limit:
+                try:
+                    smp = h.try_recv()
+                except Exception:  # the subscriber is gone and its channel empty
+                    smp = None
+                if smp is None:
+                    break
+                n += 1
+                write(time_ns(), str(smp.key_expr), smp.payload.to_bytes())
+        self.stats.received += n
+        return n
+
     def _run(self) -> None:
         q = self._q
         period_ns = int(self.cfg.flush_period_s * 1e9)
@@ -307,8 +351,9 @@ class Recorder:
         try:
             while True:
                 stopping = self._stop.is_set()
-                n = 0
-                while q and n < 5000:
+                n = self._pull(5000)
+                dirty = dirty or n > 0
+                while q and n < 10000:
                     item = q.popleft()
                     n += 1
                     if item[0] is _ATTACH:
@@ -332,7 +377,9 @@ class Recorder:
                     self._maybe_split()
                 elif not dirty:
                     next_flush = max(next_flush, now)
-                if stopping and not q:
+                # stopping: once the queue and the handlers were emptied in one pass (the
+                # subscribers are normally undeclared by then; a live stream cannot hold us)
+                if stopping and not q and n < 5000:
                     break
                 if n == 0:
                     time.sleep(0.002)

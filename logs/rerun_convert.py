@@ -35,6 +35,7 @@ STATE_SERIES = {  # entity leaf -> (column, colour)
     "temperature": ("temperature_c", (140, 86, 75)),
     "mode": ("mode", (127, 127, 127)),
 }
+STATE_FIELDS = ("t_ns", *(c for c, _ in STATE_SERIES.values() if c != "error_n"))
 HYST_WINDOW_S = 1.0
 LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
 
@@ -63,43 +64,123 @@ def send_series_styles(rec: rr.RecordingStream, set_ids: Iterable[int]) -> None:
         )
 
 
-def send_state(rec: rr.RecordingStream, set_id: int, cols: dict[str, np.ndarray]) -> int:
-    """Send one set's State columns (t_ns, setpoint_n, tension_n, ...); returns samples sent."""
+PIECE_ROWS = 32_768  # rows per send_columns call (see send_state)
+
+
+def _pieces(ends: np.ndarray, piece_rows: int) -> list[tuple[int, int, int, int]]:
+    """Cut windows (inclusive end rows ``ends``) into pieces of about ``piece_rows`` rows.
+
+    Returns (row_start, row_end, window_start, window_end); cuts fall on window ends only, so
+    every hysteresis batch stays whole.
+    """
+    out = []
+    r0, w0 = 0, 0
+    nw = ends.shape[0]
+    while w0 < nw:
+        w1 = int(np.searchsorted(ends, r0 + piece_rows - 1, side="right"))
+        w1 = min(max(w1, w0 + 1), nw)
+        r1 = int(ends[w1 - 1]) + 1
+        out.append((r0, r1, w0, w1))
+        r0, w0 = r1, w1
+    return out
+
+
+def send_state(
+    rec: rr.RecordingStream,
+    set_id: int,
+    cols: dict[str, np.ndarray],
+    piece_rows: int = PIECE_ROWS,
+    t0_ns: int | None = None,
+) -> int:
+    """Send one set's State columns (t_ns, setpoint_n, tension_n, ...); returns samples sent.
+
+    Sent in pieces of about ``piece_rows`` rows cut at hysteresis window ends: rerun 0.41
+    encodes many 32k-row chunks ~4x faster than one chunk per series of an hour (measured:
+    20 sets x 360k rows, 17.5 s as 1 chunk per series, 3.9-4.8 s in 10k-90k-row pieces).
+    Hysteresis windows count from ``t0_ns`` (default: the first sample).
+    """
     t = cols["t_ns"]
     if t.shape[0] == 0:
         return 0
-    order = np.argsort(t, kind="stable")
-    if not np.all(order == np.arange(order.shape[0])):
+    if np.any(t[1:] < t[:-1]):
+        order = np.argsort(t, kind="stable")
         cols = {k: v[order] for k, v in cols.items()}
         t = cols["t_ns"]
     base = set_path(set_id)
-    idx = [_time(t)]
-    n = 0
-    for leaf, (col, _) in STATE_SERIES.items():
-        if col == "error_n":
-            v = cols["setpoint_n"] - cols["tension_n"]
-        else:
-            v = cols[col]
-        rr.send_columns(
-            f"{base}/{leaf}",
-            indexes=idx,
-            columns=rr.Scalars.columns(scalars=np.asarray(v, np.float64)),
-            recording=rec,
+    series = {
+        leaf: np.asarray(
+            cols["setpoint_n"] - cols["tension_n"] if col == "error_n" else cols[col], np.float64
         )
-        n += v.shape[0]
+        for leaf, (col, _) in STATE_SERIES.items()
+    }
     # hysteresis: (voltage, -tension) points, one batch per window ending at its last sample
-    win = (t - t[0]) // int(HYST_WINDOW_S * 1e9)
+    win = (t - (t[0] if t0_ns is None else t0_ns)) // int(HYST_WINDOW_S * 1e9)
     cuts = np.flatnonzero(np.diff(win)) + 1
     lengths = np.diff(np.concatenate([[0], cuts, [t.shape[0]]]))
     ends = np.concatenate([cuts, [t.shape[0]]]) - 1
     pos = np.column_stack([cols["voltage_v"], -cols["tension_n"]]).astype(np.float32)
-    rr.send_columns(
-        f"{base}/hysteresis",
-        indexes=[_time(t[ends])],
-        columns=rr.Points2D.columns(positions=pos).partition(lengths),
-        recording=rec,
-    )
+    n = 0
+    for r0, r1, w0, w1 in _pieces(ends, piece_rows):
+        idx = [_time(t[r0:r1])]
+        for leaf, v in series.items():
+            rr.send_columns(
+                f"{base}/{leaf}",
+                indexes=idx,
+                columns=rr.Scalars.columns(scalars=v[r0:r1]),
+                recording=rec,
+            )
+            n += r1 - r0
+        rr.send_columns(
+            f"{base}/hysteresis",
+            indexes=[_time(t[ends[w0:w1]])],
+            columns=rr.Points2D.columns(positions=pos[r0:r1]).partition(lengths[w0:w1]),
+            recording=rec,
+        )
     return n
+
+
+class StateStream:
+    """Sends sets' State columns that arrive in pieces (columns.load's ``on_rows``).
+
+    Each set's hysteresis windows count from its first sample, and the rows of a set's last,
+    possibly unfinished window wait for the next piece, so the batches sent equal those of one
+    :func:`send_state` call over the whole set (for time-ordered pieces; a late sample of a
+    window already sent goes out in a second batch at the same time: still sent exactly once).
+    """
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self.rec = rec
+        self.t0_ns: dict[int, int] = {}
+        self.held: dict[int, dict[str, np.ndarray]] = {}
+        self.samples = 0
+
+    def add(self, set_id: int, cols: dict[str, np.ndarray]) -> None:
+        held = self.held.pop(set_id, None)
+        if held is not None:
+            cols = {k: np.concatenate([held[k], cols[k]]) for k in held}
+        t = cols["t_ns"]
+        if t.shape[0] == 0:
+            return
+        if np.any(t[1:] < t[:-1]):
+            order = np.argsort(t, kind="stable")
+            cols = {k: v[order] for k, v in cols.items()}
+            t = cols["t_ns"]
+        t0 = self.t0_ns.setdefault(set_id, int(t[0]))
+        w = int(HYST_WINDOW_S * 1e9)
+        last_start = t0 + ((int(t[-1]) - t0) // w) * w
+        cut = int(np.searchsorted(t, last_start, side="left"))
+        self.held[set_id] = {k: v[cut:] for k, v in cols.items()}
+        if cut:
+            self.samples += send_state(
+                self.rec, set_id, {k: v[:cut] for k, v in cols.items()}, t0_ns=t0
+            )
+
+    def finish(self) -> int:
+        """Send what is held; returns the samples sent in total."""
+        for sid, cols in sorted(self.held.items()):
+            self.samples += send_state(self.rec, sid, cols, t0_ns=self.t0_ns[sid])
+        self.held.clear()
+        return self.samples
 
 
 _LUTS: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -155,19 +236,29 @@ def send_membrane(rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState]) -
             columns=rr.Scalars.columns(scalars=[getattr(m, name) for m in msgs]),
             recording=rec,
         )
-    for m in msgs:  # ~1 Hz: per-message logging is fine here
-        if m.grid_n <= 0 or len(m.stress_grid_pa) != m.grid_n**2:
+    # the maps as one column per entity (an rr.log per image cost ~0.5 ms: 3.6 s an hour)
+    maps = [m for m in msgs if m.grid_n > 0 and len(m.stress_grid_pa) == m.grid_n**2]
+    for entity, attr, cmap in (
+        ("membrane/stress", "stress_grid_pa", "viridis"),
+        ("membrane/wrinkles", "wrinkle_grid", "magma"),
+    ):
+        sel = [m for m in maps if len(getattr(m, attr)) == m.grid_n**2]
+        if not sel:
             continue
-        rr.set_time(TIMELINE, timestamp=np.datetime64(m.t_ns, "ns"), recording=rec)
-        rr.log(
-            "membrane/stress", rr.Image(_rgb(m.stress_grid_pa, m.grid_n, "viridis")), recording=rec
+        rr.send_columns(
+            entity,
+            indexes=[_time(np.array([m.t_ns for m in sel], np.int64))],
+            columns=rr.Image.columns(
+                buffer=[_rgb(getattr(m, attr), m.grid_n, cmap).tobytes() for m in sel],
+                format=[
+                    rr.components.ImageFormat(
+                        width=m.grid_n, height=m.grid_n, color_model="RGB", channel_datatype="U8"
+                    )
+                    for m in sel
+                ],
+            ),
+            recording=rec,
         )
-        if len(m.wrinkle_grid) == m.grid_n**2:
-            rr.log(
-                "membrane/wrinkles",
-                rr.Image(_rgb(m.wrinkle_grid, m.grid_n, "magma")),
-                recording=rec,
-            )
     return len(msgs)
 
 
@@ -198,9 +289,16 @@ def convert(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
     """Send a whole loaded recording; returns counts per kind."""
     states = loaded.set_tables("state")
     send_series_styles(rec, states)
-    counts = {"state_samples": 0, "membrane": 0, "events": 0}
+    counts = {"state_samples": 0}
     for sid, tab in states.items():
         counts["state_samples"] += send_state(rec, sid, state_columns(tab))
+    counts.update(convert_low_rate(loaded, rec))
+    return counts
+
+
+def convert_low_rate(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
+    """Send the membrane states and the event logs; returns their counts."""
+    counts = {"membrane": 0, "events": 0}
     for tab in loaded.by_type("membrane_state"):
         counts["membrane"] += send_membrane(rec, tab.messages)
     for tab in loaded.by_type("event"):

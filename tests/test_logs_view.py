@@ -25,6 +25,14 @@ def recording(tmp_path_factory) -> Path:
     return p
 
 
+@pytest.fixture(scope="module")
+def chunked(tmp_path_factory) -> Path:
+    """The same kind of run in small chunks (~40 messages each), so loading streams."""
+    p = tmp_path_factory.mktemp("view") / "chunked.mcap"
+    synth.write_mcap(p, synth.SynthConfig(sets=4, duration_s=6), chunk_size=16_000)
+    return p
+
+
 def _read_rrd(path: Path) -> dict[str, list]:
     import rerun.chunk as rc
 
@@ -114,6 +122,74 @@ def test_columns_load_equals_the_reference_decoder(recording) -> None:
             ):
                 assert np.array_equal(tab.cols[f], [getattr(m, f) for m in ref[topic]]), f
             assert [wire.MODES[i] for i in tab.cols["mode"]] == [m.mode for m in ref[topic]]
+
+
+def test_streamed_load_hands_over_the_same_rows_in_pieces(chunked) -> None:
+    from logs import rerun_convert as rc
+
+    full = columns.load(chunked)
+    pieces: dict[str, list[columns.Table]] = {}
+    loaded = columns.load(
+        chunked,
+        on_rows=lambda t: pieces.setdefault(t.topic, []).append(t),
+        flush_rows=300,
+        fields={"state": rc.STATE_FIELDS},
+    )
+    states = [t for t in full.tables if full.tables[t].msg_type == "state"]
+    assert states and set(states) <= set(pieces)
+    for topic in states:
+        got = pieces[topic]
+        assert len(got) > 2  # really streamed in several pieces
+        ref = full.tables[topic]
+        assert np.array_equal(np.concatenate([g.log_time for g in got]), ref.log_time)
+        assert set(got[0].cols) == set(rc.STATE_FIELDS)
+        for f in rc.STATE_FIELDS:
+            assert np.array_equal(np.concatenate([g.cols[f] for g in got]), ref.cols[f]), f
+        assert len(loaded.tables[topic]) == 0  # streamed rows are not kept
+    # low-rate types are still loaded whole
+    for topic, tab in full.tables.items():
+        if tab.msg_type not in columns.FAST_TYPES:
+            assert loaded.tables[topic].messages == tab.messages
+
+
+def test_streamed_conversion_equals_the_one_shot_conversion(chunked, tmp_path) -> None:
+    import rerun as rr
+
+    from logs import rerun_convert as rc
+
+    one, streamed = tmp_path / "one.rrd", tmp_path / "streamed.rrd"
+    full = columns.load(chunked)
+    rec = rr.RecordingStream("t", recording_id="one")
+    rec.save(str(one))
+    rc.convert(full, rec)
+    rec.flush()
+    rec.disconnect()
+    rec = rr.RecordingStream("t", recording_id="streamed")
+    rec.save(str(streamed))
+    sids = sorted(full.set_tables("state"))
+    rc.send_series_styles(rec, sids)
+    stream = rc.StateStream(rec)
+    # 250-row pieces cut the 1 s hysteresis windows (100 samples) mid-way
+    loaded = columns.load(
+        chunked,
+        on_rows=lambda t: stream.add(t.set_id, rc.state_columns(t)),
+        flush_rows=250,
+        fields={"state": rc.STATE_FIELDS},
+    )
+    n = stream.finish()
+    rc.convert_low_rate(loaded, rec)
+    rec.flush()
+    rec.disconnect()
+    assert n == sum(len(t) for t in full.set_tables("state").values()) * len(rc.STATE_SERIES)
+    a, b = _read_rrd(one), _read_rrd(streamed)
+    assert set(a) == set(b)
+    for sid in sids:
+        for leaf in [*rc.STATE_SERIES, "hysteresis"]:
+            ent = f"/sets/set_{sid:02d}/{leaf}"
+            name = "Points2D:positions" if leaf == "hysteresis" else "Scalars:scalars"
+            ta, va = _column(a[ent], name)
+            tb, vb = _column(b[ent], name)
+            assert np.array_equal(ta, tb) and va == vb, ent  # hysteresis: same batches
 
 
 def test_columns_rejects_out_of_contract_messages(tmp_path) -> None:
