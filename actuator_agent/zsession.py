@@ -2,7 +2,11 @@
 
 Facts behind the defaults (measured on these machines, DESIGN.md section 4): multicast scouting
 must stay off, ``scouting/delay`` 0 avoids a 500 ms wait on open, and a 1000 ms lease detects a
-hung peer in about a second.
+hung peer in about a second. The data-priority transmit queue holds 16 batches instead of
+zenoh's 2 (batches are allocated lazily, at most 1 MB per link): with 2 batches a process
+starved of CPU for ~20 ms on a busy 2-core host overflows it and DROP-congestion messages
+are lost (measured: 2,262-6,667 lost at the router towards the recorder in 20 s of 20 kHz
+State under one CPU hog with 2 batches, 0 with 16).
 """
 
 from __future__ import annotations
@@ -14,6 +18,9 @@ from dataclasses import dataclass, field
 import zenoh
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+#: transmit queue depth (batches) for the data priority, see the module doc
+DATA_TX_QUEUE_BATCHES = 16
 
 
 @dataclass
@@ -56,6 +63,7 @@ def make_config(settings: ZenohSettings | None = None, **overrides: object) -> z
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/delay", "0")
     c.insert_json5("transport/link/tx/lease", str(int(s.lease_ms)))
+    c.insert_json5("transport/link/tx/queue/size/data", str(DATA_TX_QUEUE_BATCHES))
     close_ms = (
         s.block_close_ms if s.block_close_ms is not None else (500 if s.mode == "router" else 5000)
     )
