@@ -16,10 +16,35 @@ Two stages, as in the thesis:
      so the plane saturates at the measured output span); eta from a short list.
    - Prandtl-Ishlinskii: the output is linear in the play weights: bounded linear least
      squares.
-2. Bounded nonlinear least squares (``scipy.optimize.least_squares``, the thesis' fmincon
-   step) of every operator parameter jointly with the offset and the time constant (for the
-   temperature input: the thermal time constant; the steady-state gain only rescales the
-   operator's input axis, so it stays at the physical value), on one or more records.
+   Linear initial fits (Maxwell stop LSQ, PI) weigh the samples as the refinement will
+   (``focus``): fitted to every sample, their offset sat near the dead-band tension, a
+   basin the masked refinement could not leave.
+2. A profile over the time constant (``tau_profile``): at every grid tau (temperature: 7
+   geometric steps over ``thermal_tau_bounds_s``, both bounds included) the operator and
+   offset are fitted alone on that tau's fixed input (cheap: the filter runs once); the
+   candidates are ranked by that error, not by their raw initial error.
+3. Bounded nonlinear least squares (``scipy.optimize.least_squares``, the thesis' fmincon
+   step; exact Jacobian for Maxwell and PI) of every operator parameter jointly with the
+   offset and the time constant (for the temperature input: the thermal time constant; the
+   steady-state gain only rescales the operator's input axis, so it stays at the physical
+   value), on one or more records, from the best profiled candidates; then ``hops``
+   basin-hopping restarts from the perturbed best point (seeded), keeping the best.
+
+Why 2 and 3 (measured on the simulated set, ``sma-agent compare --seed 0..9``): the masked
+fit of the Maxwell operator on the estimated temperature is not convex in tau nor in the
+operator; started from the lowest initial error with tau free, the trust region kept tau
+near its start and stalled in whichever valley was next (masked-range error 6.4 % at some
+seeds, 11.5 % with offset -0.57 N at others, whose feedforward gave 0 V at the bottom of the
+1/10 Hz sine). The profiled error falls with tau over the whole 1-10 s range at every seed,
+with no interior minimum (seeds 0-4: 20-23 % at 1 s, 17-19.5 % at 3.2 s, 11 % at 6.8 s,
+8-9 % at 10 s before the joint refinement), so the fit sits at the upper bound: the
+operator's concave branches are helped by a slower input, not by the wire's physical
+~3.4 s (a first-order fit to the simulated wire's own temperature gives 4.75 s). Even from
+equally good starts the piecewise-linear operator's refinement stalls at kinks, in a valley
+that changes with rounding (6.2-9.0 % at seeds 0-9); 20 hops made it 6.26-6.37 % at every
+one of them. Parameters the data do not determine
+(a zero column of the exact Jacobian: a play threshold the record never reaches, a Maxwell
+bound never met) are held during a refinement and a hop (``_determined``).
 
 Constraints that make the inverse usable (``IdentifyOptions``): ``monotone`` (default) bounds
 the Maxwell stiffnesses k_inc, k_dec and the PI weights at 0, so the active-stiffness sum and
@@ -36,6 +61,7 @@ kept samples), so a residual costs well under a millisecond even for 60k samples
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -57,6 +83,8 @@ KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
 INPUTS = ("voltage", "temperature")
 VOLTAGE_PLANE_MAX_V = 7.0  # the output stage's u_max: the model must cover it
 TAU_CANDIDATES_S = (0.7, 1.5, 3.0, 4.28, 6.0, 9.0)
+TAU_GRID_POINTS = 7  # temperature input: geometric grid over the thermal tau bounds
+DEFAULT_HOPS = 20  # basin hops for Maxwell and PI (IdentifyOptions.hops)
 ETA_CANDIDATES = (0.7, 1.0, 1.5, 2.5)
 FIT_SAMPLES = 2000  # operator samples per fit (all records together) after decimation
 
@@ -75,8 +103,26 @@ class IdentifyOptions:
     max_nfev: int = 100  # least-squares iterations (function evaluations without Jacobian)
     fit_samples: int = FIT_SAMPLES
     time_limit_s: float = 60.0  # stop refining after this and keep the best parameters
-    polish: bool = True  # one more refinement from the best result
+    polish: bool = True  # one more refinement from the best result (when there are no hops)
     n_starts: int = 3  # refine this many of the best initial candidates, keep the best
+    # Profile over the filter time constant: at every grid tau the operator (and offset) is
+    # fitted alone on that tau's fixed input, and the starts of the joint refinement are the
+    # candidates with the lowest profiled error, not the lowest initial error (see
+    # ``_profile``). False: the starts are ranked by their initial error (the old behaviour).
+    tau_profile: bool = True
+    # the grid: None = TAU_CANDIDATES_S for the voltage lag; for the temperature input
+    # ``TAU_GRID_POINTS`` geometric steps over ``thermal_tau_bounds_s`` (both bounds included)
+    tau_grid_s: tuple[float, ...] | None = None
+    profile_nfev: int = 25  # least-squares iterations of each inner (fixed-tau) operator fit
+    # basin-hopping restarts from the perturbed best point (0: none). None: DEFAULT_HOPS for
+    # the piecewise-linear operators with an exact Jacobian (Maxwell, PI), whose refinement
+    # stalls at kinks; 0 for the DAT Preisach (6 smooth shape parameters, finite-difference
+    # Jacobian: 16 hops made its 60k-sample fit 7x slower and no better). A hop subsumes the
+    # polish (a hop is a polish from a perturbed point), so with hops there is none.
+    hops: int | None = None
+    hop_sigma: float = 0.3  # log-normal spread of the operator parameters per hop
+    hop_seed: int = 0
+    hop_nfev: int = 20  # least-squares iterations per hop (it starts next to the best point)
     # operator increasing in its input (Maxwell k_inc, k_dec >= 0; PI weights >= 0): the
     # active-stiffness sum / every partial weight sum then stays positive, so the inverse is
     # never singular (thesis sec. 3.2.2). False allows negative k / w (thesis sec. 2.2.3).
@@ -86,6 +132,10 @@ class IdentifyOptions:
     # h 80 W/m2K); latent heat and radiation move it by tens of %, not by 10x. Unbounded, the
     # joint fit trades tau against the loop width (measured: tau 31 s, a useless inverse).
     thermal_tau_bounds_s: tuple[float, float] = (1.0, 10.0)
+    # voltage input: the first-order lag stands for the same wire heating and cooling, so it
+    # gets the same physical ceiling. Unbounded, the basin hops trade it against the loop
+    # (measured: lag 41.8 s, 8.7 % fit error but 77 % at validation vs 6.4 s / 44 %).
+    lag_tau_bounds_s: tuple[float, float] = (0.05, 10.0)
     # Focus the fit on the useful range: samples whose measured tension lies outside
     # [lo, hi] fractions of the records' span (the dead band at the bottom, the saturation and
     # the thermal-expansion sag above Af at the top) weigh ``outside_weight`` in the residual
@@ -207,7 +257,13 @@ def maxwell_from_rising_curve(
 
 
 def maxwell_least_squares(
-    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float, nonneg: bool = False
+    x: np.ndarray,
+    y: np.ndarray,
+    n: int,
+    x_rest: float,
+    span: float,
+    nonneg: bool = False,
+    weights: np.ndarray | None = None,
 ) -> tuple[MaxwellModel, float]:
     """Classical elements with the thesis' uniform breakaway displacements, k by linear LSQ.
 
@@ -215,7 +271,9 @@ def maxwell_least_squares(
     displacements fixed (``r_j = j span / n``, the last element linear) the output is linear
     in the stiffnesses: the same structure as eq. 2.31-2.35, with k fitted to the whole
     record instead of read off the initial curve's slopes. ``nonneg``: k >= 0 (bounded linear
-    least squares). Returns the model and the offset.
+    least squares). ``weights`` (per sample, e.g. the focus mask): the least squares of the
+    weighted residual, so the offset and k fit the samples the refinement will look at (the
+    operator still runs over every sample). Returns the model and the offset.
     """
     r = span * np.arange(1, n + 1) / n
     r[-1] = 1e3 * span  # never saturates
@@ -224,6 +282,9 @@ def maxwell_least_squares(
         unit = MaxwellModel([1.0], [1.0], [rj], [-rj], x_rest=x_rest)
         cols.append(unit.run(x))
     G = np.column_stack([*cols, np.ones(x.size)])
+    if weights is not None:
+        sw = np.sqrt(np.asarray(weights, dtype=np.float64))
+        G, y = (G * sw[:, None])[sw > 0], (y * sw)[sw > 0]
     lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
     reg = np.zeros((n, n + 1))
     reg[:, :n] = lam * np.eye(n)
@@ -307,13 +368,23 @@ def preisach_from_loop(
 
 
 def pi_initial(
-    x: np.ndarray, y: np.ndarray, n: int, x_rest: float, span: float, nonneg: bool = False
+    x: np.ndarray,
+    y: np.ndarray,
+    n: int,
+    x_rest: float,
+    span: float,
+    nonneg: bool = False,
+    weights: np.ndarray | None = None,
 ) -> tuple[PrandtlIshlinskiiModel, float]:
     """Play thresholds spread over the input span; weights and offset by bounded linear LSQ
-    (``nonneg``: every weight >= 0, which keeps every partial sum positive: invertible)."""
+    (``nonneg``: every weight >= 0, which keeps every partial sum positive: invertible);
+    ``weights`` per sample as in ``maxwell_least_squares``."""
     m = PrandtlIshlinskiiModel.uniform(n, span, x_rest=x_rest)
     M = m.play_outputs(x)
     G = np.column_stack([M, np.ones(x.size)])
+    if weights is not None:
+        sw = np.sqrt(np.asarray(weights, dtype=np.float64))
+        G, y = (G * sw[:, None])[sw > 0], (y * sw)[sw > 0]
     # a light ridge keeps nearly collinear plays from cancelling with huge weights
     lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
     reg = np.zeros((n, n + 1))
@@ -386,6 +457,12 @@ class _Problem:
             w = np.where(inside, 1.0, max(0.0, float(outside_weight)))
             self.sw = np.sqrt(w / w.mean())
             self.inside = inside
+        # rows of zero weight (masked) are dropped from the residual and the Jacobian: the
+        # same cost, a smaller SVD per iteration (the operator still runs over every sample)
+        self.n_res = sum(y.size for y in self.y)
+        self.keep: np.ndarray | None = None
+        if self.sw is not None and not np.all(self.sw > 0):
+            self.keep = np.flatnonzero(self.sw > 0)
         self.calls = 0
         self.best_cost = math.inf
         self.best_p: np.ndarray | None = None
@@ -397,8 +474,7 @@ class _Problem:
             raise _Stop
         self.calls += 1
         if self.progress is not None:
-            n_res = sum(y.size for y in self.y)
-            self.progress(self.calls, math.sqrt(self.best_cost / n_res))
+            self.progress(self.calls, math.sqrt(self.best_cost / self.n_res))
         m = self.model
         m.set_params(p)
         out = []
@@ -406,9 +482,7 @@ class _Problem:
             xin = m.operator_input(r.voltage_v, r.period_s)[:: self.q]
             m.operator.reset()
             out.append((m.operator.run(xin) + m.y_offset_n - y) / self.span)
-        res = np.concatenate(out)
-        if self.sw is not None:
-            res *= self.sw
+        res = self.weigh(np.concatenate(out))
         cost = float(res @ res)
         if not math.isfinite(cost):
             res = np.nan_to_num(res, nan=1e3, posinf=1e3, neginf=-1e3)
@@ -417,9 +491,31 @@ class _Problem:
             self.best_p = np.array(p, dtype=np.float64)
         return res
 
+    def weigh(self, res: np.ndarray) -> np.ndarray:
+        """Apply the focus weights to residual rows (or Jacobian rows) and drop masked ones."""
+        if self.sw is None:
+            return res
+        sw = self.sw
+        if self.keep is not None:
+            res, sw = res[self.keep], sw[self.keep]
+        return res * (sw if res.ndim == 1 else sw[:, None])
+
+    def jacobian(self, p: np.ndarray) -> np.ndarray:
+        """Exact d residual / d p (operators with ``run_jac``: Maxwell, Prandtl-Ishlinskii)."""
+        if time.perf_counter() > self.deadline:
+            raise _Stop
+        m = self.model
+        m.set_params(p)
+        jac = np.vstack(
+            [m.simulate_jac(r.voltage_v, r.period_s, decimate=self.q)[1] for r in self.records]
+        )
+        jac /= self.span
+        return self.weigh(jac)
+
     def nrmse_of(self, p: np.ndarray) -> float:
+        """Weighted residual RMS over every decimated sample (masked ones count as 0)."""
         r = self.residual(p)
-        return float(np.sqrt(np.mean(r * r)))
+        return float(np.sqrt(float(r @ r) / self.n_res))
 
 
 def _problem(model: SetModel, records: Sequence[Record], opts: IdentifyOptions) -> _Problem:
@@ -435,6 +531,31 @@ def _operator_inputs(
     return xs, ys
 
 
+def tau_grid(input_kind: str, opts: IdentifyOptions) -> tuple[float, ...]:
+    """The filter time constants the initial candidates (and the profile) are built at.
+
+    Voltage lag: ``TAU_CANDIDATES_S``. Temperature: ``TAU_GRID_POINTS`` geometric steps over
+    ``thermal_tau_bounds_s``, both bounds included (the old list stopped at 9 s of a 10 s
+    bound, so a fit that wants the bound had to walk there from a start that does not).
+    ``opts.tau_grid_s`` overrides either (temperature values outside the bounds dropped).
+    """
+    if input_kind == "voltage":
+        grid = TAU_CANDIDATES_S if opts.tau_grid_s is None else tuple(opts.tau_grid_s)
+        return tuple(float(t) for t in grid if t > 0)
+    tlo, thi = opts.thermal_tau_bounds_s
+    if not 0 < tlo <= thi:
+        raise IdentifyError(f"thermal_tau_bounds_s must satisfy 0 < lo <= hi, got {(tlo, thi)}")
+    if opts.tau_grid_s is not None:
+        grid = tuple(float(t) for t in opts.tau_grid_s if tlo <= t <= thi)
+    elif thi > tlo:
+        grid = tuple(float(t) for t in np.geomspace(tlo, thi, TAU_GRID_POINTS))
+    else:
+        grid = (float(tlo),)
+    if not grid:
+        raise IdentifyError(f"tau_grid_s {opts.tau_grid_s} has no value inside {(tlo, thi)}")
+    return grid
+
+
 def _initial_models(
     kind: str, input_kind: str, records: Sequence[Record], opts: IdentifyOptions
 ) -> list[SetModel]:
@@ -448,17 +569,17 @@ def _initial_models(
     total = sum(r.n for r in records)
     q = max(1, math.ceil(total / max(opts.fit_samples, 100)))
     out: list[SetModel] = []
-    for tau in TAU_CANDIDATES_S:
+    for tau in tau_grid(input_kind, opts):
         if input_kind == "voltage":
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "voltage", tau, None, 0.0)
         else:
-            tlo, thi = opts.thermal_tau_bounds_s
-            if not tlo <= tau <= thi:
-                continue
             th = ThermalParams(tau, th0.gain_c_per_v2, th0.ambient_c)
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "temperature", None, th, 0.0)
         xs, ys = _operator_inputs(probe, records, q)
         x0, y0 = xs[0], ys[0]
+        # the focus weights of the residual (None: uniform), for the linear initial fits
+        sw = _problem(probe, records, opts).sw
+        w_all = None if sw is None else sw * sw
         rest = probe.rest_input
         thermal = probe.thermal
         if kind == "maxwell":
@@ -474,7 +595,7 @@ def _initial_models(
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
             op, offset = maxwell_least_squares(
-                x_all, y_all, opts.n_elements, rest, x_span, nonneg=opts.monotone
+                x_all, y_all, opts.n_elements, rest, x_span, nonneg=opts.monotone, weights=w_all
             )
             out.append(
                 SetModel(op, input_kind, probe.lag_tau_s, thermal, offset, fit={"init": "stop LSQ"})
@@ -486,11 +607,137 @@ def _initial_models(
         elif kind == "prandtl-ishlinskii":
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             x_span = float(np.ptp(x_all)) or (x_hi - x_lo)
-            op, offset = pi_initial(x_all, y_all, opts.n_plays, rest, x_span, nonneg=opts.monotone)
+            op, offset = pi_initial(
+                x_all, y_all, opts.n_plays, rest, x_span, nonneg=opts.monotone, weights=w_all
+            )
             out.append(SetModel(op, input_kind, probe.lag_tau_s, thermal, offset))
         else:
             raise IdentifyError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
     return out
+
+
+def _fit_operator(
+    model: SetModel, records: Sequence[Record], opts: IdentifyOptions, deadline: float
+) -> float:
+    """Fit the operator and the offset alone, the filter (tau) held: the inner solve of the
+    profile. The operator input is computed once, so each evaluation only runs the operator
+    on the decimated samples. Leaves the fitted parameters in ``model``; returns the weighted
+    residual NRMSE (the measure ``_Problem`` ranks by)."""
+    prob = _problem(model, records, opts)
+    xs = [model.operator_input(r.voltage_v, r.period_s)[:: prob.q] for r in records]
+    op = model.operator
+    n_op = model._n_op()
+    p_full = model.get_params()
+    lo, hi = model.param_bounds()
+    if opts.monotone:
+        lo = monotone_lower_bounds(model, lo)
+    lo, hi = lo[: n_op + 1], hi[: n_op + 1]
+    p0 = np.clip(p_full[: n_op + 1], lo, hi)
+    best: list[Any] = [math.inf, p0.copy()]
+    free = np.ones(p0.size, dtype=bool)
+
+    def full(pf: np.ndarray) -> np.ndarray:
+        p = p0.copy()
+        p[free] = pf
+        return p
+
+    def residual(pf: np.ndarray) -> np.ndarray:
+        if time.perf_counter() > deadline:
+            raise _Stop
+        p = full(pf)
+        op.set_params(p[:n_op])
+        out = []
+        for x, y in zip(xs, prob.y, strict=True):
+            op.reset()
+            out.append((op.run(x) + p[n_op] - y) / prob.span)
+        res = prob.weigh(np.concatenate(out))
+        cost = float(res @ res)
+        if not math.isfinite(cost):
+            return np.nan_to_num(res, nan=1e3, posinf=1e3, neginf=-1e3)
+        if cost < best[0]:
+            best[0], best[1] = cost, np.array(p, dtype=np.float64)
+        return res
+
+    def jacobian_full(p: np.ndarray) -> np.ndarray:
+        op.set_params(p[:n_op])
+        blocks = []
+        for x in xs:
+            _, j_op, _ = op.run_jac(x)
+            blocks.append(np.column_stack([j_op, np.ones(x.size)]))
+        return prob.weigh(np.vstack(blocks) / prob.span)
+
+    jac: Any = "2-point"
+    if hasattr(op, "run_jac"):
+        free &= _determined(jacobian_full(p0))
+
+        def jac(pf: np.ndarray) -> np.ndarray:
+            return jacobian_full(full(pf))[:, free]
+
+    try:
+        with _single_thread_blas():
+            least_squares(
+                residual,
+                p0[free],
+                jac=jac,
+                bounds=(lo[free], hi[free]),
+                x_scale="jac",
+                method="trf",
+                max_nfev=opts.profile_nfev,
+                xtol=1e-8,
+                ftol=1e-8,
+            )
+    except _Stop:
+        pass
+    if not math.isfinite(best[0]):
+        return math.inf
+    p_full[: n_op + 1] = best[1]
+    model.set_params(p_full)
+    return math.sqrt(best[0] / prob.n_res)
+
+
+def _determined(jac: np.ndarray) -> np.ndarray:
+    """Columns of an exact Jacobian that are not identically zero: the parameters the data
+    determine. A play whose threshold the record never reaches (or a Maxwell bound never
+    met) has a zero column; left free, the trust region moved such a weight from 0.1 to 19
+    after a basin hop (measured: PI on temperature, validation NRMSE 79 instead of 0.47).
+    They stay where the (ridge-regularised) initial fit put them."""
+    return np.any(jac != 0.0, axis=0)
+
+
+def _profile(
+    scored: list[tuple[float, SetModel]],
+    records: Sequence[Record],
+    opts: IdentifyOptions,
+    deadline: float,
+) -> list[tuple[float, SetModel]]:
+    """Rank the candidates by the error of their operator fitted at their own tau.
+
+    The joint fit is not convex in tau: with tau free from the start, a trust region moves
+    tau little and settles in the basin next to its start (measured on the simulated set:
+    offset -0.57 N, 11.5 % in the masked range, against -8.9 N, 6.4 % from a start nearer
+    the 10 s bound). Ranking the initial candidates by their raw initial error picks the
+    start by the quality of the eq. 2.31-2.35 shape guess, not of the basin. The profile
+    solves the cheap inner problem (operator + offset on a fixed input) at every grid tau for
+    the best candidate of each initialisation method and returns the candidates ranked by
+    that error, so the joint refinement starts in the basin of the best tau on the grid.
+    """
+    groups: dict[tuple[float, str], tuple[float, SetModel]] = {}
+    for e, c in scored:  # best initial candidate per (tau, initialisation method)
+        key = (_tau_of(c), str(c.fit.get("init", "")))
+        if key not in groups or e < groups[key][0]:
+            groups[key] = (e, c)
+    out = []
+    for e0, c in groups.values():
+        e = _fit_operator(c, records, opts, deadline)
+        c.fit = {**c.fit, "initial_nrmse": e0, "profile_nrmse": e}
+        out.append((e if math.isfinite(e) else math.inf, c))
+    out.sort(key=lambda t: t[0])
+    return out
+
+
+def _tau_of(model: SetModel) -> float:
+    """The filter time constant of a set model (lag or thermal)."""
+    return float(model.lag_tau_s if model.input_kind == "voltage" else model.thermal.tau_s)
 
 
 def _progress_bar(enabled: bool, total: int):
@@ -538,19 +785,31 @@ def identify(
         scored.append((e if math.isfinite(e) else math.inf, cand))
     scored.sort(key=lambda c: c[0])
     best_init = scored[0][0]
+    deadline = t0 + opts.time_limit_s
+    ranked = _profile(scored, records, opts, deadline) if opts.tau_profile else scored
+    profile = [
+        {
+            "tau_s": _tau_of(c),
+            "init": str(c.fit.get("init", "")),
+            "nrmse": float(c.fit["profile_nrmse"]),
+        }
+        for _, c in ranked
+        if "profile_nrmse" in c.fit
+    ]
     # diverse starts: the best candidate of each initialisation method first
     starts: list[SetModel] = []
     seen: set[str] = set()
-    for _, c in scored:
+    for _, c in ranked:
         tag = str(c.fit.get("init", ""))
         if tag not in seen:
             seen.add(tag)
             starts.append(c)
-    starts += [c for _, c in scored if all(c is not s_ for s_ in starts)]
+    starts += [c for _, c in ranked if all(c is not s_ for s_ in starts)]
     starts = starts[: max(1, opts.n_starts)]
-    deadline = t0 + opts.time_limit_s
     show = not opts.quiet and sys.stderr.isatty()
     best: tuple[float, SetModel, _Problem, str] | None = None
+    for model in starts:
+        model.fit["start_tau_s"] = _tau_of(model)
     for k, model in enumerate(starts):
         # each start gets an equal share of the remaining time
         share = (deadline - time.perf_counter()) / (len(starts) - k)
@@ -560,13 +819,49 @@ def identify(
             best = (cost, model, prob, message)
     assert best is not None
     _, model, prob, message = best
-    if opts.polish and time.perf_counter() < deadline:
+    n_hops = opts.hops
+    if n_hops is None:
+        n_hops = DEFAULT_HOPS if model.supports_jacobian else 0
+    if opts.polish and n_hops == 0 and time.perf_counter() < deadline:
         # a fresh trust region from the best point often leaves a stalled valley
         calls = prob.calls
         prob2, message2 = _refine(model, records, opts, deadline, show)
         if prob2.best_cost <= prob.best_cost:
             prob, message = prob2, message2
         prob.calls += calls
+    hops = 0
+    improved: list[int] = []
+    if n_hops > 0:
+        # basin hopping: the refinement of this piecewise-linear operator stalls at kinks, and
+        # which valley it stalls in changes with rounding (measured over seeds 0-9 of the
+        # simulated set: 6.2-9.0 % in the masked range from equally good starts). Perturb the
+        # operator parameters of the best point (log-normal, seeded: reproducible), refine,
+        # keep the best: each hop is another draw of that valley.
+        rng = np.random.default_rng(opts.hop_seed)
+        n_op = model._n_op()
+        lo_b, hi_b = model.param_bounds()
+        if opts.monotone:
+            lo_b = monotone_lower_bounds(model, lo_b)
+        for _ in range(n_hops):
+            if time.perf_counter() >= deadline:
+                break
+            trial = model.copy()
+            p = trial.get_params()
+            step = np.exp(opts.hop_sigma * rng.standard_normal(n_op))
+            if trial.supports_jacobian:  # parameters the data do not determine stay put
+                det = _determined(_problem(trial, records, opts).jacobian(p))[:n_op]
+                step = np.where(det, step, 1.0)
+            p[:n_op] *= step
+            trial.set_params(np.clip(p, lo_b, hi_b))
+            hop_opts = dataclasses.replace(opts, max_nfev=min(opts.max_nfev, opts.hop_nfev))
+            prob_h, message_h = _refine(trial, records, hop_opts, deadline, False)
+            prob.calls += prob_h.calls
+            hops += 1
+            if prob_h.best_cost < prob.best_cost:
+                improved.append(hops)
+                calls = prob.calls
+                model, prob, message = trial, prob_h, message_h
+                prob.calls = calls
     fit_e, per = records_nrmse(model, records)
     focus_e = None
     if opts.focus is not None:
@@ -584,7 +879,11 @@ def identify(
         "focus_nrmse": focus_e,
         "evaluations": calls,
         "starts": len(starts),
+        "hops": hops,
+        "hops_improved": improved,
         "init": model.fit.get("init", ""),
+        "start_tau_s": model.fit.get("start_tau_s"),
+        "profile": sorted(profile, key=lambda d: (d["tau_s"], d["init"])),
         "decimation": prob.q,
         "seconds": seconds,
         "optimizer": message,
@@ -627,9 +926,14 @@ def _refine(
     if model.input_kind == "temperature":
         lo[-2] = max(lo[-2], opts.thermal_tau_bounds_s[0])
         hi[-2] = min(hi[-2], opts.thermal_tau_bounds_s[1])
+    else:
+        lo[-1] = max(lo[-1], opts.lag_tau_bounds_s[0])
+        hi[-1] = min(hi[-1], opts.lag_tau_bounds_s[1])
     if model.input_kind == "temperature":
         free[-1] = False  # the thermal gain only rescales the operator input: keep it fixed
     p0 = np.clip(p0, lo, hi)
+    if model.supports_jacobian:
+        free &= _determined(prob.jacobian(p0))
     fixed = p0.copy()
 
     def full(pf: np.ndarray) -> np.ndarray:
@@ -646,9 +950,16 @@ def _refine(
         if prog is not None:
             prog.start()
         with _single_thread_blas():
+            jac: Any = "2-point"
+            if model.supports_jacobian:
+
+                def jac(pf: np.ndarray) -> np.ndarray:
+                    return prob.jacobian(full(pf))[:, free]
+
             sol = least_squares(
                 lambda pf: prob.residual(full(pf)),
                 p0[free],
+                jac=jac,
                 bounds=(lo[free], hi[free]),
                 x_scale="jac",
                 method="trf",

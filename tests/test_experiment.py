@@ -5,6 +5,7 @@ open-loop record, tune feedback alone under the noise bound, default fade gate, 
 shared by every test here, with the FF rows also run with the thesis' hard gate (12 runs).
 Every target of issue 4 is a plain assertion on the default; the thesis gate is kept as an
 option and compared (it misses 1/50 Hz and chatters more: asserted as what was measured).
+A second whole run at plant seed 4 checks the targets do not hang on a lucky identification.
 """
 
 from __future__ import annotations
@@ -170,3 +171,22 @@ def test_cli_bad_plant_file_is_a_clean_error(tmp_path):
     bad.write_text("[plant]\nwire_length_m = -1\n")
     out = CliRunner().invoke(main, ["compare", "--plant", str(bad)])
     assert out.exit_code == 2 and "error:" in out.output and "Traceback" not in out.output
+
+
+@pytest.fixture(scope="module")
+def res_seed4():
+    """The whole experiment at plant seed 4 (FF rows only with the default gate): the seed
+    whose identification settled in the wrong basin before the tau profile (1/10 Hz 4.08x
+    the floor, FF 0 V at the sine's bottom)."""
+    return run_experiment(ExperimentConfig(seed=4))
+
+
+@pytest.mark.parametrize(("ff", "fb"), [("ff+pi-p3", "pi-p3"), ("ff+pi", "pi")])
+def test_table_3_1_targets_hold_at_a_second_plant_seed(res_seed4, ff, fb):
+    r = res_seed4
+    assert r.reduction(ff, fb, "0.0667") >= 0.50
+    for col in ("0.05", "0.04", "0.02"):
+        assert r.reduction(ff, fb, col) >= 0.60, col
+    assert r.rms_n[ff]["0.1"] <= 1.3 * r.rms_n["floor"]["0.1"]
+    assert r.nrmse[ff]["0.02"] <= 0.01
+    assert r.model["focus_nrmse"] < 0.07, r.model

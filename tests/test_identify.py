@@ -240,3 +240,80 @@ def test_identified_inverse_is_usable_on_the_simulated_plant(kind, input_kind):
     assert all(ok), ff.last_reason
     # the fit is masked to the useful range (5-95 % of the span): judge it there
     assert info["focus_nrmse"] < 0.25, info
+
+
+def test_tau_grid_covers_the_thermal_bounds_geometrically():
+    from actuator_agent.identify import TAU_CANDIDATES_S, TAU_GRID_POINTS, tau_grid
+
+    opts = IdentifyOptions(thermal_tau_bounds_s=(1.0, 10.0))
+    g = np.array(tau_grid("temperature", opts))
+    assert g.size == TAU_GRID_POINTS and g[0] == pytest.approx(1.0) and g[-1] == pytest.approx(10.0)
+    np.testing.assert_allclose(g[1:] / g[:-1], (10.0) ** (1 / (TAU_GRID_POINTS - 1)))
+    assert tau_grid("voltage", opts) == TAU_CANDIDATES_S
+    assert tau_grid("temperature", IdentifyOptions(tau_grid_s=(0.5, 3.0, 20.0))) == (3.0,)
+    with pytest.raises(IdentifyError, match="no value inside"):
+        tau_grid("temperature", IdentifyOptions(tau_grid_s=(20.0,)))
+
+
+def test_stop_lsq_initial_fit_ignores_masked_samples():
+    """With weights, the linear initial fit sees only the samples the refinement will see:
+    garbage in the masked samples leaves it exactly where the clean data puts it."""
+    from actuator_agent.identify import maxwell_least_squares
+
+    truth = MaxwellModel.classical([0.5, 1.0, 0.3], [0.5, 2.0, 1e3])
+    x = 2.0 + 2.0 * np.sin(np.linspace(0, 6 * np.pi, 900))
+    y = truth.run(x) + 1.5
+    w = np.ones_like(x)
+    w[::3] = 0.0
+    y_bad = y.copy()
+    y_bad[::3] += 50.0
+    m_w, off_w = maxwell_least_squares(x, y_bad, 3, 0.0, 4.0, nonneg=True, weights=w)
+    _, off_u = maxwell_least_squares(x, y_bad, 3, 0.0, 4.0, nonneg=True)
+    assert abs(off_u - 1.5) > 5.0  # unweighted, the masked garbage drags the offset
+    # weighted: only the kept rows count (the operator still ran over every sample), so the
+    # garbage changes nothing against the same weights on clean data
+    m_c, off_c = maxwell_least_squares(x, y, 3, 0.0, 4.0, nonneg=True, weights=w)
+    assert off_w == pytest.approx(off_c, abs=1e-9)
+    np.testing.assert_allclose(m_w.k_inc, m_c.k_inc, atol=1e-9)
+    assert nrmse(y[w > 0], (m_w.run(x) + off_w)[w > 0]) < 0.05
+
+
+def test_profile_is_recorded_and_ranks_the_starts():
+    truth = TRUTHS["maxwell"]()
+    fit = record_from(truth, decaying_sine(120.0), 1, "fit")
+    res = identify([fit], "maxwell", "voltage", IdentifyOptions(hops=2))
+    from actuator_agent.identify import TAU_CANDIDATES_S
+
+    prof = res.model.fit["profile"]
+    assert {d["tau_s"] for d in prof} == set(TAU_CANDIDATES_S)
+    assert len(prof) == 2 * len(TAU_CANDIDATES_S)  # two initialisations at each grid tau
+    best = min(prof, key=lambda d: d["nrmse"])
+    # the profile ranks the grid point next to the true lag (3 s) first; the joint fit
+    # then moves tau off the grid to the truth
+    assert best["tau_s"] in (3.0, 4.28), prof
+    assert res.model.lag_tau_s == pytest.approx(3.0, rel=0.1)
+    assert res.model.fit["hops"] == 2
+    assert res.fit_nrmse < 0.02
+
+
+@pytest.fixture(scope="module")
+def sim_records():
+    """The experiment's 1/15 Hz open-loop identification record at a few plant seeds."""
+    from actuator_agent.experiment import ExperimentConfig, identification_run
+
+    return {s: identification_run(ExperimentConfig(seed=s)) for s in (2, 4)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [2, 4])
+def test_simulated_set_identification_lands_in_the_good_basin_at_every_seed(sim_records, seed):
+    """Before the tau profile and the masked initial fit, seeds 2 and 4 settled at offset
+    -0.57 N, 11.5 % in the masked range (6.4 % at seeds 0, 1), and that model's FF missed
+    the 1/10 Hz target 3-4x. The default identification must land near the best basin."""
+    from actuator_agent.experiment import ExperimentConfig, identify_model
+
+    model, info = identify_model(ExperimentConfig(seed=seed), sim_records[seed])
+    assert info["focus_nrmse"] < 0.07, model.fit
+    # never worse than the best fixed-tau fit of the profile it started from
+    assert info["focus_nrmse"] <= min(d["nrmse"] for d in model.fit["profile"]) + 1e-9
+    assert 1.0 <= model.thermal.tau_s <= 10.0
