@@ -87,7 +87,12 @@ def experiment_config(model_kind: str | None = None, input_kind: str | None = No
 
 
 def cache_key(params: list[Any], icfg: Any, rate_hz: float) -> str:
+    """Hash of the plants, the experiment, the rate and the identification code itself (a
+    changed fitting procedure must not be served models fitted by the old one)."""
+    from actuator_agent import identify
+
     h = hashlib.sha256()
+    h.update(Path(identify.__file__).read_bytes())
     for p in params:
         h.update(json.dumps(dataclasses.asdict(p), sort_keys=True, default=str).encode())
     h.update(json.dumps(dataclasses.asdict(icfg), sort_keys=True).encode())
