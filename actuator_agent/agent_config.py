@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +24,22 @@ from typing import Any
 from actuator_agent.controller import KINDS as CONTROLLER_KINDS
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.zsession import ZenohSettings
+
+# zenoh's tokio runtimes (rx, tx, acceptor, app, net; 6 worker threads by default) folded
+# into one worker thread. Measured (bench_supervisor, 20 receivers on 2 cores): setpoint
+# fan-out p50 ~0.9 ms instead of ~1.35 ms, because a message no longer hops between OS
+# threads inside the router and each client. Override by setting ZENOH_RUNTIME yourself.
+LEAN_ZENOH_RUNTIME = (
+    "(rx: (worker_threads: 1), tx: (handover: rx), acc: (handover: rx), "
+    "app: (handover: rx), net: (handover: rx))"
+)
+
+
+def use_lean_zenoh_runtime() -> None:
+    """Default ``ZENOH_RUNTIME`` to :data:`LEAN_ZENOH_RUNTIME` (unless already set). Takes
+    effect only before this process opens its first zenoh session; child processes inherit
+    it through the environment."""
+    os.environ.setdefault("ZENOH_RUNTIME", LEAN_ZENOH_RUNTIME)
 
 
 class ConfigError(ValueError):
@@ -58,6 +75,10 @@ class AgentConfig:
     set_id: int = 0
     rate_hz: float = 100.0
     state_every: int = 1  # publish State every N ticks
+    # SCHED_FIFO for the loop thread (needs CAP_SYS_NICE or an rtprio limit; falls back to
+    # normal scheduling with a warning event): on 2 cores with 20 agents it cut missed
+    # deadlines from ~1-2 % to ~0.02 % under load (bench_agent.bench_fleet)
+    realtime: bool = False
     tension_min_n: float = 0.0  # setpoints outside [min, max] are rejected with an event
     tension_max_n: float = 15.0
     model: str | None = None  # model file (SetModel JSON); None: feedback only until identified
@@ -202,6 +223,7 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
         "calib_offset_v": ("daq", "calib_offset_v"),
         "calib_n_per_v": ("daq", "calib_n_per_v"),
     }
+    state_rate_hz = None
     for k, v in entry.items():
         if k == "id":
             continue
@@ -209,6 +231,20 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
             _sub, attr = mapping[k]
             ftype = {f.name: f.type for f in dataclasses.fields(DaqConfig)}[attr]
             setattr(cfg.daq, attr, _coerce(where, pre + k, ftype, v))
+        elif k == "limits" and isinstance(v, dict):
+            # the fleet file's limits table also carries the set's tension range and its
+            # setpoint watchdog (as the launcher splits them, supervisor/launcher.py)
+            lim = dict(v)
+            for name in ("tension_min_n", "tension_max_n"):
+                if name in lim:
+                    setattr(
+                        cfg, name, _coerce(where, f"{pre}limits.{name}", "float", lim.pop(name))
+                    )
+            if "setpoint_timeout_s" in lim:
+                cfg.watchdog.setpoint_timeout_s = _coerce(
+                    where, f"{pre}limits.setpoint_timeout_s", "float", lim.pop("setpoint_timeout_s")
+                )
+            cfg.limits = _coerce(where, pre + k, "dict", lim)
         elif k in (
             "model",
             "controller",
@@ -218,14 +254,22 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
             "tension_min_n",
             "tension_max_n",
             "state_every",
+            "realtime",
         ):
             ftype = {f.name: f.type for f in dataclasses.fields(AgentConfig)}[k]
             setattr(cfg, k, _coerce(where, pre + k, ftype, v))
+        elif k == "state_rate_hz":
+            state_rate_hz = _coerce(where, pre + k, "float", v)
+            if not state_rate_hz > 0:
+                raise ConfigError(f"{where}: {pre}{k}: must be > 0, got {v!r}")
         elif k in ("watchdog", "identify"):
             _apply(getattr(cfg, k), v, where, pre + k + ".")
         else:
             # other fleet-file keys (host, restart policy, ...) belong to the launcher
             continue
+    if state_rate_hz is not None and "state_every" not in entry:
+        # the fleet file's telemetry rate, as the launcher computes it (SetConfig.state_every)
+        cfg.state_every = max(1, round(cfg.rate_hz / min(state_rate_hz, cfg.rate_hz)))
 
 
 def _read_password_file(data: dict, path: Path, where: str) -> None:
@@ -276,7 +320,11 @@ def load_agent_config(
                 raise ConfigError(f"{where}: set[{i}]: must be a table")
             if entry.get("id") == want:
                 cfg.set_id = want
-                _from_fleet_entry(cfg, entry, where, i)
+                defaults = data.get("defaults", {})
+                if not isinstance(defaults, dict):
+                    raise ConfigError(f"{where}: defaults: must be a table")
+                # [defaults] applies to every set, as in the supervisor's fleet loader
+                _from_fleet_entry(cfg, {**defaults, **entry}, where, i)
                 break
         else:
             raise ConfigError(f"{where}: set: no [[set]] entry with id = {want}")

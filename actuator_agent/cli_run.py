@@ -46,14 +46,38 @@ def _low_latency_process() -> None:
     gc.freeze()
 
 
-def _realtime(cfg: AgentConfig) -> None:
-    """SCHED_FIFO for this process (the zenoh threads inherit nothing: they already run)."""
+REALTIME_PRIORITY = 10  # SCHED_FIFO priority of the loop thread (1..99; low, leaves room)
+
+
+def _realtime(cfg: AgentConfig) -> str | None:
+    """SCHED_FIFO for the calling (loop) thread, and one priority below it for the process's
+    other threads (zenoh's, the telemetry publishers): they take the GIL for their callbacks,
+    and one preempted by an unrelated process while holding it would stall the loop thread
+    behind it (priority inversion). Returns None when applied, else why not (the agent then
+    runs with normal scheduling: slower to wake under load, never unsafe)."""
     import os
 
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        if os.environ.get("SMA_RT_LOOP_ONLY") != "1":
+            me = threading.get_native_id()
+            for tid in os.listdir("/proc/self/task"):
+                if int(tid) != me:
+                    try:
+                        os.sched_setscheduler(
+                            int(tid), os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY - 1)
+                        )
+                    except ProcessLookupError:
+                        pass  # the thread ended meanwhile
     except (PermissionError, OSError, AttributeError) as e:
-        click.echo(f"agent {cfg.fleet}/{cfg.set_id}: --realtime not applied: {e}", err=True)
+        why = f"{type(e).__name__}: {e}"
+        click.echo(
+            f"agent {cfg.fleet}/{cfg.set_id}: realtime scheduling not applied ({why}); "
+            "running with normal scheduling (grant CAP_SYS_NICE or an rtprio limit)",
+            err=True,
+        )
+        return why
+    return None
 
 
 @click.command()
@@ -78,7 +102,8 @@ def _realtime(cfg: AgentConfig) -> None:
 @click.option(
     "--realtime",
     is_flag=True,
-    help="Run the loop with SCHED_FIFO priority 10 (needs the privilege; best effort).",
+    help="Run the loop with SCHED_FIFO priority 10 (needs CAP_SYS_NICE or an rtprio limit; "
+    "without it: a warning event and normal scheduling). Also `realtime = true` in the config.",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print the exit summary as JSON.")
 def run(**kw) -> None:
@@ -115,11 +140,13 @@ def run(**kw) -> None:
         except (OSError, ValueError) as e:
             fail(f"model file {cfg.model}: {e}")
 
+    from actuator_agent.agent_config import use_lean_zenoh_runtime
     from actuator_agent.clock import WallClock
     from actuator_agent.daq.base import DaqError, make_backend
     from actuator_agent.node import AgentNode
     from actuator_agent.zsession import open_session
 
+    use_lean_zenoh_runtime()  # before the first session: one zenoh worker thread
     spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
     clock = WallClock(spin_ns=spin_ns)
     try:
@@ -132,6 +159,7 @@ def run(**kw) -> None:
             node = AgentNode(cfg, session, daq, clock, model=model, model_path=cfg.model)
         except (DaqError, ValueError) as e:
             fail(f"set {cfg.set_id}: {e}", code=1)
+        realtime = "off"
         try:
             node.prime()
             try:
@@ -145,8 +173,16 @@ def run(**kw) -> None:
                 err=True,
             )
             _low_latency_process()
-            if kw.get("realtime"):
-                _realtime(cfg)
+            if cfg.realtime:
+                why = _realtime(cfg)
+                realtime = "fifo" if why is None else "refused"
+                if why is not None:
+                    node.emit(
+                        "info",
+                        f"realtime scheduling not applied: {why}; normal scheduling",
+                        "warning",
+                        {"realtime": "refused"},
+                    )
             if kw.get("duration_s"):
                 timer = threading.Timer(kw["duration_s"], stop.set)
                 timer.daemon = True
@@ -164,8 +200,11 @@ def run(**kw) -> None:
             "jitter_us": st.jitter_us(),
             "rejected_inputs": node.rejected_inputs,
             "telemetry_failures": st.telemetry_failures,
+            "state_published": node.state_published,
+            "state_dropped": node.state_dropped,
             "final_mode": node.loop.mode.value,
             "final_voltage_v": daq.last_voltage_v,
+            "realtime": realtime,
         }
     if kw.get("as_json"):
         click.echo(json.dumps(summary))
@@ -214,6 +253,8 @@ def _config_from(kw: dict) -> AgentConfig:
             cfg.model_dir = kw["model_dir"]
         if kw.get("state_every") is not None:
             cfg.state_every = kw["state_every"]
+        if kw.get("realtime"):
+            cfg.realtime = True
         cfg.validate("command line" if not kw.get("config_file") else kw["config_file"])
     except ConfigError as e:
         fail(str(e))

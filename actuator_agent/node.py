@@ -16,8 +16,13 @@ one writer of the lifecycle and the DAQ.
   safe forgets the setpoint, so after the supervisor returns the agent stays at 0 V until it
   is armed again and a new setpoint arrives (an armed agent with no setpoint yet holds 0 V;
   none within the timeout -> safe).
-- Telemetry: ``State`` every ``state_every`` ticks (congestion DROP: never blocks control),
-  events through a small publishing thread; the liveliness token ``agent_alive_key`` is
+- Telemetry: ``State`` every ``state_every`` ticks. The loop only encodes it and appends it
+  to a bounded queue (:data:`STATE_QUEUE_LEN`) and wakes a publishing thread, which sends
+  reliably with ``CongestionControl.BLOCK`` (in order), so the loop
+  never blocks and a network that keeps up loses nothing (DROP on the wire lost ~1 % of
+  State in a loaded soak, issue 7). A full queue drops the new State and counts it
+  (``state_dropped``, in the exit summary). Events go through their own publishing
+  thread; the liveliness token ``agent_alive_key`` is
   declared once the agent is ready; ``model_key`` is a queryable answering with the current
   model JSON under its own concrete key.
 """
@@ -44,6 +49,7 @@ from actuator_agent.lifecycle import Mode
 from actuator_agent.loop import ControlLoop, LoopConfig, TickRecord
 
 REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not published
+STATE_QUEUE_LEN = 512  # State messages buffered for the publisher (5 s at 100 Hz)
 
 
 def _finite(x: float, lo: float, hi: float, default: float = 0.0) -> float:
@@ -150,6 +156,12 @@ class AgentNode:
         self._emit_lock = threading.Lock()
         self._events: queue.Queue = queue.Queue(maxsize=4096)
         self._event_thread: threading.Thread | None = None
+        self._states: collections.deque = collections.deque()
+        self._state_wake = threading.Event()
+        self._state_stop = False
+        self._state_thread: threading.Thread | None = None
+        self.state_dropped = 0  # State not queued because the publisher fell behind
+        self.state_published = 0
         self._decl: list[Any] = []
         self._token = None
         self._pub_state = None
@@ -171,8 +183,12 @@ class AgentNode:
         self._event_thread = threading.Thread(target=self._event_worker, daemon=True)
         self._event_thread.start()
         self._pub_state = s.declare_publisher(
-            wire.state_key(f, i), congestion_control=zenoh.CongestionControl.DROP
+            wire.state_key(f, i),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
         )
+        self._state_thread = threading.Thread(target=self._state_worker, daemon=True)
+        self._state_thread.start()
         self.daq.open()
         self.loop.daq.safe()
         self.loop.request("configure", "channel open")
@@ -228,6 +244,11 @@ class AgentNode:
             except Exception:
                 pass
         self._decl.clear()
+        if self._state_thread is not None:
+            self._state_stop = True
+            self._state_wake.set()
+            self._state_thread.join(timeout=2.0)
+            self._state_thread = None
         if self._event_thread is not None:
             self._events.put(None)
             self._event_thread.join(timeout=2.0)
@@ -267,6 +288,23 @@ class AgentNode:
             except Exception:
                 self.counters["event_publish_failures"] += 1
 
+    def _state_worker(self) -> None:
+        """Publish queued State messages in order (may block on the wire, never the loop)."""
+        q = self._states
+        while True:
+            self._state_wake.wait()
+            self._state_wake.clear()
+            stopping = self._state_stop
+            while q:
+                payload = q.popleft()
+                try:
+                    self._pub_state.put(payload)
+                    self.state_published += 1
+                except Exception:
+                    self.counters["state_publish_failures"] += 1
+            if stopping:
+                return
+
     def _telemetry(self, rec: TickRecord) -> None:
         st = self.loop.stats
         if st.ticks % self.cfg.state_every:
@@ -289,7 +327,11 @@ class AgentNode:
             self.rejected_inputs,
             max(self._sp.seq, 0),
         )
-        self._pub_state.put(payload)
+        if len(self._states) >= STATE_QUEUE_LEN:
+            self.state_dropped += 1  # the publisher fell behind: count, never wait
+            return
+        self._states.append(payload)
+        self._state_wake.set()
 
     def _reject(self, what: str, reason: str, detail: dict | None = None) -> None:
         """Count a rejected input; publish an event unless rejections are flooding."""

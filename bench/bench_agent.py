@@ -11,7 +11,11 @@ in this process), so it includes imports, warm-up, the DAQ backend and telemetry
   of 5 starts, after one discarded start that warms the OS file cache).
 - ``fleet_20x100hz_missed_deadline_pct``: 20 agents (zenoh-sim backend) at 100 Hz against
   ``sma-sim fleet`` for ``FLEET_S`` seconds, armed and following a supervisor's setpoint
-  stream; missed deadlines over all ticks of all agents.
+  stream; missed deadlines over all ticks of all agents. State at 20 Hz (``--state-every 5``,
+  the default fleet's ``state_rate_hz``) and ``--realtime`` (SCHED_FIFO, what a lab host
+  that grants rtprio runs: fleet file ``realtime = true``; the note says how many agents were
+  refused it and so ran with normal scheduling). ``fleet_20x100hz_normal_missed_deadline_pct``: the same
+  without ``--realtime`` (a host that grants no rtprio); ``SMA_BENCH_FLEET_NORMAL=0`` skips it.
 """
 
 from __future__ import annotations
@@ -132,7 +136,13 @@ def bench_start(n: int = 5) -> Result:
     )
 
 
-def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
+def bench_fleet(
+    n_agents: int = 20,
+    duration_s: float = FLEET_S,
+    realtime: bool = True,
+    state_every: int = 5,
+    agent_args: tuple[str, ...] = (),
+) -> Result:
     import signal
 
     from actuator_agent import wire
@@ -166,9 +176,11 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
         )  # fmt: skip
         procs.append(sim)
+        extra = ("--state-every", str(state_every), *(("--realtime",) if realtime else ()))
+        extra += tuple(agent_args)
         agents = [
             subprocess.Popen(
-                _agent_argv(ep, fleet, i, "zenoh-sim", 100.0, "--json"),
+                _agent_argv(ep, fleet, i, "zenoh-sim", 100.0, "--json", *extra),
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
             )
@@ -229,19 +241,29 @@ def bench_fleet(n_agents: int = 20, duration_s: float = FLEET_S) -> Result:
                 except subprocess.TimeoutExpired:
                     p.kill()
     ids = sorted(set(snap0 or {}) & set(snap1))
-    ticks = sum(snap1[i][0] - snap0[i][0] for i in ids)
+    # State goes out every state_every-th tick, so seq counts ticks / state_every exactly
+    ticks = sum(snap1[i][0] - snap0[i][0] for i in ids) * state_every
     missed = sum(snap1[i][1] - snap0[i][1] for i in ids)
     all_missed = sum(x["missed_deadlines"] for x in summaries)
     all_ticks = sum(x["ticks"] for x in summaries)
     p99 = max(x["jitter_us"]["p99"] for x in summaries)
     active_pct = 100.0 * window["active"] / max(window["total"], 1)
+    fifo = sum(x.get("realtime") == "fifo" for x in summaries)
+    sched = (
+        f"--realtime: {fifo} of {len(summaries)} agents SCHED_FIFO"
+        if realtime
+        else "normal scheduling"
+    )
     return Result(
-        "fleet_20x100hz_missed_deadline_pct",
+        "fleet_20x100hz_missed_deadline_pct"
+        if realtime
+        else "fleet_20x100hz_normal_missed_deadline_pct",
         100.0 * missed / max(ticks, 1),
         "%",
         target=0.1,
         note=f"{missed} of {ticks} ticks in the {duration_s:g} s armed window ({len(ids)} agents "
-        f"+ sma-sim fleet, 3 N); states active {active_pct:.1f} %, {rearms} re-arms; whole runs "
+        f"+ sma-sim fleet, 3 N, {sched}, State every {state_every} ticks); states active "
+        f"{active_pct:.1f} %, {rearms} re-arms; whole runs "
         f"incl. start "
         f"{all_missed}/{all_ticks}; all up in {start_s:.1f} s; worst p99 jitter {p99:.0f} us",
     )
@@ -256,4 +278,6 @@ def run() -> list[Result]:
             pass
         else:
             out.append(bench_fleet())
+            if os.environ.get("SMA_BENCH_FLEET_NORMAL") != "0":
+                out.append(bench_fleet(realtime=False))
     return out

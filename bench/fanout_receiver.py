@@ -1,6 +1,7 @@
 """Receiver process for the setpoint fan-out benchmark: one per simulated agent.
 
-Subscribes to its set's setpoint key exactly like an agent (client session to the router),
+Subscribes to its set's setpoint key exactly like an agent (client session to the router,
+the same zenoh runtime threads),
 stamps each arrival with ``time.time_ns()`` and, when told to stop (a file appears), writes
 ``seq,t_ns,rx_ns`` lines to its output file.
 """
@@ -15,6 +16,7 @@ from pathlib import Path
 import zenoh
 
 from actuator_agent import wire
+from actuator_agent.agent_config import use_lean_zenoh_runtime
 from actuator_agent.zsession import ZenohSettings, make_config
 
 
@@ -28,6 +30,7 @@ def main(endpoint: str, fleet: str, set_id: int, out: str, stop_file: str) -> No
         with lock:
             rows.append((msg.seq, msg.t_ns, rx))
 
+    use_lean_zenoh_runtime()  # as sma-agent run does
     with zenoh.open(make_config(ZenohSettings(mode="client", connect=[endpoint]))) as session:
         sub = session.declare_subscriber(wire.setpoint_key(fleet, set_id), on_sample)
         token = session.liveliness().declare_token(wire.agent_alive_key(fleet, set_id))

@@ -1,10 +1,14 @@
 """Soak run (``make soak``): 20 agents at 100 Hz, the recorder and a cycling plan for N minutes.
 
 Measures the resident memory growth of every process (router, supervisor, recorder, agents)
-between the end of warm-up and the end of the run, the State messages missing from the
-recording (gaps in each agent's ``seq``), and the agents' missed deadlines (their exit
-summaries). Merges ``soak_rss_growth_mb`` (largest growth of any one process),
-``soak_missed_messages`` and ``soak_missed_deadlines`` into ``.bench/results.json``.
+between the end of warm-up and the end of the run (bound: :data:`RSS_BOUND_MB` per process),
+the State messages missing from the recording (gaps in each agent's ``seq``; the agents'
+own ``state_dropped`` counters say how many never left the agent, the rest were lost on the
+way), and the agents' missed deadlines (their exit summaries). The agents publish State every
+tick (100 Hz, ``SOAK_STATE_HZ``) and run their loops with ``realtime = true`` (SCHED_FIFO
+where permitted; ``SOAK_REALTIME=0`` turns it off). Merges ``soak_rss_growth_mb`` (largest
+growth of any one process), ``soak_missed_messages``, ``soak_missed_deadlines`` and
+``soak_missed_deadline_pct`` into ``.bench/results.json``.
 
     python -m bench.soak                 # 10 minutes
     SOAK_MINUTES=1 python -m bench.soak  # or --minutes 1
@@ -30,6 +34,10 @@ REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 RESULTS = REPO / ".bench" / "results.json"
 FLEET = "soak"
+# stated bound on any one process's RSS growth from the end of warm-up to the end of the run
+RSS_BOUND_MB = 25.0
+STATE_HZ = float(os.environ.get("SOAK_STATE_HZ", "100"))
+REALTIME = os.environ.get("SOAK_REALTIME", "1") != "0"
 
 
 def _port() -> int:
@@ -64,6 +72,7 @@ def _plan(path: Path, n_sets: int, minutes: float) -> None:
 def _fleet(path: Path, n_sets: int, ep: str) -> None:
     lines = [f'fleet = "{FLEET}"', "[zenoh]", f'connect = ["{ep}"]', 'mode = "client"',
              "[defaults]", 'daq = "sim"', 'controller = "pi"', "rate_hz = 100",
+             f"state_rate_hz = {STATE_HZ:g}", f"realtime = {'true' if REALTIME else 'false'}",
              "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0 }"]  # fmt: skip
     for i in range(n_sets):
         lines += ["[[set]]", f"id = {i}"]
@@ -181,12 +190,18 @@ def soak(minutes: float, n_agents: int = 20, out_dir: Path | None = None) -> dic
         _stop(procs["router"])
     missed_deadlines = 0
     ticks = 0
+    published = dropped = 0
+    realtime: dict[str, int] = {}
     for i in range(n_agents):
         for line in (tmp / f"agent{i}.log").read_text(errors="replace").splitlines():
             if line.startswith("{") and '"missed_deadlines"' in line:
                 d = json.loads(line)
                 missed_deadlines += d["missed_deadlines"]
                 ticks += d["ticks"]
+                published += d.get("state_published", 0)
+                dropped += d.get("state_dropped", 0)
+                rt = d.get("realtime", "?")
+                realtime[rt] = realtime.get(rt, 0) + 1
     n_rec, missed = missed_in_recording(rec_path)
     worst = max(growth, key=growth.get) if growth else None
     return {
@@ -197,9 +212,16 @@ def soak(minutes: float, n_agents: int = 20, out_dir: Path | None = None) -> dic
         "soak_rss_growth_by_process_mb": {k: round(v, 2) for k, v in sorted(growth.items())},
         "soak_rss_peak_mb": {k: round(v, 1) for k, v in sorted(peak.items())},
         "soak_state_messages_recorded": n_rec,
+        "soak_rss_bound_mb": RSS_BOUND_MB,
+        "soak_rss_within_bound": bool(growth) and max(growth.values()) <= RSS_BOUND_MB,
+        "soak_state_published": published,
+        "soak_state_dropped_in_agents": dropped,
         "soak_missed_messages": missed,
         "soak_missed_deadlines": missed_deadlines,
         "soak_ticks": ticks,
+        "soak_missed_deadline_pct": round(100.0 * missed_deadlines / max(ticks, 1), 4),
+        "soak_state_hz": STATE_HZ,
+        "soak_agents_realtime": realtime,
         "soak_crashed": crashed,
         "soak_dir": str(tmp),
     }
@@ -213,7 +235,7 @@ def merge_results(figures: dict) -> None:
     except (OSError, ValueError):
         cur = {}
     for k in ("soak_rss_growth_mb", "soak_missed_messages", "soak_missed_deadlines",
-              "soak_minutes"):  # fmt: skip
+              "soak_missed_deadline_pct", "soak_minutes"):  # fmt: skip
         if figures.get(k) is not None:
             cur[k] = figures[k]
     tmp = RESULTS.with_suffix(".tmp")

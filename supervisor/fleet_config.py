@@ -18,6 +18,7 @@ Format (TOML; relative paths are relative to the fleet file)::
     daq = "zenoh-sim"
     controller = "ff+pi-p3"
     state_rate_hz = 20           # State telemetry rate (the loop runs at rate_hz)
+    realtime = true              # SCHED_FIFO agent loops where permitted (else a warning)
     [[set]]
     id = 0
     ao = "Dev1/ao0"
@@ -70,6 +71,7 @@ SET_KEYS = (
     "limits",
     "rate_hz",
     "state_rate_hz",
+    "realtime",
     "config",
     "args",
 )
@@ -161,6 +163,9 @@ class SetConfig:
     # every subscriber) cost about a third of 2 cores and starved the loops; 20 Hz is ample
     # for the fleet view (lost after 1 s) and the recorder. Capped at rate_hz.
     state_rate_hz: float = 20.0
+    # SCHED_FIFO for the agent's loop thread (sma-agent run --realtime); where the host does
+    # not permit it the agent warns (event + stderr) and runs with normal scheduling
+    realtime: bool = False
     config: Path | None = None
     args: list[str] = field(default_factory=list)
 
@@ -209,6 +214,8 @@ class FleetConfig:
         if s.model is not None:
             argv += ["--model", str(s.model)]
         argv += ["--controller", s.controller, "--rate-hz", f"{s.rate_hz:g}"]
+        if s.realtime:
+            argv.append("--realtime")
         for ep in connect if connect is not None else self.zenoh.connect:
             argv += ["--connect", ep]
         if s.config is not None:
@@ -488,6 +495,10 @@ def _parse_set(
         if not is_finite_number(r) or not 0 < r <= 5000:
             fail("state_rate_hz", f"must be a number in (0, 5000] Hz, got {r!r}")
         s.state_rate_hz = float(r)
+    if "realtime" in d:
+        if not isinstance(d["realtime"], bool):
+            fail("realtime", f"must be true or false, got {d['realtime']!r}")
+        s.realtime = d["realtime"]
     if "args" in d:
         a = d["args"]
         if not isinstance(a, list) or not all(isinstance(x, str) for x in a):

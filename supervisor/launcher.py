@@ -122,6 +122,7 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
         "tension_min_n": lo,
         "tension_max_n": hi,
         "controller": s.controller,
+        "realtime": s.realtime,
     }
     if s.model is not None:
         top["model"] = str(s.model)

@@ -121,3 +121,41 @@ def test_defaults_validate():
     c = AgentConfig()
     c.validate()
     assert c.zenoh.mode == "client" and c.rate_hz == 100.0
+
+
+def test_fleet_file_defaults_state_rate_limits_and_realtime_reach_the_agent(tmp_path):
+    """`sma-agent run --config fleet.toml` reads a set as the supervisor does: [defaults]
+    apply, state_rate_hz becomes the State decimation, the limits table's tension range and
+    setpoint watchdog are split out of the output-stage limits."""
+    p = tmp_path / "fleet.toml"
+    p.write_text(
+        'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\n'
+        '[defaults]\ndaq = "sim"\ncontroller = "pi"\nrate_hz = 100\nstate_rate_hz = 20\n'
+        "realtime = true\n"
+        "limits = { u_max_v = 6.5, tension_min_n = 0.5, tension_max_n = 11.0, "
+        "setpoint_timeout_s = 0.7 }\n"
+        "[[set]]\nid = 0\n[[set]]\nid = 1\nrealtime = false\nstate_rate_hz = 100\n"
+    )
+    c0 = load_agent_config(p, set_id=0)
+    assert (c0.daq.backend, c0.controller, c0.realtime, c0.state_every) == ("sim", "pi", True, 5)
+    assert c0.limits == {"u_max_v": 6.5}
+    assert (c0.tension_min_n, c0.tension_max_n) == (0.5, 11.0)
+    assert c0.watchdog.setpoint_timeout_s == 0.7
+    c1 = load_agent_config(p, set_id=1)
+    assert (c1.realtime, c1.state_every) == (False, 1)
+    p.write_text(p.read_text().replace("realtime = true", 'realtime = "yes"'))
+    with pytest.raises(ConfigError, match=r"fleet\.toml: set\[0\]\.realtime"):
+        load_agent_config(p, set_id=0)
+
+
+def test_lean_zenoh_runtime_is_only_a_default(monkeypatch):
+    from actuator_agent.agent_config import LEAN_ZENOH_RUNTIME, use_lean_zenoh_runtime
+
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    use_lean_zenoh_runtime()
+    import os
+
+    assert os.environ["ZENOH_RUNTIME"] == LEAN_ZENOH_RUNTIME
+    monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 2))")
+    use_lean_zenoh_runtime()
+    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"  # the user's wins

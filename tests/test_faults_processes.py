@@ -102,10 +102,12 @@ def test_supervisor_lost_every_agent_at_0v(procs, fleet, how):
     os.kill(sup.pid, getattr(signal, how))
     last_seq = {i: f.obs.last(i).setpoint_seq for i in IDS}
     wait(lambda: all(f.obs.first_zero_after(i, t0) is not None for i in IDS), 10, "0 V everywhere")
-    det = {i: round(f.obs.first_zero_after(i, t0), 3) for i in IDS}
-    # the output stage itself: no state after detection shows a voltage
+    det_s = {i: f.obs.first_zero_after(i, t0) for i in IDS}
+    det = {i: round(v, 3) for i, v in det_s.items()}
+    # the output stage itself: no state after detection shows a voltage (the unrounded time:
+    # two States may arrive well under a millisecond apart)
     for i in IDS:
-        late = [x for x in f.obs.since(i, t0 + det[i]) if x.state.voltage_v != 0.0]
+        late = [x for x in f.obs.since(i, t0 + det_s[i]) if x.state.voltage_v != 0.0]
         assert not late, f"set {i} energised again after going safe"
     _report(f"supervisor {how}", {"zero_v_s": det})
     assert max(det.values()) < WATCHDOG_S, det

@@ -329,3 +329,34 @@ def test_identify_on_the_channel_stores_and_serves_the_model(zenoh_router, tmp_p
         assert served["provenance"]["record_sha256"] == prov["record_sha256"]
     finally:
         h.close()
+
+
+def test_state_goes_out_through_the_publisher_thread_in_order(h):
+    """State is queued by the loop and published (reliable, BLOCK) by its own thread: every
+    tick's State arrives, in seq order, and nothing is counted as dropped."""
+    h.tick(40)
+    wait_for(lambda: len(h.states) >= 40, 5, "40 State messages")
+    seqs = [s.seq for s in h.states]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    assert h.node.state_dropped == 0 and h.node.state_published >= 40
+
+
+def test_state_queue_full_drops_and_counts_never_blocks(zenoh_router):
+    """A publisher that cannot keep up never stalls the loop: beyond STATE_QUEUE_LEN queued
+    messages the new State is dropped and counted."""
+    from actuator_agent import node as node_mod
+
+    clk = SimClock(start_ns=1_000_000_000)
+    cfg = AgentConfig(fleet=FLEET, set_id=SID, controller="pi")
+    cfg.zenoh.connect = [zenoh_router]
+    with open_session([zenoh_router], mode="client") as s:
+        daq = SimDaq(DaqConfig(fleet=FLEET, set_id=SID), clock=clk)
+        ctrl = Controller(ControllerConfig(kind="pi", kp_v_per_n=0.8, ki_v_per_ns=0.5), None, 0.01)
+        n = AgentNode(cfg, s, daq, clk, controller=ctrl)  # not started: nothing drains
+        daq.open()
+        extra = 25
+        for _ in range(node_mod.STATE_QUEUE_LEN + extra):
+            n.loop.tick()
+            clk.advance_ns(10_000_000)
+        assert n.state_dropped == extra and len(n._states) == node_mod.STATE_QUEUE_LEN
+        n.close()

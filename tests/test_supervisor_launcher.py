@@ -15,6 +15,7 @@ from conftest import wait_for
 from actuator_agent.agent_config import load_agent_config
 from supervisor.fleet_config import load_fleet, minimal_fleet
 from supervisor.launcher import Launcher, agent_file_text
+from supervisor.tomlfile import ConfigFileError
 
 FAKE = """#!{py}
 import os, signal, sys, time
@@ -160,3 +161,21 @@ def test_state_rate_sets_the_agents_state_decimation(tmp_path: Path) -> None:
         p = tmp_path / f"a{sid}.toml"
         p.write_text(agent_file_text(fleet, fleet.set_by_id(sid), ["tcp/127.0.0.1:7447"]))
         assert load_agent_config(p).state_every == every
+
+
+def test_realtime_key_reaches_the_agent(tmp_path: Path) -> None:
+    ff = tmp_path / "fleet.toml"
+    ff.write_text(
+        'fleet = "f"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n[defaults]\nrealtime = true\n'
+        "[[set]]\nid = 0\n[[set]]\nid = 1\nrealtime = false\n"
+    )
+    fleet = load_fleet(ff)
+    for sid, rt in ((0, True), (1, False)):
+        s = fleet.set_by_id(sid)
+        assert s.realtime is rt and ("--realtime" in fleet.agent_argv(s)) is rt
+        p = tmp_path / f"a{sid}.toml"
+        p.write_text(agent_file_text(fleet, s, ["tcp/127.0.0.1:7447"]))
+        assert load_agent_config(p).realtime is rt
+    ff.write_text(ff.read_text().replace("realtime = true", "realtime = 1"))
+    with pytest.raises(ConfigFileError, match=r"defaults\.realtime: must be true or false"):
+        load_fleet(ff)
