@@ -29,7 +29,7 @@ from bench.common import Result
 N_AGENTS = 20
 RATE_HZ = 50.0
 DURATION_S = float(os.environ.get("SMA_BENCH_FANOUT_S", "20"))
-ROUTER = os.environ.get("SMA_BENCH_FANOUT_ROUTER", "inproc")  # inproc | process
+ROUTER = os.environ.get("SMA_BENCH_FANOUT_ROUTER", "inproc")  # inproc | process | self
 FLEET = "benchfan"
 
 
@@ -41,12 +41,13 @@ def _free_port() -> int:
 
 @contextlib.contextmanager
 def _router(ep: str, where: str):
-    """The router: hosted in this (the supervisor's) process, or its own process."""
-    if where == "inproc":
+    """The router: hosted in this (the supervisor's) process, or its own process; yields the
+    router's session when it is in this process ("self" publishes through it: one hop)."""
+    if where in ("inproc", "self"):
         from supervisor.cli_fleet import hosted_router
 
-        with hosted_router([ep]):
-            yield
+        with hosted_router([ep]) as rs:
+            yield rs
         return
     p = subprocess.Popen(
         [str(Path(sys.executable).parent / "sma-supervisor"), "router", "--listen", ep],
@@ -63,7 +64,7 @@ def _router(ep: str, where: str):
                 break
             except OSError:
                 time.sleep(0.1)
-        yield
+        yield None
     finally:
         p.send_signal(signal.SIGINT)
         try:
@@ -85,7 +86,7 @@ def fanout(
     procs: list[subprocess.Popen] = []
     tick_starts: dict[int, int] = {}
     try:
-        with _router(ep, router):
+        with _router(ep, router) as rsession:
             for i in range(n_agents):
                 procs.append(
                     subprocess.Popen(
@@ -105,7 +106,11 @@ def fanout(
                     )
                 )
             with SupervisorClient(
-                FLEET, range(n_agents), ZenohSettings(mode="client", connect=[ep]), hold_token=True
+                FLEET,
+                range(n_agents),
+                ZenohSettings(mode="client", connect=[ep]),
+                hold_token=True,
+                session=rsession if router == "self" else None,
             ) as c:
                 missing = c.view.wait_live(range(n_agents), 60.0)
                 # receivers publish no state; liveliness tokens suffice here

@@ -216,6 +216,12 @@ class _Part:
     publish_time: np.ndarray
     cols: dict[str, np.ndarray]
     bad: list[tuple[int, int, int]]  # (channel id, invalid count, first reason code)
+    # the fused path: the number columns, then log_time and publish_time, as rows of one int64
+    # matrix (floats as their bits) that _split slices once per channel; ``layout`` names
+    # its column rows (name, row, dtype); ``cols`` then holds the text columns only
+    mat: np.ndarray | None = None
+    layout: tuple[tuple[str, int, str], ...] = ()
+    names: tuple[str, ...] = ()  # all kept columns in key order (fused path)
 
     @property
     def rows(self) -> int:
@@ -233,15 +239,136 @@ class _Part:
         return cls(ids, [*starts, int(chan.shape[0])] if ids else [0], lt, pt, cols, bad)
 
 
+@dataclass(frozen=True)
+class _Fused:
+    """Arguments of jk.extract_columns for one fast type and one set of kept columns."""
+
+    args: tuple
+    cols: list[tuple[str, int, int]]  # (name, kind, slot) of the kept columns, in key order
+    layout: tuple[tuple[str, int, str], ...]  # _Part.layout
+    ni: int  # int rows of the kernel's matrix (the float rows follow)
+    names: tuple[str, ...]  # every kept column, in key order
+
+
+_DTYPE = {jk.KIND_INT: "int64", jk.KIND_ENUM: "int16", jk.KIND_FLOAT: "float64"}
+_FUSED: dict[tuple[str, frozenset[str] | None], _Fused] = {}
+
+
+def _fused(spec: _Spec, keep: frozenset[str] | None) -> _Fused:
+    got = _FUSED.get((spec.msg_type, keep))
+    if got is not None:
+        return got
+    km, kl, _kinds, req, lo, hi = _ARGS[spec.msg_type]
+    nk = len(spec.keys)
+    kinds = np.empty(nk, np.int8)
+    slot = np.full(nk, -1, np.int64)
+    dflt_i = np.zeros(nk, np.int64)
+    dflt_f = np.zeros(nk, np.float64)
+    dflt_code = np.full(nk, -1, np.int64)
+    texts: list[bytes] = []
+    first = np.zeros(nk, np.int64)
+    count = np.zeros(nk, np.int64)
+    counters = {jk.KIND_INT: 0, jk.KIND_FLOAT: 0, jk.KIND_STR: 0}
+    cols = []
+    for k, name in enumerate(spec.keys):
+        d = spec.defaults.get(name, 0) or 0
+        if name == "schema" or name in spec.enums:
+            kinds[k] = jk.KIND_ENUM
+            choices = (
+                (wire.MESSAGE_TYPES[spec.msg_type].schema_id(),)
+                if name == "schema"
+                else spec.enums[name]
+            )
+            first[k], count[k] = len(texts), len(choices)
+            texts += [json.dumps(c).encode() for c in choices]
+            if name in spec.defaults:
+                dflt_code[k] = choices.index(spec.defaults[name])
+        elif name in spec.ints:
+            kinds[k], dflt_i[k] = jk.KIND_INT, int(d)
+        elif name in spec.floats:
+            kinds[k], dflt_f[k] = jk.KIND_FLOAT, float(d)
+        else:
+            kinds[k] = jk.KIND_STR if name in spec.strs else jk.KIND_LIST
+        if name != "schema" and (keep is None or name in keep):
+            group = {jk.KIND_ENUM: jk.KIND_INT, jk.KIND_LIST: jk.KIND_STR}.get(
+                int(kinds[k]), int(kinds[k])
+            )
+            slot[k] = counters[group]
+            counters[group] += 1
+            cols.append((name, int(kinds[k]), int(slot[k])))
+    w = max(len(t) for t in texts)
+    cm = np.zeros((len(texts), w), np.uint8)
+    for q, t in enumerate(texts):
+        cm[q, : len(t)] = np.frombuffer(t, np.uint8)
+    cl = np.array([len(t) for t in texts], np.int64)
+    args = (km, kl, kinds, req, lo, hi, slot, dflt_i, dflt_f, cm, cl, first, count, dflt_code)
+    ni = counters[jk.KIND_INT]
+    layout = tuple(
+        (name, ni + sl if kind == jk.KIND_FLOAT else sl, _DTYPE[kind])
+        for name, kind, sl in cols
+        if kind in _DTYPE
+    )
+    got = _FUSED[(spec.msg_type, keep)] = _Fused(args, cols, layout, ni, tuple(c[0] for c in cols))
+    return got
+
+
 def _fast_compute(
     spec: _Spec, b: Batch, rows: np.ndarray, keep: frozenset[str] | None = None
 ) -> _Part:
     """Parse and check one batch's messages of one fast type; keep the valid rows.
 
     ``keep`` names the columns to return (None: all); every field is checked either way.
-    Touches no shared state, so it runs in worker threads (the kernel releases the GIL; the
-    numpy work here is on small arrays).
+    One nogil kernel pass (jk.extract_columns) does the parsing, the checks and the grouping
+    by channel, so worker threads hardly hold the GIL; equal to :func:`_fast_compute_ref`.
     """
+    fz = _fused(spec, keep)
+    lo, hi = fz.args[4], fz.args[5]
+    (uniq, counts, chan, mat, sout, reason, rtxt, nredo, rm, rk, rspan) = jk.extract_columns(
+        b.buf,
+        b.data_start,
+        b.data_end,
+        b.channel_id,
+        b.log_time,
+        b.publish_time,
+        np.ascontiguousarray(rows, np.int64),
+        *fz.args,
+    )
+    if nredo:  # floats the kernel could not round exactly: numpy's exact parser
+        v = jk.gather_text(b.buf, np.ascontiguousarray(rspan), 40).view("S40").ravel()
+        v = v.astype(np.float64)
+        slot = fz.args[6]
+        fbits = mat.view(np.float64)
+        ni = fz.ni
+        for m, k, x in zip(rm.tolist(), rk.tolist(), v.tolist(), strict=True):
+            if slot[k] >= 0:
+                fbits[ni + slot[k], m] = x
+            if reason[m] == 0 and not lo[k] <= x <= hi[k]:
+                reason[m] = 8 + 4 * k + (2 if x < lo[k] else 3)
+    np.copyto(reason, rtxt, where=reason == 0)
+    col: dict[str, np.ndarray] = {}
+    for name, kind, sl in fz.cols:
+        if kind not in _DTYPE:
+            sp = sout[sl]
+            wd = int(min(max(1, int((sp[:, 1] - sp[:, 0]).max(initial=1))), 4096))
+            col[name] = jk.gather_text(b.buf, sp, wd).view(f"S{wd}").ravel()
+    bad: list[tuple[int, int, int]] = []
+    ok = reason == 0
+    if not ok.all():
+        for cid in np.unique(chan[~ok]).tolist():
+            sel = (chan == cid) & ~ok
+            bad.append((cid, int(sel.sum()), int(reason[sel][0])))
+        idx = np.flatnonzero(ok)
+        chan, mat, col = chan[idx], mat[:, idx], {k: v[idx] for k, v in col.items()}
+        uniq, counts = np.unique(chan, return_counts=True)
+    bounds = [0, *np.cumsum(counts).tolist()] if uniq.shape[0] else [0]
+    return _Part(uniq.tolist(), bounds, mat[-2], mat[-1], col, bad, mat, fz.layout, fz.names)
+
+
+def _fast_compute_ref(
+    spec: _Spec, b: Batch, rows: np.ndarray, keep: frozenset[str] | None = None
+) -> _Part:
+    """Reference of :func:`_fast_compute`: jk.extract, then the checks and the grouping by
+    channel in numpy (the unfused path, kept for the tests that compare both)."""
     km, kl, kinds, req, lo, hi = _ARGS[spec.msg_type]
     starts = np.ascontiguousarray(b.data_start[rows])
     ends = np.ascontiguousarray(b.data_end[rows])
@@ -329,10 +456,19 @@ def _split(parts: list[_Part]) -> dict[int, dict[str, np.ndarray]]:
             slices.setdefault(cid, []).append((p, p.bounds[i], p.bounds[i + 1]))
     out: dict[int, dict[str, np.ndarray]] = {}
     names = list(parts[0].cols) if parts else []
+    fused = bool(parts) and all(p.mat is not None for p in parts)
     for cid, sl in slices.items():
         c = {k: np.concatenate([p.cols[k][a:e] for p, a, e in sl]) for k in names}
-        c["_log_time"] = np.concatenate([p.log_time[a:e] for p, a, e in sl])
-        c["_publish_time"] = np.concatenate([p.publish_time[a:e] for p, a, e in sl])
+        if fused:
+            m = np.concatenate([p.mat[:, a:e] for p, a, e in sl], axis=1)
+            for name, row, dt in parts[0].layout:
+                v = m[row]
+                c[name] = v.view(np.float64) if dt == "float64" else v.astype(dt, copy=False)
+            c["_log_time"], c["_publish_time"] = m[-2], m[-1]
+            c = {k: c[k] for k in (*parts[0].names, "_log_time", "_publish_time")}
+        else:
+            c["_log_time"] = np.concatenate([p.log_time[a:e] for p, a, e in sl])
+            c["_publish_time"] = np.concatenate([p.publish_time[a:e] for p, a, e in sl])
         out[cid] = c
     return out
 
@@ -361,18 +497,23 @@ def load(
     SLOW = len(FAST_TYPES)
     kind_of = np.full(1 << 16, -1, np.int8)
 
+    seen = [0]  # channels of the summary looked at so far
+
     def on_batch(s: Summary, b: Batch) -> None:
-        for cid, info in s.channels.items():
-            if cid in chan_type or info.msg_type is None or info.raw:
-                continue
-            if types is not None and info.msg_type not in types:
-                continue
-            chan_type[cid] = info.msg_type
-            accs[cid] = _Acc(info.topic, info.msg_type)
-            t = info.msg_type
-            kind_of[cid] = FAST_TYPES.index(t) if t in FAST_TYPES else SLOW
+        if len(s.channels) != seen[0]:  # channels only ever get added
+            seen[0] = len(s.channels)
+            for cid, info in s.channels.items():
+                if cid in chan_type or info.msg_type is None or info.raw:
+                    continue
+                if types is not None and info.msg_type not in types:
+                    continue
+                chan_type[cid] = info.msg_type
+                accs[cid] = _Acc(info.topic, info.msg_type)
+                t = info.msg_type
+                kind_of[cid] = FAST_TYPES.index(t) if t in FAST_TYPES else SLOW
         kinds_b = kind_of[b.channel_id]
-        present = np.unique(kinds_b).tolist()
+        present = np.flatnonzero(np.bincount(kinds_b + 1, minlength=SLOW + 2)) - 1
+        present = present.tolist()
         for ti, t in enumerate(FAST_TYPES):
             if ti in present:
                 rows = np.flatnonzero(kinds_b == ti)

@@ -5,8 +5,9 @@ Converting an hour of a 20-set fleet means 7.2 M JSON messages; ``json.loads`` c
 :func:`find_fields` locates the top-level values of wanted keys in flat JSON objects, and
 :func:`parse_numbers` converts them. Floats are exact on the Clinger fast path (<= 15
 mantissa <= 2**53 and |exponent| <= 22); the rest are flagged and the caller
-parses them exactly with numpy. Each kernel has a plain-Python reference (``*_ref``) that tests
-compare against.
+parses them exactly with numpy. :func:`extract_columns` fuses locating, parsing, checking and
+grouping by channel into one nogil pass (the loader's hot path; :func:`extract` plus numpy is
+its reference). Each kernel has a plain-Python reference (``*_ref``) that tests compare against.
 """
 
 from __future__ import annotations
@@ -110,6 +111,45 @@ def scan_chunk_ref(data: bytes) -> list[tuple[int, int, int, int, int, int, int,
             out.append((op, body, body + length, 0, 0, 0, 0, 0))
         pos = body + length
     return out
+
+
+@njit(cache=True, nogil=True)
+def channel_stats(channel_id: np.ndarray, log_time: np.ndarray) -> tuple:
+    """Per channel of a batch, in ascending id order: (ids, counts, min log_time, max log_time).
+
+    One pass instead of np.unique and friends (measured ~2 s an hour on the reading thread).
+    """
+    n = channel_id.shape[0]
+    cmax = 0
+    for m in range(n):
+        if channel_id[m] > cmax:
+            cmax = channel_id[m]
+    cnt = np.zeros(cmax + 1, np.int64)
+    lo = np.zeros(cmax + 1, np.int64)
+    hi = np.zeros(cmax + 1, np.int64)
+    for m in range(n):
+        c = channel_id[m]
+        t = log_time[m]
+        if cnt[c] == 0:
+            lo[c] = t
+            hi[c] = t
+        elif t < lo[c]:
+            lo[c] = t
+        elif t > hi[c]:
+            hi[c] = t
+        cnt[c] += 1
+    ids = np.flatnonzero(cnt)
+    return ids.astype(np.int64), cnt[ids], lo[ids], hi[ids]
+
+
+def channel_stats_ref(channel_id: np.ndarray, log_time: np.ndarray) -> tuple:
+    """Reference of :func:`channel_stats` with numpy."""
+    ids, inv, counts = np.unique(channel_id, return_inverse=True, return_counts=True)
+    lo = np.full(ids.shape[0], np.iinfo(np.int64).max, np.int64)
+    hi = np.full(ids.shape[0], np.iinfo(np.int64).min, np.int64)
+    np.minimum.at(lo, inv, log_time)
+    np.maximum.at(hi, inv, log_time)
+    return ids, counts, lo, hi
 
 
 # --------------------------------------------------------------------------- JSON fields
@@ -642,6 +682,33 @@ def warm() -> None:
     parse_numbers(buf, np.ascontiguousarray(sp[:, 0, :]))
     gather_text(buf, np.ascontiguousarray(sp[:, 1, :]), 8)
     scan_chunk(np.zeros(16, np.uint8))
+    channel_stats(np.zeros(1, np.int64), np.zeros(1, np.int64))
+    ro = np.frombuffer(b'{"a":1.5,"b":"x"}', np.uint8)  # chunks are read-only buffers
+    i1 = np.zeros(1, np.int64)
+    km1 = np.zeros((1, 1), np.uint8)
+    extract_columns(
+        ro,
+        starts,
+        ends,
+        i1,
+        i1,
+        i1,
+        i1,
+        km,
+        kl,
+        np.array([KIND_FLOAT, KIND_STR], np.int8),
+        np.array([True, False]),
+        np.array([-np.inf, -np.inf]),
+        np.array([np.inf, np.inf]),
+        np.array([0, 0], np.int64),
+        np.zeros(2, np.int64),
+        np.zeros(2),
+        km1,
+        i1,
+        np.zeros(2, np.int64),
+        np.zeros(2, np.int64),
+        np.full(2, -1, np.int64),
+    )
     extract(
         buf,
         starts,
@@ -652,4 +719,310 @@ def warm() -> None:
         np.array([True, False]),
         np.array([np.nan, np.nan]),
         np.array([np.nan, np.nan]),
+    )
+
+
+# --------------------------------------------------------------------------- fused columns
+
+# field kinds of extract_columns (KIND_INT, KIND_FLOAT as above)
+KIND_ENUM = 3  # a string out of a fixed list (the schema id is an enum of one choice)
+KIND_STR = 4  # any JSON string (span only)
+KIND_LIST = 5  # any JSON array (span only)
+
+
+@njit(cache=True)
+def _is_delim(c):
+    return c == 44 or c == 125 or c == 93 or c == 32 or c == 9 or c == 10 or c == 13
+
+
+@njit(cache=True, nogil=True)
+def extract_columns(
+    buf: np.ndarray,
+    data_start: np.ndarray,
+    data_end: np.ndarray,
+    channel_id: np.ndarray,
+    log_time: np.ndarray,
+    publish_time: np.ndarray,
+    rows: np.ndarray,
+    keys: np.ndarray,
+    key_lens: np.ndarray,
+    kinds: np.ndarray,
+    required: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    slot: np.ndarray,
+    dflt_i: np.ndarray,
+    dflt_f: np.ndarray,
+    choices: np.ndarray,
+    choice_lens: np.ndarray,
+    choice_first: np.ndarray,
+    choice_count: np.ndarray,
+    dflt_code: np.ndarray,
+) -> tuple:
+    """:func:`extract` fused with the checks and the column layout its caller needs.
+
+    Parses the messages ``rows`` of a batch (record arrays of the chunk scan) and returns them
+    grouped by channel (stable counting sort, file order kept within a channel), as rows of one
+    int64 matrix ``mat`` (so the caller regroups all columns with one slice): ints and enum
+    codes in ``mat[slot]``, floats (their bits) in ``mat[ni + slot]``, then log_time and
+    publish_time; [start, end) spans of strings and lists in ``sout[slot]``;
+    absent fields hold their default (``dflt_*``, enum ``dflt_code``, -1 = none). Numbers are
+    parsed while the object is scanned (one pass). Enum (and schema) values are compared
+    with their quoted JSON texts ``choices[choice_first[k] : + choice_count[k]]``.
+
+    Returns (uniq channel ids, counts, chan, mat, sout, rnum, rtxt, nredo,
+    redo_m, redo_k, redo_span). ``rnum`` is :func:`extract`'s reason (number and presence
+    checks); ``rtxt`` the first failing enum / string / list check (wrong type): the caller
+    applies ``rnum``, then the range checks of the ``nredo`` floats it parses exactly itself
+    (output row redo_m, key redo_k, text redo_span), then ``rtxt`` where still 0 — the order
+    of the unfused path, so the first reason of each message is the same.
+    """
+    nm = rows.shape[0]
+    nk = keys.shape[0]
+    ni = 0
+    nf = 0
+    ns = 0
+    for k in range(nk):
+        if slot[k] >= 0:
+            if kinds[k] == KIND_FLOAT:
+                nf = max(nf, slot[k] + 1)
+            elif kinds[k] == KIND_INT or kinds[k] == KIND_ENUM:
+                ni = max(ni, slot[k] + 1)
+            else:
+                ns = max(ns, slot[k] + 1)
+    # stable counting sort by channel
+    cmax = 0
+    for m in range(nm):
+        c = channel_id[rows[m]]
+        if c > cmax:
+            cmax = c
+    cnt = np.zeros(cmax + 2, np.int64)
+    for m in range(nm):
+        cnt[channel_id[rows[m]] + 1] += 1
+    nu = 0
+    for c in range(cmax + 1):
+        if cnt[c + 1] > 0:
+            nu += 1
+    uniq = np.empty(nu, np.int64)
+    counts = np.empty(nu, np.int64)
+    u = 0
+    for c in range(cmax + 1):
+        if cnt[c + 1] > 0:
+            uniq[u] = c
+            counts[u] = cnt[c + 1]
+            u += 1
+    for c in range(cmax + 1):
+        cnt[c + 1] += cnt[c]
+    chan = np.empty(nm, np.int64)
+    mat = np.empty((ni + nf + 2, nm), np.int64)
+    fbits = np.empty(1, np.float64)
+    ibits = fbits.view(np.int64)
+    sout = np.empty((ns, nm, 2), np.int64)
+    rnum = np.zeros(nm, np.int32)
+    rtxt = np.zeros(nm, np.int32)
+    redo_m = np.empty(nm * nk, np.int64)
+    redo_k = np.empty(nm * nk, np.int64)
+    redo_span = np.empty((nm * nk, 2), np.int64)
+    nredo = 0
+    vs_ = np.empty(nk, np.int64)
+    ve_ = np.empty(nk, np.int64)
+    st_ = np.empty(nk, np.int8)
+    f_ = np.empty(nk, np.float64)
+    i_ = np.empty(nk, np.int64)
+    iok_ = np.empty(nk, np.bool_)
+    for m in range(nm):
+        r = rows[m]
+        c = channel_id[r]
+        o = cnt[c]
+        cnt[c] += 1
+        chan[o] = c
+        mat[ni + nf, o] = log_time[r]
+        mat[ni + nf + 1, o] = publish_time[r]
+        for k in range(nk):
+            vs_[k] = -1
+        end = data_end[r]
+        i = _skip_ws(buf, data_start[r], end)
+        bad = 0
+        found = 0
+        nkeys = 0
+        if i >= end or buf[i] != 123:
+            bad = R_NOT_OBJECT
+        else:
+            i += 1
+            nxt = 0
+            while True:
+                i = _skip_ws(buf, i, end)
+                if i >= end:
+                    bad = R_NOT_OBJECT
+                    break
+                if buf[i] == 125:
+                    if nkeys > 0:
+                        bad = R_NOT_OBJECT  # trailing comma
+                    break
+                if buf[i] != 34:
+                    bad = R_NOT_OBJECT
+                    break
+                ks = i + 1
+                kk = -1
+                if nxt < nk:  # the key wire.encode writes next: one compare, no string scan
+                    ke = ks + key_lens[nxt]
+                    if ke < end and buf[ke] == 34:
+                        kk = nxt
+                        for j in range(key_lens[nxt]):
+                            if buf[ks + j] != keys[nxt, j]:
+                                kk = -1
+                                break
+                if kk < 0:
+                    ke = _skip_string(buf, i, end)
+                    if ke < 0:
+                        bad = R_NOT_OBJECT
+                        break
+                    ke -= 1
+                else:
+                    nxt = kk + 1
+                i = _skip_ws(buf, ke + 1, end)
+                if i >= end or buf[i] != 58:
+                    bad = R_NOT_OBJECT
+                    break
+                i = _skip_ws(buf, i + 1, end)
+                vs = i
+                nkeys += 1
+                klen = ke - ks
+                for t in range(nk if kk < 0 else 0):
+                    k = nxt + t
+                    if k >= nk:
+                        k -= nk
+                    if key_lens[k] != klen:
+                        continue
+                    same = True
+                    for j in range(klen):
+                        if buf[ks + j] != keys[k, j]:
+                            same = False
+                            break
+                    if same:
+                        kk = k
+                        nxt = k + 1
+                        break
+                if kk >= 0 and (kinds[kk] == KIND_INT or kinds[kk] == KIND_FLOAT):
+                    if i < end and (buf[i] == 45 or 48 <= buf[i] <= 57):
+                        # the number's own end; the value runs to the next delimiter
+                        ne = i + 1
+                        while ne < end and not _is_delim(buf[ne]):
+                            ne += 1
+                        st, f, iv, iok = _parse_number(buf, vs, ne)
+                        ve = ne
+                    else:
+                        ve = _skip_value(buf, i, end)
+                        st, f, iv, iok = -1, np.nan, np.int64(0), False
+                    st_[kk] = st
+                    f_[kk] = f
+                    i_[kk] = iv
+                    iok_[kk] = iok
+                else:
+                    ve = _skip_value(buf, i, end)
+                if ve < 0 or ve == vs:
+                    bad = R_NOT_OBJECT
+                    break
+                if kk >= 0:
+                    if vs_[kk] < 0:
+                        found += 1
+                    vs_[kk] = vs
+                    ve_[kk] = ve
+                i = _skip_ws(buf, ve, end)
+                if i < end and buf[i] == 44:
+                    i += 1
+                    continue
+                if i < end and buf[i] == 125:
+                    break
+                bad = R_NOT_OBJECT
+                break
+        if bad != 0:
+            rnum[o] = bad
+            for k in range(nk):
+                vs_[k] = -1
+        elif nkeys > found:
+            rnum[o] = R_UNKNOWN_FIELD
+        for k in range(nk):
+            kind = kinds[k]
+            s0 = vs_[k]
+            sl = slot[k]
+            v_i = dflt_i[k]
+            v_f = dflt_f[k]
+            if s0 < 0:
+                if bad == 0 and required[k] and rnum[o] == 0:
+                    rnum[o] = 8 + 4 * k
+                if kind == KIND_ENUM:
+                    v_i = dflt_code[k]
+                    if v_i < 0 and rtxt[o] == 0:
+                        rtxt[o] = 8 + 4 * k + 1
+            elif kind == KIND_ENUM:
+                v_i = -1
+                ln = ve_[k] - s0
+                for q in range(choice_first[k], choice_first[k] + choice_count[k]):
+                    if choice_lens[q] != ln:
+                        continue
+                    same = True
+                    for j in range(ln):
+                        if buf[s0 + j] != choices[q, j]:
+                            same = False
+                            break
+                    if same:
+                        v_i = q - choice_first[k]
+                        break
+                if v_i < 0 and rtxt[o] == 0:
+                    rtxt[o] = 8 + 4 * k + 1
+            elif kind in (KIND_STR, KIND_LIST):
+                want = 34 if kind == KIND_STR else 91
+                if buf[s0] != want and rtxt[o] == 0:
+                    rtxt[o] = 8 + 4 * k + 1
+            elif kind == KIND_INT:
+                if not iok_[k]:
+                    if rnum[o] == 0:
+                        rnum[o] = 8 + 4 * k + 1
+                else:
+                    v_i = i_[k]
+                    v = np.float64(v_i)
+                    if v < lo[k] and rnum[o] == 0:
+                        rnum[o] = 8 + 4 * k + 2
+                    elif v > hi[k] and rnum[o] == 0:
+                        rnum[o] = 8 + 4 * k + 3
+            else:  # float
+                st = st_[k]
+                if st < 1:
+                    if rnum[o] == 0:
+                        rnum[o] = 8 + 4 * k + 1
+                elif st == 2:
+                    redo_m[nredo] = o
+                    redo_k[nredo] = k
+                    redo_span[nredo, 0] = s0
+                    redo_span[nredo, 1] = ve_[k]
+                    nredo += 1
+                    v_f = np.nan
+                else:
+                    v_f = f_[k]
+                    if v_f < lo[k] and rnum[o] == 0:
+                        rnum[o] = 8 + 4 * k + 2
+                    elif v_f > hi[k] and rnum[o] == 0:
+                        rnum[o] = 8 + 4 * k + 3
+            if sl >= 0:
+                if kind == KIND_FLOAT:
+                    fbits[0] = v_f
+                    mat[ni + sl, o] = ibits[0]
+                elif kind in (KIND_INT, KIND_ENUM):
+                    mat[sl, o] = v_i
+                else:
+                    sout[sl, o, 0] = s0
+                    sout[sl, o, 1] = ve_[k] if s0 >= 0 else -1
+    return (
+        uniq,
+        counts,
+        chan,
+        mat,
+        sout,
+        rnum,
+        rtxt,
+        nredo,
+        redo_m[:nredo],
+        redo_k[:nredo],
+        redo_span[:nredo],
     )

@@ -310,18 +310,7 @@ def walk(
     def emit(b: Batch) -> None:
         if len(b) == 0:
             return
-        ids, inv, counts = np.unique(b.channel_id, return_inverse=True, return_counts=True)
-        lt = b.log_time
-        if ids.shape[0] == 1:
-            los, his = lt.min(keepdims=True), lt.max(keepdims=True)
-        elif not np.any(lt[1:] < lt[:-1]):  # receive order: first and last of each channel
-            los = lt[np.unique(inv, return_index=True)[1]]
-            his = lt[inv.shape[0] - 1 - np.unique(inv[::-1], return_index=True)[1]]
-        else:
-            los = np.full(ids.shape[0], np.iinfo(np.int64).max, np.int64)
-            his = np.full(ids.shape[0], np.iinfo(np.int64).min, np.int64)
-            np.minimum.at(los, inv, lt)
-            np.maximum.at(his, inv, lt)
+        ids, counts, los, his = jk.channel_stats(b.channel_id, b.log_time)
         for cid, cnt, lo, hi in zip(
             ids.tolist(), counts.tolist(), los.tolist(), his.tolist(), strict=True
         ):
@@ -407,7 +396,9 @@ def walk(
                 handle(item[1])
 
     with (
-        open(p, "rb") as f,
+        # a 1 MiB buffer: the ~100 small index records after each chunk are then read from
+        # memory (measured 1.5 s of read() calls an hour with the default 8 KiB buffer)
+        open(p, "rb", buffering=1 << 20) as f,
         ThreadPoolExecutor(max_workers=_WORKERS, thread_name_prefix="mcap-read") as pool,
     ):
         try:

@@ -15,6 +15,7 @@ tab per set (setpoint vs tension, voltage with its FF and FB parts, the hysteres
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Iterable, Sequence
 
 import numpy as np
@@ -214,6 +215,27 @@ def _rgb(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
     return out
 
 
+def _rgb_many(grids: Sequence[Sequence[float]], n: int, cmap: str) -> np.ndarray:
+    """:func:`_rgb` of many n x n grids at once, (k, n, n, 3): the same arithmetic per image
+    with the per-image minimum and maximum broadcast (one numpy pass instead of k; the
+    per-image calls cost ~1 s an hour)."""
+    a = np.asarray(grids, float).reshape(-1, n, n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN grids: NaN bounds, as in _rgb
+        lo = np.nanmin(a, axis=(1, 2), keepdims=True)
+        hi = np.nanmax(a, axis=(1, 2), keepdims=True)
+    span = hi > lo
+    x = np.zeros_like(a)
+    np.divide(a - lo, hi - lo, out=x, where=np.broadcast_to(span, a.shape))
+    table, bad = _lut(cmap)
+    nan = np.isnan(x)
+    idx = np.clip(np.where(nan, 0.0, x) * table.shape[0], 0, table.shape[0] - 1).astype(np.intp)
+    out = table[idx]
+    if nan.any():
+        out[nan] = bad
+    return out
+
+
 def _rgb_ref(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
     """Reference of :func:`_rgb`: matplotlib's colormap call."""
     import matplotlib
@@ -245,11 +267,16 @@ def send_membrane(rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState]) -
         sel = [m for m in maps if len(getattr(m, attr)) == m.grid_n**2]
         if not sel:
             continue
+        sizes = {m.grid_n for m in sel}
+        if len(sizes) == 1:
+            imgs = list(_rgb_many([getattr(m, attr) for m in sel], sizes.pop(), cmap))
+        else:
+            imgs = [_rgb(getattr(m, attr), m.grid_n, cmap) for m in sel]
         rr.send_columns(
             entity,
             indexes=[_time(np.array([m.t_ns for m in sel], np.int64))],
             columns=rr.Image.columns(
-                buffer=[_rgb(getattr(m, attr), m.grid_n, cmap).tobytes() for m in sel],
+                buffer=[img.tobytes() for img in imgs],
                 format=[
                     rr.components.ImageFormat(
                         width=m.grid_n, height=m.grid_n, color_model="RGB", channel_datatype="U8"

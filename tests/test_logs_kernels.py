@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import struct
 
 import numpy as np
@@ -146,3 +147,112 @@ def test_synth_templates_equal_wire_encode() -> None:
         for p in pays[::7]:
             msg = wire.decode("state", p)
             assert wire.encode(msg) == p
+
+
+def _mutants(good: bytes, rng: np.random.Generator, n: int) -> list[bytes]:
+    """Valid State payloads and damaged ones (every reason code of the checks)."""
+    g = good.decode()
+    edits = [
+        lambda s: s,
+        lambda s: s.replace('"tension_n":', '"tension_n":1e9,"x":'),  # unknown field
+        lambda s: s.replace('"mode":"active"', '"mode":"flying"'),  # bad enum
+        lambda s: s.replace(',"mode":"active"', ""),  # missing required enum
+        lambda s: s.replace('"setpoint_n":6.0', '"setpoint_n":-1.0'),  # below min
+        lambda s: s.replace('"voltage_v":', '"voltage_v":8,"voltage_v":'),  # duplicate key
+        lambda s: s.replace('"seq":0', '"seq":0.5'),  # int with a fraction
+        lambda s: s.replace('"seq":0', '"seq":"0"'),  # int as text
+        lambda s: s.replace('"faults":[]', '"faults":"none"'),  # list as text
+        lambda s: s.replace('"fleet":"demo"', '"fleet":7'),  # str as number
+        lambda s: s.replace('"schema":"sma.state/1"', '"schema":"sma.state/2"'),
+        lambda s: s.replace(',"u_ff_v":', ',"u_ff_v":2.9000000000000004,"q":'),
+        lambda s: re.sub(r'"u_fb_v":[^,]*', '"u_fb_v":1e-30', s),  # exact parse elsewhere
+        lambda s: re.sub(r'"u_fb_v":[^,]*', '"u_fb_v":1e999', s),  # inf: above max
+        lambda s: re.sub(r'"u_fb_v":[^,]*', '"u_fb_v":0.12345678901234567891', s),
+        lambda s: re.sub(r'"u_ff_v":[^,]*', '"u_ff_v":-1234.5678901234567e-1', s),
+        lambda s: s.replace(',"temperature_c":', ' , "temperature_c" : '),  # whitespace
+        lambda s: s.replace(',"temperature_c":', ',"temperature_c":true,"t":'),
+        lambda s: s.replace('"temperature_c":', '"temperature_c":-'),
+        lambda s: s.replace(',"u_ff_v":', ',"u_ff_v":1,"u_ff_v":"x","z":'),
+        lambda s: s.replace(',"missed_deadlines":0', ""),  # optional: the default
+        lambda s: s.replace('"t_ns":', '"t_ns":-'),  # below min
+        lambda s: s[:-1] + ",}",  # trailing comma
+        lambda s: s[: len(s) // 2],  # cut
+        lambda s: "[" + s + "]",
+        lambda s: s.replace("{", "{ ", 1).replace("}", " }"),
+    ]
+    return [edits[int(rng.integers(len(edits)))](g).encode() for _ in range(n)]
+
+
+def test_extract_columns_equals_the_unfused_path_on_damaged_messages() -> None:
+    """The fused kernel gives the unfused path's columns, channel grouping and first reasons."""
+    from logs import columns
+    from logs import rerun_convert as rc
+    from logs.reader import Batch
+
+    rng = np.random.default_rng(5)
+    _, pays = synth.state_payloads(synth.SynthConfig(sets=1, duration_s=0.5), 0)
+    good = pays[0]
+    payloads = [*pays, *_mutants(good, rng, 1500)]
+    rng.shuffle(payloads)
+    raw = b"".join(payloads)
+    ends = np.cumsum([len(p) for p in payloads])
+    starts = ends - np.array([len(p) for p in payloads])
+    n = len(payloads)
+    chan = rng.integers(1, 6, n).astype(np.int64)
+    b = Batch(
+        np.frombuffer(raw, np.uint8),
+        raw,
+        chan,
+        np.arange(n, dtype=np.int64),
+        np.arange(n, dtype=np.int64) + 10,
+        np.arange(n, dtype=np.int64) + 20,
+        starts.astype(np.int64),
+        ends.astype(np.int64),
+    )
+    rows = np.flatnonzero(rng.random(n) < 0.9)
+    spec = columns.SPECS["state"]
+    for keep in (None, frozenset(rc.STATE_FIELDS)):
+        new = columns._fast_compute(spec, b, rows, keep)
+        ref = columns._fast_compute_ref(spec, b, rows, keep)
+        assert new.ids == ref.ids and new.bounds == ref.bounds
+        assert new.bad == ref.bad and sum(x[1] for x in new.bad) > 500
+        assert {x[2] for x in new.bad} >= {jk.R_NOT_OBJECT, jk.R_UNKNOWN_FIELD}
+        np.testing.assert_array_equal(new.log_time, ref.log_time)
+        np.testing.assert_array_equal(new.publish_time, ref.publish_time)
+        got, want = columns._split([new, new]), columns._split([ref, ref])
+        assert list(got) == list(want)
+        for cid, c in got.items():
+            assert list(c) == list(want[cid])
+            for k, v in c.items():
+                assert v.dtype == want[cid][k].dtype, k
+                np.testing.assert_array_equal(v, want[cid][k], err_msg=k)
+        # the rows kept are the messages wire.decode accepts (the fast path also rejects
+        # duplicate keys, which json.loads would resolve to the last)
+        valid = [i for i in rows.tolist() if _decodes(payloads[i])]
+        assert new.rows == len(valid)
+        mask = np.isin(np.arange(n), valid)
+        kept = np.argsort(chan[mask], kind="stable")
+        got_u_fb = np.concatenate([c["u_fb_v"][: len(c["u_fb_v"]) // 2] for c in got.values()])
+        want_u_fb = [wire.decode("state", payloads[i]).u_fb_v for i in np.array(valid)[kept]]
+        np.testing.assert_array_equal(got_u_fb, want_u_fb)
+
+
+def _decodes(p: bytes) -> bool:
+    """wire.decode accepts it and no key repeats."""
+    try:
+        wire.decode("state", p)
+    except wire.WireError:
+        return False
+    pairs = json.loads(p, object_pairs_hook=lambda kv: [k for k, _ in kv])
+    return len(pairs) == len(set(pairs))
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 40), st.integers(-(2**62), 2**62)), min_size=1))
+def test_channel_stats_matches_numpy(rows: list[tuple[int, int]]) -> None:
+    cid = np.array([r[0] for r in rows], np.int64)
+    lt = np.array([r[1] for r in rows], np.int64)
+    got = jk.channel_stats(cid, lt)
+    want = jk.channel_stats_ref(cid, lt)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g, w)

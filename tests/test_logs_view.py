@@ -246,16 +246,29 @@ def test_web_viewer_renders_in_headless_chromium(recording, tmp_path) -> None:
 
 def test_rgb_lookup_table_matches_matplotlib_colormap() -> None:
     """The cached colour table gives the same pixels as calling matplotlib (NaN, flat maps)."""
+    import warnings
+
     import numpy as np
 
-    from logs.rerun_convert import _rgb, _rgb_ref
+    from logs.rerun_convert import _rgb, _rgb_many, _rgb_ref
 
     rng = np.random.default_rng(0)
     for cmap in ("viridis", "magma"):
+        grids = []
         for k in range(30):
             v = rng.normal(size=400) * rng.uniform(0.1, 1e6)
             if k % 5 == 0:
                 v[rng.integers(0, 400, 5)] = np.nan
             if k % 7 == 0:
                 v[:] = 3.0
-            assert np.array_equal(_rgb(v, 20, cmap), _rgb_ref(v, 20, cmap)), (cmap, k)
+            if k == 29:
+                v[:] = np.nan
+            else:
+                assert np.array_equal(_rgb(v, 20, cmap), _rgb_ref(v, 20, cmap)), (cmap, k)
+            grids.append(v.tolist())
+        many = _rgb_many(grids, 20, cmap)  # all at once: the same pixels image by image
+        for k, v in enumerate(grids):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # nanmin of the all-NaN grid
+                one = _rgb(np.array(v), 20, cmap)
+            assert np.array_equal(many[k], one), (cmap, k)
