@@ -5,14 +5,13 @@
   process (one publisher alone is slower than the recorder); messages written / time while all
   publishers were being received. Zero loss is checked (the figure is reported as 0 if any
   message is missing).
-- ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets, default
-  congestion control DROP as agents use for state) for LOGS_BENCH_LOSS_S seconds (default 60):
-  messages that reached the router (counted by a FIFO subscriber inside the router process)
-  minus messages recorded, i.e. what the recorder and the router->recorder link lost.
-  ``recorder_loss_20x1khz_e2e`` is published minus recorded: it adds what the publishers' own
-  DROP queues discarded before the router (under CPU contention on 2 cores the synthetic
-  publishers' queues overflow; a trivial counting subscriber in place of the recorder loses as
-  much), which no recorder can receive.
+- ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets) for
+  LOGS_BENCH_LOSS_S seconds (default 60), published minus recorded, end to end. The
+  publishers send like agents send State (reliable, CongestionControl.BLOCK from a publisher
+  thread, actuator_agent/node.py), so zenoh does not discard; a recorder that cannot keep up
+  shows as a lower offered rate in the note, not as silent loss. A FIFO subscriber inside the
+  router process counts what reached the router: ``recorder_loss_20x1khz_after_router`` is
+  that minus recorded (the router->recorder link and the recorder itself).
 - ``view_convert_s_20x1h``: ``sma-logs view --save`` of 20 sets x LOGS_BENCH_HOURS hours at
   100 Hz (default 1 h: 7.2 M State messages); the file is generated once into .bench/.
 """
@@ -226,7 +225,7 @@ def recorder_loss(duration_s: float) -> list[Result]:
                         "--duration",
                         str(duration_s),
                         "--congestion",
-                        "drop",
+                        "block",
                     )
                     for o in (0, 10)
                 ]
@@ -239,25 +238,24 @@ def recorder_loss(duration_s: float) -> list[Result]:
     published = sum(x["published"] for x in sent)
     offered = sum(x["published"] / x["elapsed_s"] for x in sent)
     note = (
-        f"{published} published in {duration_s:g} s (offered {offered:.0f} msg/s), "
-        f"{reached} reached the router, {s.message_count} recorded; publishers' own DROP "
-        f"queues lost {published - reached}"
+        f"{published} published in {duration_s:g} s (offered {offered:.0f} msg/s, BLOCK as "
+        f"agents send State), {reached} reached the router, {s.message_count} recorded"
     )
     return [
         Result(
             "recorder_loss_20x1khz",
-            float(reached - s.message_count),
+            float(published - s.message_count),
             "msgs",
             target=0,
             better="lower",
             note=note,
         ),
         Result(
-            "recorder_loss_20x1khz_e2e",
-            float(published - s.message_count),
+            "recorder_loss_20x1khz_after_router",
+            float(reached - s.message_count),
             "msgs",
             better="lower",
-            note="published minus recorded (includes drops before the router)",
+            note="reached the router minus recorded",
         ),
     ]
 
