@@ -304,4 +304,16 @@ def view_convert(hours: float) -> Result:
 def run() -> list[Result]:
     loss_s = float(os.environ.get("LOGS_BENCH_LOSS_S", "60"))
     hours = float(os.environ.get("LOGS_BENCH_HOURS", "1"))
-    return [recorder_throughput(), *recorder_loss(loss_s), view_convert(hours)]
+    return [recorder_throughput_median(), *recorder_loss(loss_s), view_convert(hours)]
+
+
+def recorder_throughput_median(runs: int = 3) -> Result:
+    """Median of ``runs`` throughput runs (a single 3-6 s burst is at the mercy of whatever
+    else the host does, e.g. writing back the previous run's files); any loss in any run
+    reports 0, as in :func:`recorder_throughput`."""
+    rs = sorted((recorder_throughput() for _ in range(runs)), key=lambda r: r.value)
+    mid = rs[len(rs) // 2]
+    value = 0.0 if rs[0].value == 0.0 else mid.value
+    runs_txt = ", ".join(f"{r.value / 1e3:.1f}k" for r in rs)
+    note = f"median of {runs} runs ({runs_txt} msg/s); median run: {mid.note}"
+    return Result(mid.name, value, mid.unit, mid.target, mid.better, note)
