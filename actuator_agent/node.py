@@ -18,10 +18,14 @@ one writer of the lifecycle and the DAQ.
   none within the timeout -> safe).
 - Telemetry: ``State`` every ``state_every`` ticks. The loop only encodes it and appends it
   to a bounded queue (:data:`STATE_QUEUE_LEN`) and wakes a publishing thread, which sends
-  reliably with ``CongestionControl.BLOCK`` (in order), so the loop
-  never blocks and a network that keeps up loses nothing (DROP on the wire lost ~1 % of
-  State in a loaded soak, issue 7). A full queue drops the new State and counts it
-  (``state_dropped``, in the exit summary). Events go through their own publishing
+  reliably with ``CongestionControl.DROP`` (in order), so the loop never blocks. DROP, not
+  BLOCK: State is the bulk of the traffic and every State goes to the supervisor and the
+  recorder; with BLOCK a hung subscriber (a SIGSTOPped supervisor, a cut link) fills the
+  router's queue towards it and stalls the router's forwarding of *everything* from the
+  agents, DAQ writes included, until the link is closed (measured: the SIGSTOP and netns
+  link-cut fault tests failed with BLOCK State). The shared zenoh config's deeper data queue
+  (16 batches) keeps DROP lossless when the host keeps up. A full local queue drops the new
+  State and counts it (``state_dropped``, in the exit summary). Events go through their own publishing
   thread; the liveliness token ``agent_alive_key`` is
   declared once the agent is ready; ``model_key`` is a queryable answering with the current
   model JSON under its own concrete key.
@@ -184,7 +188,7 @@ class AgentNode:
         self._event_thread.start()
         self._pub_state = s.declare_publisher(
             wire.state_key(f, i),
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=zenoh.CongestionControl.DROP,  # see the module doc
             reliability=zenoh.Reliability.RELIABLE,
         )
         self._state_thread = threading.Thread(target=self._state_worker, daemon=True)

@@ -46,6 +46,9 @@ _REQUIRED = ("schema", "operator", "input_kind", "y_offset_n")
 
 Y_OFFSET_BOUND_N = 100.0
 TAU_BOUNDS_S = (0.05, 100.0)
+#: a loaded model's lag beyond this is not a model of a wire (a day; 9e305 s made the
+#: Tustin coefficients overflow to NaN, found by tests/test_fuzz_files.py)
+MAX_LAG_TAU_S = 86_400.0
 GAIN_BOUNDS_C_PER_V2 = (0.01, 200.0)
 
 
@@ -88,8 +91,13 @@ class SetModel:
                 f"set model: input_kind must be one of {INPUT_KINDS}, got {input_kind!r}"
             )
         if input_kind == "voltage":
-            if lag_tau_s is None or not (math.isfinite(lag_tau_s) and lag_tau_s > 0):
-                raise ValueError(f"set model: voltage input needs lag_tau_s > 0, got {lag_tau_s!r}")
+            if lag_tau_s is None or not (
+                math.isfinite(lag_tau_s) and 0 < lag_tau_s <= MAX_LAG_TAU_S
+            ):
+                raise ValueError(
+                    f"set model: voltage input needs 0 < lag_tau_s <= {MAX_LAG_TAU_S:g} s, "
+                    f"got {lag_tau_s!r}"
+                )
         elif thermal is None:
             raise ValueError("set model: temperature input needs thermal parameters")
         self.operator = operator

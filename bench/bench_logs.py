@@ -7,9 +7,9 @@
   message is missing).
 - ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets) for
   LOGS_BENCH_LOSS_S seconds (default 60), published minus recorded, end to end. The
-  publishers send like agents send State (reliable, CongestionControl.BLOCK from a publisher
-  thread, actuator_agent/node.py), so zenoh does not discard; a recorder that cannot keep up
-  shows as a lower offered rate in the note, not as silent loss. A FIFO subscriber inside the
+  publishers send like agents send State (reliable, CongestionControl.DROP, see
+  actuator_agent/node.py for why not BLOCK), so anything zenoh discards anywhere on the way
+  counts as lost. A FIFO subscriber inside the
   router process counts what reached the router: ``recorder_loss_20x1khz_after_router`` is
   that minus recorded (the router->recorder link and the recorder itself).
 - ``view_convert_s_20x1h``: ``sma-logs view --save`` of 20 sets x LOGS_BENCH_HOURS hours at
@@ -225,7 +225,7 @@ def recorder_loss(duration_s: float) -> list[Result]:
                         "--duration",
                         str(duration_s),
                         "--congestion",
-                        "block",
+                        "drop",
                     )
                     for o in (0, 10)
                 ]
@@ -238,7 +238,7 @@ def recorder_loss(duration_s: float) -> list[Result]:
     published = sum(x["published"] for x in sent)
     offered = sum(x["published"] / x["elapsed_s"] for x in sent)
     note = (
-        f"{published} published in {duration_s:g} s (offered {offered:.0f} msg/s, BLOCK as "
+        f"{published} published in {duration_s:g} s (offered {offered:.0f} msg/s, DROP as "
         f"agents send State), {reached} reached the router, {s.message_count} recorded"
     )
     return [

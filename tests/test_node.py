@@ -332,7 +332,7 @@ def test_identify_on_the_channel_stores_and_serves_the_model(zenoh_router, tmp_p
 
 
 def test_state_goes_out_through_the_publisher_thread_in_order(h):
-    """State is queued by the loop and published (reliable, BLOCK) by its own thread: every
+    """State is queued by the loop and published (reliable, DROP on the wire) by its own thread: every
     tick's State arrives, in seq order, and nothing is counted as dropped."""
     h.tick(40)
     wait_for(lambda: len(h.states) >= 40, 5, "40 State messages")
