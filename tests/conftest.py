@@ -135,3 +135,17 @@ def procs(tmp_path: Path) -> Iterator[Procs]:
         yield pr
     finally:
         pr.close()
+
+
+@pytest.fixture(autouse=True)
+def _restore_zenoh_runtime():
+    """``sma-agent run`` (in-process via CliRunner) sets ZENOH_RUNTIME to the agents'
+    single-worker runtime; left set, it is inherited by every router and supervisor a later
+    test starts, and those stall when one push blocks. Restore it after each test."""
+    before = os.environ.get("ZENOH_RUNTIME")
+    yield
+    if os.environ.get("ZENOH_RUNTIME") != before:
+        if before is None:
+            os.environ.pop("ZENOH_RUNTIME", None)
+        else:
+            os.environ["ZENOH_RUNTIME"] = before
