@@ -20,10 +20,11 @@ one writer of the lifecycle and the DAQ.
   to a bounded queue (:data:`STATE_QUEUE_LEN`) and wakes a publishing thread, which sends
   reliably with ``CongestionControl.DROP`` (in order), so the loop never blocks. DROP, not
   BLOCK: State is the bulk of the traffic and every State goes to the supervisor and the
-  recorder; with BLOCK a hung subscriber (a SIGSTOPped supervisor, a cut link) fills the
-  router's queue towards it and stalls the router's forwarding of *everything* from the
-  agents, DAQ writes included, until the link is closed (measured: the SIGSTOP and netns
-  link-cut fault tests failed with BLOCK State). The shared zenoh config's deeper data queue
+  recorder; with BLOCK a hung subscriber (a SIGSTOPped supervisor, a cut link) can fill the
+  router's queue towards it and hold the router's forwarding of the agents' traffic, DAQ
+  writes included, until the link is closed (``wait_before_close``, 500 ms on routers).
+  BLOCK recorded a 10 min soak losslessly and the fault tests pass with it; DROP is the
+  conservative choice until that is decided. The shared zenoh config's deeper data queue
   (16 batches) keeps DROP lossless when the host keeps up. A full local queue drops the new
   State and counts it (``state_dropped``, in the exit summary). Events go through their own publishing
   thread; the liveliness token ``agent_alive_key`` is
