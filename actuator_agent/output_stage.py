@@ -52,14 +52,17 @@ THERMAL_RESET_C = 10.0
 @dataclass(frozen=True)
 class OutputLimits:
     """Limits of one channel. ``max_temperature_c=None`` disables the thermal observer;
-    ``thermal_trip_s=None`` keeps derating without ever tripping (not recommended)."""
+    ``thermal_trip_s`` (s at the limit before the cut to 0 V) is off by default: with the
+    default observer parameters (latent heat ignored, so it over-predicts) a 5 s trip fired
+    on the demo's sine phase near the top of the tension range; enable it once the observer
+    is calibrated for the set."""
 
     u_min_v: float = 1.0
     u_max_v: float = 7.0
     slew_v_per_s: float = 600.0
     max_temperature_c: float | None = 150.0
     thermal_horizon_s: float = 0.5
-    thermal_trip_s: float | None = 5.0
+    thermal_trip_s: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("u_min_v", "u_max_v", "slew_v_per_s", "thermal_horizon_s"):
