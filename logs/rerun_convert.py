@@ -202,17 +202,9 @@ def _lut(cmap: str) -> tuple[np.ndarray, np.ndarray]:
 
 def _rgb(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
     """Values normalised to [0, 1] then coloured; same bins as ``colormap(x)`` (x * N, floor,
-    1.0 into the last bin) via a cached table, since calling matplotlib per image dominated."""
-    a = np.asarray(values, float).reshape(n, n)
-    lo, hi = float(np.nanmin(a)), float(np.nanmax(a))
-    x = (a - lo) / (hi - lo) if hi > lo else np.zeros_like(a)
-    table, bad = _lut(cmap)
-    nan = np.isnan(x)
-    idx = np.clip(np.where(nan, 0.0, x) * table.shape[0], 0, table.shape[0] - 1).astype(np.intp)
-    out = table[idx]
-    if nan.any():
-        out[nan] = bad
-    return out
+    1.0 into the last bin) via a cached table, since calling matplotlib per image dominated.
+    One image of :func:`_rgb_many`."""
+    return _rgb_many([np.asarray(values, float).reshape(-1)], n, cmap)[0]
 
 
 def _rgb_many(grids: Sequence[Sequence[float]], n: int, cmap: str) -> np.ndarray:

@@ -149,22 +149,15 @@ def test_fleet_file_defaults_state_rate_limits_and_realtime_reach_the_agent(tmp_
 
 
 def test_lean_zenoh_runtime_is_only_a_default():
-    """use_lean_zenoh_runtime sets ZENOH_RUNTIME only when unset. The variable is restored by
-    hand: it is inherited by every process a later test starts, and a router or supervisor
-    with the agents' single zenoh worker stalls when one push blocks (it broke the SIGSTOP,
-    netns and flood tests when monkeypatch left it set)."""
+    """use_lean_zenoh_runtime sets ZENOH_RUNTIME only when unset (tests/conftest.py restores
+    the variable after each test: later routers must not inherit the single worker)."""
     import os
 
     from actuator_agent.agent_config import LEAN_ZENOH_RUNTIME, use_lean_zenoh_runtime
 
-    saved = os.environ.pop("ZENOH_RUNTIME", None)
-    try:
-        use_lean_zenoh_runtime()
-        assert os.environ["ZENOH_RUNTIME"] == LEAN_ZENOH_RUNTIME
-        os.environ["ZENOH_RUNTIME"] = "(rx: (worker_threads: 2))"
-        use_lean_zenoh_runtime()
-        assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"  # the user's wins
-    finally:
-        os.environ.pop("ZENOH_RUNTIME", None)
-        if saved is not None:
-            os.environ["ZENOH_RUNTIME"] = saved
+    os.environ.pop("ZENOH_RUNTIME", None)
+    use_lean_zenoh_runtime()
+    assert os.environ["ZENOH_RUNTIME"] == LEAN_ZENOH_RUNTIME
+    os.environ["ZENOH_RUNTIME"] = "(rx: (worker_threads: 2))"
+    use_lean_zenoh_runtime()
+    assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"  # the user's wins
