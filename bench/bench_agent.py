@@ -45,7 +45,7 @@ def _port() -> int:
 def _router(ep: str):
     import zenoh
 
-    from actuator_agent.zsession import ZenohSettings, make_config
+    from contract.session import ZenohSettings, make_config
 
     return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
 
@@ -112,8 +112,8 @@ def bench_jitter(duration_s: float = 10.0, realtime: bool = False) -> Result:
 def bench_start(n: int = 5) -> Result:
     import zenoh
 
-    from actuator_agent import wire
-    from actuator_agent.zsession import open_session
+    from contract import wire
+    from contract.session import open_session
 
     ep = f"tcp/127.0.0.1:{_port()}"
     times = []
@@ -156,8 +156,8 @@ def bench_fleet(
 ) -> Result:
     import signal
 
-    from actuator_agent import wire
-    from actuator_agent.zsession import open_session
+    from contract import wire
+    from contract.session import open_session
 
     ep = f"tcp/127.0.0.1:{_port()}"
     fleet = "benchfleet"

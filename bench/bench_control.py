@@ -17,9 +17,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from actuator_agent.closed_loop import run_closed_loop, sine_reference
-from actuator_agent.controller import Controller, ControllerConfig
-from actuator_agent.experiment import (
+from actuator_agent.control.controller import Controller, ControllerConfig
+from actuator_agent.lab.closed_loop import run_closed_loop, sine_reference
+from actuator_agent.lab.experiment import (
     ExperimentConfig,
     identification_run,
     identify_model,

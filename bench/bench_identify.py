@@ -15,7 +15,7 @@ def _decaying_sine(n: int, period_s: float = 0.01) -> np.ndarray:
 
 
 def _record(model, n: int, period_s: float = 0.01):
-    from actuator_agent.records import Record
+    from actuator_agent.model.records import Record
 
     u = _decaying_sine(n, period_s)
     y = model.simulate(u, period_s)
@@ -26,8 +26,8 @@ def _record(model, n: int, period_s: float = 0.01):
 def run() -> list[Result]:
     from actuator_agent.hysteresis.maxwell import MaxwellModel
     from actuator_agent.hysteresis.preisach import PreisachModel, warmup
-    from actuator_agent.identify import IdentifyOptions, identify
-    from actuator_agent.set_model import SetModel
+    from actuator_agent.model.identify import IdentifyOptions, identify
+    from actuator_agent.model.set_model import SetModel
 
     warmup()
     out: list[Result] = []

@@ -8,7 +8,7 @@
 - ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets) for
   LOGS_BENCH_LOSS_S seconds (default 60), published minus recorded, end to end. The
   publishers send like agents send State (reliable, CongestionControl.DROP, see
-  actuator_agent/node.py for why not BLOCK), so anything zenoh discards anywhere on the way
+  actuator_agent/runtime/node.py for why not BLOCK), so anything zenoh discards anywhere on the way
   counts as lost. A FIFO subscriber inside the
   router process counts what reached the router: ``recorder_loss_20x1khz_after_router`` is
   that minus recorded (the router->recorder link and the recorder itself).
@@ -44,7 +44,7 @@ def _port() -> int:
 def _router(ep: str):
     import zenoh
 
-    from actuator_agent.zsession import ZenohSettings, make_config
+    from contract.session import ZenohSettings, make_config
 
     return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
 

@@ -7,13 +7,13 @@ import time
 
 import numpy as np
 
-from actuator_agent.feedforward import Feedforward
+from actuator_agent.control.feedforward import Feedforward
 from actuator_agent.hysteresis import maxwell_kernels as mk
 from actuator_agent.hysteresis import prandtl_ishlinskii as pim
 from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.maxwell_inverse import MaxwellInverse
 from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
-from actuator_agent.set_model import SetModel, warmup
+from actuator_agent.model.set_model import SetModel, warmup
 from bench.common import Result, median_time_s
 
 N_ELEMENTS = 16

@@ -108,7 +108,7 @@ def fanout(
 ) -> list[Result]:
     import json
 
-    from actuator_agent.zsession import ZenohSettings
+    from contract.session import ZenohSettings
     from supervisor.client import SupervisorClient
 
     extra = dict(LOWLATENCY_EXTRA) if lowlatency else {}

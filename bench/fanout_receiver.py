@@ -17,9 +17,9 @@ from pathlib import Path
 
 import zenoh
 
-from actuator_agent import wire
-from actuator_agent.agent_config import use_lean_zenoh_runtime
-from actuator_agent.zsession import ZenohSettings, make_config
+from actuator_agent.runtime.config import use_lean_zenoh_runtime
+from contract import wire
+from contract.session import ZenohSettings, make_config
 
 
 def main(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from actuator_agent.clikit import LazyGroup
+from contract.cli import LazyGroup
 
 COMMANDS = {
     "record": ("logs.cli_record:record", "Record all fleet traffic to MCAP (zstd, crash safe)."),

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 from logs.reader import RecordingError, Summary, summarize
 
 
@@ -108,7 +108,7 @@ def record(
     publish_time the sender's t_ns. The fleet config, plan and each set's model go into the
     file as attachments, so one file is a self-contained experiment.
     """
-    from actuator_agent.zsession import ZenohSettings, open_session
+    from contract.session import ZenohSettings, open_session
     from logs.recorder import Recorder, RecorderConfig
 
     atts = [p for p in (fleet_config, plan) if p is not None] + list(attach)

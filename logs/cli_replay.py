@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 
 @click.command()
@@ -49,7 +49,7 @@ def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode,
     """
     import zenoh
 
-    from actuator_agent.zsession import ZenohSettings, open_session
+    from contract.session import ZenohSettings, open_session
     from logs.reader import RecordingError, iter_messages
     from logs.replay import ReplayConfig
     from logs.replay import replay as run

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 
 def _load(path: Path):

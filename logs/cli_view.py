@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 
 def _sink_options(f):
@@ -153,7 +153,7 @@ VIEW_TYPES = ("state", "membrane_state", "event", "supervisor_event")
 
 def _state_set_id(c) -> int | None:
     """Set id of a State channel of ours (None for other channels)."""
-    from actuator_agent import wire
+    from contract import wire
 
     if c.msg_type != "state" or c.raw:
         return None
@@ -200,8 +200,8 @@ def live(
     """
     import rerun as rr
 
-    from actuator_agent import wire
-    from actuator_agent.zsession import ZenohSettings, open_session
+    from contract import wire
+    from contract.session import ZenohSettings, open_session
     from logs import rerun_convert as rc
     from logs.live import run_live
 

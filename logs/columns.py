@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actuator_agent import wire
+from contract import wire
 from logs import json_kernels as jk
 from logs.reader import Batch, RecordingError, Summary, require_sma, truncated_hint, walk
 

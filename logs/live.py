@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from actuator_agent import wire
+from contract import wire
 from logs import rerun_convert as rc
 
 STATE_COLS = ("t_ns", "setpoint_n", "tension_n", "voltage_v", "u_ff_v", "u_fb_v", "temperature_c")

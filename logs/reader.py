@@ -34,7 +34,7 @@ from mcap.records import (
     Schema,
 )
 
-from actuator_agent import wire
+from contract import wire
 from logs import json_kernels as jk
 
 MAGIC = b"\x89MCAP0\r\n"

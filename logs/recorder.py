@@ -26,7 +26,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from actuator_agent import wire
+from contract import wire
 from logs.reader import RAW_META_KEY, RECORDER_META
 
 LIBRARY = "sma-logs recorder"

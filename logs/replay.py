@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from actuator_agent import wire
+from contract import wire
 from logs.reader import RawMessage
 
 COMMAND_TOPICS = ("setpoint", "cmd", "daq/ao", "daq/ai")

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from actuator_agent import wire
+from contract import wire
 from logs.columns import Loaded
 
 

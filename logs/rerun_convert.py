@@ -22,7 +22,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from actuator_agent import wire
+from contract import wire
 from logs.columns import Loaded, Table
 
 TIMELINE = "time"

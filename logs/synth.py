@@ -22,7 +22,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from actuator_agent import wire
+from contract import wire
 
 PHASES = (("uniform-6", 0.0), ("step-8", 0.3), ("sine", 0.6))  # name, start as duration fraction
 
@@ -272,7 +272,7 @@ def publish(
     """Publish a synthetic run; prints a JSON line {published, per_key, elapsed_s} at the end."""
     import zenoh
 
-    from actuator_agent.zsession import open_session
+    from contract.session import open_session
 
     cc = zenoh.CongestionControl.BLOCK if congestion == "block" else zenoh.CongestionControl.DROP
     cfg = SynthConfig(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from actuator_agent.clikit import LazyGroup
+from contract.cli import LazyGroup
 
 COMMANDS = {
     "plant-params": ("sim.cli_plant:plant_params", "Print the default SMA-set parameters as TOML."),

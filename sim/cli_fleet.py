@@ -9,10 +9,10 @@ import time
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 #: zenoh's own wait before a DROP message is dropped (us): the fleet's plant loop publishes
-#: DaqAi with DROP and must not stall behind a full queue (actuator_agent/zsession.py)
+#: DaqAi with DROP and must not stall behind a full queue (contract/session.py)
 ZENOH_DROP_WAIT_US = 1000
 
 
@@ -135,7 +135,7 @@ def fleet(
             worker.close()
         fail(f"cannot build the simulated fleet: {e}")
 
-    from actuator_agent.zsession import ZenohSettings, open_session
+    from contract.session import ZenohSettings, open_session
 
     # listening only: be the router the agents connect to; otherwise a client of a router
     mode = "router" if listen and not connect else "client"

@@ -7,7 +7,7 @@ import json
 import click
 import numpy as np
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 
 @click.command("membrane")

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 from sim.plant_params import PlantParams, PlantParamsError
 from sim.signals import SignalError, custom_from_csv, decaying_sine, sine, step, time_axis
 

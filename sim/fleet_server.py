@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from actuator_agent import fastenc, wire
+from contract import fastenc, wire
 
 
 @dataclass

@@ -316,7 +316,7 @@ class MembraneResult:
         return d
 
     def wire_fields(self) -> dict:
-        """The fields of ``actuator_agent.wire.MembraneState`` this result fills."""
+        """The fields of ``contract.wire.MembraneState`` this result fills."""
         return dict(
             tensions_n=[float(x) for x in self.tensions_n],
             wrinkled_fraction=float(self.wrinkled_fraction),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from actuator_agent.clikit import LazyGroup
+from contract.cli import LazyGroup
 
 COMMANDS = {
     "router": ("supervisor.cli_fleet:router", "Host a zenoh router in Python (no zenohd needed)."),

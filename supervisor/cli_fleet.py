@@ -11,8 +11,8 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
-from actuator_agent.zsession import ZenohSettings, make_config
+from contract.cli import fail
+from contract.session import ZenohSettings, make_config
 from supervisor.fleet_config import FleetConfig, load_fleet
 from supervisor.tomlfile import ConfigFileError
 

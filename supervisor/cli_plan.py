@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 from supervisor.plan import Plan, load_plan, plan_summary
 from supervisor.tomlfile import ConfigFileError
 

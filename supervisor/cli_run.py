@@ -19,7 +19,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 from supervisor.fleet_config import FleetConfig, load_fleet
 from supervisor.tomlfile import ConfigFileError
 
@@ -365,7 +365,7 @@ def set_tension(fleet: FleetConfig, set_id: int, tension_n: float, hold_s: float
     """
     import math
 
-    from actuator_agent import wire
+    from contract import wire
 
     ids = _targets(fleet, set_id, False, False)
     s = fleet.set_by_id(set_id)

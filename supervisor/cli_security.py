@@ -12,7 +12,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 from supervisor.security import (
     RouterAudit,
     SecurityError,
@@ -152,7 +152,7 @@ def router_cmd(
     """
     import zenoh
 
-    from actuator_agent.zsession import make_config
+    from contract.session import make_config
 
     try:
         b = load_bundle(bundle_dir)

@@ -8,7 +8,7 @@ supervisor never reuses a number an agent has already seen (agents drop stale se
 Message timestamps (``t_ns``) are wall-clock nanoseconds (``time.time_ns()``), the clock every
 process on the fleet shares; ages and deadlines inside the supervisor use the monotonic clock.
 
-Setpoints are encoded by :func:`actuator_agent.fastenc.setpoint_json` (byte-identical to
+Setpoints are encoded by :func:`contract.fastenc.setpoint_json` (byte-identical to
 ``wire.encode``, a quarter of its cost): 20 of them per plan tick through ``wire.encode`` cost
 ~1.3 ms of supervisor CPU (measured, bench_supervisor), CPU that the 20 woken agents and the
 router need at that moment on a 2-core host.
@@ -23,9 +23,9 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent import wire
-from actuator_agent.fastenc import setpoint_json
-from actuator_agent.zsession import ZenohSettings, make_config
+from contract import wire
+from contract.fastenc import setpoint_json
+from contract.session import ZenohSettings, make_config
 from supervisor.fleet_view import Change, FleetView
 
 

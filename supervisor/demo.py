@@ -22,7 +22,7 @@ from pathlib import Path
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 REPO = Path(__file__).resolve().parent.parent
 PLAN = Path(__file__).resolve().parent / "plans" / "demo.toml"

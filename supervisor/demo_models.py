@@ -3,11 +3,11 @@
 Each set of ``sma-sim fleet`` is a plant with its own manufacturing spread, coupled to the
 others through the membrane. The demo needs a model per set; identifying them live (150 s
 open loop each, one at a time because the sets couple) would take most of an hour, so the
-same experiment (the agent's decaying-sine run, :class:`actuator_agent.agent_config
+same experiment (the agent's decaying-sine run, :class:`actuator_agent.runtime.config
 .IdentifyConfig`) is run on the *same* simulated fleet (:class:`sim.fleet.SimFleet`, same
 seed, membrane included) faster than real time: set i follows the decaying sine while the
 others sit at 0 V, read through the same noisy gauge and calibration the agents use, and the
-record is fitted with :func:`actuator_agent.identify.identify`. Models are cached under
+record is fitted with :func:`actuator_agent.model.identify.identify`. Models are cached under
 ``.cache/models/<key>/set_<i>.json`` where the key hashes the plant parameters, the
 experiment and the model kind, so a changed plant or experiment is never served a stale
 model. The cache folder ignores itself in git (its own ``.gitignore``).
@@ -76,7 +76,7 @@ def run_experiment(n_sets: int, seed: int, set_id: int, u_v: Any, period_s: floa
 
 def experiment_config(model_kind: str | None = None, input_kind: str | None = None):
     """The agent's identification experiment (defaults of IdentifyConfig)."""
-    from actuator_agent.agent_config import IdentifyConfig
+    from actuator_agent.runtime.config import IdentifyConfig
 
     cfg = IdentifyConfig()
     if model_kind:
@@ -89,7 +89,7 @@ def experiment_config(model_kind: str | None = None, input_kind: str | None = No
 def cache_key(params: list[Any], icfg: Any, rate_hz: float) -> str:
     """Hash of the plants, the experiment, the rate and the identification code itself (a
     changed fitting procedure must not be served models fitted by the old one)."""
-    from actuator_agent import identify
+    from actuator_agent.model import identify
 
     h = hashlib.sha256()
     h.update(Path(identify.__file__).read_bytes())
@@ -105,8 +105,8 @@ def _identify_one(args: tuple) -> tuple[int, str, float, float]:
     i, n_sets, seed, icfg, rate_hz, out = args
     import time
 
-    from actuator_agent import identify
-    from actuator_agent.records import Record
+    from actuator_agent.model import identify
+    from actuator_agent.model.records import Record
     from sim.signals import decaying_sine, time_axis
 
     t0 = time.perf_counter()

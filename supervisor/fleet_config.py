@@ -39,13 +39,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from actuator_agent import wire
-from actuator_agent.controller import KINDS as CONTROLLER_KINDS
-from actuator_agent.zsession import ZenohSettings
+from actuator_agent.control.controller import KINDS as CONTROLLER_KINDS
+from contract import wire
+from contract.session import ZenohSettings
 from supervisor.tomlfile import ConfigFileError, find_line, is_finite_number, load_toml
 
 DAQ_BACKENDS = ("zenoh-sim", "sim", "nidaqmx")
-CONTROLLERS = CONTROLLER_KINDS  # owned by actuator_agent.controller
+CONTROLLERS = CONTROLLER_KINDS  # owned by actuator_agent.control.controller
 POLICIES = ("hold", "abort", "continue")
 GAIN_KEYS = ("kp_v_per_n", "ki_v_per_ns", "kd_v_s_per_n", "kt_v_per_n3")
 LIMIT_KEYS = (

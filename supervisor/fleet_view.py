@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-from actuator_agent import wire
+from contract import wire
 
 # set lifecycle as seen from the supervisor
 WAITING = "waiting"  # never seen yet

@@ -112,7 +112,7 @@ ZENOH_SIM_STALE_S = 0.5
 
 
 def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str:
-    """The agent file (actuator_agent.agent_config layout) for one set."""
+    """The agent file (actuator_agent.runtime.config layout) for one set."""
     lo, hi = s.tension_range_n
     top: dict[str, object] = {
         "fleet": fleet.fleet,
@@ -267,7 +267,7 @@ class Launcher:
         if not self._prewarmed:
             return self.env
         # After a prewarm the cache is warm: give each agent its own TMPDIR so the agents'
-        # cross-process warm-up lock (actuator_agent.warmup, in the temp dir) does not
+        # cross-process warm-up lock (actuator_agent.runtime.warmup, in the temp dir) does not
         # serialise 20 starts that only load from the cache.
         tmp = self.run_dir / "tmp" / f"set_{ap.set_id}"
         tmp.mkdir(parents=True, exist_ok=True)

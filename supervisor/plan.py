@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent import wire
+from contract import wire
 from supervisor.tomlfile import ConfigFileError, find_line, is_finite_number, is_number, load_toml
 
 PHASE_KINDS = ("uniform", "table", "step", "ramp", "sine", "decaying-sine", "csv", "flatness")

@@ -14,7 +14,7 @@ dictionary file) and filters every message with ``access_control`` (default deny
 Every session must be a zenoh *client* of the router: peers would open direct links to each
 other that no router ACL filters (see docs/security.md). :func:`init_security` writes the
 bundle a test setup needs; :func:`router_settings` / :func:`client_settings` turn it into
-:class:`~actuator_agent.zsession.ZenohSettings`.
+:class:`~contract.session.ZenohSettings`.
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from actuator_agent import wire
-from actuator_agent.zsession import ZenohSettings
+from contract import wire
+from contract.session import ZenohSettings
 
 BUNDLE_SCHEMA = "sma.security/1"
 ROLES = ("supervisor", "agent", "recorder", "fleet-sim")

@@ -13,8 +13,8 @@ import sys
 import threading
 import time
 
-from actuator_agent import wire
-from actuator_agent.zsession import open_session
+from contract import wire
+from contract.session import open_session
 
 
 def main() -> None:

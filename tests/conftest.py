@@ -52,7 +52,7 @@ def zenoh_router(endpoint: str) -> Iterator[str]:
     """An in-process zenoh router listening on a free loopback port; yields its endpoint."""
     import zenoh
 
-    from actuator_agent.zsession import ZenohSettings, make_config
+    from contract.session import ZenohSettings, make_config
 
     with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[endpoint]))):
         yield endpoint
@@ -61,7 +61,7 @@ def zenoh_router(endpoint: str) -> Iterator[str]:
 @pytest.fixture
 def zsession(zenoh_router: str):
     """A peer session connected to the test router."""
-    from actuator_agent.zsession import open_session
+    from contract.session import open_session
 
     with open_session([zenoh_router]) as s:
         yield s

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import zenoh
 
-from actuator_agent import wire
-from actuator_agent.zsession import ZenohSettings, make_config
+from contract import wire
+from contract.session import ZenohSettings, make_config
 
 
 def write_fleet(
@@ -61,7 +61,7 @@ def write_model(path: Path) -> Path:
     import numpy as np
 
     from actuator_agent.hysteresis.maxwell import MaxwellModel
-    from actuator_agent.set_model import SetModel
+    from actuator_agent.model.set_model import SetModel
 
     rng = np.random.default_rng(5)
     op = MaxwellModel(

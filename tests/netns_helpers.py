@@ -89,7 +89,7 @@ BLOCK_WAIT_BEFORE_CLOSE_US = 500_000
 def _router(listen: list[str], connect: list[str]) -> None:
     import zenoh
 
-    from actuator_agent.zsession import ZenohSettings, make_config
+    from contract.session import ZenohSettings, make_config
 
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
@@ -110,8 +110,8 @@ def _router(listen: list[str], connect: list[str]) -> None:
 def _observe(fleet: str, connect: list[str]) -> None:
     import zenoh
 
-    from actuator_agent import wire
-    from actuator_agent.zsession import ZenohSettings, make_config
+    from contract import wire
+    from contract.session import ZenohSettings, make_config
 
     stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):

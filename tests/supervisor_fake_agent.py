@@ -13,8 +13,8 @@ import time
 
 import zenoh
 
-from actuator_agent import wire
-from actuator_agent.zsession import ZenohSettings, make_config
+from contract import wire
+from contract.session import ZenohSettings, make_config
 
 
 class FakeAgent:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from actuator_agent.agent_config import AgentConfig, ConfigError, load_agent_config
+from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_config
 
 AGENT_FILE = """
 fleet = "lab"
@@ -153,7 +153,7 @@ def test_lean_zenoh_runtime_is_only_a_default():
     the variable after each test: later routers must not inherit the single worker)."""
     import os
 
-    from actuator_agent.agent_config import LEAN_ZENOH_RUNTIME, use_lean_zenoh_runtime
+    from actuator_agent.runtime.config import LEAN_ZENOH_RUNTIME, use_lean_zenoh_runtime
 
     os.environ.pop("ZENOH_RUNTIME", None)
     use_lean_zenoh_runtime()

@@ -10,8 +10,8 @@ from click.testing import CliRunner
 
 from actuator_agent.cli import main
 from actuator_agent.hysteresis.preisach import PreisachModel
-from actuator_agent.records import Record
-from actuator_agent.set_model import SetModel
+from actuator_agent.model.records import Record
+from actuator_agent.model.set_model import SetModel
 
 PERIOD_S = 0.05
 

@@ -61,4 +61,6 @@ def test_warmup_is_idempotent():
         assert code == 0
         rows = json.loads(out)["modules"]
         assert not [r for r in rows if r["status"].startswith("error")]
-        assert any(r["module"] == "actuator_agent.set_model" and r["status"] == "ok" for r in rows)
+        assert any(
+            r["module"] == "actuator_agent.model.set_model" and r["status"] == "ok" for r in rows
+        )

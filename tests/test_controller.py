@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from actuator_agent.controller import (
+from actuator_agent.control.controller import (
     FAULT_BAD_SENSOR,
     FAULT_BAD_SETPOINT,
     FAULT_FF_SINGULAR,
@@ -14,7 +14,7 @@ from actuator_agent.controller import (
     Controller,
     ControllerConfig,
 )
-from actuator_agent.output_stage import OutputLimits
+from actuator_agent.control.output_stage import OutputLimits
 
 DT = 0.01
 NO_THERMAL = OutputLimits(max_temperature_c=None, slew_v_per_s=1e4)
@@ -106,7 +106,7 @@ def test_ramp_gate_fades_over_the_band():
 
 
 def test_default_gate_is_the_fade_gate_tied_to_the_gauge_noise():
-    from actuator_agent.controller import fade_gate_for_noise
+    from actuator_agent.control.controller import fade_gate_for_noise
 
     cfg = ControllerConfig()
     assert cfg.ff_gate == "fade"
@@ -217,10 +217,10 @@ def test_fade_gate_nan_tension_is_still_a_bad_sensor():
 def test_observer_keeps_the_physical_wire_for_a_fitted_thermal_model():
     """A temperature model's fitted tau (gain held nominal) must not rescale the observer's
     convection: with tau 9.4 s it predicted 150 C at 3 V and derated every tick."""
+    from actuator_agent.control.observer import ObserverParams
     from actuator_agent.hysteresis.maxwell import MaxwellModel
     from actuator_agent.hysteresis.thermal import ThermalParams
-    from actuator_agent.observer import ObserverParams
-    from actuator_agent.set_model import SetModel
+    from actuator_agent.model.set_model import SetModel
 
     sm = SetModel(MaxwellModel.classical([0.1], [1.0]), "temperature", None, ThermalParams(9.4))
     c = Controller(ControllerConfig(kind="ff+pi"), sm, DT)
@@ -322,8 +322,8 @@ def test_feedforward_improves_tracking_on_the_simulated_plant():
     """Identified model (the experiment's default), same PI gains, 1/15 Hz sine."""
     import numpy as np
 
-    from actuator_agent.closed_loop import rms, run_closed_loop, sine_reference
-    from actuator_agent.experiment import (
+    from actuator_agent.lab.closed_loop import rms, run_closed_loop, sine_reference
+    from actuator_agent.lab.experiment import (
         ExperimentConfig,
         identification_run,
         identify_model,

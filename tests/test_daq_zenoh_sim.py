@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 from conftest import wait_for
 
-from actuator_agent import wire
 from actuator_agent.clock import SimClock
 from actuator_agent.daq.base import FAULT_STALE, DaqConfig
 from actuator_agent.daq.zenoh_sim import ZenohSimDaq
-from actuator_agent.zsession import open_session
+from contract import wire
+from contract.session import open_session
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ import math
 
 import pytest
 
-from actuator_agent.experiment import (
+from actuator_agent.lab.experiment import (
     COLUMNS,
     CONTROLLERS,
     FREQ_KEYS,
@@ -130,7 +130,7 @@ def test_chatter_is_reported_per_row(res):
 def test_cli_json_has_exactly_the_contract_keys(res, monkeypatch):
     from click.testing import CliRunner
 
-    import actuator_agent.experiment as ex
+    import actuator_agent.lab.experiment as ex
     from actuator_agent.cli import main
 
     seen = {}

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from actuator_agent import fastenc, wire
+from contract import fastenc, wire
 
 fin = lambda lo, hi: st.floats(lo, hi, allow_nan=False, allow_infinity=False)  # noqa: E731
 i64 = st.integers(0, 2**63 - 1)

@@ -13,14 +13,14 @@ import time
 import pytest
 from conftest import wait_for
 
-from actuator_agent import wire
-from actuator_agent.agent_config import AgentConfig
 from actuator_agent.clock import SimClock
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
-from actuator_agent.lifecycle import Mode
-from actuator_agent.node import AgentNode
-from actuator_agent.zsession import open_session
+from actuator_agent.runtime.config import AgentConfig
+from actuator_agent.runtime.lifecycle import Mode
+from actuator_agent.runtime.node import AgentNode
+from contract import wire
+from contract.session import open_session
 
 FLEET = "fzd"
 SID = 1

@@ -16,7 +16,7 @@ import pytest
 from conftest import free_port
 from fleet_helpers import Observer, wait, write_fleet, write_model, write_plan
 
-from actuator_agent import wire
+from contract import wire
 
 pytestmark = [pytest.mark.slow, pytest.mark.processes]
 FLEET = "flt"
@@ -171,8 +171,8 @@ def test_agent_killed_reported_restarted_and_rearmed(procs, tmp_path):
     to the plan's setpoint."""
     import threading
 
-    from actuator_agent.set_model import SetModel
-    from actuator_agent.zsession import ZenohSettings
+    from actuator_agent.model.set_model import SetModel
+    from contract.session import ZenohSettings
     from supervisor.client import SupervisorClient
 
     ep = f"tcp/127.0.0.1:{free_port()}"

@@ -24,8 +24,8 @@ import zenoh
 from conftest import free_port, wait_for
 from fleet_helpers import wait_agents_live
 
-from actuator_agent import wire
-from actuator_agent.zsession import open_session
+from contract import wire
+from contract.session import open_session
 from logs.reader import iter_messages, summarize
 
 pytestmark = [pytest.mark.slow, pytest.mark.processes]

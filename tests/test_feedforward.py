@@ -9,13 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from actuator_agent.feedforward import Feedforward
+from actuator_agent.control.feedforward import Feedforward
 from actuator_agent.hysteresis.lag import LagPair
 from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.maxwell_inverse import MaxwellInverse
 from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
 from actuator_agent.hysteresis.thermal import ThermalParams
-from actuator_agent.set_model import SetModel
+from actuator_agent.model.set_model import SetModel
 
 PERIOD = 0.01
 
@@ -141,9 +141,9 @@ def test_temperature_estimate_is_exposed():
 
 
 def test_warmup_functions_run():
-    from actuator_agent.feedforward import warmup as ff_warmup
+    from actuator_agent.control.feedforward import warmup as ff_warmup
     from actuator_agent.hysteresis.maxwell_inverse import warmup as inv_warmup
-    from actuator_agent.set_model import warmup as model_warmup
+    from actuator_agent.model.set_model import warmup as model_warmup
 
     model_warmup()
     inv_warmup()

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actuator_agent import wire
+from contract import wire
 from sim.fleet import SimFleet, fleet_step_ref
 from sim.membrane import Membrane, MembraneConfig
 from sim.plant import SmaPlant

@@ -14,8 +14,8 @@ import time
 import pytest
 from conftest import wait_for
 
-from actuator_agent import wire
-from actuator_agent.zsession import open_session
+from contract import wire
+from contract.session import open_session
 
 pytestmark = [pytest.mark.processes, pytest.mark.slow]
 

@@ -20,9 +20,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from actuator_agent.agent_config import ConfigError, load_agent_config
-from actuator_agent.records import RecordError, load_record
-from actuator_agent.set_model import ModelFileError, SetModel
+from actuator_agent.model.records import RecordError, load_record
+from actuator_agent.model.set_model import ModelFileError, SetModel
+from actuator_agent.runtime.config import ConfigError, load_agent_config
 from supervisor.fleet_config import load_fleet
 from supervisor.plan import load_plan
 from supervisor.tomlfile import ConfigFileError
@@ -214,7 +214,7 @@ def test_fleet_files_rejected_or_valid(muts):
         return
     finally:
         p.unlink()
-    from actuator_agent import wire
+    from contract import wire
 
     wire.check_fleet(fc.fleet)
     assert len(set(fc.set_ids)) == len(fc.set_ids)

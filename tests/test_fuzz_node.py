@@ -19,15 +19,15 @@ from conftest import wait_for
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from actuator_agent import wire
-from actuator_agent.agent_config import AgentConfig
 from actuator_agent.clock import SimClock, WallClock
-from actuator_agent.controller import Controller, ControllerConfig
+from actuator_agent.control.controller import Controller, ControllerConfig
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
-from actuator_agent.lifecycle import Mode
-from actuator_agent.node import AgentNode
-from actuator_agent.zsession import open_session
+from actuator_agent.runtime.config import AgentConfig
+from actuator_agent.runtime.lifecycle import Mode
+from actuator_agent.runtime.node import AgentNode
+from contract import wire
+from contract.session import open_session
 
 FLEET = "fzn"
 SID = 2
@@ -109,7 +109,7 @@ def agent():
     import zenoh
     from conftest import free_port
 
-    from actuator_agent.zsession import ZenohSettings, make_config
+    from contract.session import ZenohSettings, make_config
 
     ep = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep]))):

@@ -4,7 +4,7 @@ Each message type starts from a valid instance that is then mutated: fields drop
 by any JSON value (NaN/inf, huge numbers, wrong types, nested junk), unknown fields added,
 schema versions changed, the payload cut or replaced by random bytes. A decode either returns
 a message that satisfies the contract (re-encodes, numbers finite and in bounds) or raises
-:class:`~actuator_agent.wire.WireError`; nothing else escapes.
+:class:`~contract.wire.WireError`; nothing else escapes.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import math
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from actuator_agent import wire
+from contract import wire
 
 FLEET = "fz"
 

@@ -9,7 +9,7 @@ from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
 from actuator_agent.hysteresis.preisach import PreisachModel
 from actuator_agent.hysteresis.thermal import ThermalParams
-from actuator_agent.identify import (
+from actuator_agent.model.identify import (
     IdentifyError,
     IdentifyOptions,
     identify,
@@ -20,8 +20,8 @@ from actuator_agent.identify import (
     preisach_from_loop,
     validate,
 )
-from actuator_agent.records import Record
-from actuator_agent.set_model import SetModel
+from actuator_agent.model.records import Record
+from actuator_agent.model.set_model import SetModel
 
 PERIOD_S = 0.05
 
@@ -173,7 +173,7 @@ def test_bad_options_are_reported():
 
 
 def test_monotone_bounds_keep_stiffnesses_and_weights_non_negative():
-    from actuator_agent.identify import monotone_lower_bounds
+    from actuator_agent.model.identify import monotone_lower_bounds
 
     mx = TRUTHS["maxwell"]()
     lo, _ = mx.param_bounds()
@@ -189,7 +189,7 @@ def test_monotone_bounds_keep_stiffnesses_and_weights_non_negative():
 def test_focus_weights_the_useful_range():
     """Samples outside the focus band count ``outside_weight``; a model that is wrong only
     there costs less with focus than without."""
-    from actuator_agent.identify import _Problem
+    from actuator_agent.model.identify import _Problem
 
     truth = TRUTHS["maxwell"]()
     fit = record_from(truth, decaying_sine(100.0), 1, "fit")
@@ -210,14 +210,14 @@ def test_focus_weights_the_useful_range():
 def test_identified_inverse_is_usable_on_the_simulated_plant(kind, input_kind):
     """The plant's 0-6 V record sags above Af (thermal expansion): unconstrained, the fit
     went to negative k / w and the inverse was singular on 100 % of ticks. Monotone now."""
-    from actuator_agent.closed_loop import sine_reference
-    from actuator_agent.experiment import (
+    from actuator_agent.control.feedforward import Feedforward
+    from actuator_agent.lab.closed_loop import sine_reference
+    from actuator_agent.lab.experiment import (
         ExperimentConfig,
         identification_run,
         identify_model,
         reference_range,
     )
-    from actuator_agent.feedforward import Feedforward
 
     cfg = ExperimentConfig(model_kind=kind, input_kind=input_kind)
     rec = identification_run(cfg)
@@ -243,7 +243,7 @@ def test_identified_inverse_is_usable_on_the_simulated_plant(kind, input_kind):
 
 
 def test_tau_grid_covers_the_thermal_bounds_geometrically():
-    from actuator_agent.identify import TAU_CANDIDATES_S, TAU_GRID_POINTS, tau_grid
+    from actuator_agent.model.identify import TAU_CANDIDATES_S, TAU_GRID_POINTS, tau_grid
 
     opts = IdentifyOptions(thermal_tau_bounds_s=(1.0, 10.0))
     g = np.array(tau_grid("temperature", opts))
@@ -258,7 +258,7 @@ def test_tau_grid_covers_the_thermal_bounds_geometrically():
 def test_stop_lsq_initial_fit_ignores_masked_samples():
     """With weights, the linear initial fit sees only the samples the refinement will see:
     garbage in the masked samples leaves it exactly where the clean data puts it."""
-    from actuator_agent.identify import maxwell_least_squares
+    from actuator_agent.model.identify import maxwell_least_squares
 
     truth = MaxwellModel.classical([0.5, 1.0, 0.3], [0.5, 2.0, 1e3])
     x = 2.0 + 2.0 * np.sin(np.linspace(0, 6 * np.pi, 900))
@@ -282,7 +282,7 @@ def test_profile_is_recorded_and_ranks_the_starts():
     truth = TRUTHS["maxwell"]()
     fit = record_from(truth, decaying_sine(120.0), 1, "fit")
     res = identify([fit], "maxwell", "voltage", IdentifyOptions(hops=2))
-    from actuator_agent.identify import TAU_CANDIDATES_S
+    from actuator_agent.model.identify import TAU_CANDIDATES_S
 
     prof = res.model.fit["profile"]
     assert {d["tau_s"] for d in prof} == set(TAU_CANDIDATES_S)
@@ -299,7 +299,7 @@ def test_profile_is_recorded_and_ranks_the_starts():
 @pytest.fixture(scope="module")
 def sim_records():
     """The experiment's 1/15 Hz open-loop identification record at a few plant seeds."""
-    from actuator_agent.experiment import ExperimentConfig, identification_run
+    from actuator_agent.lab.experiment import ExperimentConfig, identification_run
 
     return {s: identification_run(ExperimentConfig(seed=s)) for s in (2, 4)}
 
@@ -310,7 +310,7 @@ def test_simulated_set_identification_lands_in_the_good_basin_at_every_seed(sim_
     """Before the tau profile and the masked initial fit, seeds 2 and 4 settled at offset
     -0.57 N, 11.5 % in the masked range (6.4 % at seeds 0, 1), and that model's FF missed
     the 1/10 Hz target 3-4x. The default identification must land near the best basin."""
-    from actuator_agent.experiment import ExperimentConfig, identify_model
+    from actuator_agent.lab.experiment import ExperimentConfig, identify_model
 
     model, info = identify_model(ExperimentConfig(seed=seed), sim_records[seed])
     assert info["focus_nrmse"] < 0.07, model.fit

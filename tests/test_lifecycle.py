@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from actuator_agent.lifecycle import ALLOWED, ENERGISED, TRIGGERS, Failure, Lifecycle, Mode
+from actuator_agent.runtime.lifecycle import ALLOWED, ENERGISED, TRIGGERS, Failure, Lifecycle, Mode
 
 
 def _at(mode: Mode) -> Lifecycle:

@@ -18,8 +18,8 @@ import pytest
 from conftest import BIN, wait_for
 from fleet_helpers import wait_agents_live
 
-from actuator_agent import wire
-from actuator_agent.zsession import open_session
+from contract import wire
+from contract.session import open_session
 from logs.reader import iter_messages, summarize
 
 FLEET = "recfleet"

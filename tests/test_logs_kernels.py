@@ -10,7 +10,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from actuator_agent import wire
+from contract import wire
 from logs import json_kernels as jk
 from logs import synth
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import rerun as rr
 
-from actuator_agent import wire
+from contract import wire
 from logs import live
 from logs import rerun_convert as rc
 

@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 from conftest import BIN, wait_for
 
-from actuator_agent import wire
+from contract import wire
 from logs.cli import main as cli
 from logs.reader import iter_messages, summarize
 from logs.recorder import Recorder, RecorderConfig, split_name

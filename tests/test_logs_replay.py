@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from conftest import wait_for
 
-from actuator_agent import wire
-from actuator_agent.zsession import open_session
+from contract import wire
+from contract.session import open_session
 from logs.reader import RawMessage, iter_messages
 from logs.recorder import Recorder, RecorderConfig
 from logs.replay import ReplayConfig, remap, replay

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from actuator_agent import wire
+from contract import wire
 from logs import columns, synth
 from logs.cli import main as cli
 from logs.report import ReportConfig, build

@@ -11,7 +11,7 @@ import pytest
 from click.testing import CliRunner
 from conftest import BIN
 
-from actuator_agent import wire
+from contract import wire
 from logs import columns, synth
 from logs.cli import main as cli
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 
 from actuator_agent.clock import SimClock
-from actuator_agent.controller import Controller, ControllerConfig
+from actuator_agent.control.controller import Controller, ControllerConfig
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
-from actuator_agent.lifecycle import Mode
-from actuator_agent.loop import ControlLoop, LoopConfig
+from actuator_agent.runtime.lifecycle import Mode
+from actuator_agent.runtime.loop import ControlLoop, LoopConfig
 
 
 class LoggingSimDaq(SimDaq):
@@ -78,7 +78,7 @@ class SlowController:
 
     def update(self, sp, y, armed):
         self.clk.advance_ns(self.cost_ns)
-        from actuator_agent.controller import ControlOutput
+        from actuator_agent.control.controller import ControlOutput
 
         return ControlOutput(2.0 if armed else 0.0, 0.0, 2.0, 25.0, ())
 
@@ -195,7 +195,7 @@ class FaultyController(SlowController):
         self.fault = fault
 
     def update(self, sp, y, armed):
-        from actuator_agent.controller import ControlOutput
+        from actuator_agent.control.controller import ControlOutput
 
         return ControlOutput(4.0 if armed else 0.0, 0.0, 0.0, 25.0, (self.fault,) if armed else ())
 

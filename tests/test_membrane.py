@@ -8,7 +8,7 @@ import scipy.sparse as sp
 from skfem import Basis, ElementTriP1, ElementVector, asm
 from skfem.models.elasticity import linear_elasticity
 
-from actuator_agent import wire
+from contract import wire
 from sim import tension_field as tf
 from sim.membrane import Membrane, MembraneConfig, parse_disturbance, parse_tensions
 

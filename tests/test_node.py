@@ -11,15 +11,15 @@ import time
 import pytest
 from conftest import wait_for
 
-from actuator_agent import wire
-from actuator_agent.agent_config import AgentConfig
 from actuator_agent.clock import SimClock
-from actuator_agent.controller import Controller, ControllerConfig
+from actuator_agent.control.controller import Controller, ControllerConfig
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
-from actuator_agent.lifecycle import Mode
-from actuator_agent.node import AgentNode
-from actuator_agent.zsession import open_session
+from actuator_agent.runtime.config import AgentConfig
+from actuator_agent.runtime.lifecycle import Mode
+from actuator_agent.runtime.node import AgentNode
+from contract import wire
+from contract.session import open_session
 
 FLEET = "nodetest"
 SID = 3
@@ -344,7 +344,7 @@ def test_state_goes_out_through_the_publisher_thread_in_order(h):
 def test_state_queue_full_drops_and_counts_never_blocks(zenoh_router):
     """A publisher that cannot keep up never stalls the loop: beyond STATE_QUEUE_LEN queued
     messages the new State is dropped and counted."""
-    from actuator_agent import node as node_mod
+    from actuator_agent.runtime import node as node_mod
 
     clk = SimClock(start_ns=1_000_000_000)
     cfg = AgentConfig(fleet=FLEET, set_id=SID, controller="pi")

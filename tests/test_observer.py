@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from actuator_agent.observer import ObserverParams, WireTemperatureObserver
+from actuator_agent.control.observer import ObserverParams, WireTemperatureObserver
 
 
 def _euler(p: ObserverParams, u_v: float, duration_s: float, dt_s: float = 1e-5) -> float:
@@ -95,7 +95,7 @@ def test_nan_voltage_and_bad_dt_do_not_poison_estimate():
 
 def test_output_stage_keeps_the_simulated_wire_below_damage():
     """Holding 7 V burns the simulated wire (>200 C); the observer-derated stage does not."""
-    from actuator_agent.output_stage import OutputLimits, OutputStage
+    from actuator_agent.control.output_stage import OutputLimits, OutputStage
     from sim.plant import SmaPlant
 
     def hold_7v(limits: OutputLimits) -> float:

@@ -13,9 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from actuator_agent.controller import KINDS as CONTROLLER_KINDS
-from actuator_agent.observer import ObserverParams
-from actuator_agent.output_stage import (
+from actuator_agent.control.controller import KINDS as CONTROLLER_KINDS
+from actuator_agent.control.observer import ObserverParams
+from actuator_agent.control.output_stage import (
     FAULT_BAD_COMMAND,
     FAULT_OVER_TEMPERATURE,
     FAULT_THERMAL_DERATE,
@@ -189,7 +189,7 @@ def test_bad_limits_rejected(kw):
 def _models():
     from actuator_agent.hysteresis.maxwell import MaxwellModel
     from actuator_agent.hysteresis.thermal import ThermalParams
-    from actuator_agent.set_model import SetModel
+    from actuator_agent.model.set_model import SetModel
 
     k = [0.5, 1.0, 2.0]
     f = [0.5, 1.5, 50.0]
@@ -222,7 +222,7 @@ def _model(name):
     ticks=st.lists(st.tuples(wild_floats, wild_floats, st.booleans()), min_size=1, max_size=40),
 )
 def test_controller_output_is_always_within_limits(kind, model, gains, ticks):
-    from actuator_agent.controller import Controller, ControllerConfig
+    from actuator_agent.control.controller import Controller, ControllerConfig
 
     lim = OutputLimits()
     cfg = ControllerConfig(

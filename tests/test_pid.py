@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from actuator_agent.output_stage import OutputLimits, OutputStage
-from actuator_agent.pid import Pid, PidGains
+from actuator_agent.control.output_stage import OutputLimits, OutputStage
+from actuator_agent.control.pid import Pid, PidGains
 
 DT = 0.01
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from actuator_agent.records import MIN_SAMPLES, Record, RecordError, load_record, load_records
+from actuator_agent.model.records import MIN_SAMPLES, Record, RecordError, load_record, load_records
 
 
 def write(path, header, rows):

@@ -20,8 +20,8 @@ import zenoh
 from click.testing import CliRunner
 from conftest import free_port, wait_for
 
-from actuator_agent import wire
-from actuator_agent.zsession import ZenohSettings, make_config
+from contract import wire
+from contract.session import ZenohSettings, make_config
 from supervisor.security import (
     AclLogParser,
     SecurityError,

@@ -12,7 +12,7 @@ from actuator_agent.hysteresis.lag import LagPair
 from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
 from actuator_agent.hysteresis.thermal import ThermalFilter, ThermalParams
-from actuator_agent.set_model import SCHEMA, ModelFileError, SetModel
+from actuator_agent.model.set_model import SCHEMA, ModelFileError, SetModel
 
 PERIOD = 0.01
 

@@ -110,7 +110,7 @@ def test_status_arm_estop_against_agents(zenoh_router: str, tmp_path: Path) -> N
 
 @pytest.mark.processes
 def test_router_command_hosts_a_router(procs, endpoint: str) -> None:
-    from actuator_agent.zsession import open_session
+    from contract.session import open_session
 
     p = procs.start("sma-supervisor", "router", "--listen", endpoint)
     wait_for(lambda: "listening" in procs.log(p), 20, "router up")

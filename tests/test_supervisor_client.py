@@ -10,8 +10,8 @@ import pytest
 import zenoh
 from conftest import wait_for
 
-from actuator_agent import wire
-from actuator_agent.zsession import ZenohSettings, make_config
+from contract import wire
+from contract.session import ZenohSettings, make_config
 from supervisor.client import SupervisorClient
 
 

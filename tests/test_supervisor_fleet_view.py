@@ -6,7 +6,7 @@ from conftest import wait_for
 from rich.console import Console
 from supervisor_fake_agent import FakeAgent
 
-from actuator_agent.zsession import ZenohSettings
+from contract.session import ZenohSettings
 from supervisor.client import SupervisorClient
 from supervisor.fleet_view import render_table
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from conftest import wait_for
 
-from actuator_agent.agent_config import load_agent_config
+from actuator_agent.runtime.config import load_agent_config
 from supervisor.fleet_config import load_fleet, minimal_fleet
 from supervisor.launcher import Launcher, agent_file_text
 from supervisor.tomlfile import ConfigFileError

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from conftest import wait_for
 
-from actuator_agent import wire
+from contract import wire
 from supervisor.client import SupervisorClient
 from supervisor.fleet_config import load_fleet
 from supervisor.launcher import Launcher
@@ -53,7 +53,7 @@ def _fleet_file(tmp: Path, ep: str) -> Path:
     # feedback only: identifying 20 models first would double the test's time (the demo
     # runs ff+pi-p3 with identified models)
     text += '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi-p3"\n'
-    # the gains of the documented tuning procedure (actuator_agent/tuning.py, PI-P3 under the
+    # the gains of the documented tuning procedure (actuator_agent/lab/tuning.py, PI-P3 under the
     # 0.1 V command-noise bound), not the agent's conservative fallback (kp 0.8, ki 0.5)
     text += f"gains = {TUNED_GAINS}\n"
     text += "limits = { tension_min_n = 0.0, tension_max_n = 15.0 }\n"

@@ -11,8 +11,8 @@ import pytest
 from conftest import wait_for
 from supervisor_fake_agent import FakeAgent
 
-from actuator_agent import wire
-from actuator_agent.zsession import ZenohSettings
+from contract import wire
+from contract.session import ZenohSettings
 from supervisor.client import SupervisorClient
 from supervisor.plan import load_plan
 from supervisor.runner import EXIT_ABORTED, EXIT_COMPLETED, PlanRunner

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from actuator_agent.closed_loop import StepSpec
-from actuator_agent.tuning import TuningConfig, check_noise, tune_feedback
+from actuator_agent.lab.closed_loop import StepSpec
+from actuator_agent.lab.tuning import TuningConfig, check_noise, tune_feedback
 
 # a reduced but representative set-up: the thesis range of the default plant, shorter runs
 CFG = TuningConfig(

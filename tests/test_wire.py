@@ -7,7 +7,7 @@ import json
 import jsonschema
 import pytest
 
-from actuator_agent import wire
+from contract import wire
 
 EXAMPLES = [
     wire.Setpoint(fleet="f1", set_id=3, seq=7, t_ns=123, tension_n=4.5, plan_t_ns=10),

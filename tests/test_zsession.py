@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from actuator_agent.zsession import DATA_TX_QUEUE_BATCHES, DROP_WAIT_US, ZenohSettings, make_config
+from contract.session import DATA_TX_QUEUE_BATCHES, DROP_WAIT_US, ZenohSettings, make_config
 
 
 def _get(c, path):

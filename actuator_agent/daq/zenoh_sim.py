@@ -1,8 +1,8 @@
 """Simulated set served over zenoh by ``sma-sim fleet``: the channels of a remote plant.
 
-``write`` publishes :class:`~actuator_agent.wire.DaqAo` on ``daq_ao_key`` (reliable, BLOCK: a
+``write`` publishes :class:`~contract.wire.DaqAo` on ``daq_ao_key`` (reliable, BLOCK: a
 lost command would leave the old voltage on); a subscriber keeps the latest valid
-:class:`~actuator_agent.wire.DaqAi` from ``daq_ai_key``. ``read`` returns that sample if it
+:class:`~contract.wire.DaqAi` from ``daq_ai_key``. ``read`` returns that sample if it
 is newer than ``stale_after_s``; otherwise (no fleet, fleet hung, link cut) the reading is
 not ok (``daq_stale``) and the loop goes safe. Invalid AI messages are counted and ignored.
 The fleet's plant faults arrive in ``DaqAi.faults`` and are passed on as ``sim_<fault>``.
@@ -16,7 +16,6 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent import fastenc, wire
 from actuator_agent.clock import WallClock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
@@ -28,6 +27,7 @@ from actuator_agent.daq.base import (
     SensorCheck,
 )
 from actuator_agent.daq.sim import plant_faults_to_reading
+from contract import fastenc, wire
 
 
 class ZenohSimDaq(DaqBackend):

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from actuator_agent.controller import KINDS as CONTROLLER_KINDS
+from actuator_agent.control.controller import KINDS as CONTROLLER_KINDS
 from actuator_agent.daq.base import DaqConfig
-from actuator_agent.zsession import ZenohSettings
+from contract.session import ZenohSettings
 
 # zenoh's tokio runtimes (rx, tx, acceptor, app, net; 6 worker threads by default) folded
 # into one worker thread. Measured (bench_supervisor, 20 receivers on 2 cores): setpoint
@@ -97,7 +97,7 @@ class AgentConfig:
         def bad(key: str, why: str) -> ConfigError:
             return ConfigError(f"{where}: {key}: {why}")
 
-        from actuator_agent import wire
+        from contract import wire
 
         try:
             wire.check_fleet(self.fleet)

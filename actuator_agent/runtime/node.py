@@ -4,7 +4,7 @@ Inputs (zenoh callback threads) only validate and queue; everything that changes
 happens in the loop thread at the start of a tick (:meth:`AgentNode.service`), so there is
 one writer of the lifecycle and the DAQ.
 
-- Setpoints: decoded with :func:`actuator_agent.wire.decode_for_key`; malformed, wrong set,
+- Setpoints: decoded with :func:`contract.wire.decode_for_key`; malformed, wrong set,
   out of the per-set limits -> ``Event(kind="rejected")`` and a counter. Latest wins; a seq
   not above the last accepted one (duplicate, stale, out of order) is dropped and counted.
   The seq filter restarts when the supervisor's liveliness token reappears (a new
@@ -46,12 +46,12 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent import fastenc, wire
-from actuator_agent.agent_config import AgentConfig
 from actuator_agent.clock import WallClock
 from actuator_agent.daq.base import DaqBackend, DaqError
-from actuator_agent.lifecycle import Mode
-from actuator_agent.loop import ControlLoop, LoopConfig, TickRecord
+from actuator_agent.runtime.config import AgentConfig
+from actuator_agent.runtime.lifecycle import Mode
+from actuator_agent.runtime.loop import ControlLoop, LoopConfig, TickRecord
+from contract import fastenc, wire
 
 REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not published
 STATE_QUEUE_LEN = 512  # State messages buffered for the publisher (5 s at 100 Hz)
@@ -74,7 +74,7 @@ def _carry_thermal(new: Any, old: Any) -> None:
 def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any, str]:
     """The real controller for the configured kind; without a model, FF kinds fall back to
     their feedback part. Returns (controller, note)."""
-    from actuator_agent.controller import Controller, ControllerConfig, kind_feedback
+    from actuator_agent.control.controller import Controller, ControllerConfig, kind_feedback
 
     kind = cfg.controller
     note = ""
@@ -99,7 +99,7 @@ FALLBACK_GAINS = {"kp_v_per_n": 0.8, "ki_v_per_ns": 0.5}
 def default_gains() -> dict[str, float]:
     """Tuned feedback gains shipped by the control package (``controller.DEFAULT_GAINS``),
     else :data:`FALLBACK_GAINS`."""
-    from actuator_agent import controller
+    from actuator_agent.control import controller
 
     g = getattr(controller, "DEFAULT_GAINS", None)
     if isinstance(g, dict) and g:
@@ -602,7 +602,7 @@ class AgentNode:
         )
 
     def _cmd_identify(self, c: wire.Command) -> tuple[bool, str, dict]:
-        from actuator_agent.channel_identify import DecayingSineExperiment, experiment_args
+        from actuator_agent.runtime.channel_identify import DecayingSineExperiment, experiment_args
 
         loop = self.loop
         if loop.mode is not Mode.INACTIVE:
@@ -665,7 +665,7 @@ class AgentNode:
             )
 
     def _start_fit(self, exp: Any) -> None:
-        from actuator_agent.channel_identify import fit_and_store
+        from actuator_agent.runtime.channel_identify import fit_and_store
 
         icfg = self._identify_cfg
         out_dir = Path(self.cfg.model_dir)

@@ -3,7 +3,7 @@
 The experiment (thesis sec. 2.3) is a decaying sine ``offset + A exp(-t/decay) sin(2 pi f t -
 pi/2)`` (true Hz, :func:`sim.signals.decaying_sine`), played by the control loop in mode
 ``identifying`` through the DAQ backend, one sample per tick; the loop records what was
-really written and read. The fit (:mod:`actuator_agent.identify`) runs afterwards in a thread
+really written and read. The fit (:mod:`actuator_agent.model.identify`) runs afterwards in a thread
 while the channel sits at 0 V; the record (CSV) and the model (JSON with provenance) are
 stored side by side in the model directory.
 """
@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent.agent_config import IdentifyConfig
 from actuator_agent.daq.base import DaqReading
+from actuator_agent.runtime.config import IdentifyConfig
 
 
 def experiment_args(base: IdentifyConfig, args: dict) -> IdentifyConfig:
@@ -52,7 +52,7 @@ def experiment_args(base: IdentifyConfig, args: dict) -> IdentifyConfig:
 
 
 class DecayingSineExperiment:
-    """An :class:`~actuator_agent.loop.OpenLoopSource`: the precomputed signal plus a recorder."""
+    """An :class:`~actuator_agent.runtime.loop.OpenLoopSource`: the precomputed signal plus a recorder."""
 
     def __init__(self, cfg: IdentifyConfig, start_ns: int, period_s: float) -> None:
         from sim.signals import decaying_sine
@@ -98,8 +98,8 @@ def fit_and_store(
     exp: DecayingSineExperiment, cfg: IdentifyConfig, out_dir: Path, provenance: dict[str, Any]
 ) -> tuple[Any, str, str]:
     """Fit the model to the recorded run, save record + model; returns (model, path, summary)."""
-    from actuator_agent import identify
-    from actuator_agent.records import Record
+    from actuator_agent.model import identify
+    from actuator_agent.model.records import Record
 
     t, u, y = exp.arrays()
     rec = Record.from_arrays(t, u, y, source="agent identification run")

@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 #: the gates the FF rows are also run with (``--compare-gates``), beside the chosen one
 ALT_GATES = ("fade", "hard", "band", "ramp", "off")
@@ -172,7 +172,7 @@ def compare(
     moving mean) of every row and the step metrics. Default: Maxwell on the estimated wire
     temperature with the fade gate (both best by measurement; see --gate).
     """
-    from actuator_agent.experiment import (
+    from actuator_agent.lab.experiment import (
         ExperimentConfig,
         format_table,
         gauge_noise_n,
@@ -182,7 +182,7 @@ def compare(
     plant = _load_plant(plant_file)
     model = None
     if model_file is not None:
-        from actuator_agent.set_model import ModelFileError, SetModel
+        from actuator_agent.model.set_model import ModelFileError, SetModel
 
         try:
             model = SetModel.load(model_file)
@@ -308,10 +308,10 @@ def tune(
 
     Minimises RMS(step) + RMS(1/15 Hz sine) over the reference range of the thesis
     experiment, subject to the steady-state std of the command <= the noise bound at 25, 50
-    and 75 % of the range (gauge noise included). See actuator_agent/tuning.py.
+    and 75 % of the range (gauge noise included). See actuator_agent/lab/tuning.py.
     """
-    from actuator_agent.experiment import ExperimentConfig, identification_run, reference_range
-    from actuator_agent.tuning import TuningConfig, tune_all
+    from actuator_agent.lab.experiment import ExperimentConfig, identification_run, reference_range
+    from actuator_agent.lab.tuning import TuningConfig, tune_all
 
     if not no_noise_bound and not (math.isfinite(noise_bound_v) and noise_bound_v > 0):
         fail(f"--noise-bound-v must be > 0, got {noise_bound_v!r}")

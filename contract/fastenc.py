@@ -1,6 +1,6 @@
 """Hot-path encoders for the messages sent every tick (State, DaqAo, DaqAi, Setpoint).
 
-:func:`actuator_agent.wire.encode` builds the dataclass and validates every field, which costs
+:func:`contract.wire.encode` builds the dataclass and validates every field, which costs
 far more than the control step itself (hundreds of microseconds per State on a loaded host,
 times 100 Hz times 20 agents). The senders here already hold values that satisfy the
 contract (clamped, finite, known mode), so these functions build the same JSON directly.
@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 
-from actuator_agent import wire
+from contract import wire
 
 _dumps = json.JSONEncoder(separators=(",", ":"), allow_nan=False).encode
 _STATE = wire.State.schema_id()

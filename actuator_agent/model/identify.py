@@ -76,8 +76,8 @@ from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
 from actuator_agent.hysteresis.preisach import PreisachModel, dat_amplitude_thesis
 from actuator_agent.hysteresis.thermal import ThermalParams
-from actuator_agent.records import Record
-from actuator_agent.set_model import SetModel
+from actuator_agent.model.records import Record
+from actuator_agent.model.set_model import SetModel
 
 KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
 INPUTS = ("voltage", "temperature")

@@ -27,7 +27,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from actuator_agent.daq.base import DaqBackend, DaqReading
-from actuator_agent.lifecycle import Failure, Lifecycle, Mode, Transition
+from actuator_agent.runtime.lifecycle import Failure, Lifecycle, Mode, Transition
 
 # reading faults that mean the channel itself is gone (retrying will not help)
 FATAL_READING_FAULTS = frozenset({"sim_over_temperature", "over_temperature_damage"})
@@ -37,7 +37,7 @@ DEFAULT_SAFE_ON_FAULTS = frozenset(
 
 
 class ControllerLike(Protocol):
-    """What the loop needs from actuator_agent.controller.Controller."""
+    """What the loop needs from actuator_agent.control.controller.Controller."""
 
     def reset(self) -> None: ...
 

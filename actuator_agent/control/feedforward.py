@@ -22,7 +22,7 @@ import numpy as np
 from actuator_agent.hysteresis.lag import LagPair
 from actuator_agent.hysteresis.registry import inverse_for
 from actuator_agent.hysteresis.thermal import ThermalFilter
-from actuator_agent.set_model import SetModel
+from actuator_agent.model.set_model import SetModel
 
 
 class Feedforward:
@@ -124,7 +124,7 @@ def warmup() -> None:
     from actuator_agent.hysteresis.maxwell import MaxwellModel
     from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
     from actuator_agent.hysteresis.thermal import ThermalParams
-    from actuator_agent.set_model import warmup as model_warmup
+    from actuator_agent.model.set_model import warmup as model_warmup
 
     model_warmup()
     for sm in (

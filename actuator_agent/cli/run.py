@@ -18,20 +18,20 @@ import time
 
 import click
 
-from actuator_agent.agent_config import (
+from actuator_agent.daq.base import BACKENDS
+from actuator_agent.runtime.config import (
     CONTROLLER_KINDS,
     AgentConfig,
     ConfigError,
     load_agent_config,
 )
-from actuator_agent.clikit import fail
-from actuator_agent.daq.base import BACKENDS
+from contract.cli import fail
 
 # what `run` warms before its loop (identification kernels warm in `sma-agent warmup`)
 RUN_WARMUP = (
-    ("actuator_agent.set_model", "warmup"),
-    ("actuator_agent.feedforward", "warmup"),
-    ("actuator_agent.controller", "warmup"),
+    ("actuator_agent.model.set_model", "warmup"),
+    ("actuator_agent.control.feedforward", "warmup"),
+    ("actuator_agent.control.controller", "warmup"),
 )
 
 
@@ -124,7 +124,7 @@ def run(**kw) -> None:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    from actuator_agent.warmup import warmup
+    from actuator_agent.runtime.warmup import warmup
 
     rows = warmup(RUN_WARMUP + ((("sim.plant", None),) if cfg.daq.backend == "sim" else ()))
     errors = [r for r in rows if r["status"].startswith("error")]
@@ -133,18 +133,18 @@ def run(**kw) -> None:
 
     model = None
     if cfg.model:
-        from actuator_agent.set_model import SetModel
+        from actuator_agent.model.set_model import SetModel
 
         try:
             model = SetModel.load(cfg.model)
         except (OSError, ValueError) as e:
             fail(f"model file {cfg.model}: {e}")
 
-    from actuator_agent.agent_config import use_lean_zenoh_runtime
     from actuator_agent.clock import WallClock
     from actuator_agent.daq.base import DaqError, make_backend
-    from actuator_agent.node import AgentNode
-    from actuator_agent.zsession import open_session
+    from actuator_agent.runtime.config import use_lean_zenoh_runtime
+    from actuator_agent.runtime.node import AgentNode
+    from contract.session import open_session
 
     use_lean_zenoh_runtime()  # before the first session: one zenoh worker thread
     spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
@@ -269,7 +269,7 @@ def warmup(as_json: bool) -> None:
     Agents warm what they use before their loop starts; running this first makes 20 agents
     that start together load from the cache instead of compiling.
     """
-    from actuator_agent.warmup import warmup as do_warmup
+    from actuator_agent.runtime.warmup import warmup as do_warmup
 
     t0 = time.perf_counter()
     rows = do_warmup()

@@ -25,16 +25,16 @@ from pathlib import Path
 
 # (module, function or None when importing is the warm-up)
 WARMUP_MODULES: tuple[tuple[str, str | None], ...] = (
-    ("actuator_agent.set_model", "warmup"),
+    ("actuator_agent.model.set_model", "warmup"),
     ("actuator_agent.hysteresis.maxwell_kernels", "warmup"),
     ("actuator_agent.hysteresis.maxwell_inverse", "warmup"),
     ("actuator_agent.hysteresis.preisach_kernels", "warmup"),
     ("actuator_agent.hysteresis.prandtl_ishlinskii", "warmup"),
     ("actuator_agent.hysteresis.lag", "warmup"),
     ("actuator_agent.hysteresis.thermal", "warmup"),
-    ("actuator_agent.feedforward", "warmup"),
-    ("actuator_agent.controller", "warmup"),
-    ("actuator_agent.identify", "warmup"),
+    ("actuator_agent.control.feedforward", "warmup"),
+    ("actuator_agent.control.controller", "warmup"),
+    ("actuator_agent.model.identify", "warmup"),
     ("sim.plant", None),
     ("sim.plant_kernel", "warmup"),
     ("sim.fleet", "warmup"),

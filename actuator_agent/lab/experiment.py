@@ -2,10 +2,10 @@
 
 1. Identify: an open-loop decaying sine at 1/15 Hz (0-6 V, as the thesis' identification
    input) on the simulated set (``sim.plant.run_openloop``), fitted by
-   ``actuator_agent.identify.identify`` with the chosen model kind and input.
+   ``actuator_agent.model.identify.identify`` with the chosen model kind and input.
 2. Reference range: 10-90 % of the tension span seen in that record (``lo_n..hi_n``);
    ``tension_span_n = hi_n - lo_n`` normalises the NRMSE.
-3. Tune the feedback gains for feedback alone (``actuator_agent.tuning``); the feedforward
+3. Tune the feedback gains for feedback alone (``actuator_agent.lab.tuning``); the feedforward
    rows reuse the same gains.
 4. Run ff, pi, ff+pi, pi-p3, ff+pi-p3 and the ``floor`` (bang-bang: u_max below the setpoint,
    u_min above) on sines at 1/10, 1/15, 1/20, 1/25, 1/50 Hz (eq. 3.4's shape, true Hz,
@@ -24,7 +24,7 @@ the fit is (a) monotone (Maxwell k >= 0, PI weights >= 0: the inverse is never s
 record's span count in the residual (``ident_focus``; the dead band, the saturation and the
 sag carry no weight; the thermal filter still runs over every sample), and (c) for the
 temperature input, the thermal time constant stays within 1-10 s (a 0.2 mm wire: 3.4 s).
-The fit profiles tau over that range and basin-hops (``actuator_agent.identify``): plant seeds
+The fit profiles tau over that range and basin-hops (``actuator_agent.model.identify``): plant seeds
 0-4 all land at tau = 10 s (the bound: the profiled error falls monotonically with tau) with
 6.3-6.4 % in the masked range, and every Table 3.1 target holds at each of them (before,
 seeds 2 and 4 settled at 11.5 % and missed 1/10 Hz by 3.7-4.1x the floor).
@@ -34,7 +34,7 @@ thesis' future work), chosen by measurement: every kind x input was run with ``s
 compare``; it has the lowest summed FF+PI-P3 RMS over the five sines and is the only
 identified model whose FF also helps with the gate off.
 
-Default gate: ``"fade"`` (``actuator_agent.controller``): while the setpoint moves, 4 sigma
+Default gate: ``"fade"`` (``actuator_agent.control.controller``): while the setpoint moves, 4 sigma
 wide and fully off 1 sigma above the setpoint; on a held setpoint 3 sigma wide and off 6 sigma
 above (as quiet as feedback alone); sigma = this plant's gauge noise in N (``gauge_noise_n``).
 Every sine here is in the moving mode after its first (skipped) period. Measured on the default plant (seed 0; FF+PI-P3 vs
@@ -72,7 +72,9 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent.closed_loop import (
+from actuator_agent.control.controller import Controller, ControllerConfig, fade_gate_for_noise
+from actuator_agent.control.output_stage import OutputLimits
+from actuator_agent.lab.closed_loop import (
     StepSpec,
     rms,
     run_closed_loop,
@@ -80,9 +82,7 @@ from actuator_agent.closed_loop import (
     step_metrics,
     step_reference,
 )
-from actuator_agent.controller import Controller, ControllerConfig, fade_gate_for_noise
-from actuator_agent.output_stage import OutputLimits
-from actuator_agent.tuning import TuningConfig, tune_all
+from actuator_agent.lab.tuning import TuningConfig, tune_all
 from sim import signals
 from sim.plant import SmaPlant, run_openloop
 from sim.plant_params import PlantParams
@@ -220,7 +220,7 @@ class ExperimentResult:
 
 def identification_run(cfg: ExperimentConfig) -> Any:
     """The open-loop identification record at 1/15 Hz (a ``records.Record``)."""
-    from actuator_agent.records import Record
+    from actuator_agent.model.records import Record
 
     t = signals.time_axis(cfg.ident_duration_s, cfg.period_s)
     half = cfg.ident_u_max_v / 2.0
@@ -235,7 +235,7 @@ def identification_run(cfg: ExperimentConfig) -> Any:
 
 def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, Any]]:
     """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record."""
-    from actuator_agent.identify import IdentifyOptions, identify
+    from actuator_agent.model.identify import IdentifyOptions, identify
 
     opts = cfg.identify_options
     if opts is None:

@@ -1,7 +1,7 @@
 """``sma-agent identify`` and ``sma-agent models compare``: fit set models to CSV records.
 
 ``identify`` fits one model type (initial parameters from the data's shape, then bounded
-least squares jointly with the input filter's time constant, see actuator_agent.identify),
+least squares jointly with the input filter's time constant, see actuator_agent.model.identify),
 writes the model file with its provenance and prints the fit and validation NRMSE (RMS
 error / output span). ``models compare`` fits every model type with both inputs on the same
 records: the thesis' section 2.4 comparison, plus the cost per sample.
@@ -18,7 +18,7 @@ from typing import Any
 
 import click
 
-from actuator_agent.clikit import fail
+from contract.cli import fail
 
 KIND_CHOICES = ("maxwell", "preisach", "prandtl-ishlinskii")
 INPUT_CHOICES = ("voltage", "temperature")
@@ -46,7 +46,7 @@ class _Greedy(click.Option):
 
 
 def _load(paths: tuple[str, ...], what: str) -> list:
-    from actuator_agent.records import RecordError, load_record
+    from actuator_agent.model.records import RecordError, load_record
 
     out = []
     for p in paths:
@@ -58,7 +58,7 @@ def _load(paths: tuple[str, ...], what: str) -> list:
 
 
 def _fit(records: list, kind: str, input_kind: str, quiet: bool):
-    from actuator_agent.identify import IdentifyError, IdentifyOptions, identify
+    from actuator_agent.model.identify import IdentifyError, IdentifyOptions, identify
 
     try:
         return identify(records, kind, input_kind, IdentifyOptions(quiet=quiet))
@@ -70,7 +70,7 @@ def _fit(records: list, kind: str, input_kind: str, quiet: bool):
 
 
 def _validation(model: Any, records: list) -> list[dict[str, Any]]:
-    from actuator_agent.identify import validate
+    from actuator_agent.model.identify import validate
 
     return [
         {"file": r.source, "nrmse": v}
@@ -218,7 +218,7 @@ def compare(
     model and the temperature input beside them. Validation NRMSE is the mean over the
     --validate records (each one is in the JSON output).
     """
-    from actuator_agent.identify import us_per_sample
+    from actuator_agent.model.identify import us_per_sample
 
     records = _load(data, "fit")
     val = _load(validate_paths, "validation")

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from actuator_agent.controller import Controller
+from actuator_agent.control.controller import Controller
 from sim import signals
 from sim.plant import SmaPlant
 

@@ -40,11 +40,11 @@ The gate ``g`` (``ControllerConfig.ff_gate``):
 Every gate only ever removes FF effort (0 <= g <= 1): whatever extra loop gain it adds acts by
 withholding heat, never by adding more than the inverse model asks for.
 
-``u_ff`` comes from :class:`actuator_agent.feedforward.Feedforward` (the identified model's
+``u_ff`` comes from :class:`actuator_agent.control.feedforward.Feedforward` (the identified model's
 inverse through the inverse thermal lag); when the inverse reports a singularity the tick
 falls back to feedback alone and reports ``"ff_singular"``. ``u_fb`` is
-:class:`actuator_agent.pid.Pid`. The sum goes through
-:class:`actuator_agent.output_stage.OutputStage` (clamp, slew, thermal derating, 0 V when not
+:class:`actuator_agent.control.pid.Pid`. The sum goes through
+:class:`actuator_agent.control.output_stage.OutputStage` (clamp, slew, thermal derating, 0 V when not
 armed), and the feedback integral is unwound by what the stage refused (anti-windup on the
 real clamp). Kind ``"bang-bang"`` is the practical floor of the thesis experiment: u_max
 below the setpoint, u_min above.
@@ -62,9 +62,9 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent.observer import ObserverParams
-from actuator_agent.output_stage import OutputLimits, OutputStage
-from actuator_agent.pid import ANTIWINDUP_MODES, Pid, PidGains
+from actuator_agent.control.observer import ObserverParams
+from actuator_agent.control.output_stage import OutputLimits, OutputStage
+from actuator_agent.control.pid import ANTIWINDUP_MODES, Pid, PidGains
 
 KINDS = (
     "ff",
@@ -381,7 +381,7 @@ class Controller:
         elif kind_uses_ff(config.kind):
             if set_model is None:
                 raise ValueError(f"controller kind {config.kind!r} needs an identified model")
-            from actuator_agent.feedforward import Feedforward
+            from actuator_agent.control.feedforward import Feedforward
 
             self.ff = Feedforward(set_model, self._dt)
         self._ff = self.ff is not None

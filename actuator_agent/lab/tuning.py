@@ -32,15 +32,15 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-from actuator_agent.closed_loop import (
+from actuator_agent.control.controller import Controller, ControllerConfig
+from actuator_agent.control.output_stage import OutputLimits
+from actuator_agent.lab.closed_loop import (
     StepSpec,
     rms,
     run_closed_loop,
     sine_reference,
     step_reference,
 )
-from actuator_agent.controller import Controller, ControllerConfig
-from actuator_agent.output_stage import OutputLimits
 from sim.plant import SmaPlant
 from sim.plant_params import PlantParams
 

@@ -4,31 +4,31 @@ from __future__ import annotations
 
 import click
 
-from actuator_agent.clikit import LazyGroup
+from contract.cli import LazyGroup
 
 COMMANDS = {
     "identify": (
-        "actuator_agent.cli_identify:identify",
+        "actuator_agent.cli.identify:identify",
         "Fit a hysteresis model (+ lag) to CSV/MCAP records.",
     ),
     "models": (
-        "actuator_agent.cli_identify:models",
+        "actuator_agent.cli.identify:models",
         "Model tools: compare every model type on the same records.",
     ),
     "run": (
-        "actuator_agent.cli_run:run",
+        "actuator_agent.cli.run:run",
         "Run one agent on its DAQ channel (nidaqmx, sim, zenoh-sim).",
     ),
     "compare": (
-        "actuator_agent.cli_compare:compare",
+        "actuator_agent.cli.compare:compare",
         "Reproduce the thesis' Table 3.1 on the simulated set.",
     ),
     "tune": (
-        "actuator_agent.cli_compare:tune",
+        "actuator_agent.cli.compare:tune",
         "Tune feedback gains on the simulated set under a noise bound.",
     ),
     "warmup": (
-        "actuator_agent.cli_run:warmup",
+        "actuator_agent.cli.run:warmup",
         "Compile and cache every numba kernel (done once per install).",
     ),
 }
