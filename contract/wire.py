@@ -26,7 +26,7 @@ FLEET_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 MAX_TENSION_N = 100.0
 MAX_VOLTAGE_V = 7.0
 
-COMMANDS = ("arm", "disarm", "estop", "reset", "identify", "configure")
+COMMANDS = ("arm", "disarm", "estop", "reset", "identify", "configure", "apply_model")
 MODES = ("unconfigured", "inactive", "active", "identifying", "safe", "fault")
 EVENT_KINDS = ("lifecycle", "rejected", "fault", "ack", "nack", "info", "lost", "found")
 LEVELS = ("debug", "info", "warning", "error")

@@ -322,11 +322,22 @@ def test_identify_on_the_channel_stores_and_serves_the_model(zenoh_router, tmp_p
         prov = saved["provenance"]
         assert prov["fleet"] == FLEET and prov["set_id"] == SID and prov["samples"] >= 5900
         assert len(prov["record_sha256"]) == 64 and prov["experiment"]["freq_hz"] == 0.1
-        assert h.node.model is not None and h.node.model.kind == "maxwell"
-        with open_session(h.cfg.zenoh.connect, mode="client") as s:
-            (r,) = list(s.get(wire.model_key(FLEET, SID), timeout=5.0))
-            served = json.loads(r.ok.payload.to_bytes())
-        assert served["provenance"]["record_sha256"] == prov["record_sha256"]
+        # stored with its validation, but not running: a model is applied only on request
+        assert prov["validation"]["samples"] >= 5900 and "nrmse" in prov["validation"]
+        assert h.node.model is None
+        ev = h.reply_to(h.command("apply_model"))
+        v = prov["validation"]
+        assert v["ok"] == (v["nrmse"] <= h.cfg.model_apply_max_nrmse)
+        if v["ok"]:
+            assert ev.kind == "ack", ev.message
+            assert h.node.model is not None and h.node.model.kind == "maxwell"
+            with open_session(h.cfg.zenoh.connect, mode="client") as s:
+                (r,) = list(s.get(wire.model_key(FLEET, SID), timeout=5.0))
+                served = json.loads(r.ok.payload.to_bytes())
+            assert served["provenance"]["record_sha256"] == prov["record_sha256"]
+        else:  # a fit that fails validation can never be applied
+            assert ev.kind == "nack" and "validation" in ev.message
+            assert h.node.model is None
     finally:
         h.close()
 

@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 import time
+from pathlib import Path
 
 import click
 
@@ -24,6 +25,7 @@ from actuator_agent.runtime.config import (
     AgentConfig,
     ConfigError,
     load_agent_config,
+    resolve_hard_limits,
 )
 from contract.cli import fail
 
@@ -250,11 +252,13 @@ def _config_from(kw: dict) -> AgentConfig:
         if kw.get("seed") is not None:
             cfg.daq.seed = kw["seed"]
         if kw.get("model_dir"):
-            cfg.model_dir = kw["model_dir"]
+            cfg.model_dir = str(Path(kw["model_dir"]).resolve())  # as typed, from the cwd
         if kw.get("state_every") is not None:
             cfg.state_every = kw["state_every"]
         if kw.get("realtime"):
             cfg.realtime = True
+        if cfg.hard is None:
+            resolve_hard_limits(cfg, kw.get("config_file"))
         cfg.validate("command line" if not kw.get("config_file") else kw["config_file"])
     except ConfigError as e:
         fail(str(e))

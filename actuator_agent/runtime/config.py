@@ -67,6 +67,95 @@ class IdentifyConfig:
     input_kind: str = "voltage"
 
 
+#: the hard-limit keys a local limits file may set (see :class:`HardLimits`)
+HARD_LIMIT_KEYS = (
+    "u_max_v",
+    "u_min_armed_v",
+    "max_temperature_c",
+    "tension_min_n",
+    "tension_max_n",
+)
+
+
+@dataclass
+class HardLimits:
+    """Limits that live with the hardware: read at start from a local file beside the
+    channel configuration (``<agent file stem>.limits.toml``, or ``hard_limits_file``), never
+    from the network. ``configure`` may only tighten them (:meth:`violations`), and every
+    controller the agent builds is clamped to them (:meth:`clamp_output`), so no command can
+    raise the output ceiling, the armed minimum or the temperature limit, or switch the
+    thermal observer off."""
+
+    u_max_v: float = 7.0  # output ceiling (the converter and wire limit)
+    u_min_armed_v: float = 1.0  # the armed minimum may be lowered, never raised above this
+    max_temperature_c: float = 150.0  # thermal observer limit; always on
+    tension_min_n: float = 0.0
+    tension_max_n: float = 15.0
+    source: str = "built-in defaults"  # the file they came from (for events and errors)
+
+    def validate(self, where: str = "hard limits") -> None:
+        from actuator_agent.control.output_stage import HARD_MAX_V
+        from contract import wire
+
+        for k in HARD_LIMIT_KEYS:
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ConfigError(f"{where}: {k}: must be a finite number, got {v!r}")
+        if not 0.0 < self.u_max_v <= HARD_MAX_V:
+            raise ConfigError(f"{where}: u_max_v: must be in (0, {HARD_MAX_V:.2f}] V")
+        if not 0.0 <= self.u_min_armed_v <= self.u_max_v:
+            raise ConfigError(f"{where}: u_min_armed_v: must be in [0, u_max_v]")
+        if not 20.0 < self.max_temperature_c <= 250.0:
+            raise ConfigError(f"{where}: max_temperature_c: must be in (20, 250] C")
+        if not 0.0 <= self.tension_min_n < self.tension_max_n <= wire.MAX_TENSION_N:
+            raise ConfigError(
+                f"{where}: tension_min_n/tension_max_n: need 0 <= min < max <= {wire.MAX_TENSION_N}"
+            )
+
+    def to_dict(self) -> dict[str, float]:
+        return {k: getattr(self, k) for k in HARD_LIMIT_KEYS}
+
+    def clamp_output(self, limits: dict[str, Any]) -> dict[str, Any]:
+        """``limits`` (OutputLimits fields) with the hard limits applied: u_max and the
+        temperature limit no higher, the armed minimum no higher, the observer always on."""
+        out = dict(limits)
+        out["u_max_v"] = min(_num_or(out.get("u_max_v"), self.u_max_v), self.u_max_v)
+        t = out.get("max_temperature_c")
+        out["max_temperature_c"] = min(_num_or(t, self.max_temperature_c), self.max_temperature_c)
+        lo = min(_num_or(out.get("u_min_v"), self.u_min_armed_v), self.u_min_armed_v)
+        out["u_min_v"] = min(max(lo, 0.0), out["u_max_v"])
+        return out
+
+    def violations(self, limits: dict[str, Any]) -> list[str]:
+        """Why ``limits`` (OutputLimits fields, as asked by ``configure``) would loosen the
+        hard limits; empty when they only tighten them."""
+        bad = []
+        if "u_max_v" in limits and not _le(limits["u_max_v"], self.u_max_v):
+            bad.append(f"u_max_v {limits['u_max_v']!r} above the hard limit {self.u_max_v} V")
+        if "u_min_v" in limits and not _le(limits["u_min_v"], self.u_min_armed_v):
+            bad.append(
+                f"u_min_v {limits['u_min_v']!r} above the hard armed minimum {self.u_min_armed_v} V"
+            )
+        if "max_temperature_c" in limits and not _le(
+            limits["max_temperature_c"], self.max_temperature_c
+        ):
+            bad.append(
+                f"max_temperature_c {limits['max_temperature_c']!r} above the hard limit "
+                f"{self.max_temperature_c} C (None, the observer off, is never allowed)"
+            )
+        return bad
+
+
+def _num_or(v: Any, default: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        return default
+    return float(v)
+
+
+def _le(v: Any, hi: float) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and v <= hi
+
+
 @dataclass
 class AgentConfig:
     """Everything one agent process needs; defaults run a simulated set at 100 Hz."""
@@ -82,7 +171,12 @@ class AgentConfig:
     tension_min_n: float = 0.0  # setpoints outside [min, max] are rejected with an event
     tension_max_n: float = 15.0
     model: str | None = None  # model file (SetModel JSON); None: feedback only until identified
-    model_dir: str = "models"  # where `identify` stores new model files
+    # where `identify` stores new model files; "" = beside the configured model file (else
+    # beside the config file); a relative path is relative to the config file, never the cwd
+    model_dir: str = ""
+    # a new model replaces the running one only on request (identify apply=true, or
+    # apply_model) and only if its NRMSE on the set's recent data is at most this
+    model_apply_max_nrmse: float = 0.10
     controller: str = "ff+pi-p3"
     gains: dict[str, float] = field(default_factory=dict)  # ControllerConfig fields
     limits: dict[str, float] = field(default_factory=dict)  # OutputLimits fields
@@ -92,6 +186,11 @@ class AgentConfig:
     # client through a router: zenoh 1.10 peers that only connect to a router (no listen
     # endpoint) exchange no data with each other, so peer mode would need a full mesh
     zenoh: ZenohSettings = field(default_factory=lambda: ZenohSettings(mode="client"))
+    # the local hard-limits file (relative to the config file); None: look for
+    # <config stem>.limits.toml beside it, else derive them from this file's own limits
+    hard_limits_file: str | None = None
+    hard: HardLimits | None = None  # filled by load_agent_config / resolve_hard_limits
+    config_dir: str = ""  # the directory of the file this config came from
 
     def validate(self, where: str = "config") -> None:
         def bad(key: str, why: str) -> ConfigError:
@@ -107,6 +206,10 @@ class AgentConfig:
             raise bad("set_id", f"must be an integer 0..{wire.MAX_SET_ID}, got {self.set_id!r}")
         if not (math.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= 1000.0):
             raise bad("rate_hz", f"must be in (0, 1000] Hz, got {self.rate_hz!r}")
+        if not 0.0 < self.model_apply_max_nrmse <= 1.0:
+            raise bad(
+                "model_apply_max_nrmse", f"must be in (0, 1], got {self.model_apply_max_nrmse}"
+            )
         if self.state_every < 1:
             raise bad("state_every", f"must be >= 1, got {self.state_every}")
         if not (
@@ -149,6 +252,32 @@ class AgentConfig:
             self.zenoh.validate()
         except ValueError as e:
             raise bad("zenoh", str(e)) from None
+        if self.hard is not None:
+            h = self.hard
+            if not h.tension_min_n <= self.tension_min_n < self.tension_max_n <= h.tension_max_n:
+                raise bad(
+                    "tension_min_n/tension_max_n",
+                    f"{self.tension_min_n}..{self.tension_max_n} N outside the hard limits "
+                    f"{h.tension_min_n}..{h.tension_max_n} N ({h.source})",
+                )
+            if self.daq.u_max_v > h.u_max_v:
+                self.daq.u_max_v = h.u_max_v  # the backend's own clamp, too
+
+    def base_dir(self) -> Path:
+        """Where relative paths of this config point (its file's directory, else the cwd
+        at load time)."""
+        return Path(self.config_dir) if self.config_dir else Path.cwd()
+
+    def resolved_model_dir(self) -> Path:
+        """Where ``identify`` writes: ``model_dir`` (relative to the config file), else the
+        configured model file's directory, else the config file's ``models/``."""
+        base = self.base_dir()
+        if self.model_dir:
+            p = Path(self.model_dir)
+            return p if p.is_absolute() else base / p
+        if self.model:
+            return Path(self.model).resolve().parent  # loaded as given (cli/run.py)
+        return base / "models"
 
 
 # ----------------------------------------------------------------------------- TOML loading
@@ -197,9 +326,13 @@ def _coerce(where: str, key: str, ftype: Any, value: Any) -> Any:
     return value
 
 
+#: AgentConfig fields the loader fills itself (a file cannot set them)
+_NOT_FROM_FILE = frozenset({"hard", "config_dir"})
+
+
 def _apply(obj: Any, table: dict, where: str, prefix: str = "") -> None:
     """Set dataclass fields from a TOML table; unknown keys are errors."""
-    fields = {f.name: f for f in dataclasses.fields(obj)}
+    fields = {f.name: f for f in dataclasses.fields(obj) if f.name not in _NOT_FROM_FILE}
     for k, v in table.items():
         key = f"{prefix}{k}"
         if k not in fields:
@@ -255,6 +388,7 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
             "tension_max_n",
             "state_every",
             "realtime",
+            "model_apply_max_nrmse",
         ):
             ftype = {f.name: f.type for f in dataclasses.fields(AgentConfig)}[k]
             setattr(cfg, k, _coerce(where, pre + k, ftype, v))
@@ -334,5 +468,67 @@ def load_agent_config(
         cfg.fleet = fleet
     if set_id is not None:
         cfg.set_id = set_id
+    cfg.config_dir = str(p.resolve().parent)
+    resolve_hard_limits(cfg, p)
     cfg.validate(where)
     return cfg
+
+
+def hard_limits_path(cfg: AgentConfig, config_file: str | Path | None) -> Path | None:
+    """The local hard-limits file of this config: ``hard_limits_file`` (relative to the
+    config file), else ``<stem>.limits.toml`` beside the config file if it exists."""
+    base = Path(config_file).resolve().parent if config_file else cfg.base_dir()
+    if cfg.hard_limits_file:
+        p = Path(cfg.hard_limits_file)
+        return p if p.is_absolute() else base / p
+    if config_file:
+        cand = Path(config_file).resolve().with_suffix(".limits.toml")
+        if cand.exists():
+            return cand
+    return None
+
+
+def load_hard_limits(path: str | Path) -> HardLimits:
+    """Read a hard-limits file (TOML, keys :data:`HARD_LIMIT_KEYS`); errors name the key."""
+    p = Path(path)
+    where = str(p)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{where}: hard-limits file not found") from None
+    except (tomllib.TOMLDecodeError, OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{where}: cannot read hard limits: {e}") from None
+    unknown = sorted(set(data) - set(HARD_LIMIT_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {unknown} (known: {list(HARD_LIMIT_KEYS)})")
+    h = HardLimits(source=where)
+    for k, v in data.items():
+        setattr(h, k, _coerce(where, k, "float", v))
+    h.validate(where)
+    return h
+
+
+def derived_hard_limits(cfg: AgentConfig, source: str) -> HardLimits:
+    """Hard limits from the config's own (local) values, when no limits file exists."""
+    lim = cfg.limits
+    h = HardLimits(
+        u_max_v=min(_num_or(lim.get("u_max_v"), 7.0), 7.0),
+        u_min_armed_v=_num_or(lim.get("u_min_v"), 1.0),
+        max_temperature_c=min(_num_or(lim.get("max_temperature_c"), 150.0), 150.0),
+        tension_min_n=cfg.tension_min_n,
+        tension_max_n=cfg.tension_max_n,
+        source=f"{source} (no limits file: its own limits)",
+    )
+    h.u_min_armed_v = min(h.u_min_armed_v, h.u_max_v)
+    h.validate(source)
+    return h
+
+
+def resolve_hard_limits(cfg: AgentConfig, config_file: str | Path | None = None) -> HardLimits:
+    """Fill ``cfg.hard`` from the local limits file (or the config's own limits)."""
+    hp = hard_limits_path(cfg, config_file)
+    if hp is not None:
+        cfg.hard = load_hard_limits(hp)
+    else:
+        cfg.hard = derived_hard_limits(cfg, str(config_file or "command line"))
+    return cfg.hard

@@ -102,6 +102,7 @@ class LoopStats:
     hook_failures: int = 0
     bad_readings: int = 0
     write_failures: int = 0
+    open_loop_derated: int = 0  # open-loop ticks cut to the thermal ceiling
     lateness_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     _n: int = 0
 
@@ -251,6 +252,7 @@ class ControlLoop:
                 voltage = min(max(float(u), 0.0), self.config.identify_max_v)
                 if not math.isfinite(voltage):
                     voltage = 0.0
+                voltage = self._thermal_cap(voltage)
         else:
             # disarmed: the controller still sees the samples (observer, bumpless), output 0 V
             if reading.ok:
@@ -285,6 +287,24 @@ class ControlLoop:
             except Exception:  # telemetry never breaks control
                 self.stats.telemetry_failures += 1
         return rec
+
+    def _thermal_cap(self, voltage_v: float) -> float:
+        """An open-loop voltage under the output stage's ceiling (u_max and the thermal
+        observer's derate): the observer guards every output path, not only closed loop."""
+        stage = getattr(self.controller, "stage", None)
+        ceiling = getattr(stage, "ceiling_v", None)
+        if ceiling is None:
+            return voltage_v
+        try:
+            c = float(ceiling())
+        except Exception:
+            return 0.0
+        if not math.isfinite(c):
+            return 0.0
+        if voltage_v > c:
+            self.stats.open_loop_derated += 1
+            return max(c, 0.0)
+        return voltage_v
 
     def _write(self, voltage_v: float) -> float:
         try:

@@ -41,14 +41,13 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from actuator_agent.clock import WallClock
 from actuator_agent.daq.base import DaqBackend, DaqError
-from actuator_agent.runtime.config import AgentConfig
+from actuator_agent.runtime.config import AgentConfig, resolve_hard_limits
 from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from contract import fastenc, wire
@@ -85,8 +84,9 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
         note = f"no model loaded: running {fb} (feedback only) until one is identified"
         kind = fb
     d: dict[str, Any] = {"kind": kind, **default_gains(), **cfg.gains}
-    if cfg.limits:
-        d["limits"] = dict(cfg.limits)
+    hard = cfg.hard if cfg.hard is not None else resolve_hard_limits(cfg)
+    # whatever the config or a configure command says, the local hard limits bound it
+    d["limits"] = hard.clamp_output(cfg.limits)
     return Controller(ControllerConfig.from_dict(d), model, period_s), note
 
 
@@ -130,6 +130,8 @@ class AgentNode:
         controller: Any = None,
     ) -> None:
         self.cfg = cfg
+        if cfg.hard is None:
+            resolve_hard_limits(cfg)
         self.session = session
         self.daq = daq
         self.clock = clock or WallClock()
@@ -182,6 +184,8 @@ class AgentNode:
         self._fit_thread: threading.Thread | None = None
         self._fit_result: tuple[Any, str | None, str] | None = None
         self._experiment = None
+        self._identify_apply = False
+        self._candidate: tuple[Any, str, dict] | None = None  # identified, not yet applied
         self._pending_notes = notes
 
     # ------------------------------------------------------------------ setup / teardown
@@ -583,16 +587,34 @@ class AgentNode:
         if "limits" in args:
             if not isinstance(args["limits"], dict):
                 return False, "limits must be an object", {}
+            loosen = self.cfg.hard.violations(args["limits"])
+            if loosen:
+                return (
+                    False,
+                    "configure refused: it would loosen the hard limits ("
+                    + "; ".join(loosen)
+                    + f"); they come from {self.cfg.hard.source}",
+                    {"hard_limits": self.cfg.hard.to_dict()},
+                )
             new_cfg.limits = {**self.cfg.limits, **args["limits"]}
         try:
             new_cfg.validate("configure")
             ctrl, note = build_controller(new_cfg, self.model, self.period_s)
         except (ValueError, TypeError) as e:
             return False, f"configure rejected: {e}", {}
+        old = _config_view(self.cfg, self.loop.controller)
         self.cfg = new_cfg
         _carry_thermal(ctrl, self.loop.controller)
         self.loop.controller = ctrl
         self.loop.request("configure", "reconfigured")
+        new = _config_view(new_cfg, ctrl)
+        changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        self.emit(
+            "info",
+            f"configuration changed by command seq {c.seq}: {', '.join(changed) or 'nothing'}",
+            "warning" if changed else "info",
+            {"change": "configure", "seq": c.seq, "changed": changed, "old": old, "new": new},
+        )
         return (
             True,
             "configured" + (f" ({note})" if note else ""),
@@ -611,8 +633,12 @@ class AgentNode:
             return False, "a model fit is already running", {}
         if self.cfg.watchdog.require_supervisor and not self._sup_alive:
             return False, "cannot identify: no supervisor liveliness token", {}
+        args = dict(c.args)
+        apply = args.pop("apply", False)
+        if not isinstance(apply, bool):
+            return False, f"identify rejected: apply must be true or false, got {apply!r}", {}
         try:
-            icfg = experiment_args(self.cfg.identify, c.args)
+            icfg = experiment_args(self.cfg.identify, args)
         except ValueError as e:
             return False, f"identify rejected: {e}", {}
         exp = DecayingSineExperiment(icfg, start_ns=self.clock.now_ns(), period_s=self.period_s)
@@ -621,6 +647,7 @@ class AgentNode:
             return False, tr.reason, {}
         self._experiment = exp
         self._identify_cfg = icfg
+        self._identify_apply = apply
         loop.open_loop = exp
         return (
             True,
@@ -629,7 +656,38 @@ class AgentNode:
                 "duration_s": icfg.duration_s,
                 "freq_hz": icfg.freq_hz,
                 "model": icfg.model,
+                "apply": apply,
             },
+        )
+
+    def _cmd_apply_model(self, c: wire.Command) -> tuple[bool, str, dict]:
+        """Make the last identified (and validated) model the running one."""
+        if c.args:
+            return False, f"apply_model takes no args, got {sorted(c.args)}", {}
+        cand = self._candidate
+        if cand is None:
+            return False, "no identified model waiting to be applied", {}
+        if self.loop.lifecycle.energised:
+            return False, "apply_model refused while energised: disarm first", {}
+        model, path, verdict = cand
+        if not verdict["ok"]:
+            return False, f"model {path} failed validation: {verdict['reason']}", verdict
+        self._apply_model(model, path, verdict)
+        return True, f"model applied: {path}", {"model_file": path}
+
+    def _apply_model(self, model: Any, path: str, verdict: dict) -> None:
+        loop = self.loop
+        old = self.model_path or ""
+        ctrl, note = build_controller(self.cfg, model, self.period_s)
+        _carry_thermal(ctrl, loop.controller)
+        loop.controller = ctrl
+        self.model, self.model_path = model, path
+        self._candidate = None
+        self.emit(
+            "info",
+            f"model applied: {path}",
+            "info",
+            {"change": "model", "old": old, "new": path, "note": note, **verdict},
         )
 
     def _service_identify(self) -> None:
@@ -643,32 +701,43 @@ class AgentNode:
                 self.emit("info", "identification aborted", "warning", {"samples": exp.n})
         if self._fit_thread is not None and not self._fit_thread.is_alive():
             self._fit_thread = None
-            model, path, message = self._fit_result or (None, None, "fit produced nothing")
+            res = self._fit_result or (None, None, "fit produced nothing", {})
+            model, path, message, verdict = res
             self._fit_result = None
             if model is None:
                 self.emit("fault", f"identification failed: {message}", "error", {})
                 return
-            self.model = model
-            self.model_path = path
-            try:
-                ctrl, note = build_controller(self.cfg, model, self.period_s)
-                if not loop.lifecycle.energised:
-                    _carry_thermal(ctrl, loop.controller)
-                    loop.controller = ctrl
-            except ValueError as e:
-                note = f"controller not rebuilt: {e}"
+            self._candidate = (model, path, verdict)
             self.emit(
                 "info",
-                f"model identified and stored: {message}",
-                "info",
-                {"model_file": path or "", "note": note},
+                f"model identified and stored: {message}; validation "
+                + ("passed" if verdict["ok"] else f"failed: {verdict['reason']}"),
+                "info" if verdict["ok"] else "warning",
+                {"model_file": path or "", **verdict},
             )
+            if self._identify_apply and verdict["ok"]:
+                if loop.lifecycle.energised:
+                    self.emit("info", "model not applied: the set is energised", "warning", {})
+                else:
+                    try:
+                        self._apply_model(model, path, verdict)
+                    except ValueError as e:
+                        self.emit("fault", f"model not applied: {e}", "error", {})
+            elif not self._identify_apply:
+                self.emit(
+                    "info",
+                    "model stored, not applied (send apply_model, or identify with apply)",
+                    "info",
+                    {"model_file": path or ""},
+                )
 
     def _start_fit(self, exp: Any) -> None:
         from actuator_agent.runtime.channel_identify import fit_and_store
 
         icfg = self._identify_cfg
-        out_dir = Path(self.cfg.model_dir)
+        out_dir = self.cfg.resolved_model_dir()
+        current = self.model
+        max_nrmse = self.cfg.model_apply_max_nrmse
         prov = {
             "fleet": self.fleet,
             "set_id": self.set_id,
@@ -680,13 +749,61 @@ class AgentNode:
 
         def work() -> None:
             try:
-                self._fit_result = fit_and_store(exp, icfg, out_dir, prov)
+                model, path, summary = fit_and_store(exp, icfg, out_dir, prov)
+                verdict = validate_model(model, current, exp, max_nrmse)
+                model.provenance = {**(model.provenance or {}), "validation": verdict}
+                model.save(path)
+                self._fit_result = (model, path, summary, verdict)
             except Exception as e:
-                self._fit_result = (None, None, f"{e!r}"[:500])
+                self._fit_result = (None, None, f"{e!r}"[:500], {})
 
         self.emit("info", f"identification run complete ({exp.n} samples): fitting", "info", {})
         self._fit_thread = threading.Thread(target=work, daemon=True)
         self._fit_thread.start()
+
+
+def validate_model(model: Any, current: Any, exp: Any, max_nrmse: float) -> dict[str, Any]:
+    """Check a fitted model against the set's recent data before it may run: the record
+    of the identification run just made on this channel (it starts at rest, as a model's
+    simulation does). It passes if its NRMSE there is at most ``max_nrmse`` and no worse
+    than the running model's on the same data."""
+    from actuator_agent.model.identify import records_nrmse
+    from actuator_agent.model.records import Record
+
+    t, u, y = exp.arrays()
+    rec = Record.from_arrays(t, u, y, source="recent data (identification run)")
+    e_new, _ = records_nrmse(model, [rec])
+    out: dict[str, Any] = {"nrmse": float(e_new), "max_nrmse": max_nrmse, "samples": int(t.size)}
+    e_cur = None
+    if current is not None and hasattr(current, "simulate"):
+        try:
+            e_cur, _ = records_nrmse(current, [rec])
+            out["current_nrmse"] = float(e_cur)
+        except Exception as e:  # a current model that cannot run this data does not block
+            out["current_error"] = f"{e!r}"[:200]
+    if not math.isfinite(e_new) or e_new > max_nrmse:
+        out.update(ok=False, reason=f"NRMSE {100 * e_new:.1f} % above {100 * max_nrmse:.1f} %")
+    elif e_cur is not None and math.isfinite(e_cur) and e_new > e_cur:
+        out.update(
+            ok=False,
+            reason=f"NRMSE {100 * e_new:.1f} % worse than the running model's {100 * e_cur:.1f} %",
+        )
+    else:
+        out.update(ok=True, reason="")
+    return out
+
+
+def _config_view(cfg: AgentConfig, controller: Any) -> dict[str, Any]:
+    """What ``configure`` can change, as the controller really runs it (for the old/new
+    event): kind, gains and the effective output limits."""
+    d: dict[str, Any] = {"controller": cfg.controller, "gains": dict(cfg.gains)}
+    c = getattr(controller, "config", None)
+    lim = getattr(c, "limits", None)
+    if lim is not None and hasattr(lim, "to_dict"):
+        d["limits"] = lim.to_dict()
+    else:
+        d["limits"] = dict(cfg.limits)
+    return d
 
 
 def _json_safe(d: dict) -> dict:
