@@ -170,6 +170,23 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
     return "\n".join(lines) + "\n"
 
 
+def hard_limits_text(s: SetConfig) -> str:
+    """The set's local hard-limits file (actuator_agent.runtime.config.HardLimits), written
+    beside its agent file: the agent reads it at start and no command can loosen it."""
+    lo, hi = s.tension_range_n
+    lim = s.limits
+    vals = {
+        "u_max_v": float(lim.get("u_max_v", 7.0)),
+        "u_min_armed_v": float(lim.get("u_min_v", 1.0)),
+        "max_temperature_c": min(float(lim.get("max_temperature_c", 150.0)), 150.0),
+        "tension_min_n": float(lo),
+        "tension_max_n": float(hi),
+    }
+    lines = ["# hard limits of this set (local; `configure` may only tighten them)"]
+    lines += [f"{k} = {v!r}" for k, v in vals.items()]
+    return "\n".join(lines) + "\n"
+
+
 @dataclass
 class AgentProc:
     """One agent process slot: the current process, its restarts and backoff state."""
@@ -237,6 +254,7 @@ class Launcher:
             s = fleet.set_by_id(sid)
             cfg_path = self.run_dir / "agents" / f"set_{sid}.toml"
             cfg_path.write_text(agent_file_text(fleet, s, self.connect))
+            cfg_path.with_suffix(".limits.toml").write_text(hard_limits_text(s))
             argv = fleet.agent_argv(s, connect=self.connect, exe=self.exe)
             argv += ["--config", str(cfg_path), *(extra_args or [])]
             self.procs[sid] = AgentProc(sid, argv, self.run_dir / "logs" / f"agent_{sid}.log")
