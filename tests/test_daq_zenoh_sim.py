@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from conftest import wait_for
 
@@ -39,8 +41,9 @@ def test_ao_ai_and_staleness(sessions):
     d.write(12.0)
     wait_for(lambda: ao[-1:] == [7.0], 5, "clamped AO")
 
-    def ai(seq, gauge_v, faults=()):
-        msg = wire.DaqAi(set_id=1, seq=seq, t_ns=1, gauge_v=gauge_v, faults=list(faults))
+    def ai(seq, gauge_v, faults=(), age_s=0.0):
+        t_ns = time.time_ns() - int(age_s * 1e9)  # acquisition time (epoch), as the fleet
+        msg = wire.DaqAi(set_id=1, seq=seq, t_ns=t_ns, gauge_v=gauge_v, faults=list(faults))
         pub_ai.put(wire.encode(msg))
 
     ai(1, 3.25)
@@ -60,5 +63,16 @@ def test_ao_ai_and_staleness(sessions):
     wait_for(lambda: d.ai_received == 2, 5, "AI with a plant fault")
     r = d.read()
     assert "sim_over_temperature" in r.faults
+    # staleness is judged by sample time: a sample acquired 2 s ago that arrives now (it
+    # waited in a queue behind a flood) is stale at once, however fresh its arrival
+    ai(3, 3.25, age_s=2.0)
+    wait_for(lambda: d.ai_received == 3, 5, "an old sample arriving late")
+    r = d.read()
+    assert not r.ok and FAULT_STALE in r.faults
+    ai(4, 3.25, age_s=0.1)  # 0.1 s old on arrival: fresh for another 0.15 s
+    wait_for(lambda: d.ai_received == 4, 5, "a recent sample")
+    assert d.read().ok
+    clk.advance_ns(200_000_000)
+    assert not d.read().ok
     d.close()
     wait_for(lambda: ao[-1:] == [0.0], 5, "0 V on close")

@@ -279,9 +279,19 @@ def test_setpoint_flood_over_zenoh(zenoh_router):
         flood_s = time.monotonic() - t0
         wait_for(lambda: a.node._sp.seq == n + 1, 20, "the newest setpoint")
         wait_for(lambda: a.node.loop.setpoint_n == 11.5, 5, "the newest setpoint applied")
-        wait_for(lambda: a.node.counters["stale_setpoints"] >= expected_stale, 10, "stale counts")
-        assert a.node.counters["stale_setpoints"] == expected_stale
-        assert a.node.rejected_inputs == expected_stale
+        # every setpoint is accounted for: decoded (accepted or stale), or over the per-tick
+        # input budget (not decoded; the newest of those is decoded by the next tick)
+        c = a.node.counters
+        over = a.node._sp_budget.dropped
+
+        def accounted():
+            decoded = c["setpoints_accepted"] + c["stale_setpoints"]
+            return decoded == len(seqs) - over + c["setpoints_pending_decoded"]
+
+        wait_for(accounted, 10, "every setpoint accounted for")
+        assert c["stale_setpoints"] <= expected_stale
+        assert a.node.rejected_inputs == c["stale_setpoints"]
+        print(f"over the input budget: {over} of {len(seqs)}")
         st_ = a.node.loop.stats
         elapsed = time.monotonic() - t0
         ticks = st_.ticks - ticks0

@@ -209,8 +209,8 @@ def test_stale_duplicate_out_of_order_dropped_latest_wins(h):
     assert h.node.loop.setpoint_n == 5.0
     for k in range(50):  # a flood: only the newest counts
         h.setpoint(1.0 + 0.1 * k)
-    wait_for(lambda: h.node._sp.seq == h.seq, 5, "flood received")
-    h.tick()
+    # over the input budget only the newest is kept and decoded by the next tick
+    wait_for(lambda: (h.tick(), h.node._sp.seq == h.seq)[1], 5, "flood received")
     assert h.node.loop.setpoint_n == pytest.approx(1.0 + 0.1 * 49)
 
 

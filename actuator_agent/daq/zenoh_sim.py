@@ -2,9 +2,11 @@
 
 ``write`` publishes :class:`~contract.wire.DaqAo` on ``daq_ao_key`` (reliable, BLOCK: a
 lost command would leave the old voltage on); a subscriber keeps the latest valid
-:class:`~contract.wire.DaqAi` from ``daq_ai_key``. ``read`` returns that sample if it
-is newer than ``stale_after_s``; otherwise (no fleet, fleet hung, link cut) the reading is
-not ok (``daq_stale``) and the loop goes safe. Invalid AI messages are counted and ignored.
+:class:`~contract.wire.DaqAi` from ``daq_ai_key``. ``read`` returns that sample while it is
+younger than ``stale_after_s`` by its acquisition time (``DaqAi.t_ns``, epoch): a sample
+that waited in a queue is as stale as its age, however recently it arrived. Otherwise (no
+fleet, fleet hung, link cut, a backlog) the reading is not ok (``daq_stale``) and the loop
+goes safe. Invalid AI messages are counted and ignored.
 The fleet's plant faults arrive in ``DaqAi.faults`` and are passed on as ``sim_<fault>``.
 """
 
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -75,9 +78,13 @@ class ZenohSimDaq(DaqBackend):
             self.invalid_ai += 1
             return
         rx = self.clock.now_ns()
+        # the sample's acquisition time in this clock: its age on arrival (epoch clocks,
+        # shared by the processes of a host) taken off the arrival time, so a sample that
+        # waited in a queue is as old as it really is, whenever it arrived
+        age_ns = max(0, time.time_ns() - msg.t_ns)
         with self._lock:
             self.ai_received += 1
-            self._latest = (rx, msg.gauge_v, tuple(msg.faults), msg.seq)
+            self._latest = (rx - age_ns, msg.gauge_v, tuple(msg.faults), msg.seq)
 
     def read(self) -> DaqReading:
         now = self.clock.now_ns()
@@ -87,7 +94,7 @@ class ZenohSimDaq(DaqBackend):
             latest = self._latest
         if latest is None or now - latest[0] > self._stale_ns:
             return DaqReading(now, math.nan, math.nan, False, (FAULT_STALE,))
-        return self.check.reading(now, latest[1], plant_faults_to_reading(latest[2]))
+        return self.check.reading(latest[0], latest[1], plant_faults_to_reading(latest[2]))
 
     def _write_raw(self, voltage_v: float) -> None:
         if self._pub is None:

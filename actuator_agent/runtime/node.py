@@ -53,6 +53,43 @@ from actuator_agent.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from contract import fastenc, wire
 
 REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not published
+# input budget: setpoints and commands beyond this many per control tick (token bucket,
+# bursts up to INPUT_BURST_TICKS ticks' worth) are not decoded in the callback and are
+# counted: of setpoints over budget only the newest is kept, raw, and the loop decodes it
+# at its next tick (latest still wins); commands over budget are dropped
+INPUTS_PER_TICK = 4
+INPUT_BURST_TICKS = 4
+CMDS_PER_TICK = 4  # commands handled per tick; the rest wait (bounded queue)
+
+
+class _Budget:
+    """A token bucket refilled at ``rate_per_s``; ``take`` is O(1) (callback threads)."""
+
+    __slots__ = ("_cap", "_lock", "_rate", "_t", "_tokens", "dropped")
+
+    def __init__(self, rate_per_s: float, capacity: float) -> None:
+        self._rate = rate_per_s
+        self._cap = capacity
+        self._tokens = capacity
+        self._t = time.monotonic()
+        self._lock = threading.Lock()
+        self.dropped = 0
+
+    def take(self) -> bool:
+        with self._lock:
+            now = time.monotonic()
+            tok = self._tokens + (now - self._t) * self._rate
+            self._t = now
+            if tok > self._cap:
+                tok = self._cap
+            if tok < 1.0:
+                self._tokens = tok
+                self.dropped += 1
+                return False
+            self._tokens = tok - 1.0
+            return True
+
+
 STATE_QUEUE_LEN = 512  # State messages buffered for the publisher (5 s at 100 Hz)
 
 
@@ -158,6 +195,12 @@ class AgentNode:
         self._sp = _SetpointInbox()
         self._cmds: collections.deque = collections.deque()
         self._max_cmds = 64
+        self._sp_pending: tuple[str, bytes] | None = None
+        rate = INPUTS_PER_TICK * cfg.rate_hz
+        self._sp_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
+        self._cmd_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
+        self._flood_reported = 0
+        self._flood_report_t = 0.0
         self._sup_alive = False
         self._sup_events: collections.deque = collections.deque()
         self.counters = collections.Counter()
@@ -374,9 +417,48 @@ class AgentNode:
 
     # ------------------------------------------------------------------ zenoh callbacks
 
+    @property
+    def flood_dropped(self) -> int:
+        """Setpoints and commands dropped undecoded over the input budget."""
+        return self._sp_budget.dropped + self._cmd_budget.dropped
+
+    def _report_flood(self) -> None:
+        """Once a second at most: one event with the inputs dropped over budget."""
+        n = self.flood_dropped
+        if n == self._flood_reported:
+            return
+        now = time.monotonic()
+        if now - self._flood_report_t < 1.0:
+            return
+        self._flood_report_t = now
+        new, self._flood_reported = n - self._flood_reported, n
+        self.counters["flood_dropped"] = n
+        self.emit(
+            "rejected",
+            f"input flood: {new} setpoints/commands over budget not decoded",
+            "warning",
+            {
+                "input": "flood",
+                "reason": f"more than {INPUTS_PER_TICK} per tick",
+                "dropped": new,
+                "dropped_total": n,
+                "setpoints_total": self._sp_budget.dropped,
+                "commands_total": self._cmd_budget.dropped,
+            },
+        )
+
     def _on_setpoint(self, sample: zenoh.Sample) -> None:
+        if not self._sp_budget.take():
+            # over budget: keep only the newest raw payload (decoded by the loop at its
+            # next tick, so the latest still wins); the ones it replaces are counted
+            with self._lock:
+                self._sp_pending = (str(sample.key_expr), sample.payload.to_bytes())
+            return
+        self._take_setpoint(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _take_setpoint(self, key: str, payload: bytes) -> None:
         try:
-            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+            msg = wire.decode_for_key(key, payload)
         except wire.WireError as e:
             self._reject("setpoint", e.reason)
             return
@@ -400,6 +482,7 @@ class AgentNode:
                 self._sp.seq = msg.seq
                 self._sp.rx_ns = self.clock.now_ns()
                 self._sp.fresh = True
+                self.counters["setpoints_accepted"] += 1
         if stale:
             self.counters["stale_setpoints"] += 1
             self._reject(
@@ -409,6 +492,8 @@ class AgentNode:
             )
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
+        if not self._cmd_budget.take():
+            return
         try:
             msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
         except wire.WireError as e:
@@ -461,10 +546,14 @@ class AgentNode:
         """Apply queued inputs and the watchdog; called by the loop before each tick."""
         loop = self.loop
         with self._lock:
+            pending, self._sp_pending = self._sp_pending, None
+        if pending is not None:
+            self.counters["setpoints_pending_decoded"] += 1
+            self._take_setpoint(*pending)  # the newest of a flood: one decode per tick
+        with self._lock:
             sup_events = list(self._sup_events)
             self._sup_events.clear()
-            cmds = list(self._cmds)
-            self._cmds.clear()
+            cmds = [self._cmds.popleft() for _ in range(min(CMDS_PER_TICK, len(self._cmds)))]
             sp = self._sp
             new_sp = sp.tension_n if sp.fresh else None
             sp.fresh = False
@@ -498,6 +587,7 @@ class AgentNode:
         for c in cmds:
             self._handle_command(c)
         self._service_identify()
+        self._report_flood()
 
     def _timeout_ns(self) -> int:
         return int(self.cfg.watchdog.setpoint_timeout_s * 1e9)
