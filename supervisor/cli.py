@@ -19,6 +19,10 @@ COMMANDS = {
     "arm": ("supervisor.cli_run:arm", "Arm one set or all (closed loop)."),
     "disarm": ("supervisor.cli_run:disarm", "Disarm one set or all (0 V, reading)."),
     "estop": ("supervisor.cli_run:estop", "Emergency stop: safe state, 0 V."),
+    "reset": (
+        "supervisor.cli_reset:reset",
+        "Clear a latched estop/fault (refused while its cause persists).",
+    ),
     "identify": (
         "supervisor.cli_run:identify",
         "Run identification on one set (or all, one at a time).",

@@ -465,6 +465,12 @@ estop = _lifecycle_command("estop", "Emergency stop one set or all: 0 V, latched
 @click.option("--duration-s", type=float, default=None, help="Experiment length (agent default).")
 @click.option("--model", "model_kind", default=None, help="maxwell, preisach, ...")
 @click.option(
+    "--apply",
+    is_flag=True,
+    help="Run the new model once it passes validation on the set's recent data "
+    "(default: store it only; `apply_model` later).",
+)
+@click.option(
     "--timeout-s",
     type=float,
     default=None,
@@ -477,6 +483,7 @@ def identify(
     parallel: bool,
     duration_s: float | None,
     model_kind: str | None,
+    apply: bool,
     timeout_s: float | None,
 ) -> None:
     """Identify one set's model (or all, one at a time): decaying-sine run, then the fit.
@@ -491,6 +498,8 @@ def identify(
         args["duration_s"] = duration_s
     if model_kind is not None:
         args["model"] = model_kind
+    if apply:
+        args["apply"] = True
     failures = 0
     with _client(fleet, token=True, ids=ids) as c:
         c.view.wait_live(ids, 5.0)

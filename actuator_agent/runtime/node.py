@@ -57,6 +57,9 @@ REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not
 # bursts up to INPUT_BURST_TICKS ticks' worth) are not decoded in the callback and are
 # counted: of setpoints over budget only the newest is kept, raw, and the loop decodes it
 # at its next tick (latest still wins); commands over budget are dropped
+# reading faults that only say the channel is unavailable (a reset reopens it): they do
+# not block a reset; every other fault in the current reading is a cause that persists
+CHANNEL_FAULTS = frozenset({"daq_not_open", "daq_read_error", "daq_stale"})
 INPUTS_PER_TICK = 4
 INPUT_BURST_TICKS = 4
 CMDS_PER_TICK = 4  # commands handled per tick; the rest wait (bounded queue)
@@ -643,7 +646,56 @@ class AgentNode:
         tr = self.loop.request("estop", f"emergency stop, command seq {c.seq}")
         return tr.accepted, "emergency stop: 0 V, latched until reset", {}
 
+    def reset_blockers(self) -> list[str]:
+        """Why a latched safe/fault state may not be reset yet: its cause persists (a
+        reading that still carries a plant or sensor fault, a wire estimate still hot)."""
+        loop = self.loop
+        out = []
+        last = loop.last
+        if last is not None:
+            persisting = [f for f in last.faults if f not in CHANNEL_FAULTS]
+            if persisting:
+                out.append(f"the DAQ reading still reports {', '.join(sorted(set(persisting)))}")
+        stage = getattr(loop.controller, "stage", None)
+        lim = getattr(stage, "limits", None)
+        t_c = getattr(stage, "temperature_c", math.nan)
+        t_max = getattr(lim, "max_temperature_c", None)
+        if t_max is not None and math.isfinite(t_c):
+            from actuator_agent.control.output_stage import THERMAL_RESET_C
+
+            failure = loop.lifecycle.last_failure
+            hot = getattr(stage, "_tripped", False) or (
+                failure is not None
+                and "temperature" in failure.code
+                and t_c > t_max - THERMAL_RESET_C
+            )
+            if hot:
+                out.append(
+                    f"the wire temperature estimate {t_c:.1f} C is not yet below "
+                    f"{t_max - THERMAL_RESET_C:.1f} C"
+                )
+        return out
+
     def _cmd_reset(self, c: wire.Command) -> tuple[bool, str, dict]:
+        loop = self.loop
+        if loop.mode in (Mode.FAULT, Mode.SAFE):
+            failure = loop.lifecycle.last_failure
+            why = {
+                "latched_by": failure.code if failure is not None else "estop",
+                "latched_message": failure.message if failure is not None else "",
+            }
+            blockers = self.reset_blockers()
+            if blockers:
+                return (
+                    False,
+                    "reset refused, the cause persists: " + "; ".join(blockers),
+                    {**why, "blockers": blockers},
+                )
+            ok, message, detail = self._do_reset(c)
+            return ok, message, {**why, **detail}
+        return self._do_reset(c)
+
+    def _do_reset(self, c: wire.Command) -> tuple[bool, str, dict]:
         loop = self.loop
         if loop.mode is Mode.FAULT:
             loop.request("reset", "reset from fault: reopening the channel")
