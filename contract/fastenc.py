@@ -102,7 +102,13 @@ def daq_ai_json(
 
 
 def setpoint_json(
-    fleet: str, set_id: int, seq: int, t_ns: int, tension_n: float, plan_t_ns: int
+    fleet: str,
+    set_id: int,
+    seq: int,
+    t_ns: int,
+    tension_n: float,
+    plan_t_ns: int,
+    supervisor_id: str = "",
 ) -> bytes:
     """``wire.encode(wire.Setpoint(...))`` without building and re-validating the dataclass.
 
@@ -123,6 +129,8 @@ def setpoint_json(
         and 0 <= seq <= _I64
         and 0 <= t_ns <= _I64
         and 0 <= plan_t_ns <= _I64
+        and type(supervisor_id) is str
+        and wire.SUPERVISOR_ID_RE.match(supervisor_id)
     ):
         return _dumps(
             {
@@ -133,9 +141,16 @@ def setpoint_json(
                 "t_ns": t_ns,
                 "tension_n": float(t),
                 "plan_t_ns": plan_t_ns,
+                "supervisor_id": supervisor_id,
             }
         ).encode()
     msg = wire.Setpoint(
-        fleet=fleet, set_id=set_id, seq=seq, t_ns=t_ns, tension_n=t, plan_t_ns=plan_t_ns
+        fleet=fleet,
+        set_id=set_id,
+        seq=seq,
+        t_ns=t_ns,
+        tension_n=t,
+        plan_t_ns=plan_t_ns,
+        supervisor_id=supervisor_id,
     )
     return wire.encode(msg)

@@ -20,6 +20,9 @@ SCHEMA_MAJOR = 1
 MAX_PAYLOAD_BYTES = 64 * 1024
 MAX_SET_ID = 999
 FLEET_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# a supervisor instance id (random hex, one per supervisor session); "" = an unnamed
+# supervisor (the plain token key, kept for tools and tests that predate instance ids)
+SUPERVISOR_ID_RE = re.compile(r"^[0-9a-f]{0,32}$")
 
 # Hard wire-level bounds (physical plausibility). Per-set limits are stricter and are checked
 # by the agent, which rejects an out-of-limit setpoint with an event.
@@ -101,8 +104,28 @@ def agent_alive_key(fleet: str, set_id: int) -> str:
     return f"{fleet_prefix(fleet)}/alive/agent/{_sid(set_id)}"
 
 
-def supervisor_alive_key(fleet: str) -> str:
-    return f"{fleet_prefix(fleet)}/alive/supervisor"
+def supervisor_alive_key(fleet: str, supervisor_id: str = "") -> str:
+    """The liveliness token of one supervisor session: ``.../alive/supervisor/<id>`` (the
+    instance id every setpoint and command of that session carries), or the plain key."""
+    base = f"{fleet_prefix(fleet)}/alive/supervisor"
+    if not supervisor_id:
+        return base
+    if not isinstance(supervisor_id, str) or not SUPERVISOR_ID_RE.match(supervisor_id):
+        raise ValueError(f"invalid supervisor id {supervisor_id!r}: up to 32 lowercase hex")
+    return f"{base}/{supervisor_id}"
+
+
+def supervisor_alive_any(fleet: str) -> str:
+    """Every supervisor token of the fleet (plain and with instance ids)."""
+    return f"{fleet_prefix(fleet)}/alive/supervisor/**"
+
+
+def supervisor_id_of(key: str) -> str | None:
+    """The instance id of a supervisor token key ("" for the plain key), None otherwise."""
+    m = _ALIVE_RE.match(key)
+    if m is None or m.group(3) is not None:
+        return None
+    return m.group(4) or ""
 
 
 def all_keys(fleet: str) -> str:
@@ -113,7 +136,9 @@ _SET_KEY_RE = re.compile(
     r"^sma/([A-Za-z0-9_-]+)/set/(\d+)/(setpoint|cmd|state|event|model|daq/ao|daq/ai)$"
 )
 _FLEET_KEY_RE = re.compile(r"^sma/([A-Za-z0-9_-]+)/(membrane/state|supervisor/event)$")
-_ALIVE_RE = re.compile(r"^sma/([A-Za-z0-9_-]+)/alive/(agent/(\d+)|supervisor)$")
+_ALIVE_RE = re.compile(
+    r"^sma/([A-Za-z0-9_-]+)/alive/(agent/(\d+)|supervisor(?:/([0-9a-f]{1,32}))?)$"
+)
 
 _TOPIC_TYPE = {
     "setpoint": "setpoint",
@@ -202,6 +227,7 @@ class Setpoint(Message):
     t_ns: int = _f(min=0, max=_I64)
     tension_n: float = _f(min=0.0, max=MAX_TENSION_N)
     plan_t_ns: int = _f(0, min=0, max=_I64)
+    supervisor_id: str = _f("", max_len=32, pattern="supervisor_id")  # the sending session
 
 
 @dataclass(frozen=True, slots=True)
@@ -215,6 +241,7 @@ class Command(Message):
     t_ns: int = _f(min=0, max=_I64)
     cmd: str = _f(enum=COMMANDS)
     args: dict = _f({}, max_items=64)
+    supervisor_id: str = _f("", max_len=32, pattern="supervisor_id")  # the sending session
 
 
 @dataclass(frozen=True, slots=True)
@@ -344,6 +371,8 @@ def _check_value(msg_type: str, name: str, ftype: Any, meta: dict, v: Any) -> An
             raise bad(f"is longer than {meta['max_len']} characters")
         if meta.get("pattern") == "fleet" and not FLEET_RE.match(v):
             raise bad("is not a valid fleet name")
+        if meta.get("pattern") == "supervisor_id" and not SUPERVISOR_ID_RE.match(v):
+            raise bad("is not a supervisor instance id (up to 32 lowercase hex)")
         if "enum" in meta and v not in meta["enum"]:
             raise bad(f"must be one of {', '.join(meta['enum'])}, got {v!r}")
     elif tname == "bool":
@@ -488,6 +517,8 @@ def json_schema(msg_type: str) -> dict[str, Any]:
             p["maxLength"] = meta["max_len"]
         if meta.get("pattern") == "fleet":
             p["pattern"] = FLEET_RE.pattern
+        elif meta.get("pattern") == "supervisor_id":
+            p["pattern"] = SUPERVISOR_ID_RE.pattern
         if tname == "list":
             p["maxItems"] = meta.get("max_items", 1 << 30)
             if meta.get("items") == "float":

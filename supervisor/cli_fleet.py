@@ -145,8 +145,9 @@ def router(listen: tuple[str, ...], fleet_file: str | None, security_dir: str | 
 @click.option(
     "--token/--no-token",
     "hold_token",
-    default=True,
-    help="Hold the supervisor liveliness token (agents may be armed while it lives).",
+    default=False,
+    help="Also hold a supervisor liveliness token of its own (off: the launcher is not a "
+    "supervisor; a second token would only confuse which session the agents follow).",
 )
 @click.option("--ready-timeout-s", type=float, default=90.0, show_default=True)
 @click.option("--live/--no-live", default=True, help="Show the live fleet table.")

@@ -59,7 +59,7 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
     from supervisor.client import SupervisorClient
 
     try:
-        return SupervisorClient(
+        c = SupervisorClient(
             fleet.fleet,
             ids if ids is not None else fleet.set_ids,
             fleet.zenoh.settings(user="supervisor" if fleet.zenoh.user else None),
@@ -70,6 +70,28 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
     except Exception as e:
         fail(f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {e}", code=1)
         raise
+    if not token:
+        _act_for_running_supervisor(c)
+    return c
+
+
+def _act_for_running_supervisor(c) -> None:
+    """A one-off command without a token of its own speaks for the running supervisor
+    session (its instance id, found from its token): agents follow only that session."""
+    from supervisor.client import live_supervisor_ids
+
+    try:
+        found = live_supervisor_ids(c.session, c.fleet, timeout_s=1.0)
+    except Exception:
+        found = []
+    if len(found) == 1:
+        c.supervisor_id = found[0]
+    elif len(found) > 1:
+        click.echo(
+            f"warning: {len(found)} supervisor sessions hold tokens ({', '.join(found)}): "
+            "commands go unbound and the agents may refuse them",
+            err=True,
+        )
 
 
 def _targets(fleet: FleetConfig, set_id: int | None, all_: bool, default_all: bool) -> list[int]:

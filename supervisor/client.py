@@ -16,6 +16,7 @@ router need at that moment on a 2-core host.
 
 from __future__ import annotations
 
+import secrets
 import threading
 import time
 from collections.abc import Iterable, Mapping
@@ -27,6 +28,22 @@ from contract import wire
 from contract.fastenc import setpoint_json
 from contract.session import ZenohSettings, make_config
 from supervisor.fleet_view import Change, FleetView
+
+
+def new_supervisor_id() -> str:
+    """A fresh supervisor instance id (64 random bits, hex)."""
+    return secrets.token_hex(8)
+
+
+def live_supervisor_ids(session: zenoh.Session, fleet: str, timeout_s: float = 1.0) -> list[str]:
+    """The instance ids of the supervisor tokens alive now ("" = the plain token)."""
+    out = []
+    for r in session.liveliness().get(wire.supervisor_alive_any(fleet), timeout=timeout_s):
+        if r.ok is not None:
+            sid = wire.supervisor_id_of(str(r.ok.key_expr))
+            if sid is not None:
+                out.append(sid)
+    return sorted(set(out))
 
 
 def now_ns() -> int:
@@ -47,6 +64,7 @@ class SupervisorClient:
         lost_after_s: float = 1.0,
         announce_changes: bool = True,
         session: zenoh.Session | None = None,
+        supervisor_id: str | None = None,
     ) -> None:
         self.fleet = wire.check_fleet(fleet)
         self.set_ids = sorted(set(set_ids))
@@ -58,8 +76,16 @@ class SupervisorClient:
         self._cmd_seq = dict.fromkeys(self.set_ids, base)
         self._ev_seq = base
         self._announce = announce_changes
+        # this session's instance id: in its token key and in every setpoint and command,
+        # so an agent follows exactly the session that armed it. Without a token of its own
+        # a client acts for an existing session (``supervisor_id``; "" = the plain token).
+        if supervisor_id is None:
+            supervisor_id = new_supervisor_id() if hold_token else ""
+        if not wire.SUPERVISOR_ID_RE.match(supervisor_id):
+            raise ValueError(f"invalid supervisor id {supervisor_id!r}")
+        self.supervisor_id = supervisor_id
         self.token = (
-            self.session.liveliness().declare_token(wire.supervisor_alive_key(fleet))
+            self.session.liveliness().declare_token(wire.supervisor_alive_key(fleet, supervisor_id))
             if hold_token
             else None
         )
@@ -137,7 +163,13 @@ class SupervisorClient:
         encoding, so a receiver's ``rx - t_ns`` covers encode + put + delivery."""
         seq = self._next(self._sp_seq, set_id)
         payload = setpoint_json(
-            self.fleet, set_id, seq, now_ns(), float(tension_n), max(0, int(plan_t_ns))
+            self.fleet,
+            set_id,
+            seq,
+            now_ns(),
+            float(tension_n),
+            max(0, int(plan_t_ns)),
+            self.supervisor_id,
         )
         self._sp_pub[set_id].put(payload)
         return seq
@@ -153,7 +185,13 @@ class SupervisorClient:
             raise ValueError(f"unknown command {cmd!r} (one of {', '.join(wire.COMMANDS)})")
         seq = self._next(self._cmd_seq, set_id)
         msg = wire.Command(
-            fleet=self.fleet, set_id=set_id, seq=seq, t_ns=now_ns(), cmd=cmd, args=dict(args or {})
+            fleet=self.fleet,
+            set_id=set_id,
+            seq=seq,
+            t_ns=now_ns(),
+            cmd=cmd,
+            args=dict(args or {}),
+            supervisor_id=self.supervisor_id,
         )
         self._cmd_pub[set_id].put(wire.encode(msg))
         return seq

@@ -126,7 +126,10 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 [f"{p}/set/*/setpoint", f"{p}/set/*/cmd", wire.supervisor_event_key(fleet)],
             ),
             _rule(
-                f"{n}-token-in", "ingress", ["liveliness_token"], [wire.supervisor_alive_key(fleet)]
+                f"{n}-token-in",
+                "ingress",
+                ["liveliness_token"],
+                [wire.supervisor_alive_key(fleet), f"{wire.supervisor_alive_key(fleet)}/*"],
             ),
             _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
             _rule(
@@ -167,7 +170,7 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-live-in",
                 "ingress",
                 ["declare_liveliness_subscriber", "liveliness_query"],
-                [wire.supervisor_alive_key(fleet)],
+                [wire.supervisor_alive_key(fleet), wire.supervisor_alive_any(fleet)],
             ),
             _rule(
                 f"{n}-data-out",

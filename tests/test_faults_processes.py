@@ -155,8 +155,10 @@ def test_router_restart_agents_end_safe_and_rejoin(procs, fleet):
     # no stale declarations: exactly one token per live agent and one supervisor token
     toks = [str(r.ok.key_expr) for r in f.obs.session.liveliness().get(
         f"{wire.fleet_prefix(FLEET)}/alive/**", timeout=2.0) if r.ok is not None]  # fmt: skip
-    assert sorted(toks) == sorted(
-        [wire.agent_alive_key(FLEET, i) for i in IDS] + [wire.supervisor_alive_key(FLEET)]
+    sup_toks = [t for t in toks if wire.supervisor_id_of(t) is not None]
+    assert len(sup_toks) == 1 and wire.supervisor_id_of(sup_toks[0]), toks  # with its id
+    assert sorted(set(toks) - set(sup_toks)) == sorted(
+        wire.agent_alive_key(FLEET, i) for i in IDS
     ), toks
     for i in IDS:
         log = procs.log(f.agents[i])

@@ -25,7 +25,7 @@ from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
 from actuator_agent.runtime.config import AgentConfig
 from actuator_agent.runtime.lifecycle import Mode
-from actuator_agent.runtime.node import AgentNode
+from actuator_agent.runtime.node import AgentNode, _Budget
 from contract import wire
 from contract.session import open_session
 
@@ -194,6 +194,8 @@ def test_fuzzed_commands_never_leave_the_limits(agent, cmd, args, seq):
     if cmd == "identify":
         d["cmd"] = "estop"  # identification is a 3-minute experiment: not for a fuzz loop
     payload = json.dumps(d, allow_nan=True).encode()
+    # validation is under test here, not the input budget (a fuzz loop outruns it)
+    agent.node._cmd_budget = _Budget(1e12, 1e12)
     before = agent.node.rejected_inputs
     try:
         wire.decode_for_key(wire.cmd_key(FLEET, SID), payload)

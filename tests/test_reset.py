@@ -67,12 +67,12 @@ def test_reset_after_estop_names_the_latch(h):
 def test_reset_refused_while_the_wire_estimate_is_hot(h):
     h.supervisor(True)
     stage = h.node.loop.controller.stage
-    stage.observer.reset()
-    # the estimate at the limit and the stage's trip latched: an over-temperature cause
-    stage._tripped = True
     h.node.loop.go_safe("over_temperature", "test: estimate at the limit")
-    ev = h.reply_to(h.command("reset"))
-    assert ev.kind == "nack" and "temperature estimate" in ev.message
-    stage._tripped = False
+    stage.observer.reset(149.0)  # the estimate still within 10 C of its 150 C limit
+    (why,) = h.node.reset_blockers()
+    assert "temperature estimate 149.0 C" in why
+    stage.observer.reset(60.0)  # cooled
+    assert h.node.reset_blockers() == []
     ev = h.reply_to(h.command("reset"))
     assert ev.kind == "ack" and h.node.loop.mode is Mode.INACTIVE
+    assert ev.detail["latched_by"] == "over_temperature"

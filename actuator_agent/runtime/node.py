@@ -153,6 +153,7 @@ class _SetpointInbox:
     seq: int = -1
     rx_ns: int = 0
     fresh: bool = False
+    supervisor_id: str = ""  # the session that sent it
 
 
 class AgentNode:
@@ -204,7 +205,8 @@ class AgentNode:
         self._cmd_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
         self._flood_reported = 0
         self._flood_report_t = 0.0
-        self._sup_alive = False
+        self._sups: set[str] = set()  # live supervisor instance ids ("" = the plain token)
+        self._pinned: str | None = None  # the supervisor this set follows while energised
         self._sup_events: collections.deque = collections.deque()
         self.counters = collections.Counter()
         self.rejected_inputs = 0
@@ -262,7 +264,7 @@ class AgentNode:
         self._decl.append(s.declare_queryable(wire.model_key(f, i), self._on_model_query))
         self._decl.append(
             s.liveliness().declare_subscriber(
-                wire.supervisor_alive_key(f), self._on_supervisor, history=True
+                wire.supervisor_alive_any(f), self._on_supervisor, history=True
             )
         )
         self._token = s.liveliness().declare_token(wire.agent_alive_key(f, i))
@@ -468,6 +470,15 @@ class AgentNode:
         except Exception as e:  # anything else a hostile payload might trigger
             self._reject("setpoint", f"undecodable: {e!r}"[:300])
             return
+        why = self.sender_refused(msg.supervisor_id)
+        if why is not None:
+            self.counters["foreign_setpoints"] += 1
+            self._reject(
+                "setpoint",
+                f"setpoint {why}",
+                {"seq": msg.seq, "supervisor_id": msg.supervisor_id},
+            )
+            return
         lo, hi = self.cfg.tension_min_n, self.cfg.tension_max_n
         if not lo <= msg.tension_n <= hi:
             self._reject(
@@ -485,6 +496,7 @@ class AgentNode:
                 self._sp.seq = msg.seq
                 self._sp.rx_ns = self.clock.now_ns()
                 self._sp.fresh = True
+                self._sp.supervisor_id = msg.supervisor_id
                 self.counters["setpoints_accepted"] += 1
         if stale:
             self.counters["stale_setpoints"] += 1
@@ -515,13 +527,35 @@ class AgentNode:
             self._reject("command", "command queue full", {"cmd": msg.cmd, "seq": msg.seq})
 
     def _on_supervisor(self, sample: zenoh.Sample) -> None:
+        sid = wire.supervisor_id_of(str(sample.key_expr))
+        if sid is None:
+            return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            # a (new) supervisor starts a new setpoint stream: forget the old one and its seq
-            # here, in arrival order, so a setpoint sent right after the token is kept
-            self._sp = _SetpointInbox()
-            self._sup_alive = alive
-            self._sup_events.append(alive)
+            if alive:
+                self._sups.add(sid)
+            else:
+                self._sups.discard(sid)
+            if self._pinned is None or self._pinned == sid:
+                # a (new) supervisor starts a new setpoint stream: forget the old one and
+                # its seq here, in arrival order, so a setpoint sent right after the token
+                # is kept. Another session's token changes nothing while one is pinned.
+                self._sp = _SetpointInbox()
+            self._sup_events.append((sid, alive))
+
+    def sender_refused(self, supervisor_id: str) -> str | None:
+        """Why a setpoint or command from ``supervisor_id`` is not accepted (None: it is):
+        only a session holding a supervisor token, and while a set is energised only the
+        one it pinned when armed."""
+        if not self.cfg.watchdog.require_supervisor:
+            return None
+        pinned = self._pinned
+        name = supervisor_id or "(unnamed)"
+        if pinned is not None and supervisor_id != pinned:
+            return f"from supervisor {name}, but this set follows {pinned or '(unnamed)'}"
+        if supervisor_id not in self._sups:
+            return f"from supervisor {name}, which holds no liveliness token"
+        return None
 
     def _on_model_query(self, query: zenoh.Query) -> None:
         key = wire.model_key(self.fleet, self.set_id)
@@ -543,7 +577,15 @@ class AgentNode:
 
     @property
     def supervisor_alive(self) -> bool:
-        return self._sup_alive
+        """The pinned supervisor's token lives (none pinned: any supervisor's)."""
+        pinned = self._pinned
+        if pinned is not None:
+            return pinned in self._sups
+        return bool(self._sups)
+
+    @property
+    def pinned_supervisor(self) -> str | None:
+        return self._pinned
 
     def service(self, t_ns: int) -> None:
         """Apply queued inputs and the watchdog; called by the loop before each tick."""
@@ -561,21 +603,26 @@ class AgentNode:
             new_sp = sp.tension_n if sp.fresh else None
             sp.fresh = False
             sp_rx = sp.rx_ns
-        for alive in sup_events:
+            sp_sup = sp.supervisor_id
+        for sid, alive in sup_events:
+            pinned = self._pinned
+            d = {"supervisor_id": sid, "pinned": pinned or ""}
             if alive:
-                self.emit("found", "supervisor present", "info", {})
-            else:
+                self.emit("found", f"supervisor {sid or '(unnamed)'} present", "info", d)
+            elif pinned is None or sid == pinned:
                 loop.setpoint_n = None
-                self.emit("lost", "supervisor liveliness lost", "warning", {})
-                if loop.lifecycle.energised:
-                    loop.go_safe("supervisor_lost", "supervisor liveliness lost")
+                self.emit("lost", f"supervisor {sid or '(unnamed)'} liveliness lost", "warning", d)
+                if sid == pinned and loop.lifecycle.energised:
+                    loop.go_safe("supervisor_lost", "the pinned supervisor's liveliness lost")
+            else:  # another session's token: recorded, but it changes nothing here
+                self.emit("info", f"supervisor {sid or '(unnamed)'} token gone", "info", d)
         if (
             self.cfg.watchdog.require_supervisor
-            and not self._sup_alive
+            and not self.supervisor_alive
             and loop.lifecycle.energised
         ):
             loop.go_safe("supervisor_lost", "no supervisor present")
-        if new_sp is not None:
+        if new_sp is not None and (self._pinned is None or sp_sup == self._pinned):
             loop.setpoint_n = new_sp
         if loop.mode is Mode.ACTIVE:
             ref = max(sp_rx, self._armed_at_ns)
@@ -588,7 +635,24 @@ class AgentNode:
         if loop.mode is Mode.SAFE or loop.mode is Mode.FAULT:
             loop.setpoint_n = None
         for c in cmds:
+            why = self.sender_refused(c.supervisor_id)
+            if why is not None:
+                # refused for its sender: counted as a rejected input, answered with a nack
+                with self._lock:
+                    self.rejected_inputs += 1
+                    self.counters["rejected_command_sender"] += 1
+                d = {
+                    "cmd": c.cmd,
+                    "seq": c.seq,
+                    "mode": loop.mode.value,
+                    "supervisor_id": c.supervisor_id,
+                    "refused_sender": True,
+                }
+                self.emit("nack", f"{c.cmd} refused: command {why}", "warning", d)
+                continue
             self._handle_command(c)
+        if self._pinned is not None and not loop.lifecycle.energised:
+            self._pinned = None  # disarmed, safe or faulted: any live supervisor may command
         self._service_identify()
         self._report_flood()
 
@@ -614,7 +678,7 @@ class AgentNode:
         loop = self.loop
         if loop.mode is Mode.ACTIVE:
             return True, "already armed", {}
-        if self.cfg.watchdog.require_supervisor and not self._sup_alive:
+        if self.cfg.watchdog.require_supervisor and c.supervisor_id not in self._sups:
             return False, "cannot arm: no supervisor liveliness token", {}
         if self._fit_thread is not None:
             return False, "cannot arm: model fit in progress", {}
@@ -623,7 +687,11 @@ class AgentNode:
             return False, f"cannot arm: DAQ reading faulty ({', '.join(last.faults)})", {}
         now = self.clock.now_ns()
         with self._lock:
-            if now - self._sp.rx_ns > self._timeout_ns():
+            if self._sp.supervisor_id != c.supervisor_id:
+                # a setpoint another session sent is not this one's to follow
+                self._sp = _SetpointInbox()
+                loop.setpoint_n = None
+            elif now - self._sp.rx_ns > self._timeout_ns():
                 self._sp = _SetpointInbox(seq=self._sp.seq)
                 loop.setpoint_n = None
             elif self._sp.tension_n is not None:
@@ -632,7 +700,14 @@ class AgentNode:
         if not tr.accepted:
             return False, f"cannot arm: {tr.reason}", {}
         self._armed_at_ns = now
-        return True, "armed", {}
+        self._pinned = c.supervisor_id
+        self.emit(
+            "info",
+            f"following supervisor {c.supervisor_id or '(unnamed)'}",
+            "info",
+            {"change": "pinned", "supervisor_id": c.supervisor_id},
+        )
+        return True, "armed", {"supervisor_id": c.supervisor_id}
 
     def _cmd_disarm(self, c: wire.Command) -> tuple[bool, str, dict]:
         if self._experiment is not None:
@@ -773,7 +848,7 @@ class AgentNode:
             return False, f"identify needs mode inactive, not {loop.mode.value}", {}
         if self._fit_thread is not None:
             return False, "a model fit is already running", {}
-        if self.cfg.watchdog.require_supervisor and not self._sup_alive:
+        if self.cfg.watchdog.require_supervisor and c.supervisor_id not in self._sups:
             return False, "cannot identify: no supervisor liveliness token", {}
         args = dict(c.args)
         apply = args.pop("apply", False)
@@ -790,6 +865,7 @@ class AgentNode:
         self._experiment = exp
         self._identify_cfg = icfg
         self._identify_apply = apply
+        self._pinned = c.supervisor_id
         loop.open_loop = exp
         return (
             True,
