@@ -68,6 +68,12 @@ def test_without_a_file_the_config_own_limits_are_hard_and_the_observer_is_alway
     assert out["max_temperature_c"] == 150.0 and out["u_min_v"] == 1.0
 
 
+def test_identify_without_a_model_dir_is_refused(h):
+    h.supervisor(True)
+    ev = h.reply_to(h.command("identify"))
+    assert ev.kind == "nack" and "no model directory" in ev.message
+
+
 def test_model_dir_is_beside_the_config_never_the_cwd(tmp_path, monkeypatch):
     cwd = tmp_path / "elsewhere"
     cwd.mkdir()
@@ -118,10 +124,10 @@ def test_configure_tightening_is_an_event_with_old_and_new(h):
 
 
 @pytest.mark.slow
-def test_identification_is_derated_by_the_thermal_observer(zenoh_router):
+def test_identification_is_derated_by_the_thermal_observer(zenoh_router, tmp_path):
     """The hottest experiment the command allows (0..7 V, slow): the observer's ceiling cuts
     the open-loop output; the simulated wire stays below its damage temperature."""
-    hh = Harness(zenoh_router)
+    hh = Harness(zenoh_router, model_dir=str(tmp_path))
     try:
         hh.supervisor(True)
         seq = hh.command(

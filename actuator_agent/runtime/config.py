@@ -263,21 +263,18 @@ class AgentConfig:
             if self.daq.u_max_v > h.u_max_v:
                 self.daq.u_max_v = h.u_max_v  # the backend's own clamp, too
 
-    def base_dir(self) -> Path:
-        """Where relative paths of this config point (its file's directory, else the cwd
-        at load time)."""
-        return Path(self.config_dir) if self.config_dir else Path.cwd()
-
-    def resolved_model_dir(self) -> Path:
+    def resolved_model_dir(self) -> Path | None:
         """Where ``identify`` writes: ``model_dir`` (relative to the config file), else the
-        configured model file's directory, else the config file's ``models/``."""
-        base = self.base_dir()
+        configured model file's directory, else the config file's ``models/``; None for a
+        config from no file with neither set (never a folder relative to the cwd)."""
         if self.model_dir:
             p = Path(self.model_dir)
-            return p if p.is_absolute() else base / p
+            if p.is_absolute():
+                return p
+            return Path(self.config_dir) / p if self.config_dir else None
         if self.model:
             return Path(self.model).resolve().parent  # loaded as given (cli/run.py)
-        return base / "models"
+        return Path(self.config_dir) / "models" if self.config_dir else None
 
 
 # ----------------------------------------------------------------------------- TOML loading
@@ -477,7 +474,7 @@ def load_agent_config(
 def hard_limits_path(cfg: AgentConfig, config_file: str | Path | None) -> Path | None:
     """The local hard-limits file of this config: ``hard_limits_file`` (relative to the
     config file), else ``<stem>.limits.toml`` beside the config file if it exists."""
-    base = Path(config_file).resolve().parent if config_file else cfg.base_dir()
+    base = Path(config_file).resolve().parent if config_file else Path(cfg.config_dir or ".")
     if cfg.hard_limits_file:
         p = Path(cfg.hard_limits_file)
         return p if p.is_absolute() else base / p

@@ -854,6 +854,13 @@ class AgentNode:
         apply = args.pop("apply", False)
         if not isinstance(apply, bool):
             return False, f"identify rejected: apply must be true or false, got {apply!r}", {}
+        if self.cfg.resolved_model_dir() is None:
+            return (
+                False,
+                "identify refused: no model directory (set model_dir or model in the agent "
+                "file, or --model-dir)",
+                {},
+            )
         try:
             icfg = experiment_args(self.cfg.identify, args)
         except ValueError as e:
