@@ -18,11 +18,20 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from contract.cli import fail
+
+if TYPE_CHECKING:
+    from supervisor.client import SupervisorClient
+    from supervisor.fleet_config import FleetConfig
+    from supervisor.launcher import Launcher
+    from supervisor.plan import FlatnessSolver, Plan
+    from supervisor.runner import _Recompute
 
 REPO = Path(__file__).resolve().parent.parent
 PLAN = Path(__file__).resolve().parent / "plans" / "demo.toml"
@@ -50,6 +59,271 @@ def _wait_log(path: Path, needle: str, timeout_s: float, proc: subprocess.Popen)
             return False
         time.sleep(0.1)
     return False
+
+
+def _prefetch_flatness(plan: Plan, kill_set: int, solve: FlatnessSolver) -> list[_Recompute]:
+    """Start the flatness setpoint computations in the background (cached in .cache/flatness/):
+    each flatness phase's own and the contingency without the set the demo will kill."""
+    from supervisor.runner import _Recompute
+
+    prefetch = []
+    for ph in plan.phases:
+        if ph.kind != "flatness":
+            continue
+        for dead in {ph.dead_sets(), tuple(sorted({*ph.dead_sets(), kill_set}))}:
+            if kill_set < 0 and dead != ph.dead_sets():
+                continue
+            job = _Recompute(
+                solve,
+                (
+                    plan.n_sets,
+                    ph.disturbance,
+                    dead,
+                    plan.flatness_limits(ph),
+                    ph.params.get("mean_tension_n"),
+                ),
+                None,
+                ph.name,
+                ph.index,
+            )
+            job.start()
+            prefetch.append(job)
+    return prefetch
+
+
+def _prepare_models(
+    fleet: FleetConfig,
+    seed: int,
+    model_kind: str | None,
+    model_input: str | None,
+    say: Callable[[str], None],
+) -> None:
+    """Identify (or take from .cache/models/) one model per simulated set; point the fleet at it."""
+    from supervisor.demo_models import ensure_models
+
+    n = len(fleet.sets)
+    say(f"models for {n} simulated sets (cache: .cache/models/)")
+    try:
+        paths, fitted = ensure_models(
+            n,
+            seed,
+            model_kind=model_kind,
+            input_kind=model_input,
+            progress=lambda i, p, e, s: say(
+                f"  set {i}: identified, fit NRMSE {100 * e:.1f} % ({s:.1f} s)"
+            ),
+        )
+    except Exception as e:
+        fail(f"identifying the simulated sets failed: {e!r}", code=1)
+    say(f"models ready ({fitted} identified now, {n - fitted} from the cache) in {paths[0].parent}")
+    for s, p in zip(fleet.sets, paths, strict=True):
+        s.model = p
+
+
+def _start_sim(
+    fleet: FleetConfig,
+    plan: Plan,
+    ep: str,
+    seed: int,
+    out: Path,
+    children: list[subprocess.Popen],
+    say: Callable[[str], None],
+) -> None:
+    """Start ``sma-sim fleet`` (a peer with its own listen endpoint, see the report on modes).
+
+    The film gets the flatness phase's disturbance (the hot spot) for the whole run, so the
+    uniform phases show what it does and the flatness phase what the plan undoes. The process
+    goes into ``children`` before it is waited for, so it is stopped on any failure.
+    """
+    from supervisor.launcher import spawn_process
+
+    n = len(fleet.sets)
+    sim_log = out / "logs" / "sim_fleet.log"
+    flat_ph = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
+    film = flat_ph.disturbance if flat_ph is not None and flat_ph.disturbance else None
+    dist_args = ["--disturbance", film] if film and film != "none" else []
+    sim = spawn_process(
+        [
+            _exe("sma-sim"),
+            "fleet",
+            "--fleet",
+            fleet.fleet,
+            "--sets",
+            str(n),
+            "--connect",
+            ep,
+            "--listen",
+            f"tcp/127.0.0.1:{_free_port()}",
+            "--seed",
+            str(seed),
+            *dist_args,
+        ],
+        sim_log,
+    )
+    children.append(sim)
+    if not _wait_log(sim_log, "served", 60, sim):
+        fail(f"sma-sim fleet did not start; see {sim_log}", code=1)
+    say(
+        f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})"
+        + (f", film disturbance {film}" if dist_args else "")
+    )
+
+
+def _start_recorder(
+    fleet: FleetConfig,
+    ep: str,
+    mcap: Path,
+    plan_file: str,
+    out: Path,
+    children: list[subprocess.Popen],
+    say: Callable[[str], None],
+) -> None:
+    """Start ``sma-logs record`` into ``mcap`` (into ``children`` before it is waited for)."""
+    from supervisor.launcher import spawn_process
+
+    rec_log = out / "logs" / "recorder.log"
+    rec = spawn_process(
+        [
+            _exe("sma-logs"),
+            "record",
+            "-o",
+            str(mcap),
+            "--fleet",
+            fleet.fleet,
+            "--connect",
+            ep,
+            "--listen",
+            f"tcp/127.0.0.1:{_free_port()}",
+            "--plan",
+            str(plan_file),
+            "--config",
+            str(FLEET),
+        ],
+        rec_log,
+    )
+    children.append(rec)
+    if not _wait_log(rec_log, "recording", 30, rec):
+        fail(f"sma-logs record did not start; see {rec_log}", code=1)
+    say(f"recorder -> {mcap} (pid {rec.pid})")
+
+
+def _start_agents(
+    fleet: FleetConfig,
+    client: SupervisorClient,
+    ep: str,
+    out: Path,
+    stack: contextlib.ExitStack,
+    say: Callable[[str], None],
+) -> Launcher:
+    """Prewarm the numba cache, start every agent and wait until all are live."""
+    from supervisor.launcher import Launcher
+
+    n = len(fleet.sets)
+    launcher = Launcher(
+        fleet,
+        out / "launch",
+        connect=[ep],
+        on_event=lambda k, m, lv, d: (client.event(k, m, level=lv, detail=d), say(m)),
+    )
+    stack.callback(launcher.stop)
+    try:
+        launcher.prewarm()
+    except (RuntimeError, subprocess.TimeoutExpired) as e:
+        fail(str(e), code=1)
+    say("numba kernels compiled/cached (sma-agent warmup)")
+    launcher.start(stagger_s=0.25)
+    say(f"{n} agents starting (logs in {out / 'launch' / 'logs'})")
+    missing = client.view.wait_live(fleet.set_ids, 120.0)
+    if missing:
+        fail(f"agents {missing} did not come up; see {out / 'launch' / 'logs'}", code=1)
+    say(f"all {n} agents live")
+    return launcher
+
+
+def _start_killer(
+    plan: Plan,
+    kill_set: int,
+    at_s: float,
+    stop: threading.Event,
+    launcher: Launcher,
+    client: SupervisorClient,
+    say: Callable[[str], None],
+) -> dict:
+    """Fault injection: a thread that kills agent ``kill_set`` ``at_s`` (plan seconds) into the
+    flatness phase. Returns the dict the runner is put into (key ``"r"``) once it exists."""
+    runner_ref: dict = {}
+    flat = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
+    if kill_set < 0 or flat is None:
+        return runner_ref
+
+    def killer() -> None:
+        while not stop.is_set():
+            r = runner_ref.get("r")
+            if r is not None and r.plan_t_s >= flat.t0_s + at_s:
+                pid = launcher.kill(kill_set)
+                say(
+                    f"FAULT INJECTION: killed agent {kill_set} (pid {pid}) at plan time "
+                    f"{r.plan_t_s:.1f} s"
+                )
+                client.event(
+                    "fault_injection",
+                    f"demo killed agent {kill_set}",
+                    level="warning",
+                    detail={"set_id": kill_set, "pid": pid},
+                )
+                return
+            time.sleep(0.05)
+
+    threading.Thread(target=killer, daemon=True).start()
+    return runner_ref
+
+
+def _await_flatness(
+    plan: Plan,
+    prefetch: list[_Recompute],
+    solve: FlatnessSolver,
+    stop: threading.Event,
+    say: Callable[[str], None],
+) -> None:
+    """Wait for the background flatness computations and resolve the plan from their cache."""
+    for job in prefetch:
+        while not job.done() and not stop.is_set():
+            time.sleep(0.2)
+        say(f"flatness {job.phase!r} without sets {list(job.args[2])}: ready ({job.seconds:.1f} s)")
+    if plan.unresolved_flatness():
+        plan.resolve_flatness(solve)  # from the cache just filled
+
+
+def _convert_and_report(mcap: Path, rrd: Path, out: Path, say: Callable[[str], None]) -> None:
+    """Convert the recording to rerun (``sma-logs view --save``) and print ``sma-logs report``."""
+    view_log = out / "logs" / "view.log"
+    say("converting the recording to rerun ...")
+    v = subprocess.run(
+        [_exe("sma-logs"), "view", str(mcap), "--save", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    view_log.write_text(v.stdout + v.stderr)
+    if v.returncode != 0:
+        say(f"sma-logs view failed (rc {v.returncode}); see {view_log}")
+    r = subprocess.run(
+        [_exe("sma-logs"), "report", str(mcap)], capture_output=True, text=True, timeout=600
+    )
+    click.echo(r.stdout)
+    if r.returncode != 0:
+        say(f"sma-logs report failed (rc {r.returncode}): {r.stderr.strip()[-500:]}")
+
+
+def _print_outputs(mcap: Path, rrd: Path, out: Path, left: list[int]) -> None:
+    """Say where the results went and which processes (if any) were left behind."""
+    click.echo(f"recording (MCAP): {mcap if mcap.exists() else '(none)'}")
+    click.echo(
+        f"rerun file (.rrd): {rrd if rrd.exists() else '(none)'}"
+        + (f"   view it: rerun {rrd}" if rrd.exists() else "")
+    )
+    click.echo(f"logs: {out / 'logs'} and {out / 'launch' / 'logs'}")
+    click.echo(f"processes left behind: {len(left)}" + (f" {left}" if left else ""))
 
 
 @click.command()
@@ -112,9 +386,9 @@ def demo(
     from supervisor.cli_fleet import hosted_router, stop_on_signals
     from supervisor.cli_run import print_result, run_plan
     from supervisor.client import SupervisorClient
-    from supervisor.demo_models import ensure_models
+    from supervisor.flatness_adapter import MembraneSolver
     from supervisor.fleet_config import load_fleet
-    from supervisor.launcher import Launcher, spawn_process, stop_process
+    from supervisor.launcher import stop_process
     from supervisor.plan import load_plan, scaled
     from supervisor.tomlfile import ConfigFileError
 
@@ -135,56 +409,16 @@ def demo(
     def say(msg: str) -> None:
         click.echo(f"[demo {time.monotonic() - t_demo:6.1f} s] {msg}", err=True)
 
-    # 0. flatness phases (cached in .cache/flatness/): the plan's own and the contingency for
-    # the set the demo will kill, computed in the background while the rest starts
-    from supervisor.flatness_adapter import MembraneSolver
-    from supervisor.runner import _Recompute
-
+    # 0. flatness phases, computed in the background while the rest starts
     solve = MembraneSolver()
-    prefetch = []
-    for ph in plan.phases:
-        if ph.kind != "flatness":
-            continue
-        for dead in {ph.dead_sets(), tuple(sorted({*ph.dead_sets(), kill_set}))}:
-            if kill_set < 0 and dead != ph.dead_sets():
-                continue
-            job = _Recompute(
-                solve,
-                (
-                    plan.n_sets,
-                    ph.disturbance,
-                    dead,
-                    plan.flatness_limits(ph),
-                    ph.params.get("mean_tension_n"),
-                ),
-                None,
-                ph.name,
-                ph.index,
-            )
-            job.start()
-            prefetch.append(job)
+    prefetch = _prefetch_flatness(plan, kill_set, solve)
     if prefetch:
         say(
             f"flatness setpoints: {len(prefetch)} computations started in the background "
             "(cached in .cache/flatness/)"
         )
     # 1. models
-    say(f"models for {n} simulated sets (cache: .cache/models/)")
-    try:
-        paths, fitted = ensure_models(
-            n,
-            seed,
-            model_kind=model_kind,
-            input_kind=model_input,
-            progress=lambda i, p, e, s: say(
-                f"  set {i}: identified, fit NRMSE {100 * e:.1f} % ({s:.1f} s)"
-            ),
-        )
-    except Exception as e:
-        fail(f"identifying the simulated sets failed: {e!r}", code=1)
-    say(f"models ready ({fitted} identified now, {n - fitted} from the cache) in {paths[0].parent}")
-    for s, p in zip(fleet.sets, paths, strict=True):
-        s.model = p
+    _prepare_models(fleet, seed, model_kind, model_input, say)
 
     ep = f"tcp/127.0.0.1:{_free_port()}"
     fleet.zenoh.connect = [ep]
@@ -202,64 +436,11 @@ def demo(
                 stop_process(p, timeout_s=10.0, sig=2)  # SIGINT: recorder closes its file
 
         stack.callback(stop_children)
-        # 3. simulated fleet (peer with its own listen endpoint, see the report on modes). The
-        # film gets the flatness phase's disturbance (the hot spot) for the whole run, so the
-        # uniform phases show what it does and the flatness phase what the plan undoes.
-        sim_log = out / "logs" / "sim_fleet.log"
-        flat_ph = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
-        film = flat_ph.disturbance if flat_ph is not None and flat_ph.disturbance else None
-        dist_args = ["--disturbance", film] if film and film != "none" else []
-        sim = spawn_process(
-            [
-                _exe("sma-sim"),
-                "fleet",
-                "--fleet",
-                fleet.fleet,
-                "--sets",
-                str(n),
-                "--connect",
-                ep,
-                "--listen",
-                f"tcp/127.0.0.1:{_free_port()}",
-                "--seed",
-                str(seed),
-                *dist_args,
-            ],
-            sim_log,
-        )
-        children.append(sim)
-        if not _wait_log(sim_log, "served", 60, sim):
-            fail(f"sma-sim fleet did not start; see {sim_log}", code=1)
-        say(
-            f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})"
-            + (f", film disturbance {film}" if dist_args else "")
-        )
+        # 3. simulated fleet
+        _start_sim(fleet, plan, ep, seed, out, children, say)
         # 4. recorder
         if record:
-            rec_log = out / "logs" / "recorder.log"
-            rec = spawn_process(
-                [
-                    _exe("sma-logs"),
-                    "record",
-                    "-o",
-                    str(mcap),
-                    "--fleet",
-                    fleet.fleet,
-                    "--connect",
-                    ep,
-                    "--listen",
-                    f"tcp/127.0.0.1:{_free_port()}",
-                    "--plan",
-                    str(plan_file),
-                    "--config",
-                    str(FLEET),
-                ],
-                rec_log,
-            )
-            children.append(rec)
-            if not _wait_log(rec_log, "recording", 30, rec):
-                fail(f"sma-logs record did not start; see {rec_log}", code=1)
-            say(f"recorder -> {mcap} (pid {rec.pid})")
+            _start_recorder(fleet, ep, mcap, plan_file, out, children, say)
         # 5. supervisor + agents
         client = stack.enter_context(
             SupervisorClient(
@@ -270,60 +451,13 @@ def demo(
                 lost_after_s=fleet.supervisor.lost_after_s,
             )
         )
-        launcher = Launcher(
-            fleet,
-            out / "launch",
-            connect=[ep],
-            on_event=lambda k, m, lv, d: (client.event(k, m, level=lv, detail=d), say(m)),
-        )
-        stack.callback(launcher.stop)
-        try:
-            launcher.prewarm()
-        except (RuntimeError, subprocess.TimeoutExpired) as e:
-            fail(str(e), code=1)
-        say("numba kernels compiled/cached (sma-agent warmup)")
-        launcher.start(stagger_s=0.25)
-        say(f"{n} agents starting (logs in {out / 'launch' / 'logs'})")
-        missing = client.view.wait_live(fleet.set_ids, 120.0)
-        if missing:
-            fail(f"agents {missing} did not come up; see {out / 'launch' / 'logs'}", code=1)
-        say(f"all {n} agents live")
+        launcher = _start_agents(fleet, client, ep, out, stack, say)
         # 6. fault injection: kill one agent during the flatness phase
-        flat = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
-        if kill_set >= 0 and flat is not None:
-
-            def killer() -> None:
-                while not stop.is_set():
-                    r = runner_ref.get("r")
-                    if r is not None and r.plan_t_s >= flat.t0_s + kill_after_s * scale:
-                        pid = launcher.kill(kill_set)
-                        say(
-                            f"FAULT INJECTION: killed agent {kill_set} (pid {pid}) at plan time "
-                            f"{r.plan_t_s:.1f} s"
-                        )
-                        client.event(
-                            "fault_injection",
-                            f"demo killed agent {kill_set}",
-                            level="warning",
-                            detail={"set_id": kill_set, "pid": pid},
-                        )
-                        return
-                    time.sleep(0.05)
-
-            runner_ref: dict = {}
-            threading.Thread(target=killer, daemon=True).start()
-        else:
-            runner_ref = {}
+        runner_ref = _start_killer(
+            plan, kill_set, kill_after_s * scale, stop, launcher, client, say
+        )
         # 7. the plan
-        for job in prefetch:
-            while not job.done() and not stop.is_set():
-                time.sleep(0.2)
-            say(
-                f"flatness {job.phase!r} without sets {list(job.args[2])}: ready "
-                f"({job.seconds:.1f} s)"
-            )
-        if plan.unresolved_flatness():
-            plan.resolve_flatness(solve)  # from the cache just filled
+        _await_flatness(plan, prefetch, solve, stop, say)
         say(f"plan {plan.name!r}: {len(plan.phases)} phases, {plan.duration_s:.0f} s")
 
         def log(m: str) -> None:
@@ -351,30 +485,8 @@ def demo(
     if result is not None:
         print_result(result, as_json=False)
     if record and mcap.exists():
-        view_log = out / "logs" / "view.log"
-        say("converting the recording to rerun ...")
-        v = subprocess.run(
-            [_exe("sma-logs"), "view", str(mcap), "--save", str(rrd)],
-            capture_output=True,
-            text=True,
-            timeout=600,
-        )
-        view_log.write_text(v.stdout + v.stderr)
-        if v.returncode != 0:
-            say(f"sma-logs view failed (rc {v.returncode}); see {view_log}")
-        r = subprocess.run(
-            [_exe("sma-logs"), "report", str(mcap)], capture_output=True, text=True, timeout=600
-        )
-        click.echo(r.stdout)
-        if r.returncode != 0:
-            say(f"sma-logs report failed (rc {r.returncode}): {r.stderr.strip()[-500:]}")
-    click.echo(f"recording (MCAP): {mcap if mcap.exists() else '(none)'}")
-    click.echo(
-        f"rerun file (.rrd): {rrd if rrd.exists() else '(none)'}"
-        + (f"   view it: rerun {rrd}" if rrd.exists() else "")
-    )
-    click.echo(f"logs: {out / 'logs'} and {out / 'launch' / 'logs'}")
-    click.echo(f"processes left behind: {len(left)}" + (f" {left}" if left else ""))
+        _convert_and_report(mcap, rrd, out, say)
+    _print_outputs(mcap, rrd, out, left)
     if left:
         sys.exit(1)
     sys.exit(result.exit_code if result is not None else 1)

@@ -528,7 +528,69 @@ def _bound_key(ph: Phase, low: bool) -> str:
     }[ph.kind]
 
 
+class _PhaseReader:
+    """Reads and checks the values of one raw ``[[phase]]`` table (errors name phase and key)."""
+
+    def __init__(self, c: _PlanChecker, i: int, raw: dict[str, Any], name: str) -> None:
+        self.c = c
+        self.i = i
+        self.raw = raw
+        self.name = name
+
+    def fail(self, key: str, why: str, leaf: str | None = None) -> None:
+        self.c.fail(key, why, self.i, self.name, leaf)
+
+    def num(self, k: str, **kw: Any) -> float:
+        return _num(self.c, self.raw[k], k, index=self.i, name=self.name, leaf=k, **kw)
+
+    def num_list(self, k: str, n: int) -> list[float]:
+        v = self.raw[k]
+        if not isinstance(v, list) or len(v) != n:
+            self.fail(
+                k,
+                f"must be a list of {n} numbers (one per addressed set), got "
+                f"{len(v) if isinstance(v, list) else type(v).__name__}",
+                k,
+            )
+        for j, x in enumerate(v):
+            if not is_finite_number(x):
+                self.fail(k, f"item {j} must be a finite number, got {x!r}", k)
+        return [float(x) for x in v]
+
+
 def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Path) -> Phase:
+    kind, name = _phase_kind_and_name(c, i, raw)
+    r = _PhaseReader(c, i, raw, name)
+    sets = _phase_sets(r, ns)
+    params: dict[str, Any] = {}
+    ph = Phase(index=i, name=name, kind=kind, duration_s=0.0, sets=sets, params=params)
+    if kind == "uniform":
+        params["tension_n"] = r.num("tension_n")
+    elif kind == "table":
+        params["tensions_n"] = r.num_list("tensions_n", len(sets))
+    elif kind in ("step", "ramp"):
+        params["to_n"] = r.num("to_n")
+        if "from_n" in raw:
+            params["from_n"] = r.num("from_n")
+        if "at_s" in raw:
+            params["at_s"] = r.num("at_s", nonneg=True)
+    elif kind in ("sine", "decaying-sine"):
+        _sine_params(r, kind, len(sets), params)
+    elif kind == "csv":
+        f = raw["file"]
+        if not isinstance(f, str) or not f:
+            r.fail("file", f"must be a CSV path, got {f!r}", "file")
+        fp = Path(f) if Path(f).is_absolute() else base / f
+        params["file"] = str(fp)
+        ph.csv_t_s, ph.csv_n = _load_csv(c, fp, sets, i, name)
+    elif kind == "flatness":
+        _flatness_params(r, ns, len(sets), params)
+    ph.duration_s = _phase_duration(r, ph)
+    return ph
+
+
+def _phase_kind_and_name(c: _PlanChecker, i: int, raw: dict[str, Any]) -> tuple[str, str]:
+    """The phase's kind and name; every key known for that kind, every required key given."""
     kind = raw.get("kind")
     rname = raw.get("name")
     label = rname if isinstance(rname, str) else None
@@ -552,150 +614,102 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
     for k in _REQUIRED[kind]:
         if k not in raw:
             c.fail(k, f"a {kind} phase needs {k}", i, name, None)
+    return kind, name
 
-    # which sets
-    sets_raw = raw.get("sets", "all")
+
+def _phase_sets(r: _PhaseReader, ns: int) -> tuple[int, ...]:
+    """The sets a phase addresses: ``"all"`` or a list of distinct set ids."""
+    sets_raw = r.raw.get("sets", "all")
     if sets_raw == "all":
-        sets = tuple(range(ns))
-    else:
-        if not isinstance(sets_raw, list) or not sets_raw:
-            c.fail(
-                "sets",
-                f'must be "all" or a non-empty list of set ids, got {sets_raw!r}',
-                i,
-                name,
-                "sets",
+        return tuple(range(ns))
+    if not isinstance(sets_raw, list) or not sets_raw:
+        r.fail("sets", f'must be "all" or a non-empty list of set ids, got {sets_raw!r}', "sets")
+    for s in sets_raw:
+        if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < ns:
+            r.fail("sets", f"unknown set {s!r}: the plan has sets 0..{ns - 1}", "sets")
+    if len(set(sets_raw)) != len(sets_raw):
+        r.fail("sets", "lists a set more than once", "sets")
+    return tuple(sets_raw)
+
+
+def _sine_params(r: _PhaseReader, kind: str, n: int, params: dict[str, Any]) -> None:
+    """Parameters of a sine or decaying-sine phase over ``n`` sets."""
+    raw = r.raw
+    params["offset_n"] = r.num("offset_n")
+    params["amplitude_n"] = r.num("amplitude_n", nonneg=True)
+    params["freq_hz"] = r.num("freq_hz", positive=True)
+    if "phase_offsets_rad" in raw and "phase_step_rad" in raw:
+        r.fail(
+            "phase_step_rad", "give phase_offsets_rad or phase_step_rad, not both", "phase_step_rad"
+        )
+    if "phase_offsets_rad" in raw:
+        params["phase_offsets_rad"] = r.num_list("phase_offsets_rad", n)
+    if "phase_step_rad" in raw:
+        params["phase_step_rad"] = r.num("phase_step_rad")
+    if kind == "decaying-sine":
+        params["decay_s"] = r.num("decay_s", positive=True)
+
+
+def _flatness_params(r: _PhaseReader, ns: int, n: int, params: dict[str, Any]) -> None:
+    """Parameters of a flatness phase over ``n`` of the plan's ``ns`` sets."""
+    raw = r.raw
+    d = raw.get("disturbance", "none")
+    if not isinstance(d, str) or not (
+        d in ("none", "hot-spot", "quadratic") or d.startswith("dead-set:")
+    ):
+        r.fail(
+            "disturbance",
+            f"must be none, hot-spot, quadratic or dead-set:N, got {d!r}",
+            "disturbance",
+        )
+    if d.startswith("dead-set:"):
+        tail = d.split(":", 1)[1]
+        if not tail.isdigit() or not 0 <= int(tail) < ns:
+            r.fail(
+                "disturbance", f"dead-set:N needs a set id 0..{ns - 1}, got {d!r}", "disturbance"
             )
-        for s in sets_raw:
-            if isinstance(s, bool) or not isinstance(s, int) or not 0 <= s < ns:
-                c.fail("sets", f"unknown set {s!r}: the plan has sets 0..{ns - 1}", i, name, "sets")
-        if len(set(sets_raw)) != len(sets_raw):
-            c.fail("sets", "lists a set more than once", i, name, "sets")
-        sets = tuple(sets_raw)
-
-    params: dict[str, Any] = {}
-    ph = Phase(index=i, name=name, kind=kind, duration_s=0.0, sets=sets, params=params)
-
-    def num(k: str, **kw: Any) -> float:
-        return _num(c, raw[k], k, index=i, name=name, leaf=k, **kw)
-
-    def num_list(k: str, n: int) -> list[float]:
-        v = raw[k]
-        if not isinstance(v, list) or len(v) != n:
-            c.fail(
-                k,
-                f"must be a list of {n} numbers (one per addressed set), got "
-                f"{len(v) if isinstance(v, list) else type(v).__name__}",
-                i,
-                name,
-                k,
-            )
-        for j, x in enumerate(v):
-            if not is_finite_number(x):
-                c.fail(k, f"item {j} must be a finite number, got {x!r}", i, name, k)
-        return [float(x) for x in v]
-
-    if kind == "uniform":
-        params["tension_n"] = num("tension_n")
-    elif kind == "table":
-        params["tensions_n"] = num_list("tensions_n", len(sets))
-    elif kind in ("step", "ramp"):
-        params["to_n"] = num("to_n")
-        if "from_n" in raw:
-            params["from_n"] = num("from_n")
-        if "at_s" in raw:
-            params["at_s"] = num("at_s", nonneg=True)
-    elif kind in ("sine", "decaying-sine"):
-        params["offset_n"] = num("offset_n")
-        params["amplitude_n"] = num("amplitude_n", nonneg=True)
-        params["freq_hz"] = num("freq_hz", positive=True)
-        if "phase_offsets_rad" in raw and "phase_step_rad" in raw:
-            c.fail(
-                "phase_step_rad",
-                "give phase_offsets_rad or phase_step_rad, not both",
-                i,
-                name,
-                "phase_step_rad",
-            )
-        if "phase_offsets_rad" in raw:
-            params["phase_offsets_rad"] = num_list("phase_offsets_rad", len(sets))
-        if "phase_step_rad" in raw:
-            params["phase_step_rad"] = num("phase_step_rad")
-        if kind == "decaying-sine":
-            params["decay_s"] = num("decay_s", positive=True)
-    elif kind == "csv":
-        f = raw["file"]
-        if not isinstance(f, str) or not f:
-            c.fail("file", f"must be a CSV path, got {f!r}", i, name, "file")
-        fp = Path(f) if Path(f).is_absolute() else base / f
-        params["file"] = str(fp)
-        ph.csv_t_s, ph.csv_n = _load_csv(c, fp, sets, i, name)
-    elif kind == "flatness":
-        d = raw.get("disturbance", "none")
-        if not isinstance(d, str) or not (
-            d in ("none", "hot-spot", "quadratic") or d.startswith("dead-set:")
+    params["disturbance"] = d
+    if "dead_sets" in raw:
+        v = raw["dead_sets"]
+        if not isinstance(v, list) or not all(
+            isinstance(x, int) and not isinstance(x, bool) and 0 <= x < ns for x in v
         ):
-            c.fail(
-                "disturbance",
-                f"must be none, hot-spot, quadratic or dead-set:N, got {d!r}",
-                i,
-                name,
-                "disturbance",
-            )
-        if d.startswith("dead-set:"):
-            tail = d.split(":", 1)[1]
-            if not tail.isdigit() or not 0 <= int(tail) < ns:
-                c.fail(
-                    "disturbance",
-                    f"dead-set:N needs a set id 0..{ns - 1}, got {d!r}",
-                    i,
-                    name,
-                    "disturbance",
-                )
-        params["disturbance"] = d
-        if "dead_sets" in raw:
-            v = raw["dead_sets"]
-            if not isinstance(v, list) or not all(
-                isinstance(x, int) and not isinstance(x, bool) and 0 <= x < ns for x in v
-            ):
-                c.fail("dead_sets", f"must be a list of set ids 0..{ns - 1}", i, name, "dead_sets")
-            params["dead_sets"] = list(v)
-        if "tensions_n" in raw:
-            params["tensions_n"] = num_list("tensions_n", len(sets))
-        if "mean_tension_n" in raw:
-            params["mean_tension_n"] = num("mean_tension_n", positive=True)
-        for k in ("min_tension_n", "max_tension_n"):
-            if k in raw:
-                params[k] = num(k, nonneg=True)
-        lo, hi = params.get("min_tension_n"), params.get("max_tension_n")
-        if lo is not None and hi is not None and not lo < hi:
-            c.fail("max_tension_n", f"must be above min_tension_n ({hi:g} <= {lo:g})", i, name,
-                   "max_tension_n")  # fmt: skip
-        mean = params.get("mean_tension_n")
-        if mean is not None and not ((lo is None or mean >= lo) and (hi is None or mean <= hi)):
-            c.fail("mean_tension_n", f"{mean:g} N is outside min/max_tension_n", i, name,
-                   "mean_tension_n")  # fmt: skip
+            r.fail("dead_sets", f"must be a list of set ids 0..{ns - 1}", "dead_sets")
+        params["dead_sets"] = list(v)
+    if "tensions_n" in raw:
+        params["tensions_n"] = r.num_list("tensions_n", n)
+    if "mean_tension_n" in raw:
+        params["mean_tension_n"] = r.num("mean_tension_n", positive=True)
+    for k in ("min_tension_n", "max_tension_n"):
+        if k in raw:
+            params[k] = r.num(k, nonneg=True)
+    lo, hi = params.get("min_tension_n"), params.get("max_tension_n")
+    if lo is not None and hi is not None and not lo < hi:
+        r.fail("max_tension_n", f"must be above min_tension_n ({hi:g} <= {lo:g})", "max_tension_n")
+    mean = params.get("mean_tension_n")
+    if mean is not None and not ((lo is None or mean >= lo) and (hi is None or mean <= hi)):
+        r.fail("mean_tension_n", f"{mean:g} N is outside min/max_tension_n", "mean_tension_n")
 
-    if "duration_s" in raw:
-        dur = num("duration_s")
+
+def _phase_duration(r: _PhaseReader, ph: Phase) -> float:
+    """``duration_s`` (a csv phase defaults to its last time); a step must fall inside it."""
+    if "duration_s" in r.raw:
+        dur = r.num("duration_s")
         if dur <= 0:
-            c.fail("duration_s", f"must be > 0 s, got {dur:g}", i, name, "duration_s")
-    elif kind == "csv" and ph.csv_t_s is not None:
+            r.fail("duration_s", f"must be > 0 s, got {dur:g}", "duration_s")
+    elif ph.kind == "csv" and ph.csv_t_s is not None:
         dur = float(ph.csv_t_s[-1])
         if dur <= 0:
-            c.fail("file", "the CSV spans no time; give duration_s", i, name, "file")
+            r.fail("file", "the CSV spans no time; give duration_s", "file")
     else:
-        c.fail("duration_s", "missing duration_s", i, name, None)
-    ph.duration_s = dur
-    if kind == "step" and params.get("at_s", 0.0) > dur:
-        c.fail(
+        r.fail("duration_s", "missing duration_s", None)
+    if ph.kind == "step" and ph.params.get("at_s", 0.0) > dur:
+        r.fail(
             "at_s",
-            f"the step at {params['at_s']:g} s is after the phase end ({dur:g} s)",
-            i,
-            name,
+            f"the step at {ph.params['at_s']:g} s is after the phase end ({dur:g} s)",
             "at_s",
         )
-    return ph
+    return dur
 
 
 def _load_csv(

@@ -90,6 +90,18 @@ class RunResult:
     late_ticks: int = 0
 
 
+@dataclass
+class _Tick:
+    """The plan loop's own clock: plan time, time held, late ticks and the pacing."""
+
+    plan_t: float = 0.0
+    held_s: float = 0.0
+    hold_since: float | None = None
+    late: int = 0
+    next_tick: float = 0.0
+    last_loop: float = 0.0
+
+
 class PlanRunner:
     """Streams one plan to the fleet through a SupervisorClient."""
 
@@ -311,34 +323,10 @@ class PlanRunner:
         """Stream the plan to the end (or until aborted / ``stop``); returns the outcome."""
         stop = stop or threading.Event()
         plan = self.plan
-        dt = plan.period_s
-        view = self.client.view
         t_wall0 = time.monotonic()
-        missing = view.wait_live(self.set_ids, self.start_timeout_s)
-        if missing and self.policy == "abort":
-            return self._finish(
-                False, EXIT_ABORTED, f"sets {missing} not live at start", 0.0, t_wall0, 0
-            )
-        if missing:
-            self._note(
-                "start_degraded",
-                f"sets {missing} are not live at the start",
-                "warning",
-                sets=missing,
-            )
-        if plan.unresolved_flatness():
-            if self.solver is None:
-                return self._finish(
-                    False,
-                    EXIT_ABORTED,
-                    "the plan has flatness phases but no flatness solver is available",
-                    0.0,
-                    t_wall0,
-                    0,
-                )
-            t0 = time.monotonic()
-            plan.resolve_flatness(self.solver)
-            self.log(f"flatness phases computed in {time.monotonic() - t0:.2f} s")
+        missing, refused = self._start(t_wall0)
+        if refused is not None:
+            return refused
         slew = SlewLimiter(plan.limits.slew_n_per_s, np.full(plan.n_sets, plan.initial_tension_n))
         self.setpoints_n = slew.value_n.copy()
         self._note(
@@ -350,161 +338,226 @@ class PlanRunner:
             policy=self.policy,
             n_sets=plan.n_sets,
         )
-        # prime every agent with a fresh setpoint, then arm
-        for _ in range(3):
-            self._publish(0.0)
-            time.sleep(dt / 2)
-        if self.arm:
-            live = [s for s in self.set_ids if s not in missing]
-            acks = self.client.command_wait(live, "arm", timeout_s=3.0)
-            for sid, ev in acks.items():
-                if ev is not None and ev.kind == "ack":
-                    self._armed_once.add(sid)
-                else:
-                    why = ev.message if ev is not None else "no answer"
-                    self._note("arm_failed", f"set {sid} did not arm: {why}", "warning", set_id=sid)
-                self._last_arm_try[sid] = time.monotonic()
-        plan_t = 0.0
-        held_s = 0.0
-        hold_since: float | None = None
-        late = 0
-        next_tick = time.monotonic()
+        self._prime_and_arm(missing)
+        tk = _Tick(next_tick=time.monotonic(), last_loop=time.monotonic())
         reason = "completed"
         code = EXIT_COMPLETED
-        last_loop = time.monotonic()
-        while plan_t < plan.duration_s - 1e-9:
+        while tk.plan_t < plan.duration_s - 1e-9:
             if stop.is_set():
                 reason, code = "stopped by the operator", EXIT_ABORTED
                 break
             now = time.monotonic()
-            gap, last_loop = now - last_loop, now
-            if gap >= self.stall_s and self.arm:
-                # the agents' supervisor watchdog fired: whatever is not active now stays
-                # disarmed until the operator arms it (a set seen active again leaves the list)
-                self.no_rearm = set(self.set_ids)
-                self._woke_ns = now_ns()
-                self._note(
-                    "supervisor_stalled",
-                    f"supervisor stalled {gap:.1f} s: sets that went safe stay disarmed "
-                    "until armed again (sma-supervisor arm)",
-                    "warning",
-                    gap_s=round(gap, 3),
-                )
-                next_tick = now
-            # -- who is down?
-            down = self._down_sets()
-            with self._lock:
-                changes, self._changes = self._changes, []
-            for ch in changes:
-                self._events.append(f"set {ch.set_id} {ch.kind}: {ch.reason}")
-                self.log(f"set {ch.set_id} {ch.kind}: {ch.reason}")
-            newly = sorted(set(down) - set(self.down))
-            back = sorted(set(self.down) - set(down))
-            if newly:
-                self._note(
-                    "set_down",
-                    f"sets {newly} down: " + "; ".join(f"{s}: {down[s]}" for s in newly),
-                    "warning",
-                    sets=newly,
-                    policy=self.policy,
-                )
-            if back:
-                self._note("set_back", f"sets {back} back in the plan", sets=back)
-            self.down = down
-            for sid in down:
-                self._down_since.setdefault(sid, now)
-            for sid in [s for s in self._down_since if s not in down]:
-                del self._down_since[sid]
+            self._check_stall(tk, now)
+            down = self._update_down(now)
             if down and self.policy == "abort":
                 reason, code = f"sets {sorted(down)} down (policy abort)", EXIT_ABORTED
                 break
-            # re-arm live sets that dropped out of active (restarted agents, cleared faults)
             if self.arm:
-                rearm = []
-                for sid in self.set_ids:
-                    st = view.status(sid)
-                    if (
-                        st.state is not None
-                        and st.state.mode == "active"
-                        and st.state.t_ns > self._woke_ns  # not the view's pre-stall state
-                    ):
-                        self.no_rearm.discard(sid)  # armed again (by the operator)
-                    if (
-                        st.link == "live"
-                        and st.state is not None
-                        and st.state.mode in ("inactive", "safe")
-                        and "estop" not in st.state.faults
-                        and sid not in self.no_rearm
-                    ):
-                        rearm.append(sid)
-                if rearm:
-                    self._try_arm(rearm, now)
-                    for sid in rearm:
-                        self._armed_once.add(sid)
-            # -- plan time and phase
+                self._rearm(now)
             self._poll_recompute()
-            idx = plan.phase_index_at(plan_t)
-            ph = plan.phases[idx]
-            dead = tuple(sorted(down))
-            if ph.kind == "flatness":
-                dead = self._lost_for_flatness(down, now)
-            hold = bool(down) and self.policy == "hold" and ph.kind != "flatness"
-            if hold:
-                if hold_since is None:
-                    hold_since = now
-                    self._note(
-                        "hold",
-                        f"holding every setpoint at plan time {plan_t:.1f} s "
-                        f"while sets {list(dead)} are down",
-                        "warning",
-                        sets=list(dead),
-                    )
-                if now - hold_since > self.hold_timeout_s:
-                    reason = f"sets {list(dead)} down for more than {self.hold_timeout_s:g} s"
-                    code = EXIT_ABORTED
-                    break
-                held_s += dt
+            timed_out = self._advance(tk, slew, down, now)
+            if timed_out is not None:
+                reason, code = timed_out, EXIT_ABORTED
+                break
+            self._pace(tk, stop)
+        self.plan_t_s = tk.plan_t
+        return self._finish(
+            code == EXIT_COMPLETED, code, reason, tk.plan_t, t_wall0, tk.late, tk.held_s
+        )
+
+    def _start(self, t_wall0: float) -> tuple[list[int], RunResult | None]:
+        """Wait for the sets and resolve the flatness phases. Returns the sets not live and,
+        when the run cannot start, its (aborted) result."""
+        plan = self.plan
+        missing = self.client.view.wait_live(self.set_ids, self.start_timeout_s)
+        if missing and self.policy == "abort":
+            return missing, self._finish(
+                False, EXIT_ABORTED, f"sets {missing} not live at start", 0.0, t_wall0, 0
+            )
+        if missing:
+            self._note(
+                "start_degraded",
+                f"sets {missing} are not live at the start",
+                "warning",
+                sets=missing,
+            )
+        if plan.unresolved_flatness():
+            if self.solver is None:
+                return missing, self._finish(
+                    False,
+                    EXIT_ABORTED,
+                    "the plan has flatness phases but no flatness solver is available",
+                    0.0,
+                    t_wall0,
+                    0,
+                )
+            t0 = time.monotonic()
+            plan.resolve_flatness(self.solver)
+            self.log(f"flatness phases computed in {time.monotonic() - t0:.2f} s")
+        return missing, None
+
+    def _prime_and_arm(self, missing: list[int]) -> None:
+        """Prime every agent with a fresh setpoint, then arm the live ones."""
+        for _ in range(3):
+            self._publish(0.0)
+            time.sleep(self.plan.period_s / 2)
+        if not self.arm:
+            return
+        live = [s for s in self.set_ids if s not in missing]
+        acks = self.client.command_wait(live, "arm", timeout_s=3.0)
+        for sid, ev in acks.items():
+            if ev is not None and ev.kind == "ack":
+                self._armed_once.add(sid)
             else:
-                if hold_since is not None:
-                    self._note(
-                        "resume",
-                        f"resuming at plan time {plan_t:.1f} s after holding "
-                        f"{now - hold_since:.1f} s",
-                    )
-                    hold_since = None
-                if idx != self.phase_index:
-                    self.phase_index = idx
-                    self._note(
-                        "phase",
-                        f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time {ph.t0_s:g} s",
-                        name=ph.name,
-                        index=idx,
-                        t0_ns=now_ns(),
-                        phase_kind=ph.kind,
-                        plan_t0_s=ph.t0_s,
-                        duration_s=ph.duration_s,
-                        sets=list(ph.sets),
-                    )
-                target = self._targets(plan_t, idx, dead if ph.kind == "flatness" else ())
-                self.setpoints_n = slew.step(target, dt)
-            self.holding = hold
-            self.plan_t_s = plan_t
-            self._publish(plan_t)
-            self._sample_stats(ph.name)
-            if self.on_tick is not None:
-                self.on_tick(self)
-            if not hold:
-                plan_t += dt
-            next_tick += dt
-            sleep = next_tick - time.monotonic()
-            if sleep > 0:
-                stop.wait(sleep)
-            else:
-                late += 1
-                if sleep < -5 * dt:  # far behind (machine stalled): realign, do not burst
-                    next_tick = time.monotonic()
-        self.plan_t_s = plan_t
-        return self._finish(code == EXIT_COMPLETED, code, reason, plan_t, t_wall0, late, held_s)
+                why = ev.message if ev is not None else "no answer"
+                self._note("arm_failed", f"set {sid} did not arm: {why}", "warning", set_id=sid)
+            self._last_arm_try[sid] = time.monotonic()
+
+    def _check_stall(self, tk: _Tick, now: float) -> None:
+        """After a loop gap of ``stall_s`` the agents' supervisor watchdog fired: whatever is
+        not active now stays disarmed until the operator arms it (a set seen active again
+        leaves the list)."""
+        gap, tk.last_loop = now - tk.last_loop, now
+        if gap < self.stall_s or not self.arm:
+            return
+        self.no_rearm = set(self.set_ids)
+        self._woke_ns = now_ns()
+        self._note(
+            "supervisor_stalled",
+            f"supervisor stalled {gap:.1f} s: sets that went safe stay disarmed "
+            "until armed again (sma-supervisor arm)",
+            "warning",
+            gap_s=round(gap, 3),
+        )
+        tk.next_tick = now
+
+    def _update_down(self, now: float) -> dict[int, str]:
+        """Who is down now: log the view's changes, note sets going down / coming back."""
+        down = self._down_sets()
+        with self._lock:
+            changes, self._changes = self._changes, []
+        for ch in changes:
+            self._events.append(f"set {ch.set_id} {ch.kind}: {ch.reason}")
+            self.log(f"set {ch.set_id} {ch.kind}: {ch.reason}")
+        newly = sorted(set(down) - set(self.down))
+        back = sorted(set(self.down) - set(down))
+        if newly:
+            self._note(
+                "set_down",
+                f"sets {newly} down: " + "; ".join(f"{s}: {down[s]}" for s in newly),
+                "warning",
+                sets=newly,
+                policy=self.policy,
+            )
+        if back:
+            self._note("set_back", f"sets {back} back in the plan", sets=back)
+        self.down = down
+        for sid in down:
+            self._down_since.setdefault(sid, now)
+        for sid in [s for s in self._down_since if s not in down]:
+            del self._down_since[sid]
+        return down
+
+    def _rearm(self, now: float) -> None:
+        """Re-arm live sets that dropped out of active (restarted agents, cleared faults)."""
+        view = self.client.view
+        rearm = []
+        for sid in self.set_ids:
+            st = view.status(sid)
+            if (
+                st.state is not None
+                and st.state.mode == "active"
+                and st.state.t_ns > self._woke_ns  # not the view's pre-stall state
+            ):
+                self.no_rearm.discard(sid)  # armed again (by the operator)
+            if (
+                st.link == "live"
+                and st.state is not None
+                and st.state.mode in ("inactive", "safe")
+                and "estop" not in st.state.faults
+                and sid not in self.no_rearm
+            ):
+                rearm.append(sid)
+        if rearm:
+            self._try_arm(rearm, now)
+            for sid in rearm:
+                self._armed_once.add(sid)
+
+    def _advance(
+        self, tk: _Tick, slew: SlewLimiter, down: dict[int, str], now: float
+    ) -> str | None:
+        """One tick of plan time: hold or step the setpoints, publish them, sample the sets.
+        Returns the reason to abort when a hold lasted longer than ``hold_timeout_s``."""
+        plan = self.plan
+        dt = plan.period_s
+        idx = plan.phase_index_at(tk.plan_t)
+        ph = plan.phases[idx]
+        dead = tuple(sorted(down))
+        if ph.kind == "flatness":
+            dead = self._lost_for_flatness(down, now)
+        hold = bool(down) and self.policy == "hold" and ph.kind != "flatness"
+        if hold:
+            if tk.hold_since is None:
+                tk.hold_since = now
+                self._note(
+                    "hold",
+                    f"holding every setpoint at plan time {tk.plan_t:.1f} s "
+                    f"while sets {list(dead)} are down",
+                    "warning",
+                    sets=list(dead),
+                )
+            if now - tk.hold_since > self.hold_timeout_s:
+                return f"sets {list(dead)} down for more than {self.hold_timeout_s:g} s"
+            tk.held_s += dt
+        else:
+            if tk.hold_since is not None:
+                self._note(
+                    "resume",
+                    f"resuming at plan time {tk.plan_t:.1f} s after holding "
+                    f"{now - tk.hold_since:.1f} s",
+                )
+                tk.hold_since = None
+            if idx != self.phase_index:
+                self._enter_phase(idx)
+            target = self._targets(tk.plan_t, idx, dead if ph.kind == "flatness" else ())
+            self.setpoints_n = slew.step(target, dt)
+        self.holding = hold
+        self.plan_t_s = tk.plan_t
+        self._publish(tk.plan_t)
+        self._sample_stats(ph.name)
+        if self.on_tick is not None:
+            self.on_tick(self)
+        if not hold:
+            tk.plan_t += dt
+        return None
+
+    def _enter_phase(self, idx: int) -> None:
+        """Mark the start of phase ``idx`` (the report segments by this event)."""
+        ph = self.plan.phases[idx]
+        self.phase_index = idx
+        self._note(
+            "phase",
+            f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time {ph.t0_s:g} s",
+            name=ph.name,
+            index=idx,
+            t0_ns=now_ns(),
+            phase_kind=ph.kind,
+            plan_t0_s=ph.t0_s,
+            duration_s=ph.duration_s,
+            sets=list(ph.sets),
+        )
+
+    def _pace(self, tk: _Tick, stop: threading.Event) -> None:
+        """Sleep to the next tick; far behind (machine stalled): realign, do not burst."""
+        dt = self.plan.period_s
+        tk.next_tick += dt
+        sleep = tk.next_tick - time.monotonic()
+        if sleep > 0:
+            stop.wait(sleep)
+        else:
+            tk.late += 1
+            if sleep < -5 * dt:
+                tk.next_tick = time.monotonic()
 
     def _sample_stats(self, phase: str) -> None:
         view = self.client.view
