@@ -35,6 +35,7 @@ from mcap.records import (
 )
 
 from contract import wire
+from contract.errors import SmaError
 from logs import json_kernels as jk
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -44,7 +45,7 @@ RECORDER_META = "sma.recorder"  # metadata written by the recorder at clean shut
 RAW_META_KEY = "sma.raw"  # channel metadata marking raw (unknown key / invalid payload) channels
 
 
-class RecordingError(Exception):
+class RecordingError(SmaError):
     """A recording that cannot be read as asked; the message names the file and the reason."""
 
 

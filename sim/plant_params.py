@@ -63,10 +63,12 @@ from typing import Any
 
 import numpy as np
 
+from contract.errors import SmaError
+
 ENVIRONMENTS = ("still-air", "forced-air", "vacuum")
 
 
-class PlantParamsError(ValueError):
+class PlantParamsError(SmaError, ValueError):
     """A plant parameter file or value is invalid (message names file, key and value)."""
 
 

@@ -14,10 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
+from contract.errors import SmaError
+
 U_LIMIT_V = 7.0  # thesis: 7 V / 11 ohm = 636 mA < 660 mA wire limit
 
 
-class SignalError(ValueError):
+class SignalError(SmaError, ValueError):
     """An invalid signal specification (message says which argument and why)."""
 
 

@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from contract import wire
+from contract.errors import SmaError
 from contract.session import ZenohSettings
 
 BUNDLE_SCHEMA = "sma.security/1"
@@ -48,7 +49,7 @@ DECLARATIONS = (
 )
 
 
-class SecurityError(ValueError):
+class SecurityError(SmaError, ValueError):
     """A bad identity, fleet, or security bundle; the message names the file or value."""
 
 

@@ -12,11 +12,13 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from contract.errors import SmaError
+
 _HEADER_RE = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
 _SYNTAX_LINE_RE = re.compile(r"\(at line (\d+), column (\d+)\)")
 
 
-class ConfigFileError(ValueError):
+class ConfigFileError(SmaError, ValueError):
     """A fleet or plan file that cannot be used; the message reads ``file:line: key: why``."""
 
     def __init__(

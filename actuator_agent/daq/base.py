@@ -13,6 +13,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
+from contract.errors import SmaError
+
 BACKENDS = ("sim", "zenoh-sim", "nidaqmx")
 
 # fault names a reading can carry (the loop treats any of them as "do not trust the tension")
@@ -23,7 +25,7 @@ FAULT_RANGE = "sensor_out_of_range"
 FAULT_NOT_OPEN = "daq_not_open"
 
 
-class DaqError(RuntimeError):
+class DaqError(SmaError, RuntimeError):
     """A DAQ failure with context (backend, channel). ``fatal`` means retrying cannot help."""
 
     def __init__(self, message: str, *, fatal: bool = False) -> None:

@@ -27,7 +27,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from actuator_agent.hysteresis import maxwell_kernels as mk
-from actuator_agent.hysteresis.base import MODEL_SCHEMA_VERSION
+from actuator_agent.hysteresis.base import MODEL_SCHEMA_VERSION, check_model_dict, finite_x_rest
 
 _FIELDS = ("k_inc", "k_dec", "f_max", "f_min")
 
@@ -241,21 +241,10 @@ class MaxwellModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MaxwellModel:
-        """Inverse of ``to_dict``; ValueError naming the missing/bad key."""
-        if d.get("kind") != cls.KIND:
-            raise ValueError(f"maxwell: kind must be {cls.KIND!r}, got {d.get('kind')!r}")
-        if d.get("schema_version") != MODEL_SCHEMA_VERSION:
-            raise ValueError(
-                f"maxwell: unsupported schema_version {d.get('schema_version')!r} "
-                f"(this code reads {MODEL_SCHEMA_VERSION})"
-            )
-        for key in _FIELDS:
-            if key not in d:
-                raise ValueError(f"maxwell: missing key {key!r}")
-        x_rest = d.get("x_rest", 0.0)
-        if not isinstance(x_rest, int | float) or not math.isfinite(x_rest):
-            raise ValueError(f"maxwell: x_rest must be a finite number, got {x_rest!r}")
-        return cls(d["k_inc"], d["k_dec"], d["f_max"], d["f_min"], x_rest=float(x_rest))
+        """Inverse of ``to_dict``; ModelDictError (a ValueError) naming the missing/bad key."""
+        check_model_dict(d, cls.KIND, _FIELDS)
+        x_rest = finite_x_rest(d, cls.KIND)
+        return cls(d["k_inc"], d["k_dec"], d["f_max"], d["f_min"], x_rest=x_rest)
 
     def copy(self) -> MaxwellModel:
         """Independent copy with the same parameters and state."""

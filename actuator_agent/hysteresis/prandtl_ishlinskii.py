@@ -22,7 +22,12 @@ from typing import Any, ClassVar
 import numpy as np
 from numba import njit
 
-from actuator_agent.hysteresis.base import MODEL_SCHEMA_VERSION, InverseResult
+from actuator_agent.hysteresis.base import (
+    MODEL_SCHEMA_VERSION,
+    InverseResult,
+    check_model_dict,
+    finite_x_rest,
+)
 
 
 @njit(cache=True)
@@ -293,22 +298,10 @@ class PrandtlIshlinskiiModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PrandtlIshlinskiiModel:
-        """Inverse of ``to_dict``; ValueError naming the missing/bad key."""
-        if d.get("kind") != cls.KIND:
-            raise ValueError(
-                f"prandtl-ishlinskii: kind must be {cls.KIND!r}, got {d.get('kind')!r}"
-            )
-        if d.get("schema_version") != MODEL_SCHEMA_VERSION:
-            raise ValueError(
-                f"prandtl-ishlinskii: unsupported schema_version {d.get('schema_version')!r}"
-            )
-        for key in ("thresholds", "weights"):
-            if key not in d:
-                raise ValueError(f"prandtl-ishlinskii: missing key {key!r}")
-        x_rest = d.get("x_rest", 0.0)
-        if not isinstance(x_rest, int | float) or not math.isfinite(x_rest):
-            raise ValueError(f"prandtl-ishlinskii: x_rest must be a finite number, got {x_rest!r}")
-        return cls(d["thresholds"], d["weights"], x_rest=float(x_rest))
+        """Inverse of ``to_dict``; ModelDictError (a ValueError) naming the missing/bad key."""
+        check_model_dict(d, cls.KIND, ("thresholds", "weights"))
+        x_rest = finite_x_rest(d, cls.KIND)
+        return cls(d["thresholds"], d["weights"], x_rest=x_rest)
 
     def copy(self) -> PrandtlIshlinskiiModel:
         """Independent copy with the same parameters and state."""

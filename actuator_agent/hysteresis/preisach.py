@@ -25,7 +25,12 @@ from typing import Any, ClassVar
 import numpy as np
 
 from actuator_agent.hysteresis import preisach_kernels as pk
-from actuator_agent.hysteresis.base import MODEL_SCHEMA_VERSION, InverseResult
+from actuator_agent.hysteresis.base import (
+    MODEL_SCHEMA_VERSION,
+    InverseResult,
+    ModelDictError,
+    check_model_dict,
+)
 
 PARAM_NAMES = ("a", "h", "sigma1", "sigma2", "eta", "u_center")
 
@@ -241,23 +246,15 @@ class PreisachModel:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PreisachModel:
-        if d.get("kind") != cls.KIND:
-            raise ValueError(
-                f"PreisachModel.from_dict: kind must be 'preisach', got {d.get('kind')!r}"
-            )
-        if d.get("schema_version") != MODEL_SCHEMA_VERSION:
-            raise ValueError(
-                f"PreisachModel.from_dict: unsupported schema_version {d.get('schema_version')!r}"
-            )
+        """Inverse of ``to_dict``; ModelDictError (a ValueError) naming the missing/bad key."""
+        check_model_dict(d, cls.KIND, ("u_min", "u_max", "levels", *PARAM_NAMES))
         try:
             kw = {k: float(d[k]) for k in PARAM_NAMES}
             m = cls(u_min=float(d["u_min"]), u_max=float(d["u_max"]), levels=int(d["levels"]), **kw)
             if "x_rest" in d:
                 m.x_rest = float(d["x_rest"])
-        except KeyError as e:
-            raise ValueError(f"PreisachModel.from_dict: missing key {e.args[0]!r}") from None
         except (TypeError, ValueError) as e:
-            raise ValueError(f"PreisachModel.from_dict: {e}") from None
+            raise ModelDictError(f"{cls.KIND}: {e}") from None
         return m
 
     def copy(self) -> PreisachModel:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 from typing import Any
 
+from actuator_agent.hysteresis.base import ModelDictError, require_keys
 from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.maxwell_inverse import MaxwellInverse
 from actuator_agent.hysteresis.prandtl_ishlinskii import (
@@ -45,15 +46,15 @@ _register_preisach()
 
 
 def operator_from_dict(d: dict[str, Any]) -> Any:
-    """Build an operator from its dict form; ValueError naming an unknown or missing kind."""
+    """Build an operator from its dict form; ModelDictError (a ValueError) naming an unknown or
+    missing kind."""
     if not isinstance(d, dict):
-        raise ValueError(f"operator: expected an object, got {type(d).__name__}")
-    kind = d.get("kind")
-    if kind is None:
-        raise ValueError("operator: missing key 'kind'")
+        raise ModelDictError(f"operator: expected an object, got {type(d).__name__}")
+    require_keys(d, "operator", ("kind",))
+    kind = d["kind"]
     cls = OPERATORS.get(kind)
     if cls is None:
-        raise ValueError(f"operator: unknown kind {kind!r} (known: {sorted(OPERATORS)})")
+        raise ModelDictError(f"operator: unknown kind {kind!r} (known: {sorted(OPERATORS)})")
     return cls.from_dict(d)
 
 
@@ -61,5 +62,7 @@ def inverse_for(op: Any) -> Any:
     """A fresh streaming inverse of ``op`` (it copies the parameters; starts at rest)."""
     cls = INVERSES.get(getattr(op, "KIND", None))
     if cls is None:
-        raise ValueError(f"operator: no inverse registered for kind {getattr(op, 'KIND', None)!r}")
+        raise ModelDictError(
+            f"operator: no inverse registered for kind {getattr(op, 'KIND', None)!r}"
+        )
     return cls(op)

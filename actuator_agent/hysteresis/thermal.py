@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from actuator_agent.hysteresis.base import require_keys
+
 
 @dataclass(frozen=True)
 class ThermalParams:
@@ -53,10 +55,8 @@ class ThermalParams:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ThermalParams:
-        """Inverse of ``to_dict``; ValueError naming a missing key."""
-        for key in ("tau_s", "gain_c_per_v2", "ambient_c"):
-            if key not in d:
-                raise ValueError(f"thermal: missing key {key!r}")
+        """Inverse of ``to_dict``; ModelDictError (a ValueError) naming a missing key."""
+        require_keys(d, "thermal", ("tau_s", "gain_c_per_v2", "ambient_c"))
         return cls(float(d["tau_s"]), float(d["gain_c_per_v2"]), float(d["ambient_c"]))
 
 

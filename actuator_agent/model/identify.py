@@ -78,6 +78,7 @@ from actuator_agent.hysteresis.preisach import PreisachModel, dat_amplitude_thes
 from actuator_agent.hysteresis.thermal import ThermalParams
 from actuator_agent.model.records import Record
 from actuator_agent.model.set_model import SetModel
+from contract.errors import SmaError
 
 KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
 INPUTS = ("voltage", "temperature")
@@ -89,7 +90,7 @@ ETA_CANDIDATES = (0.7, 1.0, 1.5, 2.5)
 FIT_SAMPLES = 2000  # operator samples per fit (all records together) after decimation
 
 
-class IdentifyError(ValueError):
+class IdentifyError(SmaError, ValueError):
     """Identification cannot proceed (bad option, record unusable for this model)."""
 
 

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from contract.errors import SmaError
+
 REQUIRED = ("t_s", "voltage_v", "tension_n")
 OPTIONAL = ("temperature_c",)
 MIN_SAMPLES = 50
@@ -24,7 +26,7 @@ UNIFORM_RTOL = 1e-3  # relative period jitter accepted as uniform
 MAX_GAP_PERIODS = 5.0  # a step longer than this many median periods is a gap -> error
 
 
-class RecordError(ValueError):
+class RecordError(SmaError, ValueError):
     """A record that cannot be used, with the file and the reason in the message."""
 
 

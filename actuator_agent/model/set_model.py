@@ -39,6 +39,7 @@ from actuator_agent.hysteresis.lag import (
 )
 from actuator_agent.hysteresis.registry import operator_from_dict
 from actuator_agent.hysteresis.thermal import ThermalParams, decay, thermal_run, thermal_run_sens
+from contract.errors import SmaError
 
 SCHEMA = "sma.model/1"
 INPUT_KINDS = ("voltage", "temperature")
@@ -52,7 +53,7 @@ MAX_LAG_TAU_S = 86_400.0
 GAIN_BOUNDS_C_PER_V2 = (0.01, 200.0)
 
 
-class ModelFileError(ValueError):
+class ModelFileError(SmaError, ValueError):
     """A model file or dict that cannot be used (names the file/key and the problem)."""
 
 

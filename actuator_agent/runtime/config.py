@@ -23,6 +23,7 @@ from typing import Any
 
 from actuator_agent.control.controller import KINDS as CONTROLLER_KINDS
 from actuator_agent.daq.base import DaqConfig
+from contract.errors import SmaError
 from contract.session import ZenohSettings
 
 # zenoh's tokio runtimes (rx, tx, acceptor, app, net; 6 worker threads by default) folded
@@ -42,7 +43,7 @@ def use_lean_zenoh_runtime() -> None:
     os.environ.setdefault("ZENOH_RUNTIME", LEAN_ZENOH_RUNTIME)
 
 
-class ConfigError(ValueError):
+class ConfigError(SmaError, ValueError):
     """A configuration problem, with the file and key it came from."""
 
 
