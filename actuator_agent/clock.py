@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import time
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 
+@runtime_checkable
 class Clock(Protocol):
-    """Monotonic integer-nanosecond time plus a way to wait until a deadline."""
+    """Monotonic integer-nanosecond time plus a way to wait until a deadline.
+
+    What the loop, the node and the DAQ backends are given (``WallClock`` in an agent,
+    ``SimClock`` in tests), so none of them reads time itself.
+    """
 
     def now_ns(self) -> int: ...
 

@@ -14,8 +14,8 @@ from actuator_agent.daq.base import (
     DaqConfig,
     SensorCheck,
     clamp_voltage,
-    make_backend,
 )
+from actuator_agent.daq.registry import make_backend
 
 
 @given(

@@ -76,6 +76,9 @@ class SlowController:
     def reset(self):
         pass
 
+    def held_for(self, actual_s, written_v=None):
+        pass
+
     def update(self, sp, y, armed):
         self.clk.advance_ns(self.cost_ns)
         from actuator_agent.control.controller import ControlOutput

@@ -141,7 +141,8 @@ def run(**kw) -> None:
             fail(f"model file {cfg.model}: {e}")
 
     from actuator_agent.clock import WallClock
-    from actuator_agent.daq.base import DaqError, make_backend
+    from actuator_agent.daq.base import DaqError
+    from actuator_agent.daq.registry import make_backend
     from actuator_agent.runtime.config import use_lean_zenoh_runtime
     from actuator_agent.runtime.node import AgentNode
     from contract.session import open_session

@@ -79,6 +79,10 @@ KINDS = (
     "bang-bang",
 )
 
+#: Feedback gains used where an agent's config gives none (the runtime's ``default_gains``);
+#: how they were chosen and what they do on the default plant is in the README's results.
+DEFAULT_GAINS: dict[str, float] = {"kp_v_per_n": 0.8, "ki_v_per_ns": 0.5}
+
 #: What the feedforward's internal filter state follows: ``"own"`` = its own (clamped)
 #: output, so u_ff is the open-loop inverse of the reference, independent of the feedback
 #: (thesis Fig. 3.4); ``"applied"`` = the voltage really applied (FF + FB after the stage),
@@ -254,24 +258,16 @@ class ControllerConfig:
         return cls(**kw)
 
 
+@dataclass(slots=True)
 class ControlOutput:
-    """What one tick produced (the voltage is what the DAQ must write)."""
+    """What one tick produced, read directly by the loop (the voltage is what the DAQ must
+    write; ``faults`` are the law's and the output stage's fault names for this tick)."""
 
-    __slots__ = ("faults", "temperature_c", "u_fb_v", "u_ff_v", "voltage_v")
-
-    def __init__(
-        self,
-        voltage_v: float,
-        u_ff_v: float,
-        u_fb_v: float,
-        temperature_c: float,
-        faults: tuple[str, ...],
-    ) -> None:
-        self.voltage_v = voltage_v
-        self.u_ff_v = u_ff_v
-        self.u_fb_v = u_fb_v
-        self.temperature_c = temperature_c
-        self.faults = faults
+    voltage_v: float
+    u_ff_v: float
+    u_fb_v: float
+    temperature_c: float
+    faults: tuple[str, ...]
 
     def __repr__(self) -> str:
         return (
@@ -416,11 +412,7 @@ class Controller:
     def carry_thermal_state(self, other: Controller) -> None:
         """Start from ``other``'s wire temperature estimate and trip latch (a controller
         rebuilt by ``configure`` or after identification drives the same, maybe hot, wire)."""
-        a, b = self.stage, other.stage
-        if a.observer is not None and b.observer is not None:
-            a.observer.reset(b.observer.temperature_c)
-        a._tripped = b._tripped
-        a._hot_s = b._hot_s
+        self.stage.carry_thermal(other.stage.thermal_state())
 
     def update(self, setpoint_n: float, tension_n: float, armed: bool) -> ControlOutput:
         """One tick: the voltage for the next period. Never raises."""

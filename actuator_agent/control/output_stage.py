@@ -110,6 +110,20 @@ class OutputLimits:
         return cls(**d)
 
 
+@dataclass(frozen=True, slots=True)
+class ThermalState:
+    """The part of an output stage that follows the physical wire, not the control law.
+
+    A stage rebuilt for the same wire (``configure``, a new model after identification) takes
+    it over with :meth:`OutputStage.carry_thermal`: the wire may be hot, and a fresh observer
+    would start at ambient and let the next command overheat it.
+    """
+
+    temperature_c: float  # the observer's estimate (NaN without an observer)
+    tripped: bool  # the over-temperature cut is latched
+    hot_s: float  # how long the estimate has been at the limit
+
+
 _NO_FAULTS: tuple[str, ...] = ()
 _F_BAD = (FAULT_BAD_COMMAND,)
 _F_DERATE = (FAULT_THERMAL_DERATE,)
@@ -158,6 +172,18 @@ class OutputStage:
     def temperature_c(self) -> float:
         """The observer's wire temperature estimate (NaN without an observer)."""
         return self.observer.temperature_c if self.observer is not None else math.nan
+
+    def thermal_state(self) -> ThermalState:
+        """What a stage rebuilt for the same wire must start from (:meth:`carry_thermal`)."""
+        return ThermalState(self.temperature_c, self._tripped, self._hot_s)
+
+    def carry_thermal(self, state: ThermalState) -> None:
+        """Start from another stage's :class:`ThermalState` (same wire): its temperature
+        estimate (when both stages observe it), its trip latch and its time at the limit."""
+        if self.observer is not None and math.isfinite(state.temperature_c):
+            self.observer.reset(state.temperature_c)
+        self._tripped = bool(state.tripped)
+        self._hot_s = float(state.hot_s)
 
     def reset(self) -> None:
         """0 V, estimate back to ambient (use only when the wire is known to be cold)."""

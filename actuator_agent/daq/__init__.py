@@ -7,11 +7,12 @@ from actuator_agent.daq.base import (
     DaqError,
     DaqReading,
     clamp_voltage,
-    make_backend,
 )
+from actuator_agent.daq.registry import FACTORIES, make_backend
 
 __all__ = [
     "BACKENDS",
+    "FACTORIES",
     "DaqBackend",
     "DaqConfig",
     "DaqError",

@@ -15,6 +15,7 @@ from typing import Any
 
 from contract.errors import SmaError
 
+#: The backend names a config may give; :mod:`actuator_agent.daq.registry` maps each to its class.
 BACKENDS = ("sim", "zenoh-sim", "nidaqmx")
 
 # fault names a reading can carry (the loop treats any of them as "do not trust the tension")
@@ -210,25 +211,3 @@ class DaqBackend(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def make_backend(config: DaqConfig, *, clock: Any = None, session: Any = None) -> DaqBackend:
-    """Build the backend named by ``config.backend`` (not opened yet).
-
-    ``clock`` drives the in-process plant (sim); ``session`` is the zenoh session the
-    zenoh-sim backend publishes on. Imports are lazy so nidaqmx is loaded only when used.
-    """
-    config.validate()
-    if config.backend == "sim":
-        from actuator_agent.daq.sim import SimDaq
-
-        return SimDaq(config, clock=clock)
-    if config.backend == "zenoh-sim":
-        if session is None:
-            raise ValueError("the zenoh-sim DAQ backend needs a zenoh session")
-        from actuator_agent.daq.zenoh_sim import ZenohSimDaq
-
-        return ZenohSimDaq(config, session=session, clock=clock)
-    from actuator_agent.daq.nidaqmx_backend import NidaqmxDaq
-
-    return NidaqmxDaq(config, clock=clock)

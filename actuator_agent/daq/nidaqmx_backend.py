@@ -19,6 +19,7 @@ import time
 from types import SimpleNamespace
 from typing import Any
 
+from actuator_agent.clock import Clock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
     FAULT_READ_ERROR,
@@ -59,7 +60,7 @@ class NidaqmxDaq(DaqBackend):
 
     name = "nidaqmx"
 
-    def __init__(self, config: DaqConfig, clock: Any = None) -> None:
+    def __init__(self, config: DaqConfig, clock: Clock | None = None) -> None:
         super().__init__(config)
         if config.calib_offset_v is None or config.calib_n_per_v is None:
             raise DaqError(

@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from actuator_agent.clock import WallClock
+from actuator_agent.clock import Clock, WallClock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
     FAULT_READ_ERROR,
@@ -38,7 +38,7 @@ class SimDaq(DaqBackend):
 
     name = "sim"
 
-    def __init__(self, config: DaqConfig, clock: Any = None, plant: Any = None) -> None:
+    def __init__(self, config: DaqConfig, clock: Clock | None = None, plant: Any = None) -> None:
         super().__init__(config)
         self.clock = clock or WallClock()
         self.plant = plant

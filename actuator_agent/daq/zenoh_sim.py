@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any
 
 import zenoh
 
-from actuator_agent.clock import WallClock
+from actuator_agent.clock import Clock, WallClock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
     FAULT_STALE,
@@ -35,7 +34,9 @@ class ZenohSimDaq(DaqBackend):
 
     name = "zenoh-sim"
 
-    def __init__(self, config: DaqConfig, session: zenoh.Session, clock: Any = None) -> None:
+    def __init__(
+        self, config: DaqConfig, session: zenoh.Session, clock: Clock | None = None
+    ) -> None:
         super().__init__(config)
         self.session = session
         self.clock = clock or WallClock()

@@ -6,7 +6,6 @@ form; ``inverse_for(op)`` returns the matching streaming inverse (``step``/``res
 
 from __future__ import annotations
 
-import importlib.util
 from typing import Any
 
 from actuator_agent.hysteresis.base import ModelDictError, require_keys
@@ -16,33 +15,18 @@ from actuator_agent.hysteresis.prandtl_ishlinskii import (
     PrandtlIshlinskiiInverse,
     PrandtlIshlinskiiModel,
 )
+from actuator_agent.hysteresis.preisach import PreisachInverse, PreisachModel
 
 OPERATORS: dict[str, type] = {
     MaxwellModel.KIND: MaxwellModel,
     PrandtlIshlinskiiModel.KIND: PrandtlIshlinskiiModel,
+    PreisachModel.KIND: PreisachModel,
 }
 INVERSES: dict[str, type] = {
     MaxwellModel.KIND: MaxwellInverse,
     PrandtlIshlinskiiModel.KIND: PrandtlIshlinskiiInverse,
+    PreisachModel.KIND: PreisachInverse,
 }
-
-
-def _register_preisach() -> None:
-    """ENGINEER 2 (PREISACH): PreisachModel / PreisachInverse are registered HERE.
-
-    The import is conditional so this registry works before preisach.py exists; once the
-    module exists, an error inside it is raised (not hidden). preisach.py must not import this
-    registry at module level (circular import).
-    """
-    if importlib.util.find_spec("actuator_agent.hysteresis.preisach") is None:
-        return
-    from actuator_agent.hysteresis.preisach import PreisachInverse, PreisachModel
-
-    OPERATORS[PreisachModel.KIND] = PreisachModel  # ENGINEER 2: Preisach registration line
-    INVERSES[PreisachModel.KIND] = PreisachInverse
-
-
-_register_preisach()
 
 
 def operator_from_dict(d: dict[str, Any]) -> Any:

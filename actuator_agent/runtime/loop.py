@@ -22,10 +22,12 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
+from actuator_agent.clock import Clock
+from actuator_agent.control.controller import ControlOutput
 from actuator_agent.daq.base import DaqBackend, DaqReading
 from actuator_agent.runtime.lifecycle import Failure, Lifecycle, Mode, Transition
 
@@ -41,7 +43,9 @@ class ControllerLike(Protocol):
 
     def reset(self) -> None: ...
 
-    def update(self, setpoint_n: float, tension_n: float, armed: bool) -> Any: ...
+    def update(self, setpoint_n: float, tension_n: float, armed: bool) -> ControlOutput: ...
+
+    def held_for(self, actual_s: float, written_v: float | None = None) -> None: ...
 
 
 class OpenLoopSource(Protocol):
@@ -134,7 +138,7 @@ class ControlLoop:
         self,
         daq: DaqBackend,
         controller: ControllerLike,
-        clock: Any,
+        clock: Clock,
         config: LoopConfig | None = None,
         *,
         lifecycle: Lifecycle | None = None,
@@ -215,9 +219,7 @@ class ControlLoop:
         t_ns = self.clock.now_ns()
         if self._prev_tick_ns is not None:
             # the last write was held until now, however late this tick is (thermal estimate)
-            held = getattr(self.controller, "held_for", None)
-            if held is not None:
-                held((t_ns - self._prev_tick_ns) / 1e9, self._last_written_v)
+            self.controller.held_for((t_ns - self._prev_tick_ns) / 1e9, self._last_written_v)
         self._prev_tick_ns = t_ns
         if self.before_tick is not None:
             try:
@@ -230,12 +232,12 @@ class ControlLoop:
         self._watch_reading(reading)
         mode = self.lifecycle.mode
         sp = self.setpoint_n
-        out = None
+        out: ControlOutput | None = None
         voltage = 0.0
         if mode is Mode.ACTIVE and reading.ok and sp is not None:
             out = self.controller.update(sp, reading.tension_n, True)
-            bad = [f for f in getattr(out, "faults", ()) if f in self.config.safe_on_faults]
-            u = float(getattr(out, "voltage_v", 0.0))
+            bad = [f for f in out.faults if f in self.config.safe_on_faults]
+            u = out.voltage_v
             if bad or not math.isfinite(u):
                 self.go_safe(bad[0] if bad else "nonfinite", f"controller fault {bad or u}")
                 voltage = 0.0
@@ -261,9 +263,7 @@ class ControlLoop:
         self._last_written_v = written
         if self.lifecycle.mode is Mode.IDENTIFYING and self.open_loop is not None:
             self.open_loop.record(t_ns, written, reading)
-        faults = tuple(reading.faults) + tuple(
-            getattr(out, "faults", ()) if out is not None else ()
-        )
+        faults = tuple(reading.faults) + (out.faults if out is not None else ())
         rec = TickRecord(
             t_ns=t_ns,
             mode=self.lifecycle.mode.value,
@@ -271,9 +271,9 @@ class ControlLoop:
             tension_n=reading.tension_n,
             raw_v=reading.raw_v,
             voltage_v=written,
-            u_ff_v=float(getattr(out, "u_ff_v", 0.0)) if out is not None else 0.0,
-            u_fb_v=float(getattr(out, "u_fb_v", 0.0)) if out is not None else 0.0,
-            temperature_c=float(getattr(out, "temperature_c", 0.0)) if out is not None else 0.0,
+            u_ff_v=out.u_ff_v if out is not None else 0.0,
+            u_fb_v=out.u_fb_v if out is not None else 0.0,
+            temperature_c=out.temperature_c if out is not None else 0.0,
             faults=faults,
             reading_ok=reading.ok,
         )

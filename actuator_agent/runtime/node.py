@@ -46,7 +46,9 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent.clock import WallClock
+from actuator_agent.clock import Clock, WallClock
+from actuator_agent.control.controller import DEFAULT_GAINS
+from actuator_agent.control.output_stage import OutputStage
 from actuator_agent.daq.base import DaqBackend, DaqError
 from actuator_agent.runtime.config import AgentConfig
 from actuator_agent.runtime.lifecycle import Mode
@@ -64,11 +66,13 @@ def _finite(x: float, lo: float, hi: float, default: float = 0.0) -> float:
 
 
 def _carry_thermal(new: Any, old: Any) -> None:
-    """A rebuilt controller keeps the old one's wire temperature estimate (the wire may be
-    hot; a fresh observer would start at ambient and let the next command overheat it)."""
-    carry = getattr(new, "carry_thermal_state", None)
-    if carry is not None and hasattr(old, "stage"):
-        carry(old)
+    """A rebuilt controller keeps the old one's wire temperature estimate and trip latch (the
+    wire may be hot; a fresh observer would start at ambient and let the next command overheat
+    it), through the output stage's public :class:`ThermalState` carry-over. An injected
+    controller without an output stage has nothing to carry."""
+    src, dst = getattr(old, "stage", None), getattr(new, "stage", None)
+    if isinstance(src, OutputStage) and isinstance(dst, OutputStage):
+        dst.carry_thermal(src.thermal_state())
 
 
 def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any, str]:
@@ -90,21 +94,9 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     return Controller(ControllerConfig.from_dict(d), model, period_s), note
 
 
-# Used only when neither the config nor the control package gives gains. Measured on the
-# default simulated plant at 100 Hz (6 N hold, 60 s): command std 0.016 V (bound 0.1 V),
-# within 0.3 N of the setpoint 2.6 s after a step from rest.
-FALLBACK_GAINS = {"kp_v_per_n": 0.8, "ki_v_per_ns": 0.5}
-
-
 def default_gains() -> dict[str, float]:
-    """Tuned feedback gains shipped by the control package (``controller.DEFAULT_GAINS``),
-    else :data:`FALLBACK_GAINS`."""
-    from actuator_agent.control import controller
-
-    g = getattr(controller, "DEFAULT_GAINS", None)
-    if isinstance(g, dict) and g:
-        return dict(g)
-    return dict(FALLBACK_GAINS)
+    """The feedback gains used where the config gives none (``controller.DEFAULT_GAINS``)."""
+    return dict(DEFAULT_GAINS)
 
 
 @dataclass
@@ -123,7 +115,7 @@ class AgentNode:
         cfg: AgentConfig,
         session: zenoh.Session,
         daq: DaqBackend,
-        clock: Any | None = None,
+        clock: Clock | None = None,
         *,
         model: Any = None,
         model_path: str | None = None,
