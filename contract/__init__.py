@@ -3,8 +3,11 @@
 It sits at the bottom of the import graph (it imports no other package of the project), so the
 agent, the simulator, the supervisor and the recorder all speak one definition:
 
-- :mod:`contract.wire`: key expressions, message types, schema version, encode/decode/validate,
-  JSON Schemas;
+- :mod:`contract.wire`: the public facade of the wire contract, re-exporting
+  :mod:`contract.keys` (key expressions, wildcards included), :mod:`contract.messages` (msgspec
+  Structs, schema version, bounds) and :mod:`contract.codec` (encode/decode/validate, JSON
+  Schemas, ``WireError``);
+- :mod:`contract.errors`: ``SmaError``, the root of the project's own errors;
 - :mod:`contract.session`: zenoh session settings (loopback-safe, no multicast);
 - :mod:`contract.cli`: the click plumbing shared by the console scripts.
 """

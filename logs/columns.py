@@ -9,7 +9,6 @@ that fail validation are counted per topic and left out; raw channels are skippe
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from collections import deque
@@ -54,28 +53,26 @@ class _Spec:
             {},
             {},
         )
-        fields = dataclasses.fields(wire.MESSAGE_TYPES[msg_type])
+        fields = wire.field_specs(msg_type)
         for f in fields:
-            t = f.type if isinstance(f.type, str) else f.type.__name__
-            meta = f.metadata
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            if f.required:
                 required.add(f.name)
-            elif f.default is not dataclasses.MISSING:
+            elif f.kind != "list":
                 defaults[f.name] = f.default
-            if t == "int":
+            if f.kind == "int":
                 ints.append(f.name)
-            elif t == "float":
+            elif f.kind == "float":
                 floats.append(f.name)
-            elif t == "str" and "enum" in meta:
-                enums[f.name] = tuple(meta["enum"])
-            elif t == "str":
+            elif f.kind == "enum":
+                enums[f.name] = f.enum
+            elif f.kind == "str":
                 strs.append(f.name)
-            elif t == "list":
+            elif f.kind == "list":
                 lists.append(f.name)
             else:
-                raise ValueError(f"{msg_type}.{f.name}: type {t} has no fast path")
-            if "min" in meta or "max" in meta:
-                bounds[f.name] = (meta.get("min"), meta.get("max"))
+                raise ValueError(f"{msg_type}.{f.name}: type {f.kind} has no fast path")
+            if f.lo is not None or f.hi is not None:
+                bounds[f.name] = (f.lo, f.hi)
         keys = ["schema", *(f.name for f in fields)]  # wire.encode's order: one compare per key
         return cls(
             msg_type,

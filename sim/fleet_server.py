@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from contract import fastenc, wire
+from contract import wire
 
 
 @dataclass
@@ -272,14 +272,16 @@ class FleetServer:
         for i in ids.tolist():
             self._ai_seq[i] += 1
             try:
-                payload = fastenc.daq_ai_json(
-                    i,
-                    int(self._ai_seq[i]),
-                    t_ns,
-                    min(max(float(g[i]), -100.0), 100.0),
-                    min(max(float(tens[i]), -1e6), 1e6),
-                    min(max(float(temps[i]), -300.0), 5000.0),
-                    sorted(self.fleet.faults(i)),
+                payload = wire.encode(
+                    wire.DaqAi.clamped(
+                        set_id=i,
+                        seq=int(self._ai_seq[i]),
+                        t_ns=t_ns,
+                        gauge_v=float(g[i]),
+                        true_tension_n=float(tens[i]),
+                        true_temperature_c=float(temps[i]),
+                        faults=sorted(self.fleet.faults(i)),
+                    )
                 )
                 self._pub_ai[i].put(payload)
                 self.counters["ai_sent"] += 1

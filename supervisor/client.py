@@ -8,10 +8,8 @@ supervisor never reuses a number an agent has already seen (agents drop stale se
 Message timestamps (``t_ns``) are wall-clock nanoseconds (``time.time_ns()``), the clock every
 process on the fleet shares; ages and deadlines inside the supervisor use the monotonic clock.
 
-Setpoints are encoded by :func:`contract.fastenc.setpoint_json` (byte-identical to
-``wire.encode``, a quarter of its cost): 20 of them per plan tick through ``wire.encode`` cost
-~1.3 ms of supervisor CPU (measured, bench_supervisor), CPU that the 20 woken agents and the
-router need at that moment on a 2-core host.
+Setpoints are encoded by :func:`contract.wire.encode` (msgspec, validated): a setpoint with
+NaN or an out-of-range tension raises :class:`~contract.wire.WireError` and is not sent.
 """
 
 from __future__ import annotations
@@ -24,7 +22,6 @@ from typing import Any
 import zenoh
 
 from contract import wire
-from contract.fastenc import setpoint_json
 from contract.session import ZenohSettings, make_config
 from supervisor.fleet_view import Change, FleetView
 
@@ -136,9 +133,15 @@ class SupervisorClient:
         """Publish one setpoint; returns its sequence number. ``t_ns`` is stamped before the
         encoding, so a receiver's ``rx - t_ns`` covers encode + put + delivery."""
         seq = self._next(self._sp_seq, set_id)
-        payload = setpoint_json(
-            self.fleet, set_id, seq, now_ns(), float(tension_n), max(0, int(plan_t_ns))
+        msg = wire.Setpoint(
+            fleet=self.fleet,
+            set_id=set_id,
+            seq=seq,
+            t_ns=now_ns(),
+            tension_n=float(tension_n),
+            plan_t_ns=max(0, int(plan_t_ns)),
         )
+        payload = wire.encode(msg)
         self._sp_pub[set_id].put(payload)
         return seq
 

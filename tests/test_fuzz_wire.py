@@ -9,10 +9,11 @@ a message that satisfies the contract (re-encodes, numbers finite and in bounds)
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 
+import jsonschema
+import msgspec
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -95,14 +96,15 @@ def check_valid(msg: wire.Message) -> None:
     """A message that decoded must satisfy the contract completely."""
     data = wire.encode(msg)  # re-validates
     assert len(data) <= wire.MAX_PAYLOAD_BYTES or msg.TYPE == "membrane_state"
-    for f in dataclasses.fields(msg):
+    for f in wire.field_specs(type(msg)):
         v = getattr(msg, f.name)
         if isinstance(v, float):
             assert math.isfinite(v)
-            lo, hi = f.metadata.get("min", -math.inf), f.metadata.get("max", math.inf)
+            lo = -math.inf if f.lo is None else f.lo
+            hi = math.inf if f.hi is None else f.hi
             assert lo <= v <= hi, (f.name, v)
-        if isinstance(v, int) and not isinstance(v, bool) and "max" in f.metadata:
-            assert f.metadata.get("min", -math.inf) <= v <= f.metadata["max"], (f.name, v)
+        if isinstance(v, int) and not isinstance(v, bool) and f.hi is not None:
+            assert (-math.inf if f.lo is None else f.lo) <= v <= f.hi, (f.name, v)
 
 
 def decode_or_reject(msg_type: str, payload: bytes) -> wire.Message | None:
@@ -172,7 +174,7 @@ def test_huge_payload_rejected_before_parsing():
 
 def test_nan_inf_and_huge_numbers_rejected_in_every_float_field():
     for msg_type, msg in VALID.items():
-        for f in dataclasses.fields(msg):
+        for f in wire.field_specs(type(msg)):
             if not isinstance(getattr(msg, f.name), float):
                 continue
             for bad in ("NaN", "Infinity", "-Infinity", "1e999", "1e308"):
@@ -218,7 +220,7 @@ def test_decode_for_key_wrong_keys_sets_and_fleets(key, msg_type, set_id):
     """Unknown set ids and wrong fleet names never decode under another set's key."""
     msg = VALID[msg_type]
     if hasattr(msg, "set_id"):
-        msg = dataclasses.replace(msg, set_id=set_id)
+        msg = msgspec.structs.replace(msg, set_id=set_id)
     payload = wire.encode(msg)
     try:
         got = wire.decode_for_key(key, payload)
@@ -232,3 +234,45 @@ def test_decode_for_key_wrong_keys_sets_and_fleets(key, msg_type, set_id):
     if hasattr(got, "fleet"):
         assert got.fleet == info.fleet
     check_valid(got)
+
+
+# --------------------------------------------------------------------------- JSON Schema agreement
+
+_VALIDATORS = {
+    t: jsonschema.Draft202012Validator(wire.json_schema(t)) for t in sorted(wire.MESSAGE_TYPES)
+}
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(msg_type=st.sampled_from(sorted(VALID)), muts=st.lists(mutation, min_size=0, max_size=4))
+@example(msg_type="setpoint", muts=[("replace", 3, 1.0)])  # an integral float in an int field
+@example(msg_type="state", muts=[("replace", 4, "armed")])
+def test_msgspec_and_the_json_schema_agree(msg_type, muts):
+    """The MCAP channel schema accepts exactly what the decoder accepts (strict JSON inputs)."""
+    d = VALID[msg_type].to_dict()
+    names = sorted(d)
+    for op, a, b in muts:
+        if op == "drop":
+            d.pop(names[a % len(names)], None)
+        elif op == "replace":
+            d[names[a % len(names)]] = b
+        elif op == "add":
+            d[a] = b
+        else:
+            d["schema"] = b
+    try:
+        raw = json.dumps(d, allow_nan=False).encode()
+    except (ValueError, OverflowError):
+        return  # not JSON: nothing for a JSON Schema to say
+    try:
+        wire.decode(msg_type, raw)
+        reason = ""
+    except wire.WireError as e:
+        reason = e.reason
+    valid = _VALIDATORS[msg_type].is_valid(json.loads(raw))
+    if valid and reason:
+        # JSON Schema's "integer" admits 1.0 (JSON has one number type); the contract, like
+        # Python's json types, does not. That is the one permitted difference.
+        assert "must be an integer, got float" in reason, (msg_type, reason, raw[:300])
+        return
+    assert valid == (not reason), (msg_type, reason, raw[:300])

@@ -1,5 +1,5 @@
 """SupervisorClient send path: setpoints published over real zenoh (the encoder itself is
-tested in test_fastenc.py)."""
+tested in test_wire_encode.py)."""
 
 from __future__ import annotations
 

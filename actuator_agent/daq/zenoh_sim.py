@@ -27,7 +27,7 @@ from actuator_agent.daq.base import (
     SensorCheck,
 )
 from actuator_agent.daq.sim import plant_faults_to_reading
-from contract import fastenc, wire
+from contract import wire
 
 
 class ZenohSimDaq(DaqBackend):
@@ -93,7 +93,14 @@ class ZenohSimDaq(DaqBackend):
         if self._pub is None:
             return
         self._seq += 1
-        payload = fastenc.daq_ao_json(self.config.set_id, self._seq, self.clock.now_ns(), voltage_v)
+        payload = wire.encode(
+            wire.DaqAo(
+                set_id=self.config.set_id,
+                seq=self._seq,
+                t_ns=self.clock.now_ns(),
+                voltage_v=voltage_v,
+            )
+        )
         try:
             self._pub.put(payload)
         except Exception as e:

@@ -51,16 +51,10 @@ from actuator_agent.daq.base import DaqBackend, DaqError
 from actuator_agent.runtime.config import AgentConfig
 from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import ControlLoop, LoopConfig, TickRecord
-from contract import fastenc, wire
+from contract import wire
 
 REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not published
 STATE_QUEUE_LEN = 512  # State messages buffered for the publisher (5 s at 100 Hz)
-
-
-def _finite(x: float, lo: float, hi: float, default: float = 0.0) -> float:
-    if not isinstance(x, (int, float)) or not math.isfinite(x):
-        return default
-    return min(max(float(x), lo), hi)
 
 
 def _carry_thermal(new: Any, old: Any) -> None:
@@ -323,22 +317,25 @@ class AgentNode:
         if st.ticks % self.cfg.state_every:
             return
         self._state_seq += 1
-        payload = fastenc.state_json(
-            self.fleet,
-            self.set_id,
-            self._state_seq,
-            self.stamp_ns(),
-            rec.mode,
-            _finite(rec.setpoint_n, 0.0, wire.MAX_TENSION_N),
-            _finite(rec.tension_n, -1e6, 1e6),
-            _finite(rec.voltage_v, 0.0, wire.MAX_VOLTAGE_V),
-            _finite(rec.u_ff_v, -1e3, 1e3),
-            _finite(rec.u_fb_v, -1e3, 1e3),
-            _finite(rec.temperature_c, -300.0, 5000.0),
-            [f[:200] for f in dict.fromkeys(rec.faults)][:32],
-            st.missed_deadlines,
-            self.rejected_inputs,
-            max(self._sp.seq, 0),
+        # the record holds measurements: State.clamped forces them into the contract's bounds
+        payload = wire.encode(
+            wire.State.clamped(
+                fleet=self.fleet,
+                set_id=self.set_id,
+                seq=self._state_seq,
+                t_ns=self.stamp_ns(),
+                mode=rec.mode,
+                setpoint_n=rec.setpoint_n,
+                tension_n=rec.tension_n,
+                voltage_v=rec.voltage_v,
+                u_ff_v=rec.u_ff_v,
+                u_fb_v=rec.u_fb_v,
+                temperature_c=rec.temperature_c,
+                faults=dict.fromkeys(rec.faults),
+                missed_deadlines=st.missed_deadlines,
+                rejected_inputs=self.rejected_inputs,
+                setpoint_seq=max(self._sp.seq, 0),
+            )
         )
         if len(self._states) >= STATE_QUEUE_LEN:
             self.state_dropped += 1  # the publisher fell behind: count, never wait

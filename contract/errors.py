@@ -1,0 +1,2 @@
+class SmaError(Exception):
+    """Root of every error this project raises on purpose."""
