@@ -69,10 +69,10 @@ def test_ao_ai_and_staleness(sessions):
     wait_for(lambda: d.ai_received == 3, 5, "an old sample arriving late")
     r = d.read()
     assert not r.ok and FAULT_STALE in r.faults
-    ai(4, 3.25, age_s=0.1)  # 0.1 s old on arrival: fresh for another 0.15 s
+    ai(4, 3.25)  # fresh on arrival, then ages on the agent's clock
     wait_for(lambda: d.ai_received == 4, 5, "a recent sample")
     assert d.read().ok
-    clk.advance_ns(200_000_000)
+    clk.advance_ns(300_000_000)
     assert not d.read().ok
     d.close()
     wait_for(lambda: ao[-1:] == [0.0], 5, "0 V on close")
