@@ -133,6 +133,68 @@ def test_supervisor_lost_every_agent_at_0v(procs, fleet, how):
     procs.stop(sup)
 
 
+@pytest.fixture
+def slow_watchdog_fleet(procs, tmp_path):
+    """The fleet fixture with a 30 s setpoint timeout: only the supervisor's token can
+    bring the agents to 0 V within the 1.5 s budget."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router = _start_router(procs, ep)
+    lim = (
+        "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0, "
+        "setpoint_timeout_s = 30.0 }"
+    )
+    ff = write_fleet(tmp_path / "fleet.toml", FLEET, IDS, [ep], extra_set=lim)
+    plan = write_plan(tmp_path / "plan.toml", len(IDS))
+    agents = {
+        i: procs.start("sma-agent", "run", "--config", str(ff), "--set-id", str(i), name=f"agent{i}")
+        for i in IDS
+    }  # fmt: skip
+    obs = Observer(FLEET, [ep])
+    try:
+        wait(lambda: all(obs.last(i) for i in IDS), 90, "state from every agent")
+
+        class F:
+            pass
+
+        f = F()
+        f.ep, f.router, f.fleet_file, f.plan, f.agents, f.obs = ep, router, ff, plan, agents, obs
+        yield f
+    finally:
+        obs.close()
+
+
+def test_supervisor_sigstop_while_others_hold_tokens_every_agent_at_0v(procs, slow_watchdog_fleet):
+    """Issue 16: a second supervisor token (the plain key, as the launcher used to hold, and a
+    forged one with an instance id) no longer hides the loss of the supervisor the agents
+    follow: they watch the token of the session that armed them (the setpoint timeout here
+    is 30 s, so nothing else could bring them to 0 V in time)."""
+    f = slow_watchdog_fleet
+    sup = _supervisor(procs, f, "--arm")
+    wait(lambda: _all_tracking(f), 60, f"every set tracking ({procs.log(sup)[-400:]})")
+    live = f.obs.session.liveliness()
+    others = [
+        live.declare_token(wire.supervisor_alive_key(FLEET)),
+        live.declare_token(wire.supervisor_alive_key(FLEET, "0123456789abcdef")),
+    ]
+    try:
+        time.sleep(1.0)
+        assert _all_tracking(f)
+        t0 = time.monotonic()
+        os.kill(sup.pid, signal.SIGSTOP)
+        wait(lambda: all(f.obs.first_zero_after(i, t0) is not None for i in IDS), 10, "0 V")
+        det = {i: round(f.obs.first_zero_after(i, t0), 3) for i in IDS}
+        _report("supervisor SIGSTOP, two other tokens held", {"zero_v_s": det})
+        assert max(det.values()) < WATCHDOG_S, det
+        for i in IDS:
+            late = [x for x in f.obs.since(i, t0 + det[i] + 0.01) if x.state.voltage_v != 0.0]
+            assert not late, f"set {i} energised again after going safe"
+    finally:
+        os.kill(sup.pid, signal.SIGCONT)
+        for t in others:
+            t.undeclare()
+    procs.stop(sup)
+
+
 def test_router_restart_agents_end_safe_and_rejoin(procs, fleet):
     f = fleet
     sup = _supervisor(procs, f, "--arm")
