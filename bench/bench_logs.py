@@ -61,9 +61,13 @@ class _RouterCount:
 
         import zenoh
 
+        from contract import wire
+
         self.count = 0
         self._stop = threading.Event()
-        self._sub = router.declare_subscriber("sma/demo/**", zenoh.handlers.FifoChannel(1 << 20))
+        self._sub = router.declare_subscriber(
+            wire.all_keys("demo"), zenoh.handlers.FifoChannel(1 << 20)
+        )
         self._h = self._sub.handler
         self._t = threading.Thread(target=self._run, name="router-count", daemon=True)
         self._t.start()

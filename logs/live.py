@@ -19,7 +19,9 @@ import rerun as rr
 from contract import wire
 from logs import rerun_convert as rc
 
-STATE_COLS = ("t_ns", "setpoint_n", "tension_n", "voltage_v", "u_ff_v", "u_fb_v", "temperature_c")
+# the numeric State fields of the view (mode is sent as its index, see _flush)
+_KINDS = {f.name: f.kind for f in wire.field_specs(wire.State)}
+STATE_COLS = tuple(c for c in rc.STATE_FIELDS if _KINDS[c] in ("int", "float"))
 
 
 @dataclass

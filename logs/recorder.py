@@ -206,7 +206,7 @@ class Recorder:
 
     def query_models(self, session: Any) -> None:
         """Ask every agent's model queryable and attach the replies (one per set)."""
-        sel = f"{wire.fleet_prefix(self.cfg.fleet)}/set/*/model"
+        sel = wire.all_model_keys(self.cfg.fleet)
         try:
             replies = session.get(sel, timeout=self.cfg.model_timeout_s)
             for r in replies:

@@ -36,7 +36,10 @@ STATE_SERIES = {  # entity leaf -> (column, colour)
     "temperature": ("temperature_c", (140, 86, 75)),
     "mode": ("mode", (127, 127, 127)),
 }
-STATE_FIELDS = ("t_ns", *(c for c, _ in STATE_SERIES.values() if c != "error_n"))
+# the State fields a view loads: t_ns and every plotted column that is a wire.State field
+# (error_n is derived); the names come from the Struct, so a renamed field fails here
+STATE_FIELDS = ("t_ns", *(c for c, _ in STATE_SERIES.values() if c in wire.State.__struct_fields__))
+assert set(STATE_FIELDS) | {"error_n"} >= {c for c, _ in STATE_SERIES.values()}
 HYST_WINDOW_S = 1.0
 LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
 

@@ -196,7 +196,7 @@ class FleetServer:
             for i in range(self.cfg.n_sets)
         ]
         self._pub_mem = s.declare_publisher(wire.membrane_state_key(f))
-        self._sub = s.declare_subscriber(f"{wire.fleet_prefix(f)}/set/*/daq/ao", self._on_ao)
+        self._sub = s.declare_subscriber(wire.all_daq_ao_keys(f), self._on_ao)
         self.worker = worker
 
     def _on_ao(self, sample: zenoh.Sample) -> None:

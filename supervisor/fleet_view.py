@@ -98,13 +98,12 @@ class FleetView:
         self._event_listeners: list[Callable[[wire.Event], None]] = []
         self.membrane: wire.MembraneState | None = None
         self.unknown_messages = 0
-        pre = wire.fleet_prefix(fleet)
         self._subs = [
             session.liveliness().declare_subscriber(
-                f"{pre}/alive/agent/*", self._on_token, history=True
+                wire.all_agent_alive_keys(fleet), self._on_token, history=True
             ),
-            session.declare_subscriber(f"{pre}/set/*/state", self._on_state),
-            session.declare_subscriber(f"{pre}/set/*/event", self._on_event),
+            session.declare_subscriber(wire.all_state_keys(fleet), self._on_state),
+            session.declare_subscriber(wire.all_event_keys(fleet), self._on_event),
             session.declare_subscriber(wire.membrane_state_key(fleet), self._on_membrane),
         ]
         self._stop = threading.Event()

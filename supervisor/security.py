@@ -111,9 +111,8 @@ def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> 
 
 def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
     """The allow rules of one identity (ingress = what it may send, egress = may receive)."""
-    p = wire.fleet_prefix(fleet)
     n = ident.name
-    everything = [f"{p}/**"]
+    everything = [wire.all_keys(fleet)]
     # declarations are routing metadata: every member may learn them (write-side filtering
     # in clients needs to see remote subscribers), none may send them beyond its rights
     rules = [_rule(f"{n}-decl-out", "egress", DECLARATIONS, everything)]
@@ -123,7 +122,11 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [f"{p}/set/*/setpoint", f"{p}/set/*/cmd", wire.supervisor_event_key(fleet)],
+                [
+                    wire.all_setpoint_keys(fleet),
+                    wire.all_cmd_keys(fleet),
+                    wire.supervisor_event_key(fleet),
+                ],
             ),
             _rule(
                 f"{n}-token-in", "ingress", ["liveliness_token"], [wire.supervisor_alive_key(fleet)]
@@ -133,9 +136,9 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-live-in",
                 "ingress",
                 ["declare_liveliness_subscriber", "liveliness_query"],
-                [f"{p}/alive/**"],
+                [wire.all_alive_keys(fleet)],
             ),
-            _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
+            _rule(f"{n}-query-in", "ingress", ["query"], [wire.all_model_keys(fleet)]),
             _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
         ]
     elif ident.role == "agent":
@@ -184,9 +187,9 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-live-in",
                 "ingress",
                 ["declare_liveliness_subscriber", "liveliness_query"],
-                [f"{p}/alive/**"],
+                [wire.all_alive_keys(fleet)],
             ),
-            _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
+            _rule(f"{n}-query-in", "ingress", ["query"], [wire.all_model_keys(fleet)]),
             _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
         ]
     elif ident.role == "fleet-sim":
@@ -195,10 +198,10 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [f"{p}/set/*/daq/ai", wire.membrane_state_key(fleet)],
+                [wire.all_daq_ai_keys(fleet), wire.membrane_state_key(fleet)],
             ),
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], [f"{p}/set/*/daq/ao"]),
-            _rule(f"{n}-data-out", "egress", ["put"], [f"{p}/set/*/daq/ao"]),
+            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], [wire.all_daq_ao_keys(fleet)]),
+            _rule(f"{n}-data-out", "egress", ["put"], [wire.all_daq_ao_keys(fleet)]),
         ]
     else:  # pragma: no cover - Identity is only built by this module
         raise SecurityError(f"unknown role {ident.role!r}")

@@ -115,3 +115,53 @@ def test_key_and_body_must_agree() -> None:
     with pytest.raises(wire.WireError, match="does not match key"):
         wire.decode_for_key(wire.setpoint_key("f2", 3), raw)
     assert wire.decode_for_key(wire.setpoint_key("f1", 3), raw) == EXAMPLES[0]
+
+
+def test_wildcard_keys_select_exactly_their_topic() -> None:
+    """Each wildcard includes its concrete keys of every set and no other topic or fleet."""
+    import zenoh
+
+    concrete = {
+        wire.all_setpoint_keys: wire.setpoint_key,
+        wire.all_cmd_keys: wire.cmd_key,
+        wire.all_state_keys: wire.state_key,
+        wire.all_event_keys: wire.event_key,
+        wire.all_model_keys: wire.model_key,
+        wire.all_daq_ao_keys: wire.daq_ao_key,
+        wire.all_daq_ai_keys: wire.daq_ai_key,
+        wire.all_agent_alive_keys: wire.agent_alive_key,
+    }
+    every = [k(fl, s) for k in concrete.values() for fl in ("f1", "f2") for s in (0, 7, 999)]
+    every += [wire.membrane_state_key("f1"), wire.supervisor_alive_key("f1")]
+    for wild, make in concrete.items():
+        w = zenoh.KeyExpr(wild("f1"))
+        mine = {make("f1", s) for s in (0, 7, 999)}
+        assert {k for k in every if w.includes(zenoh.KeyExpr(k))} == mine, wild.__name__
+    fleet_all = zenoh.KeyExpr(wire.all_keys("f1"))
+    assert all(fleet_all.includes(zenoh.KeyExpr(k)) == k.startswith("sma/f1/") for k in every)
+    alive = zenoh.KeyExpr(wire.all_alive_keys("f1"))
+    assert alive.includes(zenoh.KeyExpr(wire.supervisor_alive_key("f1")))
+    assert alive.includes(zenoh.KeyExpr(wire.agent_alive_key("f1", 3)))
+    assert not alive.includes(zenoh.KeyExpr(wire.state_key("f1", 3)))
+    with pytest.raises(ValueError):
+        wire.any_set_key("f1", "nope")
+    with pytest.raises(ValueError):
+        wire.all_state_keys("bad fleet")
+
+
+def test_state_field_lists_come_from_the_struct() -> None:
+    """The views' State columns are State fields (one definition, no second spelling)."""
+    from logs import live
+    from logs import rerun_convert as rc
+
+    fields = set(wire.State.__struct_fields__)
+    assert set(rc.STATE_FIELDS) <= fields and "mode" in rc.STATE_FIELDS
+    assert set(live.STATE_COLS) == set(rc.STATE_FIELDS) - {"mode"}
+
+
+def test_wire_error_has_the_project_root() -> None:
+    from contract.errors import SmaError
+
+    assert issubclass(wire.WireError, SmaError) and issubclass(wire.WireError, ValueError)
+    with pytest.raises(SmaError):
+        wire.decode("setpoint", b"{")
