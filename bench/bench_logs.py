@@ -279,7 +279,7 @@ def view_convert(hours: float) -> Result:
         out = Path(d) / "v.rrd"
         # warm the numba cache first (compilation is not conversion time)
         subprocess.run(
-            [sys.executable, "-c", "from logs import json_kernels as j; j.warm()"],
+            [sys.executable, "-c", "from logs import mcap_kernels as j; j.warm()"],
             cwd=REPO,
             check=True,
         )
