@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -31,23 +30,16 @@ import time
 from pathlib import Path
 
 from bench.common import Result
+from contract.net import loopback_endpoint
 
 BIN = Path(sys.executable).parent
 FLEET_S = float(os.environ.get("SMA_BENCH_FLEET_S", "60"))
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _router(ep: str):
-    import zenoh
+    from contract.session import open_router
 
-    from contract.session import ZenohSettings, make_config
-
-    return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+    return open_router([ep])
 
 
 def _agent_argv(ep: str, fleet: str, sid: int, daq: str, rate_hz: float, *extra: str) -> list[str]:
@@ -90,7 +82,7 @@ def _summary(p: subprocess.Popen, timeout_s: float) -> dict:
 
 
 def bench_jitter(duration_s: float = 10.0, realtime: bool = False) -> Result:
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     extra = ["--duration-s", str(duration_s), "--state-every", "10", "--json"]
     if realtime:
         extra.append("--realtime")
@@ -115,7 +107,7 @@ def bench_start(n: int = 5) -> Result:
     from contract import wire
     from contract.session import open_session
 
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     times = []
     with _router(ep), open_session([ep], mode="client") as s:
         seen = threading.Event()
@@ -159,7 +151,7 @@ def bench_fleet(
     from contract import wire
     from contract.session import open_session
 
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     fleet = "benchfleet"
     procs: list[subprocess.Popen] = []
     with _router(ep), open_session([ep], mode="client") as s:

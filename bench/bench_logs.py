@@ -28,25 +28,16 @@ import time
 from pathlib import Path
 
 from bench.common import Result
+from contract.net import loopback_endpoint
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _router(ep: str):
-    import zenoh
+    from contract.session import open_router
 
-    from contract.session import ZenohSettings, make_config
-
-    return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+    return open_router([ep])
 
 
 class _RouterCount:
@@ -159,7 +150,7 @@ def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
 
     per_pub = n // publishers
     with tempfile.TemporaryDirectory() as d:
-        ep = f"tcp/127.0.0.1:{_port()}"
+        ep = loopback_endpoint()
         out = Path(d) / "tp.mcap"
         with _router(ep):
             rec = _start_recorder(ep, out, Path(d) / "rec.log")
@@ -207,7 +198,7 @@ def recorder_loss(duration_s: float) -> list[Result]:
     from logs.reader import summarize
 
     with tempfile.TemporaryDirectory() as d:
-        ep = f"tcp/127.0.0.1:{_port()}"
+        ep = loopback_endpoint()
         out = Path(d) / "loss.mcap"
         with _router(ep) as router:
             counter = _RouterCount(router)

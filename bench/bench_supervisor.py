@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import Result
+from contract.net import loopback_endpoint
 
 N_AGENTS = 20
 RATE_HZ = 50.0
@@ -53,12 +54,6 @@ LOWLATENCY_EXTRA: dict[str, object] = {
     "transport/unicast/lowlatency": True,
     "transport/unicast/qos/enabled": False,
 }
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextlib.contextmanager
@@ -112,7 +107,7 @@ def fanout(
     from supervisor.client import SupervisorClient
 
     extra = dict(LOWLATENCY_EXTRA) if lowlatency else {}
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = loopback_endpoint()
     tmp = Path(tempfile.mkdtemp(prefix="sma-fanout-"))
     stop_file = tmp / "stop"
     procs: list[subprocess.Popen] = []

@@ -21,7 +21,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -29,6 +28,8 @@ import time
 from pathlib import Path
 
 import psutil
+
+from contract.net import loopback_endpoint
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -38,12 +39,6 @@ FLEET = "soak"
 RSS_BOUND_MB = 25.0
 STATE_HZ = float(os.environ.get("SOAK_STATE_HZ", "100"))
 REALTIME = os.environ.get("SOAK_REALTIME", "1") != "0"
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _plan(path: Path, n_sets: int, minutes: float) -> None:
@@ -130,7 +125,7 @@ def soak(minutes: float, n_agents: int = 20, out_dir: Path | None = None) -> dic
 
     tmp = Path(out_dir or tempfile.mkdtemp(prefix="sma-soak-"))
     tmp.mkdir(parents=True, exist_ok=True)
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     _fleet(tmp / "fleet.toml", n_agents, ep)
     _plan(tmp / "plan.toml", n_agents, minutes)
     procs: dict[str, subprocess.Popen] = {}

@@ -8,8 +8,14 @@ commands.
 from __future__ import annotations
 
 import importlib
+from collections.abc import Callable
+from typing import TypeVar
 
 import click
+
+from contract.net import DEFAULT_ENDPOINT
+
+F = TypeVar("F", bound=Callable)
 
 
 class LazyGroup(click.Group):
@@ -47,3 +53,28 @@ def fail(message: str, code: int = 2) -> None:
     """Print a clear one-line error (no traceback) and exit non-zero."""
     click.echo(f"error: {message}", err=True)
     raise SystemExit(code)
+
+
+def zenoh_options(*, listen: bool = False) -> Callable[[F], F]:
+    """The ``--mode`` / ``--connect`` (and, with ``listen``, ``--listen``) options of a tool
+    that joins the fleet's zenoh network as a client of its router (or as a peer)."""
+
+    def deco(fn: F) -> F:
+        if listen:
+            fn = click.option("--listen", multiple=True, help="Zenoh endpoint(s) to listen on.")(fn)
+        fn = click.option(
+            "--connect",
+            multiple=True,
+            default=[DEFAULT_ENDPOINT],
+            show_default=True,
+            help="Zenoh endpoint(s) to connect to.",
+        )(fn)
+        return click.option(
+            "--mode",
+            type=click.Choice(["client", "peer"]),
+            default="client",
+            show_default=True,
+            help="Zenoh mode: client of the fleet's router, or peer.",
+        )(fn)
+
+    return deco

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import zenoh
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+from contract.net import DEFAULT_ENDPOINT, free_port  # noqa: F401  (re-exported)
 
 #: transmit queue depth (batches) for the data priority, see the module doc
 DATA_TX_QUEUE_BATCHES = 16
@@ -123,3 +123,9 @@ def open_session(
     if settings is None:
         s.mode = mode
     return zenoh.open(make_config(s))
+
+
+def open_router(listen: Sequence[str]) -> zenoh.Session:
+    """A zenoh router in this process listening on ``listen`` (tests, benches, the demo: no
+    zenohd needed); use as a context manager."""
+    return open_session([], mode="router", listen=listen)

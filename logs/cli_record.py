@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, zenoh_options
 from logs.reader import RecordingError, Summary, summarize
 
 
@@ -30,21 +30,7 @@ from logs.reader import RecordingError, Summary, summarize
     multiple=True,
     help="Key expression(s) to record (repeatable); default sma/<fleet>/**.",
 )
-@click.option(
-    "--mode",
-    type=click.Choice(["client", "peer"]),
-    default="client",
-    show_default=True,
-    help="Zenoh mode: client of the fleet's router, or peer.",
-)
-@click.option(
-    "--connect",
-    multiple=True,
-    default=["tcp/127.0.0.1:7447"],
-    show_default=True,
-    help="Zenoh endpoint(s) to connect to.",
-)
-@click.option("--listen", multiple=True, help="Zenoh endpoint(s) to listen on.")
+@zenoh_options(listen=True)
 @click.option("--split-size", "split_size_mb", type=float, help="Start a new file every MB.")
 @click.option(
     "--split-duration", "split_duration_s", type=float, help="Start a new file every S seconds."

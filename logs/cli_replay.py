@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, zenoh_options
 
 
 @click.command()
@@ -35,14 +35,7 @@ from contract.cli import fail
     help="Also republish setpoint, cmd and daq/{ao,ai} keys (DANGEROUS next to a "
     "live fleet: they drive actuators). Off by default.",
 )
-@click.option(
-    "--mode",
-    type=click.Choice(["client", "peer"]),
-    default="client",
-    show_default=True,
-    help="Zenoh mode: client of the fleet's router, or peer.",
-)
-@click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
+@zenoh_options()
 def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode, connect) -> None:
     """Republish PATH's messages at their recorded pace so status views and the live viewer can
     watch a recording as if it were live. Command keys are skipped unless --allow-commands.

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, zenoh_options
 
 
 def _sink_options(f):
@@ -165,14 +165,7 @@ def _state_set_id(c) -> int | None:
 
 @click.command()
 @click.option("--fleet", default="demo", show_default=True)
-@click.option(
-    "--mode",
-    type=click.Choice(["client", "peer"]),
-    default="client",
-    show_default=True,
-    help="Zenoh mode: client of the fleet's router, or peer.",
-)
-@click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
+@zenoh_options()
 @click.option("--duration", "duration_s", type=float, help="Stop after S seconds.")
 @click.option(
     "--period", "period_s", type=float, default=0.1, show_default=True, help="Batch period (s)."

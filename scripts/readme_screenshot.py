@@ -26,14 +26,10 @@ import time
 import urllib.request
 from pathlib import Path
 
+from contract.net import free_port
+
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class _WebSocket:
@@ -163,7 +159,7 @@ def screenshot(
     chrome = chrome or shutil.which("chromium") or shutil.which("chromium-browser")
     if chrome is None:
         raise FileNotFoundError("no chromium found (Debian: apt-get install chromium)")
-    grpc_port, web_port, dbg_port = _free_port(), _free_port(), _free_port()
+    grpc_port, web_port, dbg_port = free_port(), free_port(), free_port()
     procs = []
     with tempfile.TemporaryDirectory() as profile:
         try:

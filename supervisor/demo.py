@@ -13,7 +13,6 @@ and checked gone before the demo returns; children also get SIGTERM if the demo 
 from __future__ import annotations
 
 import contextlib
-import socket
 import subprocess
 import sys
 import threading
@@ -25,6 +24,7 @@ from typing import TYPE_CHECKING
 import click
 
 from contract.cli import fail
+from contract.net import loopback_endpoint
 
 if TYPE_CHECKING:
     from supervisor.client import SupervisorClient
@@ -37,12 +37,6 @@ REPO = Path(__file__).resolve().parent.parent
 PLAN = Path(__file__).resolve().parent / "plans" / "demo.toml"
 FLEET = Path(__file__).resolve().parent / "fleets" / "sim20.toml"
 BIN = Path(sys.executable).parent
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _exe(name: str) -> str:
@@ -59,6 +53,24 @@ def _wait_log(path: Path, needle: str, timeout_s: float, proc: subprocess.Popen)
             return False
         time.sleep(0.1)
     return False
+
+
+def _spawn_until(
+    argv: list[str],
+    log: Path,
+    needle: str,
+    timeout_s: float,
+    children: list[subprocess.Popen],
+) -> subprocess.Popen:
+    """Start ``argv`` (output to ``log``) and wait until ``needle`` shows in its log. The process
+    goes into ``children`` before it is waited for, so it is stopped on any failure."""
+    from supervisor.launcher import spawn_process
+
+    proc = spawn_process(argv, log)
+    children.append(proc)
+    if not _wait_log(log, needle, timeout_s, proc):
+        fail(f"{Path(argv[0]).name} {argv[1]} did not start; see {log}", code=1)
+    return proc
 
 
 def _prefetch_flatness(plan: Plan, kill_set: int, solve: FlatnessSolver) -> list[_Recompute]:
@@ -132,17 +144,14 @@ def _start_sim(
     """Start ``sma-sim fleet`` (a peer with its own listen endpoint, see the report on modes).
 
     The film gets the flatness phase's disturbance (the hot spot) for the whole run, so the
-    uniform phases show what it does and the flatness phase what the plan undoes. The process
-    goes into ``children`` before it is waited for, so it is stopped on any failure.
+    uniform phases show what it does and the flatness phase what the plan undoes.
     """
-    from supervisor.launcher import spawn_process
-
     n = len(fleet.sets)
     sim_log = out / "logs" / "sim_fleet.log"
     flat_ph = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
     film = flat_ph.disturbance if flat_ph is not None and flat_ph.disturbance else None
     dist_args = ["--disturbance", film] if film and film != "none" else []
-    sim = spawn_process(
+    sim = _spawn_until(
         [
             _exe("sma-sim"),
             "fleet",
@@ -153,16 +162,16 @@ def _start_sim(
             "--connect",
             ep,
             "--listen",
-            f"tcp/127.0.0.1:{_free_port()}",
+            loopback_endpoint(),
             "--seed",
             str(seed),
             *dist_args,
         ],
         sim_log,
+        "served",
+        60,
+        children,
     )
-    children.append(sim)
-    if not _wait_log(sim_log, "served", 60, sim):
-        fail(f"sma-sim fleet did not start; see {sim_log}", code=1)
     say(
         f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})"
         + (f", film disturbance {film}" if dist_args else "")
@@ -178,11 +187,9 @@ def _start_recorder(
     children: list[subprocess.Popen],
     say: Callable[[str], None],
 ) -> None:
-    """Start ``sma-logs record`` into ``mcap`` (into ``children`` before it is waited for)."""
-    from supervisor.launcher import spawn_process
-
+    """Start ``sma-logs record`` into ``mcap``."""
     rec_log = out / "logs" / "recorder.log"
-    rec = spawn_process(
+    rec = _spawn_until(
         [
             _exe("sma-logs"),
             "record",
@@ -193,17 +200,17 @@ def _start_recorder(
             "--connect",
             ep,
             "--listen",
-            f"tcp/127.0.0.1:{_free_port()}",
+            loopback_endpoint(),
             "--plan",
             str(plan_file),
             "--config",
             str(FLEET),
         ],
         rec_log,
+        "recording",
+        30,
+        children,
     )
-    children.append(rec)
-    if not _wait_log(rec_log, "recording", 30, rec):
-        fail(f"sma-logs record did not start; see {rec_log}", code=1)
     say(f"recorder -> {mcap} (pid {rec.pid})")
 
 
@@ -420,7 +427,7 @@ def demo(
     # 1. models
     _prepare_models(fleet, seed, model_kind, model_input, say)
 
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = loopback_endpoint()
     fleet.zenoh.connect = [ep]
     children: list[subprocess.Popen] = []
     mcap = out / "demo.mcap"

@@ -110,6 +110,24 @@ def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> 
     }
 
 
+def _watcher_rules(n: str, p: str) -> list[dict[str, Any]]:
+    """What a process that watches the whole fleet (the supervisor, the recorder) may do:
+    subscribe to everything under the fleet prefix ``p``, follow every liveliness token,
+    query the models, and receive every put and reply."""
+    everything = [f"{p}/**"]
+    return [
+        _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
+        _rule(
+            f"{n}-live-in",
+            "ingress",
+            ["declare_liveliness_subscriber", "liveliness_query"],
+            [f"{p}/alive/**"],
+        ),
+        _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
+        _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
+    ]
+
+
 def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
     """The allow rules of one identity (ingress = what it may send, egress = may receive)."""
     p = wire.fleet_prefix(fleet)
@@ -129,15 +147,7 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
             _rule(
                 f"{n}-token-in", "ingress", ["liveliness_token"], [wire.supervisor_alive_key(fleet)]
             ),
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
-            _rule(
-                f"{n}-live-in",
-                "ingress",
-                ["declare_liveliness_subscriber", "liveliness_query"],
-                [f"{p}/alive/**"],
-            ),
-            _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
-            _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
+            *_watcher_rules(n, p),
         ]
     elif ident.role == "agent":
         i = ident.set_id
@@ -179,17 +189,7 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
             _rule(f"{n}-query-out", "egress", ["query"], [wire.model_key(fleet, i)]),
         ]
     elif ident.role == "recorder":
-        rules += [
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
-            _rule(
-                f"{n}-live-in",
-                "ingress",
-                ["declare_liveliness_subscriber", "liveliness_query"],
-                [f"{p}/alive/**"],
-            ),
-            _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
-            _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
-        ]
+        rules += _watcher_rules(n, p)
     elif ident.role == "fleet-sim":
         rules += [
             _rule(

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -17,44 +16,47 @@ from pathlib import Path
 
 import pytest
 
+from contract.net import free_port, loopback_endpoint
+
+__all__ = ["BIN", "REPO", "free_port", "poll_until", "wait_for"]  # tests import these from conftest
+
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that is free right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(
-    pred: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.02
-) -> object:
-    """Poll ``pred`` until it returns something truthy; fail the test after ``timeout_s``."""
+def poll_until(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.02) -> object:
+    """Poll ``pred`` until it returns something truthy (returned); None after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         v = pred()
         if v:
             return v
         time.sleep(poll_s)
-    pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+    return None
+
+
+def wait_for(
+    pred: Callable[[], object], timeout_s: float, what: str, poll_s: float = 0.02
+) -> object:
+    """Poll ``pred`` until it returns something truthy; fail the test after ``timeout_s``."""
+    v = poll_until(pred, timeout_s, poll_s)
+    if not v:
+        pytest.fail(f"timed out after {timeout_s} s waiting for {what}")
+    return v
 
 
 @pytest.fixture
 def endpoint() -> str:
     """A fresh ``tcp/127.0.0.1:<port>`` endpoint."""
-    return f"tcp/127.0.0.1:{free_port()}"
+    return loopback_endpoint()
 
 
 @pytest.fixture
 def zenoh_router(endpoint: str) -> Iterator[str]:
     """An in-process zenoh router listening on a free loopback port; yields its endpoint."""
-    import zenoh
+    from contract.session import open_router
 
-    from contract.session import ZenohSettings, make_config
-
-    with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[endpoint]))):
+    with open_router([endpoint]):
         yield endpoint
 
 

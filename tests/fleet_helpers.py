@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
+from conftest import poll_until
 
 from contract import wire
 from contract.session import ZenohSettings, make_config
@@ -166,13 +167,10 @@ class Observer:
 
 def wait(pred, timeout_s: float, what: str, poll_s: float = 0.02):
     """Like conftest.wait_for but importable from helpers (fails with AssertionError)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    v = poll_until(pred, timeout_s, poll_s)
+    if not v:
+        raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    return v
 
 
 def wait_agents_live(session, fleet: str, n: int, procs, watched: list) -> object:

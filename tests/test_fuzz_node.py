@@ -106,13 +106,11 @@ def _sp(tension_n: float, seq: int) -> bytes:
 @pytest.fixture(scope="module")
 def agent():
     """One agent for all fuzz examples (a router of its own: the module outlives fixtures)."""
-    import zenoh
-    from conftest import free_port
+    from contract.net import loopback_endpoint
+    from contract.session import open_router
 
-    from contract.session import ZenohSettings, make_config
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep]))):
+    ep = loopback_endpoint()
+    with open_router([ep]):
         a = Agent(ep)
         a.arm()
         try:

@@ -115,3 +115,49 @@ def test_daq_base_does_not_import_its_subclasses():
             imported.update(a.name for a in node.names)
     assert not {m for m in imported if m.startswith("actuator_agent.daq.")}
     assert not hasattr(daq_base, "make_backend")
+
+
+def test_one_free_port_and_one_default_endpoint():
+    import socket
+
+    from contract import net, session
+
+    assert session.DEFAULT_ENDPOINT is net.DEFAULT_ENDPOINT
+    assert session.free_port is net.free_port
+    port = net.free_port()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", port))  # free right now
+    assert net.loopback_endpoint().startswith("tcp/127.0.0.1:")
+
+
+def test_zenoh_options_are_the_same_on_every_logs_tool():
+    import click
+
+    from contract.cli import zenoh_options
+    from contract.net import DEFAULT_ENDPOINT
+    from logs.cli_record import record
+    from logs.cli_replay import replay
+    from logs.cli_view import live as view_live
+
+    @click.command()
+    @zenoh_options(listen=True)
+    def probe(mode, connect, listen):
+        pass
+
+    want = {p.name: p for p in probe.params}
+    assert want["connect"].default == [DEFAULT_ENDPOINT] and want["mode"].default == "client"
+    for cmd, names in ((record, ("mode", "connect", "listen")), (replay, ("mode", "connect")),
+                       (view_live, ("mode", "connect"))):  # fmt: skip
+        got = {p.name: p for p in cmd.params}
+        for n in names:
+            assert got[n].default == want[n].default and got[n].multiple == want[n].multiple
+            assert got[n].help == want[n].help
+
+
+def test_cli_plumbing_does_not_load_zenoh():
+    import subprocess
+    import sys
+
+    code = "import sys, contract.cli, contract.net; print('zenoh' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "False", out.stderr

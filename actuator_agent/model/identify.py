@@ -257,6 +257,30 @@ def maxwell_from_rising_curve(
     return MaxwellModel(k, k.copy(), f, -f, x_rest=x_rest)
 
 
+def _weighted_ridge_lsq(
+    G: np.ndarray,
+    y: np.ndarray,
+    n: int,
+    weights: np.ndarray | None,
+    bounds: tuple[np.ndarray, np.ndarray] | None,
+) -> np.ndarray:
+    """``G @ sol ~ y`` in the least squares of the weighted residual (``weights`` per sample;
+    zero-weight samples dropped), with a light ridge on the first ``n`` columns: nearly
+    collinear elements must not cancel each other with huge coefficients (the last columns,
+    e.g. the offset, are free). Bounded linear least squares when ``bounds`` is given."""
+    if weights is not None:
+        sw = np.sqrt(np.asarray(weights, dtype=np.float64))
+        G, y = (G * sw[:, None])[sw > 0], (y * sw)[sw > 0]
+    lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
+    reg = np.zeros((n, G.shape[1]))
+    reg[:, :n] = lam * np.eye(n)
+    A = np.vstack([G, reg])
+    b = np.concatenate([y, np.zeros(n)])
+    if bounds is None:
+        return np.linalg.lstsq(A, b, rcond=None)[0]
+    return lsq_linear(A, b, bounds=bounds, lsmr_tol="auto").x
+
+
 def maxwell_least_squares(
     x: np.ndarray,
     y: np.ndarray,
@@ -283,19 +307,8 @@ def maxwell_least_squares(
         unit = MaxwellModel([1.0], [1.0], [rj], [-rj], x_rest=x_rest)
         cols.append(unit.run(x))
     G = np.column_stack([*cols, np.ones(x.size)])
-    if weights is not None:
-        sw = np.sqrt(np.asarray(weights, dtype=np.float64))
-        G, y = (G * sw[:, None])[sw > 0], (y * sw)[sw > 0]
-    lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
-    reg = np.zeros((n, n + 1))
-    reg[:, :n] = lam * np.eye(n)
-    A = np.vstack([G, reg])
-    b = np.concatenate([y, np.zeros(n)])
-    if nonneg:
-        lo = np.append(np.zeros(n), -np.inf)
-        sol = lsq_linear(A, b, bounds=(lo, np.full(n + 1, np.inf)), lsmr_tol="auto").x
-    else:
-        sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    bounds = (np.append(np.zeros(n), -np.inf), np.full(n + 1, np.inf)) if nonneg else None
+    sol = _weighted_ridge_lsq(G, y, n, weights, bounds)
     k = sol[:n]
     f = np.maximum(np.abs(k) * r, 1e-9)
     return MaxwellModel(k, k.copy(), f, -f, x_rest=x_rest), float(sol[n])
@@ -383,25 +396,13 @@ def pi_initial(
     m = PrandtlIshlinskiiModel.uniform(n, span, x_rest=x_rest)
     M = m.play_outputs(x)
     G = np.column_stack([M, np.ones(x.size)])
-    if weights is not None:
-        sw = np.sqrt(np.asarray(weights, dtype=np.float64))
-        G, y = (G * sw[:, None])[sw > 0], (y * sw)[sw > 0]
-    # a light ridge keeps nearly collinear plays from cancelling with huge weights
-    lam = math.sqrt(1e-6 * float(np.sum(G * G)) / G.shape[1])
-    reg = np.zeros((n, n + 1))
-    reg[:, :n] = lam * np.eye(n)
     lo, hi = m.param_bounds()
     if nonneg:
         lo = np.maximum(lo, 0.0)
         lo[0] = max(lo[0], 1e-9)
-    res = lsq_linear(
-        np.vstack([G, reg]),
-        np.concatenate([y, np.zeros(n)]),
-        bounds=(np.append(lo, -1e3), np.append(hi, 1e3)),
-        lsmr_tol="auto",
-    )
-    m.set_params(res.x[:n])
-    return m, float(res.x[n])
+    sol = _weighted_ridge_lsq(G, y, n, weights, (np.append(lo, -1e3), np.append(hi, 1e3)))
+    m.set_params(sol[:n])
+    return m, float(sol[n])
 
 
 # ---------------------------------------------------------------------------------------------
