@@ -1,20 +1,18 @@
 """Zenoh session configuration shared by every process: loopback-safe defaults, no multicast.
 
-Facts behind the defaults (measured on these machines, DESIGN.md section 4): multicast scouting
-must stay off, ``scouting/delay`` 0 avoids a 500 ms wait on open, and a 1000 ms lease detects a
-hung peer in about a second. The data-priority transmit queue holds 16 batches instead of
-zenoh's 2 (batches are allocated lazily, at most 1 MB per link): with 2 batches a process
-starved of CPU for ~20 ms on a busy 2-core host overflows it and DROP-congestion messages
-are lost (measured: 2,262-6,667 lost at the router towards the recorder in 20 s of 20 kHz
-State under one CPU hog with 2 batches, 0 with 16). A DROP message may wait up to 50 ms for
-room in a full queue instead of zenoh's 1 ms: a 2-minute soak (20 agents, State at 100 Hz,
-the recorder, a second CPU load; one run each) lost 309 of 271,583 State on the way to the
-recording with 1 ms and 0 of 252,281 with 50 ms (the agents' own queues dropped none). The
-agents' loops never wait on a DROP publication (State leaves from a publishing thread), and
-a hung subscriber is dropped by its 1 s lease; tests/test_faults_recorder.py checks that a
-SIGSTOPped recorder leaves the agents' control alone. The simulated fleet, which publishes
-DaqAi with DROP from its plant loop, keeps zenoh's 1 ms (``drop_wait_us``): the stand-in
-hardware must not stall behind a slow subscriber.
+Why the defaults (DESIGN.md section 4; the measurements behind them are in bench/NOTES.md):
+multicast scouting stays off; ``scouting/delay`` 0 avoids a wait on open; a 1000 ms lease
+detects a hung peer in about a second. The data-priority transmit queue holds
+:data:`DATA_TX_QUEUE_BATCHES` batches instead of zenoh's 2 (batches are allocated lazily, at
+most 1 MB per link): with 2, a process starved of CPU for a few tens of ms on a busy 2-core
+host overflows it and DROP-congestion messages are lost. A DROP message may wait up to
+:data:`DROP_WAIT_US` for room in a full queue instead of zenoh's 1 ms, which made the
+recording of a loaded soak lossless. The agents' loops never wait on a DROP publication
+(State leaves from a publishing thread), and a hung subscriber is dropped by its 1 s lease;
+tests/test_faults_recorder.py checks that a SIGSTOPped recorder leaves the agents' control
+alone. The simulated fleet, which publishes DaqAi with DROP from its plant loop, keeps
+zenoh's 1 ms (``drop_wait_us``): the stand-in hardware must not stall behind a slow
+subscriber.
 """
 
 from __future__ import annotations

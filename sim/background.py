@@ -3,15 +3,12 @@
 The membrane worker of ``sma-sim fleet`` and the supervisor's flatness recompute share the
 host with up to 20 agents whose loops run under SCHED_FIFO. Niceness and even SCHED_IDLE do
 not keep a big numerical job from delaying those loops: the agents' missed deadlines come in
-bursts where every agent's tick starts 15-31 ms late at once (measured with a slow-tick
-probe), i.e. both vCPUs were unavailable to them. On this VM (kernel ``PREEMPT_NONE``) one
-cause is numpy asking for transparent huge pages (``madvise``) for large arrays: the first
-touch of each 2 MB page is zeroed in the kernel. Switching them off in the worker, A/B in
-three pairs of 40 s fleet runs (bench_agent's 20 FIFO agents at 100 Hz against ``sma-sim
-fleet``; n=3 and noisy, better in two pairs, equal in one): missed deadlines 0.160 / 0.109 /
-0.051 % with huge pages, 0.086 / 0.039 / 0.050 % without. The host takes the rest: a run
-with 0.62 s of hypervisor steal time (ten times the usual 60-80 ms) missed 1.05 %, and no
-setting inside the VM removes that.
+bursts where every agent's tick starts late at once, i.e. both vCPUs were unavailable to
+them. On this VM (kernel ``PREEMPT_NONE``) one cause is numpy asking for transparent huge
+pages (``madvise``) for large arrays: the first touch of each 2 MB page is zeroed in the
+kernel. Switching them off in the worker lowered the missed deadlines; hypervisor steal time
+takes the rest, and no setting inside the VM removes that (the A/B runs are in
+bench/NOTES.md).
 """
 
 from __future__ import annotations

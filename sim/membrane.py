@@ -27,9 +27,8 @@ principal stress over the interior.
 Clamp width. With 5 clamps per 0.5 m edge (100 mm pitch) the boundary load is a periodic
 ripple that decays into the film as ``exp(-2 pi d / 100 mm)`` (St Venant): at the interior's
 edge (d = 50 mm) it is still a few per cent of the mean, and it dominates the uniform-tension
-interior CV. Measured on the 100-cell mesh, uniform tension (and dead set 7):
-clamp width 30 / 40 / 50 / 60 / 70 / 80 mm -> interior CV 4.2 / 3.1 / 1.7 / 1.1 / 1.0 /
-1.4 % (3.7 / 3.0 / 2.3 / 1.9 / 1.8 / 2.0 %). The default is 60 mm ("a few cm").
+interior CV. The default width, 60 mm ("a few cm"), is near the minimum of that CV over the
+widths tried (the scan is in the README's results).
 
 Coupling (:meth:`Membrane.boundary_stiffness`, :meth:`Membrane.coupling`): from one
 factorisation of the linear system, the film's condensed stiffness at the clamps' normal

@@ -15,10 +15,10 @@ Elahinia actuator literature (DESIGN.md section 3). Choices that are ours, and w
   hysteresis Af - Ms about 10 K instead of about 26 K for binary 70 C Flexinol).
   Mf/Ms/As/Af = 60/70/70/80 C: the transformation sits where the 0-6 V sine at 1/15 Hz
   swings the wire (about 40-135 C), and the narrow loop keeps the hysteresis' share of the
-  lag small. Standard 70 C Flexinol (42/52/68/78) in this same plant gives heat_t90 1.67 s,
-  cool_t10 10.0 s, lag 3.81 s (band 1.3-3.5) and a loop that is *wider* at 1/25 Hz than at
-  1/15 Hz (the cold half-cycle is too short to re-form martensite down at 42 C); other
-  low-Mf alloys fail the same way, see the scan below.
+  lag small. Standard 70 C Flexinol (42/52/68/78) in this same plant misses the lag band and
+  gives a loop that is *wider* at 1/25 Hz than at 1/15 Hz (the cold half-cycle is too short
+  to re-form martensite down at 42 C); other low-Mf alloys fail the same way (the alloy scan
+  is in the README's results).
 * transformation_strain 0.012: the *effective* oriented-martensite strain at the bench's low
   bias stress (15-160 MPa). 0.04 is the recoverable strain at full detwinning (above about
   170 MPa); with the beam in series it would ask for about 27 N, five times the 172 MPa
@@ -36,20 +36,11 @@ Elahinia actuator literature (DESIGN.md section 3). Choices that are ours, and w
 * Thermal expansion lowers the tension (sigma = E (eps - eps_L xi - alpha (T - T0))), the
   opposite sign to the positive Liang-Rogers Theta sometimes quoted.
 
-Measured with ``sma-sim characterize --json`` (default plant; bands asserted in
-tests/test_plant.py; 12 sets with ``with_spread(0..11)`` all stay inside the bands):
-
-  heat_t90_s 1.73 (band 1.5-3.5)    cool_t10_s 7.27 (6-13)     lag_s 3.27 (1.3-3.5)
-  deadband_v 3.28 (0.5-3.5; set by the thermal-expansion sag, the rise alone starts at 3.53)
-  loop_area_ratio 1/10 0.84, 1/15 0.91, 1/20 0.87, 1/25 0.81, 1/50 0.56 (thinner when slower)
-  tension 1.00 .. 8.92 N (7.58 N after 40 s at 7 V), max temperature at 7 V 262.5 C
-
-Alloy scan (Mf, Ms = Mf + w, As = Ms + gap, Af = As + w; same plant otherwise): every band
-holds only for Mf of about 55-65 C with gap <= 8 K; Mf 25-50 C gives heat_t90 < 1.5 s or
-lag > 3.5 s and a loop that grows from 1/15 to 1/25 Hz; h = 90 W/m2K pushes the dead band
-to 3.4-3.5 V.
-The thesis' "2 s" lag is not reached by any physical choice here: the first-order thermal
-lag alone is atan(w tau) / w = 2.3 s at tau = 3.4 s, and latent heat adds about 0.25 s.
+The bands the default plant must stay in are asserted in tests/test_plant.py; what
+``sma-sim characterize --json`` gives for it, for a spread of sets, and the alloy scan behind
+the transformation temperatures are in the README's results. The thesis' "2 s" lag is not
+reached by any physical choice here: the first-order thermal lag alone is atan(w tau) / w at
+tau of about 3.4 s, and latent heat adds to it.
 """
 
 from __future__ import annotations

@@ -646,8 +646,8 @@ class _Recompute:
 
     def start(self) -> None:
         """Launch in a helper thread: pickling the solver (membrane factorisations) and
-        spawning a process took 1-1.5 s, long enough on the setpoint loop to trip every
-        agent's setpoint watchdog (measured in the full demo)."""
+        spawning a process take long enough, on the setpoint loop, to trip every agent's
+        setpoint watchdog (seen in the full demo; see bench/NOTES.md)."""
         self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._launch, daemon=True, name="flatness")
         self._thread.start()

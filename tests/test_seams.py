@@ -161,3 +161,30 @@ def test_cli_plumbing_does_not_load_zenoh():
     code = "import sys, contract.cli, contract.net; print('zenoh' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "False", out.stderr
+
+
+@pytest.mark.parametrize("pkg", ["control", "model", "runtime", "hysteresis", "lab", "daq"])
+def test_subpackages_export_their_public_names(pkg):
+    import importlib
+
+    m = importlib.import_module(f"actuator_agent.{pkg}")
+    assert m.__doc__ and len(m.__all__) >= 5
+    for name in m.__all__:
+        assert getattr(m, name) is not None, name
+    with pytest.raises(AttributeError):
+        m.no_such_name  # noqa: B018
+
+
+def test_the_control_path_imports_no_heavy_dependency():
+    """Package exports are lazy: the loop, the controller and the output stage load neither
+    numba nor scipy nor zenoh (the feedforward is imported only when an FF kind is built)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; import actuator_agent.runtime.loop, actuator_agent.control.controller, "
+        "actuator_agent.control.output_stage, actuator_agent.control, actuator_agent.runtime; "
+        "print(sorted(m for m in ('numba', 'scipy', 'zenoh') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.strip() == "[]", out.stderr

@@ -8,3 +8,27 @@
 
 Nothing here touches hardware or the network.
 """
+
+from actuator_agent._lazy import lazy_exports
+
+_EXPORTS = {
+    "Controller": "controller",
+    "ControllerConfig": "controller",
+    "ControlOutput": "controller",
+    "DEFAULT_GAINS": "controller",
+    "KINDS": "controller",
+    "fade_gate_for_noise": "controller",
+    "kind_feedback": "controller",
+    "kind_uses_ff": "controller",
+    "Feedforward": "feedforward",
+    "ObserverParams": "observer",
+    "WireTemperatureObserver": "observer",
+    "OutputLimits": "output_stage",
+    "OutputStage": "output_stage",
+    "ThermalState": "output_stage",
+    "HARD_MAX_V": "output_stage",
+    "Pid": "pid",
+    "PidGains": "pid",
+}
+__all__ = sorted(_EXPORTS)
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

@@ -7,32 +7,25 @@
 The gate ``g`` (``ControllerConfig.ff_gate``):
 
 * ``"fade"`` (DEFAULT), in two modes blended by how fast the setpoint moves (its |slope|,
-  low-passed over ``ff_motion_tau_s`` = 5 s, against ``ff_motion_n_per_s`` = 0.05 N/s):
+  low-passed over ``ff_motion_tau_s`` against ``ff_motion_n_per_s``):
   - moving: g = clip((setpoint + off - y) / width, 0, 1), ``ff_fade_width_n`` = 4 sigma,
-    ``ff_fade_off_n`` = 1 sigma of the gauge noise (0.04 / 0.01 N for the default set, sigma
-    = 0.01 N rms; :func:`fade_gate_for_noise`): full FF while the tension is clearly below
-    the setpoint (y <= setpoint - 3 sigma), none once it is above it by more than the noise
-    (y >= setpoint + 1 sigma), linear in between, where the gauge cannot tell above from
-    below. This is what tracks: chosen by measurement (``sma-agent compare``, default plant,
-    the feedback-alone gains), the only gate tried that meets every Table 3.1 target at once
-    (FF+PI-P3 vs PI-P3 -84/-81/-78/-66 % at 1/15..1/50 Hz, 1.11x the bang-bang floor at
-    1/10 Hz) and it chatters less than the thesis gate (0.85-1.12 V vs 1.7 V RMS of u minus
-    its 0.5 s mean). The thesis gate misses 1/50 Hz (-49 %); filtering the gate or its
-    input, a hysteresis band, or freezing the integrator while gated all lose at 1/10 or
-    1/50 Hz. Any gate that removes u_ff (~3 V) over a few sigma adds a loop gain of about
-    u_ff / width on the noisy gauge: that gain is what beats PI at the reversals, and it is
-    also the chatter.
+    ``ff_fade_off_n`` = 1 sigma of the gauge noise (:func:`fade_gate_for_noise`): full FF
+    while the tension is clearly below the setpoint (y <= setpoint - 3 sigma), none once it
+    is above it by more than the noise (y >= setpoint + 1 sigma), linear in between, where
+    the gauge cannot tell above from below. Chosen by measurement (``sma-agent compare``):
+    the only gate tried that meets every Table 3.1 target at once, with less chatter than
+    the thesis gate (the figures and the gates tried are in the README's results). Any gate
+    that removes u_ff over a few sigma adds a loop gain of about u_ff / width on the noisy
+    gauge: that gain is what beats PI at the reversals, and it is also the chatter.
   - held: g = clip((setpoint + hold_off - y) / hold_width, 0, 1) with 3 sigma / 6 sigma:
     full FF up to 3 sigma above the setpoint, none from 6 sigma: gauge noise alone almost
-    never reaches it, so on a constant setpoint the command is as quiet as feedback alone
-    (measured, default plant, 3.2-6.5 N holds: std(u) 0.093-0.099 V and 5.3-5.8 mN true
-    error, vs 0.77-0.88 V / 8-9 mN with the moving gate and 1.36-1.53 V / 10 mN with the
-    thesis gate; PI-P3 alone 0.09 V / 5-6 mN), while a real overshoot still withholds the FF.
+    never reaches it, so on a constant setpoint the command is as quiet as feedback alone,
+    while a real overshoot still withholds the FF.
   Every sine of the experiment stays in the moving mode (m = 1 throughout);
   ``ff_motion_n_per_s = 0`` keeps it there always.
 * ``"hard"``: the thesis' rule, g = 1 while y < setpoint, else 0. On a noisy gauge it toggles
   at the sample rate while the loop tracks (y = setpoint +- noise), which turns the FF into a
-  relay of amplitude u_ff (~1.7 V chatter).
+  relay of amplitude u_ff.
 * ``"band"``: hysteresis band ``ff_gate_band_n``: off once y > setpoint + band, on again once
   y <= setpoint. ``"ramp"``: g = clip((setpoint + band - y) / band, 0, 1) (full FF at or below
   the setpoint, off a band above). ``"off"``: g = 1 always (the open-loop inverse).

@@ -209,8 +209,8 @@ class OutputStage:
         advance the thermal estimate over what :meth:`apply` did not count. A late tick
         leaves the wire heating longer than the nominal period, and on ticks that skip the
         controller (safe, identification) the loop writes what apply never saw; without this
-        the estimate falls behind the wire exactly when the host is starved (measured in the
-        demo: 21 % missed deadlines, estimate 97 C, wire over its 200 C damage threshold)."""
+        the estimate falls behind the wire exactly when the host is starved (found in a
+        starved demo run; the figures are in the README's results)."""
         extra = actual_s - self._assumed_s
         self._assumed_s = 0.0
         if not extra > 0.0 or extra == math.inf or self.observer is None:

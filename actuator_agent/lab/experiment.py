@@ -18,16 +18,14 @@
 Every run uses the production :class:`Controller` and output stage at the agent period.
 
 Identification in the useful range: the record is the thesis' 0-6 V decaying sine; its top
-cycles pass Af, where thermal expansion makes the tension sag (8.9 -> 8.65 N at 120 C), so
-the fit is (a) monotone (Maxwell k >= 0, PI weights >= 0: the inverse is never singular),
-(b) masked to the useful range: only samples whose tension lies within 5-95 % of the
-record's span count in the residual (``ident_focus``; the dead band, the saturation and the
-sag carry no weight; the thermal filter still runs over every sample), and (c) for the
-temperature input, the thermal time constant stays within 1-10 s (a 0.2 mm wire: 3.4 s).
-The fit profiles tau over that range and basin-hops (``actuator_agent.model.identify``): plant seeds
-0-4 all land at tau = 10 s (the bound: the profiled error falls monotonically with tau) with
-6.3-6.4 % in the masked range, and every Table 3.1 target holds at each of them (before,
-seeds 2 and 4 settled at 11.5 % and missed 1/10 Hz by 3.7-4.1x the floor).
+cycles pass Af, where thermal expansion makes the tension sag, so the fit is (a) monotone
+(Maxwell k >= 0, PI weights >= 0: the inverse is never singular), (b) masked to the useful
+range: only samples whose tension lies within 5-95 % of the record's span count in the
+residual (``ident_focus``; the dead band, the saturation and the sag carry no weight; the
+thermal filter still runs over every sample), and (c) for the temperature input, the thermal
+time constant stays within 1-10 s. The fit profiles tau over that range and basin-hops
+(``actuator_agent.model.identify``); the seeds it was checked on, and what it changed, are in
+the README's results.
 
 Default model: modified Maxwell (n = 8) on the estimated wire temperature (eq. 2.1; the
 thesis' future work), chosen by measurement: every kind x input was run with ``sma-agent
@@ -37,29 +35,15 @@ identified model whose FF also helps with the gate off.
 Default gate: ``"fade"`` (``actuator_agent.control.controller``): while the setpoint moves, 4 sigma
 wide and fully off 1 sigma above the setpoint; on a held setpoint 3 sigma wide and off 6 sigma
 above (as quiet as feedback alone); sigma = this plant's gauge noise in N (``gauge_noise_n``).
-Every sine here is in the moving mode after its first (skipped) period. Measured on the default plant (seed 0; FF+PI-P3 vs
-PI-P3 at 1/15, 1/20, 1/25, 1/50 Hz; 1/10 Hz vs the floor; chatter = RMS of u minus its 0.5 s
-moving mean, ``extra["chatter_v"]``):
-
-======================  ========================  ==========  ===========
-gate                    reduction 1/15..1/50 Hz   1/10 Hz     chatter (V)
-======================  ========================  ==========  ===========
-fade 4 sigma, +1 sigma  84 / 81 / 78 / 66 %       1.11x       0.85-1.12
-hard (thesis)           85 / 82 / 77 / 49 %       1.25x       1.69-1.72
-ramp 2 sigma            76 / 77 / 77 / 63 %       1.50x       1.13-1.32
-band 2 sigma            67 / 61 / 59 / 16 %       1.62x       1.61-1.64
-hard, low-passed 50 ms  78 / 77 / 73 / 50 %       1.55x       0.45-0.66
-fade 6 sigma, +1.5 sig  80 / 78 / 77 / 69 %       1.31x       0.64-0.86
-off (open-loop FF)      24 / 16 / 12 / 4 %        4.33x       0.08-0.17
-======================  ========================  ==========  ===========
-
-Every FF gain above the "off" row is feedback by another name: a gate that removes u_ff (~3 V)
-over a band of b newtons adds a loop gain of about u_ff / b, which is why its chatter scales
-with 1/b. The open-loop FF is poor because the identified Maxwell inverse has no flat
-reversal (all elements stick: steepest slope), while the plant needs a ~0.45 V step of u at
-each reversal at 1/50 Hz. Even the exact required voltage (from a noise-free high-gain run)
-as FF, ungated, with these gains gives only 0.0084-0.018 N at 1/50 Hz (PI-P3: 0.0175 N), so
-60 % at 1/50 Hz needs the gate's loop gain; the fade gate gets it with half the chatter.
+Every sine here is in the moving mode after its first (skipped) period. The gates tried (with
+their reductions, the 1/10 Hz ratio to the floor and the chatter) are tabled in the README's
+results. Every FF gain above the open-loop ("off") gate is feedback by another name: a gate
+that removes u_ff over a band of b newtons adds a loop gain of about u_ff / b, which is why
+its chatter scales with 1/b. The open-loop FF is poor because the identified Maxwell inverse
+has no flat reversal (all elements stick: steepest slope), while the plant needs a step of u
+at each reversal; even the exact required voltage as FF, ungated, does little better than
+PI-P3 at 1/50 Hz, so the target there needs the gate's loop gain; the fade gate gets it with
+about half the chatter of the thesis gate.
 ``alt_gates`` re-runs the FF rows with the other gates (``sma-agent compare``).
 """
 

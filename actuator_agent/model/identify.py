@@ -30,28 +30,24 @@ Two stages, as in the thesis:
    value), on one or more records, from the best profiled candidates; then ``hops``
    basin-hopping restarts from the perturbed best point (seeded), keeping the best.
 
-Why 2 and 3 (measured on the simulated set, ``sma-agent compare --seed 0..9``): the masked
-fit of the Maxwell operator on the estimated temperature is not convex in tau nor in the
-operator; started from the lowest initial error with tau free, the trust region kept tau
-near its start and stalled in whichever valley was next (masked-range error 6.4 % at some
-seeds, 11.5 % with offset -0.57 N at others, whose feedforward gave 0 V at the bottom of the
-1/10 Hz sine). The profiled error falls with tau over the whole 1-10 s range at every seed,
-with no interior minimum (seeds 0-4: 20-23 % at 1 s, 17-19.5 % at 3.2 s, 11 % at 6.8 s,
-8-9 % at 10 s before the joint refinement), so the fit sits at the upper bound: the
-operator's concave branches are helped by a slower input, not by the wire's physical
-~3.4 s (a first-order fit to the simulated wire's own temperature gives 4.75 s). Even from
-equally good starts the piecewise-linear operator's refinement stalls at kinks, in a valley
-that changes with rounding (6.2-9.0 % at seeds 0-9); 20 hops made it 6.26-6.37 % at every
-one of them. Parameters the data do not determine
+Why 2 and 3 (``sma-agent compare --seed 0..9``; the figures are in the README's results):
+the masked fit of the Maxwell operator on the estimated temperature is not convex in tau nor
+in the operator; started from the lowest initial error with tau free, the trust region kept
+tau near its start and stalled in whichever valley was next (at some seeds with an offset
+whose feedforward gave 0 V at the bottom of the 1/10 Hz sine). The profiled error falls with
+tau over the whole ``thermal_tau_bounds_s`` range at every seed, with no interior minimum, so
+the fit sits at the upper bound: the operator's concave branches are helped by a slower
+input, not by the wire's physical time constant. Even from equally good starts the
+piecewise-linear operator's refinement stalls at kinks, in a valley that changes with
+rounding; the basin hops make the result the same at every seed. Parameters the data do not determine
 (a zero column of the exact Jacobian: a play threshold the record never reaches, a Maxwell
 bound never met) are held during a refinement and a hop (``_determined``).
 
 Constraints that make the inverse usable (``IdentifyOptions``): ``monotone`` (default) bounds
 the Maxwell stiffnesses k_inc, k_dec and the PI weights at 0, so the active-stiffness sum and
 every partial weight sum stay positive: the inverse is never singular. Unconstrained, a record
-whose top sags (the simulated set's tension peaks at 8.9 N just above Af and falls with
-thermal expansion beyond) drove k and w negative and the inverse was singular on 100 % of
-ticks. ``thermal_tau_bounds_s`` keeps a temperature model's time constant physical, and
+whose top sags (the simulated set's tension peaks just above Af and falls with thermal
+expansion beyond) drove k and w negative and the inverse was singular on every tick. ``thermal_tau_bounds_s`` keeps a temperature model's time constant physical, and
 ``focus`` down-weights samples outside the useful tension range (dead band, saturation, sag).
 
 Speed: the filter runs over the whole record in numba; the operator runs on a decimated copy
@@ -413,7 +409,7 @@ def _single_thread_blas():
     """Limit BLAS to one thread during the fit.
 
     The Jacobians are small (thousands x tens); multithreaded OpenBLAS on a busy 2-core
-    machine made each SVD 50x slower (0.34 s instead of 6 ms, measured).
+    machine made each SVD far slower than one thread does (figures in bench/NOTES.md).
     """
     try:
         from threadpoolctl import threadpool_limits
@@ -706,9 +702,9 @@ def _fit_operator(
 def _determined(jac: np.ndarray) -> np.ndarray:
     """Columns of an exact Jacobian that are not identically zero: the parameters the data
     determine. A play whose threshold the record never reaches (or a Maxwell bound never
-    met) has a zero column; left free, the trust region moved such a weight from 0.1 to 19
-    after a basin hop (measured: PI on temperature, validation NRMSE 79 instead of 0.47).
-    They stay where the (ridge-regularised) initial fit put them."""
+    met) has a zero column; left free, the trust region moved such a weight far away after a
+    basin hop and the validation error exploded (PI on temperature). They stay where the
+    (ridge-regularised) initial fit put them."""
     return np.any(jac != 0.0, axis=0)
 
 
@@ -721,9 +717,9 @@ def _profile(
     """Rank the candidates by the error of their operator fitted at their own tau.
 
     The joint fit is not convex in tau: with tau free from the start, a trust region moves
-    tau little and settles in the basin next to its start (measured on the simulated set:
-    offset -0.57 N, 11.5 % in the masked range, against -8.9 N, 6.4 % from a start nearer
-    the 10 s bound). Ranking the initial candidates by their raw initial error picks the
+    tau little and settles in the basin next to its start (on the simulated set, a basin
+    with about twice the masked-range error of the one found from a start nearer the upper
+    tau bound; see the module doc). Ranking the initial candidates by their raw initial error picks the
     start by the quality of the eq. 2.31-2.35 shape guess, not of the basin. The profile
     solves the cheap inner problem (operator + offset on a fixed input) at every grid tau for
     the best candidate of each initialisation method and returns the candidates ranked by

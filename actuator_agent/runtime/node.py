@@ -24,8 +24,8 @@ one writer of the lifecycle and the DAQ.
   router's queue towards it and hold the router's forwarding of the agents' traffic, DAQ
   writes included, until the link is closed (``wait_before_close``, 500 ms on routers).
   The shared zenoh config makes DROP lossless when the host keeps up: a 16-batch data queue
-  and a 50 ms wait for room before a message is dropped (zsession.py has the figures: 0
-  State lost in a loaded 2-minute soak, 309 with zenoh's 1 ms). A full local queue drops the new
+  and a 50 ms wait for room before a message is dropped (:mod:`contract.session`; the soak
+  figures are in bench/NOTES.md). A full local queue drops the new
   State and counts it (``state_dropped``, in the exit summary). Events go through their own publishing
   thread; the liveliness token ``agent_alive_key`` is
   declared once the agent is ready; ``model_key`` is a queryable answering with the current
