@@ -78,3 +78,28 @@ def zenoh_options(*, listen: bool = False) -> Callable[[F], F]:
         )(fn)
 
     return deco
+
+
+def security_options(default_identity: str) -> Callable[[F], F]:
+    """``--security DIR`` (a ``sma-supervisor security init`` bundle) and ``--identity``
+    (default ``default_identity``): the tool joins the secured router as that identity.
+    Without ``--security`` the tool prints the insecure warning. The conversion is
+    ``supervisor.security.tool_settings``."""
+
+    def deco(fn: F) -> F:
+        fn = click.option(
+            "--identity",
+            "identity_name",
+            default=default_identity,
+            show_default=True,
+            help="Identity in the security bundle.",
+        )(fn)
+        return click.option(
+            "--security",
+            "security_dir",
+            type=click.Path(file_okay=False),
+            default=None,
+            help="Security bundle (per-identity credentials, ACL): join the secured router.",
+        )(fn)
+
+    return deco

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail, zenoh_options
+from contract.cli import fail, security_options, zenoh_options
 from logs.reader import RecordingError, Summary, summarize
 
 
@@ -31,6 +31,7 @@ from logs.reader import RecordingError, Summary, summarize
     help="Key expression(s) to record (repeatable); default sma/<fleet>/**.",
 )
 @zenoh_options(listen=True)
+@security_options("recorder")
 @click.option("--split-size", "split_size_mb", type=float, help="Start a new file every MB.")
 @click.option(
     "--split-duration", "split_duration_s", type=float, help="Start a new file every S seconds."
@@ -78,6 +79,8 @@ def record(
     mode,
     connect,
     listen,
+    security_dir,
+    identity_name,
     split_size_mb,
     split_duration_s,
     duration_s,
@@ -94,7 +97,7 @@ def record(
     publish_time the sender's t_ns. The fleet config, plan and each set's model go into the
     file as attachments, so one file is a self-contained experiment.
     """
-    from contract.session import ZenohSettings, open_session
+    from contract.session import open_session
     from logs.recorder import Recorder, RecorderConfig
 
     atts = [p for p in (fleet_config, plan) if p is not None] + list(attach)
@@ -110,8 +113,20 @@ def record(
     )
     try:
         rec = Recorder(cfg)
-        settings = ZenohSettings(mode=mode, connect=list(connect), listen=list(listen))
+        from supervisor.security import tool_settings
+
+        settings = tool_settings(
+            security_dir,
+            identity_name,
+            fleet=fleet,
+            mode=mode,
+            connect=connect,
+            listen=listen,
+            warn=lambda m: click.echo(m, err=True),
+        )
         settings.validate()
+        if security_dir:
+            cfg.set_ids = list(_bundle_set_ids(security_dir))
     except (ValueError, OSError) as e:
         fail(str(e))
     stop = threading.Event()
@@ -263,3 +278,10 @@ def info(path: Path, as_json: bool) -> None:
             )
     if s.truncated:
         sys.exit(3)
+
+
+def _bundle_set_ids(security_dir: str) -> list[int]:
+    """The set ids a security bundle was made for (the recorder queries their models)."""
+    from supervisor.security import load_bundle
+
+    return load_bundle(security_dir).set_ids

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail, zenoh_options
+from contract.cli import fail, security_options, zenoh_options
 
 
 @click.command()
@@ -36,13 +36,27 @@ from contract.cli import fail, zenoh_options
     "live fleet: they drive actuators). Off by default.",
 )
 @zenoh_options()
-def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode, connect) -> None:
+@security_options("recorder")
+def replay(
+    path,
+    rate,
+    start_s,
+    end_s,
+    keys,
+    loop,
+    prefix,
+    allow_commands,
+    mode,
+    connect,
+    security_dir,
+    identity_name,
+) -> None:
     """Republish PATH's messages at their recorded pace so status views and the live viewer can
     watch a recording as if it were live. Command keys are skipped unless --allow-commands.
     """
     import zenoh
 
-    from contract.session import ZenohSettings, open_session
+    from contract.session import open_session
     from logs.reader import RecordingError, iter_messages
     from logs.replay import ReplayConfig
     from logs.replay import replay as run
@@ -60,7 +74,16 @@ def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode,
         cfg.validate()
         for k in keys:
             zenoh.KeyExpr(k)
-        settings = ZenohSettings(mode=mode, connect=list(connect))
+        from supervisor.security import tool_settings
+
+        settings = tool_settings(
+            security_dir,
+            identity_name,
+            fleet=None,
+            mode=mode,
+            connect=connect,
+            warn=lambda m: click.echo(m, err=True),
+        )
         settings.validate()
     except Exception as e:
         fail(str(e))

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail, zenoh_options
+from contract.cli import fail, security_options, zenoh_options
 
 
 def _sink_options(f):
@@ -174,10 +174,13 @@ def _state_set_id(c) -> int | None:
     "--sets", type=int, default=20, show_default=True, help="Set ids 0..N-1 in the blueprint."
 )
 @_sink_options
+@security_options("recorder")
 def live(
     fleet,
     mode,
     connect,
+    security_dir,
+    identity_name,
     duration_s,
     period_s,
     sets,
@@ -194,13 +197,22 @@ def live(
     import rerun as rr
 
     from contract import wire
-    from contract.session import ZenohSettings, open_session
+    from contract.session import open_session
     from logs import rerun_convert as rc
     from logs.live import run_live
 
     try:
         wire.check_fleet(fleet)
-        settings = ZenohSettings(mode=mode, connect=list(connect))
+        from supervisor.security import tool_settings
+
+        settings = tool_settings(
+            security_dir,
+            identity_name,
+            fleet=fleet,
+            mode=mode,
+            connect=connect,
+            warn=lambda m: click.echo(m, err=True),
+        )
         settings.validate()
     except ValueError as e:
         fail(str(e))

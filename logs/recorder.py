@@ -47,6 +47,9 @@ class RecorderConfig:
     attachments: list[Path] = field(default_factory=list)  # fleet config, plan, model files
     query_models: bool = True
     model_timeout_s: float = 2.0
+    # the sets whose models to query by their concrete keys (a secured router's ACL lets
+    # the recorder reach each agent's own model key, not the wildcard); empty: the wildcard
+    set_ids: list[int] = field(default_factory=list)
     # samples zenoh may hold for the writer per subscriber (FIFO: when full, zenoh's receive
     # path waits, it never drops); 262144 is ~13 s of 20 sets at 1 kHz
     rx_capacity: int = 262_144
@@ -206,9 +209,13 @@ class Recorder:
 
     def query_models(self, session: Any) -> None:
         """Ask every agent's model queryable and attach the replies (one per set)."""
-        sel = wire.all_model_keys(self.cfg.fleet)
+        if self.cfg.set_ids:
+            sels = [wire.model_key(self.cfg.fleet, i) for i in self.cfg.set_ids]
+        else:
+            sels = [wire.all_model_keys(self.cfg.fleet)]
         try:
-            replies = session.get(sel, timeout=self.cfg.model_timeout_s)
+            pending = [session.get(sel, timeout=self.cfg.model_timeout_s) for sel in sels]
+            replies = [r for handler in pending for r in handler]
             for r in replies:
                 ok = getattr(r, "ok", None)
                 if ok is None:

@@ -9,7 +9,7 @@ import time
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, security_options
 
 #: zenoh's own wait before a DROP message is dropped (us): the fleet's plant loop publishes
 #: DaqAi with DROP and must not stall behind a full queue (contract/session.py)
@@ -52,6 +52,7 @@ ZENOH_DROP_WAIT_US = 1000
     "clamps (coupled tensions) and enters the membrane metrics.",
 )
 @click.option("--duration-s", type=float, default=None, help="Stop after this long.")
+@security_options("fleet-sim")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
 def fleet(
     fleet_name,
@@ -67,6 +68,8 @@ def fleet(
     disturbance,
     duration_s,
     as_json,
+    security_dir,
+    identity_name,
 ) -> None:
     """Run the simulated plants + membrane in real time and serve their DAQ channels.
 
@@ -140,9 +143,23 @@ def fleet(
     # listening only: be the router the agents connect to; otherwise a client of a router
     mode = "router" if listen and not connect else "client"
     # the plant loop publishes DaqAi with DROP: never wait 50 ms for a full queue there
-    settings = ZenohSettings(
-        mode=mode, connect=list(connect), listen=list(listen), drop_wait_us=ZENOH_DROP_WAIT_US
-    )
+    if security_dir:  # a client of the secured router as fleet-sim (daq/ao only from agents)
+        from supervisor.security import SecurityError, tool_settings
+
+        try:
+            settings = tool_settings(
+                security_dir, identity_name, fleet=fleet_name, mode="client", connect=connect
+            )
+        except (SecurityError, OSError) as e:
+            fail(str(e))
+        settings.drop_wait_us = ZENOH_DROP_WAIT_US
+    else:
+        from supervisor.security import insecure_warning
+
+        click.echo(insecure_warning(fleet_name), err=True)
+        settings = ZenohSettings(
+            mode=mode, connect=list(connect), listen=list(listen), drop_wait_us=ZENOH_DROP_WAIT_US
+        )
     try:
         session = open_session(settings=settings)
     except Exception as e:

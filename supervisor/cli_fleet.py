@@ -172,6 +172,9 @@ def launch(
     from supervisor.launcher import Launcher
 
     fleet = load_fleet_or_fail(fleet_file)
+    warning = fleet.zenoh.insecure_warning(fleet.fleet)
+    if warning:
+        click.echo(warning, err=True)
     eps = list(connect) or fleet.zenoh.connect
     ids = fleet.set_ids
     if set_list:

@@ -50,6 +50,9 @@ def fleet_options(fn):
             fail(str(e))
         if connect:
             fleet.zenoh.connect = list(connect)
+        warning = fleet.zenoh.insecure_warning(fleet.fleet)
+        if warning:
+            click.echo(warning, err=True)
         return fn(*a, fleet=fleet, **kw)
 
     return wrapper

@@ -17,6 +17,7 @@ from supervisor.security import (
     RouterAudit,
     SecurityError,
     acl_rules,
+    ensure_bundle,
     fleet_identities,
     identity,
     init_security,
@@ -99,15 +100,22 @@ def init_cmd(
         if not sets_spec:
             fail("give --sets (e.g. --sets 0-19) with a bare fleet name, or a fleet file")
         fleet, ids = fleet_or_name, parse_set_spec(sets_spec)
+    existed = (Path(out_dir) / "security.json").exists()
     try:
-        b = init_security(
-            fleet,
-            ids,
-            out_dir,
-            tls=tls,
-            hosts=hosts or ("127.0.0.1", "localhost"),
-            force=force,
-        )
+        if force or not existed:
+            b = init_security(
+                fleet,
+                ids,
+                out_dir,
+                tls=tls,
+                hosts=hosts or ("127.0.0.1", "localhost"),
+                force=force,
+            )
+            existed = False
+        else:  # idempotent: the bundle already there, if it is this fleet's
+            b = ensure_bundle(fleet, ids, out_dir, tls=tls)
+            if tls and b.tls_dir is None:
+                fail(f"{b.root}: the existing bundle has no TLS files: pass --force to regenerate")
     except (SecurityError, ValueError) as e:
         fail(str(e))
     info = {
@@ -118,12 +126,14 @@ def init_cmd(
         "dictionary_file": str(b.dictionary_file),
         "acl_file": str(b.acl_file),
         "tls_dir": str(b.tls_dir) if b.tls_dir else None,
+        "created": not existed,
     }
     if as_json:
         click.echo(json.dumps(info))
     else:
         click.echo(
-            f"security bundle for fleet {b.fleet!r} ({len(b.set_ids)} sets, "
+            ("existing (unchanged) " if existed else "")
+            + f"security bundle for fleet {b.fleet!r} ({len(b.set_ids)} sets, "
             f"{len(b.identities)} identities) in {b.root}"
             + (" with a test CA and certificates" if tls else "")
         )

@@ -93,6 +93,15 @@ class ZenohFleetSettings:
     key: Path | None = None
     acl_file: Path | None = None
     security: Path | None = None  # a `security init` bundle: per-identity credentials
+    insecure: bool = False  # no bundle on purpose: every process warns that it is insecure
+
+    def insecure_warning(self, fleet: str) -> str | None:
+        """The warning a process on this fleet prints (None when it is secured)."""
+        if self.security is not None:
+            return None
+        from supervisor.security import insecure_warning
+
+        return insecure_warning(fleet, on_purpose=self.insecure)
 
     def bundle(self):
         """The security bundle (:class:`supervisor.security.SecurityBundle`) or None."""
@@ -303,6 +312,14 @@ def load_fleet(path: str | Path) -> FleetConfig:
             )
         seen[s.id] = i
         sets.append(s)
+    if zen.security is not None:
+        # per-identity credentials generated on first use (idempotent afterwards)
+        from supervisor.security import SecurityError, ensure_bundle
+
+        try:
+            ensure_bundle(fleet, [s.id for s in sets], zen.security)
+        except (SecurityError, OSError) as e:
+            c.fail("zenoh.security", str(e), "zenoh", None, "security")
     return FleetConfig(fleet=fleet, sets=sets, zenoh=zen, supervisor=sup, path=p.resolve())
 
 
@@ -322,6 +339,7 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
         "key",
         "acl_file",
         "security",
+        "insecure",
     }
     for k, v in z.items():
         key = f"zenoh.{k}"
@@ -354,6 +372,10 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
             if not isinstance(v, str) or not v:
                 c.fail(key, f"must be a non-empty string, got {v!r}", "zenoh", None, k)
             out.user = v
+        elif k == "insecure":
+            if not isinstance(v, bool):
+                c.fail(key, f"must be true or false, got {v!r}", "zenoh", None, k)
+            out.insecure = v
         else:
             setattr(out, k, c.path_of(v, key, "zenoh", None, k))
     if (out.cert is None) != (out.key is None):
@@ -376,12 +398,10 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
                 "mode",
             )
         out.mode = "client"
-        from supervisor.security import SecurityError, load_bundle
-
-        try:
-            load_bundle(out.security)
-        except SecurityError as e:
-            c.fail("zenoh.security", str(e), "zenoh", None, "security")
+        if out.insecure:
+            c.fail(
+                "zenoh.insecure", "insecure = true contradicts security", "zenoh", None, "insecure"
+            )
     return out
 
 

@@ -388,6 +388,60 @@ def load_bundle(path: str | Path) -> SecurityBundle:
     return b
 
 
+def ensure_bundle(
+    fleet: str, set_ids: Iterable[int], out_dir: str | Path, *, tls: bool = False
+) -> SecurityBundle:
+    """The bundle in ``out_dir``, created on first use (idempotent): an existing bundle for
+    the same fleet and sets is returned unchanged; one for another fleet or other sets is an
+    error naming both (regenerate it with ``security init --force``)."""
+    root = Path(out_dir).resolve()
+    ids = sorted(set(set_ids))
+    if not (root / "security.json").exists():
+        return init_security(fleet, ids, root, tls=tls)
+    b = load_bundle(root)
+    if b.fleet != fleet or not set(ids) <= set(b.set_ids):
+        raise SecurityError(
+            f"{root}: bundle is for fleet {b.fleet!r} sets {b.set_ids}, not {fleet!r} sets "
+            f"{ids} (regenerate with `sma-supervisor security init --force`)"
+        )
+    return b
+
+
+INSECURE_WARNING = (
+    "WARNING: INSECURE fleet {fleet!r}: no authentication and no access control; any "
+    "process that reaches the router can command the sets (see docs/security.md)"
+)
+
+
+def insecure_warning(fleet: str, on_purpose: bool = False) -> str:
+    """The line every process started on an unsecured fleet prints."""
+    msg = INSECURE_WARNING.format(fleet=fleet)
+    return msg + (" [insecure = true: on purpose]" if on_purpose else "")
+
+
+def tool_settings(
+    security_dir: str | None,
+    identity_name: str,
+    *,
+    fleet: str | None,
+    mode: str,
+    connect: Sequence[str],
+    listen: Sequence[str] = (),
+    warn: Any = None,
+) -> ZenohSettings:
+    """A fleet tool's zenoh settings: with ``security_dir`` (a bundle) a client under
+    ``identity_name``, else plain settings, and ``warn`` (e.g. ``click.echo``) is given the
+    insecure warning."""
+    if security_dir:
+        b = load_bundle(security_dir)
+        if fleet is not None and b.fleet != fleet:
+            raise SecurityError(f"{b.root}: bundle is for fleet {b.fleet!r}, not {fleet!r}")
+        return client_settings(b, identity_name, connect)
+    if warn is not None:
+        warn(insecure_warning(fleet or "?"))
+    return ZenohSettings(mode=mode, connect=list(connect), listen=list(listen))
+
+
 def router_settings(
     bundle: SecurityBundle, listen: Sequence[str], *, lease_ms: int = 1000
 ) -> ZenohSettings:

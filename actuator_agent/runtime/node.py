@@ -245,6 +245,14 @@ class AgentNode:
         self.loop.request("configure", "channel open")
         for n in self._pending_notes:
             self.emit("info", n, "warning", {})
+        if not self.cfg.zenoh.user:
+            self.emit(
+                "info",
+                "INSECURE: this agent's zenoh session is not authenticated (no security "
+                "bundle); any process on the router can reach it (docs/security.md)",
+                "warning",
+                {"insecure": True},
+            )
         self._decl.append(s.declare_subscriber(wire.setpoint_key(f, i), self._on_setpoint))
         self._decl.append(s.declare_subscriber(wire.cmd_key(f, i), self._on_cmd))
         self._decl.append(s.declare_queryable(wire.model_key(f, i), self._on_model_query))
