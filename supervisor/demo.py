@@ -166,6 +166,7 @@ def _start_sim(
             "--seed",
             str(seed),
             *dist_args,
+            *_security_args(fleet),
         ],
         sim_log,
         "served",
@@ -176,6 +177,27 @@ def _start_sim(
         f"sma-sim fleet: {n} plants + membrane (pid {sim.pid})"
         + (f", film disturbance {film}" if dist_args else "")
     )
+
+
+def _security_args(fleet: FleetConfig) -> list[str]:
+    """``--security DIR`` for a child tool when the fleet has a security bundle."""
+    return ["--security", str(fleet.zenoh.security)] if fleet.zenoh.security else []
+
+
+def _router_extra(fleet: FleetConfig, ep: str, say: Callable[[str], None]) -> dict | None:
+    """The hosted router's authentication + ACL config (secured fleet), and the console line
+    naming the bundle; an unsecured fleet gets the insecure warning instead."""
+    if fleet.zenoh.security is None:
+        say(fleet.zenoh.insecure_warning(fleet.fleet) or "")
+        return None
+    from supervisor.security import router_settings
+
+    b = fleet.zenoh.bundle()
+    say(
+        f"secured fleet: per-identity credentials and ACL from {b.root} "
+        f"({len(b.identities)} identities, passwords mode 0600)"
+    )
+    return router_settings(b, [ep]).extra
 
 
 def _start_recorder(
@@ -205,6 +227,7 @@ def _start_recorder(
             str(plan_file),
             "--config",
             str(FLEET),
+            *_security_args(fleet),
         ],
         rec_log,
         "recording",
@@ -435,7 +458,7 @@ def demo(
     result = None
     with contextlib.ExitStack() as stack, stop_on_signals() as stop:
         # 2. router
-        stack.enter_context(hosted_router([ep]))
+        stack.enter_context(hosted_router([ep], _router_extra(fleet, ep, say)))
         say(f"zenoh router on {ep} (in this process)")
 
         def stop_children() -> None:

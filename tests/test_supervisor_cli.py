@@ -27,7 +27,7 @@ def test_plan_validate_ok_and_json() -> None:
     assert r.exit_code == 0, r.output
     assert "ok: plan 'demo'" in r.output and "flatness-hot-spot" in r.output
     r = cli("plan", "validate", str(DEMO_PLAN), "--json")
-    d = json.loads(r.output)
+    d = json.loads(r.stdout)
     assert d["sets"] == 20 and d["duration_s"] == pytest.approx(110.0)
     assert [p["kind"] for p in d["phases"]][:3] == ["uniform", "step", "sine"]
 
@@ -89,7 +89,7 @@ def test_status_arm_estop_against_agents(zenoh_router: str, tmp_path: Path) -> N
     agents = [FakeAgent(zenoh_router, "clitest", i) for i in range(2)]
     try:
         r = cli("status", "--fleet", str(f), "--json")
-        d = json.loads(r.output)
+        d = json.loads(r.stdout)
         assert r.exit_code == 0 and [s["link"] for s in d["sets"]] == ["live", "live"]
         assert d["sets"][0]["mode"] == "inactive"
         r = cli("arm", "--fleet", str(f), "--all")
@@ -98,7 +98,7 @@ def test_status_arm_estop_against_agents(zenoh_router: str, tmp_path: Path) -> N
         assert r.exit_code == 0
         wait_for(lambda: agents[1].setpoint_n == 4.5, 3, "setpoint at set 1")
         r = cli("estop", "--fleet", str(f), "--set-id", "0", "--json")
-        assert json.loads(r.output)["sets"][0]["result"] == "ack"
+        assert json.loads(r.stdout)["sets"][0]["result"] == "ack"
         assert agents[0].mode == "safe" and agents[1].mode == "active"
         agents[1].kill()
         r = cli("disarm", "--fleet", str(f), "--set-id", "1", "--timeout-s", "0.5")
@@ -150,11 +150,13 @@ def test_launch_status_arm_and_ctrl_c(procs, endpoint: str, tmp_path: Path) -> N
     kids = psutil.Process(p.pid).children(recursive=True)
     assert len([k for k in kids if "sma-agent" in " ".join(k.cmdline())]) == 3
     r = cli("status", "--fleet", str(f), "--json")
-    d = json.loads(r.output)
+    d = json.loads(r.stdout)
     assert [s["link"] for s in d["sets"]] == ["live"] * 3, r.output
     assert all(s["voltage_v"] == 0.0 for s in d["sets"])
-    r = cli("arm", "--fleet", str(f), "--set-id", "1")  # launch holds the supervisor token
-    assert r.exit_code == 0 and "arm ack" in r.output, r.output
+    # launch is not a supervisor (issue 16): it holds no token, so without a running
+    # supervisor session a one-off arm reaches the agent and is refused
+    r = cli("arm", "--fleet", str(f), "--set-id", "1")
+    assert r.exit_code == 1 and "holds no liveliness token" in r.output, r.output
     assert procs.stop(p, signal.SIGINT, timeout_s=30) == 0
     log = procs.log(p)
     assert "disarmed 3/3 agents (0 V), stopped 3 processes" in log, log[-1500:]
