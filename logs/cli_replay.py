@@ -82,7 +82,6 @@ def replay(
             fleet=None,
             mode=mode,
             connect=connect,
-            warn=lambda m: click.echo(m, err=True),
         )
         settings.validate()
     except Exception as e:
@@ -91,6 +90,10 @@ def replay(
         msgs = list(iter_messages(path))
     except RecordingError as e:
         fail(str(e))
+    if not security_dir:
+        from supervisor.security import insecure_warning
+
+        click.echo(insecure_warning(_fleet_of(msgs)), err=True)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *a: stop.set())
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
@@ -114,3 +117,12 @@ def replay(
         f"{st.max_lag_s * 1e3:.1f} ms)",
         err=True,
     )
+
+
+def _fleet_of(msgs) -> str:
+    """The fleet name of a recording's first sma/<fleet>/... topic ("?" if none)."""
+    for m in msgs:
+        parts = m.topic.split("/")
+        if len(parts) > 1 and parts[0] == "sma":
+            return parts[1]
+    return "?"

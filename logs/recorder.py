@@ -106,7 +106,8 @@ class _File:
         self.w = Writer(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.w.start(profile=PROFILE, library=LIBRARY)
         self.schemas: dict[str, int] = {}
-        self.channels: dict[tuple[str, str], tuple[int, list[int]]] = {}
+        self.channels: dict[tuple[str, str, str], tuple[int, list[int]]] = {}
+        self._reasons: dict[str, set[str]] = {}  # distinct invalid-payload reasons per key
         self.opened_ns = time.time_ns()
 
     def schema_id(self, msg_type: str) -> int:
@@ -121,9 +122,18 @@ class _File:
             self.schemas[msg_type] = sid
         return sid
 
-    def channel(self, key: str, msg_type: str | None, raw: str | None) -> tuple[int, list[int]]:
-        """(channel id, [sequence counter]) for a key; raw channels carry no schema."""
-        ck = (key, raw or "")
+    def channel(
+        self, key: str, msg_type: str | None, raw: str | None, reason: str = ""
+    ) -> tuple[int, list[int]]:
+        """(channel id, [sequence counter]) for a key; raw channels carry no schema. An
+        invalid payload goes to a raw channel per (key, reason): the reason is in its
+        metadata (``sma.reason``; after 32 distinct reasons per key, "other")."""
+        if raw == "invalid":
+            n = self._reasons.setdefault(key, set())
+            if reason not in n and len(n) >= 32:
+                reason = "other"
+            n.add(reason)
+        ck = (key, raw or "", reason)
         ch = self.channels.get(ck)
         if ch is None:
             if raw is None and msg_type is not None:
@@ -135,7 +145,7 @@ class _File:
                     topic=key,
                     message_encoding="application/octet-stream",
                     schema_id=0,
-                    metadata={RAW_META_KEY: raw or "unknown_key"},
+                    metadata={RAW_META_KEY: raw or "unknown_key", "sma.reason": reason[:500]},
                 )
             ch = (cid, [0])
             self.channels[ck] = ch
@@ -292,34 +302,31 @@ class Recorder:
         assert f is not None
         msg_type, set_id, fleet = self._classify(key)
         raw: str | None = None
+        reason = ""
         pub_ns = log_ns
         seq: int | None = None
         if msg_type is None or msg_type == "model":
             raw = "unknown_key"
             self.stats.unknown_key += 1
         else:
+            # the full contract check (what an agent applies): a payload an agent rejects
+            # never lands in the typed channel, but in the key's "invalid" channel that
+            # names the reason (forensics)
             try:
-                obj = json.loads(payload)
-                if (
-                    type(obj) is not dict
-                    or obj.get("schema") != wire.MESSAGE_TYPES[msg_type].schema_id()
-                ):
-                    raise ValueError("schema")
-                t = obj.get("t_ns")
-                if type(t) is not int or t < 0 or t > 2**63 - 1:
-                    raise ValueError("t_ns")
-                if set_id is not None and obj.get("set_id") != set_id:
-                    raise ValueError("set_id")
-                if "fleet" in obj and obj["fleet"] != fleet:
-                    raise ValueError("fleet")
-                pub_ns = t
-                s = obj.get("seq")
+                msg = wire.decode(msg_type, payload)
+                if set_id is not None and getattr(msg, "set_id", set_id) != set_id:
+                    raise wire.WireError(msg_type, f"set_id does not match key {key!r}")
+                if getattr(msg, "fleet", fleet) != fleet:
+                    raise wire.WireError(msg_type, f"fleet does not match key {key!r}")
+                pub_ns = msg.t_ns
+                s = getattr(msg, "seq", None)
                 if type(s) is int:
                     seq = s & 0xFFFFFFFF
-            except (ValueError, UnicodeDecodeError, RecursionError):
+            except (ValueError, UnicodeDecodeError, RecursionError) as e:
                 raw = "invalid"
+                reason = getattr(e, "reason", None) or str(e)
                 self.stats.invalid += 1
-        cid, counter = f.channel(key, msg_type, raw)
+        cid, counter = f.channel(key, msg_type, raw, reason)
         counter[0] += 1
         f.w.add_message(
             channel_id=cid,
