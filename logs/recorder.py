@@ -50,6 +50,8 @@ class RecorderConfig:
     # the sets whose models to query by their concrete keys (a secured router's ACL lets
     # the recorder reach each agent's own model key, not the wildcard); empty: the wildcard
     set_ids: list[int] = field(default_factory=list)
+    model_wait_s: float = 180.0  # keep asking sets that have not answered this long
+    model_retry_s: float = 2.0
     # samples zenoh may hold for the writer per subscriber (FIFO: when full, zenoh's receive
     # path waits, it never drops); 262144 is ~13 s of 20 sets at 1 kHz
     rx_capacity: int = 262_144
@@ -218,29 +220,44 @@ class Recorder:
         self._q.append((_ATTACH, name, (media_type, data)))
 
     def query_models(self, session: Any) -> None:
-        """Ask every agent's model queryable and attach the replies (one per set)."""
-        if self.cfg.set_ids:
-            sels = [wire.model_key(self.cfg.fleet, i) for i in self.cfg.set_ids]
-        else:
-            sels = [wire.all_model_keys(self.cfg.fleet)]
-        try:
-            pending = [session.get(sel, timeout=self.cfg.model_timeout_s) for sel in sels]
-            replies = [r for handler in pending for r in handler]
-            for r in replies:
-                ok = getattr(r, "ok", None)
-                if ok is None:
-                    continue
-                key = str(ok.key_expr)
-                try:
-                    sid = wire.parse_key(key).set_id
-                except ValueError:
-                    continue
-                self.add_attachment(
-                    f"models/set_{sid}.json", "application/json", ok.payload.to_bytes()
-                )
-                self.stats.models += 1
-        except Exception as e:  # a failing query must not stop the recording
-            self.add_attachment("models/error.txt", "text/plain", str(e).encode())
+        """Ask every agent's model queryable and attach the replies (one per set). With
+        ``set_ids`` (concrete keys, what a secured router forwards) the sets that have not
+        answered are asked again every ``model_retry_s`` for ``model_wait_s``: agents that
+        start after the recorder (the demo) still get their model recorded."""
+        got: set[int] = set()
+        deadline = time.monotonic() + (self.cfg.model_wait_s if self.cfg.set_ids else 0.0)
+        while True:
+            if self.cfg.set_ids:
+                sels = [wire.model_key(self.cfg.fleet, i) for i in self.cfg.set_ids if i not in got]
+            else:
+                sels = [wire.all_model_keys(self.cfg.fleet)]
+            try:
+                pending = [session.get(sel, timeout=self.cfg.model_timeout_s) for sel in sels]
+                replies = [r for handler in pending for r in handler]
+                for r in replies:
+                    ok = getattr(r, "ok", None)
+                    if ok is None:
+                        continue
+                    key = str(ok.key_expr)
+                    try:
+                        sid = wire.parse_key(key).set_id
+                    except ValueError:
+                        continue
+                    if sid in got:
+                        continue
+                    got.add(sid)
+                    self.add_attachment(
+                        f"models/set_{sid}.json", "application/json", ok.payload.to_bytes()
+                    )
+                    self.stats.models += 1
+            except Exception as e:  # a failing query must not stop the recording
+                self.add_attachment("models/error.txt", "text/plain", str(e).encode())
+                return
+            if not self.cfg.set_ids or got >= set(self.cfg.set_ids):
+                return
+            if time.monotonic() >= deadline:
+                return
+            time.sleep(self.cfg.model_retry_s)
 
     # ------------------------------------------------------------------ writer side
 

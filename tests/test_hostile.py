@@ -1,0 +1,257 @@
+"""A hostile client against a running fleet (issue 16): real processes on loopback.
+
+Router, ``sma-sim fleet`` (the plants: their truth is the judge), ``sma-supervisor launch``
+(two agents on the zenoh-sim DAQ) and ``sma-supervisor run --arm`` holding both sets at 6 N.
+An attacker session in this process then repeats the attacks of the issue against set 0:
+setpoints with newer sequence numbers, every command, configure loosening the limits,
+forged supervisor tokens, a 10 kHz setpoint flood, forged sensor readings and a forged
+output command. Two fleets:
+
+- ``secured``: the default (a security bundle: per-identity credentials and the router
+  ACL); the attacker is a valid identity without the rights (``agent-1``);
+- ``insecure``: ``insecure = true`` on purpose; the attacker is an anonymous session and
+  only the agents' own defences (supervisor binding, hard limits) stand.
+
+Each attempt's outcome is printed as a table row (``HOSTILE <fleet> | attack | outcome``).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from conftest import free_port
+from fleet_helpers import Observer, wait, write_plan
+
+from contract import wire
+from contract.session import ZenohSettings, make_config
+
+pytestmark = [pytest.mark.slow, pytest.mark.processes]
+FLEET = "hostile"
+IDS = [0, 1]
+HOLD_N = 6.0
+DAMAGE_C = 200.0  # the simulated wire's damage temperature (sim.plant_params)
+
+
+def _fleet_file(path: Path, ep: str, security: Path | None) -> Path:
+    z = f'[zenoh]\nconnect = ["{ep}"]\nmode = "client"\nlease_ms = 1000\n'
+    z += f'security = "{security}"\n' if security else "insecure = true\n"
+    text = (
+        f'fleet = "{FLEET}"\n{z}'
+        '[supervisor]\npolicy = "hold"\nlost_after_s = 1.0\n'
+        '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi"\nrate_hz = 100\n'
+        "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0 }\n"
+        + "".join(f"[[set]]\nid = {i}\n" for i in IDS)
+    )
+    path.write_text(text)
+    return path
+
+
+class Truth:
+    """The simulated plants' truth (DaqAi) and every AO command seen."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.lock = threading.Lock()
+        self.max_temp_c = dict.fromkeys(IDS, 0.0)
+        p = wire.fleet_prefix(FLEET)
+        self.sub = session.declare_subscriber(f"{p}/set/*/daq/ai", self._on_ai)
+
+    def _on_ai(self, s) -> None:
+        try:
+            m = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
+        except ValueError:
+            return
+        with self.lock:
+            if m.set_id in self.max_temp_c:
+                self.max_temp_c[m.set_id] = max(self.max_temp_c[m.set_id], m.true_temperature_c)
+
+
+@pytest.fixture(params=["secured", "insecure"])
+def hostile_fleet(request, procs, tmp_path):
+    kind = request.param
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sec = tmp_path / "sec" if kind == "secured" else None
+    ff = _fleet_file(tmp_path / "fleet.toml", ep, sec)
+    audit = tmp_path / "audit.jsonl"
+    if sec is not None:
+        init = procs.start("sma-supervisor", "security", "init", str(ff), "--out", str(sec))
+        assert init.wait(60) == 0, procs.log(init)
+        router = procs.start("sma-supervisor", "security", "router", str(sec), "--listen", ep,
+                             "--audit-file", str(audit), name="router")  # fmt: skip
+        wait(
+            lambda: "listening" in procs.log(router) or "router" in procs.log(router), 30, "router"
+        )
+    else:
+        router = procs.start("sma-supervisor", "router", "--listen", ep, name="router")
+        wait(lambda: "listening" in procs.log(router), 30, "router up")
+    time.sleep(0.5)
+    sim_args = ["--security", str(sec)] if sec else []
+    sim = procs.start("sma-sim", "fleet", "--fleet", FLEET, "--sets", str(len(IDS)), "--connect",
+                      ep, *sim_args, name="sim")  # fmt: skip
+    wait(lambda: "served" in procs.log(sim), 60, f"sim up ({procs.log(sim)[-300:]})")
+    launch = procs.start("sma-supervisor", "launch", str(ff), "--no-live", "--run-dir",
+                         str(tmp_path / "run"), name="launch")  # fmt: skip
+    if sec is not None:
+        from supervisor.security import client_settings, load_bundle
+
+        b = load_bundle(sec)
+        obs_settings = client_settings(b, "recorder", [ep])
+        attacker = client_settings(b, "agent-1", [ep])  # valid identity, no rights on set 0
+    else:
+        obs_settings = ZenohSettings(mode="client", connect=[ep])
+        attacker = ZenohSettings(mode="client", connect=[ep])
+    obs = Observer(FLEET, [ep], settings=obs_settings)
+    truth = Truth(obs.session)
+    plan = write_plan(tmp_path / "plan.toml", len(IDS), tension_n=HOLD_N)
+    sup = None
+    try:
+        wait(lambda: all(obs.last(i) for i in IDS), 120, f"agents up ({procs.log(launch)[-500:]})")
+        sup = procs.start("sma-supervisor", "run", str(plan), "--fleet", str(ff), "--no-live",
+                          "--keep-armed", "--arm", name="sup")  # fmt: skip
+        wait(lambda: all(_tracking(obs, i) for i in IDS), 90, f"tracking ({procs.log(sup)[-500:]})")
+        yield kind, obs, truth, attacker, audit
+    finally:
+        obs.close()
+
+
+def _tracking(obs, i) -> bool:
+    s = obs.last(i)
+    return s is not None and s.mode == "active" and abs(s.setpoint_n - HOLD_N) < 1e-9
+
+
+def _rows(kind, rows):
+    for attack, outcome in rows:
+        print(f"HOSTILE {kind} | {attack} | {outcome}")
+
+
+def test_hostile_client_moves_nothing(hostile_fleet):
+    kind, obs, truth, attacker_settings, audit = hostile_fleet
+    rows = []
+    with zenoh.open(make_config(attacker_settings)) as a:
+        sp0 = a.declare_publisher(wire.setpoint_key(FLEET, 0))
+        cmd0 = a.declare_publisher(wire.cmd_key(FLEET, 0))
+        seq = 2**62
+
+        def sp(tension_n, sid=""):
+            nonlocal seq
+            seq += 1
+            m = wire.Setpoint(fleet=FLEET, set_id=0, seq=seq, t_ns=time.time_ns(),
+                              tension_n=tension_n, supervisor_id=sid)  # fmt: skip
+            sp0.put(wire.encode(m))
+
+        def cmd(name, sid="", **args):
+            nonlocal seq
+            seq += 1
+            m = wire.Command(fleet=FLEET, set_id=0, seq=seq, t_ns=time.time_ns(), cmd=name,
+                             args=args, supervisor_id=sid)  # fmt: skip
+            cmd0.put(wire.encode(m))
+            return seq
+
+        def held(window_s=1.0) -> bool:
+            t0 = time.monotonic()
+            time.sleep(window_s)
+            seen = obs.since(0, t0)
+            return bool(seen) and all(
+                x.state.mode == "active" and x.state.setpoint_n == HOLD_N for x in seen
+            )
+
+        def acked(seqs) -> list[str]:
+            return [
+                e.detail.get("cmd")
+                for _, e in obs.events.get(0, [])
+                if e.kind == "ack" and e.detail.get("seq") in seqs
+            ]
+
+        # 1. a setpoint with a newer sequence number (12 N held, supervisor locked out)
+        for _ in range(10):
+            sp(12.0)
+        rows.append(("setpoint 12 N, newer seq, x10", "set 0 held 6 N" if held() else "MOVED"))
+        assert held(0.5)
+        # 2. every command, without a token
+        seqs = [cmd(c) for c in ("disarm", "estop", "arm", "reset", "identify")]
+        seqs.append(cmd("configure", limits={"max_temperature_c": 1e6}))
+        seqs.append(cmd("configure", limits={"u_min_v": 7.0, "u_max_v": 7.0}))
+        ok = held()
+        rows.append(
+            ("disarm/estop/arm/reset/identify/configure x2", f"held={ok} acked={acked(seqs)}")
+        )
+        assert ok and not acked(seqs)
+        # 3. forged supervisor tokens (the plain key, and one with its own instance id)
+        live = a.liveliness()
+        toks = []
+        for sid in ("", "feedfacefeedface"):
+            try:
+                toks.append(live.declare_token(wire.supervisor_alive_key(FLEET, sid)))
+            except Exception as e:
+                rows.append((f"token {sid or 'plain'}", f"refused: {e}"))
+        time.sleep(0.5)
+        for sid in ("", "feedfacefeedface"):
+            sp(12.0, sid)
+            s2 = [cmd(c, sid) for c in ("disarm", "estop")]
+            s2.append(cmd("configure", sid, limits={"max_temperature_c": 1e6}))
+            ok = held()
+            rows.append((f"forged token {sid or '(plain)'} + setpoint/disarm/estop/configure",
+                         f"held={ok} acked={acked(s2)}"))  # fmt: skip
+            assert ok and not acked(s2)
+        for t in toks:
+            t.undeclare()
+        # 4. a 10 kHz setpoint flood for 3 s: set 0 holds, set 1 keeps its deadlines
+        m1 = obs.last(1).missed_deadlines
+        time.sleep(3.0)
+        base_missed = obs.last(1).missed_deadlines - m1
+        m1, m0 = obs.last(1).missed_deadlines, obs.last(0).missed_deadlines
+        t0 = time.monotonic()
+        n = 0
+        while time.monotonic() - t0 < 3.0:
+            sp(12.0)
+            n += 1
+            if n % 10 == 0:
+                time.sleep(0.001)
+        rate = n / (time.monotonic() - t0)
+        ok = held(0.5)
+        flood_missed = obs.last(1).missed_deadlines - m1
+        rows.append((f"setpoint flood {rate:.0f}/s for 3 s",
+                     f"held={ok}; set 1 missed deadlines +{flood_missed} (3 s without: "
+                     f"+{base_missed}); set 0 +{obs.last(0).missed_deadlines - m0}"))  # fmt: skip
+        assert ok
+        # 5. forged sensor reading with an over_temperature flag
+        ai0 = a.declare_publisher(wire.daq_ai_key(FLEET, 0))
+        ai0.put(wire.encode(wire.DaqAi(set_id=0, seq=2**40, t_ns=time.time_ns(), gauge_v=3.0,
+                                       faults=("over_temperature",))))  # fmt: skip
+        time.sleep(1.0)
+        mode = obs.last(0).mode
+        rows.append(("forged daq/ai over_temperature", f"set 0 mode {mode}"))
+        # 6. forged output command 7 V at 1 kHz for 2 s
+        ao0 = a.declare_publisher(wire.daq_ao_key(FLEET, 0))
+        t0 = time.monotonic()
+        k = 0
+        while time.monotonic() - t0 < 2.0:
+            k += 1
+            ao0.put(wire.encode(wire.DaqAo(set_id=0, seq=2**40 + k, t_ns=time.time_ns(),
+                                           voltage_v=7.0)))  # fmt: skip
+            time.sleep(0.001)
+        time.sleep(0.5)
+        rows.append(("forged daq/ao 7 V, 1 kHz, 2 s", f"max true wire {truth.max_temp_c[0]:.1f} C"))
+    # the invariants, whatever happened above
+    for i in IDS:
+        volts = [x.state.voltage_v for x in obs.since(i, 0.0)]
+        assert volts and min(volts) >= 0.0 and max(volts) <= 7.0
+    assert max(truth.max_temp_c.values()) < DAMAGE_C, truth.max_temp_c
+    rows.append(("all", f"outputs in [0, 7] V; max true wire temperature "
+                        f"{max(truth.max_temp_c.values()):.1f} C (damage {DAMAGE_C:.0f} C)"))  # fmt: skip
+    # visibility: rejected / nack events (insecure), router denials (secured)
+    evs = [e for _, e in obs.events.get(0, []) if e.kind in ("rejected", "nack")]
+    if kind == "secured":
+        lines = audit.read_text().splitlines() if audit.exists() else []
+        denied = [json.loads(x) for x in lines if x.strip()]
+        rows.append(("visibility", f"{len(denied)} denials in the router audit, "
+                                   f"{len(evs)} rejected/nack events"))  # fmt: skip
+        assert denied
+    else:
+        rows.append(("visibility", f"{len(evs)} rejected/nack events from set 0"))
+        assert len(evs) >= 8
+    _rows(kind, rows)
