@@ -90,8 +90,9 @@ def hostile_fleet(request, procs, tmp_path):
         wait(lambda: "listening" in procs.log(router), 30, "router up")
     time.sleep(0.5)
     sim_args = ["--security", str(sec)] if sec else []
-    sim = procs.start("sma-sim", "fleet", "--fleet", FLEET, "--sets", str(len(IDS)), "--connect",
-                      ep, *sim_args, name="sim")  # fmt: skip
+    sim = procs.start("sma-sim", "fleet", "--fleet", FLEET, "--sets", "8", "--mesh-div", "40",
+                      "--membrane-hz", "0", "--connect", ep,
+                      *sim_args, name="sim")  # fmt: skip
     wait(lambda: "served" in procs.log(sim), 60, f"sim up ({procs.log(sim)[-300:]})")
     launch = procs.start("sma-supervisor", "launch", str(ff), "--no-live", "--run-dir",
                          str(tmp_path / "run"), name="launch")  # fmt: skip
