@@ -205,7 +205,28 @@ class Recorder:
             sub = session.declare_subscriber(k, zenoh.handlers.FifoChannel(self.cfg.rx_capacity))
             subs.append(sub)
             self._handlers.append(sub.handler)
+        if not self.cfg.keys:
+            subs.append(self.subscribe_liveliness(session))
         return subs
+
+    def subscribe_liveliness(self, session: Any) -> Any:
+        """Record every liveliness change of the fleet (agents, supervisor sessions with
+        their instance ids) as JSON on the token's own key, in a raw ``liveliness`` channel:
+        who was alive, and which supervisor session, is part of the forensics."""
+        import zenoh
+
+        def on_token(sample: Any) -> None:
+            key = str(sample.key_expr)
+            alive = sample.kind == zenoh.SampleKind.PUT
+            info: dict[str, Any] = {"key": key, "alive": alive, "t_ns": time.time_ns()}
+            sid = wire.supervisor_id_of(key)
+            if sid is not None:
+                info["supervisor_id"] = sid
+            self._q.append((info["t_ns"], key, json.dumps(info).encode()))
+
+        return session.liveliness().declare_subscriber(
+            wire.all_alive_keys(self.cfg.fleet), on_token, history=True
+        )
 
     def on_sample(self, sample: Any) -> None:
         """zenoh callback alternative to :meth:`subscribe`: stamp and enqueue (never blocks)."""
@@ -322,7 +343,9 @@ class Recorder:
         reason = ""
         pub_ns = log_ns
         seq: int | None = None
-        if msg_type is None or msg_type == "model":
+        if msg_type is None and key.split("/", 3)[2:3] == ["alive"]:
+            raw = "liveliness"  # a token change (subscribe_liveliness), JSON
+        elif msg_type is None or msg_type == "model":
             raw = "unknown_key"
             self.stats.unknown_key += 1
         else:

@@ -282,9 +282,10 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
             "movements": {k: sum(m.kind == k for m in moves) for k in MOVEMENT_KINDS},
             "time_safe_s": float(dt[mode == safe].sum()) / 1e9,
             "time_fault_s": float(dt[mode == fault].sum()) / 1e9,
-            "missed_deadlines": int(md[-1] - md[0]),
-            "missed_deadlines_total": int(md[-1]),
-            "rejected_inputs": int(rj[-1] - rj[0]),
+            "missed_deadlines": lifetime_increase(md),
+            "missed_deadlines_total": lifetime_total(md),
+            "rejected_inputs": lifetime_increase(rj),
+            "agent_restarts": counter_resets(md, rj),
             "rejected_events": rejected_events.get(sid, 0),
             "faults": sorted(faults),
             "invalid_messages": tab.invalid,
@@ -478,3 +479,39 @@ def export_csv(loaded: Loaded, out_dir: Path) -> list[Path]:
             f.writelines(",".join(row) + "\n" for row in zip(*cols, strict=True))
         paths.append(p)
     return paths
+
+
+def _resets(c: np.ndarray) -> np.ndarray:
+    """Indices where a cumulative counter fell: a new agent process started from 0."""
+    c = np.asarray(c, dtype=np.int64)
+    return np.nonzero(np.diff(c) < 0)[0] + 1 if c.size > 1 else np.zeros(0, np.int64)
+
+
+def lifetime_increase(c: np.ndarray) -> int:
+    """How much a per-process cumulative counter (State.missed_deadlines, rejected_inputs)
+    grew over the recording, summed per process lifetime: after a restart the counter starts
+    again from 0, and its new values count in full (a plain last - first would lose them or
+    go negative)."""
+    c = np.asarray(c, dtype=np.int64)
+    if c.size == 0:
+        return 0
+    d = np.diff(c)
+    # a fall is a new process: it counted c[k] since its own start
+    return int(np.where(d >= 0, d, c[1:]).sum())
+
+
+def lifetime_total(c: np.ndarray) -> int:
+    """The counter's total over every process seen: each lifetime's last value, summed."""
+    c = np.asarray(c, dtype=np.int64)
+    if c.size == 0:
+        return 0
+    ends = np.append(_resets(c) - 1, c.size - 1)
+    return int(c[ends].sum())
+
+
+def counter_resets(*counters: np.ndarray) -> int:
+    """Agent restarts seen in the recording (any cumulative counter falling back)."""
+    idx: set[int] = set()
+    for c in counters:
+        idx.update(_resets(c).tolist())
+    return len(idx)
