@@ -9,5 +9,6 @@ agent, the simulator, the supervisor and the recorder all speak one definition:
   Schemas, ``WireError``);
 - :mod:`contract.errors`: ``SmaError``, the root of the project's own errors;
 - :mod:`contract.session`: zenoh session settings (loopback-safe, no multicast);
-- :mod:`contract.cli`: the click plumbing shared by the console scripts.
+- :mod:`contract.net`: the default router endpoint and free loopback ports (no zenoh import);
+- :mod:`contract.cli`: the click plumbing shared by the console scripts (``zenoh_options``).
 """
