@@ -52,9 +52,13 @@ class _RouterCount:
 
         import zenoh
 
+        from contract import wire
+
         self.count = 0
         self._stop = threading.Event()
-        self._sub = router.declare_subscriber("sma/demo/**", zenoh.handlers.FifoChannel(1 << 20))
+        self._sub = router.declare_subscriber(
+            wire.all_keys("demo"), zenoh.handlers.FifoChannel(1 << 20)
+        )
         self._h = self._sub.handler
         self._t = threading.Thread(target=self._run, name="router-count", daemon=True)
         self._t.start()
@@ -266,7 +270,7 @@ def view_convert(hours: float) -> Result:
         out = Path(d) / "v.rrd"
         # warm the numba cache first (compilation is not conversion time)
         subprocess.run(
-            [sys.executable, "-c", "from logs import json_kernels as j; j.warm()"],
+            [sys.executable, "-c", "from logs import mcap_kernels as j; j.warm()"],
             cwd=REPO,
             check=True,
         )
