@@ -17,6 +17,7 @@ from actuator_agent.model.records import RecordError
 from actuator_agent.model.set_model import ModelFileError
 from actuator_agent.runtime.config import ConfigError
 from contract.errors import SmaError
+from contract.wire import WireError
 from logs.reader import RecordingError
 from sim.plant_params import PlantParamsError
 from sim.signals import SignalError
@@ -24,6 +25,7 @@ from supervisor.security import SecurityError
 from supervisor.tomlfile import ConfigFileError
 
 VALUE_ERRORS = [
+    WireError,
     ConfigFileError,
     SecurityError,
     SignalError,
