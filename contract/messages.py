@@ -23,7 +23,7 @@ from typing import Annotated, Any, ClassVar, Literal
 import msgspec
 from msgspec import Meta
 
-from contract.keys import FLEET_RE, MAX_SET_ID
+from contract.keys import FLEET_RE, MAX_SET_ID, SUPERVISOR_ID_RE
 
 SCHEMA_MAJOR = 1
 
@@ -42,13 +42,15 @@ SetId = Annotated[int, Meta(ge=0, le=MAX_SET_ID)]
 Count = Annotated[int, Meta(ge=0, le=I64_MAX)]  # sequence numbers, counters
 TimeNs = Annotated[int, Meta(ge=0, le=I64_MAX)]  # integer nanoseconds since the epoch
 Mode = Literal["unconfigured", "inactive", "active", "identifying", "safe", "fault"]
-CommandName = Literal["arm", "disarm", "estop", "reset", "identify", "configure"]
+CommandName = Literal["arm", "disarm", "estop", "reset", "identify", "configure", "apply_model"]
 EventKind = Literal["lifecycle", "rejected", "fault", "ack", "nack", "info", "lost", "found"]
 Level = Literal["debug", "info", "warning", "error"]
 Text = Annotated[str, Meta(max_length=2000)]
 _MAX_ITEM_LEN = 200  # the longest string in a list (fault names)
 Faults = Annotated[tuple[Annotated[str, Meta(max_length=_MAX_ITEM_LEN)], ...], Meta(max_length=32)]
 Args = Annotated[dict[str, Any], Meta(max_length=64)]
+# the supervisor session that sent a setpoint or command (its token carries the same id)
+SupervisorId = Annotated[str, Meta(pattern=SUPERVISOR_ID_RE.pattern, max_length=32)]
 
 
 def _num(lo: float, hi: float) -> Any:
@@ -137,6 +139,7 @@ class Setpoint(Message, tag=_tag("setpoint")):
     t_ns: TimeNs
     tension_n: Tension
     plan_t_ns: TimeNs = 0
+    supervisor_id: SupervisorId = ""
 
 
 class Command(Message, tag=_tag("command")):
@@ -149,6 +152,7 @@ class Command(Message, tag=_tag("command")):
     t_ns: TimeNs
     cmd: CommandName
     args: Args = {}
+    supervisor_id: SupervisorId = ""
 
 
 class State(Message, tag=_tag("state")):

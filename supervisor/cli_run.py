@@ -50,6 +50,9 @@ def fleet_options(fn):
             fail(str(e))
         if connect:
             fleet.zenoh.connect = list(connect)
+        warning = fleet.zenoh.insecure_warning(fleet.fleet)
+        if warning:
+            click.echo(warning, err=True)
         return fn(*a, fleet=fleet, **kw)
 
     return wrapper
@@ -59,7 +62,7 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
     from supervisor.client import SupervisorClient
 
     try:
-        return SupervisorClient(
+        c = SupervisorClient(
             fleet.fleet,
             ids if ids is not None else fleet.set_ids,
             fleet.zenoh.settings(user="supervisor" if fleet.zenoh.user else None),
@@ -70,6 +73,28 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
     except Exception as e:
         fail(f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {e}", code=1)
         raise
+    if not token:
+        _act_for_running_supervisor(c)
+    return c
+
+
+def _act_for_running_supervisor(c) -> None:
+    """A one-off command without a token of its own speaks for the running supervisor
+    session (its instance id, found from its token): agents follow only that session."""
+    from supervisor.client import live_supervisor_ids
+
+    try:
+        found = live_supervisor_ids(c.session, c.fleet, timeout_s=1.0)
+    except Exception:
+        found = []
+    if len(found) == 1:
+        c.supervisor_id = found[0]
+    elif len(found) > 1:
+        click.echo(
+            f"warning: {len(found)} supervisor sessions hold tokens ({', '.join(found)}): "
+            "commands go unbound and the agents may refuse them",
+            err=True,
+        )
 
 
 def _targets(fleet: FleetConfig, set_id: int | None, all_: bool, default_all: bool) -> list[int]:
@@ -465,6 +490,12 @@ estop = _lifecycle_command("estop", "Emergency stop one set or all: 0 V, latched
 @click.option("--duration-s", type=float, default=None, help="Experiment length (agent default).")
 @click.option("--model", "model_kind", default=None, help="maxwell, preisach, ...")
 @click.option(
+    "--apply",
+    is_flag=True,
+    help="Run the new model once it passes validation on the set's recent data "
+    "(default: store it only; `apply_model` later).",
+)
+@click.option(
     "--timeout-s",
     type=float,
     default=None,
@@ -477,6 +508,7 @@ def identify(
     parallel: bool,
     duration_s: float | None,
     model_kind: str | None,
+    apply: bool,
     timeout_s: float | None,
 ) -> None:
     """Identify one set's model (or all, one at a time): decaying-sine run, then the fit.
@@ -491,6 +523,8 @@ def identify(
         args["duration_s"] = duration_s
     if model_kind is not None:
         args["model"] = model_kind
+    if apply:
+        args["apply"] = True
     failures = 0
     with _client(fleet, token=True, ids=ids) as c:
         c.view.wait_live(ids, 5.0)
