@@ -21,6 +21,7 @@ The reference is the best *uniform* setpoint: the one level, within the limits (
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -73,6 +74,30 @@ class FlatnessResult:
         }
 
 
+def interior_blocks(mem: Membrane, block_m: float = SCREEN_BLOCK_M):
+    """Area-weighted block averaging of the interior elements: ``(avg, w)`` with ``avg``
+    sparse (blocks, interior elements) and ``w`` the blocks' area fractions.
+
+    Stress is linear in T, so averaging is exact for the averaged field; the 50-100 mm clamp
+    ripple is resolved by 10 mm blocks.
+    """
+    inn = np.flatnonzero(mem.interior)
+    side = mem.config.side_m
+    nb = max(1, round(side / block_m))
+    ij = np.clip(((mem.centroids_m[inn] + side / 2) / side * nb).astype(int), 0, nb - 1)
+    _, blk = np.unique(ij[:, 1] * nb + ij[:, 0], return_inverse=True)
+    a = mem.area_m2[inn]
+    wb = np.bincount(blk, weights=a)
+    avg = sp.csr_matrix((a / wb[blk], (blk, np.arange(len(inn)))), shape=(len(wb), len(inn)))
+    return avg, wb / wb.sum()
+
+
+def block_average(avg, mem: Membrane, fields_pa: np.ndarray) -> np.ndarray:
+    """Block averages ``(k, blocks, 3)`` of element fields ``(k, n_el, 3)``."""
+    inn = np.flatnonzero(mem.interior)
+    return np.ascontiguousarray(np.stack([avg @ f[inn] for f in fields_pa]))
+
+
 class _Problem:
     """Interior stress of the linear model as a function of the live sets' tensions."""
 
@@ -85,22 +110,29 @@ class _Problem:
         block_m: float = SCREEN_BLOCK_M,
     ):
         fields = mem.linear_fields(dist)
-        inn = np.flatnonzero(mem.interior)
-        # screen on area-weighted block averages (stress is linear in T: averaging is exact
-        # for the averaged field); the 50-100 mm clamp ripple is resolved by 10 mm blocks
-        side = mem.config.side_m
-        nb = max(1, round(side / block_m))
-        ij = np.clip(((mem.centroids_m[inn] + side / 2) / side * nb).astype(int), 0, nb - 1)
-        _, blk = np.unique(ij[:, 1] * nb + ij[:, 0], return_inverse=True)
-        a = mem.area_m2[inn]
-        wb = np.bincount(blk, weights=a)
-        avg = sp.csr_matrix((a / wb[blk], (blk, np.arange(len(inn)))), shape=(len(wb), len(inn)))
-        self.w = wb / wb.sum()
-        unit = fields.unit_pa[live][:, inn, :]  # (k, m, 3)
-        self.unit = np.ascontiguousarray(
-            np.stack([avg @ unit[i] for i in range(len(live))])
-        )  # (k, blocks, 3)
-        self.thermal = avg @ fields.thermal_pa[inn]
+        avg, self.w = interior_blocks(mem, block_m)
+        self.unit = block_average(avg, mem, fields.unit_pa[live])  # (k, blocks, 3)
+        self.thermal = block_average(avg, mem, fields.thermal_pa[None])[0]
+        self._finish(mem, live, margin)
+
+    @classmethod
+    def from_blocks(
+        cls,
+        mem: Membrane,
+        unit: np.ndarray,
+        thermal: np.ndarray,
+        w: np.ndarray,
+        live: np.ndarray,
+        margin: float,
+    ) -> _Problem:
+        """A problem on precomputed block fields (``unit`` (k, blocks, 3) per live set and
+        ``thermal`` (blocks, 3), weights ``w``): for callers that estimate the fields."""
+        self = cls.__new__(cls)
+        self.unit, self.thermal, self.w = np.ascontiguousarray(unit), thermal, w
+        self._finish(mem, live, margin)
+        return self
+
+    def _finish(self, mem: Membrane, live: np.ndarray, margin: float) -> None:
         self.live = live
         cfg = mem.config
         self.per_n = 1.0 / (4 * cfg.side_m * cfg.thickness_m)  # mean boundary stress per N
@@ -220,7 +252,7 @@ def compute_flatness_setpoints(
         )
     base = parse_disturbance(disturbance, n)
     dead = tuple(sorted(set(base.dead_sets) | {int(i) for i in dead_sets}))
-    dist = parse_disturbance(Disturbance(**{**base.__dict__, "dead_sets": dead}), n)
+    dist = parse_disturbance(dataclasses.replace(base, dead_sets=dead), n)
     live = np.array([i for i in range(n) if i not in dead])
     prob = _Problem(mem, dist, live, taut_margin)
 
