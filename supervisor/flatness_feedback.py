@@ -10,8 +10,8 @@ fields), so the strains the rosettes read are
 with ``T_i`` the tension set i's gauge reads, ``a_i`` its authority (the fraction the film
 carries), ``h_i`` the strain per newton of set i at the rosettes, and ``g_k`` the strain per
 kelvin of basis temperature field k (Gaussian bumps on a grid plus the quadratic profile).
-Given the measured ``T`` this is linear in ``x = [a, c]``: a Kalman filter with a random-walk
-model (``a`` drifts slowly, ``c`` faster, so a moving hot spot is followed) updates ``x`` and
+Given the measured ``T`` this is linear in ``x = [a, c]``: a Kalman filter with a slow
+mean-reverting drift model (``a`` slower, ``c`` faster, so a moving hot spot is followed) updates ``x`` and
 its covariance every frame; a dropped frame is only a prediction. The unit and basis fields
 are computed once per membrane configuration and cached on disk (``.cache/flatness_feedback``).
 
@@ -51,6 +51,18 @@ CACHE_DIR = Path(__file__).resolve().parent.parent / ".cache" / "flatness_feedba
 FEEDBACK_BLOCK_M = 0.02  # planner resolution of the loop (the oracle uses flatness' 10 mm)
 
 EventSink = Callable[[str, str, str, dict], None]  # (kind, message, level, detail)
+
+
+def single_thread_blas():
+    """Limit BLAS to one thread: SLSQP on 20 variables spent 12 ms per call spinning
+    OpenBLAS threads on a loaded 2-core host, instead of well under 1 ms."""
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # optional: without it the loop is only slower on a loaded host
+        import contextlib
+
+        return contextlib.nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 # --------------------------------------------------------------------------- offline model
@@ -158,8 +170,11 @@ class EstimatorConfig:
 
     authority_prior_std: float = 0.25
     basis_prior_std_k: float = 10.0
-    authority_drift_per_sqrt_s: float = 0.01
-    basis_drift_k_per_sqrt_s: float = 0.6
+    # the state reverts to the prior with these time constants (Ornstein-Uhlenbeck): the
+    # process noise keeps the stationary spread at the prior's, so directions the sensor cannot
+    # see stay bounded instead of growing like a random walk and wandering with the noise
+    authority_time_constant_s: float = 600.0
+    basis_time_constant_s: float = 200.0
     strain_noise: float = 2.0  # expected sensor noise (microstrain)
     model_error: float = 3.0  # model mismatch allowance (microstrain)
     authority_range: tuple[float, float] = (0.05, 1.2)
@@ -179,8 +194,10 @@ class Estimator:
                 [np.full(n, cfg.authority_prior_std**2), np.full(k, cfg.basis_prior_std_k**2)]
             )
         )
-        self._q = np.concatenate(
-            [np.full(n, cfg.authority_drift_per_sqrt_s**2), np.full(k, cfg.basis_drift_k_per_sqrt_s**2)]
+        self._prior_x = self.x.copy()
+        self._prior_var = np.diag(self.p).copy()
+        self._tau = np.concatenate(
+            [np.full(n, cfg.authority_time_constant_s), np.full(k, cfg.basis_time_constant_s)]
         )
         self.updates = 0
         self.last_residual_rms = math.nan
@@ -197,8 +214,13 @@ class Estimator:
         return np.sqrt(np.diag(self.p)[: self.n])
 
     def predict(self, dt_s: float) -> None:
-        if dt_s > 0:
-            self.p[np.diag_indices_from(self.p)] += self._q * dt_s
+        """Advance the Ornstein-Uhlenbeck model by ``dt_s`` (reversion to the prior)."""
+        if dt_s <= 0:
+            return
+        phi = np.exp(-dt_s / self._tau)
+        self.x = self._prior_x + phi * (self.x - self._prior_x)
+        self.p = self.p * np.outer(phi, phi)
+        self.p[np.diag_indices_from(self.p)] += self._prior_var * (1.0 - phi * phi)
 
     def update(self, frame: MembraneSense, tensions_n: np.ndarray, gauge_radius_m=0.01) -> None:
         hu, hb = self.model.rows(frame.points(), gauge_radius_m)
@@ -299,7 +321,8 @@ def oracle_setpoints(
     ub = flatness.block_average(avg, mem, unit_pa)
     tb = flatness.block_average(avg, mem, thermal_pa[None])[0]
     start = np.full(mem.n_sets, mean_tension_n if mean_tension_n is not None else 0.5 * (lo + hi))
-    t, _, _ = plan_film(mem, ub, tb, w, authority, lo, hi, mean_tension_n, start, maxiter=200)
+    with single_thread_blas():
+        t, _, _ = plan_film(mem, ub, tb, w, authority, lo, hi, mean_tension_n, start, maxiter=200)
     return t
 
 
@@ -315,9 +338,11 @@ class FeedbackConfig:
     mean_tension_n: float | None = None
     slew_n_per_s: float | None = None
     max_step_n: float = 0.5  # per frame, per set
-    replan_stress_frac: float = 0.004  # RMS change of the estimated field / mean stress
-    replan_cv_rel: float = 0.02
-    accept_gain_rel: float = 0.01
+    replan_stress_frac: float = 0.01  # RMS change of the estimated field / mean stress
+    replan_sigma: float = 1.0  # ... and by more than this many posterior stds of the field
+    replan_cv_rel: float = 0.03
+    accept_gain_rel: float = 0.03  # a new plan must lower the predicted CV by this fraction
+    accept_gain_abs: float = 0.0005  # ... and by this much (CV as a fraction)
     outage_s: float = 3.0
     max_frame_age_s: float = 2.0
     gauge_radius_m: float = 0.01
@@ -382,6 +407,17 @@ class FlatnessFeedback:
             self.est.basis_k
         )
 
+    def _field_std(self) -> float:
+        """RMS (area-weighted, over the interior blocks) posterior std of the estimated field
+        at the current target: the size of a change the noise alone can make."""
+        m = self.model
+        n = m.n_sets
+        jac = np.concatenate(
+            [(m.unit_blk * self.target_n[:, None, None]).reshape(n, -1), m.basis_blk.reshape(m.n_basis, -1)]
+        )  # (n + K, 3B)
+        var = np.einsum("ib,ij,jb->b", jac, self.est.p, jac).reshape(-1, 3).sum(axis=1)
+        return float(np.sqrt(max(m.w @ var, 0.0)))
+
     def _step_limit(self, dt_s: float) -> float:
         s = self.cfg.max_step_n
         if self.cfg.slew_n_per_s is not None:
@@ -426,6 +462,10 @@ class FlatnessFeedback:
         """One sensor frame (sampled at ``frame.t_ns``), the sets' measured tensions at its
         sample time, and the supervisor's time ``t_s`` (same clock as the frame's)."""
         t0 = time.perf_counter()
+        with single_thread_blas():
+            return self._on_frame(frame, tensions_n, t_s, t0)
+
+    def _on_frame(self, frame, tensions_n, t_s: float, t0: float) -> Decision:
         cfg = self.cfg
         sample_s = frame.t_ns * 1e-9
         tens = np.asarray(tensions_n, dtype=float)
@@ -466,7 +506,8 @@ class FlatnessFeedback:
         else:
             moved = float(np.sqrt(self.model.w @ ((field_now - self._ref_field) ** 2).sum(axis=1)))
             why = ""
-            if moved > cfg.replan_stress_frac * mean_stress:
+            floor = max(cfg.replan_stress_frac * mean_stress, cfg.replan_sigma * self._field_std())
+            if moved > floor:
                 why = f"estimate moved {100 * moved / mean_stress:.2f} % of mean stress"
             elif cv_now > self._ref_cv * (1 + cfg.replan_cv_rel):
                 why = f"predicted CV rose to {100 * cv_now:.2f} %"
@@ -481,7 +522,10 @@ class FlatnessFeedback:
                 self.model.w, a, cfg.tension_min_n, cfg.tension_max_n, cfg.mean_tension_n,
                 self.target_n, maxiter=cfg.plan_maxiter,
             )  # fmt: skip
-            better = cv_new < cv_now * (1 - cfg.accept_gain_rel) or (s2_now <= 0 < s2_new)
+            gain = cv_now - cv_new
+            better = (
+                gain > cfg.accept_gain_rel * cv_now and gain > cfg.accept_gain_abs
+            ) or (s2_now <= 0 < s2_new)
             if better:
                 self.target_n = t_new
                 action, reason, cv_out = "replan", why, cv_new
