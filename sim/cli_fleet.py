@@ -51,6 +51,23 @@ ZENOH_DROP_WAIT_US = 1000
     help="Film disturbance: hot-spot | quadratic | dead-set:N (join with +). It moves the "
     "clamps (coupled tensions) and enters the membrane metrics.",
 )
+@click.option(
+    "--disturbance-schedule",
+    "schedule",
+    default=None,
+    help="Disturbances that change in time (sim.disturbance): a .toml schedule file or "
+    "'kind,key=value,...;...', e.g. 'moving-hot-spot,delta_t_k=25,center_m=-0.2:0,"
+    "velocity_m_per_s=0.00083:0'. Not with --disturbance.",
+)
+@click.option(
+    "--sensor/--no-sensor",
+    default=True,
+    show_default=True,
+    help="Publish membrane sensor frames (strains, wrinkle map) on sma/<fleet>/membrane/sense.",
+)
+@click.option("--sensor-noise", type=float, default=2.0, show_default=True, help="Microstrain.")
+@click.option("--sensor-latency-s", type=float, default=0.3, show_default=True)
+@click.option("--sensor-drop", type=float, default=0.0, show_default=True, help="Drop probability.")
 @click.option("--duration-s", type=float, default=None, help="Stop after this long.")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
 def fleet(
@@ -65,6 +82,11 @@ def fleet(
     ai_rate_hz,
     ao_timeout_s,
     disturbance,
+    schedule,
+    sensor,
+    sensor_noise,
+    sensor_latency_s,
+    sensor_drop,
     duration_s,
     as_json,
 ) -> None:
@@ -117,7 +139,17 @@ def fleet(
             fail(f"--disturbance {disturbance!r}: {e}")
         if n_sets % 4:
             fail(f"--disturbance needs the membrane: --sets {n_sets} is not a multiple of 4")
-    worker = MembraneWorker(n_sets, mesh_div, disturbance=disturbance) if membrane_hz > 0 else None
+    sched_kw, sensor_kw = _film_options(
+        n_sets, disturbance, schedule, sensor, sensor_noise, sensor_latency_s, sensor_drop, seed
+    )
+    sensor_kw = dict(sensor_kw, fleet=fleet_name) if sensor_kw is not None else None
+    worker = (
+        MembraneWorker(
+            n_sets, mesh_div, disturbance=disturbance, schedule=sched_kw, sensor=sensor_kw
+        )
+        if membrane_hz > 0
+        else None
+    )
 
     if n_sets % 4:
         membrane = False
@@ -170,3 +202,28 @@ def fleet(
         click.echo(json.dumps(c))
     else:
         click.echo(f"sim fleet {fleet_name} stopped: {c}", err=True)
+
+
+def _film_options(n_sets, disturbance, schedule, sensor, noise, latency_s, drop, seed):
+    """Checked --disturbance-schedule and sensor options: (schedule spec, SensorConfig kw)."""
+    if schedule is not None:
+        from sim.disturbance import parse_schedule_spec
+
+        if disturbance is not None:
+            fail("give --disturbance or --disturbance-schedule, not both")
+        if n_sets % 4:
+            fail(f"--disturbance-schedule needs the membrane: --sets {n_sets} is not 4 n")
+        try:
+            parse_schedule_spec(schedule, n_sets)
+        except ValueError as e:
+            fail(f"--disturbance-schedule {schedule!r}: {e}")
+    if not sensor or n_sets % 4:
+        return schedule, None
+    from sim.membrane_sensor import SensorConfig
+
+    kw = dict(strain_noise=noise, latency_s=latency_s, drop_probability=drop, seed=seed)
+    try:
+        SensorConfig(**kw).validate()
+    except (ValueError, TypeError) as e:
+        fail(f"sensor options: {e}")
+    return schedule, kw

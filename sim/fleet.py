@@ -251,6 +251,15 @@ class SimFleet:
             self._u_th = self.membrane.thermal_clamp_displacement(d)
         self._update_coupling()
 
+    def set_thermal_displacement(self, u_th_m: np.ndarray) -> None:
+        """Set the clamps' free thermal displacement (m) directly: for a field that changes in
+        time, whose (costly) solve runs outside the real-time loop."""
+        u = np.asarray(u_th_m, dtype=float).reshape(-1)
+        if u.shape != (self.n_sets,) or not np.all(np.isfinite(u)):
+            raise ValueError(f"set_thermal_displacement: need {self.n_sets} finite values")
+        self._u_th = u.copy()
+        self._update_coupling()
+
     # ----------------------------------------------------------------- stepping
 
     def advance(self, voltages_v, duration_s: float) -> None:

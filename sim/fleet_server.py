@@ -22,7 +22,15 @@ membrane) in real time. Agents with the ``zenoh-sim`` backend publish :class:`Da
 - an optional film disturbance (``--disturbance hot-spot|quadratic|dead-set:N``, see
   :func:`sim.membrane.parse_disturbance`) acts on both: the coupled tensions (through the
   clamps' thermal displacements in :meth:`sim.fleet.SimFleet.set_disturbance`) and the
-  worker's wrinkle solve (the MembraneState metrics).
+  worker's wrinkle solve (the MembraneState metrics);
+- or a disturbance schedule that changes in time (:mod:`sim.disturbance`: moving hot spot,
+  eclipse, lost authority): the worker evaluates it at the simulated time of each solve and
+  returns the clamps' thermal displacement for the coupling. Lost authority acts on the film
+  (the solve and the sensor see ``a T``), not on the sets' mutual tension coupling;
+- with a membrane sensor (:mod:`sim.membrane_sensor`) the worker also samples a sensor frame
+  from each solve, published on ``sma/<fleet>/membrane/sense`` after the sensor's latency
+  (so at the membrane worker's rate, about 1 Hz). The truth (MembraneState) stays on its own
+  key for scoring and viewing.
 """
 
 from __future__ import annotations
@@ -69,10 +77,23 @@ class FleetServerConfig:
 
 
 def _membrane_worker(
-    conn: Any, n_sets: int, mesh_div: int | None, nice: int = 0, disturbance: str | None = None
+    conn: Any,
+    n_sets: int,
+    mesh_div: int | None,
+    nice: int = 0,
+    disturbance: str | None = None,
+    schedule: str | None = None,
+    sensor: dict | None = None,
 ) -> None:
     """Separate process: solve the membrane for each tensions vector received (niced, and
-    without numpy's huge pages, which stalled the agents' real-time loops: sim.background)."""
+    without numpy's huge pages, which stalled the agents' real-time loops: sim.background).
+
+    With a disturbance ``schedule`` (:func:`sim.disturbance.parse_schedule_spec`) the field
+    and the sets' authority follow the message's simulated time, and the reply carries the
+    clamps' thermal displacement (``_u_th``) for the plant coupling; with ``sensor``
+    (:class:`sim.membrane_sensor.SensorConfig` fields) it carries a sensor frame (``_sense``,
+    or none when the sensor drops it).
+    """
     from sim.background import background_numerics
 
     background_numerics(nice)
@@ -82,7 +103,17 @@ def _membrane_worker(
     if mesh_div is not None:
         kw["mesh_div"] = mesh_div
     mem = Membrane(MembraneConfig(**kw))
+    sched = sens = None
+    if schedule is not None:
+        from sim.disturbance import parse_schedule_spec
+
+        sched = parse_schedule_spec(schedule, n_sets)
+    if sensor is not None:
+        from sim.membrane_sensor import MembraneSensor, SensorConfig
+
+        sens = MembraneSensor(mem, SensorConfig(**sensor), fleet=str(sensor.get("fleet", "")))
     conn.send({"ready": True})
+    last_field = None
     while True:
         try:
             msg = conn.recv()
@@ -91,23 +122,62 @@ def _membrane_worker(
         if msg is None:
             return
         try:
-            res = mem.solve(np.asarray(msg, dtype=np.float64)[:n_sets], disturbance)
-            conn.send(res.wire_fields())
+            if isinstance(msg, dict):
+                tens, t_s, t_ns = msg["tensions"], float(msg["t_s"]), int(msg["t_ns"])
+            else:
+                tens, t_s, t_ns = msg, 0.0, time.time_ns()
+            t = np.asarray(tens, dtype=np.float64)[:n_sets]
+            out: dict = {}
+            dist: Any = disturbance
+            if sched is not None:
+                dist, auth = sched.at(t_s)
+                t = np.maximum(auth * t, 0.0)
+                if dist != last_field:
+                    out["_u_th"] = [float(x) for x in mem.thermal_clamp_displacement(dist)]
+                    last_field = dist
+            res = mem.solve(t, dist)
+            out.update(res.wire_fields())
+            if sens is not None:
+                fr = _sense_frame(sens, res, t_ns)
+                if fr is not None:
+                    out["_sense"] = fr
+            conn.send(out)
         except Exception as e:
             conn.send({"error": repr(e)[:500]})
+
+
+def _sense_frame(sens: Any, res: Any, t_ns: int) -> dict | None:
+    """A sensor frame (dict) from a full membrane solution, or None when dropped. The Voigt
+    stress is rebuilt from the principal stresses and direction."""
+    m = 0.5 * (res.sigma1_pa + res.sigma2_pa)
+    r = 0.5 * (res.sigma1_pa - res.sigma2_pa)
+    c2, s2 = np.cos(2 * res.angle_rad), np.sin(2 * res.angle_rad)
+    stress = np.column_stack([m + r * c2, m - r * c2, r * s2])
+    fr = sens.frame(0.0, stress, res.tensions_n, t0_ns=t_ns, wrinkled=res.wrinkled)
+    if sens.drop():
+        return None
+    return fr.to_dict()
 
 
 class MembraneWorker:
     """A spawned process computing MembraneState fields; ``submit`` never blocks."""
 
     def __init__(
-        self, n_sets: int, mesh_div: int | None, nice: int = 3, disturbance: str | None = None
+        self,
+        n_sets: int,
+        mesh_div: int | None,
+        nice: int = 3,
+        disturbance: str | None = None,
+        schedule: str | None = None,
+        sensor: dict | None = None,
     ) -> None:
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
+        self.has_sensor = sensor is not None
+        self.sensor_latency_s = float((sensor or {}).get("latency_s", 0.0))
         self.proc = ctx.Process(
             target=_membrane_worker,
-            args=(child, n_sets, mesh_div, nice, disturbance),
+            args=(child, n_sets, mesh_div, nice, disturbance, schedule, sensor),
             daemon=True,
         )
         self.proc.start()
@@ -136,10 +206,13 @@ class MembraneWorker:
             return None
         return msg
 
-    def submit(self, tensions_n: np.ndarray) -> bool:
+    def submit(self, tensions_n: np.ndarray, t_s: float = 0.0) -> bool:
+        """Solve for ``tensions_n`` at simulated time ``t_s`` (for a schedule), sampled now."""
         if self.busy or not self.proc.is_alive():
             return False
-        self.conn.send([float(x) for x in tensions_n])
+        self.conn.send(
+            {"tensions": [float(x) for x in tensions_n], "t_s": t_s, "t_ns": time.time_ns()}
+        )
         self._t_submit = time.monotonic()
         self.busy = True
         return True
@@ -185,6 +258,9 @@ class FleetServer:
         self._sub = None
         self._mem_seq = 0
         self.worker: MembraneWorker | None = None
+        self._pub_sense = None
+        self._sense_due: list[tuple[float, bytes]] = []  # (monotonic delivery time, payload)
+        self._t0 = time.monotonic()
 
     def start(self, worker: MembraneWorker | None = None) -> None:
         f = self.cfg.fleet
@@ -198,6 +274,11 @@ class FleetServer:
         self._pub_mem = s.declare_publisher(wire.membrane_state_key(f))
         self._sub = s.declare_subscriber(f"{wire.fleet_prefix(f)}/set/*/daq/ao", self._on_ao)
         self.worker = worker
+        if worker is not None and worker.has_sensor:
+            from sim.membrane_sensor import sense_key
+
+            self._pub_sense = s.declare_publisher(sense_key(f))
+        self._t0 = time.monotonic()
 
     def _on_ao(self, sample: zenoh.Sample) -> None:
         try:
@@ -253,6 +334,7 @@ class FleetServer:
             if self.worker is not None:
                 res = self.worker.poll()
                 if res is not None:
+                    self._take_extras(res, now)
                     self._publish_membrane(res)
                     idle_s = self.worker.last_solve_s * (1.0 / cfg.membrane_max_duty - 1.0)
                     next_mem = max(next_mem, now + idle_s)
@@ -260,9 +342,11 @@ class FleetServer:
                     now >= next_mem
                     and self.worker.ready
                     and not self.worker.busy
-                    and self.worker.submit(np.asarray(self.fleet.tensions_n))
+                    and self.worker.submit(np.asarray(self.fleet.tensions_n), now - self._t0)
                 ):
                     next_mem = now + mem_every
+            if self._sense_due and self._sense_due[0][0] <= now:
+                self._publish_sense(now)
 
     def _publish_ai(self, ids: np.ndarray, now: float) -> None:
         g = np.asarray(self.fleet.gauge_v())
@@ -287,6 +371,38 @@ class FleetServer:
                 self.counters["ai_failures"] = self.counters.get("ai_failures", 0) + 1
             self._last_ai[i] = now
 
+    def _take_extras(self, res: dict, now: float) -> None:
+        """The worker's schedule and sensor outputs: the clamps' thermal displacement goes to
+        the plant coupling, the sensor frame is queued for its latency."""
+        u_th = res.pop("_u_th", None)
+        if u_th is not None and hasattr(self.fleet, "set_thermal_displacement"):
+            self.fleet.set_thermal_displacement(np.asarray(u_th, dtype=float))
+        frame = res.pop("_sense", None)
+        if frame is not None and self._pub_sense is not None:
+            import json
+
+            from sim.membrane_sensor import MembraneSense
+
+            try:
+                frame["fleet"] = self.cfg.fleet
+                msg = MembraneSense.from_dict(frame)
+                payload = json.dumps({"type": "membrane_sense", **msg.to_dict()}).encode()
+            except (ValueError, TypeError):
+                self.counters["sense_failures"] = self.counters.get("sense_failures", 0) + 1
+                return
+            # the frame was sampled when the solve was submitted (about one solve ago)
+            lat = self.worker.sensor_latency_s if self.worker is not None else 0.0
+            self._sense_due.append((now + max(0.0, lat - self.worker.last_solve_s), payload))
+
+    def _publish_sense(self, now: float) -> None:
+        while self._sense_due and self._sense_due[0][0] <= now:
+            _, payload = self._sense_due.pop(0)
+            try:
+                self._pub_sense.put(payload)
+                self.counters["sense_sent"] = self.counters.get("sense_sent", 0) + 1
+            except Exception:
+                self.counters["sense_failures"] = self.counters.get("sense_failures", 0) + 1
+
     def _publish_membrane(self, fields: dict) -> None:
         self._mem_seq += 1
         try:
@@ -299,11 +415,11 @@ class FleetServer:
             self.counters["membrane_failures"] = self.counters.get("membrane_failures", 0) + 1
 
     def close(self) -> None:
-        for d in [self._sub, self._pub_mem, *self._pub_ai]:
+        for d in [self._sub, self._pub_mem, self._pub_sense, *self._pub_ai]:
             if d is not None:
                 try:
                     d.undeclare()
                 except Exception:
                     pass
         self._pub_ai = []
-        self._sub = self._pub_mem = None
+        self._sub = self._pub_mem = self._pub_sense = None

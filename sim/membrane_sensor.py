@@ -191,13 +191,27 @@ class MembraneSensor:
         return g
 
     def frame(
-        self, t_s: float, stress_pa: np.ndarray, tensions_n: np.ndarray, t0_ns: int = 0
+        self,
+        t_s: float,
+        stress_pa: np.ndarray,
+        tensions_n: np.ndarray,
+        t0_ns: int = 0,
+        wrinkled: np.ndarray | None = None,
     ) -> MembraneSense:
-        """One frame sampled now (noise applied, no drop / latency)."""
+        """One frame sampled now (noise applied, no drop / latency). ``wrinkled``: the
+        element mask of a full wrinkle solution (default: the linear-model criterion)."""
         cfg = self.config
         s = self.elastic_strain_microstrain(stress_pa)
         s = s + self._rng.standard_normal(s.shape) * cfg.strain_noise
-        w = self.wrinkle_map(stress_pa, tensions_n)
+        if wrinkled is not None:
+            n = cfg.wrinkle_grid_n
+            mem = self.membrane
+            w = (
+                np.bincount(self._cell, weights=mem.area_m2 * wrinkled, minlength=n * n)
+                / self._cell_area
+            )
+        else:
+            w = self.wrinkle_map(stress_pa, tensions_n)
         if cfg.wrinkle_noise > 0:
             w = np.clip(w + self._rng.standard_normal(w.shape) * cfg.wrinkle_noise, 0.0, 1.0)
         self._seq += 1
@@ -212,6 +226,13 @@ class MembraneSensor:
             side_m=float(self.membrane.config.side_m),
         )
 
+    def drop(self) -> bool:
+        """Whether the sensor drops this frame (``drop_probability``); counts it."""
+        if self._rng.random() < self.config.drop_probability:
+            self.dropped += 1
+            return True
+        return False
+
     def due(self, t_s: float) -> bool:
         """Whether a sample is due at ``t_s`` (``rate_hz``)."""
         return t_s + 1e-9 >= self._next_sample_s
@@ -222,8 +243,7 @@ class MembraneSensor:
         """Take a sample at ``t_s`` (it may be dropped); :meth:`poll` delivers it later."""
         self._next_sample_s = max(self._next_sample_s + 1.0 / self.config.rate_hz, t_s)
         f = self.frame(t_s, stress_pa, tensions_n, t0_ns)
-        if self._rng.random() < self.config.drop_probability:
-            self.dropped += 1
+        if self.drop():
             return
         self._pending.append(_Pending(t_s + self.config.latency_s, f))
 

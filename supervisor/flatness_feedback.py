@@ -19,8 +19,9 @@ Re-planning uses the estimate in the flatness planner's objective (:class:`super
 _Problem`, interior CV plus a taut penalty) in the film tensions ``F = a T`` (bounds
 ``a_i [lo, hi]``, net force and moment of ``F`` zero, optional mean gauge tension), from the
 current target (warm start). Against noise: the re-plan runs only when the estimated field at
-the current target moved by more than ``replan_stress_frac`` of the mean stress, or its
-predicted CV rose by ``replan_cv_rel``, since the last plan; a new plan replaces the target
+the current target moved, since the last plan, by more than ``replan_stress_frac`` of the mean
+stress and more than ``replan_sigma`` times the estimate's own posterior spread (what the noise
+alone moves it by), or wrinkles are predicted, or ``replan_every_s`` passed; a new plan replaces the target
 only if it lowers the predicted CV by ``accept_gain_rel``; and the commanded setpoints move
 toward the target by at most ``max_step_n`` per frame and the plan's slew limit. With no frame
 for ``outage_s`` the loop holds its last setpoints until frames return. Every frame's estimate
@@ -176,7 +177,7 @@ class EstimatorConfig:
     authority_time_constant_s: float = 600.0
     basis_time_constant_s: float = 200.0
     strain_noise: float = 2.0  # expected sensor noise (microstrain)
-    model_error: float = 3.0  # model mismatch allowance (microstrain)
+    model_error: float = 8.0  # model mismatch allowance (microstrain)
     authority_range: tuple[float, float] = (0.05, 1.2)
 
 
@@ -256,11 +257,14 @@ def plan_film(
     *,
     maxiter: int = 100,
     margin: float = 0.1,
+    move_weight: float = 0.0,
 ) -> tuple[np.ndarray, float, float]:
     """Gauge setpoints minimising the interior CV for the given fields and authority.
 
     Variables are the film tensions ``F = a T`` (bounds ``a [lo, hi]``; net force and moment of
-    ``F`` zero; mean gauge tension held if given). Returns ``(T, linear CV, min minor/mean)``.
+    ``F`` zero; mean gauge tension held if given). ``move_weight`` adds ``|F - F0|^2`` (N^2) to
+    the scaled objective, so among near-equal plans the one closest to the start wins (the
+    loop's guard against chasing a flat optimum). Returns ``(T, linear CV, min minor/mean)``.
     """
     a = np.clip(np.asarray(authority, dtype=float), 1e-3, None)
     n = len(a)
@@ -276,8 +280,16 @@ def plan_film(
             }
         )
     f0 = np.clip(np.asarray(x0_n, dtype=float), lo, hi) * a
+
+    def fun(f: np.ndarray, weight: float) -> tuple[float, np.ndarray]:
+        val, grad = prob.cv2(f, weight)
+        if move_weight:
+            d = f - f0
+            val, grad = val + move_weight * float(d @ d), grad + 2.0 * move_weight * d
+        return val, grad
+
     res = minimize(
-        prob.cv2,
+        fun,
         f0,
         args=(100.0,),
         jac=True,
@@ -340,13 +352,14 @@ class FeedbackConfig:
     max_step_n: float = 0.5  # per frame, per set
     replan_stress_frac: float = 0.01  # RMS change of the estimated field / mean stress
     replan_sigma: float = 1.0  # ... and by more than this many posterior stds of the field
-    replan_cv_rel: float = 0.03
+    replan_every_s: float = 10.0  # otherwise a re-plan is tried this often (accepted on gain)
     accept_gain_rel: float = 0.03  # a new plan must lower the predicted CV by this fraction
-    accept_gain_abs: float = 0.0005  # ... and by this much (CV as a fraction)
+    accept_gain_abs: float = 0.001  # ... and by this much (CV as a fraction)
     outage_s: float = 3.0
     max_frame_age_s: float = 2.0
     gauge_radius_m: float = 0.01
     plan_maxiter: int = 60
+    move_weight: float = 0.02  # plan_film's pull toward the current target (per N^2)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self, n_sets: int) -> None:
@@ -395,6 +408,7 @@ class FlatnessFeedback:
         self._last_seq = -1
         self._ref_field: np.ndarray | None = None  # estimated block stress at plan time
         self._ref_cv = math.inf
+        self._last_plan_s = -math.inf
         self.in_outage = False
         self.decisions: list[Decision] = []
         self.frames = 0
@@ -509,19 +523,20 @@ class FlatnessFeedback:
             floor = max(cfg.replan_stress_frac * mean_stress, cfg.replan_sigma * self._field_std())
             if moved > floor:
                 why = f"estimate moved {100 * moved / mean_stress:.2f} % of mean stress"
-            elif cv_now > self._ref_cv * (1 + cfg.replan_cv_rel):
-                why = f"predicted CV rose to {100 * cv_now:.2f} %"
             elif s2_now <= 0 or float(frame.wrinkles().max()) > 0.5 and s2_now < 0.1:
                 why = "wrinkling predicted or seen"
             elif resumed:
                 why = "frames resumed"
+            elif sample_s - self._last_plan_s >= cfg.replan_every_s:
+                why = "periodic check"
         action, reason, cv_out = "keep", "estimate steady", cv_now
         if why:
             t_new, cv_new, s2_new = plan_film(
                 self.model.membrane, self.model.unit_blk, self.model.thermal_blocks(c),
                 self.model.w, a, cfg.tension_min_n, cfg.tension_max_n, cfg.mean_tension_n,
-                self.target_n, maxiter=cfg.plan_maxiter,
+                self.target_n, maxiter=cfg.plan_maxiter, move_weight=cfg.move_weight,
             )  # fmt: skip
+            self._last_plan_s = sample_s
             gain = cv_now - cv_new
             better = (
                 gain > cfg.accept_gain_rel * cv_now and gain > cfg.accept_gain_abs
