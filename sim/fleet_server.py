@@ -111,7 +111,8 @@ def _membrane_worker(
     if sensor is not None:
         from sim.membrane_sensor import MembraneSensor, SensorConfig
 
-        sens = MembraneSensor(mem, SensorConfig(**sensor), fleet=str(sensor.get("fleet", "")))
+        kw = {k: v for k, v in sensor.items() if k != "fleet"}
+        sens = MembraneSensor(mem, SensorConfig(**kw), fleet=str(sensor.get("fleet", "")))
     conn.send({"ready": True})
     last_field = None
     while True:
