@@ -8,6 +8,10 @@
 - ``flatness_plan_s``: one flatness plan (screening, confirmation, and the best uniform
   setpoint confirmed for comparison) on the default film; ``flatness_recompute_s``: the
   run-time recompute when a set is lost (no comparison solve).
+- ``flatness_feedback_step_s``: the supervisor's flatness loop, compute per sensor frame
+  (estimate update, re-plan check, re-plan when due) on the default film, median over a 120 s
+  in-process run under a moving hot spot it is not told (``feedback_step_times``);
+  ``flatness_feedback_replan_s``: the median of the frames that re-planned.
 """
 
 from __future__ import annotations
@@ -56,6 +60,54 @@ def fleet_realtime_factor(
     return res, fleet
 
 
+def feedback_step_times(mem: Membrane, duration_s: float = 120.0) -> list[Result]:
+    """``flatness_feedback_step_s`` / ``flatness_feedback_replan_s`` (module doc)."""
+    from sim.disturbance import schedule_from_tables
+    from sim.disturbance_film import FilmSim
+    from sim.membrane_sensor import SensorConfig
+    from supervisor.flatness_feedback import (
+        FeedbackConfig,
+        FeedbackModel,
+        FlatnessFeedback,
+        run_in_process,
+    )
+
+    sch = schedule_from_tables(
+        [
+            {
+                "kind": "moving-hot-spot",
+                "delta_t_k": 25.0,
+                "center_m": [-0.15, 0.05],
+                "velocity_m_per_s": [0.5 / 600, 0.0],
+            }
+        ],
+        name="moving-hot-spot",
+    )
+    model = FeedbackModel(mem)  # unit and basis fields: cached on disk after the first run
+    sim = FilmSim(mem, sch, SensorConfig(seed=1, drop_probability=0.1))
+    cfg = FeedbackConfig(mean_tension_n=5.0, slew_n_per_s=5.0)
+    loop = FlatnessFeedback(model, cfg, np.full(mem.n_sets, 5.0))
+    run = run_in_process(sim, loop, duration_s)
+    frames = [d for d in run.decisions if d.action in ("replan", "keep")]
+    replans = [d.seconds for d in frames if d.action == "replan"]
+    return [
+        Result(
+            "flatness_feedback_step_s",
+            float(np.median(run.step_s)),
+            "s",
+            target=0.5,
+            note=f"{len(run.step_s)} frames ({len(replans)} re-plans), default film, moving "
+            f"hot spot; max {max(run.step_s):.3f} s",
+        ),
+        Result(
+            "flatness_feedback_replan_s",
+            float(np.median(replans)) if replans else float("nan"),
+            "s",
+            note="median of the frames that re-planned",
+        ),
+    ]
+
+
 def run() -> list[Result]:
     from sim.membrane import Membrane, MembraneConfig
     from supervisor.flatness import compute_flatness_setpoints
@@ -94,6 +146,7 @@ def run() -> list[Result]:
     )
 
     out.append(fleet_realtime_factor(mem)[0])
+    out += feedback_step_times(mem)
 
     compute_flatness_setpoints("dead-set:7", membrane=mem, compare_uniform=False)  # fields
     for name, compare, note in (
