@@ -2,7 +2,7 @@
 
 One sequential pass over the top-level records (mcap's StreamReader with ``emit_chunks``), so a
 file cut anywhere by SIGKILL still yields every complete chunk; the numba chunk scanner
-(:mod:`logs.json_kernels`) splits chunks into message batches without a Python object per
+(:mod:`logs.mcap_kernels`) splits chunks into message batches without a Python object per
 message. Bad input raises :class:`RecordingError` with a one-line reason (not MCAP, empty,
 unknown compression...), which the CLIs print without a traceback.
 """
@@ -35,7 +35,8 @@ from mcap.records import (
 )
 
 from contract import wire
-from logs import json_kernels as jk
+from contract.errors import SmaError
+from logs import mcap_kernels as jk
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_SCHEMA = 0x03
@@ -44,7 +45,7 @@ RECORDER_META = "sma.recorder"  # metadata written by the recorder at clean shut
 RAW_META_KEY = "sma.raw"  # channel metadata marking raw (unknown key / invalid payload) channels
 
 
-class RecordingError(Exception):
+class RecordingError(SmaError):
     """A recording that cannot be read as asked; the message names the file and the reason."""
 
 

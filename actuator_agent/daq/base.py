@@ -13,6 +13,9 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
 
+from contract.errors import SmaError
+
+#: The backend names a config may give; :mod:`actuator_agent.daq.registry` maps each to its class.
 BACKENDS = ("sim", "zenoh-sim", "nidaqmx")
 
 # fault names a reading can carry (the loop treats any of them as "do not trust the tension")
@@ -23,7 +26,7 @@ FAULT_RANGE = "sensor_out_of_range"
 FAULT_NOT_OPEN = "daq_not_open"
 
 
-class DaqError(RuntimeError):
+class DaqError(SmaError, RuntimeError):
     """A DAQ failure with context (backend, channel). ``fatal`` means retrying cannot help."""
 
     def __init__(self, message: str, *, fatal: bool = False) -> None:
@@ -208,25 +211,3 @@ class DaqBackend(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-def make_backend(config: DaqConfig, *, clock: Any = None, session: Any = None) -> DaqBackend:
-    """Build the backend named by ``config.backend`` (not opened yet).
-
-    ``clock`` drives the in-process plant (sim); ``session`` is the zenoh session the
-    zenoh-sim backend publishes on. Imports are lazy so nidaqmx is loaded only when used.
-    """
-    config.validate()
-    if config.backend == "sim":
-        from actuator_agent.daq.sim import SimDaq
-
-        return SimDaq(config, clock=clock)
-    if config.backend == "zenoh-sim":
-        if session is None:
-            raise ValueError("the zenoh-sim DAQ backend needs a zenoh session")
-        from actuator_agent.daq.zenoh_sim import ZenohSimDaq
-
-        return ZenohSimDaq(config, session=session, clock=clock)
-    from actuator_agent.daq.nidaqmx_backend import NidaqmxDaq
-
-    return NidaqmxDaq(config, clock=clock)

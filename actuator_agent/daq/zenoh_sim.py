@@ -12,11 +12,10 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any
 
 import zenoh
 
-from actuator_agent.clock import WallClock
+from actuator_agent.clock import Clock, WallClock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
     FAULT_STALE,
@@ -27,7 +26,7 @@ from actuator_agent.daq.base import (
     SensorCheck,
 )
 from actuator_agent.daq.sim import plant_faults_to_reading
-from contract import fastenc, wire
+from contract import wire
 
 
 class ZenohSimDaq(DaqBackend):
@@ -35,7 +34,9 @@ class ZenohSimDaq(DaqBackend):
 
     name = "zenoh-sim"
 
-    def __init__(self, config: DaqConfig, session: zenoh.Session, clock: Any = None) -> None:
+    def __init__(
+        self, config: DaqConfig, session: zenoh.Session, clock: Clock | None = None
+    ) -> None:
         super().__init__(config)
         self.session = session
         self.clock = clock or WallClock()
@@ -93,7 +94,14 @@ class ZenohSimDaq(DaqBackend):
         if self._pub is None:
             return
         self._seq += 1
-        payload = fastenc.daq_ao_json(self.config.set_id, self._seq, self.clock.now_ns(), voltage_v)
+        payload = wire.encode(
+            wire.DaqAo(
+                set_id=self.config.set_id,
+                seq=self._seq,
+                t_ns=self.clock.now_ns(),
+                voltage_v=voltage_v,
+            )
+        )
         try:
             self._pub.put(payload)
         except Exception as e:
