@@ -25,7 +25,11 @@ SET_TOPICS = {
     "daq/ao": "daq_ao",
     "daq/ai": "daq_ai",
 }
-FLEET_TOPICS = {"membrane/state": "membrane_state", "supervisor/event": "supervisor_event"}
+FLEET_TOPICS = {
+    "membrane/state": "membrane_state",
+    "membrane/sense": "membrane_sense",
+    "supervisor/event": "supervisor_event",
+}
 
 
 def check_fleet(fleet: str) -> str:
@@ -82,6 +86,12 @@ def daq_ai_key(fleet: str, set_id: int) -> str:
 
 def membrane_state_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/membrane/state"
+
+
+def membrane_sense_key(fleet: str) -> str:
+    """The membrane sensor's frames (MembraneSense); ``membrane/state`` is the simulator's
+    truth, for scoring and viewing only."""
+    return f"{fleet_prefix(fleet)}/membrane/sense"
 
 
 def supervisor_event_key(fleet: str) -> str:

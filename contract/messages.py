@@ -251,10 +251,43 @@ class MembraneState(Message, tag=_tag("membrane_state")):
         _tuples(self, ("tensions_n", "stress_grid_pa", "wrinkle_grid"))
 
 
+class MembraneSense(Message, tag=_tag("membrane_sense")):
+    """Simulated (or real) membrane sensor -> supervisor: only what the sensor measures.
+
+    ``points_m``: per rosette ``[x, y]`` (m from the film centre), flattened;
+    ``strains_microstrain``: per rosette the elastic strain ``[exx, eyy, gxy]`` (engineering
+    shear), flattened; ``wrinkle_grid``: wrinkled area fraction per cell, row = y,
+    ``grid_n`` x ``grid_n``; ``t_ns``: the sample time. No stress field, no disturbance.
+    """
+
+    TYPE: ClassVar[str] = "membrane_sense"
+    fleet: Fleet
+    seq: Count
+    t_ns: TimeNs
+    points_m: _floats(2 * 256)
+    strains_microstrain: _floats(3 * 256)
+    grid_n: Annotated[int, Meta(ge=0, le=64)] = 0
+    wrinkle_grid: _floats(64 * 64) = ()
+    side_m: _num(1e-3, 100.0) = 0.5
+
+    def __post_init__(self) -> None:
+        _tuples(self, ("points_m", "strains_microstrain", "wrinkle_grid"))
+        n = len(self.points_m) // 2
+        if n == 0 or len(self.points_m) != 2 * n or len(self.strains_microstrain) != 3 * n:
+            raise ValueError("points_m / strains_microstrain lengths disagree")
+        if len(self.wrinkle_grid) != self.grid_n * self.grid_n:
+            raise ValueError("wrinkle_grid is not grid_n x grid_n")
+        if any(not 0.0 <= w <= 1.0 for w in self.wrinkle_grid):
+            raise ValueError("wrinkle_grid fractions must lie in [0, 1]")
+
+
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
-    for cls in (Setpoint, Command, State, Event, SupervisorEvent, DaqAo, DaqAi, MembraneState)
-}
+    for cls in (
+        Setpoint, Command, State, Event, SupervisorEvent, DaqAo, DaqAi, MembraneState,
+        MembraneSense,
+    )
+}  # fmt: skip
 
 
 # --------------------------------------------------------------------------- field specs

@@ -136,7 +136,9 @@ class FilmSim:
     def evaluate(self, tensions_n: np.ndarray | None = None, t_s: float | None = None) -> dict:
         """Truth metrics now (or for ``tensions_n`` at ``t_s``), linear model."""
         field, auth = self.schedule.at(self.t_s if t_s is None else t_s)
-        return self.truth.evaluate(self.tensions_n if tensions_n is None else tensions_n, auth, field)
+        return self.truth.evaluate(
+            self.tensions_n if tensions_n is None else tensions_n, auth, field
+        )
 
     def confirm(self, tensions_n: np.ndarray, t_s: float | None = None) -> MembraneResult:
         """The full wrinkle solution for ``tensions_n`` (the film carrying ``a * T``)."""

@@ -147,8 +147,8 @@ def _membrane_worker(
             conn.send({"error": repr(e)[:500]})
 
 
-def _sense_frame(sens: Any, res: Any, t_ns: int) -> dict | None:
-    """A sensor frame (dict) from a full membrane solution, or None when dropped. The Voigt
+def _sense_frame(sens: Any, res: Any, t_ns: int) -> bytes | None:
+    """A sensor frame (encoded MembraneSense) from a full membrane solution, or None when dropped. The Voigt
     stress is rebuilt from the principal stresses and direction."""
     m = 0.5 * (res.sigma1_pa + res.sigma2_pa)
     r = 0.5 * (res.sigma1_pa - res.sigma2_pa)
@@ -157,7 +157,7 @@ def _sense_frame(sens: Any, res: Any, t_ns: int) -> dict | None:
     fr = sens.frame(0.0, stress, res.tensions_n, t0_ns=t_ns, wrinkled=res.wrinkled)
     if sens.drop():
         return None
-    return fr.to_dict()
+    return wire.encode(fr)
 
 
 class MembraneWorker:
@@ -276,9 +276,7 @@ class FleetServer:
         self._sub = s.declare_subscriber(wire.all_daq_ao_keys(f), self._on_ao)
         self.worker = worker
         if worker is not None and worker.has_sensor:
-            from sim.membrane_sensor import sense_key
-
-            self._pub_sense = s.declare_publisher(sense_key(f))
+            self._pub_sense = s.declare_publisher(wire.membrane_sense_key(f))
         self._t0 = time.monotonic()
 
     def _on_ao(self, sample: zenoh.Sample) -> None:
@@ -380,19 +378,8 @@ class FleetServer:
         u_th = res.pop("_u_th", None)
         if u_th is not None and hasattr(self.fleet, "set_thermal_displacement"):
             self.fleet.set_thermal_displacement(np.asarray(u_th, dtype=float))
-        frame = res.pop("_sense", None)
-        if frame is not None and self._pub_sense is not None:
-            import json
-
-            from sim.membrane_sensor import MembraneSense
-
-            try:
-                frame["fleet"] = self.cfg.fleet
-                msg = MembraneSense.from_dict(frame)
-                payload = json.dumps({"type": "membrane_sense", **msg.to_dict()}).encode()
-            except (ValueError, TypeError):
-                self.counters["sense_failures"] = self.counters.get("sense_failures", 0) + 1
-                return
+        payload = res.pop("_sense", None)
+        if payload is not None and self._pub_sense is not None:
             # the frame was sampled when the solve was submitted (about one solve ago)
             lat = self.worker.sensor_latency_s if self.worker is not None else 0.0
             self._sense_due.append((now + max(0.0, lat - self.worker.last_solve_s), payload))

@@ -10,7 +10,7 @@ dropped with probability ``drop_probability``; the wrinkle map is the area fract
 wrinkled film per cell of a ``wrinkle_grid_n`` x ``wrinkle_grid_n`` grid, with ``wrinkle_noise``.
 
 The true stress field and the disturbance stay in the simulator; a frame holds only the
-measurements (:class:`MembraneSense`), published on ``sma/<fleet>/membrane/sense``.
+measurements (:class:`contract.wire.MembraneSense`), published on ``sma/<fleet>/membrane/sense``.
 """
 
 from __future__ import annotations
@@ -20,20 +20,31 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contract import wire
+from contract.wire import MembraneSense
 from sim import tension_field as tf
 from sim.membrane import Membrane
 
-__all__ = ["MembraneSense", "MembraneSensor", "SensorConfig", "default_points_m", "sense_key"]
+__all__ = [
+    "MembraneSense",
+    "MembraneSensor",
+    "SensorConfig",
+    "default_points_m",
+    "points_of",
+    "sense_key",
+    "strains_of",
+    "wrinkles_of",
+]
 
 
 def sense_key(fleet: str) -> str:
-    """The key the sensor frames are published on (until the contract package holds it)."""
-    return f"sma/{fleet}/membrane/sense"
+    """The key the sensor frames are published on (:func:`contract.wire.membrane_sense_key`)."""
+    return wire.membrane_sense_key(fleet)
 
 
 def default_points_m(n_points: int = 16, side_m: float = 0.5, span: float = 0.7) -> np.ndarray:
     """A square grid of ``n_points`` (a square number) over ``span`` of the film's side."""
-    k = int(round(math.sqrt(n_points)))
+    k = round(math.sqrt(n_points))
     if k * k != n_points or k < 1:
         raise ValueError(f"n_points = {n_points}: the default layout needs a square number")
     h = span * side_m / 2
@@ -46,7 +57,7 @@ def default_points_m(n_points: int = 16, side_m: float = 0.5, span: float = 0.7)
 class SensorConfig:
     """Sensor layout and imperfections (SI units; strain noise in microstrain)."""
 
-    n_points: int = 16
+    n_points: int = 25  # 5 x 5: 75 readings against the 20 + 37 unknowns of the estimate
     points_m: tuple[tuple[float, float], ...] | None = None  # default: default_points_m
     gauge_radius_m: float = 0.01  # rosette gauge half-length: stress averaged within it
     strain_noise: float = 2.0  # microstrain, one standard deviation per component
@@ -85,61 +96,22 @@ class SensorConfig:
         return default_points_m(self.n_points, side_m)
 
 
-@dataclass
-class MembraneSense:
-    """One sensor frame: what the supervisor may know about the film.
+def points_of(frame: MembraneSense) -> np.ndarray:
+    """The rosette positions ``(P, 2)`` (m) of a frame."""
+    return np.asarray(frame.points_m, dtype=float).reshape(-1, 2)
 
-    ``strains_microstrain``: per point ``[exx, eyy, gxy]`` (engineering shear), flattened;
-    ``points_m``: per point ``[x, y]`` from the film centre, flattened; ``wrinkle_grid``:
-    area fraction wrinkled per cell, row = y, ``grid_n`` x ``grid_n``; ``t_ns``: sample time.
-    """
 
-    fleet: str
-    seq: int
-    t_ns: int
-    points_m: list[float]
-    strains_microstrain: list[float]
-    grid_n: int
-    wrinkle_grid: list[float]
-    side_m: float = 0.5
+def strains_of(frame: MembraneSense) -> np.ndarray:
+    """The rosette readings ``(P, 3)`` (microstrain) of a frame."""
+    return np.asarray(frame.strains_microstrain, dtype=float).reshape(-1, 3)
 
-    def strains(self) -> np.ndarray:
-        return np.asarray(self.strains_microstrain, dtype=float).reshape(-1, 3)
 
-    def points(self) -> np.ndarray:
-        return np.asarray(self.points_m, dtype=float).reshape(-1, 2)
-
-    def wrinkles(self) -> np.ndarray:
-        return np.asarray(self.wrinkle_grid, dtype=float).reshape(self.grid_n, self.grid_n)
-
-    def to_dict(self) -> dict:
-        return dict(self.__dict__)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> MembraneSense:
-        """Checked construction from a decoded dict (bad input: ValueError naming the field)."""
-        try:
-            m = cls(
-                fleet=str(d["fleet"]),
-                seq=int(d["seq"]),
-                t_ns=int(d["t_ns"]),
-                points_m=[float(x) for x in d["points_m"]],
-                strains_microstrain=[float(x) for x in d["strains_microstrain"]],
-                grid_n=int(d["grid_n"]),
-                wrinkle_grid=[float(x) for x in d["wrinkle_grid"]],
-                side_m=float(d.get("side_m", 0.5)),
-            )
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"MembraneSense: bad frame ({e!r})") from None
-        n = len(m.points_m) // 2
-        if len(m.points_m) != 2 * n or len(m.strains_microstrain) != 3 * n or n == 0:
-            raise ValueError("MembraneSense: points_m / strains_microstrain lengths disagree")
-        if len(m.wrinkle_grid) != m.grid_n * m.grid_n:
-            raise ValueError("MembraneSense: wrinkle_grid is not grid_n x grid_n")
-        vals = m.points_m + m.strains_microstrain + m.wrinkle_grid
-        if not all(math.isfinite(x) for x in vals):
-            raise ValueError("MembraneSense: non-finite value")
-        return m
+def wrinkles_of(frame: MembraneSense) -> np.ndarray:
+    """The wrinkle map ``(grid_n, grid_n)`` of a frame (zeros if it has none)."""
+    n = frame.grid_n
+    if n == 0:
+        return np.zeros((1, 1))
+    return np.asarray(frame.wrinkle_grid, dtype=float).reshape(n, n)
 
 
 @dataclass
@@ -220,9 +192,9 @@ class MembraneSensor:
             seq=self._seq,
             t_ns=int(t0_ns + round(t_s * 1e9)),
             points_m=[round(float(x), 6) for x in self.points_m.ravel()],
-            strains_microstrain=[round(float(x), 4) for x in s.ravel()],
+            strains_microstrain=[round(float(x), 4) for x in np.clip(s, -1e9, 1e9).ravel()],
             grid_n=cfg.wrinkle_grid_n,
-            wrinkle_grid=[round(float(x), 4) for x in w],
+            wrinkle_grid=[min(max(round(float(x), 4), 0.0), 1.0) for x in w],
             side_m=float(self.membrane.config.side_m),
         )
 

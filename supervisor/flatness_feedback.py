@@ -1,6 +1,6 @@
 """Flatness from what is measured: estimate the disturbance and the sets' authority, re-plan.
 
-Each membrane sensor frame (:class:`sim.membrane_sensor.MembraneSense`: elastic strains at a
+Each membrane sensor frame (:class:`contract.wire.MembraneSense`: elastic strains at a
 few points, a coarse wrinkle map) and the sets' measured tensions feed a small linear
 estimation problem. The film's stress is linear until it wrinkles (the membrane model's unit
 fields), so the strains the rosettes read are
@@ -43,9 +43,10 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
+from contract.wire import MembraneSense
 from sim.disturbance import ThermalField
 from sim.membrane import Membrane
-from sim.membrane_sensor import MembraneSense, gauge_averaging
+from sim.membrane_sensor import gauge_averaging, points_of, strains_of, wrinkles_of
 from supervisor import flatness
 
 CACHE_DIR = Path(__file__).resolve().parent.parent / ".cache" / "flatness_feedback"
@@ -224,8 +225,8 @@ class Estimator:
         self.p[np.diag_indices_from(self.p)] += self._prior_var * (1.0 - phi * phi)
 
     def update(self, frame: MembraneSense, tensions_n: np.ndarray, gauge_radius_m=0.01) -> None:
-        hu, hb = self.model.rows(frame.points(), gauge_radius_m)
-        y = frame.strains().ravel()
+        hu, hb = self.model.rows(points_of(frame), gauge_radius_m)
+        y = strains_of(frame).ravel()
         h = np.hstack([(hu * np.asarray(tensions_n)[:, None]).T, hb.T])  # (3P, n + K)
         r = self.cfg.strain_noise**2 + self.cfg.model_error**2
         ph = self.p @ h.T
@@ -427,7 +428,10 @@ class FlatnessFeedback:
         m = self.model
         n = m.n_sets
         jac = np.concatenate(
-            [(m.unit_blk * self.target_n[:, None, None]).reshape(n, -1), m.basis_blk.reshape(m.n_basis, -1)]
+            [
+                (m.unit_blk * self.target_n[:, None, None]).reshape(n, -1),
+                m.basis_blk.reshape(m.n_basis, -1),
+            ]
         )  # (n + K, 3B)
         var = np.einsum("ib,ij,jb->b", jac, self.est.p, jac).reshape(-1, 3).sum(axis=1)
         return float(np.sqrt(max(m.w @ var, 0.0)))
@@ -523,7 +527,7 @@ class FlatnessFeedback:
             floor = max(cfg.replan_stress_frac * mean_stress, cfg.replan_sigma * self._field_std())
             if moved > floor:
                 why = f"estimate moved {100 * moved / mean_stress:.2f} % of mean stress"
-            elif s2_now <= 0 or float(frame.wrinkles().max()) > 0.5 and s2_now < 0.1:
+            elif s2_now <= 0 or (float(wrinkles_of(frame).max()) > 0.5 and s2_now < 0.1):
                 why = "wrinkling predicted or seen"
             elif resumed:
                 why = "frames resumed"
@@ -538,9 +542,9 @@ class FlatnessFeedback:
             )  # fmt: skip
             self._last_plan_s = sample_s
             gain = cv_now - cv_new
-            better = (
-                gain > cfg.accept_gain_rel * cv_now and gain > cfg.accept_gain_abs
-            ) or (s2_now <= 0 < s2_new)
+            better = (gain > cfg.accept_gain_rel * cv_now and gain > cfg.accept_gain_abs) or (
+                s2_now <= 0 < s2_new
+            )
             if better:
                 self.target_n = t_new
                 action, reason, cv_out = "replan", why, cv_new
@@ -596,7 +600,7 @@ def run_in_process(
     """
     out = LoopRun()
     hist: list[tuple[float, np.ndarray]] = [(sim.t_s, sim.measured_tensions_n())]
-    n_steps = int(round(duration_s / dt_s))
+    n_steps = round(duration_s / dt_s)
     next_rec = sim.t_s
     prev_cb = loop.emit
     loop.emit = lambda *ev: (out.events.append(ev), prev_cb(*ev))

@@ -11,7 +11,6 @@ holds. Every estimate and decision goes out as a supervisor event through the cl
 
 from __future__ import annotations
 
-import json
 import queue
 import threading
 import time
@@ -20,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from sim.membrane_sensor import MembraneSense, sense_key
+from contract import wire
+from contract.wire import MembraneSense
 from supervisor.flatness_feedback import FeedbackConfig, FeedbackModel, FlatnessFeedback
 
 _MODEL: dict[str, FeedbackModel] = {}
@@ -61,7 +61,9 @@ class LiveFlatness:
         self.error: str | None = None
         self._stop = threading.Event()
         self._model_factory = model_factory
-        self._sub = client.session.declare_subscriber(sense_key(client.fleet), self._on_sense)
+        self._sub = client.session.declare_subscriber(
+            wire.membrane_sense_key(client.fleet), self._on_sense
+        )
         self._thread = threading.Thread(target=self._run, name="flatness-feedback", daemon=True)
         self._thread.start()
 
@@ -69,11 +71,8 @@ class LiveFlatness:
 
     def _on_sense(self, sample: Any) -> None:
         try:
-            d = json.loads(sample.payload.to_bytes())
-            if not isinstance(d, dict) or d.pop("type", None) != "membrane_sense":
-                raise ValueError("not a membrane_sense frame")
-            frame = MembraneSense.from_dict(d)
-        except (ValueError, TypeError, UnicodeDecodeError):
+            frame = wire.decode("membrane_sense", sample.payload.to_bytes())
+        except wire.WireError:
             self.bad_frames += 1
             return
         try:

@@ -7,9 +7,12 @@ tensions. The oracle is the same planner told the true field and authority.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
+from contract import wire
 from sim.disturbance import (
     DisturbanceSchedule,
     load_schedule,
@@ -19,7 +22,7 @@ from sim.disturbance import (
 )
 from sim.disturbance_film import FilmSim, FilmTruth
 from sim.membrane import Membrane, MembraneConfig
-from sim.membrane_sensor import MembraneSense, MembraneSensor, SensorConfig
+from sim.membrane_sensor import MembraneSensor, SensorConfig, strains_of
 from supervisor.flatness_feedback import (
     FeedbackConfig,
     FeedbackModel,
@@ -99,7 +102,7 @@ def _score(mem, truth, model, sch, seed=1, duration_s=60.0, sensor=None):
 @pytest.mark.parametrize("kind", list(CLASSES))
 def test_each_class_reaches_the_oracle_within_60_s(mem, truth, model, kind) -> None:
     sch = schedule_from_tables(CLASSES[kind], name=kind)
-    sim, loop, run, m_loop, m_or, m_uni, _ = _score(mem, truth, model, sch)
+    _, loop, run, m_loop, m_or, m_uni, _ = _score(mem, truth, model, sch)
     cv, cv_or, cv_uni = (
         m_loop["interior_tension_cv"], m_or["interior_tension_cv"], m_uni["interior_tension_cv"],
     )  # fmt: skip
@@ -116,7 +119,7 @@ def test_each_class_reaches_the_oracle_within_60_s(mem, truth, model, kind) -> N
 
 def test_full_wrinkle_solve_confirms_taut_interior(mem, truth, model) -> None:
     sch = schedule_from_tables(CLASSES["hot-spot"], name="hot-spot")
-    sim, loop, run, m_loop, m_or, _, t_or = _score(mem, truth, model, sch)
+    sim, *_, t_or = _score(mem, truth, model, sch)
     full = sim.confirm(sim.tensions_n)
     full_or = sim.confirm(t_or)
     assert full.converged
@@ -124,7 +127,7 @@ def test_full_wrinkle_solve_confirms_taut_interior(mem, truth, model) -> None:
     assert full.interior_tension_cv <= 1.15 * full_or.interior_tension_cv
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(8))
 def test_random_cases_the_loop_is_not_told(mem, truth, model, seed) -> None:
     sch = random_schedule(seed)
     _, loop, run, m_loop, m_or, m_uni, _ = _score(mem, truth, model, sch, seed=seed)
@@ -137,7 +140,7 @@ def test_random_cases_the_loop_is_not_told(mem, truth, model, seed) -> None:
 
 def test_authority_loss_is_found(mem, truth, model) -> None:
     sch = schedule_from_tables(CLASSES["authority"], name="authority")
-    _, loop, _, m_loop, m_or, _, _ = _score(mem, truth, model, sch)
+    _, loop, *_ = _score(mem, truth, model, sch)
     a = loop.est.authority
     assert abs(a[7] - 0.5) < 0.12, a
     others = np.delete(a, 7)
@@ -198,13 +201,13 @@ def test_rejects_stale_and_bad_frames(mem, truth, model) -> None:
 def test_sensor_reads_elastic_strain_with_noise_latency_and_drops(mem, truth) -> None:
     s = truth.stress(np.full(20, 5.0), np.ones(20), schedule_from_tables([]).thermal_at(0))
     clean = MembraneSensor(mem, SensorConfig(strain_noise=0.0))
-    eps = clean.frame(0.0, s, np.full(20, 5.0)).strains()
+    eps = strains_of(clean.frame(0.0, s, np.full(20, 5.0)))
     # uniform 5 N: about sigma = 100 N / (2 m * 25 um) = 2 MPa biaxial
     e_expected = 2e6 * (1 - 0.31) / 3e9 * 1e6
     assert np.allclose(eps[:, :2], e_expected, rtol=0.1)
     noisy = MembraneSensor(mem, SensorConfig(strain_noise=5.0, seed=1))
     diffs = np.concatenate(
-        [(noisy.frame(0.0, s, np.full(20, 5.0)).strains() - eps).ravel() for _ in range(50)]
+        [(strains_of(noisy.frame(0.0, s, np.full(20, 5.0))) - eps).ravel() for _ in range(50)]
     )
     assert 4.0 < diffs.std() < 6.0
     lat = MembraneSensor(mem, SensorConfig(latency_s=0.5, drop_probability=0.3, seed=2))
@@ -217,12 +220,12 @@ def test_sensor_reads_elastic_strain_with_noise_latency_and_drops(mem, truth) ->
             got.append((t, f.t_ns * 1e-9))
     assert all(abs(t - ts - 0.5) < 0.11 for t, ts in got)
     assert 0.15 < lat.dropped / (lat.dropped + len(got) + len(lat._pending)) < 0.45
-    d = got and lat.frame(0.0, s, np.full(20, 5.0)).to_dict()
-    assert MembraneSense.from_dict(d).grid_n == 8
-    with pytest.raises(ValueError, match="MembraneSense"):
-        MembraneSense.from_dict({**d, "strains_microstrain": [1.0]})
-    with pytest.raises(ValueError, match="MembraneSense"):
-        MembraneSense.from_dict({**d, "seq": "x"})
+    raw = wire.encode(lat.frame(0.0, s, np.full(20, 5.0)))
+    assert wire.decode_for_key(wire.membrane_sense_key("sim"), raw).grid_n == 8
+    d = wire.decode("membrane_sense", raw).to_dict()
+    for bad in ({"strains_microstrain": [1.0]}, {"seq": "x"}, {"wrinkle_grid": [2.0] * 64}):
+        with pytest.raises(wire.WireError, match="membrane_sense"):
+            wire.decode("membrane_sense", json.dumps({**d, **bad}).encode())
 
 
 def test_schedule_kinds_files_and_errors(tmp_path) -> None:
@@ -251,3 +254,38 @@ def test_schedule_kinds_files_and_errors(tmp_path) -> None:
         p.write_text(bad)
         with pytest.raises(ValueError, match=match):
             load_schedule(p)
+
+
+def moving_series(mem, truth, model, duration_s: float, seed: int = 1):
+    """A hot spot crossing the film at one membrane width (0.5 m) per 10 min: the loop's and
+    the oracle's interior CV every 10 s (the oracle re-planned at each sample, told the truth)."""
+    sch = schedule_from_tables(
+        [
+            {
+                "kind": "moving-hot-spot",
+                "delta_t_k": 25.0,
+                "center_m": [-0.2, 0.05],
+                "velocity_m_per_s": [0.5 / 600, 0.0],
+            }
+        ],
+        name="moving-hot-spot",
+    )
+    sim = FilmSim(mem, sch, SensorConfig(seed=seed), truth=truth, seed=seed)
+    loop = _loop(model)
+    rows = []
+    run_in_process(sim, loop, 60.0)  # from the uniform start: the first minute to converge
+    while sim.t_s < duration_s - 1e-9:
+        run = run_in_process(sim, loop, 10.0)
+        _, m_or = _oracle(mem, truth, sch, sim.t_s)
+        rows.append((sim.t_s, run.cv[-1], m_or["interior_tension_cv"], run))
+    return rows, loop
+
+
+def test_moving_hot_spot_stays_within_1_3x_of_the_oracle(mem, truth, model) -> None:
+    rows, loop = moving_series(mem, truth, model, 240.0)
+    ratios = [cv / cv_or for _, cv, cv_or, _ in rows]
+    assert max(ratios) <= 1.3, [
+        (round(t), round(r, 3)) for (t, *_), r in zip(rows, ratios, strict=True)
+    ]
+    for *_, run in rows:
+        _check_bounds(run, loop)

@@ -51,6 +51,15 @@ VALID: dict[str, wire.Message] = {
         converged=True,
         passes=3,
     ),
+    "membrane_sense": wire.MembraneSense(
+        fleet=FLEET,
+        seq=1,
+        t_ns=1,
+        points_m=[0.0, 0.1],
+        strains_microstrain=[600.0, 610.0, 1.0],
+        grid_n=1,
+        wrinkle_grid=[0.0],
+    ),
 }
 assert set(VALID) == set(wire.MESSAGE_TYPES)
 
