@@ -9,6 +9,8 @@ agent, the simulator, the supervisor and the recorder all speak one definition:
   Schemas, ``WireError``);
 - :mod:`contract.errors`: ``SmaError``, the root of the project's own errors;
 - :mod:`contract.session`: zenoh session settings (loopback-safe, no multicast);
+- :mod:`contract.credentials`: joining a secured fleet (identities, reading a security bundle,
+  a process's client settings);
 - :mod:`contract.net`: the default router endpoint and free loopback ports (no zenoh import);
 - :mod:`contract.cli`: the click plumbing shared by the console scripts (``zenoh_options``).
 """

@@ -84,7 +84,7 @@ def security_options(default_identity: str) -> Callable[[F], F]:
     """``--security DIR`` (a ``sma-supervisor security init`` bundle) and ``--identity``
     (default ``default_identity``): the tool joins the secured router as that identity.
     Without ``--security`` the tool prints the insecure warning. The conversion is
-    ``supervisor.security.tool_settings``."""
+    ``contract.credentials.tool_settings``."""
 
     def deco(fn: F) -> F:
         fn = click.option(

@@ -113,7 +113,7 @@ def record(
     )
     try:
         rec = Recorder(cfg)
-        from supervisor.security import tool_settings
+        from contract.credentials import tool_settings
 
         settings = tool_settings(
             security_dir,
@@ -282,6 +282,6 @@ def info(path: Path, as_json: bool) -> None:
 
 def _bundle_set_ids(security_dir: str) -> list[int]:
     """The set ids a security bundle was made for (the recorder queries their models)."""
-    from supervisor.security import load_bundle
+    from contract.credentials import load_bundle
 
     return load_bundle(security_dir).set_ids

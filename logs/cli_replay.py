@@ -74,7 +74,7 @@ def replay(
         cfg.validate()
         for k in keys:
             zenoh.KeyExpr(k)
-        from supervisor.security import tool_settings
+        from contract.credentials import tool_settings
 
         settings = tool_settings(
             security_dir,

@@ -203,7 +203,7 @@ def live(
 
     try:
         wire.check_fleet(fleet)
-        from supervisor.security import tool_settings
+        from contract.credentials import tool_settings
 
         settings = tool_settings(
             security_dir,

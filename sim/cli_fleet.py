@@ -176,7 +176,7 @@ def fleet(
     mode = "router" if listen and not connect else "client"
     # the plant loop publishes DaqAi with DROP: never wait 50 ms for a full queue there
     if security_dir:  # a client of the secured router as fleet-sim (daq/ao only from agents)
-        from supervisor.security import SecurityError, tool_settings
+        from contract.credentials import SecurityError, tool_settings
 
         try:
             settings = tool_settings(
@@ -186,7 +186,7 @@ def fleet(
             fail(str(e))
         settings.drop_wait_us = ZENOH_DROP_WAIT_US
     else:
-        from supervisor.security import insecure_warning
+        from contract.credentials import insecure_warning
 
         click.echo(insecure_warning(fleet_name), err=True)
         settings = ZenohSettings(

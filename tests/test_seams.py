@@ -188,3 +188,13 @@ def test_the_control_path_imports_no_heavy_dependency():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.strip() == "[]", out.stderr
+
+
+def test_joining_a_secured_fleet_is_in_the_contract():
+    """sim and logs join the secured router through contract.credentials (no import of the
+    supervisor); supervisor.security re-exports the same objects."""
+    from contract import credentials
+    from supervisor import security
+
+    for name in ("SecurityError", "identity", "load_bundle", "tool_settings", "client_settings"):
+        assert getattr(security, name) is getattr(credentials, name), name
