@@ -91,7 +91,7 @@ def replay(
     except RecordingError as e:
         fail(str(e))
     if not security_dir:
-        from supervisor.security import insecure_warning
+        from contract.credentials import insecure_warning
 
         click.echo(insecure_warning(_fleet_of(msgs)), err=True)
     stop = threading.Event()
