@@ -329,8 +329,14 @@ def test_cli_init_and_show(tmp_path):
     assert out.exit_code == 0, out.output
     info = json.loads(out.output)
     assert info["sets"] == [0, 1, 2, 3, 7] and "agent-7" in info["identities"]
+    # idempotent: the bundle already there serves these sets, so it is kept unchanged
+    pw = (tmp_path / "b" / "secrets" / "supervisor.pwd").read_text()
     again = r.invoke(security, ["init", "cli", "--sets", "0", "--out", str(tmp_path / "b")])
-    assert again.exit_code != 0 and "exists" in again.output and "Traceback" not in again.output
+    assert again.exit_code == 0 and "existing (unchanged)" in again.output, again.output
+    assert (tmp_path / "b" / "secrets" / "supervisor.pwd").read_text() == pw
+    # a bundle that does not cover the sets (or another fleet) is an error naming both
+    more = r.invoke(security, ["init", "cli", "--sets", "0-9", "--out", str(tmp_path / "b")])
+    assert more.exit_code != 0 and "regenerate" in more.output and "Traceback" not in more.output
     bad = r.invoke(security, ["init", "cli", "--sets", "3-1", "--out", str(tmp_path / "c")])
     assert bad.exit_code != 0 and "range" in bad.output
     nos = r.invoke(security, ["init", "cli", "--out", str(tmp_path / "d")])
@@ -446,3 +452,25 @@ def test_spoofers_cannot_move_a_real_agent(bundle, procs, tmp_path):
     assert summary["denied:agent-1"] >= 40 and summary["auth_failed"] >= 2
     rec = [json.loads(x) for x in audit.read_text().splitlines()]
     assert any(r["who"] == "agent-1" and r["key"].endswith("/set/0/cmd") for r in rec)
+
+
+def test_init_on_a_fleet_file_that_names_its_bundle_is_idempotent(tmp_path):
+    """Issue 16: `security init` failed on a fleet file that already names its bundle. Now
+    the bundle is generated on first use (loading the fleet) and init keeps it."""
+    from click.testing import CliRunner
+
+    from supervisor.cli_security import security
+    from supervisor.fleet_config import load_fleet
+
+    ff = tmp_path / "fleet.toml"
+    ff.write_text(
+        'fleet = "named"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\nsecurity = "sec"\n'
+        + "".join(f"[[set]]\nid = {i}\n" for i in range(3))
+    )
+    r = CliRunner()
+    for _ in range(2):
+        out = r.invoke(security, ["init", str(ff), "--out", str(tmp_path / "sec"), "--json"])
+        assert out.exit_code == 0, out.output
+    b = load_fleet(ff).zenoh.bundle()
+    assert b.set_ids == [0, 1, 2] and "agent-2" in b.identities
+    assert (b.secrets_dir / "agent-2.pwd").stat().st_mode & 0o777 == 0o600
