@@ -385,11 +385,14 @@ def make_certificates(
 # --------------------------------------------------------------------------- audit
 
 
+# accept=trace: the handshake lines (a few per connection, not per message) name the
+# remote address and carry the user name of the usrpwd extension, so an authentication
+# failure can say who tried and from where
 AUDIT_LOG_FILTER = (
     "warn,zenoh::net::routing::interceptor::access_control=trace,"
-    "zenoh_transport::unicast::establishment::accept=debug"
+    "zenoh_transport::unicast::establishment::accept=trace"
 )
-AUTH_LOG_FILTER = "warn,zenoh_transport::unicast::establishment::accept=debug"
+AUTH_LOG_FILTER = "warn,zenoh_transport::unicast::establishment::accept=trace"
 _ANSI_RE = re.compile(r"\x1b\[[0-9;]*m")
 _DECISION_RE = re.compile(
     r"(?:Using cached result: )?(?P<zid>[0-9a-f]{8,32})\b.*? is (?P<un>un)?authorized to "
@@ -407,7 +410,32 @@ _AUTH_FAIL = (
     ("BadCertificate", "bad client certificate"),
     ("UnknownIssuer", "certificate from an unknown CA"),
 )
-_QUIET = ("access_control", "New transport link")
+_QUIET = ("access_control", "New transport link", "establishment::accept")
+_OPENSYN_RE = re.compile(r"Establishment Accept OpenSyn: \S+ => (?P<addr>\S+?)\.? Received")
+_HEX_RE = re.compile(r"ext_auth: Some\(ZExtZBuf \{[^}]*slices: \[\[(?P<hex>[0-9a-f, ]+)\]")
+
+
+def _usrpwd_user(line: str) -> str | None:
+    """The user name inside a logged usrpwd OpenSyn extension (a length-prefixed string
+    followed by the 32-byte HMAC), or None."""
+    m = _HEX_RE.search(line)
+    if m is None:
+        return None
+    try:
+        b = bytes(int(x, 16) for x in m.group("hex").replace(" ", "").split(",") if x)
+    except ValueError:
+        return None
+    for i in range(len(b) - 1):
+        n = b[i]
+        name = b[i + 1 : i + 1 + n]
+        if 1 <= n <= 64 and len(name) == n and i + 1 + n < len(b) and b[i + 1 + n] == 32:
+            try:
+                text = name.decode("ascii")
+            except UnicodeDecodeError:
+                continue
+            if re.fullmatch(r"[A-Za-z0-9_.@-]+", text):
+                return text
+    return None
 
 
 @dataclass
@@ -432,16 +460,21 @@ class AclLogParser:
     def __init__(self) -> None:
         self._who: dict[str, str] = {}
         self._block: dict[str, tuple[str, set[tuple[str, str]]]] = {}
+        self._hello: dict[str, str] = {}  # thread -> "user at address" of its handshake
 
     def feed(self, line: str) -> AuditRecord | None:
         line = _ANSI_RE.sub("", line)
-        if "access_control" not in line:
-            for needle, why in _AUTH_FAIL:
-                if needle in line:
-                    return AuditRecord("auth_failed", "?", why)
-            return None
         t = _THREAD_RE.search(line)
         thread = t.group(1) if t else "?"
+        if "access_control" not in line:
+            o = _OPENSYN_RE.search(line)
+            if o is not None:
+                self._hello[thread] = f"{_usrpwd_user(line) or '(no user)'} at {o.group('addr')}"
+                return None
+            for needle, why in _AUTH_FAIL:
+                if needle in line:
+                    return AuditRecord("auth_failed", self._hello.pop(thread, "?"), why)
+            return None
         c = _CACHING_RE.search(line)
         if c is not None:
             self._block[thread] = (c.group("key"), set())

@@ -474,3 +474,31 @@ def test_init_on_a_fleet_file_that_names_its_bundle_is_idempotent(tmp_path):
     b = load_fleet(ff).zenoh.bundle()
     assert b.set_ids == [0, 1, 2] and "agent-2" in b.identities
     assert (b.secrets_dir / "agent-2.pwd").stat().st_mode & 0o777 == 0o600
+
+
+def test_auth_failure_audit_names_user_and_address():
+    """Issue 16: audit lines for authentication failures said `from ?`. The handshake trace
+    of the same accept thread names the remote address and carries the usrpwd user."""
+    from supervisor.security import AclLogParser
+
+    user = "supervisor".encode()
+    ext = [0x42, 0x2C, len(user), *user, 0x20, *range(32)]
+    hexes = ", ".join(f"{b:x}" for b in ext)
+    opensyn = (
+        "2026-12-18T12:58:59.8Z TRACE acc-0 ThreadId(05) zenoh_transport::unicast::"
+        "establishment::accept: Establishment Accept OpenSyn: tcp/127.0.0.1:7447 => "
+        "tcp/127.0.0.1:43018. Received: TransportMessage { body: OpenSyn(OpenSyn { ext_auth: "
+        f'Some(ZExtZBuf {{ Id: 3, Mandatory: false, Encoding: "ZBuf", Value: ZBuf {{ slices: '
+        f"[[{hexes}]] }} }}) }}) }}\n"
+    )
+    fail = (
+        "2026-12-18T12:58:59.9Z DEBUG acc-0 ThreadId(05) zenoh_transport::unicast::"
+        "establishment::accept: UsrPwd extension - Recv OpenSyn. Invalid password. at x.rs:1\n"
+    )
+    p = AclLogParser()
+    assert p.feed(opensyn) is None
+    rec = p.feed(fail)
+    assert rec is not None and rec.kind == "auth_failed" and rec.what == "wrong password"
+    assert rec.who == "supervisor at tcp/127.0.0.1:43018"
+    # without a handshake line first (another thread), it still reports, naming nobody
+    assert AclLogParser().feed(fail).who == "?"
