@@ -481,7 +481,7 @@ def test_auth_failure_audit_names_user_and_address():
     of the same accept thread names the remote address and carries the usrpwd user."""
     from supervisor.security import AclLogParser
 
-    user = "supervisor".encode()
+    user = b"supervisor"
     ext = [0x42, 0x2C, len(user), *user, 0x20, *range(32)]
     hexes = ", ".join(f"{b:x}" for b in ext)
     opensyn = (
