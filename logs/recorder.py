@@ -7,11 +7,12 @@ Writer (not thread safe). A Python callback would need the GIL for every sample,
 receive path would wait whenever the writer runs Python. Losses measured on 2 shared cores are
 CongestionControl.DROP at the publishers' and the router's queues under CPU contention (a
 trivial counting subscriber loses as much), not in the recorder: see bench/bench_logs.py.
-The writer checks each payload lightly (JSON object, the key's schema id, integer ``t_ns``),
+The writer checks each payload lightly with msgspec (one JSON object, the key's schema id,
+integer ``t_ns``, the key's set id and fleet),
 writes it and flushes the open chunk at least every ``flush_period_s`` so a SIGKILL loses at
 most that much. Payloads that fail the check and keys outside the contract are still written,
-raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
-cost 25 us per message here).
+raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range
+validation is the reader's job.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+import msgspec
+from mcap.writer import CompressionType
 
 from contract import wire
+from logs.mcap_write import FastWriter
 from logs.reader import RAW_META_KEY, RECORDER_META
 
 LIBRARY = "sma-logs recorder"
@@ -93,6 +96,21 @@ def split_name(base: Path, index: int) -> Path:
 _ATTACH = object()  # queue marker for attachments
 
 
+class _Envelope(msgspec.Struct):
+    """The members the writer checks; the others are parsed (the payload must be one JSON
+    object) but not kept. Full validation is the reader's job."""
+
+    schema: Any = None
+    t_ns: Any = None
+    set_id: Any = None
+    fleet: Any = msgspec.UNSET
+    seq: Any = None
+
+
+_ENVELOPE = msgspec.json.Decoder(_Envelope).decode
+_SCHEMA_IDS = {t: cls.schema_id() for t, cls in wire.MESSAGE_TYPES.items()}
+
+
 class _File:
     """One open MCAP output with its schema/channel tables."""
 
@@ -100,7 +118,7 @@ class _File:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.stream = open(path, "wb")  # noqa: SIM115 - closed in finish()
-        self.w = Writer(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w = FastWriter(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.w.start(profile=PROFILE, library=LIBRARY)
         self.schemas: dict[str, int] = {}
         self.channels: dict[tuple[str, str], tuple[int, list[int]]] = {}
@@ -292,24 +310,20 @@ class Recorder:
             self.stats.unknown_key += 1
         else:
             try:
-                obj = json.loads(payload)
+                env = _ENVELOPE(payload)
+                t = env.t_ns
                 if (
-                    type(obj) is not dict
-                    or obj.get("schema") != wire.MESSAGE_TYPES[msg_type].schema_id()
+                    env.schema != _SCHEMA_IDS[msg_type]
+                    or type(t) is not int
+                    or not 0 <= t <= wire.I64_MAX
+                    or (set_id is not None and env.set_id != set_id)
+                    or (env.fleet is not msgspec.UNSET and env.fleet != fleet)
                 ):
-                    raise ValueError("schema")
-                t = obj.get("t_ns")
-                if type(t) is not int or t < 0 or t > 2**63 - 1:
-                    raise ValueError("t_ns")
-                if set_id is not None and obj.get("set_id") != set_id:
-                    raise ValueError("set_id")
-                if "fleet" in obj and obj["fleet"] != fleet:
-                    raise ValueError("fleet")
+                    raise ValueError("envelope")
                 pub_ns = t
-                s = obj.get("seq")
-                if type(s) is int:
-                    seq = s & 0xFFFFFFFF
-            except (ValueError, UnicodeDecodeError, RecursionError):
+                if type(env.seq) is int:
+                    seq = env.seq & 0xFFFFFFFF
+            except (ValueError, RecursionError):  # msgspec's errors are ValueErrors
                 raw = "invalid"
                 self.stats.invalid += 1
         cid, counter = f.channel(key, msg_type, raw)
