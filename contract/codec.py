@@ -44,6 +44,10 @@ _DECODERS: dict[str, msgspec.json.Decoder] = {
     for name, cls in MESSAGE_TYPES.items()
 }
 _ENCODER = msgspec.json.Encoder()
+# what encode() re-reads: the tag is certainly there, so the plain Struct decoder suffices
+_CHECKERS: dict[type[Message], msgspec.json.Decoder] = {
+    cls: msgspec.json.Decoder(cls) for cls in MESSAGE_TYPES.values()
+}
 
 
 # --------------------------------------------------------------------------- error reasons
@@ -243,8 +247,8 @@ def _nonfinite(msg: Message) -> str | None:
 def encode(msg: Message) -> bytes:
     """Serialise a message to compact JSON bytes, validated: no invalid message leaves."""
     cls = type(msg)
-    dec = _DECODERS.get(getattr(cls, "TYPE", ""))
-    if dec is None or MESSAGE_TYPES[cls.TYPE] is not cls:
+    dec = _CHECKERS.get(cls)
+    if dec is None:
         raise WireError(str(getattr(cls, "TYPE", cls.__name__)), "not a wire message type")
     try:
         data = _ENCODER.encode(msg)

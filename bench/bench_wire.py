@@ -1,0 +1,172 @@
+"""Wire codec benchmarks (through the public functions) and the agent's cost of a setpoint.
+
+- ``wire_decode_setpoint_us``: ``wire.decode_for_key`` of one Setpoint payload (what an
+  agent's subscriber does per setpoint), process CPU time per call, median of timeit runs.
+- ``wire_encode_setpoint_us``: ``wire.encode`` of one Setpoint (validated on the way out).
+- ``wire_decode_state_us``: ``wire.decode_for_key`` of one State payload (supervisor, views).
+- ``agent_setpoint_receipt_cpu_us``: CPU of one setpoint receipt in a real ``sma-agent run``
+  process (sim backend, 100 Hz, zenoh callback included): the agent's process CPU time
+  (``/proc/<pid>/stat``) while ``WIRE_BENCH_RATE`` setpoints/s arrive for ``WIRE_BENCH_S``
+  seconds, minus its CPU over an equal window without setpoints, divided by the setpoints;
+  alternated ``WIRE_BENCH_ROUNDS`` times, median. The agent's last State must carry the last
+  setpoint's sequence number and it must have rejected none.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+import timeit
+from pathlib import Path
+
+from bench.common import Result
+
+BIN = Path(sys.executable).parent
+RATE = float(os.environ.get("WIRE_BENCH_RATE", "1000"))
+WINDOW_S = float(os.environ.get("WIRE_BENCH_S", "8"))
+ROUNDS = int(os.environ.get("WIRE_BENCH_ROUNDS", "3"))
+
+
+def _per_call_us(fn, number: int = 20000, repeat: int = 7) -> tuple[float, float]:
+    """(median, min) CPU microseconds per call over ``repeat`` timeit runs (process CPU time,
+    so other processes on a shared host inflate it less than wall time would)."""
+    fn()
+    runs = timeit.repeat(fn, number=number, repeat=repeat, timer=time.process_time)
+    runs = [t / number * 1e6 for t in runs]
+    return statistics.median(runs), min(runs)
+
+
+def _examples():
+    from contract import wire
+
+    sp = wire.Setpoint(
+        fleet="bench", set_id=3, seq=123456789, t_ns=time.time_ns(), tension_n=6.25, plan_t_ns=10
+    )
+    st = wire.State(
+        fleet="bench", set_id=3, seq=99, t_ns=time.time_ns(), mode="active", setpoint_n=6.25,
+        tension_n=6.1234, voltage_v=3.21, u_ff_v=2.5, u_fb_v=0.71, temperature_c=61.5,
+        faults=("slew",), missed_deadlines=1, rejected_inputs=0, setpoint_seq=123456789,
+    )  # fmt: skip
+    return sp, st
+
+
+def bench_codec() -> list[Result]:
+    from contract import wire
+
+    sp, st = _examples()
+    raw_sp, raw_st = wire.encode(sp), wire.encode(st)
+    k_sp, k_st = wire.setpoint_key("bench", 3), wire.state_key("bench", 3)
+    assert wire.decode_for_key(k_sp, raw_sp) == sp and wire.decode_for_key(k_st, raw_st) == st
+    dec_sp = _per_call_us(lambda: wire.decode_for_key(k_sp, raw_sp))
+    enc_sp = _per_call_us(lambda: wire.encode(sp))
+    dec_st = _per_call_us(lambda: wire.decode_for_key(k_st, raw_st))
+    note = "CPU time, median of 7 timeit runs x 20000 calls (min {:.2f} us), {} bytes"
+    return [
+        Result("wire_decode_setpoint_us", dec_sp[0], "us", 5.0, note=note.format(dec_sp[1], len(raw_sp))),
+        Result("wire_encode_setpoint_us", enc_sp[0], "us", 3.0, note=note.format(enc_sp[1], len(raw_sp))),
+        Result("wire_decode_state_us", dec_st[0], "us", note=note.format(dec_st[1], len(raw_st))),
+    ]  # fmt: skip
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (its threads included)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bench_receipt() -> Result:
+    import zenoh
+
+    from contract import wire
+    from contract.session import ZenohSettings, make_config
+
+    fleet, sid = "benchrx", 0
+    ep = f"tcp/127.0.0.1:{_port()}"
+    duration = 30.0 + ROUNDS * 2 * (WINDOW_S + 1.0)
+    router = zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+    client = zenoh.open(make_config(ZenohSettings(mode="client", connect=[ep])))
+    alive = threading.Event()
+    last_sp_seq = [0]
+    client.liveliness().declare_subscriber(
+        wire.agent_alive_key(fleet, sid), lambda s: alive.set(), history=True
+    )
+
+    def on_state(s: zenoh.Sample) -> None:
+        last_sp_seq[0] = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes()).setpoint_seq
+
+    client.declare_subscriber(wire.state_key(fleet, sid), on_state)
+    pub = client.declare_publisher(
+        wire.setpoint_key(fleet, sid), congestion_control=zenoh.CongestionControl.BLOCK
+    )
+    argv = [
+        str(BIN / "sma-agent"), "run", "--fleet", fleet, "--set-id", str(sid), "--daq", "sim",
+        "--rate-hz", "100", "--connect", ep, "--controller", "pi", "--state-every", "10",
+        "--duration-s", f"{duration:g}", "--json",
+    ]  # fmt: skip
+    p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    seq = time.time_ns() // 1000
+    per_rx, idle_rates, sent_total = [], [], 0
+    try:
+        if not alive.wait(60):
+            raise RuntimeError("agent never declared its liveliness token")
+        time.sleep(2.0)  # let start-up settle
+        period = 1.0 / RATE
+        for _ in range(ROUNDS):
+            c0, t0 = _cpu_s(p.pid), time.monotonic()
+            time.sleep(WINDOW_S)
+            idle = (_cpu_s(p.pid) - c0) / (time.monotonic() - t0)
+            c0, t0 = _cpu_s(p.pid), time.monotonic()
+            n, nxt = 0, t0
+            while (now := time.monotonic()) - t0 < WINDOW_S:
+                seq += 1
+                sp = wire.Setpoint(fleet=fleet, set_id=sid, seq=seq, t_ns=time.time_ns(),
+                                   tension_n=5.0 + (n % 10) * 0.1)  # fmt: skip
+                pub.put(wire.encode(sp))
+                n += 1
+                nxt += period
+                if nxt > now:
+                    time.sleep(nxt - now)
+            time.sleep(0.5)  # the last ones arrive
+            busy = _cpu_s(p.pid) - c0
+            dt = time.monotonic() - t0
+            per_rx.append((busy - idle * dt) / n * 1e6)
+            idle_rates.append(idle)
+            sent_total += n
+        time.sleep(1.0)
+    finally:
+        p.terminate()
+        out, err = p.communicate(timeout=60)
+        client.close()
+        router.close()
+    lines = [ln for ln in out.decode().splitlines() if ln.startswith("{")]
+    summary = json.loads(lines[-1]) if lines else {}
+    if summary.get("rejected_inputs", 0) or last_sp_seq[0] != seq:
+        raise RuntimeError(
+            f"setpoints lost or rejected: last State setpoint_seq {last_sp_seq[0]}, sent {seq}; "
+            f"summary {summary}; {err.decode()[-800:]}"
+        )
+    return Result(
+        "agent_setpoint_receipt_cpu_us",
+        statistics.median(per_rx),
+        "us",
+        note=f"{sent_total} setpoints at {RATE:g}/s in {ROUNDS} windows of {WINDOW_S:g} s "
+        f"(per window {', '.join(f'{x:.0f}' for x in per_rx)} us); agent idle CPU "
+        f"{statistics.median(idle_rates) * 100:.1f}% (sim backend, 100 Hz)",
+    )
+
+
+def run() -> list[Result]:
+    return [*bench_codec(), bench_receipt()]
