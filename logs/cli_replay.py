@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, security_options, zenoh_options
 
 
 @click.command()
@@ -35,21 +35,28 @@ from contract.cli import fail
     help="Also republish setpoint, cmd and daq/{ao,ai} keys (DANGEROUS next to a "
     "live fleet: they drive actuators). Off by default.",
 )
-@click.option(
-    "--mode",
-    type=click.Choice(["client", "peer"]),
-    default="client",
-    show_default=True,
-    help="Zenoh mode: client of the fleet's router, or peer.",
-)
-@click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
-def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode, connect) -> None:
+@zenoh_options()
+@security_options("recorder")
+def replay(
+    path,
+    rate,
+    start_s,
+    end_s,
+    keys,
+    loop,
+    prefix,
+    allow_commands,
+    mode,
+    connect,
+    security_dir,
+    identity_name,
+) -> None:
     """Republish PATH's messages at their recorded pace so status views and the live viewer can
     watch a recording as if it were live. Command keys are skipped unless --allow-commands.
     """
     import zenoh
 
-    from contract.session import ZenohSettings, open_session
+    from contract.session import open_session
     from logs.reader import RecordingError, iter_messages
     from logs.replay import ReplayConfig
     from logs.replay import replay as run
@@ -67,7 +74,16 @@ def replay(path, rate, start_s, end_s, keys, loop, prefix, allow_commands, mode,
         cfg.validate()
         for k in keys:
             zenoh.KeyExpr(k)
-        settings = ZenohSettings(mode=mode, connect=list(connect))
+        from contract.credentials import tool_settings
+
+        settings = tool_settings(
+            security_dir,
+            identity_name,
+            fleet=None,
+            mode=mode,
+            connect=connect,
+            warn=lambda m: click.echo(m, err=True),
+        )
         settings.validate()
     except Exception as e:
         fail(str(e))
