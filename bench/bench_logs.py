@@ -14,6 +14,14 @@
   that minus recorded (the router->recorder link and the recorder itself).
 - ``view_convert_s_20x1h``: ``sma-logs view --save`` of 20 sets x LOGS_BENCH_HOURS hours at
   100 Hz (default 1 h: 7.2 M State messages); the file is generated once into .bench/.
+
+Why logs/json_kernels.py stays for the bulk State path (issue 14, measured 2026-12-18 on the
+shared 2-core host, load average ~17, 20 sets x 180 s = 360k States, ``columns.load`` of the
+view's fields, median of 3): msgspec decoding into row Structs derived from the wire types
+(one call per payload) plus numpy gathering cost 1.53 s CPU (4.3 us/row), the numba kernel
+0.97 s CPU (2.7 us/row), and the kernel runs GIL-free in 4 reader threads while msgspec
+serialises on the GIL; scaled to 7.2 M rows msgspec alone would take most of the 15 s budget
+before any rerun conversion. The recorder and every per-message decoder use msgspec.
 """
 
 from __future__ import annotations
@@ -270,7 +278,7 @@ def view_convert(hours: float) -> Result:
         out = Path(d) / "v.rrd"
         # warm the numba cache first (compilation is not conversion time)
         subprocess.run(
-            [sys.executable, "-c", "from logs import mcap_kernels as j; j.warm()"],
+            [sys.executable, "-c", "from logs import json_kernels as j; j.warm()"],
             cwd=REPO,
             check=True,
         )

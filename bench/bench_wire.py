@@ -5,7 +5,8 @@
 - ``wire_encode_setpoint_us``: ``wire.encode`` of one Setpoint (validated on the way out).
 - ``wire_decode_state_us``: ``wire.decode_for_key`` of one State payload (supervisor, views).
 - ``agent_setpoint_receipt_cpu_us``: CPU of one setpoint receipt in a real ``sma-agent run``
-  process (sim backend, 100 Hz, zenoh callback included): the agent's process CPU time
+  process (sim backend, 100 Hz, zenoh callback included, a supervisor token held by the
+  sender): the agent's process CPU time
   (``/proc/<pid>/stat``) while ``WIRE_BENCH_RATE`` setpoints/s arrive for ``WIRE_BENCH_S``
   seconds, minus its CPU over an equal window without setpoints, divided by the setpoints;
   alternated ``WIRE_BENCH_ROUNDS`` times, median. The agent's last State must carry the last
@@ -16,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -28,8 +28,9 @@ from pathlib import Path
 from bench.common import Result
 
 BIN = Path(sys.executable).parent
-RATE = float(os.environ.get("WIRE_BENCH_RATE", "1000"))
-WINDOW_S = float(os.environ.get("WIRE_BENCH_S", "8"))
+# below the agent's input budget (4 per tick at 100 Hz): every setpoint is decoded on receipt
+RATE = float(os.environ.get("WIRE_BENCH_RATE", "300"))
+WINDOW_S = float(os.environ.get("WIRE_BENCH_S", "10"))
 ROUNDS = int(os.environ.get("WIRE_BENCH_ROUNDS", "3"))
 
 
@@ -74,12 +75,6 @@ def bench_codec() -> list[Result]:
     ]  # fmt: skip
 
 
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process so far (its threads included)."""
     with open(f"/proc/{pid}/stat") as f:
@@ -91,12 +86,13 @@ def bench_receipt() -> Result:
     import zenoh
 
     from contract import wire
-    from contract.session import ZenohSettings, make_config
+    from contract.net import loopback_endpoint
+    from contract.session import ZenohSettings, make_config, open_router
 
     fleet, sid = "benchrx", 0
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     duration = 30.0 + ROUNDS * 2 * (WINDOW_S + 1.0)
-    router = zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+    router = open_router([ep])
     client = zenoh.open(make_config(ZenohSettings(mode="client", connect=[ep])))
     alive = threading.Event()
     last_sp_seq = [0]
@@ -108,6 +104,7 @@ def bench_receipt() -> Result:
         last_sp_seq[0] = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes()).setpoint_seq
 
     client.declare_subscriber(wire.state_key(fleet, sid), on_state)
+    token = client.liveliness().declare_token(wire.supervisor_alive_key(fleet))  # the sender
     pub = client.declare_publisher(
         wire.setpoint_key(fleet, sid), congestion_control=zenoh.CongestionControl.BLOCK
     )
@@ -120,8 +117,9 @@ def bench_receipt() -> Result:
     seq = time.time_ns() // 1000
     per_rx, idle_rates, sent_total = [], [], 0
     try:
-        if not alive.wait(60):
-            raise RuntimeError("agent never declared its liveliness token")
+        if not alive.wait(240):  # a first start may compile the numba kernels
+            p.kill()
+            raise RuntimeError(f"agent never became alive: {p.communicate()[1].decode()[-1500:]}")
         time.sleep(2.0)  # let start-up settle
         period = 1.0 / RATE
         for _ in range(ROUNDS):
@@ -149,6 +147,7 @@ def bench_receipt() -> Result:
     finally:
         p.terminate()
         out, err = p.communicate(timeout=60)
+        token.undeclare()
         client.close()
         router.close()
     lines = [ln for ln in out.decode().splitlines() if ln.startswith("{")]

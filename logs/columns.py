@@ -1,84 +1,91 @@
 """Load a recording into per-topic columns (numpy arrays) for viewing, reports and export.
 
-High-rate types (state, setpoint, daq_ao, daq_ai) are decoded by msgspec into row Structs
-derived from the wire types (same fields, bounds, tag; one definition), then gathered into
-numpy columns; validation is the contract's own (schema id, required fields, types, enums,
-ranges, no unknown fields). Low-rate types (events, membrane state, commands) are kept as
-``wire.decode`` messages. Messages that fail validation are counted per topic (with the
-contract's reason for the first) and left out; raw channels are skipped.
+High-rate types (state, setpoint, daq_ao, daq_ai) take the numba path of
+:mod:`logs.json_kernels`: fields are located and parsed in bulk and validated against the wire
+contract's field specs (schema id, required fields, types, enums, ranges, no unknown fields)
+with numpy. Low-rate types (events, membrane state, commands) go through ``wire.decode``. Messages
+that fail validation are counted per topic and left out; raw channels are skipped.
 """
 
 from __future__ import annotations
 
-import operator
+import json
 import os
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any, Union
 
-import msgspec
 import numpy as np
 
 from contract import wire
+from logs import json_kernels as jk
 from logs.reader import Batch, RecordingError, Summary, require_sma, truncated_hint, walk
 
 FAST_TYPES = ("state", "setpoint", "daq_ao", "daq_ai")
 
-_DECODE_WORKERS = int(os.environ.get("SMA_LOGS_DECODE_WORKERS", "1"))
-_DECODE_ERRORS = (msgspec.ValidationError, msgspec.DecodeError, RecursionError)
-
-
-class _NoRow(msgspec.Struct, tag_field="schema", tag="sma.no-row/0", gc=False):
-    """Never recorded: a second tagged member makes msgspec require the ``schema`` tag."""
-
-
-def _row_type(cls: type[wire.Message]) -> type[msgspec.Struct]:
-    """A Struct with ``cls``'s fields, bounds and tag for bulk decoding: not tracked by the
-    garbage collector and without ``__post_init__`` (a decoded sequence is a tuple anyway)."""
-    specs = []
-    for f in msgspec.structs.fields(cls):
-        if f.required:
-            specs.append((f.name, f.type))
-        elif f.default_factory is not msgspec.NODEFAULT:
-            specs.append((f.name, f.type, msgspec.field(default_factory=f.default_factory)))
-        else:
-            specs.append((f.name, f.type, f.default))
-    return msgspec.defstruct(
-        f"{cls.__name__}Row",
-        specs,
-        tag_field="schema",
-        tag=cls.__struct_config__.tag,
-        forbid_unknown_fields=True,
-        kw_only=True,
-        gc=False,
-    )
-
 
 @dataclass(frozen=True)
 class _Spec:
-    """How one fast wire type becomes columns."""
+    """How to pull one wire type's fields out of JSON in bulk."""
 
     msg_type: str
-    row: type
-    decode: Callable[[Any], Any]
-    kinds: dict[str, str]  # field -> kind of wire.FieldSpec, in wire order
-    codes: dict[str, dict[str, int]]  # enum field -> value -> index in the declared order
+    keys: list[str]  # key order for find_fields; keys[0] == "schema"
+    ints: list[str]
+    floats: list[str]
+    enums: dict[str, tuple[str, ...]]
+    strs: list[str]  # kept as text (e.g. fleet), only checked to be JSON strings
+    lists: list[str]  # kept as JSON text
+    required: set[str]
+    bounds: dict[str, tuple[float | None, float | None]]
+    defaults: dict[str, object]
+    nfields: int
 
     @classmethod
     def of(cls, msg_type: str) -> _Spec:
-        row = _row_type(wire.MESSAGE_TYPES[msg_type])
+        ints, floats, enums, strs, lists, required, bounds, defaults = (
+            [],
+            [],
+            {},
+            [],
+            [],
+            set(),
+            {},
+            {},
+        )
         fields = wire.field_specs(msg_type)
         for f in fields:
-            if f.kind not in ("int", "float", "enum", "str", "list"):
-                raise ValueError(f"{msg_type}.{f.name}: type {f.kind} has no column")
+            if f.required:
+                required.add(f.name)
+            elif f.kind != "list":
+                defaults[f.name] = f.default
+            if f.kind == "int":
+                ints.append(f.name)
+            elif f.kind == "float":
+                floats.append(f.name)
+            elif f.kind == "enum":
+                enums[f.name] = f.enum
+            elif f.kind == "str":
+                strs.append(f.name)
+            elif f.kind == "list":
+                lists.append(f.name)
+            else:
+                raise ValueError(f"{msg_type}.{f.name}: type {f.kind} has no fast path")
+            if f.lo is not None or f.hi is not None:
+                bounds[f.name] = (f.lo, f.hi)
+        keys = ["schema", *(f.name for f in fields)]  # wire.encode's order: one compare per key
         return cls(
             msg_type,
-            row,
-            msgspec.json.Decoder(Union[row, _NoRow]).decode,  # noqa: UP007 (a runtime type)
-            {f.name: f.kind for f in fields},
-            {f.name: {v: i for i, v in enumerate(f.enum)} for f in fields if f.kind == "enum"},
+            keys,
+            ints,
+            floats,
+            enums,
+            strs,
+            lists,
+            required,
+            bounds,
+            defaults,
+            len(fields) + 1,
         )
 
 
@@ -159,6 +166,42 @@ class _Acc:
         )
 
 
+def _kernel_args(spec: _Spec) -> tuple:
+    km, kl = jk.key_matrix(spec.keys)
+    kinds = np.array(
+        [
+            jk.KIND_INT if k in spec.ints else jk.KIND_FLOAT if k in spec.floats else jk.KIND_TEXT
+            for k in spec.keys
+        ],
+        np.int8,
+    )
+    req = np.array([k in spec.required or k == "schema" for k in spec.keys])
+    lo = np.array([spec.bounds.get(k, (None, None))[0] for k in spec.keys], dtype=float)
+    hi = np.array([spec.bounds.get(k, (None, None))[1] for k in spec.keys], dtype=float)
+    return km, kl, kinds, req, np.nan_to_num(lo, nan=-np.inf), np.nan_to_num(hi, nan=np.inf)
+
+
+_ARGS = {t: _kernel_args(s) for t, s in SPECS.items()}
+
+
+def _reason(spec: _Spec, code: int) -> str:
+    if code == jk.R_NOT_OBJECT:
+        return "not a JSON object"
+    if code == jk.R_UNKNOWN_FIELD:
+        return "unknown field"
+    if code < 8:
+        return f"reason {code}"
+    k, c = divmod(code - 8, 4)
+    name = spec.keys[k]
+    lo, hi = spec.bounds.get(name, (None, None))
+    return [
+        f"missing field {name!r}",
+        f"field {name!r} has the wrong type",
+        f"field {name!r} below the minimum {lo}",
+        f"field {name!r} above the maximum {hi}",
+    ][c]
+
+
 @dataclass
 class _Part:
     """The valid rows of one batch of one fast type, as contiguous columns grouped by channel
@@ -169,7 +212,13 @@ class _Part:
     log_time: np.ndarray
     publish_time: np.ndarray
     cols: dict[str, np.ndarray]
-    bad: list[tuple[int, int, str]]  # (channel id, invalid count, first reason)
+    bad: list[tuple[int, int, int]]  # (channel id, invalid count, first reason code)
+    # the fused path: the number columns, then log_time and publish_time, as rows of one int64
+    # matrix (floats as their bits) that _split slices once per channel; ``layout`` names
+    # its column rows (name, row, dtype); ``cols`` then holds the text columns only
+    mat: np.ndarray | None = None
+    layout: tuple[tuple[str, int, str], ...] = ()
+    names: tuple[str, ...] = ()  # all kept columns in key order (fused path)
 
     @property
     def rows(self) -> int:
@@ -187,92 +236,199 @@ class _Part:
         return cls(ids, [*starts, int(chan.shape[0])] if ids else [0], lt, pt, cols, bad)
 
 
-def _decode_rows(spec: _Spec, b: Batch, rows: np.ndarray) -> tuple[list, np.ndarray | None]:
-    """Decode the payloads of ``rows``: (decoded rows, None) when all are valid, else (valid
-    rows, mask of the valid ones). One msgspec call per payload (a joined array would let a
-    damaged payload shift its neighbours' boundaries)."""
-    mv = memoryview(b.raw)
-    dec, row = spec.decode, spec.row
-    starts, ends = b.data_start[rows], b.data_end[rows]
-    small = rows.shape[0] == 0 or int((ends - starts).max()) <= wire.MAX_PAYLOAD_BYTES
-    pairs = list(zip(starts.tolist(), ends.tolist(), strict=True))
-    if small:
-        try:
-            out = [dec(mv[s:e]) for s, e in pairs]
-            if all(type(m) is row for m in out):
-                return out, None
-        except _DECODE_ERRORS:
-            pass
-    out, ok = [], np.zeros(rows.shape[0], bool)
-    for i, (s, e) in enumerate(pairs):
-        if e - s > wire.MAX_PAYLOAD_BYTES:
-            continue
-        try:
-            m = dec(mv[s:e])
-        except _DECODE_ERRORS:
-            continue
-        if type(m) is row:
-            out.append(m)
-            ok[i] = True
-    return out, ok
+@dataclass(frozen=True)
+class _Fused:
+    """Arguments of jk.extract_columns for one fast type and one set of kept columns."""
+
+    args: tuple
+    cols: list[tuple[str, int, int]]  # (name, kind, slot) of the kept columns, in key order
+    layout: tuple[tuple[str, int, str], ...]  # _Part.layout
+    ni: int  # int rows of the kernel's matrix (the float rows follow)
+    names: tuple[str, ...]  # every kept column, in key order
 
 
-def _text(values: list) -> np.ndarray:
-    """JSON text of each value (strings quoted, sequences as arrays) as a bytes column."""
-    memo: dict[Any, bytes] = {}
-    enc = msgspec.json.encode
-    out = []
-    for v in values:
-        t = memo.get(v)
-        if t is None:
-            t = memo[v] = enc(v)
-        out.append(t)
-    return np.array(out, dtype=bytes) if out else np.zeros(0, "S1")
+_DTYPE = {jk.KIND_INT: "int64", jk.KIND_ENUM: "int16", jk.KIND_FLOAT: "float64"}
+_FUSED: dict[tuple[str, frozenset[str] | None], _Fused] = {}
 
 
-def _columns(spec: _Spec, msgs: list, keep: frozenset[str] | None) -> dict[str, np.ndarray]:
-    n = len(msgs)
-    cols: dict[str, np.ndarray] = {}
-    for name, kind in spec.kinds.items():
-        if keep is not None and name not in keep:
-            continue
-        vals = map(operator.attrgetter(name), msgs)
-        if kind == "int":
-            cols[name] = np.fromiter(vals, np.int64, n)
-        elif kind == "float":
-            cols[name] = np.fromiter(vals, np.float64, n)
-        elif kind == "enum":
-            cols[name] = np.fromiter(map(spec.codes[name].__getitem__, vals), np.int16, n)
+def _fused(spec: _Spec, keep: frozenset[str] | None) -> _Fused:
+    got = _FUSED.get((spec.msg_type, keep))
+    if got is not None:
+        return got
+    km, kl, _kinds, req, lo, hi = _ARGS[spec.msg_type]
+    nk = len(spec.keys)
+    kinds = np.empty(nk, np.int8)
+    slot = np.full(nk, -1, np.int64)
+    dflt_i = np.zeros(nk, np.int64)
+    dflt_f = np.zeros(nk, np.float64)
+    dflt_code = np.full(nk, -1, np.int64)
+    texts: list[bytes] = []
+    first = np.zeros(nk, np.int64)
+    count = np.zeros(nk, np.int64)
+    counters = {jk.KIND_INT: 0, jk.KIND_FLOAT: 0, jk.KIND_STR: 0}
+    cols = []
+    for k, name in enumerate(spec.keys):
+        d = spec.defaults.get(name, 0) or 0
+        if name == "schema" or name in spec.enums:
+            kinds[k] = jk.KIND_ENUM
+            choices = (
+                (wire.MESSAGE_TYPES[spec.msg_type].schema_id(),)
+                if name == "schema"
+                else spec.enums[name]
+            )
+            first[k], count[k] = len(texts), len(choices)
+            texts += [json.dumps(c).encode() for c in choices]
+            if name in spec.defaults:
+                dflt_code[k] = choices.index(spec.defaults[name])
+        elif name in spec.ints:
+            kinds[k], dflt_i[k] = jk.KIND_INT, int(d)
+        elif name in spec.floats:
+            kinds[k], dflt_f[k] = jk.KIND_FLOAT, float(d)
         else:
-            cols[name] = _text(list(vals))
-    return cols
+            kinds[k] = jk.KIND_STR if name in spec.strs else jk.KIND_LIST
+        if name != "schema" and (keep is None or name in keep):
+            group = {jk.KIND_ENUM: jk.KIND_INT, jk.KIND_LIST: jk.KIND_STR}.get(
+                int(kinds[k]), int(kinds[k])
+            )
+            slot[k] = counters[group]
+            counters[group] += 1
+            cols.append((name, int(kinds[k]), int(slot[k])))
+    w = max(len(t) for t in texts)
+    cm = np.zeros((len(texts), w), np.uint8)
+    for q, t in enumerate(texts):
+        cm[q, : len(t)] = np.frombuffer(t, np.uint8)
+    cl = np.array([len(t) for t in texts], np.int64)
+    args = (km, kl, kinds, req, lo, hi, slot, dflt_i, dflt_f, cm, cl, first, count, dflt_code)
+    ni = counters[jk.KIND_INT]
+    layout = tuple(
+        (name, ni + sl if kind == jk.KIND_FLOAT else sl, _DTYPE[kind])
+        for name, kind, sl in cols
+        if kind in _DTYPE
+    )
+    got = _FUSED[(spec.msg_type, keep)] = _Fused(args, cols, layout, ni, tuple(c[0] for c in cols))
+    return got
 
 
 def _fast_compute(
     spec: _Spec, b: Batch, rows: np.ndarray, keep: frozenset[str] | None = None
 ) -> _Part:
-    """Decode and check one batch's messages of one fast type; keep the valid rows.
+    """Parse and check one batch's messages of one fast type; keep the valid rows.
 
-    ``keep`` names the columns to return (None: all); every field is checked either way."""
-    msgs, ok = _decode_rows(spec, b, rows)
-    chan = b.channel_id[rows]
-    bad: list[tuple[int, int, str]] = []
-    if ok is not None:
+    ``keep`` names the columns to return (None: all); every field is checked either way.
+    One nogil kernel pass (jk.extract_columns) does the parsing, the checks and the grouping
+    by channel, so worker threads hardly hold the GIL; equal to :func:`_fast_compute_ref`.
+    """
+    fz = _fused(spec, keep)
+    lo, hi = fz.args[4], fz.args[5]
+    (uniq, counts, chan, mat, sout, reason, rtxt, nredo, rm, rk, rspan) = jk.extract_columns(
+        b.buf,
+        b.data_start,
+        b.data_end,
+        b.channel_id,
+        b.log_time,
+        b.publish_time,
+        np.ascontiguousarray(rows, np.int64),
+        *fz.args,
+    )
+    if nredo:  # floats the kernel could not round exactly: numpy's exact parser
+        v = jk.gather_text(b.buf, np.ascontiguousarray(rspan), 40).view("S40").ravel()
+        v = v.astype(np.float64)
+        slot = fz.args[6]
+        fbits = mat.view(np.float64)
+        ni = fz.ni
+        for m, k, x in zip(rm.tolist(), rk.tolist(), v.tolist(), strict=True):
+            if slot[k] >= 0:
+                fbits[ni + slot[k], m] = x
+            if reason[m] == 0 and not lo[k] <= x <= hi[k]:
+                reason[m] = 8 + 4 * k + (2 if x < lo[k] else 3)
+    np.copyto(reason, rtxt, where=reason == 0)
+    col: dict[str, np.ndarray] = {}
+    for name, kind, sl in fz.cols:
+        if kind not in _DTYPE:
+            sp = sout[sl]
+            wd = int(min(max(1, int((sp[:, 1] - sp[:, 0]).max(initial=1))), 4096))
+            col[name] = jk.gather_text(b.buf, sp, wd).view(f"S{wd}").ravel()
+    bad: list[tuple[int, int, int]] = []
+    ok = reason == 0
+    if not ok.all():
         for cid in np.unique(chan[~ok]).tolist():
-            sel = np.flatnonzero((chan == cid) & ~ok)
-            first = b.payload(int(rows[sel[0]]))
-            bad.append((cid, int(sel.shape[0]), _why(spec.msg_type, first)))
-        rows, chan = rows[ok], chan[ok]
-    return _Part.of(chan, b.log_time[rows], b.publish_time[rows], _columns(spec, msgs, keep), bad)
+            sel = (chan == cid) & ~ok
+            bad.append((cid, int(sel.sum()), int(reason[sel][0])))
+        idx = np.flatnonzero(ok)
+        chan, mat, col = chan[idx], mat[:, idx], {k: v[idx] for k, v in col.items()}
+        uniq, counts = np.unique(chan, return_counts=True)
+    bounds = [0, *np.cumsum(counts).tolist()] if uniq.shape[0] else [0]
+    return _Part(uniq.tolist(), bounds, mat[-2], mat[-1], col, bad, mat, fz.layout, fz.names)
 
 
-def _why(msg_type: str, payload: bytes) -> str:
-    """The contract's reason for rejecting ``payload`` (the bulk decoder only says no)."""
-    try:
-        wire.decode(msg_type, payload)
-    except wire.WireError as e:
-        return e.reason
-    return "schema not of this type"
+def _fast_compute_ref(
+    spec: _Spec, b: Batch, rows: np.ndarray, keep: frozenset[str] | None = None
+) -> _Part:
+    """Reference of :func:`_fast_compute`: jk.extract, then the checks and the grouping by
+    channel in numpy (the unfused path, kept for the tests that compare both)."""
+    km, kl, kinds, req, lo, hi = _ARGS[spec.msg_type]
+    starts = np.ascontiguousarray(b.data_start[rows])
+    ends = np.ascontiguousarray(b.data_end[rows])
+    fval, ival, spans, status, reason = jk.extract(b.buf, starts, ends, km, kl, kinds, req, lo, hi)
+    reason = reason.copy()
+    # floats the kernel could not round exactly: numpy's exact parser, then their range check
+    redo = np.argwhere(status == 2)
+    if redo.size:
+        txt = jk.gather_text(b.buf, np.ascontiguousarray(spans[redo[:, 0], redo[:, 1]]), 40)
+        v = txt.view("S40").ravel().astype(np.float64)
+        fval[redo[:, 0], redo[:, 1]] = v
+        for (m, k), x in zip(redo.tolist(), v.tolist(), strict=True):
+            if reason[m] == 0 and not lo[k] <= x <= hi[k]:
+                reason[m] = 8 + 4 * k + (2 if x < lo[k] else 3)
+    col: dict[str, np.ndarray] = {}
+    for j, name in enumerate(spec.keys):
+        pj = status[:, j] > 0
+        want_col = keep is None or name in keep
+        if name in spec.ints or name in spec.floats:
+            if want_col:
+                is_int = name in spec.ints
+                v = (ival if is_int else fval)[:, j].copy()
+                if not pj.all():
+                    d = spec.defaults.get(name, 0) or 0
+                    v[~pj] = int(d) if is_int else float(d)
+                col[name] = v
+            continue
+        sp = np.ascontiguousarray(spans[:, j, :])
+        if name == "schema" or name in spec.enums:
+            txt = jk.gather_text(b.buf, sp, 32).view("S32").ravel()
+            if name == "schema":
+                want = json.dumps(wire.MESSAGE_TYPES[spec.msg_type].schema_id()).encode()
+                reason[(reason == 0) & (txt != want)] = 8 + 4 * j + 1
+                continue
+            choices = spec.enums[name]
+            code = np.full(txt.shape[0], -1, np.int16)
+            for ci, c in enumerate(choices):
+                code[txt == json.dumps(c).encode()] = ci
+            if name in spec.defaults:
+                code[~pj] = choices.index(spec.defaults[name])
+            reason[(reason == 0) & (code < 0)] = 8 + 4 * j + 1
+            if want_col:
+                col[name] = code
+            continue
+        kind = ord('"') if name in spec.strs else ord("[")
+        first = b.buf[np.where(pj, sp[:, 0], 0)]
+        reason[(reason == 0) & pj & (first != kind)] = 8 + 4 * j + 1
+        if want_col:
+            w = int(min(max(1, int((sp[:, 1] - sp[:, 0]).max(initial=1))), 4096))
+            col[name] = jk.gather_text(b.buf, sp, w).view(f"S{w}").ravel()
+    chan = b.channel_id[rows]
+    ok = reason == 0
+    bad: list[tuple[int, int, int]] = []
+    if ok.all():
+        return _Part.of(chan, b.log_time[rows], b.publish_time[rows], col, bad)
+    for cid in np.unique(chan[~ok]).tolist():
+        sel = (chan == cid) & ~ok
+        bad.append((cid, int(sel.sum()), int(reason[sel][0])))
+    idx = np.flatnonzero(ok)
+    r = rows[idx]
+    return _Part.of(
+        chan[idx], b.log_time[r], b.publish_time[r], {k: v[idx] for k, v in col.items()}, bad
+    )
 
 
 def _slow_compute(
@@ -297,10 +453,19 @@ def _split(parts: list[_Part]) -> dict[int, dict[str, np.ndarray]]:
             slices.setdefault(cid, []).append((p, p.bounds[i], p.bounds[i + 1]))
     out: dict[int, dict[str, np.ndarray]] = {}
     names = list(parts[0].cols) if parts else []
+    fused = bool(parts) and all(p.mat is not None for p in parts)
     for cid, sl in slices.items():
         c = {k: np.concatenate([p.cols[k][a:e] for p, a, e in sl]) for k in names}
-        c["_log_time"] = np.concatenate([p.log_time[a:e] for p, a, e in sl])
-        c["_publish_time"] = np.concatenate([p.publish_time[a:e] for p, a, e in sl])
+        if fused:
+            m = np.concatenate([p.mat[:, a:e] for p, a, e in sl], axis=1)
+            for name, row, dt in parts[0].layout:
+                v = m[row]
+                c[name] = v.view(np.float64) if dt == "float64" else v.astype(dt, copy=False)
+            c["_log_time"], c["_publish_time"] = m[-2], m[-1]
+            c = {k: c[k] for k in (*parts[0].names, "_log_time", "_publish_time")}
+        else:
+            c["_log_time"] = np.concatenate([p.log_time[a:e] for p, a, e in sl])
+            c["_publish_time"] = np.concatenate([p.publish_time[a:e] for p, a, e in sl])
         out[cid] = c
     return out
 
@@ -357,15 +522,16 @@ def load(
             hand_over()
         if SLOW in present:
             slow = np.flatnonzero(kinds_b == SLOW)
+            # wire.decode is pure Python: in a worker it runs while this thread waits for
+            # GIL-free work (zstd, the kernels) instead of adding to the serial path
             jobs = [(int(b.channel_id[i]), b.payload(i)) for i in slow.tolist()]
             kinds = {cid: chan_type[cid] for cid, _ in jobs}
             fut = pool.submit(_slow_compute, jobs, kinds)
             pending.append((None, (fut, b.log_time[slow], b.publish_time[slow])))
 
-    # batches are decoded in a worker thread while the main thread reads the next chunks
-    # (their zstd and record scan run GIL-free in the reader's threads); results are stored
-    # in file order (FIFO). msgspec holds the GIL, so more decoders would only contend.
-    workers = _DECODE_WORKERS
+    # fast-type batches are parsed in worker threads while the main thread reads and
+    # decompresses the next chunks; results are stored in file order (FIFO)
+    workers = max(1, min(4, os.cpu_count() or 1))
     pending: deque[tuple] = deque()
 
     keep = {t: frozenset(f) for t, f in (fields or {}).items()}
@@ -403,8 +569,8 @@ def load(
                     acc.add("_publish_time", np.array([pt], np.int64))
                 continue
             part = fut.result()
-            for cid, n, why in part.bad:
-                accs[cid].bad(n, why)
+            for cid, n, code in part.bad:
+                accs[cid].bad(n, _reason(SPECS[t], code))
             if part.rows:
                 parts[t].append(part)
                 held[0] += part.rows

@@ -2,7 +2,7 @@
 
 One sequential pass over the top-level records (mcap's StreamReader with ``emit_chunks``), so a
 file cut anywhere by SIGKILL still yields every complete chunk; the numba chunk scanner
-(:mod:`logs.mcap_kernels`) splits chunks into message batches without a Python object per
+(:mod:`logs.json_kernels`) splits chunks into message batches without a Python object per
 message. Bad input raises :class:`RecordingError` with a one-line reason (not MCAP, empty,
 unknown compression...), which the CLIs print without a traceback.
 """
@@ -36,7 +36,7 @@ from mcap.records import (
 
 from contract import wire
 from contract.errors import SmaError
-from logs import mcap_kernels as jk
+from logs import json_kernels as jk
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_SCHEMA = 0x03

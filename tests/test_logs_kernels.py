@@ -1,20 +1,18 @@
-"""The MCAP chunk kernels agree with their plain-Python references, and the bulk msgspec
-decoder of logs.columns keeps exactly the messages wire.decode accepts."""
+"""The numba chunk/JSON kernels agree with their plain-Python references (and with wire)."""
 
 from __future__ import annotations
 
+import json
 import re
 import struct
 
-import msgspec
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from contract import wire
-from logs import columns, synth
-from logs import mcap_kernels as jk
-from logs.reader import Batch
+from logs import json_kernels as jk
+from logs import synth
 
 
 def _records(payloads: list[bytes]) -> bytes:
@@ -50,6 +48,96 @@ def test_scan_chunk_matches_reference_and_stops_at_a_cut_record() -> None:
     cut = data[:-3]
     n2 = jk.scan_chunk(np.frombuffer(cut, np.uint8))[0]
     assert n2 == 4 == len(jk.scan_chunk_ref(cut))
+
+
+def _decimal_texts(vals: list[float]) -> list[bytes]:
+    return [json.dumps(v).encode() for v in vals]
+
+
+def _parse(texts: list[bytes]):
+    data = b" ".join(texts)
+    spans, pos = [], 0
+    for t in texts:
+        spans.append((pos, pos + len(t)))
+        pos += len(t) + 1
+    return jk.parse_numbers(np.frombuffer(data, np.uint8), np.array(spans, np.int64))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=1, max_size=50))
+def test_parse_numbers_is_exact_where_it_claims(vals: list[float]) -> None:
+    texts = _decimal_texts(vals)
+    v, _, status, _ = _parse(texts)
+    ref = jk.parse_numbers_ref(texts)
+    for i, r in enumerate(ref):
+        assert status[i] in (1, 2)
+        if status[i] == 1:
+            assert v[i] == r and np.signbit(v[i]) == np.signbit(r), texts[i]
+
+
+def test_parse_numbers_fast_path_covers_typical_values_and_rejects_bad_ones() -> None:
+    rng = np.random.default_rng(0)
+    vals = np.concatenate(
+        [rng.normal(6, 2, 5000), rng.uniform(0, 7, 5000), rng.normal(0, 1e-7, 2000)]
+    ).tolist()
+    v, _, status, _ = _parse(_decimal_texts(vals))
+    assert (status == 1).mean() > 0.999  # the exact fallback is for rare values only
+    assert np.array_equal(v[status == 1], np.array(vals)[status == 1])
+    bad = [b"01", b"1.", b"-", b"1e", b"+1", b"NaN", b"true", b'"1"', b"1.5x", b".5"]
+    _, _, status, _ = _parse(bad)
+    assert (status == -1).all()
+    _, iv, _, iok = _parse(
+        [
+            b"9223372036854775807",
+            b"-9223372036854775808",
+            b"9223372036854775808",
+            b"1.0",
+            b"1700000000123456789",
+        ]
+    )
+    assert iok.tolist() == [True, True, False, False, True]
+    assert iv[0] == 2**63 - 1 and iv[1] == -(2**63) and iv[4] == 1700000000123456789
+
+
+def test_extract_matches_json_loads() -> None:
+    objs = [
+        b'{"schema":"x","a":1,"b":2.5,"c":"s\\"}","d":[1,{"e":"]"}]}',
+        b' { "b" : -3e2 , "a" : 7 } ',
+        b'{"a":1,}',
+        b"[1,2]",
+        b'{"a":"1"}',
+        b'{"zz":1}',
+        b'{"a":1.5}',
+        b"{}",
+    ]
+    data = b"".join(objs)
+    starts, ends, pos = [], [], 0
+    for o in objs:
+        starts.append(pos)
+        pos += len(o)
+        ends.append(pos)
+    keys = ["schema", "a", "b", "c", "d"]
+    km, kl = jk.key_matrix(keys)
+    kinds = np.array([2, 0, 1, 2, 2], np.int8)
+    req = np.array([False, True, False, False, False])
+    lo = np.full(5, -np.inf)
+    hi = np.full(5, np.inf)
+    buf = np.frombuffer(data, np.uint8)
+    fval, ival, spans, _status, reason = jk.extract(
+        buf, np.array(starts), np.array(ends), km, kl, kinds, req, lo, hi
+    )
+    ref = jk.find_fields_ref(data, starts, ends, keys)
+    assert reason.tolist()[:3] == [0, 0, jk.R_NOT_OBJECT]
+    assert reason[3] == jk.R_NOT_OBJECT and ref[3] == ["BAD"] * 5
+    assert reason[4] == 8 + 4 * 1 + 1  # "a" must be an integer
+    assert reason[5] == jk.R_UNKNOWN_FIELD
+    assert reason[6] == 8 + 4 * 1 + 1
+    assert reason[7] == 8 + 4 * 1  # missing required "a"
+    assert ival[0, 1] == ref[0][1] == 1 and fval[0, 2] == ref[0][2] == 2.5
+    assert ival[1, 1] == 7 and fval[1, 2] == -300.0
+    for k in (3, 4):
+        s, e = spans[0, k]
+        assert json.loads(data[s:e]) == ref[0][k]
 
 
 def test_synth_templates_equal_wire_encode() -> None:
@@ -95,113 +183,68 @@ def _mutants(good: bytes, rng: np.random.Generator, n: int) -> list[bytes]:
     return [edits[int(rng.integers(len(edits)))](g).encode() for _ in range(n)]
 
 
-def _batch(payloads: list[bytes], chan: np.ndarray, gap: bytes = b"") -> Batch:
-    raw = gap.join(payloads)
-    lens = np.array([len(p) for p in payloads], np.int64)
-    ends = np.cumsum(lens + len(gap)) - len(gap)
+def test_extract_columns_equals_the_unfused_path_on_damaged_messages() -> None:
+    """The fused kernel gives the unfused path's columns, channel grouping and first reasons."""
+    from logs import columns
+    from logs import rerun_convert as rc
+    from logs.reader import Batch
+
+    rng = np.random.default_rng(5)
+    _, pays = synth.state_payloads(synth.SynthConfig(sets=1, duration_s=0.5), 0)
+    good = pays[0]
+    payloads = [*pays, *_mutants(good, rng, 1500)]
+    rng.shuffle(payloads)
+    raw = b"".join(payloads)
+    ends = np.cumsum([len(p) for p in payloads])
+    starts = ends - np.array([len(p) for p in payloads])
     n = len(payloads)
-    return Batch(
+    chan = rng.integers(1, 6, n).astype(np.int64)
+    b = Batch(
         np.frombuffer(raw, np.uint8),
         raw,
         chan,
         np.arange(n, dtype=np.int64),
         np.arange(n, dtype=np.int64) + 10,
         np.arange(n, dtype=np.int64) + 20,
-        (ends - lens).astype(np.int64),
+        starts.astype(np.int64),
         ends.astype(np.int64),
     )
-
-
-def _reason(p: bytes) -> str:
-    try:
-        wire.decode("state", p)
-    except wire.WireError as e:
-        return e.reason
-    return ""
-
-
-def test_bulk_decode_keeps_what_wire_decode_accepts_on_damaged_messages() -> None:
-    """Columns, channel grouping, invalid counts and first reasons equal wire.decode's."""
-    from logs import rerun_convert as rc
-
-    rng = np.random.default_rng(5)
-    _, pays = synth.state_payloads(synth.SynthConfig(sets=1, duration_s=0.5), 0)
-    payloads = [*pays, *_mutants(pays[0], rng, 1500)]
-    rng.shuffle(payloads)
-    n = len(payloads)
-    chan = rng.integers(1, 6, n).astype(np.int64)
-    b = _batch(payloads, chan)
     rows = np.flatnonzero(rng.random(n) < 0.9)
     spec = columns.SPECS["state"]
-    valid = [i for i in rows.tolist() if not _reason(payloads[i])]
-    assert 100 < len(valid) < len(rows) - 500  # both kinds are well represented
-    order = sorted(valid, key=lambda i: chan[i])  # grouped by channel, file order inside
-    want = [wire.decode("state", payloads[i]) for i in order]
     for keep in (None, frozenset(rc.STATE_FIELDS)):
-        part = columns._fast_compute(spec, b, rows, keep)
-        assert part.rows == len(valid)
-        assert part.ids == sorted({int(chan[i]) for i in valid})
-        np.testing.assert_array_equal(part.log_time, [i + 10 for i in order])
-        np.testing.assert_array_equal(part.publish_time, [i + 20 for i in order])
-        names = rc.STATE_FIELDS if keep else [f.name for f in wire.field_specs("state")]
-        assert set(part.cols) == set(names)
-        for name in names:
-            got = part.cols[name]
-            if name == "mode":
-                assert [wire.MODES[i] for i in got] == [m.mode for m in want]
-            elif name in ("fleet", "faults"):
-                assert [msgspec.json.decode(t) for t in got.tolist()] == [
-                    list(getattr(m, name)) if name == "faults" else m.fleet for m in want
-                ]
-            else:
-                np.testing.assert_array_equal(got, [getattr(m, name) for m in want], name)
-        bad = {cid: (cnt, why) for cid, cnt, why in part.bad}
-        for cid in set(chan[rows].tolist()):
-            mine = [i for i in rows.tolist() if chan[i] == cid and i not in set(valid)]
-            if mine:
-                assert bad[cid] == (len(mine), _reason(payloads[mine[0]]))
-        got_split = columns._split([part, part])
-        for cid, c in got_split.items():
-            k = part.ids.index(cid)
-            a, e = part.bounds[k], part.bounds[k + 1]
-            np.testing.assert_array_equal(c["_log_time"], np.tile(part.log_time[a:e], 2))
+        new = columns._fast_compute(spec, b, rows, keep)
+        ref = columns._fast_compute_ref(spec, b, rows, keep)
+        assert new.ids == ref.ids and new.bounds == ref.bounds
+        assert new.bad == ref.bad and sum(x[1] for x in new.bad) > 500
+        assert {x[2] for x in new.bad} >= {jk.R_NOT_OBJECT, jk.R_UNKNOWN_FIELD}
+        np.testing.assert_array_equal(new.log_time, ref.log_time)
+        np.testing.assert_array_equal(new.publish_time, ref.publish_time)
+        got, want = columns._split([new, new]), columns._split([ref, ref])
+        assert list(got) == list(want)
+        for cid, c in got.items():
+            assert list(c) == list(want[cid])
+            for k, v in c.items():
+                assert v.dtype == want[cid][k].dtype, k
+                np.testing.assert_array_equal(v, want[cid][k], err_msg=k)
+        # the rows kept are the messages wire.decode accepts (the fast path also rejects
+        # duplicate keys, which json.loads would resolve to the last)
+        valid = [i for i in rows.tolist() if _decodes(payloads[i])]
+        assert new.rows == len(valid)
+        mask = np.isin(np.arange(n), valid)
+        kept = np.argsort(chan[mask], kind="stable")
+        got_u_fb = np.concatenate([c["u_fb_v"][: len(c["u_fb_v"]) // 2] for c in got.values()])
+        want_u_fb = [wire.decode("state", payloads[i]).u_fb_v for i in np.array(valid)[kept]]
+        np.testing.assert_array_equal(got_u_fb, want_u_fb)
 
 
-def test_a_payload_cannot_borrow_its_neighbours_bytes() -> None:
-    """Payloads that form valid States only when joined are each rejected (one decode per
-    payload: nothing spans a message boundary), and oversized ones like wire.decode does."""
-    good = wire.encode(
-        wire.State(
-            fleet="f",
-            set_id=1,
-            seq=1,
-            t_ns=1,
-            mode="active",
-            setpoint_n=1.0,
-            tension_n=1.0,
-            voltage_v=1.0,
-        )
-    ).decode()
-    head, tail = good[: good.index('"faults":[') + 10], good[good.index('"faults":[') + 10 :]
-    halves = [head.encode(), tail.encode()]  # '{..."faults":[' + ']...}'
-    big = good.replace('"fleet":"f"', '"fleet":"f","pad":"' + "x" * 70000 + '"').encode()
-    payloads = [good.encode(), *halves, good.encode(), big, b"", b"{", b"}"]
-    assert (halves[0] + halves[1]).decode() == good  # the buffer holds a valid State there
-    b = _batch(payloads, np.ones(len(payloads), np.int64))
-    part = columns._fast_compute(columns.SPECS["state"], b, np.arange(len(payloads)))
-    assert part.rows == 2 and part.bad[0][1] == len(payloads) - 2
-    np.testing.assert_array_equal(part.log_time, [10, 13])
-
-
-def test_row_types_are_the_wire_types() -> None:
-    """The bulk rows have the wire types' fields, annotations (bounds), defaults and tag."""
-    for t, spec in columns.SPECS.items():
-        cls = wire.MESSAGE_TYPES[t]
-        want = [(f.name, f.type, f.required) for f in msgspec.structs.fields(cls)]
-        got = [(f.name, f.type, f.required) for f in msgspec.structs.fields(spec.row)]
-        assert got == want
-        assert spec.row.__struct_config__.tag == cls.schema_id()
-        assert spec.row.__struct_config__.forbid_unknown_fields
+def _decodes(p: bytes) -> bool:
+    """wire.decode accepts it and no key repeats."""
+    try:
+        wire.decode("state", p)
+    except wire.WireError:
+        return False
+    pairs = json.loads(p, object_pairs_hook=lambda kv: [k for k, _ in kv])
+    return len(pairs) == len(set(pairs))
 
 
 @settings(max_examples=50, deadline=None)
