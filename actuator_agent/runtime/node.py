@@ -183,6 +183,7 @@ class AgentNode:
         self._fit_result: tuple[Any, str | None, str] | None = None
         self._experiment = None
         self._pending_notes = notes
+        self.on_setpoint: Any = None  # probe (set_id, seq) after a setpoint is accepted (bench)
 
     # ------------------------------------------------------------------ setup / teardown
 
@@ -379,30 +380,40 @@ class AgentNode:
         except Exception as e:  # anything else a hostile payload might trigger
             self._reject("setpoint", f"undecodable: {e!r}"[:300])
             return
+        self.accept_setpoint(msg.tension_n, msg.seq)
+
+    def accept_setpoint(self, tension_n: float, seq: int) -> bool:
+        """Check one (already decoded) setpoint against this set's limits and sequence and
+        put it in the inbox for the next tick; shared by the per-set key and a host's batched
+        setpoints. Returns whether it was accepted."""
         lo, hi = self.cfg.tension_min_n, self.cfg.tension_max_n
-        if not lo <= msg.tension_n <= hi:
+        if not lo <= tension_n <= hi:
             self._reject(
                 "setpoint",
-                f"tension_n {msg.tension_n} outside this set's limits [{lo}, {hi}] N",
-                {"seq": msg.seq, "tension_n": msg.tension_n},
+                f"tension_n {tension_n} outside this set's limits [{lo}, {hi}] N",
+                {"seq": seq, "tension_n": tension_n},
             )
-            return
+            return False
         with self._lock:
-            if msg.seq <= self._sp.seq:
+            if seq <= self._sp.seq:
                 stale = True
             else:
                 stale = False
-                self._sp.tension_n = msg.tension_n
-                self._sp.seq = msg.seq
+                self._sp.tension_n = tension_n
+                self._sp.seq = seq
                 self._sp.rx_ns = self.clock.now_ns()
                 self._sp.fresh = True
         if stale:
             self.counters["stale_setpoints"] += 1
             self._reject(
                 "setpoint",
-                f"seq {msg.seq} not newer than {self._sp.seq} (dropped)",
-                {"seq": msg.seq, "stale": True},
+                f"seq {seq} not newer than {self._sp.seq} (dropped)",
+                {"seq": seq, "stale": True},
             )
+            return False
+        if self.on_setpoint is not None:
+            self.on_setpoint(self.set_id, seq)
+        return True
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         try:

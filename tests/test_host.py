@@ -1,0 +1,200 @@
+"""The host process's cycle, in process: real zenoh sessions through the test router.
+
+One host runs several sets on the in-process sim device; the cycle is ticked by hand on a
+simulated clock. Faults must stay per set: a bad sensor, a controller that raises or a
+limit trip takes only that set safe (0 V on its channel) while the others stay active.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from conftest import wait_for
+
+from actuator_agent.clock import SimClock
+from actuator_agent.daq.base import DaqConfig
+from actuator_agent.daq.multi import SimMultiDaq
+from actuator_agent.runtime.config import AgentConfig, ConfigError
+from actuator_agent.runtime.host import Host, check_host_configs
+from actuator_agent.runtime.lifecycle import Mode
+from contract import batch, wire
+from contract.session import open_session
+
+FLEET = "hosttest"
+IDS = (4, 7, 9)
+
+
+class HostHarness:
+    def __init__(self, router: str, ids=IDS) -> None:
+        self.clk = SimClock(start_ns=1_000_000_000)
+        self.cfgs = []
+        for sid in ids:
+            c = AgentConfig(fleet=FLEET, set_id=sid, controller="pi")
+            c.daq = DaqConfig(backend="sim", fleet=FLEET, set_id=sid, seed=sid)
+            c.zenoh.connect = [router]
+            c.validate()
+            self.cfgs.append(c)
+        self.host_s = open_session([router], mode="client")
+        self.sup_s = open_session([router], mode="client")
+        self.device = SimMultiDaq([c.daq for c in self.cfgs], clock=self.clk)
+        self.host = Host("Dev1", self.cfgs, self.host_s, self.clk, device=self.device)
+        self.events: list[wire.Event] = []
+        self.sup_s.declare_subscriber(f"sma/{FLEET}/set/*/event", self._on_event)
+        self.token = self.sup_s.liveliness().declare_token(wire.supervisor_alive_key(FLEET))
+        self.seq = 100
+        self.host.start()
+        wait_for(lambda: all(n.supervisor_alive for n in self.host.nodes), 5, "supervisor seen")
+
+    def _on_event(self, s) -> None:
+        self.events.append(wire.decode_for_key(str(s.key_expr), s.payload.to_bytes()))
+
+    def cycle(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.host.cycle()
+            self.clk.advance_ns(10_000_000)
+
+    def setpoints(self, tension_n: float) -> None:
+        """One batched setpoint message for every set of the host."""
+        self.seq += 1
+        ids = [c.set_id for c in self.cfgs]
+        msg = batch.make(
+            batch.SetpointBatch,
+            fleet=FLEET,
+            host="Dev1",
+            seq=self.seq,
+            t_ns=time.time_ns(),
+            set_ids=ids,
+            seqs=[self.seq] * len(ids),
+            tension_n=[tension_n] * len(ids),
+        )
+        self.sup_s.put(batch.host_setpoints_key(FLEET, "Dev1"), batch.encode(msg))
+
+    def command(self, sid: int, cmd: str) -> None:
+        self.seq += 1
+        m = wire.Command(fleet=FLEET, set_id=sid, seq=self.seq, t_ns=time.time_ns(), cmd=cmd)
+        self.sup_s.put(wire.cmd_key(FLEET, sid), wire.encode(m))
+
+    def arm_all(self, tension_n: float = 4.0) -> None:
+        self.setpoints(tension_n)
+        wait_for(
+            lambda: all(n._sp.tension_n == tension_n for n in self.host.nodes), 5, "batch seen"
+        )
+        for sid in self.by_id():
+            self.command(sid, "arm")
+        wait_for(lambda: all(len(n._cmds) for n in self.host.nodes), 5, "commands queued")
+        self.cycle(3)
+        assert [n.loop.mode for n in self.host.nodes] == [Mode.ACTIVE] * len(self.cfgs)
+
+    def by_id(self) -> dict:
+        return self.host.by_id
+
+    def close(self) -> None:
+        self.host.close()
+        self.token.undeclare()
+        self.host_s.close()
+        self.sup_s.close()
+
+
+@pytest.fixture
+def hh(zenoh_router):
+    h = HostHarness(zenoh_router)
+    yield h
+    h.close()
+
+
+def _volts(h: HostHarness) -> dict[int, float]:
+    return {sid: float(h.device.last_v[i]) for i, sid in enumerate(h.device.set_ids)}
+
+
+def test_one_read_and_one_write_per_cycle_and_batched_setpoints(hh):
+    hh.arm_all(4.0)
+    r0, w0 = hh.device.read_count, hh.device.write_count
+    hh.cycle(50)
+    assert hh.device.read_count - r0 == 50 and hh.device.write_count - w0 == 50
+    assert hh.host.batches_received >= 1
+    v = _volts(hh)
+    assert all(1.0 <= x <= 7.0 for x in v.values()), v  # armed: inside [u_min, u_max]
+    for n in hh.host.nodes:
+        assert n.loop.setpoint_n == 4.0 and n.loop.stats.ticks >= 50
+
+
+def test_sensor_fault_on_one_set_leaves_the_others_active(hh):
+    hh.arm_all()
+    hh.device.inject(1, "read_error")  # set 7
+    hh.cycle(2)
+    modes = {n.set_id: n.loop.mode for n in hh.host.nodes}
+    assert modes == {4: Mode.ACTIVE, 7: Mode.SAFE, 9: Mode.ACTIVE}
+    v = _volts(hh)
+    assert v[7] == 0.0 and v[4] >= 1.0 and v[9] >= 1.0
+    hh.setpoints(4.5)  # the others keep following their setpoints
+    wait_for(lambda: hh.host.by_id[4]._sp.tension_n == 4.5, 5, "second batch")
+    hh.cycle(5)
+    assert hh.host.by_id[4].loop.setpoint_n == 4.5 and hh.host.by_id[7].loop.setpoint_n is None
+
+
+def test_a_raising_controller_takes_only_its_set_safe(hh):
+    hh.arm_all()
+    bad = hh.host.by_id[9]
+
+    class Boom:
+        def __getattr__(self, item):
+            return getattr(ctrl, item)
+
+        def update(self, *a, **k):
+            raise RuntimeError("model blew up")
+
+    ctrl = bad.loop.controller
+    bad.loop.controller = Boom()
+    hh.cycle(3)
+    assert bad.loop.mode is Mode.SAFE and hh.host.crashes >= 1
+    assert hh.host.by_id[4].loop.mode is Mode.ACTIVE and hh.host.by_id[7].loop.mode is Mode.ACTIVE
+    v = _volts(hh)
+    assert v[9] == 0.0 and v[4] >= 1.0 and v[7] >= 1.0
+    wait_for(
+        lambda: any(
+            e.set_id == 9 and e.kind == "lifecycle" and "model blew up" in e.message
+            for e in hh.events
+        ),
+        5,
+        "set 9's lifecycle event names the exception",
+    )
+
+
+def test_a_limit_trip_on_one_set_leaves_the_others(hh):
+    hh.arm_all()
+    # set 4's sensor reads implausibly high: out of range -> safe, only set 4
+    hh.device.inject(0, "out_of_range")
+    hh.cycle(2)
+    assert hh.host.by_id[4].loop.mode is Mode.SAFE
+    assert {hh.host.by_id[s].loop.mode for s in (7, 9)} == {Mode.ACTIVE}
+
+
+def test_device_write_failure_takes_every_set_safe(hh):
+    hh.arm_all()
+
+    def broken(volts):
+        raise OSError("device unplugged")
+
+    hh.device._write_all_raw = broken
+    hh.cycle(1)
+    assert {n.loop.mode for n in hh.host.nodes} == {Mode.FAULT}
+    assert hh.host.write_failures == 1
+
+
+def test_setpoint_outside_one_sets_limits_is_rejected_for_that_set_only(hh):
+    hh.host.by_id[7].cfg.tension_max_n = 5.0
+    hh.setpoints(6.0)
+    wait_for(lambda: hh.host.by_id[4]._sp.tension_n == 6.0, 5, "batch seen")
+    wait_for(lambda: hh.host.by_id[7].rejected_inputs == 1, 5, "set 7 rejects")
+    assert hh.host.by_id[7]._sp.tension_n is None
+
+
+def test_host_configs_must_agree():
+    a, b = AgentConfig(fleet="f", set_id=1), AgentConfig(fleet="f", set_id=2, rate_hz=200.0)
+    with pytest.raises(ConfigError, match="rate_hz"):
+        check_host_configs("Dev1", [a, b])
+    with pytest.raises(ConfigError, match="repeat"):
+        check_host_configs("Dev1", [a, AgentConfig(fleet="f", set_id=1)])
+    with pytest.raises(ValueError, match="host name"):
+        check_host_configs("Dev 1", [a])
