@@ -19,6 +19,10 @@ COMMANDS = {
         "actuator_agent.cli.run:run",
         "Run one agent on its DAQ channel (nidaqmx, sim, zenoh-sim).",
     ),
+    "host": (
+        "actuator_agent.cli.host:host",
+        "Run every set of one DAQ device in one process (one read, one write per cycle).",
+    ),
     "compare": (
         "actuator_agent.cli.compare:compare",
         "Reproduce the thesis' Table 3.1 on the simulated set.",

@@ -142,10 +142,15 @@ def run(**kw) -> None:
 
     from actuator_agent.clock import WallClock
     from actuator_agent.daq.base import DaqError, make_backend
+    from actuator_agent.daq.claim import claim_devices
     from actuator_agent.runtime.config import use_lean_zenoh_runtime
     from actuator_agent.runtime.node import AgentNode
     from contract.session import open_session
 
+    try:  # nidaqmx: refused at start when another process holds the device
+        claim = claim_devices([cfg], who=f"agent {cfg.set_id}")
+    except DaqError as e:
+        fail(f"set {cfg.set_id}: {e}", code=1)
     use_lean_zenoh_runtime()  # before the first session: one zenoh worker thread
     spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
     clock = WallClock(spin_ns=spin_ns)
@@ -153,7 +158,7 @@ def run(**kw) -> None:
         session = open_session(settings=cfg.zenoh)
     except Exception as e:
         fail(f"cannot open zenoh session on {cfg.zenoh.connect}: {e}", code=1)
-    with session:
+    with session, claim:
         try:
             daq = make_backend(cfg.daq, clock=clock, session=session)
             node = AgentNode(cfg, session, daq, clock, model=model, model_path=cfg.model)

@@ -1,0 +1,161 @@
+"""``sma-agent host``: every set of one DAQ device in one process (runtime/host.py).
+
+The sets come from agent files (``--config`` once per set, as ``sma-supervisor launch``
+writes them) or from one fleet file with ``--set-id`` once per set. The zenoh settings (the
+host's identity when the fleet is secured) are the first file's. The way out always writes
+0 V on every channel, closes the device and the session.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import click
+
+from actuator_agent.cli.run import RUN_WARMUP, _low_latency_process, _realtime
+from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_config
+from contract.cli import fail
+
+
+def _configs(config_files: tuple[str, ...], set_ids: tuple[int, ...]) -> list[AgentConfig]:
+    try:
+        if len(config_files) == 1 and set_ids:
+            return [load_agent_config(config_files[0], set_id=i) for i in set_ids]
+        if set_ids:
+            fail("give --set-id only with a single fleet file (--config FLEET.toml)")
+        return [load_agent_config(f) for f in config_files]
+    except ConfigError as e:
+        fail(str(e))
+    raise AssertionError("unreachable")
+
+
+@click.command()
+@click.option("--name", required=True, help="Host name (the device group, e.g. Dev1).")
+@click.option(
+    "--config",
+    "config_files",
+    multiple=True,
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Agent file of one set (repeat), or one fleet file with --set-id.",
+)
+@click.option("--set-id", "set_ids", type=int, multiple=True, help="With a fleet file: a set.")
+@click.option("--connect", multiple=True, help="Zenoh endpoint(s), overrides the files'.")
+@click.option("--duration-s", type=float, help="Stop after this long (tests, benchmarks).")
+@click.option("--realtime", is_flag=True, help="SCHED_FIFO for the cycle thread (as `run`).")
+@click.option("--json", "as_json", is_flag=True, help="Print the exit summary as JSON.")
+def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) -> None:
+    """Run every set of one DAQ device: one read, every set's control step, one write.
+
+    Example: sma-agent host --name Dev1 --config fleet.toml --set-id 0 --set-id 1
+    """
+    t_start = time.monotonic()
+    cfgs = _configs(config_files, set_ids)
+    if connect:
+        for c in cfgs:
+            c.zenoh.connect = list(connect)
+    if realtime:
+        for c in cfgs:
+            c.realtime = True
+    from actuator_agent.runtime.host import check_host_configs
+
+    try:
+        check_host_configs(name, cfgs)
+    except (ConfigError, ValueError) as e:
+        fail(str(e))
+    stop = threading.Event()
+    looping = threading.Event()
+
+    def _stop(signum, frame):
+        stop.set()
+        if not looping.is_set():
+            raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+
+    from actuator_agent.runtime.warmup import warmup
+
+    sim = cfgs[0].daq.backend == "sim"
+    rows = warmup(RUN_WARMUP + ((("sim.plant", None),) if sim else ()))
+    errors = [r for r in rows if r["status"].startswith("error")]
+    if errors:
+        fail(f"kernel warm-up failed: {errors[0]['module']}: {errors[0]['status']}", code=1)
+
+    models = []
+    for c in cfgs:
+        m = None
+        if c.model:
+            from actuator_agent.model.set_model import SetModel
+
+            try:
+                m = SetModel.load(c.model)
+            except (OSError, ValueError) as e:
+                fail(f"set {c.set_id}: model file {c.model}: {e}")
+        models.append(m)
+
+    from actuator_agent.clock import WallClock
+    from actuator_agent.daq.base import DaqError
+    from actuator_agent.daq.claim import claim_devices
+    from actuator_agent.runtime.config import use_lean_zenoh_runtime
+    from actuator_agent.runtime.host import Host
+    from contract.session import open_session
+
+    try:
+        claim = claim_devices(cfgs, who=f"host {name}")
+    except DaqError as e:
+        fail(str(e), code=1)
+    use_lean_zenoh_runtime()
+    rate = cfgs[0].rate_hz
+    clock = WallClock(spin_ns=200_000 if rate >= 300 else 0)
+    try:
+        session = open_session(settings=cfgs[0].zenoh)
+    except Exception as e:
+        fail(f"host {name}: cannot open zenoh session on {cfgs[0].zenoh.connect}: {e}", code=1)
+    rt = "off"
+    with session, claim:
+        try:
+            h = Host(name, cfgs, session, clock, models=models)
+        except (DaqError, ValueError) as e:
+            fail(f"host {name}: {e}", code=1)
+        try:
+            h.prime()
+            try:
+                h.start()
+            except DaqError as e:
+                fail(f"host {name}: {e}", code=1)
+            click.echo(
+                f"host {name} ready in {time.monotonic() - t_start:.2f} s: sets "
+                f"{', '.join(str(c.set_id) for c in cfgs)} (daq {cfgs[0].daq.backend}, "
+                f"{rate:g} Hz)",
+                err=True,
+            )
+            _low_latency_process()
+            if cfgs[0].realtime:
+                why = _realtime(cfgs[0])
+                rt = "fifo" if why is None else "refused"
+                if why is not None:
+                    for n in h.nodes:
+                        n.emit("info", f"realtime scheduling not applied: {why}", "warning", {})
+            if duration_s:
+                timer = threading.Timer(duration_s, stop.set)
+                timer.daemon = True
+                timer.start()
+            looping.set()
+            h.run(stop)
+        finally:
+            h.close()
+        summary = {**h.summary(), "realtime": rt}
+    if as_json:
+        click.echo(json.dumps(summary))
+    else:
+        j = summary["jitter_us"]
+        click.echo(
+            f"host {name} stopped at 0 V: {summary['cycles']} cycles, "
+            f"{summary['missed_deadlines']} missed deadlines, jitter p50 {j['p50']:.0f} us "
+            f"p99 {j['p99']:.0f} us, {summary['crashes']} set crashes",
+            err=True,
+        )
