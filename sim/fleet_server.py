@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from contract import fastenc, wire
+from contract import batch, fastenc, wire
 
 
 @dataclass
@@ -185,6 +185,14 @@ class FleetServer:
         self._sub = None
         self._mem_seq = 0
         self.worker: MembraneWorker | None = None
+        # host devices (batched): device -> its set ids, as its last DaqAoBatch listed them
+        self._devices: dict[str, tuple[int, ...]] = {}
+        self._dev_pending: set[str] = set()
+        self._dev_last_ai: dict[str, float] = {}
+        self._dev_seq: dict[str, int] = {}
+        self._dev_pub: dict[str, Any] = {}
+        self._in_device = np.zeros(n, dtype=bool)  # served by a device batch, not per set
+        self._sub_dev = None
 
     def start(self, worker: MembraneWorker | None = None) -> None:
         f = self.cfg.fleet
@@ -197,7 +205,32 @@ class FleetServer:
         ]
         self._pub_mem = s.declare_publisher(wire.membrane_state_key(f))
         self._sub = s.declare_subscriber(f"{wire.fleet_prefix(f)}/set/*/daq/ao", self._on_ao)
+        self._sub_dev = s.declare_subscriber(
+            f"{wire.fleet_prefix(f)}/device/*/daq/ao", self._on_ao_batch
+        )
         self.worker = worker
+
+    def _on_ao_batch(self, sample: zenoh.Sample) -> None:
+        """One host's AO for every channel of its device (contract.batch.DaqAoBatch)."""
+        try:
+            msg = batch.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+            ids = tuple(msg.set_ids)
+            if ids and max(ids) >= self.cfg.n_sets:
+                raise ValueError(f"set {max(ids)} is not served")
+        except Exception:
+            self.counters["ao_invalid"] += 1
+            return
+        now = time.monotonic()
+        idx = np.asarray(ids, dtype=np.intp)
+        with self._lock:
+            self.voltages_v[idx] = msg.voltage_v
+            self._ao_rx[idx] = now
+            self._expired[idx] = False
+            self._in_device[idx] = True
+            self._devices[msg.device] = ids
+            self._dev_pending.add(msg.device)
+        self.counters["ao_ok"] += len(ids)
+        self.counters["ao_batches"] = self.counters.get("ao_batches", 0) + 1
 
     def _on_ao(self, sample: zenoh.Sample) -> None:
         try:
@@ -242,14 +275,24 @@ class FleetServer:
                 volts = self.voltages_v.copy()
                 pending = self._pending.copy()
                 self._pending[:] = False
+                in_dev = self._in_device.copy()
+                dev_due = [
+                    (d, ids)
+                    for d, ids in self._devices.items()
+                    if d in self._dev_pending
+                    or now - self._dev_last_ai.get(d, -math.inf) >= ai_every
+                ]
+                self._dev_pending.clear()
             dt = now - last
             last = now
             if dt > 0:
                 self.fleet.advance(volts, min(dt, 0.5))
             self.counters["passes"] += 1
-            due = pending | (now - self._last_ai >= ai_every)
+            due = (pending | (now - self._last_ai >= ai_every)) & ~in_dev
             if due.any():
                 self._publish_ai(np.flatnonzero(due), now)
+            if dev_due:
+                self._publish_device_ai(dev_due, now)
             if self.worker is not None:
                 res = self.worker.poll()
                 if res is not None:
@@ -287,6 +330,43 @@ class FleetServer:
                 self.counters["ai_failures"] = self.counters.get("ai_failures", 0) + 1
             self._last_ai[i] = now
 
+    def _publish_device_ai(self, due: list[tuple[str, tuple[int, ...]]], now: float) -> None:
+        """One DaqAiBatch per device: every channel of that device in one message."""
+        g = np.clip(np.asarray(self.fleet.gauge_v()), -100.0, 100.0)
+        tens = np.clip(np.asarray(self.fleet.tensions_n), -1e6, 1e6)
+        temps = np.clip(np.asarray(self.fleet.temperatures_c), -300.0, 5000.0)
+        t_ns = time.time_ns()
+        for dev, ids in due:
+            idx = list(ids)
+            seq = self._dev_seq.get(dev, 0) + 1
+            self._dev_seq[dev] = seq
+            try:
+                pub = self._dev_pub.get(dev)
+                if pub is None:
+                    pub = self.session.declare_publisher(
+                        batch.device_ai_key(self.cfg.fleet, dev),
+                        congestion_control=zenoh.CongestionControl.DROP,
+                    )
+                    self._dev_pub[dev] = pub
+                msg = batch.DaqAiBatch(
+                    schema=batch.AI_SCHEMA,
+                    fleet=self.cfg.fleet,
+                    device=dev,
+                    seq=seq,
+                    t_ns=t_ns,
+                    set_ids=idx,
+                    gauge_v=g[idx].tolist(),
+                    true_tension_n=tens[idx].tolist(),
+                    true_temperature_c=temps[idx].tolist(),
+                    faults=[sorted(self.fleet.faults(i)) for i in idx],
+                )
+                pub.put(batch.encode(msg))
+                self.counters["ai_sent"] += len(idx)
+                self.counters["ai_batches"] = self.counters.get("ai_batches", 0) + 1
+            except Exception:
+                self.counters["ai_failures"] = self.counters.get("ai_failures", 0) + 1
+            self._dev_last_ai[dev] = now
+
     def _publish_membrane(self, fields: dict) -> None:
         self._mem_seq += 1
         try:
@@ -299,11 +379,12 @@ class FleetServer:
             self.counters["membrane_failures"] = self.counters.get("membrane_failures", 0) + 1
 
     def close(self) -> None:
-        for d in [self._sub, self._pub_mem, *self._pub_ai]:
+        for d in [self._sub, self._sub_dev, self._pub_mem, *self._pub_ai, *self._dev_pub.values()]:
             if d is not None:
                 try:
                     d.undeclare()
                 except Exception:
                     pass
         self._pub_ai = []
-        self._sub = self._pub_mem = None
+        self._dev_pub = {}
+        self._sub = self._sub_dev = self._pub_mem = None

@@ -1,0 +1,156 @@
+"""Real processes: ``sma-sim fleet`` + ``sma-agent host`` on the zenoh-sim backend, driven over
+loopback zenoh by this test as the supervisor.
+
+- the host exchanges one AO message per device per cycle and gets one AI message per device
+  back (not one per set);
+- the host's sets follow batched setpoints, each with its own State and liveliness token;
+- SIGKILL the host: the simulator's per-channel AO timeout puts every one of its channels to
+  0 V (the simulated hardware watchdog), and every set's token is gone at once.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import wait_for
+
+from contract import batch, wire
+from contract.session import open_session
+
+pytestmark = [pytest.mark.processes, pytest.mark.slow]
+
+FLEET = "hostproc"
+IDS = (0, 1, 2, 3)
+
+
+def _fleet_file(tmp: Path, ep: str) -> Path:
+    sets = "\n".join(f'[[set]]\nid = {i}\nao = "Dev1/ao{i}"\nai = "Dev1/ai{i}"\n' for i in IDS)
+    p = tmp / "fleet.toml"
+    p.write_text(
+        f'fleet = "{FLEET}"\n[zenoh]\nconnect = ["{ep}"]\nmode = "client"\nlease_ms = 1000\n'
+        '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi"\nrate_hz = 100\nstate_rate_hz = 20\n'
+        "gains = { kp_v_per_n = 0.8, ki_v_per_ns = 0.5 }\n"
+        f"{sets}"
+    )
+    return p
+
+
+def test_host_batches_per_device_and_a_killed_host_leaves_0v(procs, zenoh_router, tmp_path):
+    ep = zenoh_router
+    lock = threading.Lock()
+    ao_batches: list[float] = []
+    ai_batches: list[float] = []
+    per_set_ao: list[int] = []
+    states: dict[int, list[wire.State]] = {i: [] for i in IDS}
+    alive: set[int] = set()
+    events: list[wire.Event] = []
+
+    def on_state(s):
+        m = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
+        with lock:
+            states[m.set_id].append(m)
+
+    def on_alive(s):
+        sid = wire.parse_key(str(s.key_expr)).set_id
+        with lock:
+            if s.kind == s.kind.PUT:
+                alive.add(sid)
+            else:
+                alive.discard(sid)
+
+    with open_session([ep], mode="client") as s:
+        s.declare_subscriber(f"sma/{FLEET}/set/*/state", on_state)
+        s.declare_subscriber(
+            f"sma/{FLEET}/set/*/event",
+            lambda e: events.append(wire.decode_for_key(str(e.key_expr), e.payload.to_bytes())),
+        )
+        s.declare_subscriber(
+            batch.device_ao_key(FLEET, "Dev1"), lambda _: ao_batches.append(time.monotonic())
+        )
+        s.declare_subscriber(
+            batch.device_ai_key(FLEET, "Dev1"), lambda _: ai_batches.append(time.monotonic())
+        )
+        s.declare_subscriber(f"sma/{FLEET}/set/*/daq/ao", lambda _: per_set_ao.append(1))
+        s.liveliness().declare_subscriber(f"sma/{FLEET}/alive/agent/*", on_alive, history=True)
+        token = s.liveliness().declare_token(wire.supervisor_alive_key(FLEET))
+        fleet = procs.start(
+            "sma-sim", "fleet", "--fleet", FLEET, "--sets", "8", "--connect", ep,
+            "--membrane-hz", "0", "--ao-timeout-s", "0.5", "--json", name="fleet",
+        )  # fmt: skip
+        ff = _fleet_file(tmp_path, ep)
+        argv = ["sma-agent", "host", "--name", "Dev1", "--config", str(ff)]
+        for i in IDS:
+            argv += ["--set-id", str(i)]
+        host = procs.start(*argv, name="host")
+        wait_for(lambda: alive >= set(IDS), 90, "every set's token from the host")
+        wait_for(
+            lambda: all(states[i] and not states[i][-1].faults for i in IDS),
+            90,
+            "State with a good reading from every set (the simulator is up)",
+        )
+
+        seq = [100]
+        stop_sp = threading.Event()
+
+        def setpoints():
+            while not stop_sp.is_set() and not s.is_closed():
+                seq[0] += 1
+                msg = batch.make(
+                    batch.SetpointBatch, fleet=FLEET, host="Dev1", seq=seq[0],
+                    t_ns=time.time_ns(), set_ids=list(IDS), seqs=[seq[0]] * len(IDS),
+                    tension_n=[4.0] * len(IDS),
+                )  # fmt: skip
+                s.put(batch.host_setpoints_key(FLEET, "Dev1"), batch.encode(msg))
+                time.sleep(0.05)
+
+        th = threading.Thread(target=setpoints, daemon=True)
+        th.start()
+        time.sleep(0.3)
+        for k, i in enumerate(IDS):
+            c = wire.Command(fleet=FLEET, set_id=i, seq=10 + k, t_ns=time.time_ns(), cmd="arm")
+            s.put(wire.cmd_key(FLEET, i), wire.encode(c))
+
+        def active_all():
+            with lock:
+                return all(
+                    states[i] and states[i][-1].mode == "active" and states[i][-1].voltage_v >= 1.0
+                    for i in IDS
+                )
+
+        try:
+            wait_for(active_all, 30, "every set active and energised")
+        except BaseException:
+            print([(e.set_id, e.kind, e.message) for e in events][-20:])
+            raise
+        with lock:
+            n_ao0, n_ai0, t0 = len(ao_batches), len(ai_batches), time.monotonic()
+        time.sleep(2.0)
+        with lock:
+            n_ao, n_ai, dt = len(ao_batches) - n_ao0, len(ai_batches) - n_ai0, time.monotonic() - t0
+        # one AO batch per cycle at 100 Hz (load tolerant), never per set, and AI per batch
+        assert 0.5 * 100 * dt <= n_ao <= 1.2 * 100 * dt, n_ao
+        assert n_ai >= 0.5 * n_ao and per_set_ao == []
+        with lock:
+            assert all(states[i][-1].setpoint_n == 4.0 for i in IDS)
+
+        # SIGKILL the host: no 0 V from it; the simulator's channel timeouts must do it
+        host.send_signal(signal.SIGKILL)
+        host.wait(timeout=10)
+        t_kill = time.monotonic()
+        wait_for(lambda: not (alive & set(IDS)), 5, "every set's token gone")
+        time.sleep(1.5)
+        stop_sp.set()
+        th.join(timeout=2)
+        token.undeclare()
+        assert time.monotonic() - t_kill >= 1.5
+        procs.stop(fleet, signal.SIGTERM)
+        out = procs.log(fleet)
+        counters = json.loads(out.strip().splitlines()[-1])
+        # every channel of the dead host timed out to 0 V, each once
+        assert counters["ao_timeouts"] == len(IDS), counters
+        assert counters["ao_batches"] >= n_ao
