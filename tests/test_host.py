@@ -75,11 +75,20 @@ class HostHarness:
         m = wire.Command(fleet=FLEET, set_id=sid, seq=self.seq, t_ns=time.time_ns(), cmd=cmd)
         self.sup_s.put(wire.cmd_key(FLEET, sid), wire.encode(m))
 
+    def send_until_seen(self, tension_n: float, ids=None) -> None:
+        """Publish batches until the host has them (the host's subscriber may still be
+        propagating through the router right after start)."""
+        ids = ids or [c.set_id for c in self.cfgs]
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            self.setpoints(tension_n)
+            time.sleep(0.05)
+            if all(self.host.by_id[i]._sp.tension_n == tension_n for i in ids):
+                return
+        pytest.fail("batch not seen by the host")
+
     def arm_all(self, tension_n: float = 4.0) -> None:
-        self.setpoints(tension_n)
-        wait_for(
-            lambda: all(n._sp.tension_n == tension_n for n in self.host.nodes), 5, "batch seen"
-        )
+        self.send_until_seen(tension_n)
         for sid in self.by_id():
             self.command(sid, "arm")
         wait_for(lambda: all(len(n._cmds) for n in self.host.nodes), 5, "commands queued")
@@ -127,8 +136,7 @@ def test_sensor_fault_on_one_set_leaves_the_others_active(hh):
     assert modes == {4: Mode.ACTIVE, 7: Mode.SAFE, 9: Mode.ACTIVE}
     v = _volts(hh)
     assert v[7] == 0.0 and v[4] >= 1.0 and v[9] >= 1.0
-    hh.setpoints(4.5)  # the others keep following their setpoints
-    wait_for(lambda: hh.host.by_id[4]._sp.tension_n == 4.5, 5, "second batch")
+    hh.send_until_seen(4.5, [4, 9])  # the others keep following their setpoints
     hh.cycle(5)
     assert hh.host.by_id[4].loop.setpoint_n == 4.5 and hh.host.by_id[7].loop.setpoint_n is None
 
@@ -184,9 +192,8 @@ def test_device_write_failure_takes_every_set_safe(hh):
 
 def test_setpoint_outside_one_sets_limits_is_rejected_for_that_set_only(hh):
     hh.host.by_id[7].cfg.tension_max_n = 5.0
-    hh.setpoints(6.0)
-    wait_for(lambda: hh.host.by_id[4]._sp.tension_n == 6.0, 5, "batch seen")
-    wait_for(lambda: hh.host.by_id[7].rejected_inputs == 1, 5, "set 7 rejects")
+    hh.send_until_seen(6.0, [4, 9])
+    wait_for(lambda: hh.host.by_id[7].rejected_inputs >= 1, 5, "set 7 rejects")
     assert hh.host.by_id[7]._sp.tension_n is None
 
 

@@ -131,7 +131,6 @@ class ZenohSimMultiDaq(MultiDaq):
         # built without the decoder round trip: the values are clamped to [0, u_max] here and
         # the receiver validates every field
         msg = batch.DaqAoBatch(
-            schema=batch.AO_SCHEMA,
             fleet=self.fleet,
             device=self.device,
             seq=self._seq,
