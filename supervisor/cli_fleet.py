@@ -150,6 +150,11 @@ def router(listen: tuple[str, ...], fleet_file: str | None, security_dir: str | 
 )
 @click.option("--ready-timeout-s", type=float, default=90.0, show_default=True)
 @click.option("--live/--no-live", default=True, help="Show the live fleet table.")
+@click.option(
+    "--per-set",
+    is_flag=True,
+    help="One agent process per set instead of one host per device (single-channel setups).",
+)
 def launch(
     fleet_file: str,
     connect: tuple[str, ...],
@@ -159,8 +164,10 @@ def launch(
     hold_token: bool,
     ready_timeout_s: float,
     live: bool,
+    per_set: bool,
 ) -> None:
-    """Start one agent process per set of FLEET_FILE; restart crashed ones; Ctrl-C stops all.
+    """Start one host process per DAQ device of FLEET_FILE (every set of the device in it);
+    restart crashed ones; Ctrl-C stops all.
 
     Waits for every agent's liveliness token, then watches: a lost agent is reported within
     1.5 s and a crashed one restarted with exponential backoff up to the fleet's limit. On
@@ -216,11 +223,17 @@ def launch(
         client.add_change_listener(
             lambda ch: click.echo(f"[fleet] set {ch.set_id} {ch.kind}: {ch.reason}", err=True)
         )
-        launcher = Launcher(fleet, rd, connect=eps, set_ids=ids, on_event=on_event)
+        launcher = Launcher(
+            fleet, rd, connect=eps, set_ids=ids, on_event=on_event, hosts=not per_set
+        )
         with stop_on_signals() as stop:
             try:
                 launcher.start()
-                click.echo(f"launched {len(ids)} agents; logs in {rd}/logs", err=True)
+                click.echo(
+                    f"launched {len(ids)} agents in {len(launcher.procs)} processes; "
+                    f"logs in {rd}/logs",
+                    err=True,
+                )
                 deadline = time.monotonic() + ready_timeout_s
                 while not stop.is_set() and time.monotonic() < deadline:
                     if not client.view.wait_live(ids, 0.5):

@@ -154,7 +154,10 @@ def run(
 
             rd = Path("out/run") / f"{fleet.fleet}-{time.strftime('%Y%m%d-%H%M%S')}"
             launcher = Launcher(
-                fleet, rd, on_event=lambda k, m, lv, d: client.event(k, m, level=lv, detail=d)
+                fleet,
+                rd,
+                on_event=lambda k, m, lv, d: client.event(k, m, level=lv, detail=d),
+                hosts=True,
             )
             stack.callback(launcher.stop)
             launcher.start()

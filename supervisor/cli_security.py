@@ -93,12 +93,17 @@ def init_cmd(
         except ConfigFileError as e:
             fail(str(e))
         fleet, ids = fc.fleet, fc.set_ids
+        # one identity per host process (sma-supervisor launch runs one host per device)
+        host_sets = {h: [s.id for s in m] for h, m in fc.hosts().items()}
         if sets_spec:
             ids = parse_set_spec(sets_spec)
+            host_sets = {h: [i for i in v if i in set(ids)] for h, v in host_sets.items()}
+            host_sets = {h: v for h, v in host_sets.items() if v}
     else:
         if not sets_spec:
             fail("give --sets (e.g. --sets 0-19) with a bare fleet name, or a fleet file")
         fleet, ids = fleet_or_name, parse_set_spec(sets_spec)
+        host_sets = {}
     try:
         b = init_security(
             fleet,
@@ -107,6 +112,7 @@ def init_cmd(
             tls=tls,
             hosts=hosts or ("127.0.0.1", "localhost"),
             force=force,
+            host_sets=host_sets,
         )
     except (SecurityError, ValueError) as e:
         fail(str(e))

@@ -61,16 +61,20 @@ def _wait_log(path: Path, needle: str, timeout_s: float, proc: subprocess.Popen)
     return False
 
 
-def _prefetch_flatness(plan: Plan, kill_set: int, solve: FlatnessSolver) -> list[_Recompute]:
+def _prefetch_flatness(
+    plan: Plan, kill_set: int, solve: FlatnessSolver, killed: tuple[int, ...] = ()
+) -> list[_Recompute]:
     """Start the flatness setpoint computations in the background (cached in .cache/flatness/):
-    each flatness phase's own and the contingency without the set the demo will kill."""
+    each flatness phase's own and the contingency without the sets the demo will kill
+    (``killed``: every set of the killed set's host; default the set alone)."""
     from supervisor.runner import _Recompute
 
     prefetch = []
     for ph in plan.phases:
         if ph.kind != "flatness":
             continue
-        for dead in {ph.dead_sets(), tuple(sorted({*ph.dead_sets(), kill_set}))}:
+        lost = killed or (kill_set,)
+        for dead in {ph.dead_sets(), tuple(sorted({*ph.dead_sets(), *lost}))}:
             if kill_set < 0 and dead != ph.dead_sets():
                 continue
             job = _Recompute(
@@ -224,6 +228,7 @@ def _start_agents(
         out / "launch",
         connect=[ep],
         on_event=lambda k, m, lv, d: (client.event(k, m, level=lv, detail=d), say(m)),
+        hosts=True,  # one host process per DAQ device
     )
     stack.callback(launcher.stop)
     try:
@@ -232,7 +237,7 @@ def _start_agents(
         fail(str(e), code=1)
     say("numba kernels compiled/cached (sma-agent warmup)")
     launcher.start(stagger_s=0.25)
-    say(f"{n} agents starting (logs in {out / 'launch' / 'logs'})")
+    say(f"{n} agents starting in {len(launcher.procs)} hosts (logs in {out / 'launch' / 'logs'})")
     missing = client.view.wait_live(fleet.set_ids, 120.0)
     if missing:
         fail(f"agents {missing} did not come up; see {out / 'launch' / 'logs'}", code=1)
@@ -262,7 +267,7 @@ def _start_killer(
             if r is not None and r.plan_t_s >= flat.t0_s + at_s:
                 pid = launcher.kill(kill_set)
                 say(
-                    f"FAULT INJECTION: killed agent {kill_set} (pid {pid}) at plan time "
+                    f"FAULT INJECTION: killed the process of set {kill_set} (pid {pid}) at plan time "
                     f"{r.plan_t_s:.1f} s"
                 )
                 client.event(
@@ -411,7 +416,9 @@ def demo(
 
     # 0. flatness phases, computed in the background while the rest starts
     solve = MembraneSolver()
-    prefetch = _prefetch_flatness(plan, kill_set, solve)
+    # killing a set kills its host: every set of that host is lost together
+    killed = tuple(s.id for s in fleet.hosts()[fleet.host_of(kill_set)]) if kill_set >= 0 else ()
+    prefetch = _prefetch_flatness(plan, kill_set, solve, killed)
     if prefetch:
         say(
             f"flatness setpoints: {len(prefetch)} computations started in the background "
@@ -474,9 +481,9 @@ def demo(
             on_runner=lambda r: runner_ref.__setitem__("r", r),
         )
         say(f"plan ended: {result.reason}")
-        lr = launcher.procs[kill_set] if kill_set >= 0 else None
+        lr = launcher.proc_of(kill_set) if kill_set >= 0 else None
         if lr is not None:
-            say(f"agent {kill_set}: {lr.restarts} restart(s), exits {lr.exits}")
+            say(f"{lr.label}: {lr.restarts} restart(s), exits {lr.exits}")
         codes = launcher.stop()
         say(f"agents stopped: exit codes {sorted(set(codes.values()), key=str)}")
     # everything above is closed: the router, the client, the children

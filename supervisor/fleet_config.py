@@ -74,6 +74,7 @@ SET_KEYS = (
     "realtime",
     "config",
     "args",
+    "host",
 )
 _CHANNEL_RE = re.compile(r"^[A-Za-z0-9_]+/(ao|ai)\d+$")
 
@@ -168,6 +169,28 @@ class SetConfig:
     realtime: bool = False
     config: Path | None = None
     args: list[str] = field(default_factory=list)
+    # the host process that runs this set (``sma-agent host``); None: the device of its
+    # channels (a cDAQ module's chassis), or a host of its own when it has no channels
+    host: str | None = None
+
+    @property
+    def host_name(self) -> str:
+        """The host this set runs in (explicit ``host``, else its AI device, else AO's)."""
+        if self.host is not None:
+            return self.host
+        ch = self.ai or self.ao
+        if ch is None:
+            return f"set{self.id}"
+        from actuator_agent.daq.multi import chassis_of
+
+        return chassis_of(ch.split("/", 1)[0])
+
+    @property
+    def devices(self) -> list[str]:
+        """The device groups (cDAQ chassis or devices) of this set's channels."""
+        from actuator_agent.daq.multi import chassis_of
+
+        return sorted({chassis_of(ch.split("/", 1)[0]) for ch in (self.ao, self.ai) if ch})
 
     @property
     def state_every(self) -> int:
@@ -201,6 +224,25 @@ class FleetConfig:
             if s.id == set_id:
                 return s
         raise KeyError(f"set {set_id} is not in fleet {self.fleet!r}")
+
+    def hosts(self) -> dict[str, list[SetConfig]]:
+        """Sets grouped into host processes (``SetConfig.host_name``), in file order."""
+        out: dict[str, list[SetConfig]] = {}
+        for s in self.sets:
+            out.setdefault(s.host_name, []).append(s)
+        return out
+
+    def host_of(self, set_id: int) -> str:
+        return self.set_by_id(set_id).host_name
+
+    def host_argv(
+        self, name: str, config_files: list[Path], *, exe: str = "sma-agent"
+    ) -> list[str]:
+        """The ``sma-agent host ...`` command line of one host (one agent file per set)."""
+        argv = [exe, "host", "--name", name]
+        for f in config_files:
+            argv += ["--config", str(f)]
+        return argv
 
     def agent_argv(
         self, s: SetConfig, *, connect: list[str] | None = None, exe: str = "sma-agent"
@@ -303,7 +345,48 @@ def load_fleet(path: str | Path) -> FleetConfig:
             )
         seen[s.id] = i
         sets.append(s)
+    _check_hosts(c, sets)
     return FleetConfig(fleet=fleet, sets=sets, zenoh=zen, supervisor=sup, path=p.resolve())
+
+
+def _check_hosts(c: _Checker, sets: list[SetConfig]) -> None:
+    """A host owns every device its sets use, and no device belongs to two hosts (NI: one
+    AI task and one watchdog per device); a host's sets share backend and rate."""
+    owners: dict[str, dict[str, int]] = {}  # device -> host -> first set index
+    for i, s in enumerate(sets):
+        for dev in s.devices:
+            owners.setdefault(dev, {}).setdefault(s.host_name, i)
+    for dev, hosts in owners.items():
+        if len(hosts) > 1:
+            names = sorted(hosts)
+            i = max(hosts.values())
+            c.fail(
+                f"set[{i}].host",
+                f"device {dev} belongs to hosts {', '.join(names)}: a device belongs to one "
+                "host (give these sets the same `host`, or move their channels)",
+                "set",
+                i,
+                "ai",
+            )
+    groups: dict[str, list[tuple[int, SetConfig]]] = {}
+    for i, s in enumerate(sets):
+        groups.setdefault(s.host_name, []).append((i, s))
+    for name, members in groups.items():
+        if not re.match(r"^[A-Za-z0-9_]{1,64}$", name):
+            i = members[0][0]
+            c.fail(f"set[{i}].host", f"host name {name!r}: use 1-64 of [A-Za-z0-9_]", "set", i)
+        for key in ("daq", "rate_hz"):
+            vals = {getattr(s, key) for _, s in members}
+            if len(vals) > 1:
+                i = members[-1][0]
+                c.fail(
+                    f"set[{i}].{key}",
+                    f"host {name} runs sets with different {key} ({sorted(map(str, vals))}): "
+                    "one host cycles one backend at one rate",
+                    "set",
+                    i,
+                    key,
+                )
 
 
 def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
@@ -499,6 +582,11 @@ def _parse_set(
         if not isinstance(d["realtime"], bool):
             fail("realtime", f"must be true or false, got {d['realtime']!r}")
         s.realtime = d["realtime"]
+    if "host" in d:
+        h = d["host"]
+        if not isinstance(h, str) or not re.match(r"^[A-Za-z0-9_]{1,64}$", h):
+            fail("host", f"must be a host name of 1-64 [A-Za-z0-9_], got {h!r}")
+        s.host = h
     if "args" in d:
         a = d["args"]
         if not isinstance(a, list) or not all(isinstance(x, str) for x in a):

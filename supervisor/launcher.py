@@ -111,8 +111,11 @@ def _toml_value(v: object) -> str:
 ZENOH_SIM_STALE_S = 0.5
 
 
-def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str:
-    """The agent file (actuator_agent.runtime.config layout) for one set."""
+def agent_file_text(
+    fleet: FleetConfig, s: SetConfig, connect: list[str], host: str | None = None
+) -> str:
+    """The agent file (actuator_agent.runtime.config layout) for one set; ``host``: the set
+    runs in that host, whose zenoh identity (``host-<name>`` when secured) the file carries."""
     lo, hi = s.tension_range_n
     top: dict[str, object] = {
         "fleet": fleet.fleet,
@@ -147,6 +150,10 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
         daq["calib_n_per_v"] = s.calib_n_per_v
     secured = fleet.zenoh.security is not None
     name = f"agent-{s.id}" if (fleet.zenoh.user or secured) else None
+    if host is not None and secured:
+        from supervisor.security import host_identity
+
+        name = host_identity(host)
     z = fleet.zenoh.settings(user=name, connect=connect)
     zen: dict[str, object] = {"mode": z.mode, "connect": z.connect, "lease_ms": z.lease_ms}
     if secured:  # its own identity and password file (the secret stays out of this file)
@@ -172,11 +179,14 @@ def agent_file_text(fleet: FleetConfig, s: SetConfig, connect: list[str]) -> str
 
 @dataclass
 class AgentProc:
-    """One agent process slot: the current process, its restarts and backoff state."""
+    """One process slot (an agent, or a host of several sets): the current process, its
+    restarts and backoff state."""
 
     set_id: int
     argv: list[str]
     log_path: Path
+    set_ids: tuple[int, ...] = ()  # every set the process runs (a host: several)
+    host: str | None = None
     popen: subprocess.Popen | None = None
     started_mono: float = 0.0
     restarts: int = 0
@@ -184,6 +194,12 @@ class AgentProc:
     next_start_mono: float | None = None
     gave_up: bool = False
     exits: list[int] = field(default_factory=list)
+
+    @property
+    def label(self) -> str:
+        if self.host is None:
+            return f"agent {self.set_id}"
+        return f"host {self.host} (sets {', '.join(map(str, self.set_ids))})"
 
     @property
     def pid(self) -> int | None:
@@ -211,6 +227,7 @@ class Launcher:
         backoff_max_s: float | None = None,
         stable_after_s: float = 30.0,
         extra_args: list[str] | None = None,
+        hosts: bool = False,
     ) -> None:
         self.fleet = fleet
         self.run_dir = Path(run_dir)
@@ -232,14 +249,49 @@ class Launcher:
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
         (self.run_dir / "agents").mkdir(parents=True, exist_ok=True)
         os.chmod(self.run_dir / "agents", 0o700)
-        self.procs: dict[int, AgentProc] = {}
-        for sid in ids:
-            s = fleet.set_by_id(sid)
-            cfg_path = self.run_dir / "agents" / f"set_{sid}.toml"
-            cfg_path.write_text(agent_file_text(fleet, s, self.connect))
-            argv = fleet.agent_argv(s, connect=self.connect, exe=self.exe)
-            argv += ["--config", str(cfg_path), *(extra_args or [])]
-            self.procs[sid] = AgentProc(sid, argv, self.run_dir / "logs" / f"agent_{sid}.log")
+        # slots: keyed by set id (one agent per set) or, with ``hosts``, by host name (one
+        # ``sma-agent host`` per device group, every set of the group in it)
+        self.hosts = hosts
+        self.procs: dict[int | str, AgentProc] = {}
+        self._slot_of: dict[int, int | str] = {}
+        if hosts:
+            want = set(ids)
+            for name, members in fleet.hosts().items():
+                sids = [m.id for m in members if m.id in want]
+                if not sids:
+                    continue
+                files = []
+                for sid in sids:
+                    cfg_path = self.run_dir / "agents" / f"set_{sid}.toml"
+                    cfg_path.write_text(
+                        agent_file_text(fleet, fleet.set_by_id(sid), self.connect, host=name)
+                    )
+                    files.append(cfg_path)
+                argv = fleet.host_argv(name, files, exe=self.exe) + list(extra_args or [])
+                self.procs[name] = AgentProc(
+                    sids[0],
+                    argv,
+                    self.run_dir / "logs" / f"host_{name}.log",
+                    set_ids=tuple(sids),
+                    host=name,
+                )
+                for sid in sids:
+                    self._slot_of[sid] = name
+        else:
+            for sid in ids:
+                s = fleet.set_by_id(sid)
+                cfg_path = self.run_dir / "agents" / f"set_{sid}.toml"
+                cfg_path.write_text(agent_file_text(fleet, s, self.connect))
+                argv = fleet.agent_argv(s, connect=self.connect, exe=self.exe)
+                argv += ["--config", str(cfg_path), *(extra_args or [])]
+                self.procs[sid] = AgentProc(
+                    sid, argv, self.run_dir / "logs" / f"agent_{sid}.log", set_ids=(sid,)
+                )
+                self._slot_of[sid] = sid
+
+    def proc_of(self, set_id: int) -> AgentProc:
+        """The process slot that runs ``set_id`` (its agent, or its host)."""
+        return self.procs[self._slot_of[set_id]]
 
     # ------------------------------------------------------------------ events
 
@@ -297,8 +349,9 @@ class Launcher:
             self._monitor.start()
 
     def pids(self) -> dict[int, int | None]:
+        """The PID serving each set (sets of one host share it)."""
         with self._lock:
-            return {sid: ap.pid for sid, ap in self.procs.items()}
+            return {sid: self.procs[slot].pid for sid, slot in self._slot_of.items()}
 
     def poll(self) -> None:
         """Detect exited agents and (re)start them when their backoff has passed."""
@@ -322,10 +375,11 @@ class Launcher:
                             ap.gave_up = True
                             self._emit(
                                 "gave_up",
-                                f"agent {ap.set_id} exited (rc {rc}); "
+                                f"{ap.label} exited (rc {rc}); "
                                 f"{ap.restarts} restarts used, giving up",
                                 "error",
                                 set_id=ap.set_id,
+                                set_ids=list(ap.set_ids),
                                 rc=rc,
                                 log=str(ap.log_path),
                             )
@@ -334,10 +388,11 @@ class Launcher:
                     ap.next_start_mono = now + delay
                     self._emit(
                         "agent_exit",
-                        f"agent {ap.set_id} exited with rc {rc} after "
+                        f"{ap.label} exited with rc {rc} after "
                         f"{ran_s:.1f} s; restart in {delay:.2f} s",
                         "warning",
                         set_id=ap.set_id,
+                        set_ids=list(ap.set_ids),
                         rc=rc,
                         restart_in_s=delay,
                     )
@@ -347,10 +402,11 @@ class Launcher:
                     self._spawn(ap)
                     self._emit(
                         "restart",
-                        f"agent {ap.set_id} restarted (restart "
+                        f"{ap.label} restarted (restart "
                         f"{ap.restarts}/{self.max_restarts}, pid {ap.pid})",
                         "info",
                         set_id=ap.set_id,
+                        set_ids=list(ap.set_ids),
                         pid=ap.pid,
                         restarts=ap.restarts,
                     )
@@ -365,9 +421,10 @@ class Launcher:
                 traceback.print_exc()
 
     def kill(self, set_id: int, sig: int = signal.SIGKILL) -> int | None:
-        """Send ``sig`` to one agent (the demo's and tests' fault injection); returns its PID."""
+        """Send ``sig`` to the process of one set (its agent, or its whole host: the demo's
+        and tests' fault injection); returns its PID."""
         with self._lock:
-            ap = self.procs[set_id]
+            ap = self.proc_of(set_id)
             if ap.running():
                 os.kill(ap.popen.pid, sig)  # type: ignore[union-attr]
                 return ap.pid
@@ -402,9 +459,10 @@ class Launcher:
                     ap.popen.wait(timeout=5.0)  # type: ignore[union-attr]
                     self._emit(
                         "killed",
-                        f"agent {ap.set_id} ignored SIGTERM for {timeout_s:g} s: killed",
+                        f"{ap.label} ignored SIGTERM for {timeout_s:g} s: killed",
                         "warning",
                         set_id=ap.set_id,
+                        set_ids=list(ap.set_ids),
                     )
             return {
                 sid: (ap.popen.returncode if ap.popen else None) for sid, ap in self.procs.items()

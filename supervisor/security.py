@@ -26,7 +26,7 @@ import secrets
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,7 +37,9 @@ from contract.session import ZenohSettings
 
 BUNDLE_SCHEMA = "sma.security/1"
 ROLES = ("supervisor", "agent", "recorder", "fleet-sim")
-_IDENT_RE = re.compile(r"^(supervisor|recorder|fleet-sim|agent-(\d{1,3}))$")
+_IDENT_RE = re.compile(
+    r"^(supervisor|recorder|fleet-sim|agent-(\d{1,3})|host-([A-Za-z0-9_]{1,64}))$"
+)
 
 # zenoh 1.10 ACL message kinds (config key access_control/rules/*/messages)
 DECLARATIONS = (
@@ -60,6 +62,7 @@ class Identity:
     name: str
     role: str
     set_id: int | None = None
+    set_ids: tuple[int, ...] = ()  # a host identity: every set its process runs
 
 
 def identity(name: str) -> Identity:
@@ -74,11 +77,27 @@ def identity(name: str) -> Identity:
         if sid > wire.MAX_SET_ID:
             raise SecurityError(f"identity {name!r}: set id above {wire.MAX_SET_ID}")
         return Identity(name, "agent", sid)
+    if m.group(3) is not None:
+        return Identity(name, "host")
     return Identity(name, name)
 
 
 def agent_identity(set_id: int) -> str:
     return f"agent-{set_id}"
+
+
+def host_identity(host: str) -> str:
+    """The zenoh identity of a host process (``sma-agent host --name <host>``)."""
+    return f"host-{host}"
+
+
+def host_identities(hosts: Mapping[str, Iterable[int]] | None) -> list[Identity]:
+    """One identity per host, carrying the sets it may speak for."""
+    out = []
+    for h, ids in sorted((hosts or {}).items()):
+        ident = identity(host_identity(h))
+        out.append(Identity(ident.name, "host", None, tuple(sorted(int(i) for i in ids))))
+    return out
 
 
 def fleet_identities(set_ids: Iterable[int]) -> list[Identity]:
@@ -124,7 +143,12 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [f"{p}/set/*/setpoint", f"{p}/set/*/cmd", wire.supervisor_event_key(fleet)],
+                [
+                    f"{p}/set/*/setpoint",
+                    f"{p}/set/*/cmd",
+                    wire.all_host_setpoint_keys(fleet),
+                    wire.supervisor_event_key(fleet),
+                ],
             ),
             _rule(
                 f"{n}-token-in", "ingress", ["liveliness_token"], [wire.supervisor_alive_key(fleet)]
@@ -178,6 +202,31 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
             ),
             _rule(f"{n}-query-out", "egress", ["query"], [wire.model_key(fleet, i)]),
         ]
+    elif ident.role == "host":
+        # the union of its sets' agent rules, plus its device's batched DAQ keys and its
+        # batched setpoints: a host may publish only its own sets' keys
+        host = ident.name[len("host-") :]
+        for i in ident.set_ids:
+            rules += [
+                {**r, "id": f"{n}-{r['id']}"}
+                for r in acl_rules(fleet, Identity(agent_identity(i), "agent", i))
+                if not r["id"].endswith("-decl-out")
+            ]
+        rules += [
+            _rule(f"{n}-dev-put-in", "ingress", ["put"], [wire.device_ao_key(fleet, host)]),
+            _rule(
+                f"{n}-dev-sub-in",
+                "ingress",
+                ["declare_subscriber"],
+                [wire.device_ai_key(fleet, host), wire.host_setpoints_key(fleet, host)],
+            ),
+            _rule(
+                f"{n}-dev-data-out",
+                "egress",
+                ["put"],
+                [wire.device_ai_key(fleet, host), wire.host_setpoints_key(fleet, host)],
+            ),
+        ]
     elif ident.role == "recorder":
         rules += [
             _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
@@ -196,17 +245,33 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [f"{p}/set/*/daq/ai", wire.membrane_state_key(fleet)],
+                [f"{p}/set/*/daq/ai", f"{p}/device/*/daq/ai", wire.membrane_state_key(fleet)],
             ),
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], [f"{p}/set/*/daq/ao"]),
-            _rule(f"{n}-data-out", "egress", ["put"], [f"{p}/set/*/daq/ao"]),
+            _rule(
+                f"{n}-sub-in",
+                "ingress",
+                ["declare_subscriber"],
+                [f"{p}/set/*/daq/ao", wire.all_device_ao_keys(fleet)],
+            ),
+            _rule(
+                f"{n}-data-out",
+                "egress",
+                ["put"],
+                [f"{p}/set/*/daq/ao", wire.all_device_ao_keys(fleet)],
+            ),
         ]
     else:  # pragma: no cover - Identity is only built by this module
         raise SecurityError(f"unknown role {ident.role!r}")
     return rules
 
 
-def access_control(fleet: str, set_ids: Iterable[int], *, tls: bool = False) -> dict[str, Any]:
+def access_control(
+    fleet: str,
+    set_ids: Iterable[int],
+    *,
+    tls: bool = False,
+    hosts: Mapping[str, Iterable[int]] | None = None,
+) -> dict[str, Any]:
     """The router's ``access_control`` config: default deny, one policy per identity.
 
     With ``tls`` a subject must match both the username and the certificate common name.
@@ -215,7 +280,7 @@ def access_control(fleet: str, set_ids: Iterable[int], *, tls: bool = False) -> 
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for ident in fleet_identities(set_ids):
+    for ident in [*fleet_identities(set_ids), *host_identities(hosts)]:
         r = acl_rules(fleet, ident)
         rules += r
         subj: dict[str, Any] = {"id": f"subj-{ident.name}", "usernames": [ident.name]}
@@ -291,6 +356,7 @@ def init_security(
     hosts: Sequence[str] = ("127.0.0.1", "localhost"),
     force: bool = False,
     days: int = 30,
+    host_sets: Mapping[str, Iterable[int]] | None = None,
 ) -> SecurityBundle:
     """Create passwords, the router's dictionary and ACL, and (``tls``) a CA + certificates.
 
@@ -299,7 +365,11 @@ def init_security(
     """
     wire.check_fleet(fleet)
     ids = sorted(set(set_ids))
-    idents = fleet_identities(ids)
+    host_sets = {h: sorted(int(i) for i in v) for h, v in (host_sets or {}).items()}
+    for h, v in host_sets.items():
+        if not set(v) <= set(ids):
+            raise SecurityError(f"host {h}: sets {sorted(set(v) - set(ids))} are not in the fleet")
+    idents = [*fleet_identities(ids), *host_identities(host_sets)]
     root = Path(out_dir).resolve()
     manifest = root / "security.json"
     if manifest.exists() and not force:
@@ -313,7 +383,7 @@ def init_security(
         lines.append(f"{ident.name}:{pw}")
     dictionary = root / "users.txt"
     _write_private(dictionary, "\n".join(lines) + "\n")
-    acl = access_control(fleet, ids, tls=tls)
+    acl = access_control(fleet, ids, tls=tls, hosts=host_sets)
     acl_file = root / "acl.json"
     acl_file.write_text(json.dumps(acl, indent=2) + "\n", encoding="utf-8")
     tls_dir = None
@@ -337,6 +407,7 @@ def init_security(
                 "fleet": fleet,
                 "set_ids": ids,
                 "identities": bundle.identities,
+                "host_sets": host_sets,
                 "tls": tls,
                 "hosts": list(hosts) if tls else [],
             },
