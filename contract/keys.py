@@ -27,7 +27,7 @@ SET_TOPICS = {
 }
 FLEET_TOPICS = {"membrane/state": "membrane_state", "supervisor/event": "supervisor_event"}
 # host batches: sma/<fleet>/device/<device>/daq/{ao,ai}, sma/<fleet>/host/<host>/setpoints
-NAME_RE = re.compile(r"^[A-Za-z0-9_]{1,64}$")
+NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 GROUP_TOPICS = {
     ("device", "daq/ao"): "daq_ao_batch",
     ("device", "daq/ai"): "daq_ai_batch",
@@ -157,9 +157,9 @@ def all_alive_keys(fleet: str) -> str:
 
 
 def check_name(name: str, what: str = "name") -> str:
-    """A device or host name: 1-64 of [A-Za-z0-9_] (one level of a key expression)."""
+    """A device or host name: 1-64 of [A-Za-z0-9_-] (one level of a key expression)."""
     if not isinstance(name, str) or not NAME_RE.match(name):
-        raise ValueError(f"invalid {what} {name!r}: use 1-64 of [A-Za-z0-9_]")
+        raise ValueError(f"invalid {what} {name!r}: use 1-64 of [A-Za-z0-9_-]")
     return name
 
 
@@ -186,7 +186,7 @@ def all_host_setpoint_keys(fleet: str) -> str:
 # --------------------------------------------------------------------------- parsing
 
 _GROUP_KEY_RE = re.compile(
-    r"^sma/([A-Za-z0-9_-]+)/(device|host)/([A-Za-z0-9_]{1,64})/(daq/ao|daq/ai|setpoints)$"
+    r"^sma/([A-Za-z0-9_-]+)/(device|host)/([A-Za-z0-9_-]{1,64})/(daq/ao|daq/ai|setpoints)$"
 )
 
 _SET_KEY_RE = re.compile(

@@ -257,7 +257,7 @@ class MembraneState(Message, tag=_tag("membrane_state")):
 # host and plan tick beside the per-set Setpoint key (which stays for one-off commands).
 
 MAX_CHANNELS = 256  # channels of one device group
-DeviceName = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_]{1,64}$")]
+DeviceName = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 SetIds = Annotated[tuple[SetId, ...], Meta(max_length=MAX_CHANNELS)]
 
 

@@ -66,6 +66,7 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
             hold_token=token,
             lost_after_s=fleet.supervisor.lost_after_s,
             announce_changes=token,
+            hosts={h: [x.id for x in m] for h, m in fleet.hosts().items()},
         )
     except Exception as e:
         fail(f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {e}", code=1)

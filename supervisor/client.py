@@ -44,6 +44,7 @@ class SupervisorClient:
         lost_after_s: float = 1.0,
         announce_changes: bool = True,
         session: zenoh.Session | None = None,
+        hosts: Mapping[str, Iterable[int]] | None = None,
     ) -> None:
         self.fleet = wire.check_fleet(fleet)
         self.set_ids = sorted(set(set_ids))
@@ -76,6 +77,16 @@ class SupervisorClient:
             for i in self.set_ids
         }
         self._ev_pub = self.session.declare_publisher(wire.supervisor_event_key(fleet), **kw)
+        # host processes: one SetpointBatch per host and plan tick (one zenoh callback in the
+        # host instead of one per set); the per-set keys stay for single-set commands
+        self.hosts = {h: [i for i in ids if i in self._sp_seq] for h, ids in (hosts or {}).items()}
+        self.hosts = {h: ids for h, ids in self.hosts.items() if ids}
+        self._host_of = {i: h for h, ids in self.hosts.items() for i in ids}
+        self._batch_pub = {
+            h: self.session.declare_publisher(wire.host_setpoints_key(fleet, h), **kw)
+            for h in self.hosts
+        }
+        self._batch_seq = base
         self.view = FleetView(
             self.session, fleet, self.set_ids, lost_after_s=lost_after_s, on_change=self._changed
         )
@@ -92,7 +103,12 @@ class SupervisorClient:
     def close(self) -> None:
         """Undeclare everything and close the session (agents see the token vanish)."""
         self.view.close()
-        for p in [*self._sp_pub.values(), *self._cmd_pub.values(), self._ev_pub]:
+        for p in [
+            *self._sp_pub.values(),
+            *self._cmd_pub.values(),
+            *self._batch_pub.values(),
+            self._ev_pub,
+        ]:
             try:
                 p.undeclare()
             except Exception:
@@ -146,9 +162,44 @@ class SupervisorClient:
         return seq
 
     def send_setpoints(self, tensions_n: Mapping[int, float], plan_t_ns: int = 0) -> None:
-        """Publish a setpoint to each set in the mapping (one plan tick)."""
+        """Publish a setpoint to each set in the mapping (one plan tick): one SetpointBatch
+        per host for sets that run in a host, a Setpoint per set for the others."""
+        if not self.hosts:
+            for sid, t in tensions_n.items():
+                self.send_setpoint(sid, t, plan_t_ns)
+            return
+        groups: dict[str, list[tuple[int, float]]] = {}
         for sid, t in tensions_n.items():
-            self.send_setpoint(sid, t, plan_t_ns)
+            h = self._host_of.get(sid)
+            if h is None:
+                self.send_setpoint(sid, t, plan_t_ns)
+            else:
+                groups.setdefault(h, []).append((sid, t))
+        for h, items in groups.items():
+            self.send_batch(h, items, plan_t_ns)
+
+    def send_batch(
+        self, host: str, items: Iterable[tuple[int, float]], plan_t_ns: int = 0
+    ) -> list[int]:
+        """Publish one host's setpoints as one SetpointBatch; returns the per-set seqs."""
+        items = list(items)
+        ids = [sid for sid, _ in items]
+        seqs = [self._next(self._sp_seq, sid) for sid in ids]
+        with self._lock:
+            self._batch_seq += 1
+            bseq = self._batch_seq
+        msg = wire.SetpointBatch(
+            fleet=self.fleet,
+            host=host,
+            seq=bseq,
+            t_ns=now_ns(),
+            set_ids=ids,
+            seqs=seqs,
+            tension_n=[float(t) for _, t in items],
+            plan_t_ns=max(0, int(plan_t_ns)),
+        )
+        self._batch_pub[host].put(wire.encode(msg))
+        return seqs
 
     def command(self, set_id: int, cmd: str, args: dict | None = None) -> int:
         """Publish a Command; returns its sequence number (the agent acks with an Event)."""

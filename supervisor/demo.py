@@ -456,6 +456,7 @@ def demo(
                 fleet.zenoh.settings(),
                 hold_token=True,
                 lost_after_s=fleet.supervisor.lost_after_s,
+                hosts={h: [x.id for x in m] for h, m in fleet.hosts().items()},
             )
         )
         launcher = _start_agents(fleet, client, ep, out, stack, say)

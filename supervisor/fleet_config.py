@@ -372,9 +372,9 @@ def _check_hosts(c: _Checker, sets: list[SetConfig]) -> None:
     for i, s in enumerate(sets):
         groups.setdefault(s.host_name, []).append((i, s))
     for name, members in groups.items():
-        if not re.match(r"^[A-Za-z0-9_]{1,64}$", name):
+        if not re.match(r"^[A-Za-z0-9_-]{1,64}$", name):
             i = members[0][0]
-            c.fail(f"set[{i}].host", f"host name {name!r}: use 1-64 of [A-Za-z0-9_]", "set", i)
+            c.fail(f"set[{i}].host", f"host name {name!r}: use 1-64 of [A-Za-z0-9_-]", "set", i)
         for key in ("daq", "rate_hz"):
             vals = {getattr(s, key) for _, s in members}
             if len(vals) > 1:
@@ -584,8 +584,8 @@ def _parse_set(
         s.realtime = d["realtime"]
     if "host" in d:
         h = d["host"]
-        if not isinstance(h, str) or not re.match(r"^[A-Za-z0-9_]{1,64}$", h):
-            fail("host", f"must be a host name of 1-64 [A-Za-z0-9_], got {h!r}")
+        if not isinstance(h, str) or not re.match(r"^[A-Za-z0-9_-]{1,64}$", h):
+            fail("host", f"must be a host name of 1-64 [A-Za-z0-9_-], got {h!r}")
         s.host = h
     if "args" in d:
         a = d["args"]

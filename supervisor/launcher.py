@@ -126,6 +126,7 @@ def agent_file_text(
         "tension_max_n": hi,
         "controller": s.controller,
         "realtime": s.realtime,
+        "host": host or s.host_name,  # where its batched setpoints arrive
     }
     if s.model is not None:
         top["model"] = str(s.model)

@@ -38,7 +38,7 @@ from contract.session import ZenohSettings
 BUNDLE_SCHEMA = "sma.security/1"
 ROLES = ("supervisor", "agent", "recorder", "fleet-sim")
 _IDENT_RE = re.compile(
-    r"^(supervisor|recorder|fleet-sim|agent-(\d{1,3})|host-([A-Za-z0-9_]{1,64}))$"
+    r"^(supervisor|recorder|fleet-sim|agent-(\d{1,3})|host-([A-Za-z0-9_-]{1,64}))$"
 )
 
 # zenoh 1.10 ACL message kinds (config key access_control/rules/*/messages)

@@ -74,6 +74,9 @@ class AgentConfig:
 
     fleet: str = "demo"
     set_id: int = 0
+    # the host process this set belongs to (``sma-agent host --name``): its batched setpoints
+    # arrive on that host's key; a one-set agent with ``host`` set listens there too
+    host: str | None = None
     rate_hz: float = 100.0
     state_every: int = 1  # publish State every N ticks
     # SCHED_FIFO for the loop thread (needs CAP_SYS_NICE or an rtprio limit; falls back to
@@ -108,6 +111,11 @@ class AgentConfig:
             raise bad("set_id", f"must be an integer 0..{wire.MAX_SET_ID}, got {self.set_id!r}")
         if not (math.isfinite(self.rate_hz) and 0.0 < self.rate_hz <= 1000.0):
             raise bad("rate_hz", f"must be in (0, 1000] Hz, got {self.rate_hz!r}")
+        if self.host is not None:
+            try:
+                wire.check_name(self.host, "host")
+            except ValueError as e:
+                raise bad("host", str(e)) from None
         if self.state_every < 1:
             raise bad("state_every", f"must be >= 1, got {self.state_every}")
         if not (
@@ -268,6 +276,17 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
         else:
             # other fleet-file keys (host, restart policy, ...) belong to the launcher
             continue
+    # the host it runs in, named as the fleet file groups it (supervisor.fleet_config)
+    h = entry.get("host")
+    if h is None:
+        ch = entry.get("ai") or entry.get("ao")
+        if isinstance(ch, str) and "/" in ch:
+            from actuator_agent.daq.multi import chassis_of
+
+            h = chassis_of(ch.split("/", 1)[0])
+        else:
+            h = f"set{entry.get('id')}"
+    cfg.host = _coerce(where, pre + "host", "str", h)
     if state_rate_hz is not None and "state_every" not in entry:
         # the fleet file's telemetry rate, as the launcher computes it (SetConfig.state_every)
         cfg.state_every = max(1, round(cfg.rate_hz / min(state_rate_hz, cfg.rate_hz)))

@@ -82,6 +82,8 @@ class Host:
             AgentNode(c, session, v, self.clock, model=m, model_path=c.model)
             for c, v, m in zip(cfgs, self.views, models, strict=True)
         ]
+        for n in self.nodes:
+            n.listen_host_batches = False  # the host subscribes once for all its sets
         self.by_id = {n.set_id: n for n in self.nodes}
         self.stats = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
         self.crashes = 0  # set ticks that raised (each took only its own set safe)

@@ -170,6 +170,9 @@ class AgentNode:
         self._experiment = None
         self._pending_notes = notes
         self.on_setpoint: Any = None  # probe (set_id, seq) after a setpoint is accepted (bench)
+        # a one-set agent whose config names a host listens to that host's batched setpoints
+        # (a Host process subscribes once for all its sets and turns this off)
+        self.listen_host_batches = True
 
     # ------------------------------------------------------------------ setup / teardown
 
@@ -195,6 +198,10 @@ class AgentNode:
         for n in self._pending_notes:
             self.emit("info", n, "warning", {})
         self._decl.append(s.declare_subscriber(wire.setpoint_key(f, i), self._on_setpoint))
+        if self.cfg.host is not None and self.listen_host_batches:
+            self._decl.append(
+                s.declare_subscriber(wire.host_setpoints_key(f, self.cfg.host), self._on_batch)
+            )
         self._decl.append(s.declare_subscriber(wire.cmd_key(f, i), self._on_cmd))
         self._decl.append(s.declare_queryable(wire.model_key(f, i), self._on_model_query))
         self._decl.append(
@@ -370,6 +377,20 @@ class AgentNode:
             self._reject("setpoint", f"undecodable: {e!r}"[:300])
             return
         self.accept_setpoint(msg.tension_n, msg.seq)
+
+    def _on_batch(self, sample: zenoh.Sample) -> None:
+        """This set's entry of its host's SetpointBatch (one-set agents only)."""
+        try:
+            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+        except wire.WireError as e:
+            self._reject("setpoint", e.reason)
+            return
+        except Exception as e:
+            self._reject("setpoint", f"undecodable: {e!r}"[:300])
+            return
+        for sid, seq, t in zip(msg.set_ids, msg.seqs, msg.tension_n, strict=True):
+            if sid == self.set_id:
+                self.accept_setpoint(t, seq)
 
     def accept_setpoint(self, tension_n: float, seq: int) -> bool:
         """Check one (already decoded) setpoint against this set's limits and sequence and
