@@ -20,7 +20,10 @@ lifecycle, keys, liveliness token, events and identification. What the host adds
 
 from __future__ import annotations
 
+import collections
+import os
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -91,6 +94,9 @@ class Host:
         self.batches_received = 0
         self.batches_rejected = 0
         self._sub = None
+        # (batch seq, sender t_ns, epoch ns once every set of it is in its inbox): the
+        # setpoint fan-out benchmark reads it from the exit summary (SMA_HOST_BATCH_TRACE=1)
+        self.batch_trace: collections.deque = collections.deque(maxlen=100_000)
 
     # ------------------------------------------------------------------ setup / teardown
 
@@ -142,6 +148,7 @@ class Host:
                 self.batches_rejected += 1
                 continue
             node.accept_setpoint(t, seq)
+        self.batch_trace.append((msg.seq, msg.t_ns, time.time_ns()))
 
     # ------------------------------------------------------------------ the cycle
 
@@ -230,6 +237,11 @@ class Host:
             "batches_received": self.batches_received,
             "batches_rejected": self.batches_rejected,
             "final_voltage_v": [float(v) for v in self.device.last_v],
+            **(
+                {"batch_trace": list(self.batch_trace)}
+                if os.environ.get("SMA_HOST_BATCH_TRACE") == "1"
+                else {}
+            ),
             "per_set": {
                 str(n.set_id): {
                     "mode": n.loop.mode.value,

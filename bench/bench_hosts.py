@@ -1,0 +1,535 @@
+"""Host-process benchmarks (issue 12): every set of one DAQ device in one ``sma-agent host``.
+
+All figures come from real processes on loopback zenoh (a router hosted in this process): the
+hosts, ``sma-sim fleet`` where the backend is zenoh-sim, a recorder where stated, and this
+process as the supervisor (a :class:`SupervisorClient` with the fleet's hosts, so each plan
+tick is one SetpointBatch per host).
+
+- ``setpoint_fanout_p50_ms``: 20 sets in 5 hosts (4 per device, the sim20 layout, sim
+  backend), 50 Hz plan ticks; per batch, the sender's ``t_ns`` (stamped in ``send_batch``)
+  to the moment every set of the batch has the value in its inbox (the host's batch trace,
+  epoch clock shared on this machine); lost = batches sent - batches traced.
+  ``setpoint_fanout_last_of_20_p99_ms``: tick start (before the first batch is built) to the
+  last of that tick's 5 batches in place, p99.
+- ``fleet_20x100hz_normal_missed_deadline_pct`` / ``fleet_20x100hz_missed_deadline_pct``: 5
+  hosts x 4 sets (zenoh-sim) at 100 Hz against ``sma-sim fleet``, the router and ``sma-logs
+  record`` on the same cores, armed at 3 N; missed deadlines from the sets' State counters in
+  the window (normal scheduling / ``--realtime``). ``fleet_rss_mb``: summed peak RSS (VmHWM)
+  of the hosts and ``sma-sim fleet`` of that run.
+- ``host_20x1khz_missed_deadline_pct``: one host, 20 sets, sim backend, 1 kHz, armed.
+- ``fleet_100x100hz_missed_deadline_pct``: 100 sets in 5 hosts (20 each), zenoh-sim against
+  ``sma-sim fleet --sets 100 --membrane-hz 0`` (membrane off), 100 Hz, armed.
+- ``host_restart_rearmed_s``: ``sma-supervisor run --launch`` (launcher with hosts, plan
+  runner re-arming) on a 20-set sim fleet; SIGKILL one host; time until every set of that host
+  is active again in its State.
+
+Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s), ``SMA_BENCH_HOSTS_ONLY`` a comma
+list of figure prefixes to run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import Result
+
+BIN = Path(sys.executable).parent
+WINDOW_S = float(os.environ.get("SMA_BENCH_HOSTS_S", "30"))
+ONLY = [x for x in os.environ.get("SMA_BENCH_HOSTS_ONLY", "").split(",") if x]
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _router(ep: str):
+    import zenoh
+
+    from contract.session import ZenohSettings, make_config
+
+    return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+
+
+def _fleet_file(
+    tmp: Path,
+    fleet: str,
+    ep: str,
+    n_sets: int,
+    per_host: int,
+    daq: str,
+    rate_hz: float,
+    state_rate_hz: float = 20.0,
+    realtime: bool = False,
+) -> Path:
+    """A fleet file whose sets sit ``per_host`` to a device (Dev1, Dev2, ...)."""
+    lines = [
+        f'fleet = "{fleet}"',
+        "[zenoh]",
+        f'connect = ["{ep}"]',
+        'mode = "client"',
+        "lease_ms = 1000",
+        "[supervisor]",
+        "max_restarts = 5",
+        "restart_backoff_s = 0.2",
+        "[defaults]",
+        f'daq = "{daq}"',
+        'controller = "pi-p3"',
+        f"rate_hz = {rate_hz:g}",
+        f"state_rate_hz = {state_rate_hz:g}",
+        f"realtime = {'true' if realtime else 'false'}",
+        "gains = { kp_v_per_n = 7.52, ki_v_per_ns = 6.62, kt_v_per_n3 = 1.61 }",
+        "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0 }",
+    ]
+    for i in range(n_sets):
+        d, k = 1 + i // per_host, i % per_host
+        lines += ["[[set]]", f"id = {i}", f'ao = "Dev{d}/ao{k}"', f'ai = "Dev{d}/ai{k}"']
+    p = tmp / f"{fleet}.toml"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def _vmhwm_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return 0.0
+
+
+def _steal_ms() -> float | None:
+    try:
+        f = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(f[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+class Run:
+    """Hosts of one fleet file plus the supervisor side in this process."""
+
+    def __init__(self, ff: Path, extra_host_args: tuple[str, ...] = (), env=None) -> None:
+        from supervisor.fleet_config import load_fleet
+
+        self.ff = ff
+        self.fleet = load_fleet(ff)
+        self.procs: list[subprocess.Popen] = []
+        self.hosts: dict[str, subprocess.Popen] = {}
+        self.extra = extra_host_args
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+
+    def start_hosts(self) -> None:
+        for name, members in self.fleet.hosts().items():
+            argv = [str(BIN / "sma-agent"), "host", "--name", name, "--config", str(self.ff)]
+            for s in members:
+                argv += ["--set-id", str(s.id)]
+            p = subprocess.Popen(
+                [*argv, "--json", *self.extra],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+                env=self.env,
+            )
+            self.hosts[name] = p
+            self.procs.append(p)
+
+    def start(self, argv: list[str]) -> subprocess.Popen:
+        p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=self.env)
+        self.procs.append(p)
+        return p
+
+    def summaries(self, timeout_s: float = 60.0) -> dict[str, dict]:
+        out = {}
+        for p in self.hosts.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for name, p in self.hosts.items():
+            try:
+                so, _ = p.communicate(timeout=timeout_s)
+                out[name] = json.loads(so.decode().strip().splitlines()[-1])
+            except (subprocess.TimeoutExpired, ValueError, IndexError):
+                out[name] = {}
+        return out
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+
+
+def _supervise(
+    run: Run,
+    ep: str,
+    window_s: float,
+    rate_hz: float = 20.0,
+    tension_n: float = 3.0,
+    trace_ticks: bool = False,
+    before_stop=None,
+) -> dict:
+    """Supervisor side: token, batched setpoints at ``rate_hz``, arm every set, watch State;
+    returns per-set State snapshots at the window's start and end and the tick log."""
+    from contract import wire
+    from supervisor.client import SupervisorClient
+    from supervisor.fleet_config import load_fleet
+
+    fl = load_fleet(run.ff)
+    hosts = {h: [s.id for s in m] for h, m in fl.hosts().items()}
+    ids = fl.set_ids
+    from contract.session import ZenohSettings
+
+    last: dict[int, tuple[int, int, str]] = {}
+    lock = threading.Lock()
+    out: dict = {"ticks": []}
+    with SupervisorClient(
+        fl.fleet, ids, ZenohSettings(mode="client", connect=[ep]), hosts=hosts
+    ) as c:
+
+        def on_state(smp):
+            try:
+                m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
+            except wire.WireError:
+                return
+            with lock:
+                last[m.set_id] = (m.seq, m.missed_deadlines, m.mode)
+
+        c.session.declare_subscriber(wire.all_state_keys(fl.fleet), on_state)
+        run.start_hosts()
+        t0 = time.monotonic()
+        missing = c.view.wait_live(ids, 240.0)
+        if missing:
+            raise RuntimeError(f"sets {missing} did not come up")
+        out["up_s"] = time.monotonic() - t0
+        period = 1.0 / rate_hz
+        nxt = time.monotonic()
+        armed_at = nxt + 1.5
+        t_on = armed_at + 3.0
+        t_end = t_on + window_s
+        next_arm = 0.0
+        snap0 = None
+        while time.monotonic() < t_end:
+            now = time.monotonic()
+            if snap0 is None and now >= t_on:
+                with lock:
+                    snap0 = dict(last)
+                out["steal0"] = _steal_ms()
+            tick_ns = time.time_ns()
+            b0 = c._batch_seq
+            c.send_setpoints(dict.fromkeys(ids, tension_n))
+            if trace_ticks and snap0 is not None:
+                out["ticks"].append((tick_ns, list(range(b0 + 1, c._batch_seq + 1))))
+            if now >= armed_at and now >= next_arm:
+                with lock:
+                    st = dict(last)
+                for i in ids:
+                    if st.get(i, (0, 0, ""))[2] != "active":
+                        c.command(i, "arm")
+                next_arm = now + 1.0
+            nxt += period
+            time.sleep(max(0.0, nxt - time.monotonic()))
+        with lock:
+            out["snap0"], out["snap1"] = snap0 or {}, dict(last)
+        out["steal1"] = _steal_ms()
+        if before_stop is not None:
+            before_stop(out)
+    return out
+
+
+def _missed_pct(out: dict, state_every: int) -> tuple[float, int, int, float]:
+    s0, s1 = out["snap0"], out["snap1"]
+    ids = sorted(set(s0) & set(s1))
+    ticks = sum(s1[i][0] - s0[i][0] for i in ids) * state_every
+    missed = sum(s1[i][1] - s0[i][1] for i in ids)
+    active = sum(s1[i][2] == "active" for i in ids)
+    return 100.0 * missed / max(ticks, 1), missed, ticks, active
+
+
+def _steal(out: dict) -> str:
+    a, b = out.get("steal0"), out.get("steal1")
+    return f"; steal {b - a:.0f} ms" if a is not None and b is not None else ""
+
+
+def bench_fanout(window_s: float = 10.0) -> list[Result]:
+    ep = f"tcp/127.0.0.1:{_port()}"
+    with tempfile.TemporaryDirectory() as td, _router(ep):
+        ff = _fleet_file(Path(td), "benchhfan", ep, 20, 4, "sim", 100.0)
+        run = Run(ff, env={"SMA_HOST_BATCH_TRACE": "1"})
+        try:
+            out = _supervise(run, ep, window_s, rate_hz=50.0, trace_ticks=True)
+            sums = run.summaries()
+        finally:
+            run.close()
+    rx: dict[int, tuple[int, int]] = {}
+    for s in sums.values():
+        for seq, t_ns, r_ns in s.get("batch_trace", []):
+            rx[seq] = (t_ns, r_ns)
+    per, last, lost, sent = [], [], 0, 0
+    for tick_ns, seqs in out["ticks"]:
+        got = [rx[q] for q in seqs if q in rx]
+        sent += len(seqs)
+        lost += len(seqs) - len(got)
+        per += [(r - t) / 1e6 for t, r in got]
+        if len(got) == len(seqs):
+            last.append((max(r for _, r in got) - tick_ns) / 1e6)
+    per_a, last_a = np.asarray(per), np.asarray(last)
+    note = (
+        f"20 sets in 5 hosts (sim backend), 50 Hz, {len(out['ticks'])} ticks, {sent} batches, "
+        f"{lost} lost; publish -> every set of the batch in its inbox"
+    )
+    return [
+        Result(
+            "setpoint_fanout_p50_ms",
+            float(np.median(per_a)) if per_a.size else float("nan"),
+            "ms",
+            target=0.5,
+            note=note + f"; p99 {np.percentile(per_a, 99):.3f} ms" if per_a.size else note,
+        ),
+        Result(
+            "setpoint_fanout_last_of_20_p99_ms",
+            float(np.percentile(last_a, 99)) if last_a.size else float("nan"),
+            "ms",
+            target=2.0,
+            note=f"tick start -> last of the tick's 5 batches in place; p50 "
+            f"{np.median(last_a):.3f} ms"
+            if last_a.size
+            else "no complete tick",
+        ),
+        Result("setpoint_fanout_lost", float(lost), "msgs", target=0.0, note=note),
+    ]
+
+
+def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
+    ep = f"tcp/127.0.0.1:{_port()}"
+    name = (
+        "fleet_20x100hz_missed_deadline_pct"
+        if realtime
+        else ("fleet_20x100hz_normal_missed_deadline_pct")
+    )
+    with tempfile.TemporaryDirectory() as td, _router(ep):
+        fleet = "benchh20"
+        ff = _fleet_file(Path(td), fleet, ep, 20, 4, "zenoh-sim", 100.0, realtime=realtime)
+        run = Run(ff)
+        rss: dict[str, float] = {}
+        try:
+            sim = run.start(
+                [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
+                 ep, "--membrane-hz", "0.2", "--json"]
+            )  # fmt: skip
+            rec = run.start(
+                [str(BIN / "sma-logs"), "record", "-o", str(Path(td) / "rec.mcap"), "--fleet",
+                 fleet, "--connect", ep, "--no-models"]
+            )  # fmt: skip
+
+            def snap_rss(out):
+                for h, p in run.hosts.items():
+                    rss[h] = _vmhwm_mb(p.pid)
+                rss["sma-sim fleet"] = _vmhwm_mb(sim.pid)
+                rss["recorder"] = _vmhwm_mb(rec.pid)
+
+            out = _supervise(run, ep, window_s, rate_hz=20.0, before_stop=snap_rss)
+            sums = run.summaries()
+        finally:
+            run.close()
+    pct, missed, ticks, active = _missed_pct(out, 5)
+    fifo = sum(s.get("realtime") == "fifo" for s in sums.values())
+    res = [
+        Result(
+            name,
+            pct,
+            "%",
+            target=0.01 if not realtime else 0.1,
+            note=f"{missed} of {ticks} ticks, {window_s:g} s window; 5 hosts x 4 sets "
+            f"(zenoh-sim) + sma-sim fleet + router + recorder; {active}/20 active at the end; "
+            + (f"{fifo}/5 hosts SCHED_FIFO" if realtime else "normal scheduling")
+            + _steal(out),
+        )
+    ]
+    if not realtime:
+        serving = sum(v for k, v in rss.items() if k != "recorder")
+        res.append(
+            Result(
+                "fleet_rss_mb",
+                serving,
+                "MB",
+                target=500.0,
+                note="peak RSS of the 5 hosts + sma-sim fleet: "
+                + ", ".join(f"{k} {v:.0f}" for k, v in rss.items())
+                + " (recorder not counted)",
+            )
+        )
+    return res
+
+
+def bench_host_1khz(window_s: float = WINDOW_S) -> Result:
+    ep = f"tcp/127.0.0.1:{_port()}"
+    with tempfile.TemporaryDirectory() as td, _router(ep):
+        ff = _fleet_file(Path(td), "benchh1k", ep, 20, 20, "sim", 1000.0)
+        run = Run(ff)
+        try:
+            out = _supervise(run, ep, window_s, rate_hz=20.0)
+            sums = run.summaries()
+        finally:
+            run.close()
+    pct, missed, ticks, active = _missed_pct(out, 50)
+    (s,) = sums.values()
+    j = s.get("jitter_us", {})
+    return Result(
+        "host_20x1khz_missed_deadline_pct",
+        pct,
+        "%",
+        target=0.1,
+        note=f"{missed} of {ticks} set ticks in {window_s:g} s; one host, 20 sets, sim backend, "
+        f"1 kHz, State 20 Hz, {active}/20 active; host cycle jitter p99 "
+        f"{j.get('p99', float('nan')):.0f} us; whole run {s.get('missed_deadlines')} of "
+        f"{s.get('cycles')} cycles" + _steal(out),
+    )
+
+
+def bench_fleet100(window_s: float = WINDOW_S) -> Result:
+    ep = f"tcp/127.0.0.1:{_port()}"
+    with tempfile.TemporaryDirectory() as td, _router(ep):
+        fleet = "benchh100"
+        ff = _fleet_file(Path(td), fleet, ep, 100, 20, "zenoh-sim", 100.0, state_rate_hz=10.0)
+        run = Run(ff)
+        try:
+            run.start(
+                [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "100", "--connect",
+                 ep, "--membrane-hz", "0", "--json"]
+            )  # fmt: skip
+            out = _supervise(run, ep, window_s, rate_hz=10.0)
+            run.summaries()
+        finally:
+            run.close()
+    pct, missed, ticks, active = _missed_pct(out, 10)
+    return Result(
+        "fleet_100x100hz_missed_deadline_pct",
+        pct,
+        "%",
+        target=0.1,
+        note=f"{missed} of {ticks} ticks, {window_s:g} s; 100 sets in 5 hosts (zenoh-sim) + "
+        f"sma-sim fleet (membrane off) + router, State 10 Hz, {active}/100 active at the end"
+        + _steal(out),
+    )
+
+
+def bench_restart(repeats: int = 3) -> Result:
+    """SIGKILL a host under ``sma-supervisor run --launch``; time to all its sets re-armed."""
+    from contract import wire
+    from contract.session import open_session
+
+    figures = []
+    with tempfile.TemporaryDirectory() as td:
+        ep = f"tcp/127.0.0.1:{_port()}"
+        fleet = "benchhrs"
+        ff = _fleet_file(Path(td), fleet, ep, 20, 4, "sim", 100.0)
+        plan = Path(td) / "plan.toml"
+        plan.write_text(
+            f'name = "restart"\nrate_hz = 10\nsets = 20\n[[phase]]\nname = "hold"\n'
+            f'kind = "uniform"\ntension_n = 3.0\nduration_s = {90 + 15 * repeats}\n'
+        )
+        with _router(ep), open_session([ep], mode="client") as s:
+            last: dict[int, tuple[float, str]] = {}
+            s.declare_subscriber(
+                wire.all_state_keys(fleet),
+                lambda m: last.__setitem__(
+                    int(str(m.key_expr).split("/")[3]),
+                    (time.monotonic(), json.loads(m.payload.to_bytes())["mode"]),
+                ),
+            )
+            sup = subprocess.Popen(
+                [str(BIN / "sma-supervisor"), "run", str(plan), "--fleet", str(ff), "--launch",
+                 "--no-live", "--json"],
+                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=td,
+            )  # fmt: skip
+            try:
+                t0 = time.monotonic()
+                while time.monotonic() - t0 < 240:
+                    if len(last) == 20 and all(m == "active" for _, m in last.values()):
+                        break
+                    time.sleep(0.1)
+                else:
+                    raise RuntimeError("the fleet never became active")
+                for k in range(repeats):
+                    victim = f"Dev{2 + k % 4}"
+                    pid = _find_host_pid(victim)
+                    if pid is None:
+                        raise RuntimeError(f"host {victim} not found")
+                    sets = [i for i in range(20) if 1 + i // 4 == 2 + k % 4]
+                    os.kill(pid, signal.SIGKILL)
+                    t_kill = time.monotonic()
+                    time.sleep(0.3)
+                    while time.monotonic() - t_kill < 60:
+                        if all(
+                            last[i][0] > t_kill + 0.3 and last[i][1] == "active" for i in sets
+                        ) and _find_host_pid(victim) not in (None, pid):
+                            break
+                        time.sleep(0.02)
+                    figures.append(time.monotonic() - t_kill)
+                    time.sleep(3.0)
+            finally:
+                sup.send_signal(signal.SIGINT)
+                try:
+                    sup.wait(30)
+                except subprocess.TimeoutExpired:
+                    sup.kill()
+    return Result(
+        "host_restart_rearmed_s",
+        float(np.median(figures)),
+        "s",
+        target=3.0,
+        note=f"SIGKILL one host of 5 (4 sets, sim backend) under `sma-supervisor run --launch`, "
+        f"until all 4 sets are active again in State; runs {[round(x, 2) for x in figures]}",
+    )
+
+
+def _find_host_pid(name: str) -> int | None:
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"host" in cmd and b"--name" in cmd:
+            i = cmd.index(b"--name")
+            if i + 1 < len(cmd) and cmd[i + 1] == name.encode():
+                return int(d.name)
+    return None
+
+
+def run() -> list[Result]:
+    def want(prefix: str) -> bool:
+        return not ONLY or any(prefix.startswith(o) or o in prefix for o in ONLY)
+
+    out: list[Result] = []
+    if want("setpoint_fanout"):
+        out += bench_fanout()
+    if want("fleet_20x100hz_normal"):
+        out += bench_fleet20(realtime=False)
+    if want("fleet_20x100hz_rt"):
+        out += bench_fleet20(realtime=True)
+    if want("host_20x1khz"):
+        out.append(bench_host_1khz())
+    if want("fleet_100x100hz"):
+        out.append(bench_fleet100())
+    if want("host_restart"):
+        out.append(bench_restart())
+    return out
