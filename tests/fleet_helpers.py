@@ -18,8 +18,10 @@ from contract.session import ZenohSettings, make_config
 def write_fleet(
     path: Path, fleet: str, ids: list[int], connect: list[str], *, daq: str = "sim",
     model: Path | None = None, controller: str = "pi", extra_set: str = "",
+    host_of: dict[int, str] | None = None,
 ) -> Path:  # fmt: skip
-    """A fleet file of simulated sets (in-process plants unless ``daq`` says otherwise)."""
+    """A fleet file of simulated sets (in-process plants unless ``daq`` says otherwise);
+    ``host_of``: an explicit host per set (``sma-agent host`` groups)."""
     lines = [
         f'fleet = "{fleet}"',
         "[zenoh]",
@@ -43,6 +45,8 @@ def write_fleet(
             lines.append(f'model = "{model}"')
         if extra_set:
             lines.append(extra_set)
+        if host_of and i in host_of:
+            lines.append(f'host = "{host_of[i]}"')
     path.write_text("\n".join(lines) + "\n")
     return path
 

@@ -37,11 +37,15 @@ def hosts():
         h.destroy()
 
 
-def test_two_agent_hosts_link_cut_and_rejoin(hosts, procs, tmp_path):
+@pytest.mark.parametrize("layout", ["agents", "hosts"])
+def test_two_agent_hosts_link_cut_and_rejoin(hosts, procs, tmp_path, layout):
+    """``agents``: one ``sma-agent run`` per set; ``hosts``: one ``sma-agent host`` per
+    machine running both of its sets (batched setpoints from the supervisor)."""
     port = free_port()
     hub_eps = [f"tcp/{hosts.hub_addr(k)}:{port}" for k in HOST_SETS]
     ids = [i for v in HOST_SETS.values() for i in v]
-    ff = write_fleet(tmp_path / "fleet.toml", FLEET, ids, hub_eps[:1])
+    host_of = {i: f"h{k}" for k, v in HOST_SETS.items() for i in v}
+    ff = write_fleet(tmp_path / "fleet.toml", FLEET, ids, hub_eps[:1], host_of=host_of)
     plan = write_plan(tmp_path / "plan.toml", len(ids))
     ns = hosts.exec_argv
     listen = [x for e in hub_eps for x in ("--listen", e)]
@@ -56,7 +60,11 @@ def test_two_agent_hosts_link_cut_and_rejoin(hosts, procs, tmp_path):
         wait(lambda r=r: "listening" in procs.log(r), 30, f"h{k} router up")
         obs[k] = procs.start(*ns(h, PY, HELPER, "observe", "--fleet", FLEET, "--connect", local),
                              name=f"h{k}-observer")  # fmt: skip
-        for i in sets:
+        if layout == "hosts":
+            sid_args = [x for i in sets for x in ("--set-id", str(i))]
+            procs.start(*ns(h, str(BIN / "sma-agent"), "host", "--name", f"h{k}", "--config",
+                            str(ff), *sid_args, "--connect", local), name=f"host{k}")  # fmt: skip
+        for i in sets if layout == "agents" else ():
             procs.start(*ns(h, str(BIN / "sma-agent"), "run", "--config", str(ff), "--set-id",
                             str(i), "--connect", local), name=f"agent{i}")  # fmt: skip
     hub_obs = procs.start(*ns(hosts.hub, PY, HELPER, "observe", "--fleet", FLEET, "--connect",
@@ -107,7 +115,9 @@ def test_two_agent_hosts_link_cut_and_rejoin(hosts, procs, tmp_path):
     hosts.link(1, up=True)
     wait(lambda: tracking(hub_obs, ids, since=t_up), 60, "h1's sets tracking again")
     rejoin_s = round(time.monotonic() - t_up, 2)
-    print(f"NETNS link cut: zero_v_s={zero_s} hub_token_lost_s={lost_s} rejoin_s={rejoin_s}")
+    print(
+        f"NETNS ({layout}) link cut: zero_v_s={zero_s} hub_token_lost_s={lost_s} rejoin_s={rejoin_s}"
+    )
     assert max(zero_s.values()) < 1.5, zero_s
     for p in procs.procs:
         assert "Traceback" not in procs.log(p), procs.log(p)[-1500:]
