@@ -184,8 +184,8 @@ class PlanRunner:
 
     def _publish(self, plan_t_s: float) -> None:
         pt = int(plan_t_s * 1e9)
-        for sid in self.set_ids:
-            self.client.send_setpoint(sid, float(self.setpoints_n[sid]), pt)
+        # one SetpointBatch per host when the client knows the fleet's hosts, else per set
+        self.client.send_setpoints({sid: float(self.setpoints_n[sid]) for sid in self.set_ids}, pt)
 
     def _try_arm(self, sids: list[int], now: float) -> None:
         for sid in sids:

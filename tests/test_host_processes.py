@@ -154,3 +154,77 @@ def test_host_batches_per_device_and_a_killed_host_leaves_0v(procs, zenoh_router
         # every channel of the dead host timed out to 0 V, each once
         assert counters["ao_timeouts"] == len(IDS), counters
         assert counters["ao_batches"] >= n_ao
+
+
+PLAN = """\
+name = "hosts"
+rate_hz = 10
+sets = 8
+initial_tension_n = 3.0
+[limits]
+tension_min_n = 0.5
+tension_max_n = 12.0
+slew_n_per_s = 5.0
+[[phase]]
+name = "uniform-3"
+kind = "uniform"
+duration_s = 40.0
+tension_n = 3.0
+"""
+
+
+def test_launcher_hosts_a_killed_host_is_its_lost_sets_and_comes_back(
+    procs, zenoh_router, tmp_path
+):
+    """Two hosts of 4 sets under the launcher, the plan runner (`sma-supervisor run`)
+    streaming batched setpoints: SIGKILL one host -> exactly its 4 sets are reported lost
+    (per-set liveliness tokens), the launcher restarts it and the runner re-arms all 4."""
+    from fleet_helpers import write_fleet
+
+    from supervisor.client import SupervisorClient
+    from supervisor.fleet_config import load_fleet
+    from supervisor.launcher import Launcher
+
+    ep = zenoh_router
+    ids = list(range(8))
+    host_of = {i: "hA" if i < 4 else "hB" for i in ids}
+    ff = write_fleet(tmp_path / "fleet.toml", "hostlaunch", ids, [ep], host_of=host_of)
+    fleet = load_fleet(ff)
+    plan = tmp_path / "plan.toml"
+    plan.write_text(PLAN)
+
+    def mode(obs, i):
+        st = obs.view.status(i)
+        return st.state.mode if st.state is not None and st.link == "live" else "-"
+
+    with SupervisorClient(
+        "hostlaunch", ids, fleet.zenoh.settings(), hold_token=False, announce_changes=False
+    ) as obs:
+        la = Launcher(fleet, tmp_path / "launch", connect=[ep], hosts=True)
+        assert sorted(la.procs) == ["hA", "hB"]
+        try:
+            la.start()
+            assert not obs.view.wait_live(ids, 120.0), "hosts not live"
+            run = procs.start("sma-supervisor", "run", str(plan), "--fleet", str(ff),
+                              "--no-live", "--json", name="run")  # fmt: skip
+            wait_for(lambda: all(mode(obs, i) == "active" for i in ids), 60, "all armed")
+            pid_b = la.proc_of(5).pid
+            t_kill = time.monotonic()
+            la.kill(5, signal.SIGKILL)
+            wait_for(lambda: {4, 5, 6, 7} <= set(obs.view.lost_sets()), 1.5,
+                     "the killed host's sets reported lost")  # fmt: skip
+            lost_s = time.monotonic() - t_kill
+            assert not set(obs.view.lost_sets()) & {0, 1, 2, 3}
+            assert all(mode(obs, i) == "active" for i in range(4))
+            wait_for(lambda: la.proc_of(5).pid not in (None, pid_b), 10, "the host restarted")
+            assert la.proc_of(5).restarts == 1 and la.proc_of(1).restarts == 0
+            wait_for(lambda: all(mode(obs, i) == "active" for i in (4, 5, 6, 7)), 60,
+                     "the restarted host's sets re-armed by the runner")  # fmt: skip
+            back_s = time.monotonic() - t_kill
+            print(f"HOST KILL: lost reported in {lost_s:.3f} s, re-armed in {back_s:.2f} s")
+            rc = run.wait(timeout=90)
+            out = procs.log(run)
+            res = json.loads(out.strip().splitlines()[-1])
+            assert rc == 0 and res["completed"], out[-2000:]
+        finally:
+            la.stop()
