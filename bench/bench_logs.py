@@ -28,25 +28,16 @@ import time
 from pathlib import Path
 
 from bench.common import Result
+from contract.net import loopback_endpoint
 
 BIN = Path(sys.executable).parent
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _router(ep: str):
-    import zenoh
+    from contract.session import open_router
 
-    from contract.session import ZenohSettings, make_config
-
-    return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
+    return open_router([ep])
 
 
 class _RouterCount:
@@ -61,9 +52,13 @@ class _RouterCount:
 
         import zenoh
 
+        from contract import wire
+
         self.count = 0
         self._stop = threading.Event()
-        self._sub = router.declare_subscriber("sma/demo/**", zenoh.handlers.FifoChannel(1 << 20))
+        self._sub = router.declare_subscriber(
+            wire.all_keys("demo"), zenoh.handlers.FifoChannel(1 << 20)
+        )
         self._h = self._sub.handler
         self._t = threading.Thread(target=self._run, name="router-count", daemon=True)
         self._t.start()
@@ -159,7 +154,7 @@ def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
 
     per_pub = n // publishers
     with tempfile.TemporaryDirectory() as d:
-        ep = f"tcp/127.0.0.1:{_port()}"
+        ep = loopback_endpoint()
         out = Path(d) / "tp.mcap"
         with _router(ep):
             rec = _start_recorder(ep, out, Path(d) / "rec.log")
@@ -207,7 +202,7 @@ def recorder_loss(duration_s: float) -> list[Result]:
     from logs.reader import summarize
 
     with tempfile.TemporaryDirectory() as d:
-        ep = f"tcp/127.0.0.1:{_port()}"
+        ep = loopback_endpoint()
         out = Path(d) / "loss.mcap"
         with _router(ep) as router:
             counter = _RouterCount(router)
@@ -275,7 +270,7 @@ def view_convert(hours: float) -> Result:
         out = Path(d) / "v.rrd"
         # warm the numba cache first (compilation is not conversion time)
         subprocess.run(
-            [sys.executable, "-c", "from logs import json_kernels as j; j.warm()"],
+            [sys.executable, "-c", "from logs import mcap_kernels as j; j.warm()"],
             cwd=REPO,
             check=True,
         )
