@@ -1,6 +1,7 @@
 """Republish a recording to zenoh with its original timing (log_time), scaled by a rate.
 
-Safety: the keys that drive hardware or agents (setpoint, cmd, daq/ao, daq/ai) are never
+Safety: the keys that drive hardware or agents (setpoint, cmd, daq/ao, daq/ai and their host
+batches) are never
 republished unless ``allow_commands`` is set, so replaying next to a live fleet cannot move an
 actuator. ``prefix`` replaces the leading ``sma/<fleet>`` of every key; when it is itself
 ``sma/<name>`` the messages' ``fleet`` fields are rewritten so the replayed traffic stays valid
@@ -17,7 +18,16 @@ from dataclasses import dataclass, field
 from contract import wire
 from logs.reader import RawMessage
 
-COMMAND_TOPICS = ("setpoint", "cmd", "daq/ao", "daq/ai")
+COMMAND_TOPICS = (
+    "setpoint",
+    "cmd",
+    "daq/ao",
+    "daq/ai",
+    # host batches (contract.messages.SetpointBatch, DaqAoBatch, DaqAiBatch) drive agents too
+    "host/setpoints",
+    "device/daq/ao",
+    "device/daq/ai",
+)
 
 
 @dataclass

@@ -228,3 +228,55 @@ def test_launcher_hosts_a_killed_host_is_its_lost_sets_and_comes_back(
             assert rc == 0 and res["completed"], out[-2000:]
         finally:
             la.stop()
+
+
+def test_batches_are_recorded_with_their_schema_and_never_replayed(procs, zenoh_router, tmp_path):
+    """The recorder stores SetpointBatch / DaqAoBatch / DaqAiBatch with their JSON Schemas;
+    replay treats them as command keys (not republished without --allow-commands)."""
+    import jsonschema
+
+    from logs.reader import iter_messages, summarize
+    from logs.replay import ReplayConfig, is_command_key, select
+
+    out = tmp_path / "b.mcap"
+    rec = procs.start("sma-logs", "record", "-o", str(out), "--fleet", "demo", "--connect",
+                      zenoh_router, "--no-models", name="rec")  # fmt: skip
+    wait_for(lambda: "recording" in procs.log(rec), 30, "recorder up")
+    msgs = {
+        wire.host_setpoints_key("demo", "Dev1"): wire.SetpointBatch(
+            fleet="demo", host="Dev1", seq=1, t_ns=1, set_ids=[0, 1], seqs=[5, 5],
+            tension_n=[3.0, 4.0],
+        ),
+        wire.device_ao_key("demo", "Dev1"): wire.DaqAoBatch(
+            fleet="demo", device="Dev1", seq=1, t_ns=1, set_ids=[0, 1], voltage_v=[1.0, 2.0]
+        ),
+        wire.device_ai_key("demo", "Dev1"): wire.DaqAiBatch(
+            fleet="demo", device="Dev1", seq=1, t_ns=1, set_ids=[0], gauge_v=[1.0],
+            true_tension_n=[2.0], true_temperature_c=[25.0], faults=[["x"]],
+        ),
+    }  # fmt: skip
+    with open_session([zenoh_router], mode="client") as s:
+        time.sleep(0.5)
+        for _ in range(5):
+            for k, m in msgs.items():
+                s.put(k, wire.encode(m))
+            time.sleep(0.05)
+    time.sleep(0.5)
+    assert procs.stop(rec, signal.SIGINT, timeout_s=20) == 0, procs.log(rec)
+    summ = summarize(out)
+    topics = (
+        {c.topic: c for c in summ.channels.values()}
+        if isinstance(summ.channels, dict)
+        else {c.topic: c for c in summ.channels}
+    )
+    assert set(msgs) <= set(topics), topics
+    got = list(iter_messages(out))
+    by_topic = {m.topic: m for m in got}
+    for k, m in msgs.items():
+        assert by_topic[k].msg_type == m.TYPE
+        decoded = wire.decode_for_key(k, by_topic[k].data)
+        assert decoded == m
+        jsonschema.validate(json.loads(by_topic[k].data), wire.json_schema(m.TYPE))
+        assert is_command_key(k)
+    kept, dropped = select(got, ReplayConfig())
+    assert not any(m.topic in msgs for m in kept) and dropped >= 15
