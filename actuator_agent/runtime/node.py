@@ -477,11 +477,13 @@ class AgentNode:
     def service(self, t_ns: int) -> None:
         """Apply queued inputs and the watchdog; called by the loop before each tick."""
         loop = self.loop
-        with self._lock:
-            sup_events = list(self._sup_events)
-            self._sup_events.clear()
-            cmds = list(self._cmds)
-            self._cmds.clear()
+        with self._lock:  # the common tick has nothing queued: no copies then
+            sup_events = list(self._sup_events) if self._sup_events else ()
+            if sup_events:
+                self._sup_events.clear()
+            cmds = list(self._cmds) if self._cmds else ()
+            if cmds:
+                self._cmds.clear()
             sp = self._sp
             new_sp = sp.tension_n if sp.fresh else None
             sp.fresh = False
@@ -514,7 +516,8 @@ class AgentNode:
             loop.setpoint_n = None
         for c in cmds:
             self._handle_command(c)
-        self._service_identify()
+        if self._experiment is not None or self._fit_thread is not None:
+            self._service_identify()
 
     def _timeout_ns(self) -> int:
         return int(self.cfg.watchdog.setpoint_timeout_s * 1e9)
