@@ -226,3 +226,55 @@ def test_views_keep_the_single_set_api(drv):
     assert drv.ao_values["Dev1/ao2"] == 4.0 and np.all(d.last_v[[1, 2]] == [3.0, 4.0])
     views[1].safe()
     assert drv.ao_values["Dev1/ao1"] == 0.0
+
+
+def test_a_second_process_on_a_device_is_refused_at_start(tmp_path):
+    """Real processes: a host holds Dev1; `sma-agent run` for another set on Dev1 exits at
+    start with a message naming the device and both sides' sets (before touching the driver)."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    from conftest import BIN
+
+    env = {**os.environ, "SMA_DAQ_LOCK_DIR": str(tmp_path)}
+    holder = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent(
+            """
+            import sys, time
+            from actuator_agent.daq.base import DaqConfig
+            from actuator_agent.daq.claim import claim_devices
+            from actuator_agent.runtime.config import AgentConfig
+            cfgs = []
+            for i in (0, 1):
+                c = AgentConfig(fleet="lab", set_id=i)
+                c.daq = DaqConfig(backend="nidaqmx", set_id=i, ao_channel=f"Dev1/ao{i}",
+                                  ai_channel=f"Dev1/ai{i}", calib_offset_v=0.0, calib_n_per_v=1.0)
+                c.validate()
+                cfgs.append(c)
+            claim = claim_devices(cfgs, who="host Dev1")
+            print("held", flush=True)
+            time.sleep(60)
+            """
+        )],
+        stdout=subprocess.PIPE, env=env, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        cfg = tmp_path / "agent.toml"
+        cfg.write_text(
+            'fleet = "lab"\nset_id = 2\n[daq]\nbackend = "nidaqmx"\nao_channel = "Dev1/ao2"\n'
+            'ai_channel = "Dev1/ai2"\ncalib_offset_v = 0.0\ncalib_n_per_v = 1.0\n'
+            '[zenoh]\nconnect = ["tcp/127.0.0.1:9"]\n'
+        )
+        r = subprocess.run(
+            [str(BIN / "sma-agent"), "run", "--config", str(cfg)],
+            capture_output=True, text=True, timeout=120, env=env,
+        )  # fmt: skip
+        assert r.returncode != 0
+        assert "device Dev1" in r.stderr and "host Dev1" in r.stderr, r.stderr
+        assert "[0, 1]" in r.stderr and "[2]" in r.stderr, r.stderr
+    finally:
+        holder.kill()
+        holder.wait(5)
