@@ -342,7 +342,8 @@ class Launcher:
                     self._spawn(ap)
         self._emit(
             "launch",
-            f"started {len(self.procs)} agents",
+            f"started {len(self.procs)} "
+            + (f"hosts ({len(self._slot_of)} sets)" if self.hosts else "agents"),
             pids={str(k): v for k, v in self.pids().items()},
         )
         if self._monitor is None:
