@@ -16,6 +16,8 @@ in this process), so it includes imports, warm-up, the DAQ backend and telemetry
   that grants rtprio runs: fleet file ``realtime = true``; the note says how many agents were
   refused it and so ran with normal scheduling). ``fleet_20x100hz_normal_missed_deadline_pct``: the same
   without ``--realtime`` (a host that grants no rtprio); ``SMA_BENCH_FLEET_NORMAL=0`` skips it.
+The fleet figures are named ``per_set_fleet_20x100hz_*`` (one agent process per set);
+``bench_hosts.py`` owns ``fleet_20x100hz_*`` (the same fleet in host processes).
 """
 
 from __future__ import annotations
@@ -261,9 +263,9 @@ def bench_fleet(
         else "normal scheduling"
     )
     return Result(
-        "fleet_20x100hz_missed_deadline_pct"
+        "per_set_fleet_20x100hz_missed_deadline_pct"
         if realtime
-        else "fleet_20x100hz_normal_missed_deadline_pct",
+        else "per_set_fleet_20x100hz_normal_missed_deadline_pct",
         100.0 * missed / max(ticks, 1),
         "%",
         target=0.1,

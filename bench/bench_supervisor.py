@@ -21,6 +21,8 @@ router``) or ``self`` (the supervisor publishes through the router session: one 
 run. The defaults measure what the fleet runs today.
 
 ``fleet_20x100hz_missed_deadline_pct`` is engineer 6's (bench_agent.py) when it exists.
+The figures are named ``per_set_setpoint_fanout_*``: one receiver process per set, the layout
+before host processes. ``bench_hosts.py`` owns ``setpoint_fanout_*`` (20 sets in hosts).
 """
 
 from __future__ import annotations
@@ -208,10 +210,19 @@ def fanout(
     )
     note_last = f"tick start -> the last of the {n_agents} receipts (the whole fan-out)"
     return [
-        Result("setpoint_fanout_p50_ms", float(np.percentile(pm, 50)), "ms", 1.0, "lower", note),
-        Result("setpoint_fanout_p99_ms", float(np.percentile(pm, 99)), "ms", None, "lower", note),
         Result(
-            "setpoint_fanout_last_of_20_p50_ms",
+            "per_set_setpoint_fanout_p50_ms", float(np.percentile(pm, 50)), "ms", 1.0, "lower", note
+        ),
+        Result(
+            "per_set_setpoint_fanout_p99_ms",
+            float(np.percentile(pm, 99)),
+            "ms",
+            None,
+            "lower",
+            note,
+        ),
+        Result(
+            "per_set_setpoint_fanout_last_of_20_p50_ms",
             float(np.percentile(lat, 50)),
             "ms",
             None,
@@ -219,16 +230,16 @@ def fanout(
             note_last,
         ),
         Result(
-            "setpoint_fanout_last_of_20_p99_ms",
+            "per_set_setpoint_fanout_last_of_20_p99_ms",
             float(np.percentile(lat, 99)),
             "ms",
             None,
             "lower",
             note_last,
         ),
-        Result("setpoint_fanout_lost_messages", float(lost), "msgs", 0.0, "lower", note),
+        Result("per_set_setpoint_fanout_lost_messages", float(lost), "msgs", 0.0, "lower", note),
         Result(
-            "setpoint_fanout_from_tick_p50_ms",
+            "per_set_setpoint_fanout_from_tick_p50_ms",
             float(np.percentile(from_tick, 50)),
             "ms",
             None,
@@ -236,7 +247,7 @@ def fanout(
             "tick start -> receipt per message (includes the wait behind the tick's earlier puts)",
         ),
         Result(
-            "setpoint_fanout_send_us_per_tick",
+            "per_set_setpoint_fanout_send_us_per_tick",
             float(np.median(send_us)),
             "us",
             None,
