@@ -209,7 +209,7 @@ def _supervise(
             except wire.WireError:
                 return
             with lock:
-                last[m.set_id] = (m.seq, m.missed_deadlines, m.mode)
+                last[m.set_id] = (m.seq, m.missed_deadlines, m.mode, tuple(m.faults))
 
         c.session.declare_subscriber(wire.all_state_keys(fl.fleet), on_state)
         run.start_hosts()
@@ -240,7 +240,7 @@ def _supervise(
                 with lock:
                     st = dict(last)
                 for i in ids:
-                    if st.get(i, (0, 0, ""))[2] != "active":
+                    if st.get(i, (0, 0, "", ()))[2] != "active":
                         c.command(i, "arm")
                 next_arm = now + 1.0
             nxt += period
@@ -251,6 +251,14 @@ def _supervise(
         if before_stop is not None:
             before_stop(out)
     return out
+
+
+def _faults_note(out: dict) -> str:
+    """The most common reading/controller faults in the sets' last State (why not active)."""
+    from collections import Counter
+
+    c = Counter(f for v in out["snap1"].values() for f in v[3])
+    return f"; last-State faults {dict(c.most_common(3))}" if c else ""
 
 
 def _missed_pct(out: dict, state_every: int) -> tuple[float, int, int, float]:
@@ -359,7 +367,8 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
             note=f"{missed} of {ticks} ticks, {window_s:g} s window; 5 hosts x 4 sets "
             f"(zenoh-sim) + sma-sim fleet + router + recorder; {active}/20 active at the end; "
             + (f"{fifo}/5 hosts SCHED_FIFO" if realtime else "normal scheduling")
-            + _steal(out),
+            + _steal(out)
+            + _faults_note(out),
         )
     ]
     if not realtime:
@@ -426,7 +435,8 @@ def bench_fleet100(window_s: float = WINDOW_S) -> Result:
         target=0.1,
         note=f"{missed} of {ticks} ticks, {window_s:g} s; 100 sets in 5 hosts (zenoh-sim) + "
         f"sma-sim fleet (membrane off) + router, State 10 Hz, {active}/100 active at the end"
-        + _steal(out),
+        + _steal(out)
+        + _faults_note(out),
     )
 
 

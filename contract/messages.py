@@ -23,7 +23,7 @@ from typing import Annotated, Any, ClassVar, Literal
 import msgspec
 from msgspec import Meta
 
-from contract.keys import FLEET_RE, MAX_SET_ID
+from contract.keys import FLEET_RE, MAX_SET_ID, SUPERVISOR_ID_RE
 
 SCHEMA_MAJOR = 1
 
@@ -42,13 +42,15 @@ SetId = Annotated[int, Meta(ge=0, le=MAX_SET_ID)]
 Count = Annotated[int, Meta(ge=0, le=I64_MAX)]  # sequence numbers, counters
 TimeNs = Annotated[int, Meta(ge=0, le=I64_MAX)]  # integer nanoseconds since the epoch
 Mode = Literal["unconfigured", "inactive", "active", "identifying", "safe", "fault"]
-CommandName = Literal["arm", "disarm", "estop", "reset", "identify", "configure"]
+CommandName = Literal["arm", "disarm", "estop", "reset", "identify", "configure", "apply_model"]
 EventKind = Literal["lifecycle", "rejected", "fault", "ack", "nack", "info", "lost", "found"]
 Level = Literal["debug", "info", "warning", "error"]
 Text = Annotated[str, Meta(max_length=2000)]
 _MAX_ITEM_LEN = 200  # the longest string in a list (fault names)
 Faults = Annotated[tuple[Annotated[str, Meta(max_length=_MAX_ITEM_LEN)], ...], Meta(max_length=32)]
 Args = Annotated[dict[str, Any], Meta(max_length=64)]
+# the supervisor session that sent a setpoint or command (its token carries the same id)
+SupervisorId = Annotated[str, Meta(pattern=SUPERVISOR_ID_RE.pattern, max_length=32)]
 
 
 def _num(lo: float, hi: float) -> Any:
@@ -137,6 +139,7 @@ class Setpoint(Message, tag=_tag("setpoint")):
     t_ns: TimeNs
     tension_n: Tension
     plan_t_ns: TimeNs = 0
+    supervisor_id: SupervisorId = ""
 
 
 class Command(Message, tag=_tag("command")):
@@ -149,6 +152,7 @@ class Command(Message, tag=_tag("command")):
     t_ns: TimeNs
     cmd: CommandName
     args: Args = {}
+    supervisor_id: SupervisorId = ""
 
 
 class State(Message, tag=_tag("state")):
@@ -324,10 +328,41 @@ class SetpointBatch(Message, tag=_tag("setpoint_batch")):
     seqs: _per_channel(Count)
     tension_n: _per_channel(Tension)
     plan_t_ns: TimeNs = 0
+    supervisor_id: SupervisorId = ""  # the session that sent it (as on Setpoint)
 
     def __post_init__(self) -> None:
         _tuples(self, ("set_ids", "seqs", "tension_n"))
         _same_length(self, "seqs", "tension_n")
+
+
+class MembraneSense(Message, tag=_tag("membrane_sense")):
+    """Simulated (or real) membrane sensor -> supervisor: only what the sensor measures.
+
+    ``points_m``: per rosette ``[x, y]`` (m from the film centre), flattened;
+    ``strains_microstrain``: per rosette the elastic strain ``[exx, eyy, gxy]`` (engineering
+    shear), flattened; ``wrinkle_grid``: wrinkled area fraction per cell, row = y,
+    ``grid_n`` x ``grid_n``; ``t_ns``: the sample time. No stress field, no disturbance.
+    """
+
+    TYPE: ClassVar[str] = "membrane_sense"
+    fleet: Fleet
+    seq: Count
+    t_ns: TimeNs
+    points_m: _floats(2 * 256)
+    strains_microstrain: _floats(3 * 256)
+    grid_n: Annotated[int, Meta(ge=0, le=64)] = 0
+    wrinkle_grid: _floats(64 * 64) = ()
+    side_m: _num(1e-3, 100.0) = 0.5
+
+    def __post_init__(self) -> None:
+        _tuples(self, ("points_m", "strains_microstrain", "wrinkle_grid"))
+        n = len(self.points_m) // 2
+        if n == 0 or len(self.points_m) != 2 * n or len(self.strains_microstrain) != 3 * n:
+            raise ValueError("points_m / strains_microstrain lengths disagree")
+        if len(self.wrinkle_grid) != self.grid_n * self.grid_n:
+            raise ValueError("wrinkle_grid is not grid_n x grid_n")
+        if any(not 0.0 <= w <= 1.0 for w in self.wrinkle_grid):
+            raise ValueError("wrinkle_grid fractions must lie in [0, 1]")
 
 
 MESSAGE_TYPES: dict[str, type[Message]] = {
@@ -344,6 +379,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
         DaqAoBatch,
         DaqAiBatch,
         SetpointBatch,
+        MembraneSense,
     )
 }
 

@@ -68,6 +68,15 @@ VALID: dict[str, wire.Message] = {
     "setpoint_batch": wire.SetpointBatch(
         fleet=FLEET, host="Dev1", seq=1, t_ns=1, set_ids=[3], seqs=[7], tension_n=[5.0]
     ),
+    "membrane_sense": wire.MembraneSense(
+        fleet=FLEET,
+        seq=1,
+        t_ns=1,
+        points_m=[0.0, 0.1],
+        strains_microstrain=[600.0, 610.0, 1.0],
+        grid_n=1,
+        wrinkle_grid=[0.0],
+    ),
 }
 assert set(VALID) == set(wire.MESSAGE_TYPES)
 

@@ -147,7 +147,7 @@ class Host:
             if node is None:
                 self.batches_rejected += 1
                 continue
-            node.accept_setpoint(t, seq)
+            node.accept_setpoint(t, seq, msg.supervisor_id)
         self.batch_trace.append((msg.seq, msg.t_ns, time.time_ns()))
 
     # ------------------------------------------------------------------ the cycle
