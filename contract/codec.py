@@ -229,6 +229,10 @@ def decode_for_key(key: str, payload: bytes | bytearray | memoryview | str) -> M
     fl = getattr(msg, "fleet", None)
     if fl is not None and fl != info.fleet:
         raise WireError(info.msg_type, f"fleet {fl!r} does not match key {key!r}")
+    if info.name is not None:
+        nm = getattr(msg, "device", None) or getattr(msg, "host", None)
+        if nm != info.name:
+            raise WireError(info.msg_type, f"device/host {nm!r} does not match key {key!r}")
     return msg
 
 
