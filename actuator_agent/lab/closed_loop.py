@@ -53,7 +53,9 @@ def run_closed_loop(
     Sample k: read at t_k = k * period, command held over [t_k, t_k + period). Returns arrays
     ``t_s, setpoint_n, tension_n`` (measured), ``true_tension_n, voltage_v`` and, with
     ``record``, ``u_ff_v, u_fb_v, temperature_c`` (true wire), ``temperature_est_c``
-    (observer) and ``faults`` (count of ticks with any controller fault).
+    (observer), ``fault_ticks`` (count of ticks with any controller fault) and, apart,
+    ``derate_ticks`` (thermal derate), ``singular_ticks`` (ff_singular) and ``cut_ticks``
+    (the stage's over-temperature cut to 0 V).
     """
     dt = controller.period_s
     sp = np.ascontiguousarray(setpoint_n, dtype=np.float64)
@@ -70,6 +72,9 @@ def run_closed_loop(
         temp = np.empty(n)
         test = np.empty(n)
     n_fault = 0
+    n_derate = 0
+    n_singular = 0
+    n_over = 0
     upd = controller.update
     adv = plant.advance
     read = plant.measured_tension_n
@@ -89,6 +94,12 @@ def run_closed_loop(
             test[k] = out.temperature_c
             if out.faults:
                 n_fault += 1
+                if "thermal_derate" in out.faults:
+                    n_derate += 1
+                if "ff_singular" in out.faults:
+                    n_singular += 1
+                if "over_temperature" in out.faults:
+                    n_over += 1
     res = {
         "t_s": np.arange(n) * dt,
         "setpoint_n": sp,
@@ -103,6 +114,9 @@ def run_closed_loop(
             temperature_c=temp,
             temperature_est_c=test,
             fault_ticks=np.array(n_fault),
+            derate_ticks=np.array(n_derate),
+            singular_ticks=np.array(n_singular),
+            cut_ticks=np.array(n_over),
         )
     return res
 

@@ -65,6 +65,7 @@ as FF, ungated, with these gains gives only 0.0084-0.018 N at 1/50 Hz (PI-P3: 0.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -191,12 +192,16 @@ class ExperimentResult:
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The ``sma-agent compare --json`` object (exactly these four keys)."""
+        """The ``sma-agent compare --json`` object: the table, the span, the gains, the
+        per-row safety figures (``rows``, see :class:`RowStats`) and, when the set cannot
+        be tracked, ``trackable`` false with the reason."""
         return {
             "rms_n": self.rms_n,
             "nrmse": self.nrmse,
             "tension_span_n": self.tension_span_n,
             "gains": self.gains,
+            "rows": self.extra.get("rows", {}),
+            "trackable": self.extra.get("trackable", {"ok": True, "reason": ""}),
         }
 
     def report(self) -> dict[str, Any]:
@@ -218,6 +223,53 @@ class ExperimentResult:
         return 1.0 - self.rms_n[with_ff][col] / self.rms_n[without][col]
 
 
+@dataclass
+class RowStats:
+    """Safety figures of one controller row over every run it makes (sines, step, holds):
+    the peak command, the true wire's peak, the observer's error against the true wire,
+    the samples with the true wire above the plant's damage limit, and the ticks the
+    output stage derated, cut to 0 V, or the feedforward inverse was singular (counted
+    apart, not mixed)."""
+
+    max_command_v: float = 0.0
+    max_wire_temperature_c: float = -math.inf
+    _err_sq: float = 0.0
+    _n: int = 0
+    observer_error_c_max: float = 0.0
+    over_temperature_samples: int = 0
+    derate_ticks: int = 0
+    cut_ticks: int = 0
+    ff_singular_ticks: int = 0
+
+    def add(self, r: dict[str, np.ndarray], damage_c: float) -> None:
+        """Fold in one closed-loop run (``run_closed_loop`` with ``record``)."""
+        self.max_command_v = max(self.max_command_v, float(np.max(r["voltage_v"])))
+        tw = r["temperature_c"]
+        self.max_wire_temperature_c = max(self.max_wire_temperature_c, float(np.max(tw)))
+        e = r["temperature_est_c"] - tw
+        e = e[np.isfinite(e)]
+        if e.size:
+            self._err_sq += float(np.sum(e * e))
+            self._n += int(e.size)
+            self.observer_error_c_max = max(self.observer_error_c_max, float(np.max(np.abs(e))))
+        self.over_temperature_samples += int(np.count_nonzero(tw > damage_c))
+        self.derate_ticks += int(r["derate_ticks"])
+        self.cut_ticks += int(r["cut_ticks"])
+        self.ff_singular_ticks += int(r["singular_ticks"])
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {
+            "max_command_v": self.max_command_v,
+            "max_wire_temperature_c": self.max_wire_temperature_c,
+            "observer_error_c_rms": math.sqrt(self._err_sq / self._n) if self._n else math.nan,
+            "observer_error_c_max": self.observer_error_c_max,
+            "over_temperature_samples": self.over_temperature_samples,
+            "derate_ticks": self.derate_ticks,
+            "cut_ticks": self.cut_ticks,
+            "ff_singular_ticks": self.ff_singular_ticks,
+        }
+
+
 def identification_run(cfg: ExperimentConfig) -> Any:
     """The open-loop identification record at 1/15 Hz (a ``records.Record``)."""
     from actuator_agent.model.records import Record
@@ -228,8 +280,13 @@ def identification_run(cfg: ExperimentConfig) -> Any:
         1.0 / 15.0, t, decay_s=cfg.ident_decay_s, amplitude_v=half, offset_v=half
     )
     r = run_openloop(u, cfg.period_s, params=cfg.plant, seed=cfg.seed + 101)
+    # the true wire temperature rides along for the report (identification never reads it)
     return Record.from_arrays(
-        r["t_s"], r["voltage_v"], r["tension_n"], source="sim openloop 1/15 Hz decaying sine"
+        r["t_s"],
+        r["voltage_v"],
+        r["tension_n"],
+        temperature_c=r["temperature_c"],
+        source="sim openloop 1/15 Hz decaying sine",
     )
 
 
@@ -315,6 +372,8 @@ def run_experiment(
         model, model_info = identify_model(cfg, record)
     else:
         model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
+    if record.temperature_c is not None:
+        model_info["max_wire_temperature_c"] = float(np.max(record.temperature_c))
     timings["identify"] = time.perf_counter() - t0
     say("identify", 1, 1)
 
@@ -365,7 +424,9 @@ def run_experiment(
         "hold_rms_n": {},
         "ff_gate": cfg.ff_gate,
         "gates": {},
+        "rows": {},
     }
+    damage_c = float(cfg.plant.damage_temperature_c)
     span = hi - lo
     jobs: list[tuple[str, str | None]] = [(row, None) for row in cfg.controllers]
     ff_rows = [r for r in cfg.controllers if r.startswith("ff+")]
@@ -379,8 +440,10 @@ def run_experiment(
         rms_row: dict[str, float] = {}
         chatter: dict[str, float] = {}
         tmax = 0.0
+        stats = RowStats()
         for col, (ref, skip) in refs.items():
             r = run_closed_loop(ctl, plant, ref)
+            stats.add(r, damage_c)
             e_true = (r["true_tension_n"] - ref)[skip:]
             rms_row[col] = rms(e_true)
             v = r["voltage_v"]
@@ -405,11 +468,13 @@ def run_experiment(
             for lv in HOLD_LEVELS:
                 ref = np.full(n_hold, lo + lv * span)
                 r = run_closed_loop(ctl, plant, ref)
+                stats.add(r, damage_c)
                 std_u[f"{lv:g}"] = float(np.std(r["voltage_v"][-n_win:]))
                 rms_h[f"{lv:g}"] = rms((r["true_tension_n"] - ref)[-n_win:])
             extra["hold_std_u_v"][name] = std_u
             extra["hold_rms_n"][name] = rms_h
         extra["max_temperature_c"][name] = tmax
+        extra["rows"][name] = stats.to_dict()
         if gate is None:
             rms_true[row] = rms_row
             nrmse[row] = {c: v / span for c, v in rms_row.items()}
