@@ -4,9 +4,18 @@
 
 with C = rho c pi d^2 L / 4 (J/K), G = h pi d L (W/K), R_w the wire resistance and k_conv the
 voltage-to-current converter gain (1 / 11 ohm). For a voltage held over dt the solution is
-exact (first-order exponential), so the estimate is step-size independent. Latent heat is
-ignored on purpose: it absorbs energy while heating, so the estimate over-predicts the
-temperature on the way up, the direction that matters for protection.
+exact (first-order exponential), so the estimate is step-size independent. Two optional terms make it the set's own model (``sma.model/2`` files carry them, identified
+by ``actuator_agent.model.thermal_identify``):
+
+* radiation, ``emissivity * sigma_SB * A (T^4 - T_amb^4)``, folded into the conductance as
+  its secant ``eps sigma A (T^2 + Ta^2)(T + Ta)`` (kelvin) at the tick's start temperature; in
+  vacuum it is the only loss;
+* latent heat (``latent_heat_j_kg`` > 0): a martensite fraction with linear kinetics between
+  the (stress-shifted) transformation temperatures, solved implicitly each tick like the
+  simulator's ``T = T* + lambda (xi_new - xi)``. Without it the estimate over-predicts on the
+  way up (the direction that matters for protection) and under-predicts on the way down.
+
+With both off (the defaults) it is the plain linear model above.
 
 The observer exposes :meth:`max_voltage_v`, the highest voltage that keeps the predicted
 temperature at the end of a short horizon at or below the damage limit. The output stage
@@ -16,8 +25,22 @@ uses it to derate the command before the wire overheats.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
+
+SIGMA_SB = 5.670374419e-8  # Stefan-Boltzmann, W/(m2 K4)
+KELVIN = 273.15
+#: fields that may be zero or negative (every other field must be > 0)
+_SIGNED = {
+    "ambient_c",
+    "emissivity",
+    "latent_heat_j_kg",
+    "austenite_start_c",
+    "austenite_finish_c",
+    "martensite_start_c",
+    "martensite_finish_c",
+    "stress_shift_c",
+}
 
 
 @dataclass(frozen=True)
@@ -32,14 +55,33 @@ class ObserverParams:
     resistance_ohm_per_m: float = 29.0
     converter_a_per_v: float = 1.0 / 11.0
     ambient_c: float = 20.0
+    emissivity: float = 0.0
+    latent_heat_j_kg: float = 0.0
+    austenite_start_c: float = 70.0
+    austenite_finish_c: float = 80.0
+    martensite_start_c: float = 70.0
+    martensite_finish_c: float = 60.0
+    stress_shift_c: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"ObserverParams.{f.name}: must be a finite number, got {v!r}")
-            if f.name != "ambient_c" and v <= 0:
+            if f.name not in _SIGNED and v <= 0:
                 raise ValueError(f"ObserverParams.{f.name}: must be > 0, got {v!r}")
+        if not 0.0 <= self.emissivity <= 1.0:
+            raise ValueError(f"ObserverParams.emissivity: must be in [0, 1], got {self.emissivity}")
+        if self.latent_heat_j_kg < 0.0:
+            raise ValueError("ObserverParams.latent_heat_j_kg: must be >= 0")
+        if not (
+            self.martensite_finish_c < self.martensite_start_c
+            and self.austenite_start_c < self.austenite_finish_c
+        ):
+            raise ValueError(
+                "ObserverParams: need martensite_finish_c < martensite_start_c and "
+                "austenite_start_c < austenite_finish_c"
+            )
 
     @property
     def capacitance_j_per_k(self) -> float:
@@ -55,13 +97,59 @@ class ObserverParams:
         return self.resistance_ohm_per_m * self.wire_length_m
 
     @property
+    def surface_m2(self) -> float:
+        return math.pi * self.wire_diameter_m * self.wire_length_m
+
+    @property
+    def radiation_w_per_k4(self) -> float:
+        """``eps sigma A``: radiated power = this * (T^4 - T_amb^4) in kelvin."""
+        return self.emissivity * SIGMA_SB * self.surface_m2
+
+    def loss_conductance_w_per_k(self, temperature_c: float) -> float:
+        """Convection plus the secant radiation conductance at ``temperature_c``."""
+        g = self.conductance_w_per_k
+        if self.emissivity > 0.0:
+            t = max(temperature_c, -KELVIN) + KELVIN
+            ta = self.ambient_c + KELVIN
+            g += self.radiation_w_per_k4 * (t * t + ta * ta) * (t + ta)
+        return g
+
+    @property
     def time_constant_s(self) -> float:
-        return self.capacitance_j_per_k / self.conductance_w_per_k
+        """C / G at 100 C (convection plus radiation)."""
+        return self.capacitance_j_per_k / self.loss_conductance_w_per_k(100.0)
+
+    def with_margin(self, loss_factor: float, ambient_add_c: float) -> ObserverParams:
+        """A copy that over-predicts: loss conductances times ``loss_factor`` (< 1) and the
+        ambient raised by ``ambient_add_c`` (the protection's conservative margin)."""
+        return replace(
+            self,
+            convection_w_m2_k=max(self.convection_w_m2_k * loss_factor, 1e-9),
+            emissivity=self.emissivity * loss_factor,
+            ambient_c=self.ambient_c + ambient_add_c,
+        )
 
     def steady_temperature_c(self, voltage_v: float) -> float:
-        """Temperature the wire settles at when ``voltage_v`` is held."""
+        """Temperature the wire settles at when ``voltage_v`` is held (radiation included)."""
         i = self.converter_a_per_v * voltage_v
-        return self.ambient_c + self.resistance_ohm * i * i / self.conductance_w_per_k
+        p = self.resistance_ohm * i * i
+        t = self.ambient_c + p / self.conductance_w_per_k if self.emissivity == 0.0 else 0.0
+        if self.emissivity > 0.0:  # fixed point on the secant conductance (monotone)
+            t = self.ambient_c
+            for _ in range(200):
+                t_new = self.ambient_c + p / self.loss_conductance_w_per_k(t)
+                if abs(t_new - t) < 1e-9:
+                    break
+                t = 0.5 * (t + t_new)
+        return t
+
+    def steady_voltage_v(self, temperature_c: float) -> float:
+        """The held voltage whose steady state is ``temperature_c`` (0 at or below ambient)."""
+        dt = temperature_c - self.ambient_c
+        if not dt > 0.0:
+            return 0.0
+        p = self.loss_conductance_w_per_k(temperature_c) * dt
+        return math.sqrt(p / self.resistance_ohm) / self.converter_a_per_v
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
@@ -74,6 +162,14 @@ class ObserverParams:
         if unknown:
             raise ValueError(f"ObserverParams: unknown key(s) {unknown}; known: {sorted(known)}")
         return cls(**{k: float(v) for k, v in d.items()})
+
+    @classmethod
+    def conservative(cls) -> ObserverParams:
+        """The stated model for a set without an identified thermal model: a bare wire in
+        vacuum (radiation only, emissivity 0.1, a third below oxidised NiTi's 0.3) at 45 C
+        ambient. It over-predicts in every environment from vacuum to forced air, so it
+        protects any set, and derates sets in air hard (re-identify them)."""
+        return cls(convection_w_m2_k=1e-6, emissivity=0.1, ambient_c=45.0)
 
     @classmethod
     def from_thermal(cls, thermal: Any, base: ObserverParams | None = None) -> ObserverParams:
@@ -119,15 +215,24 @@ class WireTemperatureObserver:
 
     __slots__ = (
         "_c",
+        "_da",
+        "_dm",
         "_decay_h",
         "_g",
+        "_heating",
         "_kr",
+        "_lam",
         "_last_decay",
         "_last_dt",
+        "_rad",
+        "_ta_k",
+        "_xa",
+        "_xm",
         "horizon_s",
         "limit_c",
         "params",
         "temperature_c",
+        "xi",
     )
 
     def __init__(self, params: ObserverParams, limit_c: float, horizon_s: float = 0.5) -> None:
@@ -148,12 +253,25 @@ class WireTemperatureObserver:
         self._decay_h = math.exp(-self.horizon_s * self._g / self._c)
         self._last_dt = -1.0
         self._last_decay = 1.0
+        self._rad = params.radiation_w_per_k4
+        self._ta_k = params.ambient_c + KELVIN
+        self._lam = params.latent_heat_j_kg / params.specific_heat_j_kg_k
+        sh = params.stress_shift_c
+        self._xa = params.austenite_finish_c + sh  # xi = 0 above this (heating)
+        self._da = params.austenite_finish_c - params.austenite_start_c
+        self._xm = params.martensite_start_c + sh  # xi starts rising below this (cooling)
+        self._dm = params.martensite_start_c - params.martensite_finish_c
+        self._heating = True
+        self.xi = 1.0
         self.temperature_c = params.ambient_c
+        self.reset()
 
     def reset(self, temperature_c: float | None = None) -> None:
-        """Back to ambient (or a known temperature)."""
+        """Back to ambient (or a known temperature); the martensite fraction follows it."""
         t = self.params.ambient_c if temperature_c is None else float(temperature_c)
         self.temperature_c = t if math.isfinite(t) else self.params.ambient_c
+        self.xi = min(1.0, max(0.0, (self._xm - self.temperature_c) / self._dm))
+        self._heating = False
 
     def update(self, voltage_v: float, dt_s: float) -> float:
         """Advance over ``dt_s`` with ``voltage_v`` held; returns the new estimate (C)."""
@@ -161,12 +279,40 @@ class WireTemperatureObserver:
             return self.temperature_c
         if not math.isfinite(voltage_v):
             voltage_v = 0.0
-        if dt_s != self._last_dt:
-            self._last_dt = dt_s
-            self._last_decay = math.exp(-dt_s * self._g / self._c)
-        t_inf = self.params.ambient_c + self._kr * voltage_v * voltage_v / self._g
-        self.temperature_c = t_inf + (self.temperature_c - t_inf) * self._last_decay
-        return self.temperature_c
+        t0 = self.temperature_c
+        g = self._g
+        if self._rad > 0.0:
+            tk = t0 + KELVIN if t0 > -KELVIN else 0.0
+            ta = self._ta_k
+            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+            decay = math.exp(-dt_s * g / self._c)
+        else:
+            if dt_s != self._last_dt:
+                self._last_dt = dt_s
+                self._last_decay = math.exp(-dt_s * g / self._c)
+            decay = self._last_decay
+        t_inf = self.params.ambient_c + self._kr * voltage_v * voltage_v / g
+        t_star = t_inf + (t0 - t_inf) * decay
+        if self._lam > 0.0:
+            t_star = self._latent(t0, t_star)
+        self.temperature_c = t_star
+        return t_star
+
+    def _latent(self, t0: float, t_star: float) -> float:
+        """Martensite fraction by linear kinetics, solved implicitly with the latent heat:
+        heating ``xi = (A_f' - T)/dA`` with ``T = T* + lam (xi_new - xi)``; cooling likewise
+        with M_s'. ``xi`` only falls while heating and only rises while cooling."""
+        xi, lam = self.xi, self._lam
+        if t_star > t0:
+            x = (self._xa - t_star + lam * xi) / (self._da + lam)
+            x = 0.0 if x < 0.0 else (xi if x > xi else x)
+        elif t_star < t0:
+            x = (self._xm - t_star + lam * xi) / (self._dm + lam)
+            x = 1.0 if x > 1.0 else (xi if x < xi else x)
+        else:
+            return t_star
+        self.xi = x
+        return t_star + lam * (x - xi)
 
     def max_voltage_v(self) -> float:
         """Highest held voltage whose predicted temperature after ``horizon_s`` is <= limit.
@@ -175,9 +321,16 @@ class WireTemperatureObserver:
         the horizon (the wire is already too hot): the caller must cut the current.
         """
         e = self._decay_h
+        g = self._g
+        if self._rad > 0.0:  # the secant conductance at the current estimate: it only grows
+            tk = self.temperature_c + KELVIN if self.temperature_c > -KELVIN else 0.0
+            ta = self._ta_k
+            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+            e = math.exp(-self.horizon_s * g / self._c)
         # T(h) = T_inf + (T - T_inf) e  <=  limit   <=>   T_inf <= (limit - T e) / (1 - e)
+        # (latent heat ignored here: it only slows the heating, so this stays conservative)
         t_inf_max = (self.limit_c - self.temperature_c * e) / (1.0 - e)
-        p_max = self._g * (t_inf_max - self.params.ambient_c)
+        p_max = g * (t_inf_max - self.params.ambient_c)
         if p_max <= 0.0:
             return 0.0
         return math.sqrt(p_max / self._kr)
