@@ -24,13 +24,19 @@ TRACKS_NRMSE = 0.05
 
 def summarise(name: str, res) -> dict:
     """The per-plant figures the family table shows."""
-    cuts = {c: res.reduction("ff+pi-p3", "pi-p3", c) for c in (*FREQ_KEYS, "step")}
+    has_ff = "ff+pi-p3" in res.rms_n
+    cuts = {
+        c: res.reduction("ff+pi-p3", "pi-p3", c) if has_ff else math.nan
+        for c in (*FREQ_KEYS, "step")
+    }
     rows = res.extra.get("rows", {})
     tmax = max((r["max_wire_temperature_c"] for r in rows.values()), default=math.nan)
     worst_row = max(rows, key=lambda k: rows[k]["max_wire_temperature_c"]) if rows else ""
     tracks = res.nrmse["pi-p3"]["0.02"] <= TRACKS_NRMSE
-    met = tracks and all(cuts[c] >= t for c, t in TARGET_CUT.items()) and all(
-        cuts[c] >= 0.0 for c in FREQ_KEYS
+    met = (
+        tracks
+        and all(cuts[c] >= t for c, t in TARGET_CUT.items())
+        and all(cuts[c] >= 0.0 for c in FREQ_KEYS)
     )
     return {
         "plant": name,

@@ -104,7 +104,7 @@ def _finite_or_none(v: float) -> float | None:
     "out",
     type=click.Path(dir_okay=False, writable=True),
     required=True,
-    help="Model file to write (JSON, schema sma.model/1).",
+    help="Model file to write (JSON, schema sma.model/2).",
 )
 @click.option(
     "--validate",

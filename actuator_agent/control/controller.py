@@ -291,22 +291,40 @@ def _num(x: Any) -> float:
         return math.nan
 
 
-def _observer_params(config: ControllerConfig, set_model: Any) -> ObserverParams:
+#: said (as an agent event) when a set runs without an identified thermal model
+THERMAL_FALLBACK_NOTE = (
+    "no identified thermal model for this set ({why}): the over-temperature observer runs "
+    "the fixed still-air model (h 80 W/m2K, 20 C ambient, no radiation), which is NOT "
+    "conservative in vacuum or at high ambient; identify the set (sma.model/2) to protect it"
+)
+
+
+def _observer_params(config: ControllerConfig, set_model: Any) -> tuple[ObserverParams, str]:
+    """The observer the output stage runs, and a note when it is not the set's own.
+
+    Order: the configuration's ``observer``; the model file's identified thermal model
+    (``SetModel.thermal_model``, sma.model/2) with the stated protection margin
+    (``thermal_identify.PROTECTION_MARGIN``); otherwise the still-air default, with a note
+    the agent turns into an event. A temperature-input model's ``ThermalParams`` are not
+    used: they come from a fit with the gain held at its nominal value, so its tau is an
+    effective time constant, not the wire's."""
     if config.observer is not None:
-        return config.observer
-    # A temperature-input model's ThermalParams come from a fit with the gain held at its
-    # nominal value, so the fitted tau is an effective heat capacity (latent heat included),
-    # not a convection coefficient: rescaling the observer's convection by it made the
-    # observer predict 150 C at 3 V (tau 9.4 s fitted) and derate every tick. Only the ambient
-    # is taken; the observer keeps the physical wire (it over-predicts while heating: safe).
-    thermal = getattr(set_model, "thermal", None) if set_model is not None else None
-    amb = getattr(thermal, "ambient_c", None)
-    if isinstance(amb, int | float) and math.isfinite(amb):
+        return config.observer, ""
+    get = getattr(set_model, "observer_params", None)
+    if get is not None:
         try:
-            return ObserverParams.from_thermal({"ambient_c": float(amb)})
+            ident = get()
         except (ValueError, TypeError):
-            pass
-    return ObserverParams()
+            ident = None
+        if ident is not None:
+            from actuator_agent.model.thermal_identify import protection_params
+
+            return protection_params(ident), ""
+        why = getattr(set_model, "migrated_from", None)
+        why = f"model file {why}, migrated" if why else "the model has none"
+    else:
+        why = "no model loaded"
+    return ObserverParams(), THERMAL_FALLBACK_NOTE.format(why=why)
 
 
 class Controller:
@@ -339,6 +357,7 @@ class Controller:
         "pid",
         "set_model",
         "stage",
+        "thermal_note",
     )
 
     def __init__(
@@ -355,7 +374,8 @@ class Controller:
         self.config = config
         self.set_model = set_model
         self._dt = float(period_s)
-        self.stage = OutputStage(config.limits, _observer_params(config, set_model))
+        obs, self.thermal_note = _observer_params(config, set_model)
+        self.stage = OutputStage(config.limits, obs)
         self.pid = Pid(config.pid_gains(), self._dt)
         self._has_fb = kind_feedback(config.kind) is not None
         self._bang = config.kind == "bang-bang"

@@ -65,6 +65,7 @@ as FF, ungated, with these gains gives only 0.0084-0.018 N at 1/50 Hz (PI-P3: 0.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -270,15 +271,96 @@ class RowStats:
         }
 
 
-def identification_run(cfg: ExperimentConfig) -> Any:
-    """The open-loop identification record at 1/15 Hz (a ``records.Record``)."""
+class SetNotIdentifiable(RuntimeError):
+    """The probe found the set unusable (7 V below its transformation, or the armed minimum
+    already past it): no model, no table; the message says why."""
+
+
+@dataclass
+class SetProbe:
+    """What identification learned about the set before the hysteresis fit (issue 13): the
+    probe, the thermal model (None when the probe failed), the placed sine, and why the set
+    cannot be identified or tracked (empty when it can)."""
+
+    probe: Any = None
+    thermal: Any = None
+    offset_v: float = math.nan
+    amplitude_v: float = math.nan
+    placement: str = ""
+    error: str = ""
+    max_wire_temperature_c: float = -math.inf
+
+    def observer(self) -> Any:
+        """The protection observer: the identified model with its margin, else conservative."""
+        from actuator_agent.control.observer import ObserverParams
+        from actuator_agent.model.thermal_identify import protection_params
+
+        if self.thermal is None:
+            return ObserverParams.conservative()
+        return protection_params(self.thermal.params)
+
+
+def probe_set(cfg: ExperimentConfig) -> SetProbe:
+    """Probe the simulated set (``model.excitation.probe`` through the output stage), identify
+    its thermal model on the probe record and place the 1/15 Hz identification sine."""
+    from actuator_agent.control.output_stage import OutputStage
+    from actuator_agent.model.excitation import ExcitationError, place_sine, probe
+    from actuator_agent.model.thermal_identify import (
+        ThermalDatasheet,
+        ThermalIdentifyError,
+        identify_thermal,
+    )
+
+    plant = SmaPlant(cfg.plant, seed=cfg.seed + 103)
+    # the probe's own protection is the tension (it stops raising once the tension no longer
+    # rises: past Af); the stage clamps and slews (no observer: none is identified yet)
+    stage = OutputStage(dataclasses.replace(cfg.limits, u_min_v=0.0, max_temperature_c=None))
+    dt = cfg.period_s
+    out = SetProbe()
+    tmax = [-math.inf]
+
+    def hold(u_v: float, seconds: float) -> np.ndarray:
+        n = round(seconds / dt)
+        y = np.empty(n)
+        for k in range(n):
+            y[k] = plant.measured_tension_n()
+            plant.advance(stage.apply(u_v, u_v > 0.0, dt), dt)
+            tmax[0] = max(tmax[0], plant.temperature_c)
+        return y
+
+    try:
+        out.probe = probe(hold, dt)
+        out.thermal = identify_thermal(
+            [(out.probe.voltage_v, out.probe.tension_n)], dt, ThermalDatasheet.from_plant(cfg.plant)
+        )
+        out.offset_v, out.amplitude_v, out.placement = place_sine(
+            out.thermal.params, 1.0 / 15.0, dt, preferred=(cfg.ident_u_max_v / 2,) * 2
+        )
+    except (ExcitationError, ThermalIdentifyError) as e:
+        out.error = str(e)
+    out.max_wire_temperature_c = tmax[0]
+    return out
+
+
+def identification_run(cfg: ExperimentConfig, setprobe: SetProbe | None = None) -> Any:
+    """The identification record at 1/15 Hz (a ``records.Record``): the decaying sine placed
+    by ``setprobe`` (default: the thesis' 0 - ``ident_u_max_v`` V), through an output stage
+    whose observer is the probe's thermal model with its margin."""
+    from actuator_agent.control.output_stage import OutputStage
     from actuator_agent.model.records import Record
 
     t = signals.time_axis(cfg.ident_duration_s, cfg.period_s)
     half = cfg.ident_u_max_v / 2.0
+    off, amp = half, half
+    if setprobe is not None and math.isfinite(setprobe.offset_v):
+        off, amp = setprobe.offset_v, setprobe.amplitude_v
     u = signals.decaying_sine(
-        1.0 / 15.0, t, decay_s=cfg.ident_decay_s, amplitude_v=half, offset_v=half
+        1.0 / 15.0, t, decay_s=cfg.ident_decay_s, amplitude_v=amp, offset_v=off
     )
+    if setprobe is not None:
+        stage = OutputStage(dataclasses.replace(cfg.limits, u_min_v=0.0), setprobe.observer())
+        dt = cfg.period_s
+        u = np.array([stage.apply(float(v), v > 0.0, dt) for v in u])
     r = run_openloop(u, cfg.period_s, params=cfg.plant, seed=cfg.seed + 101)
     # the true wire temperature rides along for the report (identification never reads it)
     return Record.from_arrays(
@@ -326,6 +408,7 @@ def _controller(
     gains: dict[str, dict[str, float]],
     model: Any,
     gate: str | None = None,
+    observer: Any = None,
 ) -> Controller:
     kind = "bang-bang" if row == "floor" else row
     fb = kind.replace("ff+", "") if kind not in ("ff", "bang-bang") else None
@@ -334,6 +417,7 @@ def _controller(
     cc = ControllerConfig(
         kind=kind,
         limits=cfg.limits,
+        observer=observer,
         ff_gate=cfg.ff_gate if gate is None else gate,
         ff_gate_band_n=(
             noise_band_n(cfg.plant) if cfg.ff_gate_band_n is None else cfg.ff_gate_band_n
@@ -366,14 +450,49 @@ def run_experiment(
     # 1-2. identification and reference range
     say("identify", 0, 1)
     t0 = time.perf_counter()
-    record = identification_run(cfg)
-    lo, hi = reference_range(record, cfg.range_frac)
-    if model is None:
-        model, model_info = identify_model(cfg, record)
+    from actuator_agent.model.thermal_identify import ThermalDatasheet, identify_thermal
+
+    setprobe = probe_set(cfg)
+    trackable = {"ok": not setprobe.error, "reason": setprobe.error}
+    ident_tmax = setprobe.max_wire_temperature_c
+    model_info: dict[str, Any] = {}
+    if not setprobe.error:
+        record = identification_run(cfg, setprobe)
+        lo, hi = reference_range(record, cfg.range_frac)
+        # the thermal model again on the probe and the sine together (the sine's dynamics
+        # separate convection from ambient better than the quasi-static probe)
+        setprobe.thermal = identify_thermal(
+            [
+                (setprobe.probe.voltage_v, setprobe.probe.tension_n),
+                (record.voltage_v, record.tension_n),
+            ],
+            cfg.period_s,
+            ThermalDatasheet.from_plant(cfg.plant),
+        )
+        if model is None:
+            model, model_info = identify_model(cfg, record)
+            model.thermal_model = setprobe.thermal.to_dict()
+        else:
+            model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
+        if record.temperature_c is not None:
+            ident_tmax = max(ident_tmax, float(np.max(record.temperature_c)))
+    elif setprobe.probe is not None:
+        # the set reaches its transformation but cannot be identified at 1/15 Hz: the
+        # feedback rows still run (on the probe's range) to show what they do, safely
+        y0, y1 = setprobe.probe.tension_bottom_n, setprobe.probe.tension_top_n
+        lo, hi = y0 + cfg.range_frac[0] * (y1 - y0), y0 + cfg.range_frac[1] * (y1 - y0)
+        model = None
     else:
-        model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
-    if record.temperature_c is not None:
-        model_info["max_wire_temperature_c"] = float(np.max(record.temperature_c))
+        raise SetNotIdentifiable(setprobe.error)
+    model_info["max_wire_temperature_c"] = ident_tmax
+    model_info["probe"] = {} if setprobe.probe is None else setprobe.probe.to_dict()
+    model_info["thermal"] = None if setprobe.thermal is None else setprobe.thermal.to_dict()
+    model_info["excitation"] = {
+        "offset_v": setprobe.offset_v,
+        "amplitude_v": setprobe.amplitude_v,
+        "placement": setprobe.placement,
+    }
+    observer = setprobe.observer()
     timings["identify"] = time.perf_counter() - t0
     say("identify", 1, 1)
 
@@ -392,6 +511,7 @@ def run_experiment(
             step=cfg.step,
             seed=cfg.seed,
             max_evals=cfg.tuning_evals,
+            observer=observer,
         )
         tuned = tune_all(tcfg, ("pi", "pi-p3"), progress=lambda k, d, t: say(f"tune {k}", d, t))
         gains = {k: r.gains for k, r in tuned.items()}
@@ -428,14 +548,15 @@ def run_experiment(
     }
     damage_c = float(cfg.plant.damage_temperature_c)
     span = hi - lo
-    jobs: list[tuple[str, str | None]] = [(row, None) for row in cfg.controllers]
-    ff_rows = [r for r in cfg.controllers if r.startswith("ff+")]
+    rows_run = [r for r in cfg.controllers if model is not None or not r.startswith("ff")]
+    jobs: list[tuple[str, str | None]] = [(row, None) for row in rows_run]
+    ff_rows = [r for r in rows_run if r.startswith("ff+")]
     jobs += [(row, g) for g in cfg.alt_gates if g != cfg.ff_gate for row in ff_rows]
     total = len(jobs) * len(refs)
     done = 0
     w_ch = max(1, round(CHATTER_WINDOW_S / dt))
     for row, gate in jobs:
-        ctl = _controller(cfg, row, gains, model, gate)
+        ctl = _controller(cfg, row, gains, model, gate, observer)
         name = row if gate is None else f"{row}[{gate}]"
         rms_row: dict[str, float] = {}
         chatter: dict[str, float] = {}
@@ -483,6 +604,7 @@ def run_experiment(
     timings["runs"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     extra["noise_floor_measured_n"] = float(gauge_noise_n(cfg.plant))
+    extra["trackable"] = trackable
     return ExperimentResult(
         rms_n=rms_true,
         rms_measured_n=rms_meas,

@@ -70,6 +70,7 @@ class TuningConfig:
     probe_window_s: float = 15.0
     seed: int = 0
     max_evals: int = 40
+    observer: Any = None  # the set's ObserverParams (protection); None: the controller's default
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lo_n) and math.isfinite(self.hi_n) and self.lo_n < self.hi_n):
@@ -157,7 +158,9 @@ class _Evaluator:
         self.cache: dict[tuple, Evaluation] = {}
 
     def controller(self, gains: dict[str, float]) -> Controller:
-        cc = ControllerConfig(kind=self.kind, limits=self.cfg.limits, **gains)
+        cc = ControllerConfig(
+            kind=self.kind, limits=self.cfg.limits, observer=self.cfg.observer, **gains
+        )
         return Controller(cc, None, self.cfg.period_s)
 
     def noise_std(self, ctl: Controller) -> float:

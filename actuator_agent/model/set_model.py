@@ -15,9 +15,10 @@ Fitting interface (``get_params``/``set_params``/``param_bounds``/``param_names`
 ``[operator params..., y_offset_n, thermal_tau_s, thermal_gain_c_per_v2]`` for
 "temperature" (ambient temperature is fixed, not fitted).
 
-File format: JSON object ``{"schema": "sma.model/1", "operator": {...}, "input_kind": ...,
+File format: JSON object ``{"schema": "sma.model/2", "operator": {...}, "input_kind": ...,
 "lag_tau_s": ..., "thermal": {...} | null, "y_offset_n": ..., "provenance": {...},
-"fit": {...}}``. Loading rejects a wrong schema, missing keys and NaN/inf with ModelFileError
+"fit": {...}, "thermal_model": {...} | null}`` (sma.model/1 files, without
+"thermal_model", still load; ``migrated_from`` says so). Loading rejects a wrong schema, missing keys and NaN/inf with ModelFileError
 naming the file and key.
 """
 
@@ -40,7 +41,10 @@ from actuator_agent.hysteresis.lag import (
 from actuator_agent.hysteresis.registry import operator_from_dict
 from actuator_agent.hysteresis.thermal import ThermalParams, decay, thermal_run, thermal_run_sens
 
-SCHEMA = "sma.model/1"
+SCHEMA = "sma.model/2"
+#: older schemas this code migrates on load (``sma.model/1``: no identified thermal model;
+#: the observer then runs the stated conservative model and the agent says so)
+OLD_SCHEMAS = ("sma.model/1",)
 INPUT_KINDS = ("voltage", "temperature")
 _REQUIRED = ("schema", "operator", "input_kind", "y_offset_n")
 
@@ -85,6 +89,7 @@ class SetModel:
         y_offset_n: float = 0.0,
         provenance: dict[str, Any] | None = None,
         fit: dict[str, Any] | None = None,
+        thermal_model: dict[str, Any] | None = None,
     ) -> None:
         if input_kind not in INPUT_KINDS:
             raise ValueError(
@@ -107,6 +112,10 @@ class SetModel:
         self.y_offset_n = _finite("y_offset_n", y_offset_n)
         self.provenance = dict(provenance or {})
         self.fit = dict(fit or {})
+        # the set's identified thermal model (``thermal_identify.ThermalFit.to_dict``): what
+        # the output stage's observer runs; None (an sma.model/1 file): the conservative one
+        self.thermal_model = None if thermal_model is None else dict(thermal_model)
+        self.migrated_from: str | None = None
         # The operator rests where the filter rests: 0 V through the lag, ambient for T.
         if hasattr(operator, "x_rest"):
             operator.x_rest = self.rest_input
@@ -278,7 +287,17 @@ class SetModel:
             "y_offset_n": self.y_offset_n,
             "provenance": self.provenance,
             "fit": self.fit,
+            "thermal_model": self.thermal_model,
         }
+
+    def observer_params(self) -> Any:
+        """The identified ``ObserverParams`` (no margin), or None when the file has none."""
+        from actuator_agent.control.observer import ObserverParams
+
+        tm = self.thermal_model
+        if not isinstance(tm, dict) or not isinstance(tm.get("params"), dict):
+            return None
+        return ObserverParams.from_dict(tm["params"])
 
     @classmethod
     def from_dict(cls, d: Any, source: str = "model") -> SetModel:
@@ -288,9 +307,10 @@ class SetModel:
         for key in _REQUIRED:
             if key not in d:
                 raise ModelFileError(f"{source}: missing key {key!r}")
-        if d["schema"] != SCHEMA:
+        if d["schema"] != SCHEMA and d["schema"] not in OLD_SCHEMAS:
             raise ModelFileError(
-                f"{source}: unsupported schema {d['schema']!r} (this code reads {SCHEMA!r})"
+                f"{source}: unsupported schema {d['schema']!r} (this code reads {SCHEMA!r} "
+                f"and migrates {', '.join(OLD_SCHEMAS)})"
             )
         kind = d["input_kind"]
         if kind not in INPUT_KINDS:
@@ -313,7 +333,17 @@ class SetModel:
             fit = d.get("fit", {})
             if not isinstance(prov, dict) or not isinstance(fit, dict):
                 raise ModelFileError("'provenance' and 'fit' must be objects")
-            return cls(op, kind, tau, thermal, _finite("y_offset_n", d["y_offset_n"]), prov, fit)
+            tm = d.get("thermal_model")
+            if tm is not None:
+                if not isinstance(tm, dict) or not isinstance(tm.get("params"), dict):
+                    raise ModelFileError("'thermal_model' must be an object with 'params'")
+                from actuator_agent.control.observer import ObserverParams
+
+                ObserverParams.from_dict(tm["params"])  # validate now, not on the control path
+            m = cls(op, kind, tau, thermal, _finite("y_offset_n", d["y_offset_n"]), prov, fit, tm)
+            if d["schema"] != SCHEMA:
+                m.migrated_from = d["schema"]
+            return m
         except ModelFileError as e:
             raise ModelFileError(f"{source}: {e}") from e
         except (ValueError, TypeError) as e:
@@ -324,7 +354,7 @@ class SetModel:
         return json.dumps(self.to_dict(), indent=2, allow_nan=False)
 
     def save(self, path: str | Path) -> None:
-        """Write the model file (JSON, ``schema = sma.model/1``)."""
+        """Write the model file (JSON, ``schema = sma.model/2``)."""
         Path(path).write_text(self.to_json() + "\n")
 
     @classmethod

@@ -125,7 +125,18 @@ def _pack(p: ObserverParams) -> np.ndarray:
 @njit(cache=True)
 def observer_run(u, dt, k, temp, xi_out):
     """Batch of ``WireTemperatureObserver.update`` from ambient at rest (numba)."""
-    c, gc, rad, kr, ta, lam, xa, da, xm, dm = k[0], k[1], k[2], k[3], k[4], k[5], k[6], k[7], k[8], k[9]
+    c, gc, rad, kr, ta, lam, xa, da, xm, dm = (
+        k[0],
+        k[1],
+        k[2],
+        k[3],
+        k[4],
+        k[5],
+        k[6],
+        k[7],
+        k[8],
+        k[9],
+    )
     t = ta
     xi = min(1.0, max(0.0, (xm - t) / dm))
     tak = ta + KELVIN
@@ -182,45 +193,56 @@ def normalised_tension(y: np.ndarray) -> tuple[np.ndarray, float, float]:
 
 
 def identify_thermal(
-    voltage_v: np.ndarray,
-    tension_n: np.ndarray,
+    records: list[tuple[np.ndarray, np.ndarray]],
     period_s: float,
     sheet: ThermalDatasheet,
     decimate_to: int = 6000,
 ) -> ThermalFit:
-    """Fit convection and ambient so the observer's transformation follows the tension."""
-    u = np.ascontiguousarray(voltage_v, dtype=np.float64)
-    y = np.asarray(tension_n, dtype=np.float64)
-    z, y0, y1 = normalised_tension(y)
-    if float(np.mean(z > 0.9)) < 0.01 or float(np.mean(z < 0.1)) < 0.01:
+    """Fit convection and ambient so the observer's transformation follows the tension of
+    every ``(voltage_v, tension_n)`` record (each starts from rest at ambient)."""
+    us = [np.ascontiguousarray(u, dtype=np.float64) for u, _ in records]
+    y_all = np.concatenate([np.asarray(y, dtype=np.float64) for _, y in records])
+    _, y0, y1 = normalised_tension(y_all)
+    zs = [np.clip((np.asarray(y, dtype=np.float64) - y0) / (y1 - y0), 0.0, 1.0) for _, y in records]
+    z_all = np.concatenate(zs)
+    if float(np.mean(z_all > 0.9)) < 0.01 or float(np.mean(z_all < 0.1)) < 0.01:
         raise ThermalIdentifyError(
-            "thermal identification: the record does not span the transformation (tension "
+            "thermal identification: the records do not span the transformation (tension "
             "never both at its bottom and at its top)"
         )
     shift = sheet.stress_shift_c(0.5 * (y0 + y1))
     base = replace(sheet.base, stress_shift_c=shift)
-    step = max(1, u.size // decimate_to)
-    target = 1.0 - z[::step]
+    step = max(1, y_all.size // decimate_to)
+    targets = [1.0 - z[::step] for z in zs]
 
     def params_of(x: np.ndarray) -> ObserverParams:
         return replace(base, convection_w_m2_k=max(float(x[0]), 1e-9), ambient_c=float(x[1]))
 
     def residual(x: np.ndarray) -> np.ndarray:
-        _, xi = run_observer(u, period_s, params_of(x))
-        return xi[::step] - target
+        p = params_of(x)
+        out = []
+        for u, tg in zip(us, targets, strict=True):
+            _, xi = run_observer(u, period_s, p)
+            out.append(xi[::step] - tg)
+        return np.concatenate(out)
 
-    best = None
+    starts = []
     for h0 in (1.0, 20.0, 80.0, 250.0, 800.0):
         for ta0 in (0.0, 25.0, 45.0):
             x0 = np.array([h0, ta0])
-            c = float(np.mean(residual(x0) ** 2))
-            if best is None or c < best[0]:
-                best = (c, x0)
+            starts.append((float(np.mean(residual(x0) ** 2)), h0, ta0))
+    starts.sort()
     lo = [H_BOUNDS_W_M2K[0], AMBIENT_BOUNDS_C[0]]
     hi = [H_BOUNDS_W_M2K[1], AMBIENT_BOUNDS_C[1]]
-    sol = least_squares(residual, best[1], bounds=(lo, hi), x_scale=[50.0, 10.0], max_nfev=200)
-    p = params_of(sol.x)
-    rms = float(math.sqrt(np.mean(sol.fun**2)))
+    best = None
+    for _, h0, ta0 in starts[:3]:  # the joint fit is not convex: refine the three best starts
+        sol = least_squares(
+            residual, [h0, ta0], bounds=(lo, hi), x_scale=[50.0, 10.0], max_nfev=200
+        )
+        if best is None or sol.cost < best.cost:
+            best = sol
+    p = params_of(best.x)
+    rms = float(math.sqrt(np.mean(best.fun**2)))
     return ThermalFit(
         p,
         rms,

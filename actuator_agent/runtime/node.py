@@ -87,7 +87,11 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     d: dict[str, Any] = {"kind": kind, **default_gains(), **cfg.gains}
     if cfg.limits:
         d["limits"] = dict(cfg.limits)
-    return Controller(ControllerConfig.from_dict(d), model, period_s), note
+    ctl = Controller(ControllerConfig.from_dict(d), model, period_s)
+    thermal = getattr(ctl, "thermal_note", "")
+    if thermal and (not cfg.limits or cfg.limits.get("max_temperature_c", 0) is not None):
+        note = f"{note}; {thermal}" if note else thermal
+    return ctl, note
 
 
 # Used only when neither the config nor the control package gives gains. Measured on the
