@@ -216,8 +216,8 @@ class WireTemperatureObserver:
     __slots__ = (
         "_c",
         "_da",
-        "_dm",
         "_decay_h",
+        "_dm",
         "_g",
         "_heating",
         "_kr",

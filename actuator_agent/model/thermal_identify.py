@@ -34,9 +34,10 @@ from scipy.optimize import least_squares
 
 from actuator_agent.control.observer import KELVIN, ObserverParams, WireTemperatureObserver
 
-#: the protection's conservative margin on an identified model: loss conductances x 0.85 and
-#: the ambient + 5 C (covers the datasheet's +-5 C and the fit's spread, see module doc)
-PROTECTION_MARGIN = {"loss_factor": 0.85, "ambient_add_c": 5.0}
+#: the protection's conservative margin on an identified model: loss conductances x 0.93 and
+#: the ambient + 3 C (about +10 C at 100 C: the fit's spread on the family; the 50 C between
+#: the observer limit and the damage limit covers the datasheet tolerance beyond it)
+PROTECTION_MARGIN = {"loss_factor": 0.93, "ambient_add_c": 3.0}
 H_BOUNDS_W_M2K = (0.0, 3000.0)
 AMBIENT_BOUNDS_C = (-60.0, 100.0)
 
