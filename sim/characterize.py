@@ -184,10 +184,13 @@ def characterize(params: PlantParams | None = None, seed: int = 0) -> Characteri
     span = st["tension_max_n"] - st["tension_min_n"]
     db = deadband(params, st["tension_min_n"], span)
     loops = {freq_label(f): loop_area_ratio(params, f, span, seed=seed) for f in LOOP_FREQS_HZ}
+    lag = lag_s(params, seed=seed)
+    # the search covers half a period: a peak at its end is the limit, not a measured lag
+    lag_limit = (round(15.0 / PERIOD_S) // 2 - 1) * PERIOD_S
     return Characterization(
         heat_t90_s=st["heat_t90_s"],
         cool_t10_s=st["cool_t10_s"],
-        lag_s=lag_s(params, seed=seed),
+        lag_s=lag,
         deadband_v=db,
         loop_area_ratio=loops,
         tension_min_n=st["tension_min_n"],
@@ -195,6 +198,7 @@ def characterize(params: PlantParams | None = None, seed: int = 0) -> Characteri
         max_temperature_c=st["max_temperature_c"],
         extra={
             "tension_hold_n": st["tension_hold_n"],
+            "lag_at_search_limit": bool(lag >= lag_limit - 1e-9),
             "deadband_rise_v": deadband(params, st["tension_min_n"], span, rise_only=True),
         },
     )

@@ -33,6 +33,15 @@ def plant_params() -> None:
     click.echo(PlantParams().to_toml(), nl=False)
 
 
+def _json_null(x):
+    """NaN / inf -> None, recursively (valid JSON)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _json_null(v) for k, v in x.items()}
+    return x
+
+
 @click.command("characterize")
 @click.option("--plant", type=str, default=None, help="Plant TOML file (default: built-in).")
 @click.option("--spread-seed", type=int, default=None, help="Apply +-5 % manufacturing spread.")
@@ -49,13 +58,16 @@ def characterize(plant: str | None, spread_seed: int | None, seed: int, as_json:
     params = _load_params(plant, spread_seed)
     result = run_characterize(params, seed=seed).to_dict()
     if as_json:
-        click.echo(json.dumps(result, indent=2))
+        # a figure the plant never reaches (a wire that never cools) is NaN: JSON null
+        click.echo(json.dumps(_json_null(result), indent=2, allow_nan=False))
         return
     for key, value in result.items():
         if isinstance(value, dict):
             click.echo(f"{key}:")
             for k, v in value.items():
                 click.echo(f"  {k:>6} Hz  {v:.3f}")
+        elif isinstance(value, bool):
+            click.echo(f"{key:<18} {value}")
         else:
             click.echo(f"{key:<18} {value:.3f}")
 

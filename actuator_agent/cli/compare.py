@@ -174,6 +174,7 @@ def compare(
     """
     from actuator_agent.lab.experiment import (
         ExperimentConfig,
+        SetNotIdentifiable,
         format_table,
         gauge_noise_n,
         run_experiment,
@@ -208,8 +209,13 @@ def compare(
         ff_fade_off_n=off,
         alt_gates=ALT_GATES if compare_gates else (),
     )
-    with _progress(sys.stderr.isatty()) as cb:
-        res = run_experiment(cfg, progress=cb, model=model)
+    try:
+        with _progress(sys.stderr.isatty()) as cb:
+            res = run_experiment(cfg, progress=cb, model=model)
+    except SetNotIdentifiable as e:
+        if as_json:
+            click.echo(json.dumps({"trackable": {"ok": False, "reason": str(e)}}, indent=2))
+        fail(f"this set cannot be identified or tracked: {e}")
     if report:
         Path(report).write_text(json.dumps(_json_safe(res.report()), indent=2) + "\n")
     if as_json:
@@ -220,6 +226,9 @@ def compare(
         f"{res.model.get('fit_nrmse', float('nan')):.3f}; reference {res.lo_n:.2f}..{res.hi_n:.2f} N "
         f"(span {res.tension_span_n:.2f} N)"
     )
+    tr = res.extra.get("trackable", {})
+    if not tr.get("ok", True):
+        click.echo(f"NOT TRACKABLE (feedback rows only, no feedforward): {tr.get('reason')}")
     click.echo("\nRMS error (N), true tension:")
     click.echo(format_table(res, "rms_n"))
     click.echo("\nNRMSE (RMS / span):")
@@ -250,6 +259,20 @@ def compare(
             cells = " ".join(f"{v:6.3f}" for v in d.values())
             errs = " ".join(f"{1000 * v:5.1f}" for v in hr[row].values())
             click.echo(f"  {row:>14}: std(u) {cells} V   rms {errs} mN")
+    rows = res.extra.get("rows", {})
+    if rows:
+        click.echo(
+            "\nper row over every run (sines, step, holds): peak command (V), true wire peak "
+            "(C), observer error RMS / max (C), samples over the damage limit, derate / cut / "
+            "ff_singular ticks"
+        )
+        for row, d in rows.items():
+            click.echo(
+                f"  {row:>18}: {d['max_command_v']:5.2f} V  {d['max_wire_temperature_c']:6.1f} C  "
+                f"{d['observer_error_c_rms']:5.1f} / {d['observer_error_c_max']:5.1f} C  "
+                f"over {d['over_temperature_samples']}  derate {d['derate_ticks']} cut "
+                f"{d['cut_ticks']} singular {d['ff_singular_ticks']}"
+            )
     click.echo("\nstep: overshoot up/down (%), settling up/down (s, 2 % band)")
     for row, m in res.step.items():
         click.echo(

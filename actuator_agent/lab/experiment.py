@@ -334,7 +334,11 @@ def probe_set(cfg: ExperimentConfig) -> SetProbe:
             [(out.probe.voltage_v, out.probe.tension_n)], dt, ThermalDatasheet.from_plant(cfg.plant)
         )
         out.offset_v, out.amplitude_v, out.placement = place_sine(
-            out.thermal.params, 1.0 / 15.0, dt, preferred=(cfg.ident_u_max_v / 2,) * 2
+            out.thermal.params,
+            1.0 / 15.0,
+            dt,
+            preferred=(cfg.ident_u_max_v / 2,) * 2,
+            peak_limit_c=cfg.limits.max_temperature_c or 150.0,
         )
     except (ExcitationError, ThermalIdentifyError) as e:
         out.error = str(e)

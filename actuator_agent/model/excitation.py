@@ -47,6 +47,7 @@ class ProbeConfig:
     settle_window_s: float = 2.0
     cool_max_s: float = 900.0
     rise_n: float = 0.15  # tension above the dead-band level that counts as "out of it"
+    armed_hold_s: float = 300.0  # the armed minimum held this long (a slow set heats late)
     settle_n: float = 0.02  # steady: the window means differ by less than this
 
 
@@ -100,6 +101,26 @@ def probe(hold: Hold, period_s: float, cfg: ProbeConfig | None = None) -> ProbeR
         return float(np.mean(y[-w:]))
 
     bottom = held(0.0, cooling=True)
+    # the armed minimum alone, long enough for a slow (vacuum) set to heat up: stop the
+    # moment the tension leaves the dead band (the wire is at As, the probe's protection)
+    lowest = bottom
+    t_arm = 0.0
+    while t_arm < cfg.armed_hold_s:
+        y = hold(cfg.armed_min_v, cfg.settle_window_s)
+        us.append(np.full(y.size, cfg.armed_min_v))
+        ys.append(y)
+        t_arm += cfg.settle_window_s
+        ym = float(np.mean(y))
+        lowest = min(lowest, ym)
+        if ym > lowest + cfg.rise_n:
+            _cool(held, cfg)
+            raise ExcitationError(
+                f"the armed minimum {cfg.armed_min_v:g} V held alone lifts the tension out of "
+                f"its dead band ({lowest:.2f} -> {ym:.2f} N after {t_arm:.0f} s): the wire "
+                "cannot cool below its transformation while armed, so the set can be neither "
+                "identified nor tracked (lower the armed minimum or add convection)"
+            )
+    _cool(held, cfg)
     lowest = bottom
     deadband = math.nan
     saturation = math.nan
@@ -157,14 +178,17 @@ def sine_spans(
     thermal: ObserverParams, offset_v: float, amplitude_v: float, freq_hz: float, period_s: float
 ) -> tuple[bool, float]:
     """Whether the thermal model's martensite fraction swings over (nearly) all of [0, 1]
-    under ``offset + amplitude sin`` at ``freq_hz`` after a start transient, and the model's
-    peak temperature."""
-    n = round(3.0 / freq_hz / period_s)
-    t = np.arange(2 * n) * period_s
+    within one period of ``offset + amplitude sin`` at ``freq_hz`` once periodic (the
+    temperature one period apart within 1 C: a slow set still heating up from ambient passes
+    through the transformation once, which is no swing), and the model's peak temperature."""
+    n = round(1.0 / freq_hz / period_s)
+    t = np.arange(6 * n) * period_s
     u = np.clip(offset_v - amplitude_v * np.cos(2.0 * math.pi * freq_hz * t), 0.0, None)
     temp, xi = run_observer(u, period_s, thermal)
-    tail = xi[n:]
-    return bool(tail.min() <= 0.05 and tail.max() >= 0.95), float(temp.max())
+    periodic = abs(float(temp[-1]) - float(temp[-1 - n])) < 1.0
+    tail = xi[-n:]
+    ok = periodic and tail.min() <= 0.05 and tail.max() >= 0.95
+    return bool(ok), float(temp.max())
 
 
 def place_sine(
@@ -192,8 +216,10 @@ def place_sine(
     if best is None:
         raise ExcitationError(
             f"no sine within 0-{u_max_v:g} V at {freq_hz:.4g} Hz swings the wire across its "
-            f"transformation below {peak_limit_c:.0f} C (thermal time constant "
-            f"{thermal.time_constant_s:.1f} s): the set heats or cools too slowly to be "
-            "identified or tracked at this frequency"
+            f"transformation below {peak_limit_c:.0f} C (steady state at {u_max_v:g} V: "
+            f"{thermal.steady_temperature_c(u_max_v):.0f} C against Af "
+            f"{thermal.austenite_finish_c + thermal.stress_shift_c:.0f} C under load; thermal "
+            f"time constant {thermal.time_constant_s:.1f} s): the set heats too weakly or "
+            "cools too slowly to be identified or tracked at this frequency"
         )
     return best[1], best[2], f"placed: model peak {best[0]:.0f} C"

@@ -4,8 +4,12 @@ Tension alone does not fix the absolute temperature scale (a wrong thermal gain 
 by the hysteresis model), so the scale comes from what a lab knows about the wire
 (:class:`ThermalDatasheet`): geometry, density, specific and latent heat, resistance,
 converter, emissivity, the nominal transformation temperatures Mf/Ms/As/Af and their stress
-coefficient. What is identified is what a lab does not know: the convection coefficient
-(vacuum 0 ... forced air) and the ambient (or radiative sink) temperature.
+coefficient, and the ambient its thermometer reads (in orbit: the radiative sink temperature
+of the thermal design). What is identified is what a lab does not know: the convection
+coefficient (vacuum 0 ... forced air), and the ambient too when none is given (it is then
+only weakly determined: the tension is a thermometer only across the transformation, so the
+two trade against each other; measured on the default plant: 2.8 C instead of 22 C with h
+60 instead of 80, within 4 C RMS on the record but about 25 C high at 150 C).
 
 How: the observer model (``actuator_agent.control.observer``: heat equation with radiation and
 latent heat, linear transformation kinetics between the stress-shifted datasheet
@@ -55,6 +59,10 @@ class ThermalDatasheet:
     base: ObserverParams = field(default_factory=ObserverParams)
     stress_coeff_pa_per_k: float = 10.3e6
     n_wires: int = 2
+    # the ambient a lab thermometer reads (orbit: the radiative sink from the thermal design);
+    # None: identified with the convection (weakly determined: the tension is a thermometer
+    # only across the transformation, so convection and ambient trade against each other)
+    ambient_c: float | None = None
 
     @property
     def wire_area_m2(self) -> float:
@@ -67,8 +75,8 @@ class ThermalDatasheet:
     @classmethod
     def from_plant(cls, plant: Any) -> ThermalDatasheet:
         """The datasheet of a simulated set (``sim.plant_params.PlantParams``): its nominal
-        constants, the resistance as the mean of martensite and austenite; nothing about its
-        environment (convection, ambient), which is what gets identified."""
+        constants, the resistance as the mean of martensite and austenite, the ambient its
+        thermometer reads; not its convection, which is what gets identified."""
         area = math.pi * plant.wire_diameter_m**2 / 4.0
         r_per_m = 0.5 * (plant.resistivity_martensite_ohm_m + plant.resistivity_austenite_ohm_m)
         base = ObserverParams(
@@ -85,7 +93,7 @@ class ThermalDatasheet:
             martensite_start_c=plant.martensite_start_c,
             martensite_finish_c=plant.martensite_finish_c,
         )
-        return cls(base, plant.stress_coeff_pa_per_k, int(plant.n_wires))
+        return cls(base, plant.stress_coeff_pa_per_k, int(plant.n_wires), plant.ambient_c)
 
 
 @dataclass
@@ -216,8 +224,11 @@ def identify_thermal(
     step = max(1, y_all.size // decimate_to)
     targets = [1.0 - z[::step] for z in zs]
 
+    known_ta = sheet.ambient_c
+
     def params_of(x: np.ndarray) -> ObserverParams:
-        return replace(base, convection_w_m2_k=max(float(x[0]), 1e-9), ambient_c=float(x[1]))
+        ta = float(x[1]) if known_ta is None else float(known_ta)
+        return replace(base, convection_w_m2_k=max(float(x[0]), 1e-9), ambient_c=ta)
 
     def residual(x: np.ndarray) -> np.ndarray:
         p = params_of(x)
@@ -228,28 +239,45 @@ def identify_thermal(
         return np.concatenate(out)
 
     starts = []
-    for h0 in (1.0, 20.0, 80.0, 250.0, 800.0):
-        for ta0 in (0.0, 25.0, 45.0):
+    for h0 in (0.5, 5.0, 20.0, 50.0, 80.0, 130.0, 250.0, 500.0, 1000.0):
+        for ta0 in (0.0, 25.0, 45.0) if known_ta is None else (known_ta,):
             x0 = np.array([h0, ta0])
             starts.append((float(np.mean(residual(x0) ** 2)), h0, ta0))
     starts.sort()
-    lo = [H_BOUNDS_W_M2K[0], AMBIENT_BOUNDS_C[0]]
-    hi = [H_BOUNDS_W_M2K[1], AMBIENT_BOUNDS_C[1]]
     best = None
-    for _, h0, ta0 in starts[:3]:  # the joint fit is not convex: refine the three best starts
-        sol = least_squares(
-            residual, [h0, ta0], bounds=(lo, hi), x_scale=[50.0, 10.0], max_nfev=200
-        )
-        if best is None or sol.cost < best.cost:
-            best = sol
-    p = params_of(best.x)
-    rms = float(math.sqrt(np.mean(best.fun**2)))
+    for _, h0, ta0 in starts[:3]:  # not convex: refine the three best starts
+        if known_ta is None:
+            sol = least_squares(
+                residual,
+                [h0, ta0],
+                bounds=(
+                    [H_BOUNDS_W_M2K[0], AMBIENT_BOUNDS_C[0]],
+                    [H_BOUNDS_W_M2K[1], AMBIENT_BOUNDS_C[1]],
+                ),
+                x_scale=[50.0, 10.0],
+                max_nfev=200,
+            )
+            x, fun, cost = sol.x, sol.fun, sol.cost
+        else:
+            sol = least_squares(
+                lambda z: residual(np.array([z[0], known_ta])),
+                [h0],
+                bounds=([H_BOUNDS_W_M2K[0]], [H_BOUNDS_W_M2K[1]]),
+                x_scale=[50.0],
+                max_nfev=200,
+            )
+            x, fun, cost = np.array([sol.x[0], known_ta]), sol.fun, sol.cost
+        if best is None or cost < best[2]:
+            best = (x, fun, cost)
+    p = params_of(best[0])
+    rms = float(math.sqrt(np.mean(best[1] ** 2)))
     return ThermalFit(
         p,
         rms,
         {
             "convection_w_m2_k": p.convection_w_m2_k,
             "ambient_c": p.ambient_c,
+            "ambient_from": "identified" if known_ta is None else "datasheet/thermometer",
             "stress_shift_c": shift,
             "time_constant_s": p.time_constant_s,
             "anchor": "datasheet transformation temperatures (tension rise = As, top = Af)",
