@@ -50,7 +50,7 @@ def run(*args):
 def test_identify_json_and_model_file_provenance(data, tmp_path):
     out = tmp_path / "m.json"
     r = run(
-        "identify", data["fit"], "--model", "preisach", "--out", str(out),
+        "identify", data["fit"], "--model", "preisach", "--input", "voltage", "--out", str(out),
         "--validate", data["val1"], data["val2"], "--json",
     )  # fmt: skip
     assert r.exit_code == 0, r.output

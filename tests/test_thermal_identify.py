@@ -60,8 +60,10 @@ def test_radiation_only_matches_fine_euler():
     q = p.resistance_ohm * (p.converter_a_per_v * 1.0) ** 2
     k = p.radiation_w_per_k4
     for _ in range(200000):
-        t += 1e-4 * (q - k * ((t + 273.15) ** 4 - (p.ambient_c + 273.15) ** 4)) / (
-            p.capacitance_j_per_k
+        t += (
+            1e-4
+            * (q - k * ((t + 273.15) ** 4 - (p.ambient_c + 273.15) ** 4))
+            / (p.capacitance_j_per_k)
         )
     assert obs.temperature_c == pytest.approx(t, abs=0.3)
     # 1 V in vacuum settles far above the transformation (the 139 C)
@@ -81,9 +83,7 @@ def test_thermal_fit_on_the_probe_follows_the_true_wire(name):
     temps: list[float] = []
     pr = probe(_hold_on(SmaPlant(plant_p, seed=3), temps), DT)
     assert 0.5 < pr.deadband_v < pr.saturation_v <= 7.0
-    fit = identify_thermal(
-        [(pr.voltage_v, pr.tension_n)], DT, ThermalDatasheet.from_plant(plant_p)
-    )
+    fit = identify_thermal([(pr.voltage_v, pr.tension_n)], DT, ThermalDatasheet.from_plant(plant_p))
     est, _ = run_observer(pr.voltage_v, DT, fit.params)
     err = est - np.asarray(temps)
     assert max(temps) < plant_p.damage_temperature_c

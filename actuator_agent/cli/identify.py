@@ -57,16 +57,52 @@ def _load(paths: tuple[str, ...], what: str) -> list:
     return out
 
 
-def _fit(records: list, kind: str, input_kind: str, quiet: bool):
+#: the focus mask ``sma-agent compare`` identifies with (ExperimentConfig.ident_focus)
+DEFAULT_FOCUS = (0.05, 0.95)
+
+
+def _fit(
+    records: list,
+    kind: str,
+    input_kind: str,
+    quiet: bool,
+    focus: tuple[float, float] | None = None,
+):
     from actuator_agent.model.identify import IdentifyError, IdentifyOptions, identify
 
     try:
-        return identify(records, kind, input_kind, IdentifyOptions(quiet=quiet))
+        return identify(records, kind, input_kind, IdentifyOptions(quiet=quiet, focus=focus))
     except IdentifyError as e:
         fail(f"identify {kind} ({input_kind} input): {e}")
     except ValueError as e:  # a record the model cannot use (e.g. degenerate shape)
         fail(f"identify {kind} ({input_kind} input): {e}")
     raise AssertionError  # unreachable (fail exits)
+
+
+def _thermal(records: list, plant_file: str) -> Any:
+    """The set's thermal model from the records and the datasheet in ``plant_file``; a clear
+    error (and no model file) when the records do not span the transformation."""
+    from actuator_agent.model.thermal_identify import (
+        ThermalDatasheet,
+        ThermalIdentifyError,
+        identify_thermal,
+    )
+    from sim.plant_params import PlantParams, PlantParamsError
+
+    try:
+        sheet = ThermalDatasheet.from_plant(PlantParams.from_toml(plant_file))
+    except PlantParamsError as e:
+        fail(str(e))
+    periods = {round(r.period_s, 9) for r in records}
+    if len(periods) != 1:
+        fail(f"thermal identification needs one sample period, got {sorted(periods)}")
+    try:
+        return identify_thermal(
+            [(r.voltage_v, r.tension_n) for r in records], records[0].period_s, sheet
+        )
+    except ThermalIdentifyError as e:
+        fail(f"{e}: the set cannot be identified from these records (no model written)")
+    raise AssertionError  # unreachable
 
 
 def _validation(model: Any, records: list) -> list[dict[str, Any]]:
@@ -88,16 +124,37 @@ def _finite_or_none(v: float) -> float | None:
     "--model",
     "kind",
     type=click.Choice(KIND_CHOICES),
-    required=True,
-    help="Hysteresis operator to fit.",
+    default="maxwell",
+    show_default=True,
+    help="Hysteresis operator to fit (the default of sma-agent compare).",
 )
 @click.option(
     "--input",
     "input_kind",
     type=click.Choice(INPUT_CHOICES),
-    default="voltage",
+    default="temperature",
     show_default=True,
-    help="Operator input: the lagged voltage (thesis) or the estimated wire temperature.",
+    help="Operator input: the lagged voltage (thesis) or the estimated wire temperature "
+    "(the default of sma-agent compare).",
+)
+@click.option(
+    "--focus",
+    nargs=2,
+    type=click.FloatRange(0.0, 1.0),
+    default=DEFAULT_FOCUS,
+    show_default=True,
+    help="Fit only samples whose tension lies within these fractions of the records' span "
+    "(dead band, saturation and sag masked), as sma-agent compare identifies.",
+)
+@click.option("--no-focus", is_flag=True, help="Weigh every sample (no focus mask).")
+@click.option(
+    "--plant",
+    "plant_file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="The set's datasheet as a plant TOML (wire, alloy transformation temperatures, "
+    "ambient): also identify the set's thermal model for the observer (sma.model/2 "
+    "'thermal_model'); without it the model file has none and the agent says so.",
 )
 @click.option(
     "--out",
@@ -124,6 +181,9 @@ def identify(
     validate_paths: tuple[str, ...],
     as_json: bool,
     quiet: bool,
+    focus: tuple[float, float],
+    no_focus: bool,
+    plant_file: str | None,
 ) -> None:
     """Fit a hysteresis model (+ lag or thermal filter) to CSV records DATA.
 
@@ -131,9 +191,14 @@ def identify(
     open-loop experiment sampled uniformly (decaying sines identify best). The model file
     records its provenance: the data files, the date and the fit metrics.
     """
+    if not no_focus and not focus[0] < focus[1]:
+        fail(f"--focus needs LO < HI, got {focus[0]:g} {focus[1]:g}")
     records = _load(data, "fit")
     val = _load(validate_paths, "validation")
-    res = _fit(records, kind, input_kind, quiet or as_json)
+    thermal = _thermal(records, plant_file) if plant_file else None
+    res = _fit(records, kind, input_kind, quiet or as_json, None if no_focus else tuple(focus))
+    if thermal is not None:
+        res.model.thermal_model = thermal.to_dict()
     validation = _validation(res.model, val)
     res.model.provenance = {
         "tool": "sma-agent identify",
