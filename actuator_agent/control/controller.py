@@ -56,6 +56,7 @@ floats and pre-built fault tuples; it allocates only the returned :class:`Contro
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -327,6 +328,42 @@ def _observer_params(config: ControllerConfig, set_model: Any) -> tuple[Observer
     return ObserverParams(), THERMAL_FALLBACK_NOTE.format(why=why)
 
 
+def _armed_minimum_for(config: ControllerConfig, set_model: Any, obs: Any, ctl: Any) -> Any:
+    """The set's own armed minimum (``thermal_identify.armed_minimum_v``: the wire cools below
+    Mf with a margin, capped at the configured u_min) when its thermal model is identified,
+    and a note (an agent event) with its cooling time when it cannot follow a reference that
+    falls across the transformation within ``COOLING_NOTE_S``."""
+    ctl.cooling_note = ""
+    ctl.cooling_time_s = math.nan
+    get = getattr(set_model, "observer_params", None)
+    if get is None or config.limits.max_temperature_c is None:
+        return config
+    try:
+        ident = get()
+    except (ValueError, TypeError):
+        return config
+    if ident is None:
+        return config
+    from actuator_agent.model.thermal_identify import armed_minimum_v, cooling_time_s
+
+    u_arm = armed_minimum_v(obs, cap_v=config.limits.u_min_v)
+    cool = cooling_time_s(obs, u_arm)
+    ctl.cooling_time_s = cool
+    if not cool <= COOLING_NOTE_S:
+        ctl.cooling_note = (
+            f"this set cools from Af to Mf in {cool:.1f} s at its armed minimum {u_arm:.2f} V "
+            f"(more than {COOLING_NOTE_S:g} s): references that fall faster cannot be tracked"
+        )
+    if u_arm < config.limits.u_min_v:
+        return dataclasses.replace(config, limits=dataclasses.replace(config.limits, u_min_v=u_arm))
+    return config
+
+
+#: a set that needs longer than this to cool across its transformation gets a note (half
+#: the period of the slowest Table 3.1 sine, 1/50 Hz)
+COOLING_NOTE_S = 25.0
+
+
 class Controller:
     """One set's FF + FB controller on a fixed period (see module doc)."""
 
@@ -353,6 +390,8 @@ class Controller:
         "_u_min",
         "_width",
         "config",
+        "cooling_note",
+        "cooling_time_s",
         "ff",
         "pid",
         "set_model",
@@ -375,6 +414,8 @@ class Controller:
         self.set_model = set_model
         self._dt = float(period_s)
         obs, self.thermal_note = _observer_params(config, set_model)
+        config = _armed_minimum_for(config, set_model, obs, self)
+        self.config = config
         self.stage = OutputStage(config.limits, obs)
         self.pid = Pid(config.pid_gains(), self._dt)
         self._has_fb = kind_feedback(config.kind) is not None

@@ -304,11 +304,14 @@ def probe_set(cfg: ExperimentConfig) -> SetProbe:
     """Probe the simulated set (``model.excitation.probe`` through the output stage), identify
     its thermal model on the probe record and place the 1/15 Hz identification sine."""
     from actuator_agent.control.output_stage import OutputStage
-    from actuator_agent.model.excitation import ExcitationError, place_sine, probe
+    from actuator_agent.model.excitation import ExcitationError, ProbeConfig, place_sine, probe
     from actuator_agent.model.thermal_identify import (
+        ARMED_COOL_MARGIN_C,
         ThermalDatasheet,
         ThermalIdentifyError,
+        armed_minimum_v,
         identify_thermal,
+        protection_params,
     )
 
     plant = SmaPlant(cfg.plant, seed=cfg.seed + 103)
@@ -329,10 +332,17 @@ def probe_set(cfg: ExperimentConfig) -> SetProbe:
         return y
 
     try:
-        out.probe = probe(hold, dt)
+        # no fixed-armed-minimum hold: the armed minimum follows the identified set below
+        out.probe = probe(hold, dt, ProbeConfig(armed_hold_s=0.0))
         out.thermal = identify_thermal(
             [(out.probe.voltage_v, out.probe.tension_n)], dt, ThermalDatasheet.from_plant(cfg.plant)
         )
+        if armed_minimum_v(protection_params(out.thermal.params)) <= 0.0:
+            raise ExcitationError(
+                f"even 0 V does not let this wire cool {ARMED_COOL_MARGIN_C:g} C below Mf "
+                f"(ambient {out.thermal.params.ambient_c:.0f} C): no armed minimum can release "
+                "the tension"
+            )
         out.offset_v, out.amplitude_v, out.placement = place_sine(
             out.thermal.params,
             1.0 / 15.0,
@@ -497,6 +507,23 @@ def run_experiment(
         "placement": setprobe.placement,
     }
     observer = setprobe.observer()
+    if setprobe.thermal is not None:
+        # the set's armed minimum and its cooling time across the transformation
+        from actuator_agent.model.thermal_identify import armed_minimum_v, cooling_time_s
+
+        u_arm = armed_minimum_v(observer, cap_v=cfg.limits.u_min_v)
+        cool = cooling_time_s(observer, u_arm, cfg.period_s)
+        model_info["armed_minimum_v"] = u_arm
+        model_info["cooling_time_s"] = cool
+        cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, u_min_v=u_arm))
+        slowest_half = 0.5 / min(FREQS_HZ)
+        if trackable["ok"] and not cool <= slowest_half:
+            trackable = {
+                "ok": False,
+                "reason": f"the set cools from Af to Mf in {cool:.1f} s at its armed minimum "
+                f"{u_arm:.2f} V, longer than the half period ({slowest_half:g} s) of the "
+                "slowest reference",
+            }
     timings["identify"] = time.perf_counter() - t0
     say("identify", 1, 1)
 

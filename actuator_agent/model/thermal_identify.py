@@ -290,6 +290,34 @@ def protection_params(p: ObserverParams) -> ObserverParams:
     return p.with_margin(**PROTECTION_MARGIN)
 
 
+#: the armed minimum lets the wire cool this far below Mf (stress-shifted) in steady state
+ARMED_COOL_MARGIN_C = 10.0
+#: the thesis' armed minimum (below it nothing happens in a still-air wire): the cap
+ARMED_MIN_CAP_V = 1.0
+
+
+def armed_minimum_v(p: ObserverParams, cap_v: float = ARMED_MIN_CAP_V) -> float:
+    """The lower clamp while armed for this set: the highest held voltage whose steady state
+    is ``ARMED_COOL_MARGIN_C`` below Mf (under the mean load), capped at ``cap_v``; 0 when
+    even 0 V cannot cool the wire that far (ambient too hot)."""
+    target = p.martensite_finish_c + p.stress_shift_c - ARMED_COOL_MARGIN_C
+    return min(cap_v, p.steady_voltage_v(target))
+
+
+def cooling_time_s(p: ObserverParams, u_v: float, period_s: float = 0.01, max_s: float = 600.0):
+    """Seconds the model wire takes, holding ``u_v``, from 5 C above Af to below Mf (both
+    stress-shifted, latent heat included): the fastest a reference can fall across the whole
+    transformation. ``inf`` when it never gets there within ``max_s``."""
+    obs = WireTemperatureObserver(p, limit_c=1e9)
+    obs.reset(p.austenite_finish_c + p.stress_shift_c + 5.0)
+    target = p.martensite_finish_c + p.stress_shift_c
+    n = round(max_s / period_s)
+    for k in range(n):
+        if obs.update(u_v, period_s) < target:
+            return (k + 1) * period_s
+    return math.inf
+
+
 def warmup() -> None:
     """Compile (or load from cache) the kernel on a tiny input."""
     run_observer(np.ones(4), 0.01, ObserverParams(latent_heat_j_kg=1.0, emissivity=0.1))

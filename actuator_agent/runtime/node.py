@@ -88,7 +88,9 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     if cfg.limits:
         d["limits"] = dict(cfg.limits)
     ctl = Controller(ControllerConfig.from_dict(d), model, period_s)
-    thermal = getattr(ctl, "thermal_note", "")
+    thermal = "; ".join(
+        n for n in (getattr(ctl, "thermal_note", ""), getattr(ctl, "cooling_note", "")) if n
+    )
     if thermal and (not cfg.limits or cfg.limits.get("max_temperature_c", 0) is not None):
         note = f"{note}; {thermal}" if note else thermal
     return ctl, note
