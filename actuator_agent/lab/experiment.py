@@ -473,16 +473,18 @@ def run_experiment(
     if not setprobe.error:
         record = identification_run(cfg, setprobe)
         lo, hi = reference_range(record, cfg.range_frac)
-        # the thermal model again on the probe and the sine together (the sine's dynamics
-        # separate convection from ambient better than the quasi-static probe)
-        setprobe.thermal = identify_thermal(
-            [
-                (setprobe.probe.voltage_v, setprobe.probe.tension_n),
-                (record.voltage_v, record.tension_n),
-            ],
-            cfg.period_s,
-            ThermalDatasheet.from_plant(cfg.plant),
-        )
+        sheet = ThermalDatasheet.from_plant(cfg.plant)
+        if sheet.ambient_c is None:
+            # ambient unknown: the thermal model again on the probe and the sine together
+            # (the sine's dynamics separate convection from ambient better than the probe)
+            setprobe.thermal = identify_thermal(
+                [
+                    (setprobe.probe.voltage_v, setprobe.probe.tension_n),
+                    (record.voltage_v, record.tension_n),
+                ],
+                cfg.period_s,
+                sheet,
+            )
         if model is None:
             model, model_info = identify_model(cfg, record)
             model.thermal_model = setprobe.thermal.to_dict()

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
-from scipy.optimize import least_squares
+from scipy.optimize import least_squares, minimize_scalar
 
 from actuator_agent.control.observer import KELVIN, ObserverParams, WireTemperatureObserver
 
@@ -44,6 +44,9 @@ from actuator_agent.control.observer import KELVIN, ObserverParams, WireTemperat
 PROTECTION_MARGIN = {"loss_factor": 0.93, "ambient_add_c": 3.0}
 H_BOUNDS_W_M2K = (0.0, 3000.0)
 AMBIENT_BOUNDS_C = (-60.0, 100.0)
+#: starts of the convection fit (vacuum ... forced air)
+H_GRID_W_M2K = (0.05, 0.5, 2.0, 5.0, 10.0, 20.0, 35.0, 50.0, 65.0, 80.0, 100.0, 130.0, 170.0)
+H_GRID_W_M2K = (*H_GRID_W_M2K, 220.0, 280.0, 350.0, 500.0, 700.0, 1000.0, 1500.0)
 
 
 class ThermalIdentifyError(ValueError):
@@ -239,7 +242,7 @@ def identify_thermal(
         return np.concatenate(out)
 
     starts = []
-    for h0 in (0.5, 5.0, 20.0, 50.0, 80.0, 130.0, 250.0, 500.0, 1000.0):
+    for h0 in H_GRID_W_M2K:
         for ta0 in (0.0, 25.0, 45.0) if known_ta is None else (known_ta,):
             x0 = np.array([h0, ta0])
             starts.append((float(np.mean(residual(x0) ** 2)), h0, ta0))
@@ -259,14 +262,25 @@ def identify_thermal(
             )
             x, fun, cost = sol.x, sol.fun, sol.cost
         else:
-            sol = least_squares(
-                lambda z: residual(np.array([z[0], known_ta])),
-                [h0],
-                bounds=([H_BOUNDS_W_M2K[0]], [H_BOUNDS_W_M2K[1]]),
-                x_scale=[50.0],
-                max_nfev=200,
+            # one parameter: bounded scalar search in log(h) around the start (the fraction
+            # responds in steps to small changes of h, which stalls a finite-difference
+            # trust region at its start)
+            def cost_of(lh: float) -> float:
+                return float(np.mean(residual(np.array([math.exp(lh), known_ta])) ** 2))
+
+            lh0 = math.log(max(h0, 0.05))
+            sol = minimize_scalar(
+                cost_of,
+                bounds=(
+                    max(math.log(0.05), lh0 - 1.2),
+                    min(math.log(H_BOUNDS_W_M2K[1]), lh0 + 1.2),
+                ),
+                method="bounded",
+                options={"xatol": 1e-3},
             )
-            x, fun, cost = np.array([sol.x[0], known_ta]), sol.fun, sol.cost
+            x = np.array([math.exp(sol.x), known_ta])
+            fun = residual(x)
+            cost = 0.5 * float(np.sum(fun**2))
         if best is None or cost < best[2]:
             best = (x, fun, cost)
     p = params_of(best[0])
