@@ -51,6 +51,15 @@ def test_table_shape_and_sanity(res):
         assert res.tuning[k]["feasible"] and res.tuning[k]["noise_std_v"] <= 0.1
     # the observer kept every run below the wire's damage temperature
     assert max(res.extra["max_temperature_c"].values()) < 200.0
+    # every row (sines, step and holds) and the identification: the true wire below the
+    # damage limit, and the set's identified observer within 10 C RMS / 25 C of it
+    for row, st in res.extra["rows"].items():
+        assert st["over_temperature_samples"] == 0, row
+        assert st["max_wire_temperature_c"] < 200.0, row
+        assert st["observer_error_c_rms"] <= 10.0 and st["observer_error_c_max"] <= 25.0, row
+        assert 0.0 < st["max_command_v"] <= 7.0
+    assert res.model["max_wire_temperature_c"] < 200.0
+    assert res.model["thermal"]["convection_w_m2_k"] == pytest.approx(80.0, rel=0.1)
     # the identified inverse was trusted on every tick (no singular fallback to FB alone)
     assert res.model["kind"] == "maxwell" and res.model["input_kind"] == "temperature"
     ff_faults = {k: v for k, v in res.extra["fault_ticks"].items() if k.startswith("ff+")}
@@ -143,7 +152,19 @@ def test_cli_json_has_exactly_the_contract_keys(res, monkeypatch):
     out = CliRunner().invoke(main, ["compare", "--json"])
     assert out.exit_code == 0, out.output
     d = json.loads(out.output)
-    assert set(d) == {"rms_n", "nrmse", "tension_span_n", "gains"}
+    assert set(d) == {"rms_n", "nrmse", "tension_span_n", "gains", "rows", "trackable"}
+    assert d["trackable"] == {"ok": True, "reason": ""}
+    for row in CONTROLLERS:
+        assert {
+            "max_command_v",
+            "max_wire_temperature_c",
+            "observer_error_c_rms",
+            "observer_error_c_max",
+            "over_temperature_samples",
+            "derate_ticks",
+            "cut_ticks",
+            "ff_singular_ticks",
+        } <= set(d["rows"][row])
     assert set(d["rms_n"]) == set(CONTROLLERS)
     assert set(d["rms_n"]["ff+pi-p3"]) == {*FREQ_KEYS, "step"}
     assert seen["cfg"].model_kind == ExperimentConfig().model_kind

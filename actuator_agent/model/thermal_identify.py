@@ -38,10 +38,11 @@ from scipy.optimize import least_squares, minimize_scalar
 
 from actuator_agent.control.observer import KELVIN, ObserverParams, WireTemperatureObserver
 
-#: the protection's conservative margin on an identified model: loss conductances x 0.93 and
-#: the ambient + 3 C (about +10 C at 100 C: the fit's spread on the family; the 50 C between
+#: the protection's conservative margin on an identified model: loss conductances x 0.95 and
+#: the ambient + 2 C (about +6 C at 100 C, against a fit within 1 % on h and 2-3 C RMS on the
+#: family with the ambient from the thermometer; the 50 C between
 #: the observer limit and the damage limit covers the datasheet tolerance beyond it)
-PROTECTION_MARGIN = {"loss_factor": 0.93, "ambient_add_c": 3.0}
+PROTECTION_MARGIN = {"loss_factor": 0.95, "ambient_add_c": 2.0}
 H_BOUNDS_W_M2K = (0.0, 3000.0)
 AMBIENT_BOUNDS_C = (-60.0, 100.0)
 #: starts of the convection fit (vacuum ... forced air)
