@@ -74,25 +74,33 @@ def run_experiment(n_sets: int, seed: int, set_id: int, u_v: Any, period_s: floa
     return {"t_s": np.arange(len(u)) * period_s, "voltage_v": u, "tension_n": y}
 
 
+#: what ``sma-agent compare`` identifies (ExperimentConfig defaults): the demo builds the same
+#: model, Maxwell on the estimated wire temperature with the focus mask
+DEMO_INPUT_KIND = "temperature"
+DEMO_FOCUS = (0.05, 0.95)
+
+
 def experiment_config(model_kind: str | None = None, input_kind: str | None = None):
-    """The agent's identification experiment (defaults of IdentifyConfig)."""
+    """The agent's identification experiment (IdentifyConfig's signal and model kind), with
+    the input kind ``sma-agent compare`` uses unless one is given."""
     from actuator_agent.runtime.config import IdentifyConfig
 
     cfg = IdentifyConfig()
     if model_kind:
         cfg = dataclasses.replace(cfg, model=model_kind)
-    if input_kind:
-        cfg = dataclasses.replace(cfg, input_kind=input_kind)
+    cfg = dataclasses.replace(cfg, input_kind=input_kind or DEMO_INPUT_KIND)
     return cfg
 
 
 def cache_key(params: list[Any], icfg: Any, rate_hz: float) -> str:
     """Hash of the plants, the experiment, the rate and the identification code itself (a
     changed fitting procedure must not be served models fitted by the old one)."""
-    from actuator_agent.model import identify
+    from actuator_agent.model import identify, thermal_identify
 
     h = hashlib.sha256()
     h.update(Path(identify.__file__).read_bytes())
+    h.update(Path(thermal_identify.__file__).read_bytes())
+    h.update(repr(DEMO_FOCUS).encode())
     for p in params:
         h.update(json.dumps(dataclasses.asdict(p), sort_keys=True, default=str).encode())
     h.update(json.dumps(dataclasses.asdict(icfg), sort_keys=True).encode())
@@ -119,8 +127,27 @@ def _identify_one(args: tuple) -> tuple[int, str, float, float]:
     rec = Record.from_arrays(
         r["t_s"], r["voltage_v"], r["tension_n"], source=f"simulated set {i} (demo model cache)"
     )
-    res = identify.identify([rec], icfg.model, input_kind=icfg.input_kind)
+    res = identify.identify(
+        [rec],
+        icfg.model,
+        input_kind=icfg.input_kind,
+        options=identify.IdentifyOptions(focus=DEMO_FOCUS),
+    )
     model = res.model
+    # the set's thermal model for its observer, from the same record and the set's datasheet
+    from actuator_agent.model.thermal_identify import (
+        ThermalDatasheet,
+        ThermalIdentifyError,
+        identify_thermal,
+    )
+
+    try:
+        plant = fleet_plant_params(n_sets, seed)[i]
+        model.thermal_model = identify_thermal(
+            [(rec.voltage_v, rec.tension_n)], period_s, ThermalDatasheet.from_plant(plant)
+        ).to_dict()
+    except ThermalIdentifyError:
+        model.thermal_model = None  # the agent says so with an event
     prov = dict(getattr(model, "provenance", {}) or {})
     prov.update(
         set_id=i,
