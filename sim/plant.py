@@ -42,6 +42,14 @@ class SmaPlant:
         self._steps_done = 0
         self._t_target_s = 0.0
 
+    def change(self, **fields: object) -> None:
+        """Change plant parameters at run time, keeping the state (wire temperature, phase,
+        tension): an ambient step, a convection change (``environment``, ``h_still_air_w_m2k``
+        ...), validated like a plant file. The mechanics are re-referred to the new ambient
+        (the assembly keeps its pre-tension there), so only the heat exchange changes."""
+        self.params = self.params.replace(**fields)
+        self.p = pk.pack_params(self.params)
+
     @property
     def dt_s(self) -> float:
         """Fixed internal integration step."""

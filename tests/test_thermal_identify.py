@@ -147,3 +147,20 @@ def test_family_files_load(tmp_path):
     assert {p.stem for p in paths} == set(family())
     for path in paths:
         assert PlantParams.from_toml(path) == family()[path.stem]
+
+
+def test_plant_parameter_change_at_run_time_keeps_the_state():
+    plant = SmaPlant(PlantParams(), seed=0)
+    plant.advance(4.0, 30.0)
+    hot = plant.temperature_c
+    t_before = plant.tension_n
+    plant.change(ambient_c=45.0)
+    assert plant.temperature_c == hot and plant.tension_n == t_before
+    plant.advance(4.0, 30.0)
+    warmer = plant.temperature_c
+    plant.change(environment="forced-air", ambient_c=22.0)
+    plant.advance(4.0, 30.0)
+    # ambient +23 C heats the held wire; forced air cools it far below
+    assert warmer > hot + 10.0 and plant.temperature_c < hot - 20.0
+    with pytest.raises(ValueError):
+        plant.change(environment="underwater")
