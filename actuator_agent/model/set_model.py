@@ -339,7 +339,10 @@ class SetModel:
                     raise ModelFileError("'thermal_model' must be an object with 'params'")
                 from actuator_agent.control.observer import ObserverParams
 
-                ObserverParams.from_dict(tm["params"])  # validate now, not on the control path
+                try:  # validate now, not on the control path
+                    ObserverParams.from_dict(tm["params"])
+                except (ValueError, TypeError) as e:
+                    raise ModelFileError(f"'thermal_model': {e}") from None
             m = cls(op, kind, tau, thermal, _finite("y_offset_n", d["y_offset_n"]), prov, fit, tm)
             if d["schema"] != SCHEMA:
                 m.migrated_from = d["schema"]
