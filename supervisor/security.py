@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from contract import wire
+from contract.errors import SmaError
 from contract.session import ZenohSettings
 
 BUNDLE_SCHEMA = "sma.security/1"
@@ -48,7 +49,7 @@ DECLARATIONS = (
 )
 
 
-class SecurityError(ValueError):
+class SecurityError(SmaError, ValueError):
     """A bad identity, fleet, or security bundle; the message names the file or value."""
 
 
@@ -109,11 +110,28 @@ def _rule(rid: str, flow: str, messages: Sequence[str], keys: Sequence[str]) -> 
     }
 
 
+def _watcher_rules(n: str, fleet: str) -> list[dict[str, Any]]:
+    """What a process that watches the whole fleet (the supervisor, the recorder) may do:
+    subscribe to everything under the fleet prefix, follow every liveliness token,
+    query the models, and receive every put and reply."""
+    everything = [wire.all_keys(fleet)]
+    return [
+        _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
+        _rule(
+            f"{n}-live-in",
+            "ingress",
+            ["declare_liveliness_subscriber", "liveliness_query"],
+            [wire.all_alive_keys(fleet)],
+        ),
+        _rule(f"{n}-query-in", "ingress", ["query"], [wire.all_model_keys(fleet)]),
+        _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
+    ]
+
+
 def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
     """The allow rules of one identity (ingress = what it may send, egress = may receive)."""
-    p = wire.fleet_prefix(fleet)
     n = ident.name
-    everything = [f"{p}/**"]
+    everything = [wire.all_keys(fleet)]
     # declarations are routing metadata: every member may learn them (write-side filtering
     # in clients needs to see remote subscribers), none may send them beyond its rights
     rules = [_rule(f"{n}-decl-out", "egress", DECLARATIONS, everything)]
@@ -123,20 +141,19 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [f"{p}/set/*/setpoint", f"{p}/set/*/cmd", wire.supervisor_event_key(fleet)],
+                [
+                    wire.all_setpoint_keys(fleet),
+                    wire.all_cmd_keys(fleet),
+                    wire.supervisor_event_key(fleet),
+                ],
             ),
             _rule(
-                f"{n}-token-in", "ingress", ["liveliness_token"], [wire.supervisor_alive_key(fleet)]
-            ),
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
-            _rule(
-                f"{n}-live-in",
+                f"{n}-token-in",
                 "ingress",
-                ["declare_liveliness_subscriber", "liveliness_query"],
-                [f"{p}/alive/**"],
+                ["liveliness_token"],
+                [wire.supervisor_alive_key(fleet), f"{wire.supervisor_alive_key(fleet)}/*"],
             ),
-            _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
-            _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
+            *_watcher_rules(n, fleet),
         ]
     elif ident.role == "agent":
         i = ident.set_id
@@ -167,7 +184,7 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-live-in",
                 "ingress",
                 ["declare_liveliness_subscriber", "liveliness_query"],
-                [wire.supervisor_alive_key(fleet)],
+                [wire.supervisor_alive_key(fleet), wire.supervisor_alive_any(fleet)],
             ),
             _rule(
                 f"{n}-data-out",
@@ -178,27 +195,17 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
             _rule(f"{n}-query-out", "egress", ["query"], [wire.model_key(fleet, i)]),
         ]
     elif ident.role == "recorder":
-        rules += [
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], everything),
-            _rule(
-                f"{n}-live-in",
-                "ingress",
-                ["declare_liveliness_subscriber", "liveliness_query"],
-                [f"{p}/alive/**"],
-            ),
-            _rule(f"{n}-query-in", "ingress", ["query"], [f"{p}/set/*/model"]),
-            _rule(f"{n}-data-out", "egress", ["put", "reply"], everything),
-        ]
+        rules += _watcher_rules(n, fleet)
     elif ident.role == "fleet-sim":
         rules += [
             _rule(
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [f"{p}/set/*/daq/ai", wire.membrane_state_key(fleet)],
+                [wire.all_daq_ai_keys(fleet), wire.membrane_state_key(fleet)],
             ),
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], [f"{p}/set/*/daq/ao"]),
-            _rule(f"{n}-data-out", "egress", ["put"], [f"{p}/set/*/daq/ao"]),
+            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], [wire.all_daq_ao_keys(fleet)]),
+            _rule(f"{n}-data-out", "egress", ["put"], [wire.all_daq_ao_keys(fleet)]),
         ]
     else:  # pragma: no cover - Identity is only built by this module
         raise SecurityError(f"unknown role {ident.role!r}")
@@ -379,6 +386,60 @@ def load_bundle(path: str | Path) -> SecurityBundle:
         if not f.exists():
             raise SecurityError(f"{f}: missing from the security bundle")
     return b
+
+
+def ensure_bundle(
+    fleet: str, set_ids: Iterable[int], out_dir: str | Path, *, tls: bool = False
+) -> SecurityBundle:
+    """The bundle in ``out_dir``, created on first use (idempotent): an existing bundle for
+    the same fleet and sets is returned unchanged; one for another fleet or other sets is an
+    error naming both (regenerate it with ``security init --force``)."""
+    root = Path(out_dir).resolve()
+    ids = sorted(set(set_ids))
+    if not (root / "security.json").exists():
+        return init_security(fleet, ids, root, tls=tls)
+    b = load_bundle(root)
+    if b.fleet != fleet or not set(ids) <= set(b.set_ids):
+        raise SecurityError(
+            f"{root}: bundle is for fleet {b.fleet!r} sets {b.set_ids}, not {fleet!r} sets "
+            f"{ids} (regenerate with `sma-supervisor security init --force`)"
+        )
+    return b
+
+
+INSECURE_WARNING = (
+    "WARNING: INSECURE fleet {fleet!r}: no authentication and no access control; any "
+    "process that reaches the router can command the sets (see docs/security.md)"
+)
+
+
+def insecure_warning(fleet: str, on_purpose: bool = False) -> str:
+    """The line every process started on an unsecured fleet prints."""
+    msg = INSECURE_WARNING.format(fleet=fleet)
+    return msg + (" [insecure = true: on purpose]" if on_purpose else "")
+
+
+def tool_settings(
+    security_dir: str | None,
+    identity_name: str,
+    *,
+    fleet: str | None,
+    mode: str,
+    connect: Sequence[str],
+    listen: Sequence[str] = (),
+    warn: Any = None,
+) -> ZenohSettings:
+    """A fleet tool's zenoh settings: with ``security_dir`` (a bundle) a client under
+    ``identity_name``, else plain settings, and ``warn`` (e.g. ``click.echo``) is given the
+    insecure warning."""
+    if security_dir:
+        b = load_bundle(security_dir)
+        if fleet is not None and b.fleet != fleet:
+            raise SecurityError(f"{b.root}: bundle is for fleet {b.fleet!r}, not {fleet!r}")
+        return client_settings(b, identity_name, connect)
+    if warn is not None:
+        warn(insecure_warning(fleet or "?"))
+    return ZenohSettings(mode=mode, connect=list(connect), listen=list(listen))
 
 
 def router_settings(

@@ -25,7 +25,7 @@ from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
 from actuator_agent.runtime.config import AgentConfig
 from actuator_agent.runtime.lifecycle import Mode
-from actuator_agent.runtime.node import AgentNode
+from actuator_agent.runtime.node import AgentNode, _Budget
 from contract import wire
 from contract.session import open_session
 
@@ -106,13 +106,11 @@ def _sp(tension_n: float, seq: int) -> bytes:
 @pytest.fixture(scope="module")
 def agent():
     """One agent for all fuzz examples (a router of its own: the module outlives fixtures)."""
-    import zenoh
-    from conftest import free_port
+    from contract.net import loopback_endpoint
+    from contract.session import open_router
 
-    from contract.session import ZenohSettings, make_config
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep]))):
+    ep = loopback_endpoint()
+    with open_router([ep]):
         a = Agent(ep)
         a.arm()
         try:
@@ -194,6 +192,8 @@ def test_fuzzed_commands_never_leave_the_limits(agent, cmd, args, seq):
     if cmd == "identify":
         d["cmd"] = "estop"  # identification is a 3-minute experiment: not for a fuzz loop
     payload = json.dumps(d, allow_nan=True).encode()
+    # validation is under test here, not the input budget (a fuzz loop outruns it)
+    agent.node._cmd_budget = _Budget(1e12, 1e12)
     before = agent.node.rejected_inputs
     try:
         wire.decode_for_key(wire.cmd_key(FLEET, SID), payload)
@@ -279,9 +279,19 @@ def test_setpoint_flood_over_zenoh(zenoh_router):
         flood_s = time.monotonic() - t0
         wait_for(lambda: a.node._sp.seq == n + 1, 20, "the newest setpoint")
         wait_for(lambda: a.node.loop.setpoint_n == 11.5, 5, "the newest setpoint applied")
-        wait_for(lambda: a.node.counters["stale_setpoints"] >= expected_stale, 10, "stale counts")
-        assert a.node.counters["stale_setpoints"] == expected_stale
-        assert a.node.rejected_inputs == expected_stale
+        # every setpoint is accounted for: decoded (accepted or stale), or over the per-tick
+        # input budget (not decoded; the newest of those is decoded by the next tick)
+        c = a.node.counters
+        over = a.node._sp_budget.dropped
+
+        def accounted():
+            decoded = c["setpoints_accepted"] + c["stale_setpoints"]
+            return decoded == len(seqs) - over + c["setpoints_pending_decoded"]
+
+        wait_for(accounted, 10, "every setpoint accounted for")
+        assert c["stale_setpoints"] <= expected_stale
+        assert a.node.rejected_inputs == c["stale_setpoints"]
+        print(f"over the input budget: {over} of {len(seqs)}")
         st_ = a.node.loop.stats
         elapsed = time.monotonic() - t0
         ticks = st_.ticks - ticks0

@@ -110,6 +110,20 @@ class OutputLimits:
         return cls(**d)
 
 
+@dataclass(frozen=True, slots=True)
+class ThermalState:
+    """The part of an output stage that follows the physical wire, not the control law.
+
+    A stage rebuilt for the same wire (``configure``, a new model after identification) takes
+    it over with :meth:`OutputStage.carry_thermal`: the wire may be hot, and a fresh observer
+    would start at ambient and let the next command overheat it.
+    """
+
+    temperature_c: float  # the observer's estimate (NaN without an observer)
+    tripped: bool  # the over-temperature cut is latched
+    hot_s: float  # how long the estimate has been at the limit
+
+
 _NO_FAULTS: tuple[str, ...] = ()
 _F_BAD = (FAULT_BAD_COMMAND,)
 _F_DERATE = (FAULT_THERMAL_DERATE,)
@@ -159,6 +173,18 @@ class OutputStage:
         """The observer's wire temperature estimate (NaN without an observer)."""
         return self.observer.temperature_c if self.observer is not None else math.nan
 
+    def thermal_state(self) -> ThermalState:
+        """What a stage rebuilt for the same wire must start from (:meth:`carry_thermal`)."""
+        return ThermalState(self.temperature_c, self._tripped, self._hot_s)
+
+    def carry_thermal(self, state: ThermalState) -> None:
+        """Start from another stage's :class:`ThermalState` (same wire): its temperature
+        estimate (when both stages observe it), its trip latch and its time at the limit."""
+        if self.observer is not None and math.isfinite(state.temperature_c):
+            self.observer.reset(state.temperature_c)
+        self._tripped = bool(state.tripped)
+        self._hot_s = float(state.hot_s)
+
     def reset(self) -> None:
         """0 V, estimate back to ambient (use only when the wire is known to be cold)."""
         self.voltage_v = 0.0
@@ -183,8 +209,8 @@ class OutputStage:
         advance the thermal estimate over what :meth:`apply` did not count. A late tick
         leaves the wire heating longer than the nominal period, and on ticks that skip the
         controller (safe, identification) the loop writes what apply never saw; without this
-        the estimate falls behind the wire exactly when the host is starved (measured in the
-        demo: 21 % missed deadlines, estimate 97 C, wire over its 200 C damage threshold)."""
+        the estimate falls behind the wire exactly when the host is starved (found in a
+        starved demo run; the figures are in the README's results)."""
         extra = actual_s - self._assumed_s
         self._assumed_s = 0.0
         if not extra > 0.0 or extra == math.inf or self.observer is None:
