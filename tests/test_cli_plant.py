@@ -47,8 +47,31 @@ def test_characterize_json(tmp_path: Path) -> None:
         assert isinstance(d[key], float)
     assert set(d["loop_area_ratio"]) == {"1/10", "1/15", "1/20", "1/25", "1/50"}
     assert d["tension_min_n"] == pytest.approx(1.5, abs=0.05)
+    assert d["lag_at_search_limit"] is False
     text = _run("characterize", "--plant", str(f))
     assert text.exit_code == 0 and "heat_t90_s" in text.output
+
+
+def test_characterize_json_is_valid_when_a_figure_is_never_reached(monkeypatch) -> None:
+    """A wire that never cools has no cool_t10_s: JSON null, not a bare NaN (issue 13); a
+    lag found at the search limit is flagged."""
+    import math
+
+    import sim.characterize as ch
+
+    real = ch.characterize
+
+    def never_cools(params=None, seed=0):
+        c = real(params, seed)
+        c.cool_t10_s = math.nan
+        return c
+
+    monkeypatch.setattr(ch, "characterize", never_cools)
+    r = _run("characterize", "--json")
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.output)  # strict: NaN would be accepted by json.loads, so check text
+    assert "NaN" not in r.output and d["cool_t10_s"] is None
+    assert isinstance(d["lag_at_search_limit"], bool)
 
 
 def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:

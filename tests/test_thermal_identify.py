@@ -164,3 +164,39 @@ def test_plant_parameter_change_at_run_time_keeps_the_state():
     assert warmer > hot + 10.0 and plant.temperature_c < hot - 20.0
     with pytest.raises(ValueError):
         plant.change(environment="underwater")
+
+
+@pytest.mark.slow
+def test_vacuum_compare_is_safe_on_every_row_and_reported_untrackable():
+    """The issue's vacuum plant: before, the true wire reached 595 C in the [off] rows with the
+    still-air observer at <= 150 C. Now every row (sines, step, holds; every gate) and the
+    identification keep it below the damage limit, the observer is within 10 / 25 C, and the
+    table says why the set cannot be tracked."""
+    from actuator_agent.cli.compare import ALT_GATES
+    from actuator_agent.lab.experiment import ExperimentConfig, run_experiment
+
+    p = family()["vacuum"]
+    res = run_experiment(ExperimentConfig(plant=p, alt_gates=ALT_GATES))
+    assert res.extra["trackable"]["ok"] is False
+    assert (
+        "1/15" in res.extra["trackable"]["reason"] or "0.06667" in res.extra["trackable"]["reason"]
+    )
+    assert res.model["max_wire_temperature_c"] < p.damage_temperature_c
+    assert res.model["armed_minimum_v"] < 1.0  # the set's own armed minimum
+    for row, st in res.extra["rows"].items():
+        assert st["max_wire_temperature_c"] < p.damage_temperature_c, row
+        assert st["over_temperature_samples"] == 0, row
+        assert st["observer_error_c_rms"] <= 10.0 and st["observer_error_c_max"] <= 25.0, row
+
+
+def test_compare_refuses_a_set_7v_cannot_transform(tmp_path):
+    from click.testing import CliRunner
+
+    from actuator_agent.cli import main
+
+    f = tmp_path / "windy.toml"
+    f.write_text("[plant]\nh_still_air_w_m2k = 2000.0\n")
+    r = CliRunner().invoke(main, ["compare", "--plant", str(f), "--json"])
+    assert r.exit_code != 0
+    assert json.loads(r.stdout)["trackable"]["ok"] is False
+    assert "does not lift the tension" in r.output
