@@ -200,3 +200,21 @@ def test_compare_refuses_a_set_7v_cannot_transform(tmp_path):
     assert r.exit_code != 0
     assert json.loads(r.stdout)["trackable"]["ok"] is False
     assert "does not lift the tension" in r.output
+
+
+def test_live_identify_refuses_a_run_that_never_crossed_the_transformation(tmp_path):
+    from actuator_agent.runtime import channel_identify as ci
+    from actuator_agent.runtime.config import IdentifyConfig
+
+    class Flat:
+        n, period_s = 2000, DT
+
+        def arrays(self):
+            t = np.arange(self.n) * DT
+            u = 3.0 - 3.0 * np.cos(2 * math.pi * t / 15.0)
+            return t, u, 1.0 + 0.01 * np.random.default_rng(0).standard_normal(self.n)
+
+    with pytest.raises(ExcitationError, match="never crossed the transformation"):
+        ci.fit_and_store(Flat(), IdentifyConfig(), tmp_path, {"fleet": "f", "set_id": 1})
+    assert not list(tmp_path.glob("*.json"))  # no model written
+    assert list(tmp_path.glob("*.csv"))  # the record itself is kept for the operator

@@ -94,6 +94,30 @@ class DecayingSineExperiment:
         return self._t[: self.n].copy(), self._u[: self.n].copy(), self._y[: self.n].copy()
 
 
+#: compare's and ``sma-agent identify``'s focus mask (cli.identify.DEFAULT_FOCUS)
+FOCUS = (0.05, 0.95)
+#: a run whose tension moved less than this never left the dead band (N)
+MIN_SPAN_N = 0.3
+
+
+def _require_transformation(rec: Any) -> None:
+    """ExcitationError (and no model) when the run never crossed the transformation: the
+    tension stayed in its dead band (the set's losses are too high for this excitation) or
+    never left its top (the lowest voltage already heats the wire past As)."""
+    from actuator_agent.model.excitation import ExcitationError
+
+    y = np.asarray(rec.tension_n)
+    lo, hi = float(np.percentile(y, 0.5)), float(np.percentile(y, 99.5))
+    if hi - lo < MIN_SPAN_N:
+        u = np.asarray(rec.voltage_v)
+        raise ExcitationError(
+            f"the identification run never crossed the transformation (tension {lo:.2f}-"
+            f"{hi:.2f} N over {float(u.min()):.2f}-{float(u.max()):.2f} V): either the "
+            "excitation never reaches the dead band's end or its lowest voltage already "
+            "heats the wire past it; no model written"
+        )
+
+
 def fit_and_store(
     exp: DecayingSineExperiment, cfg: IdentifyConfig, out_dir: Path, provenance: dict[str, Any]
 ) -> tuple[Any, str, str]:
@@ -108,7 +132,11 @@ def fit_and_store(
     base = f"{provenance.get('fleet', 'fleet')}-set{provenance.get('set_id', 0)}-{stamp}"
     csv_path = out_dir / f"{base}.csv"
     rec.save_csv(csv_path)
-    result = identify.identify([rec], cfg.model, input_kind=cfg.input_kind)
+    _require_transformation(rec)
+    # the focus mask sma-agent compare and sma-agent identify fit with
+    result = identify.identify(
+        [rec], cfg.model, input_kind=cfg.input_kind, options=identify.IdentifyOptions(focus=FOCUS)
+    )
     model = result.model
     prov = dict(getattr(model, "provenance", {}) or {})
     prov.update(provenance)
