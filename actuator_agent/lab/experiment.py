@@ -1,8 +1,16 @@
 """The thesis experiment (ch. 3, Table 3.1) on the in-process simulated set, in simulated time.
 
-1. Identify: an open-loop decaying sine at 1/15 Hz (0-6 V, as the thesis' identification
-   input) on the simulated set (``sim.plant.run_openloop``), fitted by
-   ``actuator_agent.model.identify.identify`` with the chosen model kind and input.
+0. Probe the set (``probe_set``: ``model.excitation.probe`` through the output stage), identify
+   its thermal model (``model.thermal_identify``: convection fitted, anchored on the
+   datasheet's transformation temperatures and the thermometer's ambient), set the armed
+   minimum from it and place the identification sine; a set that cannot be identified is
+   reported (``extra["trackable"]``) and runs the feedback rows only, or, when not even the
+   probe works, raises ``SetNotIdentifiable``. Every later run's output stage uses that
+   thermal model with its margin (``thermal_identify.PROTECTION_MARGIN``).
+1. Identify: a decaying sine at 1/15 Hz (0-6 V, the thesis' identification input, where the
+   thermal model says it spans the transformation; else the placed one) on the simulated set
+   through the protected output stage, fitted by ``actuator_agent.model.identify.identify``
+   with the chosen model kind and input.
 2. Reference range: 10-90 % of the tension span seen in that record (``lo_n..hi_n``);
    ``tension_span_n = hi_n - lo_n`` normalises the NRMSE.
 3. Tune the feedback gains for feedback alone (``actuator_agent.lab.tuning``); the feedforward
