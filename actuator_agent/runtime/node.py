@@ -125,7 +125,14 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     hard = cfg.hard if cfg.hard is not None else resolve_hard_limits(cfg)
     # whatever the config or a configure command says, the local hard limits bound it
     d["limits"] = hard.clamp_output(cfg.limits)
-    return Controller(ControllerConfig.from_dict(d), model, period_s), note
+    ctl = Controller(ControllerConfig.from_dict(d), model, period_s)
+    # a set without its own thermal model, or one too slow to follow: say so (an event)
+    thermal = "; ".join(
+        n for n in (getattr(ctl, "thermal_note", ""), getattr(ctl, "cooling_note", "")) if n
+    )
+    if thermal and ctl.stage.observer is not None:
+        note = f"{note}; {thermal}" if note else thermal
+    return ctl, note
 
 
 def default_gains() -> dict[str, float]:
