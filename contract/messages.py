@@ -255,6 +255,86 @@ class MembraneState(Message, tag=_tag("membrane_state")):
         _tuples(self, ("tensions_n", "stress_grid_pa", "wrinkle_grid"))
 
 
+# --------------------------------------------------------------------------- host batches
+# A host process (``sma-agent host``) runs every set of one DAQ device: one DaqAoBatch /
+# DaqAiBatch per device and tick instead of one DaqAo / DaqAi per set, and one SetpointBatch per
+# host and plan tick beside the per-set Setpoint key (which stays for one-off commands).
+
+MAX_CHANNELS = 256  # channels of one device group
+DeviceName = Annotated[str, Meta(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+SetIds = Annotated[tuple[SetId, ...], Meta(max_length=MAX_CHANNELS)]
+
+
+def _per_channel(item: Any) -> Any:
+    return Annotated[tuple[item, ...], Meta(max_length=MAX_CHANNELS)]
+
+
+def _same_length(msg: Message, *names: str) -> None:
+    n = len(msg.set_ids)  # type: ignore[attr-defined]
+    for k in names:
+        if len(getattr(msg, k)) != n:
+            raise ValueError(f"{k} has {len(getattr(msg, k))} items, set_ids has {n}")
+    if len(set(msg.set_ids)) != n:  # type: ignore[attr-defined]
+        raise ValueError("set_ids repeat")
+
+
+class DaqAoBatch(Message, tag=_tag("daq_ao_batch")):
+    """Host -> simulated fleet: the analog outputs of every set on one device, one tick."""
+
+    TYPE: ClassVar[str] = "daq_ao_batch"
+    fleet: Fleet
+    device: DeviceName
+    seq: Count
+    t_ns: TimeNs
+    set_ids: SetIds
+    voltage_v: _per_channel(Voltage)
+
+    def __post_init__(self) -> None:
+        _tuples(self, ("set_ids", "voltage_v"))
+        _same_length(self, "voltage_v")
+
+
+class DaqAiBatch(Message, tag=_tag("daq_ai_batch")):
+    """Simulated fleet -> host: the gauge voltages of every set on one device (and sim truth)."""
+
+    TYPE: ClassVar[str] = "daq_ai_batch"
+    fleet: Fleet
+    device: DeviceName
+    seq: Count
+    t_ns: TimeNs
+    set_ids: SetIds
+    gauge_v: _per_channel(_num(-100.0, 100.0))
+    true_tension_n: _per_channel(MeasuredTension)
+    true_temperature_c: _per_channel(Temperature)
+    faults: _per_channel(Faults)
+
+    def __post_init__(self) -> None:
+        _tuples(self, ("set_ids", "gauge_v", "true_tension_n", "true_temperature_c"))
+        if type(self.faults) is list:
+            msgspec.structs.force_setattr(self, "faults", tuple(tuple(f) for f in self.faults))
+        _same_length(self, "gauge_v", "true_tension_n", "true_temperature_c", "faults")
+
+
+class SetpointBatch(Message, tag=_tag("setpoint_batch")):
+    """Supervisor -> host: one plan tick's setpoints for the host's sets, each with its own
+    per-set sequence number (the agent's stale/duplicate filter is the per-set key's)."""
+
+    TYPE: ClassVar[str] = "setpoint_batch"
+    fleet: Fleet
+    host: DeviceName
+    seq: Count
+    t_ns: TimeNs
+    set_ids: SetIds
+    seqs: _per_channel(Count)
+    tension_n: _per_channel(Tension)
+    plan_t_ns: TimeNs = 0
+    supervisor_id: SupervisorId = ""  # the session that sent it (as on Setpoint)
+
+    def __post_init__(self) -> None:
+        _tuples(self, ("set_ids", "seqs", "tension_n"))
+        _same_length(self, "seqs", "tension_n")
+
+
 class MembraneSense(Message, tag=_tag("membrane_sense")):
     """Simulated (or real) membrane sensor -> supervisor: only what the sensor measures.
 
@@ -288,10 +368,20 @@ class MembraneSense(Message, tag=_tag("membrane_sense")):
 MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (
-        Setpoint, Command, State, Event, SupervisorEvent, DaqAo, DaqAi, MembraneState,
+        Setpoint,
+        Command,
+        State,
+        Event,
+        SupervisorEvent,
+        DaqAo,
+        DaqAi,
+        MembraneState,
+        DaqAoBatch,
+        DaqAiBatch,
+        SetpointBatch,
         MembraneSense,
     )
-}  # fmt: skip
+}
 
 
 # --------------------------------------------------------------------------- field specs

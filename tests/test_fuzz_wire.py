@@ -51,6 +51,23 @@ VALID: dict[str, wire.Message] = {
         converged=True,
         passes=3,
     ),
+    "daq_ao_batch": wire.DaqAoBatch(
+        fleet=FLEET, device="Dev1", seq=1, t_ns=1, set_ids=[3, 4], voltage_v=[1.0, 2.0]
+    ),
+    "daq_ai_batch": wire.DaqAiBatch(
+        fleet=FLEET,
+        device="Dev1",
+        seq=1,
+        t_ns=1,
+        set_ids=[3],
+        gauge_v=[1.0],
+        true_tension_n=[2.0],
+        true_temperature_c=[25.0],
+        faults=[[]],
+    ),
+    "setpoint_batch": wire.SetpointBatch(
+        fleet=FLEET, host="Dev1", seq=1, t_ns=1, set_ids=[3], seqs=[7], tension_n=[5.0]
+    ),
     "membrane_sense": wire.MembraneSense(
         fleet=FLEET,
         seq=1,
@@ -72,6 +89,9 @@ KEY_OF = {
     "daq_ai": wire.daq_ai_key(FLEET, 3),
     "supervisor_event": wire.supervisor_event_key(FLEET),
     "membrane_state": wire.membrane_state_key(FLEET),
+    "daq_ao_batch": wire.device_ao_key(FLEET, "Dev1"),
+    "daq_ai_batch": wire.device_ai_key(FLEET, "Dev1"),
+    "setpoint_batch": wire.host_setpoints_key(FLEET, "Dev1"),
 }
 
 # any JSON value, biased to the nasty ones
