@@ -4,14 +4,26 @@ Inputs (zenoh callback threads) only validate and queue; everything that changes
 happens in the loop thread at the start of a tick (:meth:`AgentNode.service`), so there is
 one writer of the lifecycle and the DAQ.
 
+- Supervisor binding: each supervisor session has an instance id, in its liveliness token
+  key (``alive/supervisor/<id>``) and in every Setpoint and Command (``supervisor_id``).
+  Only a session whose token lives is obeyed; ``arm`` and ``identify`` pin that session,
+  and while the set is energised only the pinned one is obeyed and only its token's loss
+  counts (another session's token hides nothing). The pin is released when the set is no
+  longer energised.
 - Setpoints: decoded with :func:`contract.wire.decode_for_key`; malformed, wrong set,
-  out of the per-set limits -> ``Event(kind="rejected")`` and a counter. Latest wins; a seq
-  not above the last accepted one (duplicate, stale, out of order) is dropped and counted.
-  The seq filter restarts when the supervisor's liveliness token reappears (a new
-  supervisor counts from 0 again).
-- Commands: arm, disarm, estop, reset, identify, configure; each answered with
-  ``Event(kind="ack"|"nack")`` whose detail carries ``cmd`` and ``seq``.
-- Watchdog: the supervisor's token lost, or no fresh setpoint for
+  from a refused session, out of the per-set limits -> ``Event(kind="rejected")`` and a
+  counter. Latest wins; a seq not above the last accepted one (duplicate, stale, out of
+  order) is dropped and counted. The seq filter restarts when the followed supervisor's
+  token reappears (a new supervisor counts from 0 again).
+- Input budget: at most :data:`INPUTS_PER_TICK` setpoints and commands per tick are decoded
+  in the callback; over it, only the newest setpoint is kept (decoded by the next tick) and
+  commands are dropped, all counted and reported once a second.
+- Commands: arm, disarm, estop, reset, identify, configure, apply_model; each answered with
+  ``Event(kind="ack"|"nack")`` whose detail carries ``cmd`` and ``seq``. ``configure``
+  may only tighten the local hard limits (:class:`~actuator_agent.runtime.config.
+  HardLimits`) and is an event with the old and new values; ``reset`` of a latch is refused
+  while its cause persists; an identified model runs only on request and after validation.
+- Watchdog: the followed supervisor's token lost, or no fresh setpoint for
   ``watchdog.setpoint_timeout_s`` while active -> safe (0 V at the next tick). Entering
   safe forgets the setpoint, so after the supervisor returns the agent stays at 0 V until it
   is armed again and a new setpoint arrives (an armed agent with no setpoint yet holds 0 V;
