@@ -282,13 +282,14 @@ def test_setpoint_flood_over_zenoh(zenoh_router):
         # every setpoint is accounted for: decoded (accepted or stale), or over the per-tick
         # input budget (not decoded; the newest of those is decoded by the next tick)
         c = a.node.counters
-        over = a.node._sp_budget.dropped
 
         def accounted():
             decoded = c["setpoints_accepted"] + c["stale_setpoints"]
-            return decoded == len(seqs) - over + c["setpoints_pending_decoded"]
+            over_now = a.node._sp_budget.dropped
+            return decoded == len(seqs) - over_now + c["setpoints_pending_decoded"]
 
         wait_for(accounted, 10, "every setpoint accounted for")
+        over = a.node._sp_budget.dropped
         assert c["stale_setpoints"] <= expected_stale
         assert a.node.rejected_inputs == c["stale_setpoints"]
         print(f"over the input budget: {over} of {len(seqs)}")
