@@ -119,7 +119,7 @@ def init_cmd(
             )
             existed = False
         else:  # idempotent: the bundle already there, if it is this fleet's
-            b = ensure_bundle(fleet, ids, out_dir, tls=tls)
+            b = ensure_bundle(fleet, ids, out_dir, tls=tls, host_sets=host_sets)
             if tls and b.tls_dir is None:
                 fail(f"{b.root}: the existing bundle has no TLS files: pass --force to regenerate")
     except (SecurityError, ValueError) as e:

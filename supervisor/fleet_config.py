@@ -360,7 +360,10 @@ def load_fleet(path: str | Path) -> FleetConfig:
         from supervisor.security import SecurityError, ensure_bundle
 
         try:
-            ensure_bundle(fleet, [s.id for s in sets], zen.security)
+            hosts: dict[str, list[int]] = {}
+            for s in sets:
+                hosts.setdefault(s.host_name, []).append(s.id)
+            ensure_bundle(fleet, [s.id for s in sets], zen.security, host_sets=hosts)
         except (SecurityError, OSError) as e:
             c.fail("zenoh.security", str(e), "zenoh", None, "security")
     return FleetConfig(fleet=fleet, sets=sets, zenoh=zen, supervisor=sup, path=p.resolve())

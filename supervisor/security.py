@@ -339,20 +339,29 @@ def init_security(
 
 
 def ensure_bundle(
-    fleet: str, set_ids: Iterable[int], out_dir: str | Path, *, tls: bool = False
+    fleet: str,
+    set_ids: Iterable[int],
+    out_dir: str | Path,
+    *,
+    tls: bool = False,
+    host_sets: Mapping[str, Iterable[int]] | None = None,
 ) -> SecurityBundle:
     """The bundle in ``out_dir``, created on first use (idempotent): an existing bundle for
-    the same fleet and sets is returned unchanged; one for another fleet or other sets is an
-    error naming both (regenerate it with ``security init --force``)."""
+    the same fleet that covers these sets and hosts is returned unchanged; one for another
+    fleet, other sets or without one of the hosts is an error naming both (regenerate it
+    with ``security init --force``)."""
     root = Path(out_dir).resolve()
     ids = sorted(set(set_ids))
     if not (root / "security.json").exists():
-        return init_security(fleet, ids, root, tls=tls)
+        return init_security(fleet, ids, root, tls=tls, host_sets=host_sets)
     b = load_bundle(root)
-    if b.fleet != fleet or not set(ids) <= set(b.set_ids):
+    want_hosts = {host_identity(h) for h in (host_sets or {})}
+    missing = sorted(want_hosts - set(b.identities))
+    if b.fleet != fleet or not set(ids) <= set(b.set_ids) or missing:
         raise SecurityError(
             f"{root}: bundle is for fleet {b.fleet!r} sets {b.set_ids}, not {fleet!r} sets "
-            f"{ids} (regenerate with `sma-supervisor security init --force`)"
+            f"{ids}{' with hosts ' + ', '.join(missing) if missing else ''} (regenerate "
+            "with `sma-supervisor security init --force`)"
         )
     return b
 
