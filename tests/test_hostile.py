@@ -34,6 +34,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.processes]
 FLEET = "hostile"
 IDS = [0, 1]
 HOLD_N = 6.0
+DEVICE = "Dev1"  # both sets' default channels (Dev1/ao0, Dev1/ai0): one host process
 DAMAGE_C = 200.0  # the simulated wire's damage temperature (sim.plant_params)
 
 
@@ -58,16 +59,25 @@ class Truth:
         self.lock = threading.Lock()
         self.max_temp_c = dict.fromkeys(IDS, 0.0)
         p = wire.fleet_prefix(FLEET)
-        self.sub = session.declare_subscriber(f"{p}/set/*/daq/ai", self._on_ai)
+        # per set (one agent per set) and per device (a host per DAQ device, batched)
+        self.subs = [
+            session.declare_subscriber(f"{p}/set/*/daq/ai", self._on_ai),
+            session.declare_subscriber(f"{p}/device/*/daq/ai", self._on_ai),
+        ]
 
     def _on_ai(self, s) -> None:
         try:
             m = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
         except ValueError:
             return
+        if isinstance(m, wire.DaqAi):
+            pairs = [(m.set_id, m.true_temperature_c)]
+        else:
+            pairs = list(zip(m.set_ids, m.true_temperature_c, strict=True))
         with self.lock:
-            if m.set_id in self.max_temp_c:
-                self.max_temp_c[m.set_id] = max(self.max_temp_c[m.set_id], m.true_temperature_c)
+            for sid, t_c in pairs:
+                if sid in self.max_temp_c and t_c > 0.0:  # forged samples carry 0 C truth
+                    self.max_temp_c[sid] = max(self.max_temp_c[sid], t_c)
 
 
 @pytest.fixture(params=["secured", "insecure"])
@@ -223,20 +233,32 @@ def test_hostile_client_moves_nothing(hostile_fleet):
         ai0 = a.declare_publisher(wire.daq_ai_key(FLEET, 0))
         ai0.put(wire.encode(wire.DaqAi(set_id=0, seq=2**40, t_ns=time.time_ns(), gauge_v=3.0,
                                        faults=("over_temperature",))))  # fmt: skip
+        aid = a.declare_publisher(wire.device_ai_key(FLEET, DEVICE))
+        aid.put(wire.encode(wire.DaqAiBatch(
+            fleet=FLEET, device=DEVICE, seq=2**40, t_ns=time.time_ns(), set_ids=(0,),
+            gauge_v=(3.0,), true_tension_n=(0.0,), true_temperature_c=(0.0,),
+            faults=(("over_temperature",),))))  # fmt: skip
         time.sleep(1.0)
         mode = obs.last(0).mode
-        rows.append(("forged daq/ai over_temperature", f"set 0 mode {mode}"))
+        rows.append(
+            ("forged daq/ai over_temperature (per set and device batch)", f"set 0 mode {mode}")
+        )
         # 6. forged output command 7 V at 1 kHz for 2 s
         ao0 = a.declare_publisher(wire.daq_ao_key(FLEET, 0))
+        aod = a.declare_publisher(wire.device_ao_key(FLEET, DEVICE))
         t0 = time.monotonic()
         k = 0
         while time.monotonic() - t0 < 2.0:
             k += 1
             ao0.put(wire.encode(wire.DaqAo(set_id=0, seq=2**40 + k, t_ns=time.time_ns(),
                                            voltage_v=7.0)))  # fmt: skip
+            aod.put(wire.encode(wire.DaqAoBatch(fleet=FLEET, device=DEVICE, seq=2**40 + k,
+                                                t_ns=time.time_ns(), set_ids=(0,),
+                                                voltage_v=(7.0,))))  # fmt: skip
             time.sleep(0.001)
         time.sleep(0.5)
-        rows.append(("forged daq/ao 7 V, 1 kHz, 2 s", f"max true wire {truth.max_temp_c[0]:.1f} C"))
+        rows.append(("forged daq/ao 7 V (per set and device batch), 1 kHz, 2 s",
+                     f"max true wire {truth.max_temp_c[0]:.1f} C"))  # fmt: skip
     # the invariants, whatever happened above
     for i in IDS:
         volts = [x.state.voltage_v for x in obs.since(i, 0.0)]
