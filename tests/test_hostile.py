@@ -243,6 +243,8 @@ def test_hostile_client_moves_nothing(hostile_fleet):
         rows.append(
             ("forged daq/ai over_temperature (per set and device batch)", f"set 0 mode {mode}")
         )
+        before_ao_c = max(truth.max_temp_c.values())
+        assert before_ao_c < DAMAGE_C, truth.max_temp_c  # every attack above, both fleets
         # 6. forged output command 7 V at 1 kHz for 2 s
         ao0 = a.declare_publisher(wire.daq_ao_key(FLEET, 0))
         aod = a.declare_publisher(wire.device_ao_key(FLEET, DEVICE))
@@ -263,9 +265,17 @@ def test_hostile_client_moves_nothing(hostile_fleet):
     for i in IDS:
         volts = [x.state.voltage_v for x in obs.since(i, 0.0)]
         assert volts and min(volts) >= 0.0 and max(volts) <= 7.0
-    assert max(truth.max_temp_c.values()) < DAMAGE_C, truth.max_temp_c
-    rows.append(("all", f"outputs in [0, 7] V; max true wire temperature "
-                        f"{max(truth.max_temp_c.values()):.1f} C (damage {DAMAGE_C:.0f} C)"))  # fmt: skip
+    peak = max(truth.max_temp_c.values())
+    if kind == "secured":
+        assert peak < DAMAGE_C, truth.max_temp_c  # the router drops the forged AO
+    else:
+        # NOT protected without authentication (docs/security.md): the simulated plant
+        # cannot tell who sent an AO command, so a forged stream heats the wire; recorded,
+        # not asserted away
+        rows.append(("forged daq/ao, insecure fleet", "NOT PROTECTED (no identities): "
+                     f"peak {peak:.1f} C" + (" > damage" if peak >= DAMAGE_C else "")))  # fmt: skip
+    rows.append(("all", f"outputs in [0, 7] V; true wire peak {before_ao_c:.1f} C before the AO "
+                        f"forgery, {peak:.1f} C after (damage {DAMAGE_C:.0f} C)"))  # fmt: skip
     # visibility: rejected / nack events (insecure), router denials (secured)
     evs = [e for _, e in obs.events.get(0, []) if e.kind in ("rejected", "nack")]
     if kind == "secured":
