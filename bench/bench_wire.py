@@ -28,8 +28,9 @@ from pathlib import Path
 from bench.common import Result
 
 BIN = Path(sys.executable).parent
-# below the agent's input budget (4 per tick at 100 Hz): every setpoint is decoded on receipt
-RATE = float(os.environ.get("WIRE_BENCH_RATE", "300"))
+# well below the agent's input budget (4 per tick at 100 Hz, bursts of 16): every setpoint
+# is decoded on receipt, none is held back or refused
+RATE = float(os.environ.get("WIRE_BENCH_RATE", "200"))
 WINDOW_S = float(os.environ.get("WIRE_BENCH_S", "10"))
 ROUNDS = int(os.environ.get("WIRE_BENCH_ROUNDS", "3"))
 
@@ -134,7 +135,7 @@ def bench_receipt() -> Result:
                                    tension_n=5.0 + (n % 10) * 0.1)  # fmt: skip
                 pub.put(wire.encode(sp))
                 n += 1
-                nxt += period
+                nxt = max(nxt + period, now)  # fallen behind: no catch-up burst
                 if nxt > now:
                     time.sleep(nxt - now)
             time.sleep(0.5)  # the last ones arrive
