@@ -30,6 +30,13 @@ FLEET_TOPICS = {
     "membrane/sense": "membrane_sense",
     "supervisor/event": "supervisor_event",
 }
+# host batches: sma/<fleet>/device/<device>/daq/{ao,ai}, sma/<fleet>/host/<host>/setpoints
+NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+GROUP_TOPICS = {
+    ("device", "daq/ao"): "daq_ao_batch",
+    ("device", "daq/ai"): "daq_ai_batch",
+    ("host", "setpoints"): "setpoint_batch",
+}
 
 
 def check_fleet(fleet: str) -> str:
@@ -184,7 +191,38 @@ def all_alive_keys(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/alive/**"
 
 
+def check_name(name: str, what: str = "name") -> str:
+    """A device or host name: 1-64 of [A-Za-z0-9_-] (one level of a key expression)."""
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise ValueError(f"invalid {what} {name!r}: use 1-64 of [A-Za-z0-9_-]")
+    return name
+
+
+def device_ao_key(fleet: str, device: str) -> str:
+    return f"{fleet_prefix(fleet)}/device/{check_name(device, 'device')}/daq/ao"
+
+
+def device_ai_key(fleet: str, device: str) -> str:
+    return f"{fleet_prefix(fleet)}/device/{check_name(device, 'device')}/daq/ai"
+
+
+def host_setpoints_key(fleet: str, host: str) -> str:
+    return f"{fleet_prefix(fleet)}/host/{check_name(host, 'host')}/setpoints"
+
+
+def all_device_ao_keys(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/device/*/daq/ao"
+
+
+def all_host_setpoint_keys(fleet: str) -> str:
+    return f"{fleet_prefix(fleet)}/host/*/setpoints"
+
+
 # --------------------------------------------------------------------------- parsing
+
+_GROUP_KEY_RE = re.compile(
+    r"^sma/([A-Za-z0-9_-]+)/(device|host)/([A-Za-z0-9_-]{1,64})/(daq/ao|daq/ai|setpoints)$"
+)
 
 _SET_KEY_RE = re.compile(
     r"^sma/([A-Za-z0-9_-]+)/set/(\d+)/(" + "|".join(map(re.escape, SET_TOPICS)) + r")$"
@@ -205,6 +243,7 @@ class KeyInfo:
     topic: str  # e.g. "setpoint", "daq/ao", "membrane/state", "alive/agent"
     msg_type: str | None  # message type name, None for liveliness keys
     set_id: int | None = None
+    name: str | None = None  # the device or host of a batch key
 
 
 @functools.lru_cache(maxsize=4096)
@@ -216,6 +255,9 @@ def parse_key(key: str) -> KeyInfo:
         return KeyInfo(m.group(1), m.group(3), SET_TOPICS[m.group(3)], int(m.group(2)))
     if m := _FLEET_KEY_RE.match(key):
         return KeyInfo(m.group(1), m.group(2), FLEET_TOPICS[m.group(2)])
+    if (m := _GROUP_KEY_RE.match(key)) and (m.group(2), m.group(4)) in GROUP_TOPICS:
+        t = GROUP_TOPICS[(m.group(2), m.group(4))]
+        return KeyInfo(m.group(1), f"{m.group(2)}/{m.group(4)}", t, None, m.group(3))
     if m := _ALIVE_RE.match(key):
         if m.group(3) is not None:
             return KeyInfo(m.group(1), "alive/agent", None, int(m.group(3)))

@@ -90,7 +90,7 @@ def test_save_load_roundtrip(tmp_path):
         path = tmp_path / f"m{i}.json"
         sm.save(path)
         d = json.loads(path.read_text())
-        assert d["schema"] == SCHEMA == "sma.model/1"
+        assert d["schema"] == SCHEMA == "sma.model/2"
         sm2 = SetModel.load(path)
         assert sm2.input_kind == sm.input_kind and sm2.provenance == sm.provenance
         assert sm2.fit == sm.fit
@@ -116,7 +116,8 @@ def test_load_rejects_missing_keys(tmp_path, key):
 def test_load_rejects_bad_content(tmp_path):
     good = voltage_model().to_dict()
     cases = {
-        "schema": {**good, "schema": "sma.model/2"},
+        "schema": {**good, "schema": "sma.model/3"},
+        "thermal_model": {**good, "thermal_model": {"params": {"emissivity": 2.0}}},
         "NaN": json.dumps(good).replace('"y_offset_n": 1.5', '"y_offset_n": NaN'),
         "Infinity": json.dumps(good).replace('"lag_tau_s": 4.28', '"lag_tau_s": Infinity'),
         "1e999": json.dumps(good).replace('"lag_tau_s": 4.28', '"lag_tau_s": 1e999'),
