@@ -300,8 +300,15 @@ def test_msgspec_and_the_json_schema_agree(msg_type, muts):
         reason = e.reason
     valid = _VALIDATORS[msg_type].is_valid(json.loads(raw))
     if valid and reason:
-        # JSON Schema's "integer" admits 1.0 (JSON has one number type); the contract, like
-        # Python's json types, does not. That is the one permitted difference.
-        assert "must be an integer, got float" in reason, (msg_type, reason, raw[:300])
-        return
+        # Two permitted differences: JSON Schema's "integer" admits 1.0 (JSON has one number
+        # type), the contract does not; and a type's cross-field rule (its __post_init__,
+        # e.g. a grid's length against grid_n) is beyond what a JSON Schema says.
+        if "must be an integer, got float" in reason:
+            return
+        fields = {k: v for k, v in json.loads(raw).items() if k != "schema"}
+        try:
+            wire.MESSAGE_TYPES[msg_type](**fields)
+        except ValueError:
+            return
+        raise AssertionError((msg_type, reason, raw[:300]))
     assert valid == (not reason), (msg_type, reason, raw[:300])
