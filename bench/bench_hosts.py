@@ -17,8 +17,9 @@ tick is one SetpointBatch per host).
   the window (normal scheduling / ``--realtime``). ``fleet_rss_mb``: summed peak RSS (VmHWM)
   of the hosts and ``sma-sim fleet`` of that run.
 - ``host_20x1khz_missed_deadline_pct``: one host, 20 sets, sim backend, 1 kHz, armed.
-- ``fleet_100x100hz_missed_deadline_pct``: 100 sets in 5 hosts (20 each), zenoh-sim against
-  ``sma-sim fleet --sets 100 --membrane-hz 0`` (membrane off), 100 Hz, armed.
+- ``fleet_100x100hz_missed_deadline_pct``: 100 sets in 5 hosts (20 each), sim backend (the
+  plants in the hosts; the membrane is off: ``sma-sim fleet`` cannot fit 25 clamps per edge),
+  100 Hz, armed.
 - ``host_restart_rearmed_s``: ``sma-supervisor run --launch`` (launcher with hosts, plan
   runner re-arming) on a 20-set sim fleet; SIGKILL one host; time until every set of that host
   is active again in its State.
@@ -416,13 +417,12 @@ def bench_fleet100(window_s: float = WINDOW_S) -> Result:
     ep = f"tcp/127.0.0.1:{_port()}"
     with tempfile.TemporaryDirectory() as td, _router(ep):
         fleet = "benchh100"
-        ff = _fleet_file(Path(td), fleet, ep, 100, 20, "zenoh-sim", 100.0, state_rate_hz=10.0)
+        # the sim backend: sma-sim fleet couples its sets through the membrane, which has no
+        # room for 25 clamps per edge (MembraneConfig refuses), so each host simulates its
+        # own plants in process (membrane off)
+        ff = _fleet_file(Path(td), fleet, ep, 100, 20, "sim", 100.0, state_rate_hz=10.0)
         run = Run(ff)
         try:
-            run.start(
-                [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "100", "--connect",
-                 ep, "--membrane-hz", "0", "--json"]
-            )  # fmt: skip
             out = _supervise(run, ep, window_s, rate_hz=10.0)
             run.summaries()
         finally:
@@ -433,8 +433,8 @@ def bench_fleet100(window_s: float = WINDOW_S) -> Result:
         pct,
         "%",
         target=0.1,
-        note=f"{missed} of {ticks} ticks, {window_s:g} s; 100 sets in 5 hosts (zenoh-sim) + "
-        f"sma-sim fleet (membrane off) + router, State 10 Hz, {active}/100 active at the end"
+        note=f"{missed} of {ticks} ticks, {window_s:g} s; 100 sets in 5 hosts (sim backend, "
+        f"plants in the hosts, membrane off) + router, State 10 Hz, {active}/100 active at end"
         + _steal(out)
         + _faults_note(out),
     )

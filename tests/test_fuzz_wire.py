@@ -267,6 +267,15 @@ def test_decode_for_key_wrong_keys_sets_and_fleets(key, msg_type, set_id):
 
 # --------------------------------------------------------------------------- JSON Schema agreement
 
+# __post_init__ checks that relate two fields (equal lengths, a grid of grid_n x grid_n): the
+# decoder enforces them, a JSON Schema has no way to say them
+CROSS_FIELD_REASONS = (
+    "items, set_ids has",
+    "set_ids repeat",
+    "not grid_n x grid_n",
+    "lengths disagree",
+)
+
 _VALIDATORS = {
     t: jsonschema.Draft202012Validator(wire.json_schema(t)) for t in sorted(wire.MESSAGE_TYPES)
 }
@@ -299,6 +308,8 @@ def test_msgspec_and_the_json_schema_agree(msg_type, muts):
     except wire.WireError as e:
         reason = e.reason
     valid = _VALIDATORS[msg_type].is_valid(json.loads(raw))
+    if valid and any(c in reason for c in CROSS_FIELD_REASONS):
+        return  # an invariant across fields (__post_init__), which JSON Schema cannot state
     if valid and reason:
         # JSON Schema's "integer" admits 1.0 (JSON has one number type); the contract, like
         # Python's json types, does not. That is the one permitted difference.
