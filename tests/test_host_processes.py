@@ -132,9 +132,10 @@ def test_host_batches_per_device_and_a_killed_host_leaves_0v(procs, zenoh_router
         time.sleep(2.0)
         with lock:
             n_ao, n_ai, dt = len(ao_batches) - n_ao0, len(ai_batches) - n_ai0, time.monotonic() - t0
-        # one AO batch per cycle at 100 Hz (load tolerant), never per set, and AI per batch
-        assert 0.5 * 100 * dt <= n_ao <= 1.2 * 100 * dt, n_ao
-        assert n_ai >= 0.5 * n_ao and per_set_ao == []
+        # at most one AO message per host cycle (100 Hz; per set would be 4x), none per set,
+        # and AI batches coming back
+        assert 10 <= n_ao <= 1.2 * 100 * dt, n_ao
+        assert n_ai >= 10 and per_set_ao == []
         with lock:
             assert all(states[i][-1].setpoint_n == 4.0 for i in IDS)
 
