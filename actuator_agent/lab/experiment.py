@@ -1,8 +1,16 @@
 """The thesis experiment (ch. 3, Table 3.1) on the in-process simulated set, in simulated time.
 
-1. Identify: an open-loop decaying sine at 1/15 Hz (0-6 V, as the thesis' identification
-   input) on the simulated set (``sim.plant.run_openloop``), fitted by
-   ``actuator_agent.model.identify.identify`` with the chosen model kind and input.
+0. Probe the set (``probe_set``: ``model.excitation.probe`` through the output stage), identify
+   its thermal model (``model.thermal_identify``: convection fitted, anchored on the
+   datasheet's transformation temperatures and the thermometer's ambient), set the armed
+   minimum from it and place the identification sine; a set that cannot be identified is
+   reported (``extra["trackable"]``) and runs the feedback rows only, or, when not even the
+   probe works, raises ``SetNotIdentifiable``. Every later run's output stage uses that
+   thermal model with its margin (``thermal_identify.PROTECTION_MARGIN``).
+1. Identify: a decaying sine at 1/15 Hz (0-6 V, the thesis' identification input, where the
+   thermal model says it spans the transformation; else the placed one) on the simulated set
+   through the protected output stage, fitted by ``actuator_agent.model.identify.identify``
+   with the chosen model kind and input.
 2. Reference range: 10-90 % of the tension span seen in that record (``lo_n..hi_n``);
    ``tension_span_n = hi_n - lo_n`` normalises the NRMSE.
 3. Tune the feedback gains for feedback alone (``actuator_agent.lab.tuning``); the feedforward
@@ -49,6 +57,8 @@ about half the chatter of the thesis gate.
 
 from __future__ import annotations
 
+import dataclasses
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -175,12 +185,16 @@ class ExperimentResult:
     traces: dict[str, dict[str, np.ndarray]] = field(default_factory=dict, repr=False)
 
     def to_json(self) -> dict[str, Any]:
-        """The ``sma-agent compare --json`` object (exactly these four keys)."""
+        """The ``sma-agent compare --json`` object: the table, the span, the gains, the
+        per-row safety figures (``rows``, see :class:`RowStats`) and, when the set cannot
+        be tracked, ``trackable`` false with the reason."""
         return {
             "rms_n": self.rms_n,
             "nrmse": self.nrmse,
             "tension_span_n": self.tension_span_n,
             "gains": self.gains,
+            "rows": self.extra.get("rows", {}),
+            "trackable": self.extra.get("trackable", {"ok": True, "reason": ""}),
         }
 
     def report(self) -> dict[str, Any]:
@@ -202,18 +216,165 @@ class ExperimentResult:
         return 1.0 - self.rms_n[with_ff][col] / self.rms_n[without][col]
 
 
-def identification_run(cfg: ExperimentConfig) -> Any:
-    """The open-loop identification record at 1/15 Hz (a ``records.Record``)."""
+@dataclass
+class RowStats:
+    """Safety figures of one controller row over every run it makes (sines, step, holds):
+    the peak command, the true wire's peak, the observer's error against the true wire,
+    the samples with the true wire above the plant's damage limit, and the ticks the
+    output stage derated, cut to 0 V, or the feedforward inverse was singular (counted
+    apart, not mixed)."""
+
+    max_command_v: float = 0.0
+    max_wire_temperature_c: float = -math.inf
+    _err_sq: float = 0.0
+    _n: int = 0
+    observer_error_c_max: float = 0.0
+    over_temperature_samples: int = 0
+    derate_ticks: int = 0
+    cut_ticks: int = 0
+    ff_singular_ticks: int = 0
+
+    def add(self, r: dict[str, np.ndarray], damage_c: float) -> None:
+        """Fold in one closed-loop run (``run_closed_loop`` with ``record``)."""
+        self.max_command_v = max(self.max_command_v, float(np.max(r["voltage_v"])))
+        tw = r["temperature_c"]
+        self.max_wire_temperature_c = max(self.max_wire_temperature_c, float(np.max(tw)))
+        e = r["temperature_est_c"] - tw
+        e = e[np.isfinite(e)]
+        if e.size:
+            self._err_sq += float(np.sum(e * e))
+            self._n += int(e.size)
+            self.observer_error_c_max = max(self.observer_error_c_max, float(np.max(np.abs(e))))
+        self.over_temperature_samples += int(np.count_nonzero(tw > damage_c))
+        self.derate_ticks += int(r["derate_ticks"])
+        self.cut_ticks += int(r["cut_ticks"])
+        self.ff_singular_ticks += int(r["singular_ticks"])
+
+    def to_dict(self) -> dict[str, float | int]:
+        return {
+            "max_command_v": self.max_command_v,
+            "max_wire_temperature_c": self.max_wire_temperature_c,
+            "observer_error_c_rms": math.sqrt(self._err_sq / self._n) if self._n else math.nan,
+            "observer_error_c_max": self.observer_error_c_max,
+            "over_temperature_samples": self.over_temperature_samples,
+            "derate_ticks": self.derate_ticks,
+            "cut_ticks": self.cut_ticks,
+            "ff_singular_ticks": self.ff_singular_ticks,
+        }
+
+
+class SetNotIdentifiable(RuntimeError):
+    """The probe found the set unusable (7 V below its transformation, or the armed minimum
+    already past it): no model, no table; the message says why."""
+
+
+@dataclass
+class SetProbe:
+    """What identification learned about the set before the hysteresis fit (issue 13): the
+    probe, the thermal model (None when the probe failed), the placed sine, and why the set
+    cannot be identified or tracked (empty when it can)."""
+
+    probe: Any = None
+    thermal: Any = None
+    offset_v: float = math.nan
+    amplitude_v: float = math.nan
+    placement: str = ""
+    error: str = ""
+    max_wire_temperature_c: float = -math.inf
+
+    def observer(self) -> Any:
+        """The protection observer: the identified model with its margin, else conservative."""
+        from actuator_agent.control.observer import ObserverParams
+        from actuator_agent.model.thermal_identify import protection_params
+
+        if self.thermal is None:
+            return ObserverParams.conservative()
+        return protection_params(self.thermal.params)
+
+
+def probe_set(cfg: ExperimentConfig) -> SetProbe:
+    """Probe the simulated set (``model.excitation.probe`` through the output stage), identify
+    its thermal model on the probe record and place the 1/15 Hz identification sine."""
+    from actuator_agent.control.output_stage import OutputStage
+    from actuator_agent.model.excitation import ExcitationError, ProbeConfig, place_sine, probe
+    from actuator_agent.model.thermal_identify import (
+        ARMED_COOL_MARGIN_C,
+        ThermalDatasheet,
+        ThermalIdentifyError,
+        armed_minimum_v,
+        identify_thermal,
+        protection_params,
+    )
+
+    plant = SmaPlant(cfg.plant, seed=cfg.seed + 103)
+    # the probe's own protection is the tension (it stops raising once the tension no longer
+    # rises: past Af); the stage clamps and slews (no observer: none is identified yet)
+    stage = OutputStage(dataclasses.replace(cfg.limits, u_min_v=0.0, max_temperature_c=None))
+    dt = cfg.period_s
+    out = SetProbe()
+    tmax = [-math.inf]
+
+    def hold(u_v: float, seconds: float) -> np.ndarray:
+        n = round(seconds / dt)
+        y = np.empty(n)
+        for k in range(n):
+            y[k] = plant.measured_tension_n()
+            plant.advance(stage.apply(u_v, u_v > 0.0, dt), dt)
+            tmax[0] = max(tmax[0], plant.temperature_c)
+        return y
+
+    try:
+        # no fixed-armed-minimum hold: the armed minimum follows the identified set below
+        out.probe = probe(hold, dt, ProbeConfig(armed_hold_s=0.0))
+        out.thermal = identify_thermal(
+            [(out.probe.voltage_v, out.probe.tension_n)], dt, ThermalDatasheet.from_plant(cfg.plant)
+        )
+        if armed_minimum_v(protection_params(out.thermal.params)) <= 0.0:
+            raise ExcitationError(
+                f"even 0 V does not let this wire cool {ARMED_COOL_MARGIN_C:g} C below Mf "
+                f"(ambient {out.thermal.params.ambient_c:.0f} C): no armed minimum can release "
+                "the tension"
+            )
+        out.offset_v, out.amplitude_v, out.placement = place_sine(
+            out.thermal.params,
+            1.0 / 15.0,
+            dt,
+            preferred=(cfg.ident_u_max_v / 2,) * 2,
+            peak_limit_c=cfg.limits.max_temperature_c or 150.0,
+        )
+    except (ExcitationError, ThermalIdentifyError) as e:
+        out.error = str(e)
+    out.max_wire_temperature_c = tmax[0]
+    return out
+
+
+def identification_run(cfg: ExperimentConfig, setprobe: SetProbe | None = None) -> Any:
+    """The identification record at 1/15 Hz (a ``records.Record``): the decaying sine placed
+    by ``setprobe`` (default: the thesis' 0 - ``ident_u_max_v`` V), through an output stage
+    whose observer is the probe's thermal model with its margin."""
+    from actuator_agent.control.output_stage import OutputStage
     from actuator_agent.model.records import Record
 
     t = signals.time_axis(cfg.ident_duration_s, cfg.period_s)
     half = cfg.ident_u_max_v / 2.0
+    off, amp = half, half
+    if setprobe is not None and math.isfinite(setprobe.offset_v):
+        off, amp = setprobe.offset_v, setprobe.amplitude_v
     u = signals.decaying_sine(
-        1.0 / 15.0, t, decay_s=cfg.ident_decay_s, amplitude_v=half, offset_v=half
+        1.0 / 15.0, t, decay_s=cfg.ident_decay_s, amplitude_v=amp, offset_v=off
     )
+    if setprobe is not None:
+        stage = OutputStage(dataclasses.replace(cfg.limits, u_min_v=0.0), setprobe.observer())
+        dt = cfg.period_s
+        u = np.array([stage.apply(float(v), v > 0.0, dt) for v in u])
     r = run_openloop(u, cfg.period_s, params=cfg.plant, seed=cfg.seed + 101)
+    # the true wire temperature rides along for the report (identification never reads it)
     return Record.from_arrays(
-        r["t_s"], r["voltage_v"], r["tension_n"], source="sim openloop 1/15 Hz decaying sine"
+        r["t_s"],
+        r["voltage_v"],
+        r["tension_n"],
+        temperature_c=r["temperature_c"],
+        source="sim openloop 1/15 Hz decaying sine",
     )
 
 
@@ -253,6 +414,7 @@ def _controller(
     gains: dict[str, dict[str, float]],
     model: Any,
     gate: str | None = None,
+    observer: Any = None,
 ) -> Controller:
     kind = "bang-bang" if row == "floor" else row
     fb = kind.replace("ff+", "") if kind not in ("ff", "bang-bang") else None
@@ -261,6 +423,7 @@ def _controller(
     cc = ControllerConfig(
         kind=kind,
         limits=cfg.limits,
+        observer=observer,
         ff_gate=cfg.ff_gate if gate is None else gate,
         ff_gate_band_n=(
             noise_band_n(cfg.plant) if cfg.ff_gate_band_n is None else cfg.ff_gate_band_n
@@ -293,12 +456,68 @@ def run_experiment(
     # 1-2. identification and reference range
     say("identify", 0, 1)
     t0 = time.perf_counter()
-    record = identification_run(cfg)
-    lo, hi = reference_range(record, cfg.range_frac)
-    if model is None:
-        model, model_info = identify_model(cfg, record)
+    from actuator_agent.model.thermal_identify import ThermalDatasheet, identify_thermal
+
+    setprobe = probe_set(cfg)
+    trackable = {"ok": not setprobe.error, "reason": setprobe.error}
+    ident_tmax = setprobe.max_wire_temperature_c
+    model_info: dict[str, Any] = {}
+    if not setprobe.error:
+        record = identification_run(cfg, setprobe)
+        lo, hi = reference_range(record, cfg.range_frac)
+        sheet = ThermalDatasheet.from_plant(cfg.plant)
+        if sheet.ambient_c is None:
+            # ambient unknown: the thermal model again on the probe and the sine together
+            # (the sine's dynamics separate convection from ambient better than the probe)
+            setprobe.thermal = identify_thermal(
+                [
+                    (setprobe.probe.voltage_v, setprobe.probe.tension_n),
+                    (record.voltage_v, record.tension_n),
+                ],
+                cfg.period_s,
+                sheet,
+            )
+        if model is None:
+            model, model_info = identify_model(cfg, record)
+            model.thermal_model = setprobe.thermal.to_dict()
+        else:
+            model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
+        if record.temperature_c is not None:
+            ident_tmax = max(ident_tmax, float(np.max(record.temperature_c)))
+    elif setprobe.probe is not None:
+        # the set reaches its transformation but cannot be identified at 1/15 Hz: the
+        # feedback rows still run (on the probe's range) to show what they do, safely
+        y0, y1 = setprobe.probe.tension_bottom_n, setprobe.probe.tension_top_n
+        lo, hi = y0 + cfg.range_frac[0] * (y1 - y0), y0 + cfg.range_frac[1] * (y1 - y0)
+        model = None
     else:
-        model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
+        raise SetNotIdentifiable(setprobe.error)
+    model_info["max_wire_temperature_c"] = ident_tmax
+    model_info["probe"] = {} if setprobe.probe is None else setprobe.probe.to_dict()
+    model_info["thermal"] = None if setprobe.thermal is None else setprobe.thermal.to_dict()
+    model_info["excitation"] = {
+        "offset_v": setprobe.offset_v,
+        "amplitude_v": setprobe.amplitude_v,
+        "placement": setprobe.placement,
+    }
+    observer = setprobe.observer()
+    if setprobe.thermal is not None:
+        # the set's armed minimum and its cooling time across the transformation
+        from actuator_agent.model.thermal_identify import armed_minimum_v, cooling_time_s
+
+        u_arm = armed_minimum_v(observer, cap_v=cfg.limits.u_min_v)
+        cool = cooling_time_s(observer, u_arm, cfg.period_s)
+        model_info["armed_minimum_v"] = u_arm
+        model_info["cooling_time_s"] = cool
+        cfg = dataclasses.replace(cfg, limits=dataclasses.replace(cfg.limits, u_min_v=u_arm))
+        slowest_half = 0.5 / min(FREQS_HZ)
+        if trackable["ok"] and not cool <= slowest_half:
+            trackable = {
+                "ok": False,
+                "reason": f"the set cools from Af to Mf in {cool:.1f} s at its armed minimum "
+                f"{u_arm:.2f} V, longer than the half period ({slowest_half:g} s) of the "
+                "slowest reference",
+            }
     timings["identify"] = time.perf_counter() - t0
     say("identify", 1, 1)
 
@@ -317,6 +536,7 @@ def run_experiment(
             step=cfg.step,
             seed=cfg.seed,
             max_evals=cfg.tuning_evals,
+            observer=observer,
         )
         tuned = tune_all(tcfg, ("pi", "pi-p3"), progress=lambda k, d, t: say(f"tune {k}", d, t))
         gains = {k: r.gains for k, r in tuned.items()}
@@ -349,22 +569,27 @@ def run_experiment(
         "hold_rms_n": {},
         "ff_gate": cfg.ff_gate,
         "gates": {},
+        "rows": {},
     }
+    damage_c = float(cfg.plant.damage_temperature_c)
     span = hi - lo
-    jobs: list[tuple[str, str | None]] = [(row, None) for row in cfg.controllers]
-    ff_rows = [r for r in cfg.controllers if r.startswith("ff+")]
+    rows_run = [r for r in cfg.controllers if model is not None or not r.startswith("ff")]
+    jobs: list[tuple[str, str | None]] = [(row, None) for row in rows_run]
+    ff_rows = [r for r in rows_run if r.startswith("ff+")]
     jobs += [(row, g) for g in cfg.alt_gates if g != cfg.ff_gate for row in ff_rows]
     total = len(jobs) * len(refs)
     done = 0
     w_ch = max(1, round(CHATTER_WINDOW_S / dt))
     for row, gate in jobs:
-        ctl = _controller(cfg, row, gains, model, gate)
+        ctl = _controller(cfg, row, gains, model, gate, observer)
         name = row if gate is None else f"{row}[{gate}]"
         rms_row: dict[str, float] = {}
         chatter: dict[str, float] = {}
         tmax = 0.0
+        stats = RowStats()
         for col, (ref, skip) in refs.items():
             r = run_closed_loop(ctl, plant, ref)
+            stats.add(r, damage_c)
             e_true = (r["true_tension_n"] - ref)[skip:]
             rms_row[col] = rms(e_true)
             v = r["voltage_v"]
@@ -389,11 +614,13 @@ def run_experiment(
             for lv in HOLD_LEVELS:
                 ref = np.full(n_hold, lo + lv * span)
                 r = run_closed_loop(ctl, plant, ref)
+                stats.add(r, damage_c)
                 std_u[f"{lv:g}"] = float(np.std(r["voltage_v"][-n_win:]))
                 rms_h[f"{lv:g}"] = rms((r["true_tension_n"] - ref)[-n_win:])
             extra["hold_std_u_v"][name] = std_u
             extra["hold_rms_n"][name] = rms_h
         extra["max_temperature_c"][name] = tmax
+        extra["rows"][name] = stats.to_dict()
         if gate is None:
             rms_true[row] = rms_row
             nrmse[row] = {c: v / span for c, v in rms_row.items()}
@@ -402,6 +629,7 @@ def run_experiment(
     timings["runs"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     extra["noise_floor_measured_n"] = float(gauge_noise_n(cfg.plant))
+    extra["trackable"] = trackable
     return ExperimentResult(
         rms_n=rms_true,
         rms_measured_n=rms_meas,
