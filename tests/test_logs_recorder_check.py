@@ -50,5 +50,7 @@ def test_envelope_check_cases(tmp_path) -> None:
     st = r.stop()
     assert (st.written, st.invalid) == (len(typed) + len(raw) + 4, len(raw) + 4)
     s = summarize(out)
-    counts = {bool(c.raw): c.count for c in s.channels.values()}
+    counts: dict[bool, int] = {}
+    for c in s.channels.values():  # invalid payloads: one raw channel per (key, reason)
+        counts[bool(c.raw)] = counts.get(bool(c.raw), 0) + c.count
     assert counts == {False: len(typed), True: len(raw) + 4}
