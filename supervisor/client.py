@@ -113,10 +113,11 @@ class SupervisorClient:
             for h in self.hosts
         }
         self._batch_seq = base
+        # before the view: its liveliness history callbacks may fire during its construction
+        self._extra_listeners: list = []
         self.view = FleetView(
             self.session, fleet, self.set_ids, lost_after_s=lost_after_s, on_change=self._changed
         )
-        self._extra_listeners: list = []
 
     # ------------------------------------------------------------------ lifecycle
 
