@@ -96,6 +96,8 @@ class FleetView:
         self._slots = {i: _Slot() for i in self.set_ids}
         self._changes: collections.deque[Change] = collections.deque(maxlen=1024)
         self._event_listeners: list[Callable[[wire.Event], None]] = []
+        # called with (set_id, raw State bytes) for every State received (keep them cheap)
+        self._state_listeners: list[Callable[[int, bytes], None]] = []
         self.membrane: wire.MembraneState | None = None
         self.unknown_messages = 0
         pre = wire.fleet_prefix(fleet)
@@ -143,11 +145,13 @@ class FleetView:
         if hit is None:
             self.unknown_messages += 1
             return
-        _, slot = hit
+        sid, slot = hit
         raw = sample.payload.to_bytes()
         with self._lock:
             slot.raw_state = raw
             slot.state_rx_ns = time.monotonic_ns()
+        for fn in self._state_listeners:
+            fn(sid, raw)
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         hit = self._slot_for(str(sample.key_expr))
@@ -180,6 +184,11 @@ class FleetView:
     def add_event_listener(self, fn: Callable[[wire.Event], None]) -> None:
         with self._lock:
             self._event_listeners.append(fn)
+
+    def add_state_listener(self, fn: Callable[[int, bytes], None]) -> None:
+        """Call ``fn(set_id, raw)`` for every State received (on zenoh's thread: append to a
+        queue, decode elsewhere)."""
+        self._state_listeners = [*self._state_listeners, fn]
 
     def remove_event_listener(self, fn: Callable[[wire.Event], None]) -> None:
         with self._lock:

@@ -28,6 +28,7 @@ start (the report segments by it).
 
 from __future__ import annotations
 
+import collections
 import math
 import threading
 import time
@@ -36,6 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from contract import wire
+from logs.tracking import TrackingRms
 from supervisor.client import SupervisorClient, now_ns
 from supervisor.fleet_view import Change
 from supervisor.plan import FlatnessSolver, Plan, SlewLimiter
@@ -88,6 +91,7 @@ class RunResult:
     held_s: float = 0.0
     recomputes: int = 0
     late_ticks: int = 0
+    tracking: TrackingRms | None = None  # the RMS the report computes too (logs.tracking)
 
 
 class PlanRunner:
@@ -156,6 +160,9 @@ class PlanRunner:
         self._flat_skipped: set[tuple[int, tuple[int, ...]]] = set()
         self._events: list[str] = []
         self.stats = {i: SetStats() for i in self.set_ids}
+        self.tracking = TrackingRms()
+        self._state_rx: collections.deque[tuple[int, bytes]] = collections.deque()
+        client.view.add_state_listener(lambda sid, raw: self._state_rx.append((sid, raw)))
         self.recomputes = 0
         client.add_change_listener(self._on_change)
 
@@ -474,12 +481,15 @@ class PlanRunner:
                     hold_since = None
                 if idx != self.phase_index:
                     self.phase_index = idx
+                    t0_phase_ns = now_ns()
+                    self._drain_states()
+                    self.tracking.start_phase(ph.name, t0_phase_ns)
                     self._note(
                         "phase",
                         f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time {ph.t0_s:g} s",
                         name=ph.name,
                         index=idx,
-                        t0_ns=now_ns(),
+                        t0_ns=t0_phase_ns,
                         phase_kind=ph.kind,
                         plan_t0_s=ph.t0_s,
                         duration_s=ph.duration_s,
@@ -506,19 +516,45 @@ class PlanRunner:
         self.plan_t_s = plan_t
         return self._finish(code == EXIT_COMPLETED, code, reason, plan_t, t_wall0, late, held_s)
 
+    def _drain_states(self) -> None:
+        """Count every State received since the last call in :attr:`tracking`."""
+        rows: dict[int, list[tuple[int, float, bool]]] = {}
+        q = self._state_rx
+        while q:
+            sid, raw = q.popleft()
+            try:
+                s = wire.decode("state", raw)
+            except wire.WireError:
+                continue
+            rows.setdefault(sid, []).append(
+                (s.t_ns, s.tension_n - s.setpoint_n, s.mode == "active")  # type: ignore[attr-defined]
+            )
+        for sid, r in rows.items():
+            t, e, a = zip(*r, strict=True)
+            self.tracking.add(sid, np.array(t, np.int64), np.array(e), np.array(a, bool))
+
     def _sample_stats(self, phase: str) -> None:
-        view = self.client.view
+        """Count the States received since the last tick (``phase`` is found by t_ns)."""
+        self._drain_states()
+
+    def _stats_from_tracking(self) -> None:
+        """:attr:`stats` (the end-of-run table) from :attr:`tracking`: the report's RMS."""
+        tr = self.tracking
         for sid in self.set_ids:
-            st = view.status(sid)
-            s = st.state
-            if (
-                s is not None
-                and st.link == "live"
-                and s.mode == "active"
-                and st.state_age_s is not None
-                and st.state_age_s < 0.5
-            ):
-                self.stats[sid].add(phase, s.tension_n - s.setpoint_n)
+            st = tr.sets.get(sid)
+            if st is None:
+                continue
+            per: dict[str, list[float]] = {}
+            for i, n in st.n.items():
+                acc = per.setdefault(tr.names[i], [0, 0.0])
+                acc[0] += n
+                acc[1] += st.sum_sq_n2[i]
+            self.stats[sid] = SetStats(
+                n=st.samples,
+                sum_sq_n2=sum(st.sum_sq_n2.values()),
+                max_abs_n=st.max_abs_n,
+                per_phase=per,
+            )
 
     def _finish(
         self,
@@ -530,6 +566,11 @@ class PlanRunner:
         late: int,
         held_s: float = 0.0,
     ) -> RunResult:
+        t_end_ns = now_ns()
+        self.tracking.end(t_end_ns)
+        time.sleep(0.25)  # States sampled before the end still in flight count too
+        self._drain_states()
+        self._stats_from_tracking()
         down = sorted(self._down_sets()) if completed else sorted(self.down)
         if completed and down:
             code = EXIT_DEGRADED
@@ -546,6 +587,7 @@ class PlanRunner:
             exit_code=code,
             plan_t_s=round(plan_t, 3),
             completed=completed,
+            t_end_ns=t_end_ns,
         )
         return RunResult(
             completed=completed and code != EXIT_ABORTED,
@@ -558,6 +600,7 @@ class PlanRunner:
             events=self._events,
             held_s=held_s,
             recomputes=self.recomputes,
+            tracking=self.tracking,
             late_ticks=late,
         )
 
