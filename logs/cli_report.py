@@ -111,8 +111,19 @@ def report(
         f"[bold]{path}[/]: {fl['n_sets']} sets, {fl['duration_s']:.1f} s, mean RMS error "
         f"{_f(fl['mean_rms_error_n'])} N, max overshoot {_f(fl['max_overshoot_pct'], '{:.1f}')} %"
     )
+    con.print(f"[dim]{rep['rms_definition']}[/]")
+    for n in rep.get("phase_notes", []):
+        con.print(f"[yellow]note:[/] {n}")
+    lost = rep.get("events_lost", {})
+    if lost:
+        col = "red" if lost.get("supervisor_events") or lost.get("agent_events") else "green"
+        con.print(
+            f"[{col}]lost (sequence gaps): {lost.get('supervisor_events', 0)} supervisor events, "
+            f"{lost.get('agent_events', 0)} agent events[/]; {lost.get('state', 0)} State"
+        )
     t = Table(
         "phase",
+        "from",
         "t0 s",
         "duration s",
         "mean RMS N",
@@ -123,6 +134,7 @@ def report(
     for p in fl["phases"]:
         t.add_row(
             p["phase"],
+            p.get("source", "event"),
             f"{p['t0_s']:.1f}",
             f"{p['duration_s']:.1f}",
             _f(p["mean_rms_error_n"]),

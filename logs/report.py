@@ -28,6 +28,7 @@ import numpy as np
 
 from contract import wire
 from logs.columns import Loaded
+from logs.tracking import RMS_DEFINITION, TrackingRms
 
 
 @dataclass
@@ -47,36 +48,146 @@ class Phase:
     name: str
     t0_ns: int
     t1_ns: int  # exclusive
+    source: str = "event"  # "event", "inferred" (plan attachment + setpoint stream), "none"
+
+
+def _events(loaded: Loaded, kind: str) -> list:
+    return sorted(
+        (m for tab in loaded.by_type("supervisor_event") for m in tab.messages if m.kind == kind),
+        key=lambda m: m.t_ns,
+    )
+
+
+def _int(v: object) -> int | None:
+    return v if isinstance(v, int) and not isinstance(v, bool) else None
+
+
+def plan_of(loaded: Loaded) -> tuple[str, list[tuple[str, float, float]]] | None:
+    """(attachment name, [(phase name, plan t0_s, duration_s)]) of the plan attached to the
+    recording (a TOML attachment with ``[[phase]]`` tables), or None."""
+    import tomllib
+
+    for a in loaded.summary.attachments:
+        if not a.name.endswith(".toml"):
+            continue
+        try:
+            doc = tomllib.loads(bytes(a.data).decode())
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError):
+            continue
+        phs = doc.get("phase")
+        if not isinstance(phs, list) or not phs:
+            continue
+        out, t = [], 0.0
+        for k, ph in enumerate(phs):
+            d = ph.get("duration_s") if isinstance(ph, dict) else None
+            if not isinstance(d, (int, float)) or isinstance(d, bool) or d <= 0:
+                break
+            out.append((str(ph.get("name", f"phase {k}")), t, float(d)))
+            t += float(d)
+        else:
+            return a.name, out
+    return None
+
+
+def _setpoint_clock(loaded: Loaded) -> tuple[np.ndarray, np.ndarray] | None:
+    """(plan_t_ns, t_ns) of every setpoint sent, sorted by plan time: plan time -> clock."""
+    pts, ts = [], []
+    for tab in loaded.by_type("setpoint"):
+        if "plan_t_ns" in tab.cols and len(tab):
+            pts.append(tab.cols["plan_t_ns"])
+            ts.append(tab.cols["t_ns"])
+    if not pts:
+        return None
+    pt, t = np.concatenate(pts).astype(np.int64), np.concatenate(ts).astype(np.int64)
+    o = np.lexsort((t, pt))
+    return pt[o], t[o]
+
+
+def phases_and_notes(loaded: Loaded, t_min: int, t_max: int) -> tuple[list[Phase], list[str]]:
+    """Plan phases and notes on where their boundaries came from.
+
+    Each phase starts at the t0_ns of the supervisor's phase event. A phase whose event is
+    missing (a lagging recorder lost it) is inferred from the plan attachment (phase names and
+    plan times, scaled to the plan_start event's duration) and the setpoint stream (the first
+    setpoint whose plan time reaches the phase's start), and the notes say so. The plan ends at
+    plan_end's ``t_end_ns`` (else its t_ns, else just after the last setpoint). Without phase
+    events or a plan attachment the whole recording is one phase.
+    """
+    notes: list[str] = []
+    marks: dict[int, tuple[int, str]] = {}
+    for m in _events(loaded, "phase"):
+        d = m.detail or {}
+        t0 = _int(d.get("t0_ns", d.get("t0", m.t_ns)))
+        idx = _int(d.get("index"))
+        marks[idx if idx is not None else len(marks)] = (
+            t0 if t0 is not None else m.t_ns,
+            str(d.get("name", f"phase {idx}")),
+        )
+    clock = _setpoint_clock(loaded)
+    ends = _events(loaded, "plan_end")
+    if ends:
+        d = ends[-1].detail or {}
+        t_end = _int(d.get("t_end_ns")) or ends[-1].t_ns
+    elif clock is not None:
+        t_end = int(clock[1].max()) + 1
+        notes.append("plan end inferred: no plan_end event (after the last setpoint)")
+    else:
+        t_end = t_max + 1
+    plan = plan_of(loaded)
+    out: list[Phase] = []
+    if plan is not None:
+        name, phs = plan
+        total = phs[-1][1] + phs[-1][2]
+        starts = _events(loaded, "plan_start")
+        dur = (starts[-1].detail or {}).get("duration_s") if starts else None
+        scale = float(dur) / total if isinstance(dur, (int, float)) and dur > 0 else 1.0
+        for k, (pname, t0_s, _d) in enumerate(phs):
+            if k in marks:
+                out.append(Phase(k, marks[k][1], marks[k][0], 0))
+                continue
+            if clock is None:
+                notes.append(f"phase {k} {pname!r}: no phase event and no setpoints: left out")
+                continue
+            j = int(np.searchsorted(clock[0], round(t0_s * scale * 1e9), "left"))
+            if j >= clock[0].size:
+                notes.append(f"phase {k} {pname!r}: not reached by the setpoint stream")
+                continue
+            out.append(Phase(k, pname, int(clock[1][j]), 0, "inferred"))
+            notes.append(
+                f"phase {k} {pname!r}: start inferred from the plan attachment {name} and the "
+                f"setpoint stream (no phase event recorded)"
+            )
+    else:
+        out = [Phase(k, nm, t0, 0) for k, (t0, nm) in sorted(marks.items())]
+    out.sort(key=lambda p: p.t0_ns)
+    if not out:
+        return [Phase(0, "all", t_min, t_max + 1, "none")], notes
+    res = []
+    for i, ph in enumerate(out):
+        t1 = out[i + 1].t0_ns if i + 1 < len(out) else max(t_end, ph.t0_ns)
+        res.append(Phase(ph.index, ph.name, ph.t0_ns, t1, ph.source))
+    if t_min < res[0].t0_ns:
+        res.insert(0, Phase(-1, "before plan", t_min, res[0].t0_ns, "none"))
+    if res[-1].t1_ns <= t_max:
+        res.append(Phase(-2, "after plan", res[-1].t1_ns, t_max + 1, "none"))
+    return res, notes
 
 
 def phases_of(loaded: Loaded, t_min: int, t_max: int) -> list[Phase]:
-    """Plan phases from the supervisor's phase events (or one phase spanning everything)."""
-    marks = []
-    for tab in loaded.by_type("supervisor_event"):
-        for m in tab.messages:
-            if m.kind != "phase":
-                continue
-            d = m.detail or {}
-            t0 = d.get("t0_ns", d.get("t0", m.t_ns))
-            if not isinstance(t0, int) or isinstance(t0, bool):
-                t0 = m.t_ns
-            idx = d.get("index", len(marks))
-            name = str(d.get("name", f"phase {idx}"))
-            marks.append((t0, idx if isinstance(idx, int) else len(marks), name))
-    if not marks:
-        return [Phase(0, "all", t_min, t_max + 1)]
-    marks.sort()
-    out = []
-    for i, (t0, idx, name) in enumerate(marks):
-        t1 = marks[i + 1][0] if i + 1 < len(marks) else t_max + 1
-        out.append(Phase(idx, name, t0, t1))
-    if t_min < marks[0][0]:
-        out.insert(0, Phase(-1, "before plan", t_min, marks[0][0]))
-    return out
+    """Plan phases (see :func:`phases_and_notes`)."""
+    return phases_and_notes(loaded, t_min, t_max)[0]
 
 
-def _rms(e: np.ndarray) -> float | None:
-    return float(np.sqrt(np.mean(e * e))) if e.size else None
+def tracking_of(phases: list[Phase]) -> TrackingRms:
+    """An empty :class:`TrackingRms` with the plan phases of ``phases`` (those with index >= 0
+    or the one "all" phase) registered, ended where the last one ends."""
+    tr = TrackingRms()
+    real = [p for p in phases if p.index >= 0]
+    for p in real:
+        tr.start_phase(p.name, p.t0_ns)
+    if real:
+        tr.end(real[-1].t1_ns)
+    return tr
 
 
 _SAME_N = 1e-9  # setpoint differences below this are no change
@@ -223,7 +334,9 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
         raise ValueError(f"{loaded.summary.path}: no State messages: nothing to report")
     tmin = min(int(t.cols["t_ns"].min()) for t in states.values())
     tmax = max(int(t.cols["t_ns"].max()) for t in states.values())
-    phases = phases_of(loaded, tmin, tmax)
+    phases, phase_notes = phases_and_notes(loaded, tmin, tmax)
+    tracking = tracking_of(phases)
+    real_k = {id(p): k for k, p in enumerate(p for p in phases if p.index >= 0)}
     rejected_events: dict[int, int] = {}
     for tab in loaded.by_type("event"):
         n = sum(1 for m in tab.messages if m.kind == "rejected")
@@ -241,6 +354,7 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
         y = c["tension_n"][order]
         mode = c["mode"][order]
         dt = np.diff(t, append=t[-1] + (int(np.median(np.diff(t))) if t.size > 1 else 0))
+        tracking.add(sid, t, y - sp, mode == active)
         per_phase = []
         ends = []
         for ph in phases:
@@ -249,13 +363,18 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
                 ends.append(int(np.flatnonzero(sel)[0]))
             act = sel & (mode == active)
             e = y[act] - sp[act]
+            k = real_k.get(id(ph))
+            st = tracking.sets.get(sid)
             per_phase.append(
                 {
                     "phase": ph.name,
                     "index": ph.index,
+                    "source": ph.source,
                     "samples": int(sel.sum()),
                     "active_samples": int(act.sum()),
-                    "rms_error_n": _rms(e),
+                    # outside the plan (before / after) no RMS is defined
+                    "rms_error_n": None if k is None else tracking.rms_n(sid, k),
+                    "counted_samples": 0 if k is None or st is None else st.n.get(k, 0),
                     "max_abs_error_n": float(np.abs(e).max()) if e.size else None,
                 }
             )
@@ -271,12 +390,11 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
                 faults.update(str(x) for x in json.loads(txt))
             except ValueError:
                 pass
-        act_all = mode == active
         sets[str(sid)] = {
             "set_id": sid,
             "samples": int(t.size),
             "duration_s": float(t[-1] - t[0]) / 1e9,
-            "rms_error_n": _rms(y[act_all] - sp[act_all]),
+            "rms_error_n": tracking.rms_n(sid),
             "phases": per_phase,
             "steps": steps,
             "movements": {k: sum(m.kind == k for m in moves) for k in MOVEMENT_KINDS},
@@ -300,6 +418,7 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
             {
                 "phase": ph.name,
                 "index": ph.index,
+                "source": ph.source,
                 "t0_s": (ph.t0_ns - tmin) / 1e9,
                 "duration_s": (min(ph.t1_ns, tmax + 1) - ph.t0_ns) / 1e9,
                 "mean_rms_error_n": float(np.mean([v for v, _ in vals])) if vals else None,
@@ -332,7 +451,39 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
             "wrinkles": wr,
         },
         "config": vars(cfg),
+        "rms_definition": RMS_DEFINITION,
+        "phase_notes": phase_notes,
+        "events_lost": events_lost(loaded),
     }
+
+
+def seq_gaps(seq: np.ndarray) -> int:
+    """Messages missing from a stream by its sequence numbers, in receive order: gaps inside
+    each run of increasing numbers (a number going back is a restarted sender)."""
+    q = np.asarray(seq, np.int64)
+    if q.size < 2:
+        return 0
+    d = np.diff(q)
+    return int(np.sum(np.where(d > 1, d - 1, 0)))
+
+
+def events_lost(loaded: Loaded) -> dict:
+    """Sequence gaps per kind of stream: supervisor events, agent events (per set, summed),
+    State (telemetry may decimate under load; events must never be lost)."""
+    sup = [
+        seq_gaps(np.array([m.seq for m in sorted(t.messages, key=lambda m: m.t_ns)]))
+        for t in loaded.by_type("supervisor_event")
+    ]
+    agent = [
+        seq_gaps(np.array([m.seq for m in sorted(t.messages, key=lambda m: m.t_ns)]))
+        for t in loaded.by_type("event")
+    ]
+    state = [
+        seq_gaps(t.cols["seq"][np.argsort(t.cols["t_ns"], kind="stable")])
+        for t in loaded.by_type("state")
+        if "seq" in t.cols
+    ]
+    return {"supervisor_events": sum(sup), "agent_events": sum(agent), "state": sum(state)}
 
 
 def _wrinkles(loaded: Loaded, phases: list[Phase], tmin: int) -> dict | None:
@@ -365,45 +516,116 @@ def _wrinkles(loaded: Loaded, phases: list[Phase], tmin: int) -> dict | None:
     }
 
 
+GAP_S = 0.5  # a State stream pausing longer than this is drawn as a gap, not a line
+U_AXIS_V = (-0.2, 7.5)  # the applied command lives in [0, 7] V (the output stage's limits)
+
+
+def with_gaps(t_s: np.ndarray, *ys: np.ndarray, gap_s: float = GAP_S) -> list[np.ndarray]:
+    """Insert a NaN row after every pause longer than ``gap_s`` so lines break there."""
+    cut = np.flatnonzero(np.diff(t_s) > gap_s) + 1
+    if cut.size == 0:
+        return [t_s, *ys]
+    return [np.insert(np.asarray(a, float), cut, np.nan) for a in (t_s, *ys)]
+
+
+def parts_range_v(u_ff: np.ndarray, u_fb: np.ndarray, lim_v: float = 10.0) -> tuple[float, float]:
+    """Y range for the FF/FB parts: their 1-99 % spread, within +-``lim_v`` (the cubic term's
+    spikes before the clamp must not set the scale)."""
+    v = np.concatenate([u_ff[np.isfinite(u_ff)], u_fb[np.isfinite(u_fb)]])
+    if v.size == 0:
+        return (-1.0, 1.0)
+    lo, hi = np.percentile(v, [1, 99])
+    lo, hi = max(float(lo), -lim_v), min(float(hi), lim_v)
+    pad = max(0.1 * (hi - lo), 0.2)
+    return (lo - pad, hi + pad)
+
+
+def _phase_lines(ax, rep: dict) -> None:
+    for p in rep["fleet"]["phases"]:
+        if p["index"] < 0:
+            continue
+        ls = "--" if p.get("source") == "inferred" else ":"
+        ax.axvline(p["t0_s"], color="0.35", lw=0.8, ls=ls)
+        ax.text(
+            p["t0_s"],
+            1.0,
+            f" {p['phase']}",
+            transform=ax.get_xaxis_transform(),
+            fontsize=7,
+            va="top",
+            ha="left",
+            color="0.25",
+            rotation=0,
+        )
+
+
 def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
-    """One PNG per set (setpoint vs tension, voltage) and fleet PNGs (RMS, wrinkles)."""
+    """One PNG per set (setpoint vs tension; the applied command on its own 0-7 V axis; the FF
+    and FB parts on a second panel, scaled to their 1-99 % spread) and fleet PNGs (RMS per
+    set, wrinkled fraction), each titled. The setpoint is drawn only while the set is active
+    (a gap while it is tripped) and every outage of the State stream is a gap.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    from logs.palette import set_color_mpl
 
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = []
     states = loaded.set_tables("state")
     tmin = min(int(t.cols["t_ns"].min()) for t in states.values())
+    active = wire.MODES.index("active")
     for sid, tab in states.items():
         c = tab.cols
         o = np.argsort(c["t_ns"], kind="stable")
         step = max(1, o.size // 20000)
         o = o[::step]
         ts = (c["t_ns"][o] - tmin) / 1e9
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
-        a1.plot(ts, c["setpoint_n"][o], label="setpoint", color="0.5")
-        a1.plot(ts, c["tension_n"][o], label="tension", lw=0.8)
-        a1.set_ylabel("N")
-        a1.legend(loc="upper right")
-        a1.set_title(f"set {sid}: RMS error {rep['sets'][str(sid)]['rms_error_n'] or 0:.3f} N")
-        a2.plot(ts, c["voltage_v"][o], label="u", lw=0.8)
-        a2.plot(ts, c["u_ff_v"][o], label="u_ff", lw=0.8)
-        a2.plot(ts, c["u_fb_v"][o], label="u_fb", lw=0.8)
-        a2.set_ylabel("V")
-        a2.set_xlabel("s")
-        a2.legend(loc="upper right")
+        sp = np.where(c["mode"][o] == active, c["setpoint_n"][o], np.nan)
+        ts_g, sp_g, y_g, u_g, ff_g, fb_g = with_gaps(
+            ts, sp, c["tension_n"][o], c["voltage_v"][o], c["u_ff_v"][o], c["u_fb_v"][o]
+        )
+        col = set_color_mpl(sid)
+        fig, (a1, a2, a3) = plt.subplots(
+            3, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 2, 2]}
+        )
+        a1.plot(ts_g, sp_g, label="setpoint (while active)", color="0.45", lw=1.0)
+        a1.plot(ts_g, y_g, label="tension", lw=0.8, color=col)
+        a1.set_ylabel("tension (N)")
+        a1.legend(loc="upper right", fontsize=8)
+        r = rep["sets"][str(sid)]["rms_error_n"]
+        a1.set_title(f"Set {sid}: RMS error {'-' if r is None else f'{r:.3f}'} N (active, in plan)")
+        _phase_lines(a1, rep)
+        a2.plot(ts_g, u_g, label="u applied", lw=0.8, color=col)
+        a2.set_ylim(*U_AXIS_V)
+        a2.set_ylabel("command (V)")
+        a2.legend(loc="upper right", fontsize=8)
+        a3.plot(ts_g, ff_g, label="u_ff", lw=0.8, color="tab:orange")
+        a3.plot(ts_g, fb_g, label="u_fb (before the clamp)", lw=0.8, color="tab:purple")
+        a3.set_ylim(*parts_range_v(c["u_ff_v"][o], c["u_fb_v"][o]))
+        a3.set_ylabel("parts (V)")
+        a3.set_xlabel("time since the first sample (s)")
+        a3.legend(loc="upper right", fontsize=8)
         p = out_dir / f"set_{sid:02d}.png"
         fig.tight_layout()
         fig.savefig(p, dpi=80)
         plt.close(fig)
         paths.append(p)
     fig, ax = plt.subplots(figsize=(9, 3.5))
-    ids = [int(k) for k in rep["sets"]]
-    ax.bar(ids, [rep["sets"][str(i)]["rms_error_n"] or 0 for i in ids])
+    ids = sorted(int(k) for k in rep["sets"])
+    ax.bar(
+        ids,
+        [rep["sets"][str(i)]["rms_error_n"] or 0 for i in ids],
+        color=[set_color_mpl(i) for i in ids],
+    )
+    ax.set_xticks(ids)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=max(len(ids), 1)))
     ax.set_xlabel("set")
     ax.set_ylabel("RMS error (N)")
+    ax.set_title("Tracking RMS error per set over the whole plan (active samples)")
     fig.tight_layout()
     p = out_dir / "fleet_rms.png"
     fig.savefig(p, dpi=80)
@@ -413,9 +635,15 @@ def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
     if wr:
         h = np.array(wr["history"])
         fig, ax = plt.subplots(figsize=(9, 3))
-        ax.plot(h[:, 0], h[:, 1])
-        ax.set_xlabel("s")
-        ax.set_ylabel("wrinkled fraction")
+        # each membrane state holds until the next one: a step line with its samples marked
+        ax.step(h[:, 0], 100 * h[:, 1], where="post", color="tab:red", lw=1.0)
+        ax.plot(h[:, 0], 100 * h[:, 1], "o", ms=3, color="tab:red", label="membrane state")
+        _phase_lines(ax, rep)
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel("time since the first sample (s)")
+        ax.set_ylabel("wrinkled area (%)")
+        ax.set_title(f"Wrinkled fraction of the film ({wr['samples']} membrane states)")
+        ax.legend(loc="upper right", fontsize=8)
         fig.tight_layout()
         p = out_dir / "wrinkled_fraction.png"
         fig.savefig(p, dpi=80)

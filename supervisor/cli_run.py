@@ -289,6 +289,9 @@ def print_result(res, as_json: bool) -> None:
         f"{res.held_s:.1f} s)",
         err=True,
     )
+    from logs.tracking import RMS_DEFINITION
+
+    click.echo(f"({RMS_DEFINITION}; the same function as `sma-logs report`)", err=True)
     click.echo("set  rms error N  max |error| N  samples", err=True)
     for sid, r in rows.items():
         click.echo(
