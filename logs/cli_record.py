@@ -85,6 +85,12 @@ from logs.reader import RecordingError, Summary, summarize
     hidden=True,
     help="Receive through zenoh FIFO handlers (default) or a Python callback (for comparison).",
 )
+@click.option(
+    "--status-file",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Rewrite this JSON file every flush with the writer's lag and the losses.",
+)
 def record(
     output,
     fleet,
@@ -101,6 +107,7 @@ def record(
     no_models,
     flush_period_s,
     rx_mode,
+    status_file,
 ) -> None:
     """Record every message of the fleet to MCAP until SIGINT/SIGTERM (or --duration).
 
@@ -121,6 +128,7 @@ def record(
         attachments=atts,
         query_models=not no_models,
         flush_period_s=flush_period_s,
+        status_file=status_file,
     )
     try:
         rec = Recorder(cfg)
@@ -147,7 +155,7 @@ def record(
                 subs = [session.declare_subscriber(k, rec.on_sample) for k in cfg.key_exprs()]
             click.echo(f"recording {' '.join(cfg.key_exprs())} -> {output}", err=True)
             if cfg.query_models:
-                threading.Thread(target=rec.query_models, args=(session,), daemon=True).start()
+                threading.Thread(target=rec.watch_models, args=(session, stop), daemon=True).start()
             t_end = None if duration_s is None else time.monotonic() + duration_s
             while not stop.is_set():
                 if t_end is not None and time.monotonic() >= t_end:
@@ -161,7 +169,9 @@ def record(
     stats = rec.stop()
     click.echo(
         f"recorded {stats.written} messages ({stats.invalid} invalid, {stats.unknown_key} "
-        f"unknown keys, {stats.models} models) -> {', '.join(stats.files)}",
+        f"unknown keys, {stats.models} models) -> {', '.join(stats.files)}; writer lag max "
+        f"{stats.max_lag_s:.2f} s, {stats.lag_over_warn_s:.1f} s over {cfg.warn_lag_s:g} s; "
+        f"missing by sequence {stats.seq_gaps or 0} ({stats.decimated} DAQ samples skipped)",
         err=True,
     )
 
@@ -275,5 +285,13 @@ def info(path: Path, as_json: bool) -> None:
                 f"recorder: {r.get('written')} written, {r.get('invalid')} invalid, "
                 f"{r.get('unknown_key')} unknown keys"
             )
+            if "max_lag_s" in r:
+                warn = (r.get("lag_over_warn_s") or 0) > 0
+                con.print(
+                    f"{'[yellow]' if warn else ''}writer lag: max {r['max_lag_s']:.2f} s, "
+                    f"{r.get('lag_over_warn_s', 0):.1f} s over 1 s{'[/]' if warn else ''}; "
+                    f"missing by sequence: {r.get('seq_gaps') or 'none'}; "
+                    f"DAQ samples skipped while lagging: {r.get('decimated', 0)}"
+                )
     if s.truncated:
         sys.exit(3)

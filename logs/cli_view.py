@@ -95,7 +95,7 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
         # a closed file lists its channels in the summary: open the sink with the blueprint
         # first, then stream the State rows to rerun while the rest of the file is parsed
         membrane = any(c.msg_type == "membrane_state" and not c.raw for c in chans.values())
-        bp = rc.blueprint(state_ids, membrane)
+        bp = rc.blueprint(state_ids, membrane, _worst(path))
         url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
         rc.send_series_styles(rec, state_ids)
         stream = rc.StateStream(rec)
@@ -125,7 +125,9 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
         if not states and not loaded.by_type("membrane_state"):
             fail(f"{path}: no State or MembraneState messages to plot")
         t1 = time.perf_counter()
-        bp = rc.blueprint(sorted(states), bool(loaded.by_type("membrane_state")))
+        bp = rc.blueprint(
+            sorted(states), bool(loaded.by_type("membrane_state")), rc.worst_sets(loaded)
+        )
         url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
         counts = rc.convert(loaded, rec)
         n_sets = len(states)
@@ -149,6 +151,27 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
 
 
 VIEW_TYPES = ("state", "membrane_state", "event", "supervisor_event")
+WORST_MAX_BYTES = 200e6  # above this the focus view is left out (it needs a first pass)
+
+
+def _worst(path: Path) -> list[int]:
+    """The worst sets for the focus view: a first, light pass over the State rows (skipped
+    for files over WORST_MAX_BYTES, whose streaming must not read them twice)."""
+    from logs import columns
+    from logs import rerun_convert as rc
+    from logs.reader import RecordingError
+
+    if path.stat().st_size > WORST_MAX_BYTES:
+        return []
+    try:
+        loaded = columns.load(
+            path,
+            types=("state", "supervisor_event", "setpoint"),
+            fields={"state": ("t_ns", "setpoint_n", "tension_n", "mode")},
+        )
+    except RecordingError:
+        return []
+    return rc.worst_sets(loaded)
 
 
 def _state_set_id(c) -> int | None:

@@ -44,6 +44,9 @@ class LiveStreamer:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rerun-live", daemon=True)
         self._styled: set[int] = set()
+        self._scale = rc.MapScale()
+        self._last_t: dict[int, int] = {}
+        self._markers_styled = False
 
     def on_sample(self, sample: Any) -> None:
         self._q.append((str(sample.key_expr), sample.payload.to_bytes()))
@@ -85,6 +88,9 @@ class LiveStreamer:
         if not (states or membrane or events):
             return
         try:
+            if not self._markers_styled:
+                rc.send_marker_styles(self.rec)
+                self._markers_styled = True
             new = [s for s in states if s not in self._styled]
             if new:
                 rc.send_series_styles(self.rec, new)
@@ -93,9 +99,12 @@ class LiveStreamer:
                 cols = {c: np.array([getattr(m, c) for m in msgs]) for c in STATE_COLS}
                 cols["t_ns"] = cols["t_ns"].astype(np.int64)
                 cols["mode"] = np.array([wire.MODES.index(m.mode) for m in msgs], np.float64)
-                self.stats.samples_sent += rc.send_state(self.rec, sid, cols)
+                self.stats.samples_sent += rc.send_state(
+                    self.rec, sid, cols, prev_t_ns=self._last_t.get(sid)
+                )
+                self._last_t[sid] = int(cols["t_ns"].max())
                 self.stats.sets.add(sid)
-            rc.send_membrane(self.rec, membrane)
+            rc.send_membrane(self.rec, membrane, self._scale)
             for ent, msgs in events.items():
                 rc.send_events(self.rec, ent, msgs)
             self.stats.batches += 1

@@ -12,6 +12,18 @@ writes it and flushes the open chunk at least every ``flush_period_s`` so a SIGK
 most that much. Payloads that fail the check and keys outside the contract are still written,
 raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
 cost 25 us per message here).
+
+Events first: with the default keys, agent and supervisor events have their own subscriber
+(a FIFO channel, never dropped) which the writer empties before every batch of telemetry, so
+a lagging writer delays them by one batch at most. Telemetry (State, DAQ, setpoints, membrane)
+comes through a ring channel of ``rx_capacity`` samples: when the writer falls that far behind
+the oldest samples go (zenoh's receive path never waits, so events keep arriving), and while
+the writer lags more than ``decimate_lag_s`` it skips the DAQ streams; both losses show as
+sequence gaps, counted per message type (``seq_gaps``, skipped samples included), and the
+samples skipped are counted apart too (``decimated``). Lag is the time from a message's t_ns to its write, reported as the latest,
+the maximum and the seconds spent over ``warn_lag_s`` (``sma-logs info``), and written every
+flush to ``status_file`` (the demo's live table shows it). Models are queried again every
+``model_period_s`` until every agent seen has answered (agents start after the recorder).
 """
 
 from __future__ import annotations
@@ -47,9 +59,15 @@ class RecorderConfig:
     attachments: list[Path] = field(default_factory=list)  # fleet config, plan, model files
     query_models: bool = True
     model_timeout_s: float = 2.0
-    # samples zenoh may hold for the writer per subscriber (FIFO: when full, zenoh's receive
-    # path waits, it never drops); 262144 is ~13 s of 20 sets at 1 kHz
-    rx_capacity: int = 262_144
+    # telemetry samples zenoh holds for the writer (a ring: when full the oldest go, counted
+    # as sequence gaps); 16384 is ~2.5 s of the 20-set demo's whole traffic
+    rx_capacity: int = 16_384
+    # events (never dropped: a FIFO, zenoh's receive path waits when it is full)
+    event_capacity: int = 65_536
+    decimate_lag_s: float = 1.0  # writer lag above which the DAQ streams are skipped
+    warn_lag_s: float = 1.0
+    model_period_s: float = 5.0
+    status_file: Path | None = None  # JSON with the lag and the losses, rewritten every flush
 
     def key_exprs(self) -> list[str]:
         return list(self.keys) or [wire.all_keys(self.fleet)]
@@ -83,6 +101,11 @@ class RecorderStats:
     stopped_ns: int = 0
     max_queue: int = 0
     per_topic: dict[str, int] = field(default_factory=dict)
+    lag_s: float = 0.0  # t_ns -> write of the last message written
+    max_lag_s: float = 0.0
+    lag_over_warn_s: float = 0.0  # seconds spent lagging more than warn_lag_s
+    decimated: int = 0  # DAQ samples skipped while lagging
+    seq_gaps: dict[str, int] = field(default_factory=dict)  # msg type -> messages missing
 
 
 def split_name(base: Path, index: int) -> Path:
@@ -147,7 +170,7 @@ class _File:
                 k: json.dumps(v)
                 for k, v in vars(stats).items()
                 if k not in ("per_topic",) and not isinstance(v, list)
-            }
+            }  # (seq_gaps goes in as a JSON object)
             meta["per_topic"] = json.dumps(stats.per_topic)
             meta["clean_shutdown"] = "true"
             self.w.add_metadata(RECORDER_META, meta)
@@ -171,6 +194,12 @@ class Recorder:
         self._key_info: dict[str, tuple[str | None, int | None, str | None]] = {}
         self._error: BaseException | None = None
         self._handlers: list[Any] = []  # zenoh FIFO handlers the writer thread pulls from
+        self._event_handlers: list[Any] = []  # pulled first, before every telemetry batch
+        self._split_events = False  # events come through their own subscriber
+        self._last_seq: dict[str, int] = {}
+        self._models: dict[int, bytes] = {}
+        self._model_revs: dict[int, int] = {}
+        self._lag_since: int | None = None
         for a in cfg.attachments:
             p = Path(a)
             self._attach.append((f"config/{p.name}", _media_type(p), p.read_bytes()))
@@ -186,8 +215,17 @@ class Recorder:
         import zenoh
 
         subs = []
+        if not self.cfg.keys:  # the whole fleet: events through their own FIFO, first
+            pre = wire.fleet_prefix(self.cfg.fleet)
+            for k in (f"{pre}/set/*/event", wire.supervisor_event_key(self.cfg.fleet)):
+                sub = session.declare_subscriber(
+                    k, zenoh.handlers.FifoChannel(self.cfg.event_capacity)
+                )
+                subs.append(sub)
+                self._event_handlers.append(sub.handler)
+            self._split_events = True
         for k in self.cfg.key_exprs():
-            sub = session.declare_subscriber(k, zenoh.handlers.FifoChannel(self.cfg.rx_capacity))
+            sub = session.declare_subscriber(k, zenoh.handlers.RingChannel(self.cfg.rx_capacity))
             subs.append(sub)
             self._handlers.append(sub.handler)
         return subs
@@ -204,9 +242,12 @@ class Recorder:
         """Attach a file (written by the writer thread, repeated in every split file)."""
         self._q.append((_ATTACH, name, (media_type, data)))
 
-    def query_models(self, session: Any) -> None:
-        """Ask every agent's model queryable and attach the replies (one per set)."""
+    def query_models(self, session: Any) -> int:
+        """Ask every agent's model queryable and attach the replies that are new: a set's
+        first model as ``models/set_N.json``, a changed one as ``models/set_N_rK.json``.
+        Returns how many were attached."""
         sel = f"{wire.fleet_prefix(self.cfg.fleet)}/set/*/model"
+        n = 0
         try:
             replies = session.get(sel, timeout=self.cfg.model_timeout_s)
             for r in replies:
@@ -218,12 +259,29 @@ class Recorder:
                     sid = wire.parse_key(key).set_id
                 except ValueError:
                     continue
-                self.add_attachment(
-                    f"models/set_{sid}.json", "application/json", ok.payload.to_bytes()
-                )
+                if sid is None:
+                    continue
+                data = ok.payload.to_bytes()
+                old = self._models.get(sid)
+                if old == data:
+                    continue
+                rev = self._model_revs[sid] = self._model_revs.get(sid, -1) + 1
+                name = f"models/set_{sid}.json" if old is None else f"models/set_{sid}_r{rev}.json"
+                self._models[sid] = data
+                self.add_attachment(name, "application/json", data)
                 self.stats.models += 1
+                n += 1
         except Exception as e:  # a failing query must not stop the recording
             self.add_attachment("models/error.txt", "text/plain", str(e).encode())
+        return n
+
+    def watch_models(self, session: Any, stop: threading.Event) -> None:
+        """Query the models now and every ``model_period_s`` until ``stop``: agents that
+        start (or restart with a new model) after the recorder are attached too."""
+        while True:
+            self.query_models(session)
+            if stop.wait(self.cfg.model_period_s):
+                return
 
     # ------------------------------------------------------------------ writer side
 
@@ -239,6 +297,10 @@ class Recorder:
         if self._thread is not None:
             self._thread.join()
         self.stats.stopped_ns = time.time_ns()
+        if self._lag_since is not None:
+            self.stats.lag_over_warn_s += (self.stats.stopped_ns - self._lag_since) / 1e9
+            self._lag_since = None
+        self._write_status()
         if self._file is not None:
             self._file.finish(self.stats)
             self._file = None
@@ -284,6 +346,9 @@ class Recorder:
         f = self._file
         assert f is not None
         msg_type, set_id, fleet = self._classify(key)
+        if msg_type in _DAQ_TYPES and self.stats.lag_s > self.cfg.decimate_lag_s:
+            self.stats.decimated += 1  # the writer is behind: the DAQ streams wait their turn
+            return
         raw: str | None = None
         pub_ns = log_ns
         seq: int | None = None
@@ -309,6 +374,11 @@ class Recorder:
                 s = obj.get("seq")
                 if type(s) is int:
                     seq = s & 0xFFFFFFFF
+                    last = self._last_seq.get(key)
+                    if last is not None and s > last + 1:
+                        g = self.stats.seq_gaps
+                        g[msg_type] = g.get(msg_type, 0) + s - last - 1
+                    self._last_seq[key] = s
             except (ValueError, UnicodeDecodeError, RecursionError):
                 raw = "invalid"
                 self.stats.invalid += 1
@@ -322,14 +392,48 @@ class Recorder:
             sequence=(counter[0] & 0xFFFFFFFF) if seq is None else seq,
         )
         self.stats.written += 1
+        if raw is None:
+            self._note_lag(log_ns, pub_ns)
         pt = self.stats.per_topic
         pt[key] = pt.get(key, 0) + 1
 
-    def _pull(self, limit: int) -> int:
-        """Write up to ``limit`` samples waiting in the zenoh handlers; returns how many."""
+    def _note_lag(self, now_ns: int, t_ns: int) -> None:
+        """Writer lag from the message's t_ns (sender clock, epoch) to now."""
+        st = self.stats
+        lag = max(0.0, (now_ns - t_ns) / 1e9)
+        st.lag_s = lag
+        if lag > st.max_lag_s:
+            st.max_lag_s = lag
+        if lag > self.cfg.warn_lag_s:
+            if self._lag_since is None:
+                self._lag_since = now_ns
+        elif self._lag_since is not None:
+            st.lag_over_warn_s += (now_ns - self._lag_since) / 1e9
+            self._lag_since = None
+
+    def _pull_events(self) -> int:
+        """Write every event waiting (they go before any telemetry)."""
         n = 0
+        for h in self._event_handlers:
+            while True:
+                try:
+                    smp = h.try_recv()
+                except Exception:
+                    smp = None
+                if smp is None:
+                    break
+                n += 1
+                self._write_one(time.time_ns(), str(smp.key_expr), smp.payload.to_bytes())
+        self.stats.received += n
+        return n
+
+    def _pull(self, limit: int) -> int:
+        """Write the waiting events, then up to ``limit`` telemetry samples (events again
+        every 500); returns how many."""
+        n = self._pull_events()
         time_ns = time.time_ns
         write = self._write_one
+        split = self._split_events
         for h in self._handlers:
             while n < limit:
                 try:
@@ -338,10 +442,41 @@ class Recorder:
                     smp = None
                 if smp is None:
                     break
+                key = str(smp.key_expr)
+                if split and key.endswith("/event"):
+                    continue  # came through the event subscriber
                 n += 1
-                write(time_ns(), str(smp.key_expr), smp.payload.to_bytes())
-        self.stats.received += n
+                self.stats.received += 1
+                write(time_ns(), key, smp.payload.to_bytes())
+                if n % 500 == 0:
+                    n += self._pull_events()
         return n
+
+    def status(self) -> dict:
+        """Lag and losses now (the status file's content)."""
+        st = self.stats
+        over = st.lag_over_warn_s
+        if self._lag_since is not None:
+            over += (time.time_ns() - self._lag_since) / 1e9
+        return {
+            "t_ns": time.time_ns(),
+            "lag_s": round(st.lag_s, 3),
+            "max_lag_s": round(st.max_lag_s, 3),
+            "lag_over_warn_s": round(over, 3),
+            "warn_lag_s": self.cfg.warn_lag_s,
+            "written": st.written,
+            "decimated": st.decimated,
+            "seq_gaps": dict(st.seq_gaps),
+            "models": st.models,
+        }
+
+    def _write_status(self) -> None:
+        p = self.cfg.status_file
+        if p is None:
+            return
+        tmp = Path(str(p) + ".tmp")
+        tmp.write_text(json.dumps(self.status()))
+        tmp.replace(p)
 
     def _run(self) -> None:
         q = self._q
@@ -372,6 +507,7 @@ class Recorder:
                 if dirty and now >= next_flush:
                     assert self._file is not None
                     self._file.w.flush()
+                    self._write_status()
                     dirty = False
                     next_flush = now + period_ns
                     self._maybe_split()
@@ -394,6 +530,9 @@ class Recorder:
             and time.time_ns() - f.opened_ns >= self.cfg.split_duration_s * 1e9
         ):
             self._open_next()
+
+
+_DAQ_TYPES = frozenset(("daq_ai", "daq_ao"))
 
 
 def _media_type(p: Path) -> str:

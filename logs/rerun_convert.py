@@ -8,15 +8,26 @@ Everything is sent with ``rr.send_columns`` (one call per series), because per-s
 - ``sets/set_NN/hysteresis`` 2D points (voltage, -tension), one batch per second of data
 - ``membrane/{stress,wrinkles}`` images, ``membrane/wrinkled_fraction`` scalars
 - ``events/set_NN`` and ``events/supervisor`` text logs
+- ``markers/{phase,trip,fault,supervisor}`` points at 0 on the time axis of the fleet plots
+- ``membrane/*_legend`` static colour scales (with units) beside the maps
 
-The blueprint has a fleet tab (all tensions and errors, the membrane maps, the event log) and a
-tab per set (setpoint vs tension, voltage with its FF and FB parts, the hysteresis loop).
+Each set has one colour (logs.palette, the report's too) in every panel. A pause of the State
+stream longer than ``GAP_S`` is a recursive Clear on the set, so the viewer draws a gap, not a
+line across the outage. The maps use one fixed scale per recording (a colour means the same
+stress all run): viridis for taut film, a slack colour, and the edge band outlined.
+
+The blueprint has a fleet tab (all tensions and errors, the worst sets, the membrane maps, the
+event log) and a tab per set (setpoint vs tension, the applied command on its own 0-7 V axis,
+the FF and FB parts on a second panel, the hysteresis loop). The time panel follows the end of
+the data, where every map has its latest image (the start has none).
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 import rerun as rr
@@ -24,6 +35,7 @@ import rerun.blueprint as rrb
 
 from contract import wire
 from logs.columns import Loaded, Table
+from logs.palette import SETPOINT_COLOR, set_color
 
 TIMELINE = "time"
 STATE_SERIES = {  # entity leaf -> (column, colour)
@@ -49,20 +61,61 @@ def _time(t_ns: np.ndarray) -> rr.TimeColumn:
     return rr.TimeColumn(TIMELINE, timestamp=np.asarray(t_ns, np.int64).view("datetime64[ns]"))
 
 
+GAP_S = 0.5  # a State stream pausing longer than this is an outage: drawn as a gap
+U_AXIS_V = (-0.2, 7.5)  # the applied command: the output stage's [0, 7] V
+PARTS_AXIS_V = (-5.0, 10.0)  # FF / FB parts: the pre-clamp cubic term's spikes go off-scale
+PART_COLORS = {"u_ff": (255, 127, 14), "u_fb": (148, 103, 189)}
+
+
+def series_color(set_id: int, leaf: str) -> tuple[int, int, int]:
+    """The colour of one series: the set's colour, except setpoint (grey) and the FF/FB parts."""
+    if leaf == "setpoint":
+        return SETPOINT_COLOR
+    return PART_COLORS.get(leaf, set_color(set_id))
+
+
 def send_series_styles(rec: rr.RecordingStream, set_ids: Iterable[int]) -> None:
-    """Static names and colours of every per-set series."""
+    """Static names and colours of every per-set series (one colour per set, logs.palette)."""
     for sid in set_ids:
         base = set_path(sid)
-        for leaf, (_col, color) in STATE_SERIES.items():
+        for leaf in STATE_SERIES:
             rr.log(
                 f"{base}/{leaf}",
-                rr.SeriesLines(names=f"{leaf} {sid}", colors=[color]),
+                rr.SeriesLines(names=f"{leaf} {sid}", colors=[series_color(sid, leaf)]),
                 static=True,
                 recording=rec,
             )
         rr.log(
-            f"{base}/hysteresis", rr.Points2D.from_fields(radii=0.02), static=True, recording=rec
+            f"{base}/hysteresis",
+            rr.Points2D.from_fields(radii=0.02, colors=[set_color(sid)]),
+            static=True,
+            recording=rec,
         )
+
+
+def gap_times(t_ns: np.ndarray, prev_t_ns: int | None = None, gap_s: float = GAP_S) -> np.ndarray:
+    """Times (1 ns after the last sample before each pause longer than ``gap_s``) at which a
+    set's series are cleared so the viewer breaks its lines; ``prev_t_ns`` is the last sample
+    sent before ``t_ns`` (streamed pieces)."""
+    t = np.asarray(t_ns, np.int64)
+    if prev_t_ns is not None:
+        t = np.concatenate([[prev_t_ns], t])
+    g = int(gap_s * 1e9)
+    i = np.flatnonzero(np.diff(t) > g)
+    return t[i] + 1
+
+
+def send_gaps(rec: rr.RecordingStream, set_id: int, times_ns: np.ndarray) -> int:
+    """Recursive Clears on the set at ``times_ns`` (rerun draws a discontinuity there)."""
+    if times_ns.size == 0:
+        return 0
+    rr.send_columns(
+        set_path(set_id),
+        indexes=[_time(times_ns)],
+        columns=rr.Clear.columns(is_recursive=[True] * int(times_ns.size)),
+        recording=rec,
+    )
+    return int(times_ns.size)
 
 
 PIECE_ROWS = 32_768  # rows per send_columns call (see send_state)
@@ -92,13 +145,15 @@ def send_state(
     cols: dict[str, np.ndarray],
     piece_rows: int = PIECE_ROWS,
     t0_ns: int | None = None,
+    prev_t_ns: int | None = None,
 ) -> int:
     """Send one set's State columns (t_ns, setpoint_n, tension_n, ...); returns samples sent.
 
     Sent in pieces of about ``piece_rows`` rows cut at hysteresis window ends: rerun 0.41
     encodes many 32k-row chunks ~4x faster than one chunk per series of an hour (measured:
     20 sets x 360k rows, 17.5 s as 1 chunk per series, 3.9-4.8 s in 10k-90k-row pieces).
-    Hysteresis windows count from ``t0_ns`` (default: the first sample).
+    Hysteresis windows count from ``t0_ns`` (default: the first sample). Pauses longer than
+    ``GAP_S`` (from ``prev_t_ns``, the last sample sent before, too) become gaps.
     """
     t = cols["t_ns"]
     if t.shape[0] == 0:
@@ -108,6 +163,7 @@ def send_state(
         cols = {k: v[order] for k, v in cols.items()}
         t = cols["t_ns"]
     base = set_path(set_id)
+    send_gaps(rec, set_id, gap_times(t, prev_t_ns))
     series = {
         leaf: np.asarray(
             cols["setpoint_n"] - cols["tension_n"] if col == "error_n" else cols[col], np.float64
@@ -153,6 +209,7 @@ class StateStream:
         self.rec = rec
         self.t0_ns: dict[int, int] = {}
         self.held: dict[int, dict[str, np.ndarray]] = {}
+        self.last_t_ns: dict[int, int] = {}
         self.samples = 0
 
     def add(self, set_id: int, cols: dict[str, np.ndarray]) -> None:
@@ -173,13 +230,20 @@ class StateStream:
         self.held[set_id] = {k: v[cut:] for k, v in cols.items()}
         if cut:
             self.samples += send_state(
-                self.rec, set_id, {k: v[:cut] for k, v in cols.items()}, t0_ns=t0
+                self.rec,
+                set_id,
+                {k: v[:cut] for k, v in cols.items()},
+                t0_ns=t0,
+                prev_t_ns=self.last_t_ns.get(set_id),
             )
+            self.last_t_ns[set_id] = int(t[cut - 1])
 
     def finish(self) -> int:
         """Send what is held; returns the samples sent in total."""
         for sid, cols in sorted(self.held.items()):
-            self.samples += send_state(self.rec, sid, cols, t0_ns=self.t0_ns[sid])
+            self.samples += send_state(
+                self.rec, sid, cols, t0_ns=self.t0_ns[sid], prev_t_ns=self.last_t_ns.get(sid)
+            )
         self.held.clear()
         return self.samples
 
@@ -238,8 +302,160 @@ def _rgb_ref(values: np.ndarray, n: int, cmap: str) -> np.ndarray:
     return (matplotlib.colormaps[cmap](x)[..., :3] * 255).astype(np.uint8)
 
 
-def send_membrane(rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState]) -> int:
-    """Wrinkled fraction as scalars (batched) and the stress / wrinkle maps as images."""
+EDGE_BAND = 0.1  # share of the side on each edge (sim.membrane: interior_fraction 0.8)
+SLACK_SHARE = 0.02  # major stress below this share of the scale: slack film
+SLACK_COLOR = (200, 30, 60)
+WRINKLE_COLORS = {  # (region, state) -> RGB; wrinkled cells are shaded by their share
+    ("interior", "taut"): (225, 225, 225),
+    ("edge", "taut"): (150, 185, 225),
+    ("interior", "wrinkled"): (215, 30, 40),
+    ("edge", "wrinkled"): (250, 150, 20),
+}
+
+
+@dataclass
+class MapScale:
+    """The stress scale of the maps (Pa at the top of the colour bar); it only grows, so a
+    colour keeps its meaning while a live view runs."""
+
+    hi_pa: float = 0.0
+    legend_n: int = 0  # grid size the legends were last sent for (0: not yet)
+
+    def update(self, grids: np.ndarray) -> bool:
+        """Widen to the 99th percentile of ``grids``; True if the scale changed."""
+        v = np.asarray(grids, float)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            return False
+        hi = float(np.percentile(v, 99))
+        hi = _nice(hi) if hi > 0 else 1.0
+        if hi > self.hi_pa:
+            self.hi_pa = hi
+            return True
+        return False
+
+
+def _nice(x: float) -> float:
+    """The next 'round' number >= x (1, 2, 2.5, 5 x 10^k) for a readable scale."""
+    k = 10.0 ** math.floor(math.log10(x))
+    return next(m * k for m in (1.0, 2.0, 2.5, 5.0, 10.0) if m * k >= x)
+
+
+def edge_mask(n: int) -> np.ndarray:
+    """(n, n) True in the edge band."""
+    b = max(1, round(EDGE_BAND * n))
+    m = np.ones((n, n), bool)
+    m[b : n - b, b : n - b] = False
+    return m
+
+
+def stress_rgb(grids: np.ndarray, hi_pa: float) -> np.ndarray:
+    """(k, n, n, 3): viridis over [0, hi_pa] for taut film, SLACK_COLOR where the major stress
+    is below SLACK_SHARE of the scale, matplotlib's 'bad' colour for NaN."""
+    a = np.asarray(grids, float)
+    table, bad = _lut("viridis")
+    x = np.clip(np.nan_to_num(a / hi_pa, nan=0.0), 0.0, 1.0)
+    out = table[np.minimum((x * table.shape[0]).astype(np.intp), table.shape[0] - 1)]
+    out[np.nan_to_num(a, nan=np.inf) < SLACK_SHARE * hi_pa] = SLACK_COLOR
+    out[np.isnan(a)] = bad
+    return out
+
+
+def wrinkle_rgb(grids: np.ndarray) -> np.ndarray:
+    """(k, n, n, 3): taut cells light (edge band tinted blue), wrinkled cells shaded towards
+    red (interior) or orange (edge band) by the wrinkled share of the cell."""
+    w = np.clip(np.nan_to_num(np.asarray(grids, float)), 0.0, 1.0)
+    n = w.shape[-1]
+    edge = edge_mask(n)
+    taut = np.where(
+        edge[..., None],
+        np.array(WRINKLE_COLORS[("edge", "taut")], float),
+        np.array(WRINKLE_COLORS[("interior", "taut")], float),
+    )
+    wr = np.where(
+        edge[..., None],
+        np.array(WRINKLE_COLORS[("edge", "wrinkled")], float),
+        np.array(WRINKLE_COLORS[("interior", "wrinkled")], float),
+    )
+    s = np.sqrt(w)[..., None]  # a small share still shows
+    return (taut * (1 - s) + wr * s).astype(np.uint8)
+
+
+def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
+    """Static colour scales beside the maps (with units) and the edge band's outline."""
+    bar = 16
+    h = n / bar
+    x0 = n + 1.0
+    table, _ = _lut("viridis")
+    cols = [tuple(int(c) for c in table[min(int((k + 0.5) / bar * 256), 255)]) for k in range(bar)]
+    rr.log(
+        "membrane/stress_legend/bar",
+        rr.Boxes2D(
+            mins=[(x0, n - (k + 1) * h) for k in range(bar)] + [(x0, n + 1.0)],
+            sizes=[(1.5, h)] * bar + [(1.5, 1.5)],
+            colors=[*cols, SLACK_COLOR],
+            radii=0.01,
+        ),
+        static=True,
+        recording=rec,
+    )
+    mpa = hi_pa / 1e6
+    rr.log(
+        "membrane/stress_legend/labels",
+        rr.Points2D(
+            [(x0 + 2.0, 0.0), (x0 + 2.0, n / 2), (x0 + 2.0, n - 0.5), (x0 + 2.0, n + 1.75),
+             (0.0, -1.0)],
+            radii=0.05,
+            colors=[(230, 230, 230)],
+            labels=[f"{mpa:g} MPa (taut)", f"{mpa / 2:g} MPa", "0 MPa",
+                    f"slack (< {100 * SLACK_SHARE:g} % of scale)",
+                    "major principal stress (MPa); outline: edge band"],
+            show_labels=True,
+        ),
+        static=True,
+        recording=rec,
+    )  # fmt: skip
+    keys = list(WRINKLE_COLORS)
+    rr.log(
+        "membrane/wrinkle_legend/bar",
+        rr.Boxes2D(
+            mins=[(x0, 1.0 + 2.5 * k) for k in range(len(keys))],
+            sizes=[(1.5, 1.5)] * len(keys),
+            colors=[WRINKLE_COLORS[k] for k in keys],
+            radii=0.01,
+        ),
+        static=True,
+        recording=rec,
+    )
+    rr.log(
+        "membrane/wrinkle_legend/labels",
+        rr.Points2D(
+            [(x0 + 2.0, 1.75 + 2.5 * k) for k in range(len(keys))] + [(0.0, -1.0)],
+            radii=0.05,
+            colors=[(230, 230, 230)],
+            labels=[f"{st}, {'edge band' if reg == 'edge' else 'interior'}" for reg, st in keys]
+            + ["wrinkled share of each cell (shade); outline: edge band"],
+            show_labels=True,
+        ),
+        static=True,
+        recording=rec,
+    )
+    b = max(1, round(EDGE_BAND * n))
+    rect = [(b, b), (n - b, b), (n - b, n - b), (b, n - b), (b, b)]
+    for ent in ("membrane/stress_legend/edge_band", "membrane/wrinkle_legend/edge_band"):
+        rr.log(
+            ent,
+            rr.LineStrips2D([rect], colors=[(255, 255, 255)], radii=0.08),
+            static=True,
+            recording=rec,
+        )
+
+
+def send_membrane(
+    rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState], scale: MapScale | None = None
+) -> int:
+    """Wrinkled fraction as scalars (batched) and the stress / wrinkle maps as images, the
+    stress on one scale (``scale``, widened to these maps; a new one if None)."""
     if not msgs:
         return 0
     t = np.array([m.t_ns for m in msgs], np.int64)
@@ -251,34 +467,94 @@ def send_membrane(rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState]) -
             recording=rec,
         )
     # the maps as one column per entity (an rr.log per image cost ~0.5 ms: 3.6 s an hour)
-    maps = [m for m in msgs if m.grid_n > 0 and len(m.stress_grid_pa) == m.grid_n**2]
-    for entity, attr, cmap in (
-        ("membrane/stress", "stress_grid_pa", "viridis"),
-        ("membrane/wrinkles", "wrinkle_grid", "magma"),
-    ):
-        sel = [m for m in maps if len(getattr(m, attr)) == m.grid_n**2]
-        if not sel:
-            continue
-        sizes = {m.grid_n for m in sel}
-        if len(sizes) == 1:
-            imgs = list(_rgb_many([getattr(m, attr) for m in sel], sizes.pop(), cmap))
-        else:
-            imgs = [_rgb(getattr(m, attr), m.grid_n, cmap) for m in sel]
-        rr.send_columns(
-            entity,
-            indexes=[_time(np.array([m.t_ns for m in sel], np.int64))],
-            columns=rr.Image.columns(
-                buffer=[img.tobytes() for img in imgs],
-                format=[
-                    rr.components.ImageFormat(
-                        width=m.grid_n, height=m.grid_n, color_model="RGB", channel_datatype="U8"
-                    )
-                    for m in sel
-                ],
+    maps = [
+        m
+        for m in msgs
+        if m.grid_n > 0
+        and len(m.stress_grid_pa) == m.grid_n**2
+        and len(m.wrinkle_grid) == m.grid_n**2
+    ]
+    if not maps:
+        return len(msgs)
+    scale = scale if scale is not None else MapScale()
+    for n in sorted({m.grid_n for m in maps}):
+        sel = [m for m in maps if m.grid_n == n]
+        sg = np.array([m.stress_grid_pa for m in sel], float).reshape(-1, n, n)
+        if scale.update(sg) or scale.legend_n != n:
+            send_map_legends(rec, n, scale.hi_pa)
+            scale.legend_n = n
+        wg = np.array([m.wrinkle_grid for m in sel], float).reshape(-1, n, n)
+        fmt = rr.components.ImageFormat(width=n, height=n, color_model="RGB", channel_datatype="U8")
+        ts = _time(np.array([m.t_ns for m in sel], np.int64))
+        for entity, imgs in (
+            ("membrane/stress", stress_rgb(sg, scale.hi_pa)),
+            ("membrane/wrinkles", wrinkle_rgb(wg)),
+        ):
+            rr.send_columns(
+                entity,
+                indexes=[ts],
+                columns=rr.Image.columns(
+                    buffer=[img.tobytes() for img in imgs], format=[fmt] * len(sel)
+                ),
+                recording=rec,
+            )
+    return len(msgs)
+
+
+MARKERS = {  # entity leaf -> (name, colour, shape)
+    "phase": ("phase start", (240, 240, 240), "Diamond"),
+    "trip": ("set tripped (safe/fault)", (230, 25, 75), "Down"),
+    "fault": ("agent fault", (255, 165, 0), "Cross"),
+    "supervisor": ("supervisor warning", (255, 225, 25), "Asterisk"),
+}
+
+
+def send_marker_styles(rec: rr.RecordingStream) -> None:
+    for leaf, (name, color, shape) in MARKERS.items():
+        rr.log(
+            f"markers/{leaf}",
+            rr.SeriesPoints(
+                names=name,
+                colors=[color],
+                markers=[shape],
+                marker_sizes=[5.0 if leaf == "phase" else 4.0],
             ),
+            static=True,
             recording=rec,
         )
-    return len(msgs)
+
+
+def marker_kind(msg: wire.Message) -> str | None:
+    """Which time-axis marker an event gets (None: none)."""
+    kind = getattr(msg, "kind", "")
+    if isinstance(msg, wire.SupervisorEvent):
+        if kind == "phase":
+            return "phase"
+        return "supervisor" if msg.level in ("warning", "error") else None
+    if kind == "lifecycle" and (msg.detail or {}).get("to") in ("safe", "fault"):  # type: ignore[attr-defined]
+        return "trip"
+    if kind == "fault":
+        return "fault"
+    return None
+
+
+def send_markers(rec: rr.RecordingStream, msgs: Sequence[wire.Message]) -> int:
+    """Points at 0 on the fleet plots' time axis for phase starts, trips, faults and the
+    supervisor's warnings (their text is in the event log at the same time)."""
+    by: dict[str, list[int]] = {}
+    for m in msgs:
+        k = marker_kind(m)
+        if k is not None:
+            by.setdefault(k, []).append(m.t_ns)  # type: ignore[attr-defined]
+    for leaf, ts in by.items():
+        t = np.sort(np.array(ts, np.int64))
+        rr.send_columns(
+            f"markers/{leaf}",
+            indexes=[_time(t)],
+            columns=rr.Scalars.columns(scalars=np.zeros(t.size)),
+            recording=rec,
+        )
+    return sum(len(v) for v in by.values())
 
 
 def send_events(rec: rr.RecordingStream, entity: str, msgs: Sequence[wire.Message]) -> int:
@@ -295,6 +571,7 @@ def send_events(rec: rr.RecordingStream, entity: str, msgs: Sequence[wire.Messag
         columns=rr.TextLog.columns(text=text, level=level),
         recording=rec,
     )
+    send_markers(rec, msgs)
     return len(msgs)
 
 
@@ -318,8 +595,10 @@ def convert(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
 def convert_low_rate(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
     """Send the membrane states and the event logs; returns their counts."""
     counts = {"membrane": 0, "events": 0}
+    send_marker_styles(rec)
+    scale = MapScale()
     for tab in loaded.by_type("membrane_state"):
-        counts["membrane"] += send_membrane(rec, tab.messages)
+        counts["membrane"] += send_membrane(rec, tab.messages, scale)
     for tab in loaded.by_type("event"):
         sid = tab.set_id
         counts["events"] += send_events(rec, f"events/set_{sid:02d}", tab.messages)
@@ -328,40 +607,84 @@ def convert_low_rate(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
     return counts
 
 
-def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
-    """Fleet overview tab + one tab per set."""
+def worst_sets(loaded: Loaded, k: int = 4) -> list[int]:
+    """The ``k`` sets with the largest tracking RMS (logs.tracking, over the active samples of
+    the whole recording): the fleet tab's focus view."""
+    from logs.report import phases_of, tracking_of
+
+    states = loaded.set_tables("state")
+    if not states:
+        return []
+    tmin = min(int(t.cols["t_ns"].min()) for t in states.values())
+    tmax = max(int(t.cols["t_ns"].max()) for t in states.values())
+    tr = tracking_of(phases_of(loaded, tmin, tmax))
+    active = wire.MODES.index("active")
+    for sid, tab in states.items():
+        c = tab.cols
+        tr.add(sid, c["t_ns"], c["tension_n"] - c["setpoint_n"], c["mode"] == active)
+    ranked = sorted(((tr.rms_n(s) or 0.0, s) for s in states), reverse=True)
+    return [s for _, s in ranked[:k]]
+
+
+MARKER_CONTENTS = [f"/markers/{leaf}" for leaf in MARKERS]
+
+
+def blueprint(
+    set_ids: Sequence[int], membrane: bool = True, worst: Sequence[int] = ()
+) -> rrb.Blueprint:
+    """Fleet overview tab + one tab per set (see the module docstring)."""
     sids = list(set_ids)
-    fleet_views: list = [
-        rrb.Horizontal(
-            rrb.TimeSeriesView(
-                name="Fleet tensions (N)",
-                origin="/sets",
-                contents=[f"/{set_path(s)}/tension" for s in sids],
-            ),
-            rrb.TimeSeriesView(
-                name="Fleet errors: setpoint - tension (N)",
-                origin="/sets",
-                contents=[f"/{set_path(s)}/error" for s in sids],
-            ),
-        )
+    legend = rrb.PlotLegend(corner="RightTop", visible=True)
+    fleet_plots: list = [
+        rrb.TimeSeriesView(
+            name="Fleet tensions (N); markers: phase, trip, fault, supervisor",
+            origin="/",
+            contents=[f"/{set_path(s)}/tension" for s in sids] + MARKER_CONTENTS,
+            plot_legend=legend,
+        ),
+        rrb.TimeSeriesView(
+            name="Fleet errors: setpoint - tension (N)",
+            origin="/",
+            contents=[f"/{set_path(s)}/error" for s in sids] + MARKER_CONTENTS,
+            plot_legend=legend,
+        ),
     ]
+    if worst:
+        fleet_plots.append(
+            rrb.TimeSeriesView(
+                name=f"Worst {len(worst)} sets by RMS: {', '.join(map(str, worst))} (N)",
+                origin="/",
+                contents=[
+                    f"/{set_path(s)}/{leaf}" for s in worst for leaf in ("setpoint", "tension")
+                ]
+                + MARKER_CONTENTS,
+                plot_legend=legend,
+            )
+        )
+    fleet_views: list = [rrb.Horizontal(*fleet_plots)]
     if membrane:
         fleet_views.append(
             rrb.Horizontal(
                 rrb.Spatial2DView(
-                    name="Membrane major stress", origin="/membrane", contents=["/membrane/stress"]
+                    name="Membrane major stress (MPa)",
+                    origin="/membrane",
+                    contents=["/membrane/stress", "/membrane/stress_legend/**"],
                 ),
                 rrb.Spatial2DView(
-                    name="Wrinkle map", origin="/membrane", contents=["/membrane/wrinkles"]
+                    name="Wrinkle map (share of each cell)",
+                    origin="/membrane",
+                    contents=["/membrane/wrinkles", "/membrane/wrinkle_legend/**"],
                 ),
                 rrb.TimeSeriesView(
-                    name="Wrinkled fraction",
-                    origin="/membrane",
+                    name="Wrinkled fraction (0-1)",
+                    origin="/",
                     contents=[
                         "/membrane/wrinkled_fraction",
                         "/membrane/interior_wrinkled_fraction",
                         "/membrane/edge_wrinkled_fraction",
+                        "/markers/phase",
                     ],
+                    plot_legend=legend,
                 ),
             )
         )
@@ -380,11 +703,21 @@ def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
                     name=f"Set {s}: setpoint vs tension (N)",
                     origin=b,
                     contents=[f"{b}/setpoint", f"{b}/tension"],
+                    plot_legend=legend,
                 ),
                 rrb.TimeSeriesView(
-                    name=f"Set {s}: voltage, FF and FB parts (V)",
+                    name=f"Set {s}: applied command (V)",
                     origin=b,
-                    contents=[f"{b}/voltage", f"{b}/u_ff", f"{b}/u_fb"],
+                    contents=[f"{b}/voltage"],
+                    axis_y=rrb.ScalarAxis(range=U_AXIS_V),
+                    plot_legend=legend,
+                ),
+                rrb.TimeSeriesView(
+                    name=f"Set {s}: FF and FB parts (V; pre-clamp spikes off-scale)",
+                    origin=b,
+                    contents=[f"{b}/u_ff", f"{b}/u_fb"],
+                    axis_y=rrb.ScalarAxis(range=PARTS_AXIS_V),
+                    plot_legend=legend,
                 ),
                 rrb.Spatial2DView(
                     name=f"Set {s}: hysteresis (x: V, y: -N, last 30 s)",
@@ -401,7 +734,9 @@ def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:
         )
     return rrb.Blueprint(
         rrb.Tabs(*tabs),
-        rrb.TimePanel(timeline=TIMELINE, play_state="paused"),
+        # follow the end of the data: the time series show the whole run, and the maps their
+        # latest image (at the start of a recording there is none yet)
+        rrb.TimePanel(timeline=TIMELINE, play_state="following"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )

@@ -78,7 +78,10 @@ class SupervisorClient:
             )
             for i in self.set_ids
         }
-        self._ev_pub = self.session.declare_publisher(wire.supervisor_event_key(fleet), **kw)
+        # events are never dropped (reliable, BLOCK) and go ahead of the agents' State
+        self._ev_pub = self.session.declare_publisher(
+            wire.supervisor_event_key(fleet), priority=zenoh.Priority.DATA_HIGH, **kw
+        )
         self.view = FleetView(
             self.session, fleet, self.set_ids, lost_after_s=lost_after_s, on_change=self._changed
         )

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from typing import Any
 
 import zenoh
@@ -93,7 +94,8 @@ class ZenohSimDaq(DaqBackend):
         if self._pub is None:
             return
         self._seq += 1
-        payload = fastenc.daq_ao_json(self.config.set_id, self._seq, self.clock.now_ns(), voltage_v)
+        # epoch time, like every channel (the clock is monotonic: it times staleness only)
+        payload = fastenc.daq_ao_json(self.config.set_id, self._seq, time.time_ns(), voltage_v)
         try:
             self._pub.put(payload)
         except Exception as e:

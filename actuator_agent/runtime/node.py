@@ -190,8 +190,12 @@ class AgentNode:
         """Open the channel (0 V), declare every zenoh entity, then the liveliness token."""
         s = self.session
         f, i = self.fleet, self.set_id
+        # events are never dropped: reliable, BLOCK, and ahead of State in zenoh's queues
         self._pub_event = s.declare_publisher(
-            wire.event_key(f, i), congestion_control=zenoh.CongestionControl.BLOCK
+            wire.event_key(f, i),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+            priority=zenoh.Priority.DATA_HIGH,
         )
         self._event_thread = threading.Thread(target=self._event_worker, daemon=True)
         self._event_thread.start()
