@@ -29,6 +29,7 @@ start (the report segments by it).
 from __future__ import annotations
 
 import collections
+import json
 import math
 import threading
 import time
@@ -37,7 +38,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from contract import wire
 from logs.tracking import TrackingRms
 from supervisor.client import SupervisorClient, now_ns
 from supervisor.fleet_view import Change
@@ -162,7 +162,7 @@ class PlanRunner:
         self.stats = {i: SetStats() for i in self.set_ids}
         self.tracking = TrackingRms()
         self._state_rx: collections.deque[tuple[int, bytes]] = collections.deque()
-        client.view.add_state_listener(lambda sid, raw: self._state_rx.append((sid, raw)))
+        client.view.add_state_listener(self._on_state)
         self.recomputes = 0
         client.add_change_listener(self._on_change)
 
@@ -516,19 +516,30 @@ class PlanRunner:
         self.plan_t_s = plan_t
         return self._finish(code == EXIT_COMPLETED, code, reason, plan_t, t_wall0, late, held_s)
 
+    def _on_state(self, sid: int, raw: bytes) -> None:
+        """zenoh thread: keep the raw State for :meth:`_drain_states` (only once the plan
+        runs: earlier samples are not counted, and a backlog would stall the first tick)."""
+        if self.tracking.starts_ns and self.tracking.end_ns is None:
+            self._state_rx.append((sid, raw))
+
     def _drain_states(self) -> None:
-        """Count every State received since the last call in :attr:`tracking`."""
+        """Count every State received since the last call in :attr:`tracking` (a light
+        parse of the four fields it needs: ~200 States per tick in the demo)."""
         rows: dict[int, list[tuple[int, float, bool]]] = {}
         q = self._state_rx
+        loads = json.loads
         while q:
             sid, raw = q.popleft()
             try:
-                s = wire.decode("state", raw)
-            except wire.WireError:
+                d = loads(raw)
+                t, y, sp, mode = d["t_ns"], d["tension_n"], d["setpoint_n"], d["mode"]
+            except (ValueError, KeyError, TypeError):
                 continue
-            rows.setdefault(sid, []).append(
-                (s.t_ns, s.tension_n - s.setpoint_n, s.mode == "active")  # type: ignore[attr-defined]
-            )
+            if type(t) is not int or not isinstance(y, (int, float)):
+                continue
+            if not isinstance(sp, (int, float)):
+                continue
+            rows.setdefault(sid, []).append((t, float(y) - float(sp), mode == "active"))
         for sid, r in rows.items():
             t, e, a = zip(*r, strict=True)
             self.tracking.add(sid, np.array(t, np.int64), np.array(e), np.array(a, bool))

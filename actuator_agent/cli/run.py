@@ -11,6 +11,7 @@ from __future__ import annotations
 import ctypes
 import gc
 import json
+import re
 import signal
 import sys
 import threading
@@ -77,6 +78,24 @@ def _realtime(cfg: AgentConfig) -> str | None:
             err=True,
         )
         return why
+    return None
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """A zenoh error without the Rust source location it carries (`` at /...rs:447.``)."""
+    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", str(e)).strip()
+
+
+def _nidaqmx_missing() -> str | None:
+    """Why the NI-DAQmx backend cannot work here (package or driver missing), else None."""
+    try:
+        import nidaqmx.system
+    except ImportError as e:
+        return f"the nidaqmx Python package is not importable: {e}"
+    try:
+        nidaqmx.system.System.local().driver_version  # noqa: B018 - raises without a driver
+    except Exception as e:  # DaqNotFoundError and friends
+        return f"no NI-DAQmx driver on this machine ({type(e).__name__}: {e})"
     return None
 
 
@@ -149,10 +168,18 @@ def run(**kw) -> None:
     use_lean_zenoh_runtime()  # before the first session: one zenoh worker thread
     spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
     clock = WallClock(spin_ns=spin_ns)
+    if cfg.daq.backend == "nidaqmx":  # the driver first: the message a newcomer needs
+        why = _nidaqmx_missing()
+        if why is not None:
+            fail(f"set {cfg.set_id}: {why}", code=1)
     try:
         session = open_session(settings=cfg.zenoh)
     except Exception as e:
-        fail(f"cannot open zenoh session on {cfg.zenoh.connect}: {e}", code=1)
+        fail(
+            f"cannot open a zenoh session on {', '.join(cfg.zenoh.connect)}: {zenoh_reason(e)} "
+            "(is the fleet's router running?)",
+            code=1,
+        )
     with session:
         try:
             daq = make_backend(cfg.daq, clock=clock, session=session)
