@@ -8,6 +8,7 @@ commands.
 from __future__ import annotations
 
 import importlib
+import re
 
 import click
 
@@ -47,3 +48,8 @@ def fail(message: str, code: int = 2) -> None:
     """Print a clear one-line error (no traceback) and exit non-zero."""
     click.echo(f"error: {message}", err=True)
     raise SystemExit(code)
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """A zenoh error without the Rust source location it carries (`` at /...rs:447.``)."""
+    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", str(e)).strip()

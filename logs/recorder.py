@@ -13,8 +13,8 @@ most that much. Payloads that fail the check and keys outside the contract are s
 raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
 cost 25 us per message here).
 
-Events first: with the default keys, agent and supervisor events have their own subscriber
-(a FIFO channel, never dropped) which the writer empties before every batch of telemetry, so
+Events first: with the default keys, agent and supervisor events, commands and setpoints
+(the low-rate control traffic) have their own subscribers (FIFO channels, never dropped) which the writer empties before every batch of telemetry, so
 a lagging writer delays them by one batch at most. Telemetry (State, DAQ, setpoints, membrane)
 comes through a ring channel of ``rx_capacity`` samples: when the writer falls that far behind
 the oldest samples go (zenoh's receive path never waits, so events keep arriving), and while
@@ -217,7 +217,12 @@ class Recorder:
         subs = []
         if not self.cfg.keys:  # the whole fleet: events through their own FIFO, first
             pre = wire.fleet_prefix(self.cfg.fleet)
-            for k in (f"{pre}/set/*/event", wire.supervisor_event_key(self.cfg.fleet)):
+            for k in (
+                f"{pre}/set/*/event",
+                wire.supervisor_event_key(self.cfg.fleet),
+                f"{pre}/set/*/cmd",
+                f"{pre}/set/*/setpoint",
+            ):
                 sub = session.declare_subscriber(
                     k, zenoh.handlers.FifoChannel(self.cfg.event_capacity)
                 )
@@ -443,8 +448,8 @@ class Recorder:
                 if smp is None:
                     break
                 key = str(smp.key_expr)
-                if split and key.endswith("/event"):
-                    continue  # came through the event subscriber
+                if split and key.endswith(_FIFO_SUFFIXES):
+                    continue  # came through the events' subscriber
                 n += 1
                 self.stats.received += 1
                 write(time_ns(), key, smp.payload.to_bytes())
@@ -533,6 +538,7 @@ class Recorder:
 
 
 _DAQ_TYPES = frozenset(("daq_ai", "daq_ao"))
+_FIFO_SUFFIXES = ("/event", "/cmd", "/setpoint")  # never dropped: with the events
 
 
 def _media_type(p: Path) -> str:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, zenoh_reason
 from supervisor.fleet_config import FleetConfig, load_fleet
 from supervisor.tomlfile import ConfigFileError
 
@@ -47,6 +47,9 @@ def fleet_options(fn):
         try:
             fleet = load_fleet(fleet_file or DEFAULT_FLEET)
         except ConfigFileError as e:
+            if kw.get("as_json"):  # --json: errors as JSON too
+                click.echo(json.dumps({"fleet": None, "error": str(e)}))
+                raise SystemExit(2) from None
             fail(str(e))
         if connect:
             fleet.zenoh.connect = list(connect)
@@ -55,7 +58,10 @@ def fleet_options(fn):
     return wrapper
 
 
-def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
+def _client(
+    fleet: FleetConfig, *, token: bool, ids: list[int] | None = None, as_json: bool = False
+):
+    """A client on the fleet; on failure a one-line error (a JSON object with ``as_json``)."""
     from supervisor.client import SupervisorClient
 
     try:
@@ -68,7 +74,11 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
             announce_changes=token,
         )
     except Exception as e:
-        fail(f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {e}", code=1)
+        why = f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {zenoh_reason(e)}"
+        if as_json:
+            click.echo(json.dumps({"fleet": fleet.fleet, "error": why}))
+            raise SystemExit(1) from None
+        fail(why, code=1)
         raise
 
 
@@ -318,7 +328,7 @@ def status(fleet: FleetConfig, wait_s: float, as_json: bool) -> None:
 
     from supervisor.fleet_view import render_table
 
-    with _client(fleet, token=False) as c:
+    with _client(fleet, token=False, as_json=as_json) as c:
         c.view.wait_live(fleet.set_ids, wait_s)
         time.sleep(0.2)
         sts = c.view.statuses()

@@ -320,19 +320,21 @@ def render_table(view: FleetView, title: str = "", setpoints_n: dict[int, float]
     from rich.table import Table
 
     t = Table(title=title or f"fleet {view.fleet}", expand=False, pad_edge=False)
-    for col, just in (
-        ("set", "right"),
-        ("link", "left"),
-        ("mode", "left"),
-        ("setpoint N", "right"),
-        ("tension N", "right"),
-        ("error N", "right"),
-        ("voltage V", "right"),
-        ("temp C", "right"),
-        ("age s", "right"),
-        ("faults / last event", "left"),
+    # every column keeps room for its values (at 80 columns rich shrank "set" to nothing);
+    # only the notes give way, cut with an ellipsis
+    for col, just, width in (
+        ("set", "right", 3),
+        ("link", "left", 7),
+        ("mode", "left", 8),
+        ("setpoint N", "right", 5),
+        ("tension N", "right", 5),
+        ("error N", "right", 5),
+        ("voltage V", "right", 4),
+        ("temp C", "right", 4),
+        ("age s", "right", 4),
     ):
-        t.add_column(col, justify=just, no_wrap=True)
+        t.add_column(col, justify=just, no_wrap=True, min_width=width)
+    t.add_column("faults / last event", justify="left", no_wrap=True, overflow="ellipsis")
     for st in view.statuses():
         s = st.state
         sp = setpoints_n.get(st.set_id) if setpoints_n else (s.setpoint_n if s else None)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from click.testing import CliRunner
+from conftest import free_port
 
 from actuator_agent.cli import main
 
@@ -64,3 +65,24 @@ def test_warmup_is_idempotent():
         assert any(
             r["module"] == "actuator_agent.model.set_model" and r["status"] == "ok" for r in rows
         )
+
+
+def test_nidaqmx_without_router_names_the_driver_not_zenoh(tmp_path):
+    """No router and no driver: the driver message comes first, no zenoh/Rust text."""
+    p = tmp_path / "a.toml"
+    p.write_text("[daq]\ncalib_offset_v = 0.25\ncalib_n_per_v = 2.0\n")
+    code, out = _run(
+        "run", "--config", str(p), "--fleet", "f", "--set-id", "0", "--daq", "nidaqmx",
+        "--connect", f"tcp/127.0.0.1:{free_port()}",
+    )  # fmt: skip
+    assert code == 1 and "NI-DAQmx driver not found" in out, out
+    assert "zenoh session" not in out and ".rs:" not in out and "Traceback" not in out
+
+
+def test_zenoh_error_has_no_rust_source_path():
+    code, out = _run(
+        "run", "--fleet", "f", "--set-id", "0", "--daq", "sim",
+        "--connect", f"tcp/127.0.0.1:{free_port()}",
+    )  # fmt: skip
+    assert code == 1 and "cannot open a zenoh session" in out, out
+    assert ".rs:" not in out and "router running" in out

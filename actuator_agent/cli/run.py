@@ -11,7 +11,6 @@ from __future__ import annotations
 import ctypes
 import gc
 import json
-import re
 import signal
 import sys
 import threading
@@ -26,7 +25,7 @@ from actuator_agent.runtime.config import (
     ConfigError,
     load_agent_config,
 )
-from contract.cli import fail
+from contract.cli import fail, zenoh_reason
 
 # what `run` warms before its loop (identification kernels warm in `sma-agent warmup`)
 RUN_WARMUP = (
@@ -81,21 +80,16 @@ def _realtime(cfg: AgentConfig) -> str | None:
     return None
 
 
-def zenoh_reason(e: BaseException) -> str:
-    """A zenoh error without the Rust source location it carries (`` at /...rs:447.``)."""
-    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", str(e)).strip()
-
-
 def _nidaqmx_missing() -> str | None:
     """Why the NI-DAQmx backend cannot work here (package or driver missing), else None."""
     try:
         import nidaqmx.system
     except ImportError as e:
-        return f"the nidaqmx Python package is not importable: {e}"
+        return f"the nidaqmx Python package is not importable ({e})"
     try:
         nidaqmx.system.System.local().driver_version  # noqa: B018 - raises without a driver
     except Exception as e:  # DaqNotFoundError and friends
-        return f"no NI-DAQmx driver on this machine ({type(e).__name__}: {e})"
+        return f"{type(e).__name__}: {e}"
     return None
 
 
@@ -168,10 +162,21 @@ def run(**kw) -> None:
     use_lean_zenoh_runtime()  # before the first session: one zenoh worker thread
     spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
     clock = WallClock(spin_ns=spin_ns)
-    if cfg.daq.backend == "nidaqmx":  # the driver first: the message a newcomer needs
+    if cfg.daq.backend == "nidaqmx":  # config and driver before zenoh: what a newcomer needs
+        try:
+            make_backend(cfg.daq, clock=clock)  # no side effect: nidaqmx loads on open
+        except (DaqError, ValueError) as e:
+            fail(f"set {cfg.set_id}: {e}", code=1)
         why = _nidaqmx_missing()
         if why is not None:
-            fail(f"set {cfg.set_id}: {why}", code=1)
+            d = cfg.daq
+            fail(
+                f"set {cfg.set_id}: NI-DAQmx driver not found for set {cfg.set_id} (ao "
+                f"{d.ao_channel}, ai {d.ai_channel}): {why}; install NI-DAQmx "
+                "(https://www.ni.com/en/support/downloads/drivers/download.ni-daq-mx.html) or "
+                "use --daq sim / --daq zenoh-sim",
+                code=1,
+            )
     try:
         session = open_session(settings=cfg.zenoh)
     except Exception as e:
