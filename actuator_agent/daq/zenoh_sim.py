@@ -13,11 +13,10 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Any
 
 import zenoh
 
-from actuator_agent.clock import WallClock
+from actuator_agent.clock import Clock, WallClock
 from actuator_agent.daq.base import (
     FAULT_NOT_OPEN,
     FAULT_STALE,
@@ -28,7 +27,7 @@ from actuator_agent.daq.base import (
     SensorCheck,
 )
 from actuator_agent.daq.sim import plant_faults_to_reading
-from contract import fastenc, wire
+from contract import wire
 
 
 class ZenohSimDaq(DaqBackend):
@@ -36,7 +35,9 @@ class ZenohSimDaq(DaqBackend):
 
     name = "zenoh-sim"
 
-    def __init__(self, config: DaqConfig, session: zenoh.Session, clock: Any = None) -> None:
+    def __init__(
+        self, config: DaqConfig, session: zenoh.Session, clock: Clock | None = None
+    ) -> None:
         super().__init__(config)
         self.session = session
         self.clock = clock or WallClock()
@@ -94,8 +95,15 @@ class ZenohSimDaq(DaqBackend):
         if self._pub is None:
             return
         self._seq += 1
-        # epoch time, like every channel (the clock is monotonic: it times staleness only)
-        payload = fastenc.daq_ao_json(self.config.set_id, self._seq, time.time_ns(), voltage_v)
+        payload = wire.encode(
+            wire.DaqAo(
+                set_id=self.config.set_id,
+                seq=self._seq,
+                # epoch time, like every channel (the clock is monotonic: staleness only)
+                t_ns=time.time_ns(),
+                voltage_v=voltage_v,
+            )
+        )
         try:
             self._pub.put(payload)
         except Exception as e:

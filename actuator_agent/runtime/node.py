@@ -46,29 +46,27 @@ from typing import Any
 
 import zenoh
 
-from actuator_agent.clock import WallClock
+from actuator_agent.clock import Clock, WallClock
+from actuator_agent.control.controller import DEFAULT_GAINS
+from actuator_agent.control.output_stage import OutputStage
 from actuator_agent.daq.base import DaqBackend, DaqError
 from actuator_agent.runtime.config import AgentConfig
 from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import ControlLoop, LoopConfig, TickRecord
-from contract import fastenc, wire
+from contract import wire
 
 REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not published
 STATE_QUEUE_LEN = 512  # State messages buffered for the publisher (5 s at 100 Hz)
 
 
-def _finite(x: float, lo: float, hi: float, default: float = 0.0) -> float:
-    if not isinstance(x, (int, float)) or not math.isfinite(x):
-        return default
-    return min(max(float(x), lo), hi)
-
-
 def _carry_thermal(new: Any, old: Any) -> None:
-    """A rebuilt controller keeps the old one's wire temperature estimate (the wire may be
-    hot; a fresh observer would start at ambient and let the next command overheat it)."""
-    carry = getattr(new, "carry_thermal_state", None)
-    if carry is not None and hasattr(old, "stage"):
-        carry(old)
+    """A rebuilt controller keeps the old one's wire temperature estimate and trip latch (the
+    wire may be hot; a fresh observer would start at ambient and let the next command overheat
+    it), through the output stage's public :class:`ThermalState` carry-over. An injected
+    controller without an output stage has nothing to carry."""
+    src, dst = getattr(old, "stage", None), getattr(new, "stage", None)
+    if isinstance(src, OutputStage) and isinstance(dst, OutputStage):
+        dst.carry_thermal(src.thermal_state())
 
 
 def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any, str]:
@@ -90,21 +88,9 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     return Controller(ControllerConfig.from_dict(d), model, period_s), note
 
 
-# Used only when neither the config nor the control package gives gains. Measured on the
-# default simulated plant at 100 Hz (6 N hold, 60 s): command std 0.016 V (bound 0.1 V),
-# within 0.3 N of the setpoint 2.6 s after a step from rest.
-FALLBACK_GAINS = {"kp_v_per_n": 0.8, "ki_v_per_ns": 0.5}
-
-
 def default_gains() -> dict[str, float]:
-    """Tuned feedback gains shipped by the control package (``controller.DEFAULT_GAINS``),
-    else :data:`FALLBACK_GAINS`."""
-    from actuator_agent.control import controller
-
-    g = getattr(controller, "DEFAULT_GAINS", None)
-    if isinstance(g, dict) and g:
-        return dict(g)
-    return dict(FALLBACK_GAINS)
+    """The feedback gains used where the config gives none (``controller.DEFAULT_GAINS``)."""
+    return dict(DEFAULT_GAINS)
 
 
 @dataclass
@@ -123,7 +109,7 @@ class AgentNode:
         cfg: AgentConfig,
         session: zenoh.Session,
         daq: DaqBackend,
-        clock: Any | None = None,
+        clock: Clock | None = None,
         *,
         model: Any = None,
         model_path: str | None = None,
@@ -327,22 +313,25 @@ class AgentNode:
         if st.ticks % self.cfg.state_every:
             return
         self._state_seq += 1
-        payload = fastenc.state_json(
-            self.fleet,
-            self.set_id,
-            self._state_seq,
-            self.stamp_ns(),
-            rec.mode,
-            _finite(rec.setpoint_n, 0.0, wire.MAX_TENSION_N),
-            _finite(rec.tension_n, -1e6, 1e6),
-            _finite(rec.voltage_v, 0.0, wire.MAX_VOLTAGE_V),
-            _finite(rec.u_ff_v, -1e3, 1e3),
-            _finite(rec.u_fb_v, -1e3, 1e3),
-            _finite(rec.temperature_c, -300.0, 5000.0),
-            [f[:200] for f in dict.fromkeys(rec.faults)][:32],
-            st.missed_deadlines,
-            self.rejected_inputs,
-            max(self._sp.seq, 0),
+        # the record holds measurements: State.clamped forces them into the contract's bounds
+        payload = wire.encode(
+            wire.State.clamped(
+                fleet=self.fleet,
+                set_id=self.set_id,
+                seq=self._state_seq,
+                t_ns=self.stamp_ns(),
+                mode=rec.mode,
+                setpoint_n=rec.setpoint_n,
+                tension_n=rec.tension_n,
+                voltage_v=rec.voltage_v,
+                u_ff_v=rec.u_ff_v,
+                u_fb_v=rec.u_fb_v,
+                temperature_c=rec.temperature_c,
+                faults=dict.fromkeys(rec.faults),
+                missed_deadlines=st.missed_deadlines,
+                rejected_inputs=self.rejected_inputs,
+                setpoint_seq=max(self._sp.seq, 0),
+            )
         )
         if len(self._states) >= STATE_QUEUE_LEN:
             self.state_dropped += 1  # the publisher fell behind: count, never wait
