@@ -196,8 +196,10 @@ def run_plan(
     stop=None,
     log=None,
     on_runner=None,
+    status_line=None,
 ):
-    """Run a plan with the fleet's policy; a rich progress bar and table when ``live``."""
+    """Run a plan with the fleet's policy; a rich progress bar and table when ``live``
+    (``status_line()``, if given, adds a line under it: the recorder's lag in the demo)."""
     from supervisor.runner import PlanRunner
 
     solver = None
@@ -250,7 +252,11 @@ def run_plan(
         )
         sp = {i: float(runner.setpoints_n[i]) for i in runner.set_ids}
         tail = Text("\n".join(messages[-6:]), style="dim")
-        return Group(prog, head, render_table(client.view, setpoints_n=sp), tail)
+        parts = [prog, head, render_table(client.view, setpoints_n=sp)]
+        if status_line is not None:
+            line = status_line()
+            parts.append(Text(line, style="bold yellow" if line.startswith("WARNING") else ""))
+        return Group(*parts, tail)
 
     last = [0.0]
     with Live(frame(), refresh_per_second=4, transient=False) as lv:

@@ -198,6 +198,8 @@ def _start_recorder(
             str(plan_file),
             "--config",
             str(FLEET),
+            "--status-file",
+            str(out / "logs" / "recorder_status.json"),
         ],
         rec_log,
     )
@@ -315,6 +317,24 @@ def _convert_and_report(mcap: Path, rrd: Path, out: Path, say: Callable[[str], N
         say(f"sma-logs report failed (rc {r.returncode}): {r.stderr.strip()[-500:]}")
 
 
+def _watch_recorder_lag(path: Path | None, stop, say: Callable[[str], None]) -> None:
+    """Say when the recorder starts lagging more than 1 s, and when it caught up again."""
+    from supervisor.console import lag_text, recorder_status
+
+    def watch() -> None:
+        lagging = False
+        while not stop.wait(1.0):
+            st = recorder_status(path)
+            if st is None:
+                continue
+            now = float(st.get("lag_s", 0.0)) > float(st.get("warn_lag_s", 1.0))
+            if now != lagging:
+                say(lag_text(st) if now else f"recorder caught up: {lag_text(st)}")
+                lagging = now
+
+    threading.Thread(target=watch, name="recorder-lag", daemon=True).start()
+
+
 def _print_outputs(mcap: Path, rrd: Path, out: Path, left: list[int]) -> None:
     """Say where the results went and which processes (if any) were left behind."""
     click.echo(f"recording (MCAP): {mcap if mcap.exists() else '(none)'}")
@@ -386,6 +406,7 @@ def demo(
     from supervisor.cli_fleet import hosted_router, stop_on_signals
     from supervisor.cli_run import print_result, run_plan
     from supervisor.client import SupervisorClient
+    from supervisor.console import BurstFolder, lag_text, recorder_status, summary_lines
     from supervisor.flatness_adapter import MembraneSolver
     from supervisor.fleet_config import load_fleet
     from supervisor.launcher import stop_process
@@ -460,19 +481,21 @@ def demo(
         _await_flatness(plan, prefetch, solve, stop, say)
         say(f"plan {plan.name!r}: {len(plan.phases)} phases, {plan.duration_s:.0f} s")
 
-        def log(m: str) -> None:
-            if not live:
-                say(m)
-
+        fold = BurstFolder(say)  # one line per burst of sets down / back / holds
+        status_file = out / "logs" / "recorder_status.json" if record else None
+        if not live and record:
+            _watch_recorder_lag(status_file, stop, say)
         result = run_plan(
             plan,
             client,
             fleet,
             live=live,
             stop=stop,
-            log=None if live else log,
+            log=None if live else fold,
             on_runner=lambda r: runner_ref.__setitem__("r", r),
+            status_line=(lambda: lag_text(recorder_status(status_file))) if record else None,
         )
+        fold.flush()
         say(f"plan ended: {result.reason}")
         lr = launcher.procs[kill_set] if kill_set >= 0 else None
         if lr is not None:
@@ -487,6 +510,10 @@ def demo(
     if record and mcap.exists():
         _convert_and_report(mcap, rrd, out, say)
     _print_outputs(mcap, rrd, out, left)
+    restarts = {sid: ap.restarts for sid, ap in launcher.procs.items()}
+    status = recorder_status(out / "logs" / "recorder_status.json") if record else None
+    for line in summary_lines(result, restarts, mcap, rrd, out, status):
+        click.echo(line)
     if left:
         sys.exit(1)
     sys.exit(result.exit_code if result is not None else 1)
