@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_ARGS ?=
 
-.PHONY: venv test bench demo lint format soak clean screenshot
+.PHONY: venv test bench demo lint format soak soak-demo clean screenshot
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,10 @@ format: $(STAMP)
 
 soak: $(STAMP)
 	$(BIN)/python -m bench.soak
+
+# the demo while one CPU-bound process takes a core: plan completed, events lost, recorder lag
+soak-demo: $(STAMP)
+	$(BIN)/python -m bench.soak_demo
 
 clean:
 	rm -rf $(VENV) .bench .pytest_cache

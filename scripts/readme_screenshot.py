@@ -1,10 +1,10 @@
 """Regenerate docs/img/rerun_view.png: the rerun web viewer showing a demo-like recording.
 
-Pipeline: a synthetic 20-set run (logs.synth) -> MCAP -> ``sma-logs view --save`` -> ``rerun
---serve-web`` on loopback -> headless Chromium (SwiftShader) driven over the DevTools protocol
+Pipeline: a real demo recording (``sma-supervisor demo``: given with --mcap, or a --short demo
+run first) -> ``sma-logs view --save`` -> ``rerun --serve-web`` on loopback -> headless Chromium (SwiftShader) driven over the DevTools protocol
 (a minimal stdlib websocket client, no extra dependency) -> PNG, quantised to stay small.
 
-    .venv/bin/python scripts/readme_screenshot.py [--out docs/img/rerun_view.png]
+    .venv/bin/python scripts/readme_screenshot.py [--mcap out/demo/X/demo.mcap] [--out PNG]
 
 Also used by tests/test_logs_view.py (the headless-browser test).
 """
@@ -116,21 +116,34 @@ class _WebSocket:
 
 
 def image_stats(png: bytes) -> dict:
-    """How far from blank a screenshot is: distinct colours and brightness spread."""
+    """How far from blank a screenshot is: distinct colours, brightness spread, pixels in the
+    sets' own colours (logs.palette) and how many of those colours show, map pixels."""
     import numpy as np
     from PIL import Image
+
+    sys.path.insert(0, str(REPO))
+    from logs.palette import SET_COLORS
+    from logs.rerun_convert import WRINKLE_COLORS, _lut
 
     a = np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
     flat = a.reshape(-1, 3)
     distinct = len(np.unique(flat[:: max(1, flat.shape[0] // 200_000)], axis=0))
-    # pixels drawn in the blueprint's series colours (tension blue, error red, voltage green,
-    # FF orange): the plots are really there, not just the viewer's chrome
-    series = np.array([(31, 119, 180), (214, 39, 40), (44, 160, 44), (255, 127, 14)])
-    d = np.abs(flat[:, None, :].astype(int) - series[None, :, :]).max(axis=2)
+    sample = flat[:: max(1, flat.shape[0] // 400_000)].astype(int)
+    pal = np.array(SET_COLORS)
+    d = np.abs(sample[:, None, :] - pal[None, :, :]).max(axis=2)
+    near = d.min(axis=1) <= 20
+    which = d.argmin(axis=1)[near]
+    per = np.bincount(which, minlength=len(pal))
+    scale = flat.shape[0] / sample.shape[0]
+    table, _ = _lut("viridis")
+    maps = np.vstack([table[::4].astype(int), [WRINKLE_COLORS[("edge", "taut")]]])
+    dm = np.abs(sample[:, None, :] - maps[None, :, :]).max(axis=2).min(axis=1)
     return {
         "distinct_colours": int(distinct),
         "std": float(a.std()),
-        "series_pixels": int((d.min(axis=1) <= 24).sum()),
+        "series_pixels": int(near.sum() * scale),
+        "set_colours_seen": int((per * scale >= 40).sum()),
+        "map_pixels": int((dm <= 6).sum() * scale),
         "width": int(a.shape[1]),
         "height": int(a.shape[0]),
     }
@@ -274,15 +287,27 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=REPO / "docs/img/rerun_view.png")
-    ap.add_argument("--duration", type=float, default=60.0, help="seconds of demo data")
+    ap.add_argument(
+        "--mcap",
+        type=Path,
+        default=None,
+        help="A demo recording (out/demo/<time>/demo.mcap); default: run `sma-supervisor "
+        "demo --short` first and use its recording.",
+    )
     args = ap.parse_args(argv)
-    sys.path.insert(0, str(REPO))
-    from logs import synth
-
     with tempfile.TemporaryDirectory() as d:
-        mcap = Path(d) / "demo.mcap"
-        rrd = Path(d) / "demo.rrd"
-        synth.write_mcap(mcap, synth.SynthConfig(sets=20, duration_s=args.duration))
+        mcap = args.mcap
+        if mcap is None:
+            subprocess.run(
+                [str(BIN / "sma-supervisor"), "demo", "--short", "--no-live", "--out", d],
+                check=False,
+                cwd=REPO,
+            )
+            mcap = Path(d) / "demo.mcap"
+            if not mcap.exists():
+                print("the demo wrote no recording", file=sys.stderr)
+                return 1
+        rrd = Path(d) / "view.rrd"
         subprocess.run([str(BIN / "sma-logs"), "view", str(mcap), "--save", str(rrd)], check=True)
         raw = Path(d) / "raw.png"
         stats = screenshot(rrd, raw, size=(1400, 850), wait_s=180.0, settle_s=20.0)
@@ -291,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         args.out.parent.mkdir(parents=True, exist_ok=True)
         _small_png(raw, args.out)
-    print(f"wrote {args.out} ({args.out.stat().st_size // 1024} KiB, {stats})")
+    print(f"wrote {args.out} from {mcap} ({args.out.stat().st_size // 1024} KiB, {stats})")
     return 0
 
 
