@@ -142,7 +142,7 @@ def report(
             str(p["worst_set"]),
         )
     con.print(t)
-    names = [p["phase"] for p in fl["phases"]]
+    names = [p["phase"] for p in fl["phases"] if p["index"] >= 0]  # RMS only inside the plan
     t = Table(
         "set",
         *[f"RMS {n}" for n in names],
@@ -161,7 +161,7 @@ def report(
         settle = None if not st else (None if None in st else max(st))
         t.add_row(
             str(s["set_id"]),
-            *[_f(p["rms_error_n"]) for p in s["phases"]],
+            *[_f(p["rms_error_n"]) for p in s["phases"] if p["index"] >= 0],
             str(len(s["steps"])),
             _f(os_, "{:.1f}"),
             ("never" if st and settle is None else _f(settle, "{:.2f}")),

@@ -569,7 +569,6 @@ def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import MaxNLocator
 
     from logs.palette import set_color_mpl
 
@@ -603,8 +602,8 @@ def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
         a2.set_ylim(*U_AXIS_V)
         a2.set_ylabel("command (V)")
         a2.legend(loc="upper right", fontsize=8)
-        a3.plot(ts_g, ff_g, label="u_ff", lw=0.8, color="tab:orange")
-        a3.plot(ts_g, fb_g, label="u_fb (before the clamp)", lw=0.8, color="tab:purple")
+        a3.plot(ts_g, ff_g, label="u_ff", lw=0.8, color="0.15")
+        a3.plot(ts_g, fb_g, label="u_fb (before the clamp)", lw=0.8, color="0.6")
         a3.set_ylim(*parts_range_v(c["u_ff_v"][o], c["u_fb_v"][o]))
         a3.set_ylabel("parts (V)")
         a3.set_xlabel("time since the first sample (s)")
@@ -621,8 +620,8 @@ def write_pngs(loaded: Loaded, rep: dict, out_dir: Path) -> list[Path]:
         [rep["sets"][str(i)]["rms_error_n"] or 0 for i in ids],
         color=[set_color_mpl(i) for i in ids],
     )
-    ax.set_xticks(ids)
-    ax.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=max(len(ids), 1)))
+    ax.set_xticks(ids, [str(i) for i in ids])  # every set, integers only
+    ax.set_xlim(min(ids) - 0.6, max(ids) + 0.6)
     ax.set_xlabel("set")
     ax.set_ylabel("RMS error (N)")
     ax.set_title("Tracking RMS error per set over the whole plan (active samples)")

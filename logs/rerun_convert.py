@@ -385,14 +385,15 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
     """Static colour scales beside the maps (with units) and the edge band's outline."""
     bar = 16
     h = n / bar
-    x0 = n + 1.0
+    u = n / 32  # one legend unit: the legend scales with the map
+    x0 = n + u
     table, _ = _lut("viridis")
     cols = [tuple(int(c) for c in table[min(int((k + 0.5) / bar * 256), 255)]) for k in range(bar)]
     rr.log(
         "membrane/stress_legend/bar",
         rr.Boxes2D(
-            mins=[(x0, n - (k + 1) * h) for k in range(bar)] + [(x0, n + 1.0)],
-            sizes=[(1.5, h)] * bar + [(1.5, 1.5)],
+            mins=[(x0, n - (k + 1) * h) for k in range(bar)] + [(x0, n + u)],
+            sizes=[(1.5 * u, h)] * bar + [(1.5 * u, 1.5 * u)],
             colors=[*cols, SLACK_COLOR],
             radii=0.01,
         ),
@@ -403,10 +404,10 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
     rr.log(
         "membrane/stress_legend/labels",
         rr.Points2D(
-            [(x0 + 2.0, 0.0), (x0 + 2.0, n / 2), (x0 + 2.0, n - 0.5), (x0 + 2.0, n + 1.75),
-             (0.0, -1.0)],
+            [(x0 + 2 * u, 0.0), (x0 + 2 * u, n / 2), (x0 + 2 * u, n - 0.5 * u),
+             (x0 + 2 * u, n + 1.75 * u), (0.0, -1.5 * u)],
             radii=0.05,
-            colors=[(230, 230, 230)],
+            colors=[(120, 120, 120)],
             labels=[f"{mpa:g} MPa (taut)", f"{mpa / 2:g} MPa", "0 MPa",
                     f"slack (< {100 * SLACK_SHARE:g} % of scale)",
                     "major principal stress (MPa); outline: edge band"],
@@ -419,8 +420,8 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
     rr.log(
         "membrane/wrinkle_legend/bar",
         rr.Boxes2D(
-            mins=[(x0, 1.0 + 2.5 * k) for k in range(len(keys))],
-            sizes=[(1.5, 1.5)] * len(keys),
+            mins=[(x0, u + 2.5 * u * k) for k in range(len(keys))],
+            sizes=[(1.5 * u, 1.5 * u)] * len(keys),
             colors=[WRINKLE_COLORS[k] for k in keys],
             radii=0.01,
         ),
@@ -430,9 +431,9 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
     rr.log(
         "membrane/wrinkle_legend/labels",
         rr.Points2D(
-            [(x0 + 2.0, 1.75 + 2.5 * k) for k in range(len(keys))] + [(0.0, -1.0)],
+            [(x0 + 2 * u, 1.75 * u + 2.5 * u * k) for k in range(len(keys))] + [(0.0, -1.5 * u)],
             radii=0.05,
-            colors=[(230, 230, 230)],
+            colors=[(120, 120, 120)],
             labels=[f"{st}, {'edge band' if reg == 'edge' else 'interior'}" for reg, st in keys]
             + ["wrinkled share of each cell (shade); outline: edge band"],
             show_labels=True,
@@ -445,10 +446,24 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
     for ent in ("membrane/stress_legend/edge_band", "membrane/wrinkle_legend/edge_band"):
         rr.log(
             ent,
-            rr.LineStrips2D([rect], colors=[(255, 255, 255)], radii=0.08),
+            rr.LineStrips2D([rect], colors=[(255, 255, 255)], radii=0.15 * u),
             static=True,
             recording=rec,
         )
+
+
+MAP_PX = 160  # maps are drawn at least this many pixels wide (cells repeated), so the
+# legend's labels, whose size is fixed on screen, fit beside a coarse grid
+
+
+def map_zoom(n: int) -> int:
+    """Pixels per grid cell of an n x n map."""
+    return max(1, -(-MAP_PX // n))
+
+
+def _zoom(imgs: np.ndarray, f: int) -> np.ndarray:
+    """(k, n, n, 3) -> (k, n*f, n*f, 3), each cell a solid f x f block."""
+    return imgs if f == 1 else imgs.repeat(f, axis=1).repeat(f, axis=2)
 
 
 def send_membrane(
@@ -480,15 +495,18 @@ def send_membrane(
     for n in sorted({m.grid_n for m in maps}):
         sel = [m for m in maps if m.grid_n == n]
         sg = np.array([m.stress_grid_pa for m in sel], float).reshape(-1, n, n)
+        f = map_zoom(n)
         if scale.update(sg) or scale.legend_n != n:
-            send_map_legends(rec, n, scale.hi_pa)
+            send_map_legends(rec, n * f, scale.hi_pa)
             scale.legend_n = n
         wg = np.array([m.wrinkle_grid for m in sel], float).reshape(-1, n, n)
-        fmt = rr.components.ImageFormat(width=n, height=n, color_model="RGB", channel_datatype="U8")
+        fmt = rr.components.ImageFormat(
+            width=n * f, height=n * f, color_model="RGB", channel_datatype="U8"
+        )
         ts = _time(np.array([m.t_ns for m in sel], np.int64))
         for entity, imgs in (
-            ("membrane/stress", stress_rgb(sg, scale.hi_pa)),
-            ("membrane/wrinkles", wrinkle_rgb(wg)),
+            ("membrane/stress", _zoom(stress_rgb(sg, scale.hi_pa), f)),
+            ("membrane/wrinkles", _zoom(wrinkle_rgb(wg), f)),
         ):
             rr.send_columns(
                 entity,
@@ -627,6 +645,10 @@ def worst_sets(loaded: Loaded, k: int = 4) -> list[int]:
 
 
 MARKER_CONTENTS = [f"/markers/{leaf}" for leaf in MARKERS]
+# time series show the whole run, whatever the cursor (following opens it at the end)
+WHOLE_RUN = rrb.VisibleTimeRange(
+    TIMELINE, start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.infinite()
+)
 
 
 def blueprint(
@@ -641,12 +663,14 @@ def blueprint(
             origin="/",
             contents=[f"/{set_path(s)}/tension" for s in sids] + MARKER_CONTENTS,
             plot_legend=legend,
+            time_ranges=[WHOLE_RUN],
         ),
         rrb.TimeSeriesView(
             name="Fleet errors: setpoint - tension (N)",
             origin="/",
             contents=[f"/{set_path(s)}/error" for s in sids] + MARKER_CONTENTS,
             plot_legend=legend,
+            time_ranges=[WHOLE_RUN],
         ),
     ]
     if worst:
@@ -659,6 +683,7 @@ def blueprint(
                 ]
                 + MARKER_CONTENTS,
                 plot_legend=legend,
+                time_ranges=[WHOLE_RUN],
             )
         )
     fleet_views: list = [rrb.Horizontal(*fleet_plots)]
@@ -685,6 +710,7 @@ def blueprint(
                         "/markers/phase",
                     ],
                     plot_legend=legend,
+                    time_ranges=[WHOLE_RUN],
                 ),
             )
         )
@@ -704,6 +730,7 @@ def blueprint(
                     origin=b,
                     contents=[f"{b}/setpoint", f"{b}/tension"],
                     plot_legend=legend,
+                    time_ranges=[WHOLE_RUN],
                 ),
                 rrb.TimeSeriesView(
                     name=f"Set {s}: applied command (V)",
@@ -711,6 +738,7 @@ def blueprint(
                     contents=[f"{b}/voltage"],
                     axis_y=rrb.ScalarAxis(range=U_AXIS_V),
                     plot_legend=legend,
+                    time_ranges=[WHOLE_RUN],
                 ),
                 rrb.TimeSeriesView(
                     name=f"Set {s}: FF and FB parts (V; pre-clamp spikes off-scale)",
@@ -718,6 +746,7 @@ def blueprint(
                     contents=[f"{b}/u_ff", f"{b}/u_fb"],
                     axis_y=rrb.ScalarAxis(range=PARTS_AXIS_V),
                     plot_legend=legend,
+                    time_ranges=[WHOLE_RUN],
                 ),
                 rrb.Spatial2DView(
                     name=f"Set {s}: hysteresis (x: V, y: -N, last 30 s)",

@@ -276,7 +276,7 @@ def screenshot(
     return stats
 
 
-def _small_png(src: Path, dst: Path, colours: int = 96) -> None:
+def _small_png(src: Path, dst: Path, colours: int = 192) -> None:
     from PIL import Image
 
     Image.open(src).convert("RGB").quantize(colors=colours).save(dst, optimize=True)

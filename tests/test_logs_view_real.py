@@ -38,12 +38,12 @@ slew_n_per_s = 5.0
 [[phase]]
 name = "uniform-3"
 kind = "uniform"
-duration_s = 6.0
+duration_s = 8.0
 tension_n = 3.0
 [[phase]]
 name = "step-4"
 kind = "step"
-duration_s = 6.0
+duration_s = 8.0
 at_s = 1.0
 to_n = 4.0
 """
@@ -51,8 +51,8 @@ to_n = 4.0
 
 @pytest.fixture(scope="module")
 def fleet_run(tmp_path_factory) -> Path:
-    """A real recording: 8 simulated sets with the membrane, agents on 0-3 (2 SIGKILLed for
-    ~3 s and started again), the plan runner as the supervisor."""
+    """A real recording: 8 simulated sets with the membrane, agents on 0-3 (2 SIGKILLed at plan
+    time 2 s and started again: an outage of its start-up time), the plan runner as the supervisor."""
     import zenoh
     from conftest import Procs, free_port
 
@@ -91,15 +91,15 @@ def fleet_run(tmp_path_factory) -> Path:
             killed = {}
 
             def on_tick(r) -> None:
-                if r.plan_t_s >= 3.0 and not killed:
+                if r.plan_t_s >= 2.0 and not killed:
                     agents[KILLED].send_signal(signal.SIGKILL)
                     killed["t"] = time.monotonic()
-                if killed and "restarted" not in killed and time.monotonic() - killed["t"] > 3:
+                if killed and "restarted" not in killed and time.monotonic() - killed["t"] > 0.5:
                     killed["restarted"] = agent(KILLED)
 
             runner = PlanRunner(plan, client, policy="continue", on_tick=on_tick)
             res = runner.run()
-            assert res.plan_t_s >= 11.9, res.reason
+            assert res.plan_t_s >= 15.9, res.reason
         for i, a in agents.items():
             if i != KILLED:
                 procs.stop(a, signal.SIGTERM, timeout_s=20)
@@ -153,8 +153,7 @@ def test_view_of_a_real_run_colours_maps_legends_gaps(fleet_run, tmp_path) -> No
     assert next(iter(colours[0])) == (r0 << 24) | (g0 << 16) | (b0 << 8) | 0xFF
     # 2. the view opens following the end of the data, where the maps have their latest image
     bp = rc.blueprint(list(SETS), True)
-    tp = next(p for p in bp.panels if type(p).__name__ == "TimePanel")
-    assert str(tp.play_state).lower().endswith("following")
+    assert str(bp.time_panel.play_state).lower().endswith("following")
     loaded = columns.load(fleet_run, types=("state", "membrane_state"))
     t_end = max(int(t.cols["t_ns"].max()) for t in loaded.set_tables("state").values())
     img_t = _times(ch["/membrane/stress"], "Image:buffer")
@@ -162,7 +161,7 @@ def test_view_of_a_real_run_colours_maps_legends_gaps(fleet_run, tmp_path) -> No
     assert _times(ch["/membrane/wrinkles"], "Image:buffer").size == img_t.size
     # the stress images vary (one fixed scale: not a flat colour)
     buf = _values(ch["/membrane/stress"], "Image:buffer")[-1]
-    assert len(set(np.asarray(buf, np.uint8).reshape(-1, 3).view("u1,u1,u1").tolist())) > 3
+    assert len(np.unique(np.asarray(buf, np.uint8).reshape(-1, 3), axis=0)) > 3
     # 3. legends with units beside both maps, and the edge band outlined
     labels = _values(ch["/membrane/stress_legend/labels"], "Points2D:labels")[0]
     assert any("MPa" in x for x in labels) and any("slack" in x for x in labels)
