@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, security_options, zenoh_options
 
 
 def _sink_options(f):
@@ -188,14 +188,7 @@ def _state_set_id(c) -> int | None:
 
 @click.command()
 @click.option("--fleet", default="demo", show_default=True)
-@click.option(
-    "--mode",
-    type=click.Choice(["client", "peer"]),
-    default="client",
-    show_default=True,
-    help="Zenoh mode: client of the fleet's router, or peer.",
-)
-@click.option("--connect", multiple=True, default=["tcp/127.0.0.1:7447"], show_default=True)
+@zenoh_options()
 @click.option("--duration", "duration_s", type=float, help="Stop after S seconds.")
 @click.option(
     "--period", "period_s", type=float, default=0.1, show_default=True, help="Batch period (s)."
@@ -204,10 +197,13 @@ def _state_set_id(c) -> int | None:
     "--sets", type=int, default=20, show_default=True, help="Set ids 0..N-1 in the blueprint."
 )
 @_sink_options
+@security_options("recorder")
 def live(
     fleet,
     mode,
     connect,
+    security_dir,
+    identity_name,
     duration_s,
     period_s,
     sets,
@@ -224,13 +220,22 @@ def live(
     import rerun as rr
 
     from contract import wire
-    from contract.session import ZenohSettings, open_session
+    from contract.session import open_session
     from logs import rerun_convert as rc
     from logs.live import run_live
 
     try:
         wire.check_fleet(fleet)
-        settings = ZenohSettings(mode=mode, connect=list(connect))
+        from contract.credentials import tool_settings
+
+        settings = tool_settings(
+            security_dir,
+            identity_name,
+            fleet=fleet,
+            mode=mode,
+            connect=connect,
+            warn=lambda m: click.echo(m, err=True),
+        )
         settings.validate()
     except ValueError as e:
         fail(str(e))

@@ -59,6 +59,9 @@ class RecorderConfig:
     attachments: list[Path] = field(default_factory=list)  # fleet config, plan, model files
     query_models: bool = True
     model_timeout_s: float = 2.0
+    # the sets whose models to query by their concrete keys (a secured router's ACL lets
+    # the recorder reach each agent's own model key, not the wildcard); empty: the wildcard
+    set_ids: list[int] = field(default_factory=list)
     # telemetry samples zenoh holds for the writer (a ring: when full the oldest go, counted
     # as sequence gaps); 16384 is ~2.5 s of the 20-set demo's whole traffic
     rx_capacity: int = 16_384
@@ -248,13 +251,18 @@ class Recorder:
         self._q.append((_ATTACH, name, (media_type, data)))
 
     def query_models(self, session: Any) -> int:
-        """Ask every agent's model queryable and attach the replies that are new: a set's
-        first model as ``models/set_N.json``, a changed one as ``models/set_N_rK.json``.
-        Returns how many were attached."""
-        sel = f"{wire.fleet_prefix(self.cfg.fleet)}/set/*/model"
+        """Ask every agent's model queryable (by the concrete keys of ``set_ids``, else the
+        wildcard) and attach the replies that are new: a set's first model as
+        ``models/set_N.json``, a changed one as ``models/set_N_rK.json``. Returns how many
+        were attached."""
+        if self.cfg.set_ids:
+            sels = [wire.model_key(self.cfg.fleet, i) for i in self.cfg.set_ids]
+        else:
+            sels = [wire.all_model_keys(self.cfg.fleet)]
         n = 0
         try:
-            replies = session.get(sel, timeout=self.cfg.model_timeout_s)
+            pending = [session.get(sel, timeout=self.cfg.model_timeout_s) for sel in sels]
+            replies = [r for handler in pending for r in handler]
             for r in replies:
                 ok = getattr(r, "ok", None)
                 if ok is None:

@@ -9,7 +9,7 @@ import time
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, security_options
 
 #: zenoh's own wait before a DROP message is dropped (us): the fleet's plant loop publishes
 #: DaqAi with DROP and must not stall behind a full queue (contract/session.py)
@@ -51,7 +51,25 @@ ZENOH_DROP_WAIT_US = 1000
     help="Film disturbance: hot-spot | quadratic | dead-set:N (join with +). It moves the "
     "clamps (coupled tensions) and enters the membrane metrics.",
 )
+@click.option(
+    "--disturbance-schedule",
+    "schedule",
+    default=None,
+    help="Disturbances that change in time (sim.disturbance): a .toml schedule file or "
+    "'kind,key=value,...;...', e.g. 'moving-hot-spot,delta_t_k=25,center_m=-0.2:0,"
+    "velocity_m_per_s=0.00083:0'. Not with --disturbance.",
+)
+@click.option(
+    "--sensor/--no-sensor",
+    default=True,
+    show_default=True,
+    help="Publish membrane sensor frames (strains, wrinkle map) on sma/<fleet>/membrane/sense.",
+)
+@click.option("--sensor-noise", type=float, default=2.0, show_default=True, help="Microstrain.")
+@click.option("--sensor-latency-s", type=float, default=0.3, show_default=True)
+@click.option("--sensor-drop", type=float, default=0.0, show_default=True, help="Drop probability.")
 @click.option("--duration-s", type=float, default=None, help="Stop after this long.")
+@security_options("fleet-sim")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
 def fleet(
     fleet_name,
@@ -65,8 +83,15 @@ def fleet(
     ai_rate_hz,
     ao_timeout_s,
     disturbance,
+    schedule,
+    sensor,
+    sensor_noise,
+    sensor_latency_s,
+    sensor_drop,
     duration_s,
     as_json,
+    security_dir,
+    identity_name,
 ) -> None:
     """Run the simulated plants + membrane in real time and serve their DAQ channels.
 
@@ -117,7 +142,17 @@ def fleet(
             fail(f"--disturbance {disturbance!r}: {e}")
         if n_sets % 4:
             fail(f"--disturbance needs the membrane: --sets {n_sets} is not a multiple of 4")
-    worker = MembraneWorker(n_sets, mesh_div, disturbance=disturbance) if membrane_hz > 0 else None
+    sched_kw, sensor_kw = _film_options(
+        n_sets, disturbance, schedule, sensor, sensor_noise, sensor_latency_s, sensor_drop, seed
+    )
+    sensor_kw = dict(sensor_kw, fleet=fleet_name) if sensor_kw is not None else None
+    worker = (
+        MembraneWorker(
+            n_sets, mesh_div, disturbance=disturbance, schedule=sched_kw, sensor=sensor_kw
+        )
+        if membrane_hz > 0
+        else None
+    )
 
     if n_sets % 4:
         membrane = False
@@ -140,9 +175,23 @@ def fleet(
     # listening only: be the router the agents connect to; otherwise a client of a router
     mode = "router" if listen and not connect else "client"
     # the plant loop publishes DaqAi with DROP: never wait 50 ms for a full queue there
-    settings = ZenohSettings(
-        mode=mode, connect=list(connect), listen=list(listen), drop_wait_us=ZENOH_DROP_WAIT_US
-    )
+    if security_dir:  # a client of the secured router as fleet-sim (daq/ao only from agents)
+        from contract.credentials import SecurityError, tool_settings
+
+        try:
+            settings = tool_settings(
+                security_dir, identity_name, fleet=fleet_name, mode="client", connect=connect
+            )
+        except (SecurityError, OSError) as e:
+            fail(str(e))
+        settings.drop_wait_us = ZENOH_DROP_WAIT_US
+    else:
+        from contract.credentials import insecure_warning
+
+        click.echo(insecure_warning(fleet_name), err=True)
+        settings = ZenohSettings(
+            mode=mode, connect=list(connect), listen=list(listen), drop_wait_us=ZENOH_DROP_WAIT_US
+        )
     try:
         session = open_session(settings=settings)
     except Exception as e:
@@ -170,3 +219,28 @@ def fleet(
         click.echo(json.dumps(c))
     else:
         click.echo(f"sim fleet {fleet_name} stopped: {c}", err=True)
+
+
+def _film_options(n_sets, disturbance, schedule, sensor, noise, latency_s, drop, seed):
+    """Checked --disturbance-schedule and sensor options: (schedule spec, SensorConfig kw)."""
+    if schedule is not None:
+        from sim.disturbance import parse_schedule_spec
+
+        if disturbance is not None:
+            fail("give --disturbance or --disturbance-schedule, not both")
+        if n_sets % 4:
+            fail(f"--disturbance-schedule needs the membrane: --sets {n_sets} is not 4 n")
+        try:
+            parse_schedule_spec(schedule, n_sets)
+        except ValueError as e:
+            fail(f"--disturbance-schedule {schedule!r}: {e}")
+    if not sensor or n_sets % 4:
+        return schedule, None
+    from sim.membrane_sensor import SensorConfig
+
+    kw = dict(strain_noise=noise, latency_s=latency_s, drop_probability=drop, seed=seed)
+    try:
+        SensorConfig(**kw).validate()
+    except (ValueError, TypeError) as e:
+        fail(f"sensor options: {e}")
+    return schedule, kw

@@ -24,8 +24,8 @@ one writer of the lifecycle and the DAQ.
   router's queue towards it and hold the router's forwarding of the agents' traffic, DAQ
   writes included, until the link is closed (``wait_before_close``, 500 ms on routers).
   The shared zenoh config makes DROP lossless when the host keeps up: a 16-batch data queue
-  and a 50 ms wait for room before a message is dropped (zsession.py has the figures: 0
-  State lost in a loaded 2-minute soak, 309 with zenoh's 1 ms). A full local queue drops the new
+  and a 50 ms wait for room before a message is dropped (:mod:`contract.session`; the soak
+  figures are in bench/NOTES.md). A full local queue drops the new
   State and counts it (``state_dropped``, in the exit summary). Events go through their own publishing
   thread; the liveliness token ``agent_alive_key`` is
   declared once the agent is ready; ``model_key`` is a queryable answering with the current
@@ -41,7 +41,6 @@ import queue
 import threading
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -50,12 +49,52 @@ from actuator_agent.clock import Clock, WallClock
 from actuator_agent.control.controller import DEFAULT_GAINS
 from actuator_agent.control.output_stage import OutputStage
 from actuator_agent.daq.base import DaqBackend, DaqError
-from actuator_agent.runtime.config import AgentConfig
+from actuator_agent.runtime.config import AgentConfig, resolve_hard_limits
 from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import ControlLoop, LoopConfig, TickRecord
 from contract import wire
 
 REJECT_EVENTS_PER_S = 20.0  # rejected-input events beyond this are counted, not published
+# input budget: setpoints and commands beyond this many per control tick (token bucket,
+# bursts up to INPUT_BURST_TICKS ticks' worth) are not decoded in the callback and are
+# counted: of setpoints over budget only the newest is kept, raw, and the loop decodes it
+# at its next tick (latest still wins); commands over budget are dropped
+# reading faults that only say the channel is unavailable (a reset reopens it): they do
+# not block a reset; every other fault in the current reading is a cause that persists
+CHANNEL_FAULTS = frozenset({"daq_not_open", "daq_read_error", "daq_stale"})
+INPUTS_PER_TICK = 4
+INPUT_BURST_TICKS = 4
+CMDS_PER_TICK = 4  # commands handled per tick; the rest wait (bounded queue)
+
+
+class _Budget:
+    """A token bucket refilled at ``rate_per_s``; ``take`` is O(1) (callback threads)."""
+
+    __slots__ = ("_cap", "_lock", "_rate", "_t", "_tokens", "dropped")
+
+    def __init__(self, rate_per_s: float, capacity: float) -> None:
+        self._rate = rate_per_s
+        self._cap = capacity
+        self._tokens = capacity
+        self._t = time.monotonic()
+        self._lock = threading.Lock()
+        self.dropped = 0
+
+    def take(self) -> bool:
+        with self._lock:
+            now = time.monotonic()
+            tok = self._tokens + (now - self._t) * self._rate
+            self._t = now
+            if tok > self._cap:
+                tok = self._cap
+            if tok < 1.0:
+                self._tokens = tok
+                self.dropped += 1
+                return False
+            self._tokens = tok - 1.0
+            return True
+
+
 STATE_QUEUE_LEN = 512  # State messages buffered for the publisher (5 s at 100 Hz)
 
 
@@ -83,8 +122,9 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
         note = f"no model loaded: running {fb} (feedback only) until one is identified"
         kind = fb
     d: dict[str, Any] = {"kind": kind, **default_gains(), **cfg.gains}
-    if cfg.limits:
-        d["limits"] = dict(cfg.limits)
+    hard = cfg.hard if cfg.hard is not None else resolve_hard_limits(cfg)
+    # whatever the config or a configure command says, the local hard limits bound it
+    d["limits"] = hard.clamp_output(cfg.limits)
     return Controller(ControllerConfig.from_dict(d), model, period_s), note
 
 
@@ -99,6 +139,7 @@ class _SetpointInbox:
     seq: int = -1
     rx_ns: int = 0
     fresh: bool = False
+    supervisor_id: str = ""  # the session that sent it
 
 
 class AgentNode:
@@ -116,6 +157,8 @@ class AgentNode:
         controller: Any = None,
     ) -> None:
         self.cfg = cfg
+        if cfg.hard is None:
+            resolve_hard_limits(cfg)
         self.session = session
         self.daq = daq
         self.clock = clock or WallClock()
@@ -142,7 +185,14 @@ class AgentNode:
         self._sp = _SetpointInbox()
         self._cmds: collections.deque = collections.deque()
         self._max_cmds = 64
-        self._sup_alive = False
+        self._sp_pending: tuple[str, bytes] | None = None
+        rate = INPUTS_PER_TICK * cfg.rate_hz
+        self._sp_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
+        self._cmd_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
+        self._flood_reported = 0
+        self._flood_report_t = 0.0
+        self._sups: set[str] = set()  # live supervisor instance ids ("" = the plain token)
+        self._pinned: str | None = None  # the supervisor this set follows while energised
         self._sup_events: collections.deque = collections.deque()
         self.counters = collections.Counter()
         self.rejected_inputs = 0
@@ -168,6 +218,8 @@ class AgentNode:
         self._fit_thread: threading.Thread | None = None
         self._fit_result: tuple[Any, str | None, str] | None = None
         self._experiment = None
+        self._identify_apply = False
+        self._candidate: tuple[Any, str, dict] | None = None  # identified, not yet applied
         self._pending_notes = notes
 
     # ------------------------------------------------------------------ setup / teardown
@@ -197,12 +249,20 @@ class AgentNode:
         self.loop.request("configure", "channel open")
         for n in self._pending_notes:
             self.emit("info", n, "warning", {})
+        if not self.cfg.zenoh.user:
+            self.emit(
+                "info",
+                "INSECURE: this agent's zenoh session is not authenticated (no security "
+                "bundle); any process on the router can reach it (docs/security.md)",
+                "warning",
+                {"insecure": True},
+            )
         self._decl.append(s.declare_subscriber(wire.setpoint_key(f, i), self._on_setpoint))
         self._decl.append(s.declare_subscriber(wire.cmd_key(f, i), self._on_cmd))
         self._decl.append(s.declare_queryable(wire.model_key(f, i), self._on_model_query))
         self._decl.append(
             s.liveliness().declare_subscriber(
-                wire.supervisor_alive_key(f), self._on_supervisor, history=True
+                wire.supervisor_alive_any(f), self._on_supervisor, history=True
             )
         )
         self._token = s.liveliness().declare_token(wire.agent_alive_key(f, i))
@@ -363,14 +423,62 @@ class AgentNode:
 
     # ------------------------------------------------------------------ zenoh callbacks
 
+    @property
+    def flood_dropped(self) -> int:
+        """Setpoints and commands dropped undecoded over the input budget."""
+        return self._sp_budget.dropped + self._cmd_budget.dropped
+
+    def _report_flood(self) -> None:
+        """Once a second at most: one event with the inputs dropped over budget."""
+        n = self.flood_dropped
+        if n == self._flood_reported:
+            return
+        now = time.monotonic()
+        if now - self._flood_report_t < 1.0:
+            return
+        self._flood_report_t = now
+        new, self._flood_reported = n - self._flood_reported, n
+        self.counters["flood_dropped"] = n
+        self.emit(
+            "rejected",
+            f"input flood: {new} setpoints/commands over budget not decoded",
+            "warning",
+            {
+                "input": "flood",
+                "reason": f"more than {INPUTS_PER_TICK} per tick",
+                "dropped": new,
+                "dropped_total": n,
+                "setpoints_total": self._sp_budget.dropped,
+                "commands_total": self._cmd_budget.dropped,
+            },
+        )
+
     def _on_setpoint(self, sample: zenoh.Sample) -> None:
+        if not self._sp_budget.take():
+            # over budget: keep only the newest raw payload (decoded by the loop at its
+            # next tick, so the latest still wins); the ones it replaces are counted
+            with self._lock:
+                self._sp_pending = (str(sample.key_expr), sample.payload.to_bytes())
+            return
+        self._take_setpoint(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _take_setpoint(self, key: str, payload: bytes) -> None:
         try:
-            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+            msg = wire.decode_for_key(key, payload)
         except wire.WireError as e:
             self._reject("setpoint", e.reason)
             return
         except Exception as e:  # anything else a hostile payload might trigger
             self._reject("setpoint", f"undecodable: {e!r}"[:300])
+            return
+        why = self.sender_refused(msg.supervisor_id)
+        if why is not None:
+            self.counters["foreign_setpoints"] += 1
+            self._reject(
+                "setpoint",
+                f"setpoint {why}",
+                {"seq": msg.seq, "supervisor_id": msg.supervisor_id},
+            )
             return
         lo, hi = self.cfg.tension_min_n, self.cfg.tension_max_n
         if not lo <= msg.tension_n <= hi:
@@ -389,6 +497,8 @@ class AgentNode:
                 self._sp.seq = msg.seq
                 self._sp.rx_ns = self.clock.now_ns()
                 self._sp.fresh = True
+                self._sp.supervisor_id = msg.supervisor_id
+                self.counters["setpoints_accepted"] += 1
         if stale:
             self.counters["stale_setpoints"] += 1
             self._reject(
@@ -398,6 +508,8 @@ class AgentNode:
             )
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
+        if not self._cmd_budget.take():
+            return
         try:
             msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
         except wire.WireError as e:
@@ -416,13 +528,35 @@ class AgentNode:
             self._reject("command", "command queue full", {"cmd": msg.cmd, "seq": msg.seq})
 
     def _on_supervisor(self, sample: zenoh.Sample) -> None:
+        sid = wire.supervisor_id_of(str(sample.key_expr))
+        if sid is None:
+            return
         alive = sample.kind == zenoh.SampleKind.PUT
         with self._lock:
-            # a (new) supervisor starts a new setpoint stream: forget the old one and its seq
-            # here, in arrival order, so a setpoint sent right after the token is kept
-            self._sp = _SetpointInbox()
-            self._sup_alive = alive
-            self._sup_events.append(alive)
+            if alive:
+                self._sups.add(sid)
+            else:
+                self._sups.discard(sid)
+            if self._pinned is None or self._pinned == sid:
+                # a (new) supervisor starts a new setpoint stream: forget the old one and
+                # its seq here, in arrival order, so a setpoint sent right after the token
+                # is kept. Another session's token changes nothing while one is pinned.
+                self._sp = _SetpointInbox()
+            self._sup_events.append((sid, alive))
+
+    def sender_refused(self, supervisor_id: str) -> str | None:
+        """Why a setpoint or command from ``supervisor_id`` is not accepted (None: it is):
+        only a session holding a supervisor token, and while a set is energised only the
+        one it pinned when armed."""
+        if not self.cfg.watchdog.require_supervisor:
+            return None
+        pinned = self._pinned
+        name = supervisor_id or "(unnamed)"
+        if pinned is not None and supervisor_id != pinned:
+            return f"from supervisor {name}, but this set follows {pinned or '(unnamed)'}"
+        if supervisor_id not in self._sups:
+            return f"from supervisor {name}, which holds no liveliness token"
+        return None
 
     def _on_model_query(self, query: zenoh.Query) -> None:
         key = wire.model_key(self.fleet, self.set_id)
@@ -444,35 +578,52 @@ class AgentNode:
 
     @property
     def supervisor_alive(self) -> bool:
-        return self._sup_alive
+        """The pinned supervisor's token lives (none pinned: any supervisor's)."""
+        pinned = self._pinned
+        if pinned is not None:
+            return pinned in self._sups
+        return bool(self._sups)
+
+    @property
+    def pinned_supervisor(self) -> str | None:
+        return self._pinned
 
     def service(self, t_ns: int) -> None:
         """Apply queued inputs and the watchdog; called by the loop before each tick."""
         loop = self.loop
         with self._lock:
+            pending, self._sp_pending = self._sp_pending, None
+        if pending is not None:
+            self.counters["setpoints_pending_decoded"] += 1
+            self._take_setpoint(*pending)  # the newest of a flood: one decode per tick
+        with self._lock:
             sup_events = list(self._sup_events)
             self._sup_events.clear()
-            cmds = list(self._cmds)
-            self._cmds.clear()
+            cmds = [self._cmds.popleft() for _ in range(min(CMDS_PER_TICK, len(self._cmds)))]
             sp = self._sp
             new_sp = sp.tension_n if sp.fresh else None
             sp.fresh = False
             sp_rx = sp.rx_ns
-        for alive in sup_events:
+            sp_sup = sp.supervisor_id
+        for sid, alive in sup_events:
+            pinned = self._pinned
+            d = {"supervisor_id": sid, "pinned": pinned or ""}
             if alive:
-                self.emit("found", "supervisor present", "info", {})
-            else:
+                self.emit("found", f"supervisor {sid or '(unnamed)'} present", "info", d)
+            elif pinned is None or sid == pinned:
                 loop.setpoint_n = None
-                self.emit("lost", "supervisor liveliness lost", "warning", {})
-                if loop.lifecycle.energised:
-                    loop.go_safe("supervisor_lost", "supervisor liveliness lost")
+                self.emit("lost", f"supervisor {sid or '(unnamed)'} liveliness lost", "warning", d)
+                if sid == pinned and loop.lifecycle.energised:
+                    loop.go_safe("supervisor_lost", "the pinned supervisor's liveliness lost")
+            else:  # another session's token: recorded, but it changes nothing here
+                self.emit("info", f"supervisor {sid or '(unnamed)'} token gone", "info", d)
         if (
             self.cfg.watchdog.require_supervisor
-            and not self._sup_alive
+            and not self.supervisor_alive
             and loop.lifecycle.energised
         ):
             loop.go_safe("supervisor_lost", "no supervisor present")
-        if new_sp is not None:
+        if new_sp is not None and (self._pinned is None or sp_sup == self._pinned):
             loop.setpoint_n = new_sp
         if loop.mode is Mode.ACTIVE:
             ref = max(sp_rx, self._armed_at_ns)
@@ -485,8 +636,26 @@ class AgentNode:
         if loop.mode is Mode.SAFE or loop.mode is Mode.FAULT:
             loop.setpoint_n = None
         for c in cmds:
+            why = self.sender_refused(c.supervisor_id)
+            if why is not None:
+                # refused for its sender: counted as a rejected input, answered with a nack
+                with self._lock:
+                    self.rejected_inputs += 1
+                    self.counters["rejected_command_sender"] += 1
+                d = {
+                    "cmd": c.cmd,
+                    "seq": c.seq,
+                    "mode": loop.mode.value,
+                    "supervisor_id": c.supervisor_id,
+                    "refused_sender": True,
+                }
+                self.emit("nack", f"{c.cmd} refused: command {why}", "warning", d)
+                continue
             self._handle_command(c)
+        if self._pinned is not None and not loop.lifecycle.energised:
+            self._pinned = None  # disarmed, safe or faulted: any live supervisor may command
         self._service_identify()
+        self._report_flood()
 
     def _timeout_ns(self) -> int:
         return int(self.cfg.watchdog.setpoint_timeout_s * 1e9)
@@ -510,7 +679,7 @@ class AgentNode:
         loop = self.loop
         if loop.mode is Mode.ACTIVE:
             return True, "already armed", {}
-        if self.cfg.watchdog.require_supervisor and not self._sup_alive:
+        if self.cfg.watchdog.require_supervisor and c.supervisor_id not in self._sups:
             return False, "cannot arm: no supervisor liveliness token", {}
         if self._fit_thread is not None:
             return False, "cannot arm: model fit in progress", {}
@@ -519,7 +688,11 @@ class AgentNode:
             return False, f"cannot arm: DAQ reading faulty ({', '.join(last.faults)})", {}
         now = self.clock.now_ns()
         with self._lock:
-            if now - self._sp.rx_ns > self._timeout_ns():
+            if self._sp.supervisor_id != c.supervisor_id:
+                # a setpoint another session sent is not this one's to follow
+                self._sp = _SetpointInbox()
+                loop.setpoint_n = None
+            elif now - self._sp.rx_ns > self._timeout_ns():
                 self._sp = _SetpointInbox(seq=self._sp.seq)
                 loop.setpoint_n = None
             elif self._sp.tension_n is not None:
@@ -528,7 +701,14 @@ class AgentNode:
         if not tr.accepted:
             return False, f"cannot arm: {tr.reason}", {}
         self._armed_at_ns = now
-        return True, "armed", {}
+        self._pinned = c.supervisor_id
+        self.emit(
+            "info",
+            f"following supervisor {c.supervisor_id or '(unnamed)'}",
+            "info",
+            {"change": "pinned", "supervisor_id": c.supervisor_id},
+        )
+        return True, "armed", {"supervisor_id": c.supervisor_id}
 
     def _cmd_disarm(self, c: wire.Command) -> tuple[bool, str, dict]:
         if self._experiment is not None:
@@ -542,7 +722,56 @@ class AgentNode:
         tr = self.loop.request("estop", f"emergency stop, command seq {c.seq}")
         return tr.accepted, "emergency stop: 0 V, latched until reset", {}
 
+    def reset_blockers(self) -> list[str]:
+        """Why a latched safe/fault state may not be reset yet: its cause persists (a
+        reading that still carries a plant or sensor fault, a wire estimate still hot)."""
+        loop = self.loop
+        out = []
+        last = loop.last
+        if last is not None:
+            persisting = [f for f in last.faults if f not in CHANNEL_FAULTS]
+            if persisting:
+                out.append(f"the DAQ reading still reports {', '.join(sorted(set(persisting)))}")
+        stage = getattr(loop.controller, "stage", None)
+        lim = getattr(stage, "limits", None)
+        t_c = getattr(stage, "temperature_c", math.nan)
+        t_max = getattr(lim, "max_temperature_c", None)
+        if t_max is not None and math.isfinite(t_c):
+            from actuator_agent.control.output_stage import THERMAL_RESET_C
+
+            failure = loop.lifecycle.last_failure
+            hot = getattr(stage, "_tripped", False) or (
+                failure is not None
+                and "temperature" in failure.code
+                and t_c > t_max - THERMAL_RESET_C
+            )
+            if hot:
+                out.append(
+                    f"the wire temperature estimate {t_c:.1f} C is not yet below "
+                    f"{t_max - THERMAL_RESET_C:.1f} C"
+                )
+        return out
+
     def _cmd_reset(self, c: wire.Command) -> tuple[bool, str, dict]:
+        loop = self.loop
+        if loop.mode in (Mode.FAULT, Mode.SAFE):
+            failure = loop.lifecycle.last_failure
+            why = {
+                "latched_by": failure.code if failure is not None else "estop",
+                "latched_message": failure.message if failure is not None else "",
+            }
+            blockers = self.reset_blockers()
+            if blockers:
+                return (
+                    False,
+                    "reset refused, the cause persists: " + "; ".join(blockers),
+                    {**why, "blockers": blockers},
+                )
+            ok, message, detail = self._do_reset(c)
+            return ok, message, {**why, **detail}
+        return self._do_reset(c)
+
+    def _do_reset(self, c: wire.Command) -> tuple[bool, str, dict]:
         loop = self.loop
         if loop.mode is Mode.FAULT:
             loop.request("reset", "reset from fault: reopening the channel")
@@ -576,16 +805,34 @@ class AgentNode:
         if "limits" in args:
             if not isinstance(args["limits"], dict):
                 return False, "limits must be an object", {}
+            loosen = self.cfg.hard.violations(args["limits"])
+            if loosen:
+                return (
+                    False,
+                    "configure refused: it would loosen the hard limits ("
+                    + "; ".join(loosen)
+                    + f"); they come from {self.cfg.hard.source}",
+                    {"hard_limits": self.cfg.hard.to_dict()},
+                )
             new_cfg.limits = {**self.cfg.limits, **args["limits"]}
         try:
             new_cfg.validate("configure")
             ctrl, note = build_controller(new_cfg, self.model, self.period_s)
         except (ValueError, TypeError) as e:
             return False, f"configure rejected: {e}", {}
+        old = _config_view(self.cfg, self.loop.controller)
         self.cfg = new_cfg
         _carry_thermal(ctrl, self.loop.controller)
         self.loop.controller = ctrl
         self.loop.request("configure", "reconfigured")
+        new = _config_view(new_cfg, ctrl)
+        changed = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        self.emit(
+            "info",
+            f"configuration changed by command seq {c.seq}: {', '.join(changed) or 'nothing'}",
+            "warning" if changed else "info",
+            {"change": "configure", "seq": c.seq, "changed": changed, "old": old, "new": new},
+        )
         return (
             True,
             "configured" + (f" ({note})" if note else ""),
@@ -602,10 +849,21 @@ class AgentNode:
             return False, f"identify needs mode inactive, not {loop.mode.value}", {}
         if self._fit_thread is not None:
             return False, "a model fit is already running", {}
-        if self.cfg.watchdog.require_supervisor and not self._sup_alive:
+        if self.cfg.watchdog.require_supervisor and c.supervisor_id not in self._sups:
             return False, "cannot identify: no supervisor liveliness token", {}
+        args = dict(c.args)
+        apply = args.pop("apply", False)
+        if not isinstance(apply, bool):
+            return False, f"identify rejected: apply must be true or false, got {apply!r}", {}
+        if self.cfg.resolved_model_dir() is None:
+            return (
+                False,
+                "identify refused: no model directory (set model_dir or model in the agent "
+                "file, or --model-dir)",
+                {},
+            )
         try:
-            icfg = experiment_args(self.cfg.identify, c.args)
+            icfg = experiment_args(self.cfg.identify, args)
         except ValueError as e:
             return False, f"identify rejected: {e}", {}
         exp = DecayingSineExperiment(icfg, start_ns=self.clock.now_ns(), period_s=self.period_s)
@@ -614,6 +872,8 @@ class AgentNode:
             return False, tr.reason, {}
         self._experiment = exp
         self._identify_cfg = icfg
+        self._identify_apply = apply
+        self._pinned = c.supervisor_id
         loop.open_loop = exp
         return (
             True,
@@ -622,7 +882,38 @@ class AgentNode:
                 "duration_s": icfg.duration_s,
                 "freq_hz": icfg.freq_hz,
                 "model": icfg.model,
+                "apply": apply,
             },
+        )
+
+    def _cmd_apply_model(self, c: wire.Command) -> tuple[bool, str, dict]:
+        """Make the last identified (and validated) model the running one."""
+        if c.args:
+            return False, f"apply_model takes no args, got {sorted(c.args)}", {}
+        cand = self._candidate
+        if cand is None:
+            return False, "no identified model waiting to be applied", {}
+        if self.loop.lifecycle.energised:
+            return False, "apply_model refused while energised: disarm first", {}
+        model, path, verdict = cand
+        if not verdict["ok"]:
+            return False, f"model {path} failed validation: {verdict['reason']}", verdict
+        self._apply_model(model, path, verdict)
+        return True, f"model applied: {path}", {"model_file": path}
+
+    def _apply_model(self, model: Any, path: str, verdict: dict) -> None:
+        loop = self.loop
+        old = self.model_path or ""
+        ctrl, note = build_controller(self.cfg, model, self.period_s)
+        _carry_thermal(ctrl, loop.controller)
+        loop.controller = ctrl
+        self.model, self.model_path = model, path
+        self._candidate = None
+        self.emit(
+            "info",
+            f"model applied: {path}",
+            "info",
+            {"change": "model", "old": old, "new": path, "note": note, **verdict},
         )
 
     def _service_identify(self) -> None:
@@ -636,32 +927,43 @@ class AgentNode:
                 self.emit("info", "identification aborted", "warning", {"samples": exp.n})
         if self._fit_thread is not None and not self._fit_thread.is_alive():
             self._fit_thread = None
-            model, path, message = self._fit_result or (None, None, "fit produced nothing")
+            res = self._fit_result or (None, None, "fit produced nothing", {})
+            model, path, message, verdict = res
             self._fit_result = None
             if model is None:
                 self.emit("fault", f"identification failed: {message}", "error", {})
                 return
-            self.model = model
-            self.model_path = path
-            try:
-                ctrl, note = build_controller(self.cfg, model, self.period_s)
-                if not loop.lifecycle.energised:
-                    _carry_thermal(ctrl, loop.controller)
-                    loop.controller = ctrl
-            except ValueError as e:
-                note = f"controller not rebuilt: {e}"
+            self._candidate = (model, path, verdict)
             self.emit(
                 "info",
-                f"model identified and stored: {message}",
-                "info",
-                {"model_file": path or "", "note": note},
+                f"model identified and stored: {message}; validation "
+                + ("passed" if verdict["ok"] else f"failed: {verdict['reason']}"),
+                "info" if verdict["ok"] else "warning",
+                {"model_file": path or "", **verdict},
             )
+            if self._identify_apply and verdict["ok"]:
+                if loop.lifecycle.energised:
+                    self.emit("info", "model not applied: the set is energised", "warning", {})
+                else:
+                    try:
+                        self._apply_model(model, path, verdict)
+                    except ValueError as e:
+                        self.emit("fault", f"model not applied: {e}", "error", {})
+            elif not self._identify_apply:
+                self.emit(
+                    "info",
+                    "model stored, not applied (send apply_model, or identify with apply)",
+                    "info",
+                    {"model_file": path or ""},
+                )
 
     def _start_fit(self, exp: Any) -> None:
         from actuator_agent.runtime.channel_identify import fit_and_store
 
         icfg = self._identify_cfg
-        out_dir = Path(self.cfg.model_dir)
+        out_dir = self.cfg.resolved_model_dir()
+        current = self.model
+        max_nrmse = self.cfg.model_apply_max_nrmse
         prov = {
             "fleet": self.fleet,
             "set_id": self.set_id,
@@ -673,13 +975,61 @@ class AgentNode:
 
         def work() -> None:
             try:
-                self._fit_result = fit_and_store(exp, icfg, out_dir, prov)
+                model, path, summary = fit_and_store(exp, icfg, out_dir, prov)
+                verdict = validate_model(model, current, exp, max_nrmse)
+                model.provenance = {**(model.provenance or {}), "validation": verdict}
+                model.save(path)
+                self._fit_result = (model, path, summary, verdict)
             except Exception as e:
-                self._fit_result = (None, None, f"{e!r}"[:500])
+                self._fit_result = (None, None, f"{e!r}"[:500], {})
 
         self.emit("info", f"identification run complete ({exp.n} samples): fitting", "info", {})
         self._fit_thread = threading.Thread(target=work, daemon=True)
         self._fit_thread.start()
+
+
+def validate_model(model: Any, current: Any, exp: Any, max_nrmse: float) -> dict[str, Any]:
+    """Check a fitted model against the set's recent data before it may run: the record
+    of the identification run just made on this channel (it starts at rest, as a model's
+    simulation does). It passes if its NRMSE there is at most ``max_nrmse`` and no worse
+    than the running model's on the same data."""
+    from actuator_agent.model.identify import records_nrmse
+    from actuator_agent.model.records import Record
+
+    t, u, y = exp.arrays()
+    rec = Record.from_arrays(t, u, y, source="recent data (identification run)")
+    e_new, _ = records_nrmse(model, [rec])
+    out: dict[str, Any] = {"nrmse": float(e_new), "max_nrmse": max_nrmse, "samples": int(t.size)}
+    e_cur = None
+    if current is not None and hasattr(current, "simulate"):
+        try:
+            e_cur, _ = records_nrmse(current, [rec])
+            out["current_nrmse"] = float(e_cur)
+        except Exception as e:  # a current model that cannot run this data does not block
+            out["current_error"] = f"{e!r}"[:200]
+    if not math.isfinite(e_new) or e_new > max_nrmse:
+        out.update(ok=False, reason=f"NRMSE {100 * e_new:.1f} % above {100 * max_nrmse:.1f} %")
+    elif e_cur is not None and math.isfinite(e_cur) and e_new > e_cur:
+        out.update(
+            ok=False,
+            reason=f"NRMSE {100 * e_new:.1f} % worse than the running model's {100 * e_cur:.1f} %",
+        )
+    else:
+        out.update(ok=True, reason="")
+    return out
+
+
+def _config_view(cfg: AgentConfig, controller: Any) -> dict[str, Any]:
+    """What ``configure`` can change, as the controller really runs it (for the old/new
+    event): kind, gains and the effective output limits."""
+    d: dict[str, Any] = {"controller": cfg.controller, "gains": dict(cfg.gains)}
+    c = getattr(controller, "config", None)
+    lim = getattr(c, "limits", None)
+    if lim is not None and hasattr(lim, "to_dict"):
+        d["limits"] = lim.to_dict()
+    else:
+        d["limits"] = dict(cfg.limits)
+    return d
 
 
 def _json_safe(d: dict) -> dict:
