@@ -167,6 +167,7 @@ def screenshot(
     wait_s: float = 20.0,
     min_series_pixels: int = 2000,
     settle_s: float = 2.0,
+    min_map_pixels: int = 0,
 ) -> dict:
     """Serve ``rrd`` with the rerun web viewer, screenshot it headless, write ``out_png``."""
     chrome = chrome or shutil.which("chromium") or shutil.which("chromium-browser")
@@ -257,7 +258,11 @@ def screenshot(
                     time.sleep(2.0)
                     png = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
                     stats = image_stats(png)
-                    if stats["series_pixels"] >= min_series_pixels or time.monotonic() > t_end:
+                    ready = (
+                        stats["series_pixels"] >= min_series_pixels
+                        and stats["map_pixels"] >= min_map_pixels
+                    )
+                    if ready or time.monotonic() > t_end:  # maps come last in the stream
                         break
                 time.sleep(settle_s)  # let the rest of the data arrive, then the final shot
                 png = base64.b64decode(ws.call("Page.captureScreenshot", format="png")["data"])
@@ -306,7 +311,9 @@ def main(argv: list[str] | None = None) -> int:
         rrd = Path(d) / "view.rrd"
         subprocess.run([str(BIN / "sma-logs"), "view", str(mcap), "--save", str(rrd)], check=True)
         raw = Path(d) / "raw.png"
-        stats = screenshot(rrd, raw, size=(1400, 850), wait_s=180.0, settle_s=20.0)
+        stats = screenshot(
+            rrd, raw, size=(1400, 850), wait_s=300.0, settle_s=20.0, min_map_pixels=3000
+        )
         if stats["series_pixels"] < 2000:
             print(f"warning: the plots had not appeared yet ({stats}); try again", file=sys.stderr)
             return 1

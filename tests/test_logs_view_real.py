@@ -199,7 +199,7 @@ def test_view_of_a_real_run_renders_in_headless_chromium(fleet_run, tmp_path) ->
     assert CliRunner().invoke(cli, ["view", str(fleet_run), "--save", str(rrd)]).exit_code == 0
     png = tmp_path / "view.png"
     stats = screenshot(rrd, png, chrome=chrome, size=(1400, 850), wait_s=90.0,
-                       min_series_pixels=300, settle_s=5.0)  # fmt: skip
+                       min_series_pixels=300, settle_s=5.0, min_map_pixels=500)  # fmt: skip
     assert stats["distinct_colours"] > 200, stats
     # the sets' own colours are on screen, several of them (not one blue for all)
     assert stats["set_colours_seen"] >= 3, stats
