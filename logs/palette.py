@@ -23,7 +23,7 @@ SET_COLORS: tuple[tuple[int, int, int], ...] = (
     (70, 153, 144),  # teal
     (170, 140, 255),  # lavender
     (154, 99, 36),  # brown
-    (128, 128, 0),  # olive
+    (100, 140, 0),  # olive
     (170, 30, 30),  # maroon
     (100, 230, 170),  # mint
     (110, 110, 110),  # grey
