@@ -70,6 +70,9 @@ def run(short: bool, out: Path, timeout_s: float) -> dict:
         "demo_load_short": short,
         "demo_load_dir": str(out),
     }
+    if not fig["demo_load_completed"]:  # why: the plan line or the last error
+        why = [ln for ln in text.splitlines() if "plan NOT" in ln or ln.startswith("error:")]
+        fig["demo_load_failure"] = (why or text.strip().splitlines()[-1:] or ["?"])[-1][:300]
     mcap = out / "demo.mcap"
     if mcap.exists():
         from logs import columns
@@ -106,7 +109,8 @@ def merge_results(fig: dict) -> None:
         cur = json.loads(RESULTS.read_text())
     except (OSError, ValueError):
         cur = {}
-    cur.update({k: v for k, v in fig.items() if k != "demo_load_dir" and v is not None})
+    skip = ("demo_load_dir", "demo_load_failure")
+    cur.update({k: v for k, v in fig.items() if k not in skip and v is not None})
     tmp = RESULTS.with_suffix(".tmp")
     tmp.write_text(json.dumps(cur, indent=2, sort_keys=True) + "\n")
     tmp.replace(RESULTS)
