@@ -7,23 +7,25 @@ Writer (not thread safe). A Python callback would need the GIL for every sample,
 receive path would wait whenever the writer runs Python. Losses measured on 2 shared cores are
 CongestionControl.DROP at the publishers' and the router's queues under CPU contention (a
 trivial counting subscriber loses as much), not in the recorder: see bench/bench_logs.py.
-The writer checks each payload lightly (JSON object, the key's schema id, integer ``t_ns``),
+The writer checks each payload lightly with msgspec (one JSON object, the key's schema id,
+integer ``t_ns``, the key's set id and fleet),
 writes it and flushes the open chunk at least every ``flush_period_s`` so a SIGKILL loses at
 most that much. Payloads that fail the check and keys outside the contract are still written,
-raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range validation is the reader's job (it would
-cost 25 us per message here).
+raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range
+validation is the reader's job.
 
 Events first: with the default keys, agent and supervisor events, commands and setpoints
-(the low-rate control traffic) have their own subscribers (FIFO channels, never dropped) which the writer empties before every batch of telemetry, so
-a lagging writer delays them by one batch at most. Telemetry (State, DAQ, setpoints, membrane)
-comes through a ring channel of ``rx_capacity`` samples: when the writer falls that far behind
-the oldest samples go (zenoh's receive path never waits, so events keep arriving), and while
-the writer lags more than ``decimate_lag_s`` it skips the DAQ streams; both losses show as
-sequence gaps, counted per message type (``seq_gaps``, skipped samples included), and the
-samples skipped are counted apart too (``decimated``). Lag is the time from a message's t_ns to its write, reported as the latest,
-the maximum and the seconds spent over ``warn_lag_s`` (``sma-logs info``), and written every
-flush to ``status_file`` (the demo's live table shows it). Models are queried again every
-``model_period_s`` until every agent seen has answered (agents start after the recorder).
+(the low-rate control traffic) have their own subscribers (FIFO channels, never dropped)
+which the writer empties before every batch of telemetry, so a lagging writer delays them by
+one batch at most. Telemetry (State, DAQ, membrane) comes through a ring channel of
+``rx_capacity`` samples: when the writer falls that far behind the oldest samples go (zenoh's
+receive path never waits, so events keep arriving), and while the writer lags more than
+``decimate_lag_s`` it skips the DAQ streams; both losses show as sequence gaps, counted per
+message type (``seq_gaps``, skipped samples included), and the samples skipped are counted
+apart too (``decimated``). Lag is the time from a message's t_ns to its write, reported as
+the latest, the maximum and the seconds spent over ``warn_lag_s`` (``sma-logs info``), and
+written every flush to ``status_file`` (the demo's live table shows it). Models are queried
+again every ``model_period_s`` (agents start after the recorder).
 """
 
 from __future__ import annotations
@@ -36,9 +38,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mcap.writer import CompressionType, Writer
+import msgspec
+from mcap.writer import CompressionType
 
 from contract import wire
+from logs.mcap_write import FastWriter
 from logs.reader import RAW_META_KEY, RECORDER_META
 
 LIBRARY = "sma-logs recorder"
@@ -119,6 +123,21 @@ def split_name(base: Path, index: int) -> Path:
 _ATTACH = object()  # queue marker for attachments
 
 
+class _Envelope(msgspec.Struct):
+    """The members the writer checks; the others are parsed (the payload must be one JSON
+    object) but not kept. Full validation is the reader's job."""
+
+    schema: Any = None
+    t_ns: Any = None
+    set_id: Any = None
+    fleet: Any = msgspec.UNSET
+    seq: Any = None
+
+
+_ENVELOPE = msgspec.json.Decoder(_Envelope).decode
+_SCHEMA_IDS = {t: cls.schema_id() for t, cls in wire.MESSAGE_TYPES.items()}
+
+
 class _File:
     """One open MCAP output with its schema/channel tables."""
 
@@ -126,7 +145,7 @@ class _File:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.stream = open(path, "wb")  # noqa: SIM115 - closed in finish()
-        self.w = Writer(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.w = FastWriter(self.stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.w.start(profile=PROFILE, library=LIBRARY)
         self.schemas: dict[str, int] = {}
         self.channels: dict[tuple[str, str], tuple[int, list[int]]] = {}
@@ -370,21 +389,18 @@ class Recorder:
             self.stats.unknown_key += 1
         else:
             try:
-                obj = json.loads(payload)
+                env = _ENVELOPE(payload)
+                t = env.t_ns
                 if (
-                    type(obj) is not dict
-                    or obj.get("schema") != wire.MESSAGE_TYPES[msg_type].schema_id()
+                    env.schema != _SCHEMA_IDS[msg_type]
+                    or type(t) is not int
+                    or not 0 <= t <= wire.I64_MAX
+                    or (set_id is not None and env.set_id != set_id)
+                    or (env.fleet is not msgspec.UNSET and env.fleet != fleet)
                 ):
-                    raise ValueError("schema")
-                t = obj.get("t_ns")
-                if type(t) is not int or t < 0 or t > 2**63 - 1:
-                    raise ValueError("t_ns")
-                if set_id is not None and obj.get("set_id") != set_id:
-                    raise ValueError("set_id")
-                if "fleet" in obj and obj["fleet"] != fleet:
-                    raise ValueError("fleet")
+                    raise ValueError("envelope")
                 pub_ns = t
-                s = obj.get("seq")
+                s = env.seq
                 if type(s) is int:
                     seq = s & 0xFFFFFFFF
                     last = self._last_seq.get(key)
@@ -392,7 +408,7 @@ class Recorder:
                         g = self.stats.seq_gaps
                         g[msg_type] = g.get(msg_type, 0) + s - last - 1
                     self._last_seq[key] = s
-            except (ValueError, UnicodeDecodeError, RecursionError):
+            except (ValueError, RecursionError):  # msgspec's errors are ValueErrors
                 raw = "invalid"
                 self.stats.invalid += 1
         cid, counter = f.channel(key, msg_type, raw)

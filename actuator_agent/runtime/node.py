@@ -125,7 +125,14 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     hard = cfg.hard if cfg.hard is not None else resolve_hard_limits(cfg)
     # whatever the config or a configure command says, the local hard limits bound it
     d["limits"] = hard.clamp_output(cfg.limits)
-    return Controller(ControllerConfig.from_dict(d), model, period_s), note
+    ctl = Controller(ControllerConfig.from_dict(d), model, period_s)
+    # a set without its own thermal model, or one too slow to follow: say so (an event)
+    thermal = "; ".join(
+        n for n in (getattr(ctl, "thermal_note", ""), getattr(ctl, "cooling_note", "")) if n
+    )
+    if thermal and ctl.stage.observer is not None:
+        note = f"{note}; {thermal}" if note else thermal
+    return ctl, note
 
 
 def default_gains() -> dict[str, float]:
@@ -186,6 +193,10 @@ class AgentNode:
         self._cmds: collections.deque = collections.deque()
         self._max_cmds = 64
         self._sp_pending: tuple[str, bytes] | None = None
+        self.on_setpoint: Any = None  # probe (set_id, seq) after a setpoint is accepted (bench)
+        # a one-set agent whose config names a host listens to that host's batched setpoints
+        # (a Host process subscribes once for all its sets and turns this off)
+        self.listen_host_batches = True
         rate = INPUTS_PER_TICK * cfg.rate_hz
         self._sp_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
         self._cmd_budget = _Budget(rate, rate / cfg.rate_hz * INPUT_BURST_TICKS)
@@ -258,6 +269,10 @@ class AgentNode:
                 {"insecure": True},
             )
         self._decl.append(s.declare_subscriber(wire.setpoint_key(f, i), self._on_setpoint))
+        if self.cfg.host is not None and self.listen_host_batches:
+            self._decl.append(
+                s.declare_subscriber(wire.host_setpoints_key(f, self.cfg.host), self._on_batch)
+            )
         self._decl.append(s.declare_subscriber(wire.cmd_key(f, i), self._on_cmd))
         self._decl.append(s.declare_queryable(wire.model_key(f, i), self._on_model_query))
         self._decl.append(
@@ -471,41 +486,65 @@ class AgentNode:
         except Exception as e:  # anything else a hostile payload might trigger
             self._reject("setpoint", f"undecodable: {e!r}"[:300])
             return
-        why = self.sender_refused(msg.supervisor_id)
+        self.accept_setpoint(msg.tension_n, msg.seq, msg.supervisor_id)
+
+    def _on_batch(self, sample: zenoh.Sample) -> None:
+        """This set's entry of its host's SetpointBatch (one-set agents only)."""
+        try:
+            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+        except wire.WireError as e:
+            self._reject("setpoint", e.reason)
+            return
+        except Exception as e:
+            self._reject("setpoint", f"undecodable: {e!r}"[:300])
+            return
+        for sid, seq, t in zip(msg.set_ids, msg.seqs, msg.tension_n, strict=True):
+            if sid == self.set_id:
+                self.accept_setpoint(t, seq, msg.supervisor_id)
+
+    def accept_setpoint(self, tension_n: float, seq: int, supervisor_id: str = "") -> bool:
+        """Check one (already decoded) setpoint against its sender, this set's limits and
+        sequence, and put it in the inbox for the next tick; shared by the per-set key and a
+        host's batched setpoints. Returns whether it was accepted."""
+        why = self.sender_refused(supervisor_id)
         if why is not None:
             self.counters["foreign_setpoints"] += 1
             self._reject(
                 "setpoint",
                 f"setpoint {why}",
-                {"seq": msg.seq, "supervisor_id": msg.supervisor_id},
+                {"seq": seq, "supervisor_id": supervisor_id},
             )
-            return
+            return False
         lo, hi = self.cfg.tension_min_n, self.cfg.tension_max_n
-        if not lo <= msg.tension_n <= hi:
+        if not lo <= tension_n <= hi:
             self._reject(
                 "setpoint",
-                f"tension_n {msg.tension_n} outside this set's limits [{lo}, {hi}] N",
-                {"seq": msg.seq, "tension_n": msg.tension_n},
+                f"tension_n {tension_n} outside this set's limits [{lo}, {hi}] N",
+                {"seq": seq, "tension_n": tension_n},
             )
-            return
+            return False
         with self._lock:
-            if msg.seq <= self._sp.seq:
+            if seq <= self._sp.seq:
                 stale = True
             else:
                 stale = False
-                self._sp.tension_n = msg.tension_n
-                self._sp.seq = msg.seq
+                self._sp.tension_n = tension_n
+                self._sp.seq = seq
                 self._sp.rx_ns = self.clock.now_ns()
                 self._sp.fresh = True
-                self._sp.supervisor_id = msg.supervisor_id
+                self._sp.supervisor_id = supervisor_id
                 self.counters["setpoints_accepted"] += 1
         if stale:
             self.counters["stale_setpoints"] += 1
             self._reject(
                 "setpoint",
-                f"seq {msg.seq} not newer than {self._sp.seq} (dropped)",
-                {"seq": msg.seq, "stale": True},
+                f"seq {seq} not newer than {self._sp.seq} (dropped)",
+                {"seq": seq, "stale": True},
             )
+            return False
+        if self.on_setpoint is not None:
+            self.on_setpoint(self.set_id, seq)
+        return True
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         if not self._cmd_budget.take():
