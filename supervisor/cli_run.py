@@ -19,7 +19,7 @@ from pathlib import Path
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, zenoh_reason
 from supervisor.fleet_config import FleetConfig, load_fleet
 from supervisor.tomlfile import ConfigFileError
 
@@ -47,6 +47,9 @@ def fleet_options(fn):
         try:
             fleet = load_fleet(fleet_file or DEFAULT_FLEET)
         except ConfigFileError as e:
+            if kw.get("as_json"):  # --json: errors as JSON too
+                click.echo(json.dumps({"fleet": None, "error": str(e)}))
+                raise SystemExit(2) from None
             fail(str(e))
         if connect:
             fleet.zenoh.connect = list(connect)
@@ -58,7 +61,10 @@ def fleet_options(fn):
     return wrapper
 
 
-def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
+def _client(
+    fleet: FleetConfig, *, token: bool, ids: list[int] | None = None, as_json: bool = False
+):
+    """A client on the fleet; on failure a one-line error (a JSON object with ``as_json``)."""
     from supervisor.client import SupervisorClient
 
     try:
@@ -72,7 +78,11 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
             hosts={h: [x.id for x in m] for h, m in fleet.hosts().items()},
         )
     except Exception as e:
-        fail(f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {e}", code=1)
+        why = f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {zenoh_reason(e)}"
+        if as_json:
+            click.echo(json.dumps({"fleet": fleet.fleet, "error": why}))
+            raise SystemExit(1) from None
+        fail(why, code=1)
         raise
     if not token:
         _act_for_running_supervisor(c)
@@ -215,8 +225,10 @@ def run_plan(
     stop=None,
     log=None,
     on_runner=None,
+    status_line=None,
 ):
-    """Run a plan with the fleet's policy; a rich progress bar and table when ``live``."""
+    """Run a plan with the fleet's policy; a rich progress bar and table when ``live``
+    (``status_line()``, if given, adds a line under it: the recorder's lag in the demo)."""
     from supervisor.runner import PlanRunner
 
     solver = None
@@ -269,7 +281,11 @@ def run_plan(
         )
         sp = {i: float(runner.setpoints_n[i]) for i in runner.set_ids}
         tail = Text("\n".join(messages[-6:]), style="dim")
-        return Group(prog, head, render_table(client.view, setpoints_n=sp), tail)
+        parts = [prog, head, render_table(client.view, setpoints_n=sp)]
+        if status_line is not None:
+            line = status_line()
+            parts.append(Text(line, style="bold yellow" if line.startswith("WARNING") else ""))
+        return Group(*parts, tail)
 
     last = [0.0]
     with Live(frame(), refresh_per_second=4, transient=False) as lv:
@@ -318,6 +334,9 @@ def print_result(res, as_json: bool) -> None:
         f"{res.held_s:.1f} s)",
         err=True,
     )
+    from logs.tracking import RMS_DEFINITION
+
+    click.echo(f"({RMS_DEFINITION}; the same function as `sma-logs report`)", err=True)
     click.echo("set  rms error N  max |error| N  samples", err=True)
     for sid, r in rows.items():
         click.echo(
@@ -344,7 +363,7 @@ def status(fleet: FleetConfig, wait_s: float, as_json: bool) -> None:
 
     from supervisor.fleet_view import render_table
 
-    with _client(fleet, token=False) as c:
+    with _client(fleet, token=False, as_json=as_json) as c:
         c.view.wait_live(fleet.set_ids, wait_s)
         time.sleep(0.2)
         sts = c.view.statuses()

@@ -102,7 +102,10 @@ class SupervisorClient:
             )
             for i in self.set_ids
         }
-        self._ev_pub = self.session.declare_publisher(wire.supervisor_event_key(fleet), **kw)
+        # events are never dropped (reliable, BLOCK) and go ahead of the agents' State
+        self._ev_pub = self.session.declare_publisher(
+            wire.supervisor_event_key(fleet), priority=zenoh.Priority.DATA_HIGH, **kw
+        )
         # host processes: one SetpointBatch per host and plan tick (one zenoh callback in the
         # host instead of one per set); the per-set keys stay for single-set commands
         self.hosts = {h: [i for i in ids if i in self._sp_seq] for h, ids in (hosts or {}).items()}

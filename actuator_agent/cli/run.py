@@ -27,7 +27,7 @@ from actuator_agent.runtime.config import (
     load_agent_config,
     resolve_hard_limits,
 )
-from contract.cli import fail
+from contract.cli import fail, zenoh_reason
 
 # what `run` warms before its loop (identification kernels warm in `sma-agent warmup`)
 RUN_WARMUP = (
@@ -79,6 +79,19 @@ def _realtime(cfg: AgentConfig) -> str | None:
             err=True,
         )
         return why
+    return None
+
+
+def _nidaqmx_missing() -> str | None:
+    """Why the NI-DAQmx backend cannot work here (package or driver missing), else None."""
+    try:
+        import nidaqmx.system
+    except ImportError as e:
+        return f"the nidaqmx Python package is not importable ({e})"
+    try:
+        nidaqmx.system.System.local().driver_version  # noqa: B018 - raises without a driver
+    except Exception as e:  # DaqNotFoundError and friends
+        return f"{type(e).__name__}: {e}"
     return None
 
 
@@ -150,6 +163,21 @@ def run(**kw) -> None:
     from actuator_agent.runtime.node import AgentNode
     from contract.session import open_session
 
+    if cfg.daq.backend == "nidaqmx":  # config and driver before zenoh: what a newcomer needs
+        try:
+            make_backend(cfg.daq, clock=WallClock())  # no side effect: nidaqmx loads on open
+        except (DaqError, ValueError) as e:
+            fail(f"set {cfg.set_id}: {e}", code=1)
+        why = _nidaqmx_missing()
+        if why is not None:
+            d = cfg.daq
+            fail(
+                f"set {cfg.set_id}: NI-DAQmx driver not found for set {cfg.set_id} (ao "
+                f"{d.ao_channel}, ai {d.ai_channel}): {why}; install NI-DAQmx "
+                "(https://www.ni.com/en/support/downloads/drivers/download.ni-daq-mx.html) or "
+                "use --daq sim / --daq zenoh-sim",
+                code=1,
+            )
     try:  # nidaqmx: refused at start when another process holds the device
         claim = claim_devices([cfg], who=f"agent {cfg.set_id}")
     except DaqError as e:
@@ -160,7 +188,11 @@ def run(**kw) -> None:
     try:
         session = open_session(settings=cfg.zenoh)
     except Exception as e:
-        fail(f"cannot open zenoh session on {cfg.zenoh.connect}: {e}", code=1)
+        fail(
+            f"cannot open a zenoh session on {', '.join(cfg.zenoh.connect)}: {zenoh_reason(e)} "
+            "(is the fleet's router running?)",
+            code=1,
+        )
     with session, claim:
         try:
             daq = make_backend(cfg.daq, clock=clock, session=session)
