@@ -138,3 +138,27 @@ def test_help_explains():
     assert r.exit_code == 0 and "--validate" in r.output and "provenance" in r.output
     r = run("models", "compare", "--help")
     assert r.exit_code == 0 and "us/sample" in r.output
+
+
+def test_identify_defaults_are_compares(data, tmp_path, monkeypatch):
+    """``sma-agent identify`` fits what ``sma-agent compare`` identifies inside (issue 13):
+    Maxwell on the estimated temperature with the same focus mask, unless told otherwise."""
+    import actuator_agent.model.identify as ident
+    from actuator_agent.cli.identify import DEFAULT_FOCUS
+    from actuator_agent.lab.experiment import ExperimentConfig
+
+    cfg = ExperimentConfig()
+    assert DEFAULT_FOCUS == cfg.ident_focus
+    seen = []
+    real = ident.identify
+
+    def spy(records, kind, input_kind="voltage", options=None):
+        seen.append((kind, input_kind, options.focus))
+        return real(records, "prandtl-ishlinskii", input_kind, options)
+
+    monkeypatch.setattr(ident, "identify", spy)
+    out = tmp_path / "m.json"
+    assert run("identify", data["fit"], "--out", str(out), "-q").exit_code == 0
+    assert seen[-1] == (cfg.model_kind, cfg.input_kind, cfg.ident_focus)
+    assert run("identify", data["fit"], "--out", str(out), "-q", "--no-focus").exit_code == 0
+    assert seen[-1][2] is None
