@@ -148,7 +148,7 @@ def test_identify_defaults_are_compares(data, tmp_path, monkeypatch):
     from actuator_agent.lab.experiment import ExperimentConfig
 
     cfg = ExperimentConfig()
-    assert DEFAULT_FOCUS == cfg.ident_focus
+    assert cfg.ident_focus == DEFAULT_FOCUS
     seen = []
     real = ident.identify
 
