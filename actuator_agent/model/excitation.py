@@ -191,8 +191,7 @@ def sine_spans(
     return bool(ok), float(temp.max())
 
 
-#: the placed sine's model peak stays below this (the thesis' 0-6 V reaches 120 C on the
-#: default set; the observer's limit is 150 C)
+#: the placed sine's model peak stays below this (under the observer's 150 C limit)
 WIDE_PEAK_C = 130.0
 
 
@@ -208,10 +207,9 @@ def place_sine(
     (``preferred``) is kept when the thermal model says it swings the wire across the whole
     transformation at ``freq_hz`` without passing ``peak_limit_c``; otherwise the widest sine
     within [0, u_max_v] that does so below ``WIDE_PEAK_C`` (ties: the lower peak), like the
-    thesis' sine, which runs well past Af. Measured on the family's "breeze" plant (h 150):
-    the lowest-peak sine gave FF+PI-P3 cuts of 76/70/64/18 % at 1/15..1/50 Hz, the widest
-    79/75/71/42 %. ExcitationError when none spans (the set heats too weakly or cools too
-    slowly for this frequency)."""
+    thesis' sine, which runs well past Af (the lowest-peak sine tracked worse at 1/50 Hz:
+    README, "Plant family"). ExcitationError when none spans (the set heats too weakly or
+    cools too slowly for this frequency)."""
     ok, peak = sine_spans(thermal, *preferred, freq_hz, period_s)
     if ok and peak <= peak_limit_c:
         return preferred[0], preferred[1], "thesis 0-6 V spans the transformation"

@@ -8,8 +8,8 @@ coefficient, and the ambient its thermometer reads (in orbit: the radiative sink
 of the thermal design). What is identified is what a lab does not know: the convection
 coefficient (vacuum 0 ... forced air), and the ambient too when none is given (it is then
 only weakly determined: the tension is a thermometer only across the transformation, so the
-two trade against each other; measured on the default plant: 2.8 C instead of 22 C with h
-60 instead of 80, within 4 C RMS on the record but about 25 C high at 150 C).
+two trade against each other and the estimate drifts away from the truth far from the
+transformation; README, "Plant family").
 
 How: the observer model (``actuator_agent.control.observer``: heat equation with radiation and
 latent heat, linear transformation kinetics between the stress-shifted datasheet
@@ -39,8 +39,8 @@ from scipy.optimize import least_squares, minimize_scalar
 from actuator_agent.control.observer import KELVIN, ObserverParams, WireTemperatureObserver
 
 #: the protection's conservative margin on an identified model: loss conductances x 0.95 and
-#: the ambient + 2 C (about +6 C at 100 C, against a fit within 1 % on h and 2-3 C RMS on the
-#: family with the ambient from the thermometer; the 50 C between
+#: the ambient + 2 C (about +6 C at 100 C, above the fit's spread on the plant family with the
+#: ambient from the thermometer, README "Plant family"; the 50 C between
 #: the observer limit and the damage limit covers the datasheet tolerance beyond it)
 PROTECTION_MARGIN = {"loss_factor": 0.95, "ambient_add_c": 2.0}
 H_BOUNDS_W_M2K = (0.0, 3000.0)
