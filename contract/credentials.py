@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +23,9 @@ from contract.session import ZenohSettings
 
 BUNDLE_SCHEMA = "sma.security/1"
 ROLES = ("supervisor", "agent", "recorder", "fleet-sim")
-_IDENT_RE = re.compile(r"^(supervisor|recorder|fleet-sim|agent-(\d{1,3}))$")
+_IDENT_RE = re.compile(
+    r"^(supervisor|recorder|fleet-sim|agent-(\d{1,3})|host-([A-Za-z0-9_-]{1,64}))$"
+)
 
 
 class SecurityError(SmaError, ValueError):
@@ -37,6 +39,7 @@ class Identity:
     name: str
     role: str
     set_id: int | None = None
+    set_ids: tuple[int, ...] = ()  # a host identity: every set its process runs
 
 
 def identity(name: str) -> Identity:
@@ -51,11 +54,27 @@ def identity(name: str) -> Identity:
         if sid > wire.MAX_SET_ID:
             raise SecurityError(f"identity {name!r}: set id above {wire.MAX_SET_ID}")
         return Identity(name, "agent", sid)
+    if m.group(3) is not None:
+        return Identity(name, "host")
     return Identity(name, name)
 
 
 def agent_identity(set_id: int) -> str:
     return f"agent-{set_id}"
+
+
+def host_identity(host: str) -> str:
+    """The zenoh identity of a host process (``sma-agent host --name <host>``)."""
+    return f"host-{host}"
+
+
+def host_identities(hosts: Mapping[str, Iterable[int]] | None) -> list[Identity]:
+    """One identity per host, carrying the sets it may speak for."""
+    out = []
+    for h, ids in sorted((hosts or {}).items()):
+        ident = identity(host_identity(h))
+        out.append(Identity(ident.name, "host", None, tuple(sorted(int(i) for i in ids))))
+    return out
 
 
 def fleet_identities(set_ids: Iterable[int]) -> list[Identity]:

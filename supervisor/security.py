@@ -28,7 +28,7 @@ import secrets
 import shutil
 import subprocess
 import tempfile
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +44,8 @@ from contract.credentials import (  # noqa: F401  (re-exported: the supervisor's
     agent_identity,
     client_settings,
     fleet_identities,
+    host_identities,
+    host_identity,
     identity,
     insecure_warning,
     load_bundle,
@@ -108,6 +110,7 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 [
                     wire.all_setpoint_keys(fleet),
                     wire.all_cmd_keys(fleet),
+                    wire.all_host_setpoint_keys(fleet),
                     wire.supervisor_event_key(fleet),
                 ],
             ),
@@ -158,6 +161,31 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
             ),
             _rule(f"{n}-query-out", "egress", ["query"], [wire.model_key(fleet, i)]),
         ]
+    elif ident.role == "host":
+        # the union of its sets' agent rules, plus its device's batched DAQ keys and its
+        # batched setpoints: a host may publish only its own sets' keys
+        host = ident.name[len("host-") :]
+        for i in ident.set_ids:
+            rules += [
+                {**r, "id": f"{n}-{r['id']}"}
+                for r in acl_rules(fleet, Identity(agent_identity(i), "agent", i))
+                if not r["id"].endswith("-decl-out")
+            ]
+        rules += [
+            _rule(f"{n}-dev-put-in", "ingress", ["put"], [wire.device_ao_key(fleet, host)]),
+            _rule(
+                f"{n}-dev-sub-in",
+                "ingress",
+                ["declare_subscriber"],
+                [wire.device_ai_key(fleet, host), wire.host_setpoints_key(fleet, host)],
+            ),
+            _rule(
+                f"{n}-dev-data-out",
+                "egress",
+                ["put"],
+                [wire.device_ai_key(fleet, host), wire.host_setpoints_key(fleet, host)],
+            ),
+        ]
     elif ident.role == "recorder":
         rules += _watcher_rules(n, fleet)
     elif ident.role == "fleet-sim":
@@ -166,17 +194,37 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                 f"{n}-put-in",
                 "ingress",
                 ["put"],
-                [wire.all_daq_ai_keys(fleet), wire.membrane_state_key(fleet)],
+                [
+                    wire.all_daq_ai_keys(fleet),
+                    f"{wire.fleet_prefix(fleet)}/device/*/daq/ai",
+                    wire.membrane_state_key(fleet),
+                ],
             ),
-            _rule(f"{n}-sub-in", "ingress", ["declare_subscriber"], [wire.all_daq_ao_keys(fleet)]),
-            _rule(f"{n}-data-out", "egress", ["put"], [wire.all_daq_ao_keys(fleet)]),
+            _rule(
+                f"{n}-sub-in",
+                "ingress",
+                ["declare_subscriber"],
+                [wire.all_daq_ao_keys(fleet), wire.all_device_ao_keys(fleet)],
+            ),
+            _rule(
+                f"{n}-data-out",
+                "egress",
+                ["put"],
+                [wire.all_daq_ao_keys(fleet), wire.all_device_ao_keys(fleet)],
+            ),
         ]
     else:  # pragma: no cover - Identity is only built by this module
         raise SecurityError(f"unknown role {ident.role!r}")
     return rules
 
 
-def access_control(fleet: str, set_ids: Iterable[int], *, tls: bool = False) -> dict[str, Any]:
+def access_control(
+    fleet: str,
+    set_ids: Iterable[int],
+    *,
+    tls: bool = False,
+    hosts: Mapping[str, Iterable[int]] | None = None,
+) -> dict[str, Any]:
     """The router's ``access_control`` config: default deny, one policy per identity.
 
     With ``tls`` a subject must match both the username and the certificate common name.
@@ -185,7 +233,7 @@ def access_control(fleet: str, set_ids: Iterable[int], *, tls: bool = False) -> 
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    for ident in fleet_identities(set_ids):
+    for ident in [*fleet_identities(set_ids), *host_identities(hosts)]:
         r = acl_rules(fleet, ident)
         rules += r
         subj: dict[str, Any] = {"id": f"subj-{ident.name}", "usernames": [ident.name]}
@@ -227,6 +275,7 @@ def init_security(
     hosts: Sequence[str] = ("127.0.0.1", "localhost"),
     force: bool = False,
     days: int = 30,
+    host_sets: Mapping[str, Iterable[int]] | None = None,
 ) -> SecurityBundle:
     """Create passwords, the router's dictionary and ACL, and (``tls``) a CA + certificates.
 
@@ -235,7 +284,11 @@ def init_security(
     """
     wire.check_fleet(fleet)
     ids = sorted(set(set_ids))
-    idents = fleet_identities(ids)
+    host_sets = {h: sorted(int(i) for i in v) for h, v in (host_sets or {}).items()}
+    for h, v in host_sets.items():
+        if not set(v) <= set(ids):
+            raise SecurityError(f"host {h}: sets {sorted(set(v) - set(ids))} are not in the fleet")
+    idents = [*fleet_identities(ids), *host_identities(host_sets)]
     root = Path(out_dir).resolve()
     manifest = root / "security.json"
     if manifest.exists() and not force:
@@ -249,7 +302,7 @@ def init_security(
         lines.append(f"{ident.name}:{pw}")
     dictionary = root / "users.txt"
     _write_private(dictionary, "\n".join(lines) + "\n")
-    acl = access_control(fleet, ids, tls=tls)
+    acl = access_control(fleet, ids, tls=tls, hosts=host_sets)
     acl_file = root / "acl.json"
     acl_file.write_text(json.dumps(acl, indent=2) + "\n", encoding="utf-8")
     tls_dir = None
@@ -273,6 +326,7 @@ def init_security(
                 "fleet": fleet,
                 "set_ids": ids,
                 "identities": bundle.identities,
+                "host_sets": host_sets,
                 "tls": tls,
                 "hosts": list(hosts) if tls else [],
             },
