@@ -105,7 +105,8 @@ class ZenohSimDaq(DaqBackend):
             wire.DaqAo(
                 set_id=self.config.set_id,
                 seq=self._seq,
-                t_ns=self.clock.now_ns(),
+                # epoch time, like every channel (the clock is monotonic: staleness only)
+                t_ns=time.time_ns(),
                 voltage_v=voltage_v,
             )
         )
