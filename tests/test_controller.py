@@ -217,10 +217,10 @@ def test_fade_gate_nan_tension_is_still_a_bad_sensor():
 def test_observer_keeps_the_physical_wire_for_a_fitted_thermal_model():
     """A temperature model's fitted tau (gain held nominal) must not rescale the observer's
     convection: with tau 9.4 s it predicted 150 C at 3 V and derated every tick."""
-    from actuator_agent.control.observer import ObserverParams
     from actuator_agent.hysteresis.maxwell import MaxwellModel
     from actuator_agent.hysteresis.thermal import ThermalParams
     from actuator_agent.model.set_model import SetModel
+    from actuator_agent.model.wire_thermal import ObserverParams
 
     sm = SetModel(MaxwellModel.classical([0.1], [1.0]), "temperature", None, ThermalParams(9.4))
     c = Controller(ControllerConfig(kind="ff+pi"), sm, DT)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from actuator_agent.control.observer import ObserverParams, WireTemperatureObserver
+from actuator_agent.model.wire_thermal import ObserverParams, WireTemperatureObserver
 
 
 def _euler(p: ObserverParams, u_v: float, duration_s: float, dt_s: float = 1e-5) -> float:

@@ -14,7 +14,6 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from actuator_agent.control.controller import KINDS as CONTROLLER_KINDS
-from actuator_agent.control.observer import ObserverParams
 from actuator_agent.control.output_stage import (
     FAULT_BAD_COMMAND,
     FAULT_OVER_TEMPERATURE,
@@ -25,6 +24,7 @@ from actuator_agent.control.output_stage import (
     OutputLimits,
     OutputStage,
 )
+from actuator_agent.model.wire_thermal import ObserverParams
 
 wild_floats = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),

@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 from actuator_agent.control.controller import Controller, ControllerConfig
-from actuator_agent.control.observer import ObserverParams, WireTemperatureObserver
 from actuator_agent.model.excitation import ExcitationError, place_sine, probe
 from actuator_agent.model.thermal_identify import (
     ThermalDatasheet,
@@ -20,6 +19,7 @@ from actuator_agent.model.thermal_identify import (
     protection_params,
     run_observer,
 )
+from actuator_agent.model.wire_thermal import ObserverParams, WireTemperatureObserver
 from sim.plant import SmaPlant
 from sim.plant_family import family, write_family
 from sim.plant_params import PlantParams

@@ -56,9 +56,9 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent.control.observer import ObserverParams
 from actuator_agent.control.output_stage import OutputLimits, OutputStage
 from actuator_agent.control.pid import ANTIWINDUP_MODES, Pid, PidGains
+from actuator_agent.model.wire_thermal import ObserverParams
 
 KINDS = (
     "ff",

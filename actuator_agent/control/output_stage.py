@@ -4,7 +4,7 @@ Whatever the controller asks for, :meth:`OutputStage.apply` returns a finite vol
 ``[0, u_max]``: 0 V when not armed (or when the request is NaN/inf, or the wire temperature
 estimate says it is already too hot), ``[u_min, u_max]`` while armed, moving at most
 ``slew_v_per_s * dt`` per tick while armed, and never above the thermal observer's ceiling
-(thesis eq. 2.1 run as an observer, :mod:`actuator_agent.control.observer`). Below u_min = 1 V
+(thesis eq. 2.1 run as an observer, :mod:`actuator_agent.model.wire_thermal`). Below u_min = 1 V
 nothing happens in the wire (thesis 3.2), 7 V / 11 ohm = 636 mA stays under the 660 mA wire
 limit (thesis Table 1.1).
 
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from actuator_agent.control.observer import ObserverParams, WireTemperatureObserver
+from actuator_agent.model.wire_thermal import ObserverParams, WireTemperatureObserver
 
 #: 660 mA wire limit (thesis Table 1.1) through the 11 ohm converter: no configuration may
 #: set u_max above it.

@@ -284,8 +284,8 @@ class SetProbe:
 
     def observer(self) -> Any:
         """The protection observer: the identified model with its margin, else conservative."""
-        from actuator_agent.control.observer import ObserverParams
         from actuator_agent.model.thermal_identify import protection_params
+        from actuator_agent.model.wire_thermal import ObserverParams
 
         if self.thermal is None:
             return ObserverParams.conservative()

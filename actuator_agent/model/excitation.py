@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from actuator_agent.control.observer import ObserverParams
 from actuator_agent.model.thermal_identify import run_observer
+from actuator_agent.model.wire_thermal import ObserverParams
 
 #: hold(u_v, seconds) -> measured tension samples (one per control period) while ``u_v`` is held
 Hold = Callable[[float, float], np.ndarray]

@@ -293,7 +293,7 @@ class SetModel:
 
     def observer_params(self) -> Any:
         """The identified ``ObserverParams`` (no margin), or None when the file has none."""
-        from actuator_agent.control.observer import ObserverParams
+        from actuator_agent.model.wire_thermal import ObserverParams
 
         tm = self.thermal_model
         if not isinstance(tm, dict) or not isinstance(tm.get("params"), dict):
@@ -338,7 +338,7 @@ class SetModel:
             if tm is not None:
                 if not isinstance(tm, dict) or not isinstance(tm.get("params"), dict):
                     raise ModelFileError("'thermal_model' must be an object with 'params'")
-                from actuator_agent.control.observer import ObserverParams
+                from actuator_agent.model.wire_thermal import ObserverParams
 
                 try:  # validate now, not on the control path
                     ObserverParams.from_dict(tm["params"])

@@ -11,7 +11,7 @@ only weakly determined: the tension is a thermometer only across the transformat
 two trade against each other and the estimate drifts away from the truth far from the
 transformation; README, "Plant family").
 
-How: the observer model (``actuator_agent.control.observer``: heat equation with radiation and
+How: the observer model (``actuator_agent.model.wire_thermal``: heat equation with radiation and
 latent heat, linear transformation kinetics between the stress-shifted datasheet
 temperatures) is run over the record's voltage; its austenite fraction ``1 - xi`` must follow
 the record's tension normalised to [0, 1] (0.5 / 99.5 % percentiles). The tension starts to
@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 from scipy.optimize import least_squares, minimize_scalar
 
-from actuator_agent.control.observer import KELVIN, ObserverParams, WireTemperatureObserver
+from actuator_agent.model.wire_thermal import KELVIN, ObserverParams, WireTemperatureObserver
 
 #: the protection's conservative margin on an identified model: loss conductances x 0.95 and
 #: the ambient + 2 C (about +6 C at 100 C, above the fit's spread on the plant family with the

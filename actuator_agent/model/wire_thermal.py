@@ -1,4 +1,4 @@
-"""Wire-temperature observer: the lumped heat equation (thesis eq. 2.1) run beside the loop.
+"""Wire temperature of one set: the lumped heat equation (thesis eq. 2.1) run beside the loop.
 
     C dT/dt = R_w I^2 - G (T - T_amb),   I = k_conv * u,
 
