@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import stat
 import sys
 import time
 import tomllib
@@ -115,7 +116,7 @@ def test_stop_kills_an_agent_that_ignores_sigterm(tmp_path: Path) -> None:
 def test_secured_fleet_gives_each_agent_its_own_identity(tmp_path: Path) -> None:
     """`[zenoh] security = DIR`: the supervisor is `supervisor`, each agent `agent-<id>` with
     its own password file (not copied into the agent file), every process a client."""
-    from supervisor.security import init_security
+    from supervisor.security import init_security, load_bundle
 
     b = init_security("sec3", [0, 1, 2], tmp_path / "sec")
     ff = tmp_path / "fleet.toml"
@@ -145,7 +146,16 @@ def test_secured_fleet_rejects_peer_mode_and_a_missing_bundle(tmp_path: Path) ->
     ff.write_text(base + 'security = "sec"\nmode = "peer"\n[[set]]\nid = 0\n')
     with pytest.raises(ConfigFileError, match=r"zenoh\.mode.*client"):
         load_fleet(ff)
-    ff.write_text(base + 'security = "nope"\n[[set]]\nid = 0\n')
+    # a bundle the fleet names but nobody made is generated on first use (secure by default),
+    # with owner-only files; one for another fleet is refused, naming the key
+    ff.write_text(base + 'security = "fresh"\n[[set]]\nid = 0\n')
+    load_fleet(ff)
+    made = tmp_path / "fresh"
+    assert (made / "security.json").exists()
+    b = load_bundle(made)
+    for f in [b.dictionary_file, *b.secrets_dir.iterdir()]:
+        assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
+    ff.write_text(base.replace("sec3", "other") + 'security = "sec"\n[[set]]\nid = 0\n')
     with pytest.raises(ConfigFileError, match=r"zenoh\.security"):
         load_fleet(ff)
 
