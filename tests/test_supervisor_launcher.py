@@ -116,7 +116,7 @@ def test_stop_kills_an_agent_that_ignores_sigterm(tmp_path: Path) -> None:
 def test_secured_fleet_gives_each_agent_its_own_identity(tmp_path: Path) -> None:
     """`[zenoh] security = DIR`: the supervisor is `supervisor`, each agent `agent-<id>` with
     its own password file (not copied into the agent file), every process a client."""
-    from supervisor.security import init_security, load_bundle
+    from supervisor.security import init_security
 
     b = init_security("sec3", [0, 1, 2], tmp_path / "sec")
     ff = tmp_path / "fleet.toml"
@@ -137,7 +137,7 @@ def test_secured_fleet_gives_each_agent_its_own_identity(tmp_path: Path) -> None
 
 
 def test_secured_fleet_rejects_peer_mode_and_a_missing_bundle(tmp_path: Path) -> None:
-    from supervisor.security import init_security
+    from supervisor.security import init_security, load_bundle
     from supervisor.tomlfile import ConfigFileError
 
     init_security("sec3", [0], tmp_path / "sec")
