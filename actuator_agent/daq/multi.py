@@ -75,6 +75,7 @@ class MultiDaq(ABC):
         self.u_max_v = np.array([c.u_max_v for c in configs], dtype=np.float64)
         self.out_v = np.zeros(self.n)  # the buffer the next write_all sends
         self.last_v = np.zeros(self.n)  # what the last successful write sent
+        self._finite = np.zeros(self.n, dtype=bool)  # write_all's scratch mask
         self.is_open = False
         self.in_cycle = False
         self.write_count = 0
@@ -125,7 +126,13 @@ class MultiDaq(ABC):
         which the buffer is 0 V everywhere."""
         volts = self.out_v
         # defence in depth: the buffer holds clamped values, clamp again as one vector
-        np.clip(np.nan_to_num(volts, nan=0.0, posinf=0.0, neginf=0.0), 0.0, self.u_max_v, volts)
+        # (in place: non-finite -> 0 V, then into [0, u_max])
+        fin = self._finite
+        np.isfinite(volts, out=fin)
+        if not fin.all():
+            np.copyto(volts, 0.0, where=~fin)
+        np.minimum(volts, self.u_max_v, out=volts)
+        np.maximum(volts, 0.0, out=volts)
         try:
             self._write_all_raw(volts)
         except Exception as e:

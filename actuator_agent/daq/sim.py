@@ -30,7 +30,9 @@ INJECTABLE = ("read_error", "stuck", "out_of_range")
 
 def plant_faults_to_reading(faults: Any) -> tuple[str, ...]:
     """Plant fault names as reading faults (prefixed, so the loop knows they are physical)."""
-    return tuple(sorted(f"sim_{f}" for f in (faults or ())))
+    if not faults:
+        return ()
+    return tuple(sorted(f"sim_{f}" for f in faults))
 
 
 class SimDaq(DaqBackend):

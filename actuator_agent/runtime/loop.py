@@ -237,7 +237,7 @@ class ControlLoop:
         voltage = 0.0
         if mode is Mode.ACTIVE and reading.ok and sp is not None:
             out = self.controller.update(sp, reading.tension_n, True)
-            bad = [f for f in out.faults if f in self.config.safe_on_faults]
+            bad = [f for f in out.faults if f in self.config.safe_on_faults] if out.faults else ()
             u = out.voltage_v
             if bad or not math.isfinite(u):
                 self.go_safe(bad[0] if bad else "nonfinite", f"controller fault {bad or u}")
@@ -265,7 +265,9 @@ class ControlLoop:
         self._last_written_v = written
         if self.lifecycle.mode is Mode.IDENTIFYING and self.open_loop is not None:
             self.open_loop.record(t_ns, written, reading)
-        faults = tuple(reading.faults) + (out.faults if out is not None else ())
+        faults = tuple(reading.faults)
+        if out is not None and out.faults:
+            faults = faults + tuple(out.faults) if faults else tuple(out.faults)
         rec = TickRecord(
             t_ns=t_ns,
             mode=self.lifecycle.mode.value,

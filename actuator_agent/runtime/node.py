@@ -140,6 +140,9 @@ def default_gains() -> dict[str, float]:
     return dict(DEFAULT_GAINS)
 
 
+_NONE: tuple = ()  # an empty queue's copy (no allocation per tick)
+
+
 @dataclass
 class _SetpointInbox:
     tension_n: float | None = None
@@ -408,7 +411,9 @@ class AgentNode:
             self.state_dropped += 1  # the publisher fell behind: count, never wait
             return
         self._states.append(payload)
-        self._state_wake.set()
+        wake = self._state_wake
+        if not wake.is_set():  # already set: the worker has not cleared it, so it drains this
+            wake.set()
 
     def _reject(self, what: str, reason: str, detail: dict | None = None) -> None:
         """Count a rejected input; publish an event unless rejections are flooding."""
@@ -626,15 +631,24 @@ class AgentNode:
     def service(self, t_ns: int) -> None:
         """Apply queued inputs and the watchdog; called by the loop before each tick."""
         loop = self.loop
+        if self._sp_pending is not None:  # a plain read (GIL); taken under the lock below
+            with self._lock:
+                pending, self._sp_pending = self._sp_pending, None
+            if pending is not None:
+                self.counters["setpoints_pending_decoded"] += 1
+                self._take_setpoint(*pending)  # the newest of a flood: one decode per tick
+        # one lock per tick; the queues are only copied when something is in them
         with self._lock:
-            pending, self._sp_pending = self._sp_pending, None
-        if pending is not None:
-            self.counters["setpoints_pending_decoded"] += 1
-            self._take_setpoint(*pending)  # the newest of a flood: one decode per tick
-        with self._lock:
-            sup_events = list(self._sup_events)
-            self._sup_events.clear()
-            cmds = [self._cmds.popleft() for _ in range(min(CMDS_PER_TICK, len(self._cmds)))]
+            if self._sup_events:
+                sup_events = list(self._sup_events)
+                self._sup_events.clear()
+            else:
+                sup_events = _NONE
+            q = self._cmds
+            if q:
+                cmds = [q.popleft() for _ in range(min(CMDS_PER_TICK, len(q)))]
+            else:
+                cmds = _NONE
             sp = self._sp
             new_sp = sp.tension_n if sp.fresh else None
             sp.fresh = False
