@@ -73,6 +73,7 @@ class MultiDaq(ABC):
         self.n = len(configs)
         self.clock = clock
         self.u_max_v = np.array([c.u_max_v for c in configs], dtype=np.float64)
+        self._u_max_f = [float(c.u_max_v) for c in configs]  # per-set clamp, no numpy scalar
         self.out_v = np.zeros(self.n)  # the buffer the next write_all sends
         self.last_v = np.zeros(self.n)  # what the last successful write sent
         self._finite = np.zeros(self.n, dtype=bool)  # write_all's scratch mask
@@ -117,7 +118,7 @@ class MultiDaq(ABC):
 
     def set_output(self, index: int, voltage_v: float) -> float:
         """Clamp one channel's command into the output buffer; returns the clamped value."""
-        v = clamp_voltage(voltage_v, float(self.u_max_v[index]))
+        v = clamp_voltage(voltage_v, self._u_max_f[index])
         self.out_v[index] = v
         return v
 

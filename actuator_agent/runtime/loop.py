@@ -333,7 +333,7 @@ class ControlLoop:
             else:
                 self.emit("info", "DAQ reading ok again", "info", {"faults": []})
             self._reading_faults = faults
-        fatal = [f for f in faults if f in FATAL_READING_FAULTS]
+        fatal = [f for f in faults if f in FATAL_READING_FAULTS] if faults else ()
         if fatal and self.lifecycle.mode is not Mode.FAULT:
             self.go_safe(fatal[0], f"DAQ reports {', '.join(fatal)}", retryable=False)
         elif not reading.ok and self.lifecycle.energised:
