@@ -97,15 +97,26 @@ class Message(
         field's bounds (non-finite becomes 0, then bounded), lists of strings are cut to the
         field's item and length limits. For senders that must publish whatever the loop
         measured; a value of the wrong kind still fails in :func:`contract.codec.encode`."""
-        for spec in field_specs(cls):
-            name = spec.name
+        plan = _CLAMP_PLANS.get(cls)
+        if plan is None:
+            plan = _CLAMP_PLANS[cls] = _clamp_plan(cls)
+        floats, str_lists = plan
+        for name, lo, hi in floats:  # FieldSpec.clamp, inlined (State is built every tick)
             if name not in values:
                 continue
-            if spec.kind == "float":
-                values[name] = spec.clamp(values[name])
-            elif spec.kind == "list" and spec.item == "str":
-                n = spec.max_len if spec.max_len is not None else len(values[name])
-                values[name] = tuple(str(x)[:_MAX_ITEM_LEN] for x in values[name])[:n]
+            v = values[name]
+            if type(v) is not float:
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    v = 0.0
+                v = float(v)
+            if v - v != 0.0:  # NaN or infinite
+                v = 0.0
+            values[name] = lo if v < lo else (hi if v > hi else v)
+        for name, max_len in str_lists:
+            if name not in values:
+                continue
+            n = max_len if max_len is not None else len(values[name])
+            values[name] = tuple(str(x)[:_MAX_ITEM_LEN] for x in values[name])[:n]
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:
@@ -115,6 +126,24 @@ class Message(
             v = getattr(self, name)
             d[name] = list(v) if isinstance(v, tuple) else v
         return d
+
+
+_CLAMP_PLANS: dict[type, tuple[tuple, tuple]] = {}
+
+
+def _clamp_plan(cls: type[Message]) -> tuple[tuple, tuple]:
+    """What :meth:`Message.clamped` forces: (name, lo, hi) per bounded float field (bounds as
+    in :meth:`FieldSpec.clamp`), (name, max_len) per list of strings."""
+    floats = []
+    str_lists = []
+    for spec in field_specs(cls):
+        if spec.kind == "float":
+            lo = -_FMAX if spec.lo is None else float(spec.lo)
+            hi = _FMAX if spec.hi is None else float(spec.hi)
+            floats.append((spec.name, lo, hi))
+        elif spec.kind == "list" and spec.item == "str":
+            str_lists.append((spec.name, spec.max_len))
+    return tuple(floats), tuple(str_lists)
 
 
 def _tuples(msg: Message, names: tuple[str, ...]) -> None:
