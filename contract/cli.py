@@ -8,6 +8,7 @@ commands.
 from __future__ import annotations
 
 import importlib
+import re
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -53,6 +54,11 @@ def fail(message: str, code: int = 2) -> None:
     """Print a clear one-line error (no traceback) and exit non-zero."""
     click.echo(f"error: {message}", err=True)
     raise SystemExit(code)
+
+
+def zenoh_reason(e: BaseException) -> str:
+    """A zenoh error without the Rust source location it carries (`` at /...rs:447.``)."""
+    return re.sub(r"\s+at\s+\S+\.rs:\d+\.?", "", str(e)).strip()
 
 
 def zenoh_options(*, listen: bool = False) -> Callable[[F], F]:
