@@ -162,5 +162,5 @@ def test_launch_status_arm_and_ctrl_c(procs, endpoint: str, tmp_path: Path) -> N
     assert "disarmed 3/3 agents (0 V), stopped 3 processes" in log, log[-1500:]
     for k in kids:
         assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE
-    for i in range(3):
-        assert "stopped at 0 V" in (tmp_path / "run" / "logs" / f"agent_{i}.log").read_text()
+    for i in range(3):  # sets without channels run in a host of their own, `set<id>`
+        assert "stopped at 0 V" in (tmp_path / "run" / "logs" / f"host_set{i}.log").read_text()
