@@ -163,10 +163,15 @@ def run(**kw) -> None:
     from actuator_agent.runtime.node import AgentNode
     from contract.session import open_session
 
-    if cfg.daq.backend == "nidaqmx":  # config and driver before zenoh: what a newcomer needs
+    claim = claim_devices([], who="")  # nothing to hold unless the set is on NI hardware
+    if cfg.daq.backend == "nidaqmx":  # config, device, driver before zenoh: what a newcomer needs
         try:
             make_backend(cfg.daq, clock=WallClock())  # no side effect: nidaqmx loads on open
         except (DaqError, ValueError) as e:
+            fail(f"set {cfg.set_id}: {e}", code=1)
+        try:  # nidaqmx: refused at start when another process holds the device
+            claim = claim_devices([cfg], who=f"agent {cfg.set_id}")
+        except DaqError as e:
             fail(f"set {cfg.set_id}: {e}", code=1)
         why = _nidaqmx_missing()
         if why is not None:
@@ -178,10 +183,6 @@ def run(**kw) -> None:
                 "use --daq sim / --daq zenoh-sim",
                 code=1,
             )
-    try:  # nidaqmx: refused at start when another process holds the device
-        claim = claim_devices([cfg], who=f"agent {cfg.set_id}")
-    except DaqError as e:
-        fail(f"set {cfg.set_id}: {e}", code=1)
     use_lean_zenoh_runtime()  # before the first session: one zenoh worker thread
     spin_ns = 200_000 if cfg.rate_hz >= 300 else 0
     clock = WallClock(spin_ns=spin_ns)
