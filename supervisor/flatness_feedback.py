@@ -269,6 +269,8 @@ def plan_film(
     """
     a = np.clip(np.asarray(authority, dtype=float), 1e-3, None)
     n = len(a)
+    if n != mem.n_sets or unit_blk.shape[0] != n:
+        raise ValueError(f"plan_film: {n} authorities for a film of {mem.n_sets} sets")
     live = np.arange(n)
     prob = flatness._Problem.from_blocks(mem, unit_blk, thermal_blk, w, live, margin)
     cons = [{"type": "eq", "fun": lambda f: prob.balance @ f, "jac": lambda f: prob.balance}]

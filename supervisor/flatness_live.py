@@ -44,7 +44,7 @@ class LiveFlatness:
         cfg: FeedbackConfig,
         initial_n: np.ndarray,
         set_ids: list[int],
-        model_factory=default_model,
+        model_factory=None,
     ) -> None:
         self.client = client
         self.cfg = cfg
@@ -114,7 +114,7 @@ class LiveFlatness:
 
     def _run(self) -> None:
         try:
-            model = self._model_factory()
+            model = (self._model_factory or default_model)()
             if model.n_sets != self.n_sets:
                 raise ValueError(f"the film model holds {model.n_sets} sets, not {self.n_sets}")
             self.loop = FlatnessFeedback(model, self.cfg, self._initial, emit=self._emit)
@@ -157,3 +157,21 @@ class LiveFlatness:
             self._sub.undeclare()
         except Exception:
             pass
+
+
+def for_phase(runner: Any, phase: Any) -> LiveFlatness:
+    """The runner's factory for a ``flatness-feedback`` phase: its range, mean and step bound,
+    the plan's slew limit, starting from the setpoints the runner holds."""
+    lim = runner.plan.flatness_limits(phase)
+    p = phase.params
+    kw = {}
+    if "max_step_n" in p:
+        kw["max_step_n"] = float(p["max_step_n"])
+    cfg = FeedbackConfig(
+        tension_min_n=lim.tension_min_n,
+        tension_max_n=lim.tension_max_n,
+        mean_tension_n=p.get("mean_tension_n"),
+        slew_n_per_s=lim.slew_n_per_s,
+        **kw,
+    )
+    return LiveFlatness(runner.client, cfg, runner.setpoints_n.copy(), runner.set_ids)

@@ -22,6 +22,10 @@ their setpoint). Kinds and their keys:
   what the sets can really hold in the film, or the plan asks for tensions they never
   reach); without ``tensions_n`` they are computed by :mod:`supervisor.flatness` when the
   plan runs.
+- ``flatness-feedback``: the disturbance is not told; the runner's flatness loop
+  (:mod:`supervisor.flatness_feedback`) estimates it from the membrane sensor each frame and
+  re-plans within ``min_tension_n`` / ``max_tension_n`` (default: the plan's limits), optional
+  ``mean_tension_n`` and ``max_step_n`` (setpoint change per frame, default 0.5 N).
 
 Validation rejects NaN/inf, out-of-limit tensions, unknown sets, non-positive durations and
 unknown keys, with errors that name the file, line, phase and key.
@@ -41,7 +45,17 @@ import numpy as np
 from contract import wire
 from supervisor.tomlfile import ConfigFileError, find_line, is_finite_number, is_number, load_toml
 
-PHASE_KINDS = ("uniform", "table", "step", "ramp", "sine", "decaying-sine", "csv", "flatness")
+PHASE_KINDS = (
+    "uniform",
+    "table",
+    "step",
+    "ramp",
+    "sine",
+    "decaying-sine",
+    "csv",
+    "flatness",
+    "flatness-feedback",
+)
 _COMMON_KEYS = {"name", "kind", "duration_s", "sets"}
 _KIND_KEYS: dict[str, set[str]] = {
     "uniform": {"tension_n"},
@@ -66,6 +80,7 @@ _KIND_KEYS: dict[str, set[str]] = {
         "max_tension_n",
         "dead_sets",
     },
+    "flatness-feedback": {"mean_tension_n", "min_tension_n", "max_tension_n", "max_step_n"},
 }
 _REQUIRED: dict[str, tuple[str, ...]] = {
     "uniform": ("tension_n",),
@@ -76,6 +91,7 @@ _REQUIRED: dict[str, tuple[str, ...]] = {
     "decaying-sine": ("offset_n", "amplitude_n", "freq_hz", "decay_s"),
     "csv": ("file",),
     "flatness": (),
+    "flatness-feedback": (),
 }
 MAX_RATE_HZ = 1000.0
 MAX_DURATION_S = 7 * 24 * 3600.0
@@ -139,6 +155,8 @@ class Phase:
         k = self.kind
         if k == "uniform":
             return np.full((t.shape[0], n), float(p["tension_n"]))
+        if k == "flatness-feedback":  # the runner's live loop sets the targets; hold here
+            return np.broadcast_to(self.hold_n, (t.shape[0], n)).copy()
         if k in ("table", "flatness"):
             vals = p.get("tensions_n")
             if vals is None:  # not resolved yet: hold
@@ -173,6 +191,8 @@ class Phase:
         k = self.kind
         if k == "uniform":
             return float(p["tension_n"]), float(p["tension_n"])
+        if k == "flatness-feedback":
+            return float(np.min(self.hold_n)), float(np.max(self.hold_n))
         if k in ("table", "flatness"):
             if p.get("tensions_n") is None:
                 return float(np.min(self.hold_n)), float(np.max(self.hold_n))
@@ -480,7 +500,7 @@ def parse_plan(data: dict[str, Any], text: str, p: Path, *, n_sets: int | None =
     names: dict[str, int] = {}
     for i, raw in enumerate(raw_phases):
         ph = _parse_phase(c, i, raw, ns, p.parent)
-        if ph.kind == "flatness":
+        if ph.kind in ("flatness", "flatness-feedback"):
             _check_flatness_range(c, i, ph, limits)
         if ph.name in names:
             c.fail(
@@ -520,6 +540,7 @@ def _bound_key(ph: Phase, low: bool) -> str:
         "uniform": "tension_n",
         "table": "tensions_n",
         "flatness": "tensions_n",
+        "flatness-feedback": "min_tension_n",
         "step": "to_n" if "from_n" not in ph.params else "from_n",
         "ramp": "to_n" if "from_n" not in ph.params else "from_n",
         "sine": "amplitude_n",
@@ -585,6 +606,10 @@ def _parse_phase(c: _PlanChecker, i: int, raw: dict[str, Any], ns: int, base: Pa
         ph.csv_t_s, ph.csv_n = _load_csv(c, fp, sets, i, name)
     elif kind == "flatness":
         _flatness_params(r, ns, len(sets), params)
+    elif kind == "flatness-feedback":
+        _flatness_range_params(r, params)
+        if "max_step_n" in raw:
+            params["max_step_n"] = r.num("max_step_n", positive=True)
     ph.duration_s = _phase_duration(r, ph)
     return ph
 
@@ -678,6 +703,12 @@ def _flatness_params(r: _PhaseReader, ns: int, n: int, params: dict[str, Any]) -
         params["dead_sets"] = list(v)
     if "tensions_n" in raw:
         params["tensions_n"] = r.num_list("tensions_n", n)
+    _flatness_range_params(r, params)
+
+
+def _flatness_range_params(r: _PhaseReader, params: dict[str, Any]) -> None:
+    """``mean_tension_n`` and ``min/max_tension_n`` of a flatness or flatness-feedback phase."""
+    raw = r.raw
     if "mean_tension_n" in raw:
         params["mean_tension_n"] = r.num("mean_tension_n", positive=True)
     for k in ("min_tension_n", "max_tension_n"):

@@ -33,12 +33,13 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from supervisor.client import SupervisorClient, now_ns
 from supervisor.fleet_view import Change
-from supervisor.plan import FlatnessSolver, Plan, SlewLimiter
+from supervisor.plan import FlatnessSolver, Phase, Plan, SlewLimiter
 
 POLICIES = ("hold", "continue", "abort")
 EXIT_COMPLETED = 0
@@ -122,6 +123,7 @@ class PlanRunner:
         on_tick: Callable[[PlanRunner], None] | None = None,
         log: Callable[[str], None] | None = None,
         set_ids: list[int] | None = None,
+        flatness_feedback: Callable[[PlanRunner, Phase], Any] | None = None,
     ) -> None:
         if policy not in POLICIES:
             raise ValueError(f"policy must be one of {', '.join(POLICIES)}, got {policy!r}")
@@ -169,6 +171,10 @@ class PlanRunner:
         self._events: list[str] = []
         self.stats = {i: SetStats() for i in self.set_ids}
         self.recomputes = 0
+        # flatness-feedback phases: factory (runner, phase) -> object with targets() / close()
+        self.feedback_factory = flatness_feedback
+        self._feedback: Any = None
+        self._feedback_index = -1
         client.add_change_listener(self._on_change)
 
     # ------------------------------------------------------------------ helpers
@@ -308,8 +314,36 @@ class PlanRunner:
                 phase=ph_name,
             )
 
+    def _feedback_targets(self, index: int) -> np.ndarray:
+        """Targets of a flatness-feedback phase: the live loop's setpoints (held until its
+        model is ready, or when it failed)."""
+        if self._feedback_index != index:
+            self.close_feedback()
+            self._feedback_index = index
+            factory = self.feedback_factory
+            if factory is None:
+                from supervisor.flatness_live import for_phase as factory
+            try:
+                self._feedback = factory(self, self.plan.phases[index])
+            except Exception as e:  # hold; say why
+                self._note("flatness_failed", f"flatness feedback: {e!r}"[:500], "error")
+        t = None if self._feedback is None else self._feedback.targets()
+        if t is None:
+            return self.setpoints_n.copy()
+        lim = self.plan.flatness_limits(self.plan.phases[index])
+        return np.clip(np.asarray(t, dtype=float), lim.tension_min_n, lim.tension_max_n)
+
+    def close_feedback(self) -> None:
+        if self._feedback is not None:
+            try:
+                self._feedback.close()
+            finally:
+                self._feedback = None
+
     def _targets(self, t_s: float, index: int, dead: tuple[int, ...]) -> np.ndarray:
         ph = self.plan.phases[index]
+        if ph.kind == "flatness-feedback":
+            return self._feedback_targets(index)
         if ph.kind == "flatness":
             tt = self._flatness_targets(index, dead)
             if tt is not None:
@@ -535,6 +569,8 @@ class PlanRunner:
         """Mark the start of phase ``idx`` (the report segments by this event)."""
         ph = self.plan.phases[idx]
         self.phase_index = idx
+        if ph.kind != "flatness-feedback":
+            self.close_feedback()
         self._note(
             "phase",
             f"phase {idx} {ph.name!r} ({ph.kind}) starts at plan time {ph.t0_s:g} s",
@@ -583,6 +619,7 @@ class PlanRunner:
         late: int,
         held_s: float = 0.0,
     ) -> RunResult:
+        self.close_feedback()
         down = sorted(self._down_sets()) if completed else sorted(self.down)
         if completed and down:
             code = EXIT_DEGRADED
