@@ -102,8 +102,33 @@ def agent_alive_key(fleet: str, set_id: int) -> str:
     return f"{fleet_prefix(fleet)}/alive/agent/{_sid(set_id)}"
 
 
-def supervisor_alive_key(fleet: str) -> str:
-    return f"{fleet_prefix(fleet)}/alive/supervisor"
+# a supervisor instance id (random hex, one per supervisor session); "" = an unnamed
+# supervisor (the plain token key, kept for tools and tests that predate instance ids)
+SUPERVISOR_ID_RE = re.compile(r"^[0-9a-f]{0,32}$")
+
+
+def supervisor_alive_key(fleet: str, supervisor_id: str = "") -> str:
+    """The liveliness token of one supervisor session: ``.../alive/supervisor/<id>`` (the
+    instance id every setpoint and command of that session carries), or the plain key."""
+    base = f"{fleet_prefix(fleet)}/alive/supervisor"
+    if not supervisor_id:
+        return base
+    if not isinstance(supervisor_id, str) or not SUPERVISOR_ID_RE.match(supervisor_id):
+        raise ValueError(f"invalid supervisor id {supervisor_id!r}: up to 32 lowercase hex")
+    return f"{base}/{supervisor_id}"
+
+
+def supervisor_alive_any(fleet: str) -> str:
+    """Every supervisor token of the fleet (the plain key and those with instance ids)."""
+    return f"{fleet_prefix(fleet)}/alive/supervisor/**"
+
+
+def supervisor_id_of(key: str) -> str | None:
+    """The instance id of a supervisor token key ("" for the plain key), None otherwise."""
+    m = _ALIVE_RE.match(key)
+    if m is None or m.group(3) is not None:
+        return None
+    return m.group(4) or ""
 
 
 # --------------------------------------------------------------------------- wildcard keys
@@ -167,7 +192,9 @@ _SET_KEY_RE = re.compile(
 _FLEET_KEY_RE = re.compile(
     r"^sma/([A-Za-z0-9_-]+)/(" + "|".join(map(re.escape, FLEET_TOPICS)) + r")$"
 )
-_ALIVE_RE = re.compile(r"^sma/([A-Za-z0-9_-]+)/alive/(agent/(\d+)|supervisor)$")
+_ALIVE_RE = re.compile(
+    r"^sma/([A-Za-z0-9_-]+)/alive/(agent/(\d+)|supervisor(?:/([0-9a-f]{1,32}))?)$"
+)
 
 
 @dataclass(frozen=True, slots=True)

@@ -29,6 +29,7 @@ from contract.keys import (
     FLEET_TOPICS,
     MAX_SET_ID,
     SET_TOPICS,
+    SUPERVISOR_ID_RE,
     KeyInfo,
     agent_alive_key,
     all_agent_alive_keys,
@@ -54,8 +55,10 @@ from contract.keys import (
     parse_key,
     setpoint_key,
     state_key,
+    supervisor_alive_any,
     supervisor_alive_key,
     supervisor_event_key,
+    supervisor_id_of,
 )
 from contract.messages import (
     COMMANDS,
@@ -96,6 +99,7 @@ __all__ = [
     "MODES",
     "SCHEMA_MAJOR",
     "SET_TOPICS",
+    "SUPERVISOR_ID_RE",
     "Command",
     "DaqAi",
     "DaqAo",
@@ -138,7 +142,9 @@ __all__ = [
     "parse_key",
     "setpoint_key",
     "state_key",
+    "supervisor_alive_any",
     "supervisor_alive_key",
     "supervisor_event_key",
+    "supervisor_id_of",
     "validate",
 ]
