@@ -328,7 +328,56 @@ def convert_low_rate(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
         counts["events"] += send_events(rec, f"events/set_{sid:02d}", tab.messages)
     for tab in loaded.by_type("supervisor_event"):
         counts["events"] += send_events(rec, "events/supervisor", tab.messages)
+    counts["flatness"] = send_flatness_feedback(
+        rec,
+        [m for tab in loaded.by_type("supervisor_event") for m in tab.messages],
+        [m for tab in loaded.by_type("membrane_state") for m in tab.messages],
+    )
     return counts
+
+
+def send_flatness_feedback(
+    rec: rr.RecordingStream,
+    sup_events: Sequence[wire.SupervisorEvent],
+    membrane: Sequence[wire.MembraneState],
+) -> int:
+    """The flatness loop next to the truth: ``flatness/truth_cv`` (the simulator's interior CV),
+    ``flatness/predicted_cv`` (the loop's estimate, per sensor frame), ``flatness/oracle_cv``
+    (the planner told the true disturbance, from ``flatness_oracle`` events) and the estimated
+    authority of every set (``flatness/authority/set_NN``). Only when the loop ran."""
+    est = [e for e in sup_events if e.kind == "flatness_estimate" and "predicted_cv" in e.detail]
+    orc = [e for e in sup_events if e.kind == "flatness_oracle"]
+    if not est and not orc:
+        return 0
+    n = 0
+    if membrane:
+        t = np.array([m.t_ns for m in membrane], np.int64)
+        cv = [m.interior_tension_cv for m in membrane]
+        rr.send_columns("flatness/truth_cv", indexes=[_time(t)],
+                        columns=rr.Scalars.columns(scalars=cv), recording=rec)  # fmt: skip
+        n += len(t)
+    if est:
+        t = np.array([e.detail.get("sample_t_ns", e.t_ns) for e in est], np.int64)
+        rr.send_columns("flatness/predicted_cv", indexes=[_time(t)],
+                        columns=rr.Scalars.columns(scalars=[float(e.detail["predicted_cv"])
+                                                            for e in est]),
+                        recording=rec)  # fmt: skip
+        auth = [e.detail.get("authority") for e in est]
+        if all(isinstance(a, list) and len(a) == len(auth[0]) for a in auth):
+            arr = np.array(auth, dtype=float)
+            for i in range(arr.shape[1]):
+                rr.send_columns(f"flatness/authority/set_{i:02d}", indexes=[_time(t)],
+                                columns=rr.Scalars.columns(scalars=arr[:, i]),
+                                recording=rec)  # fmt: skip
+        n += len(t)
+    for e in orc:
+        t_ns, ocv = e.detail.get("t_ns"), e.detail.get("oracle_cv")
+        if isinstance(t_ns, list) and isinstance(ocv, list) and len(t_ns) == len(ocv) > 0:
+            rr.send_columns("flatness/oracle_cv", indexes=[_time(np.array(t_ns, np.int64))],
+                            columns=rr.Scalars.columns(scalars=[float(x) for x in ocv]),
+                            recording=rec)  # fmt: skip
+            n += len(t_ns)
+    return n
 
 
 def blueprint(set_ids: Sequence[int], membrane: bool = True) -> rrb.Blueprint:

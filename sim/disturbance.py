@@ -21,8 +21,9 @@ Events (``kind``, times in s of simulated time, positions in m from the film cen
 - ``authority``: ``set`` (id), ``fraction`` in (0, 1], from ``t_on_s`` (default 0) to
   ``t_off_s``.
 
-A schedule file is TOML with ``[[event]]`` tables holding these keys (see
-:func:`load_schedule`), or a CLI spec string (:func:`parse_schedule_spec`).
+A schedule file is TOML with ``[[event]]`` tables holding these keys, optional ``name`` and
+``t0_epoch_s`` (schedule time 0 as epoch seconds; default: when the simulator starts), see
+:func:`load_schedule`; or a CLI spec string (:func:`parse_schedule_spec`).
 """
 
 from __future__ import annotations
@@ -212,6 +213,13 @@ class DisturbanceSchedule:
     events: tuple[Event, ...] = ()
     n_sets: int = 20
     name: str = "schedule"
+    # schedule time 0 as epoch seconds (None: the simulator's start); lets a scenario script
+    # start events at a wall-clock moment by rewriting the file (the fleet reloads it)
+    t0_epoch_s: float | None = None
+
+    def time_of(self, t_ns: int, t_sim_s: float) -> float:
+        """Schedule time (s) of a sample taken at epoch ``t_ns`` / simulator time ``t_sim_s``."""
+        return t_ns * 1e-9 - self.t0_epoch_s if self.t0_epoch_s is not None else t_sim_s
 
     def thermal_at(self, t_s: float) -> ThermalField:
         spots: list[tuple[float, float, float, float]] = []
@@ -262,13 +270,17 @@ def load_schedule(path: str | Path, n_sets: int = 20) -> DisturbanceSchedule:
         data = tomllib.loads(p.read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise ValueError(f"disturbance schedule {p}: {e}") from None
-    extra = set(data) - {"event", "name"}
+    extra = set(data) - {"event", "name", "t0_epoch_s"}
     if extra:
         raise ValueError(f"disturbance schedule {p}: unknown key(s) {sorted(extra)}")
     name = data.get("name", p.stem)
     if not isinstance(name, str):
         raise ValueError(f"disturbance schedule {p}: name must be a string")
-    return schedule_from_tables(data.get("event", []), n_sets, name, where=f"{p}: event")
+    sch = schedule_from_tables(data.get("event", []), n_sets, name, where=f"{p}: event")
+    if "t0_epoch_s" in data:
+        t0 = _num(f"{p}: t0_epoch_s", data["t0_epoch_s"], nonneg=True)
+        sch = DisturbanceSchedule(sch.events, sch.n_sets, sch.name, t0)
+    return sch
 
 
 def parse_schedule_spec(spec: str, n_sets: int = 20) -> DisturbanceSchedule:

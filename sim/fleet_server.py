@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing as mp
+import os
 import threading
 import time
 from dataclasses import dataclass
@@ -104,10 +105,12 @@ def _membrane_worker(
         kw["mesh_div"] = mesh_div
     mem = Membrane(MembraneConfig(**kw))
     sched = sens = None
+    sched_mtime = None
     if schedule is not None:
         from sim.disturbance import parse_schedule_spec
 
         sched = parse_schedule_spec(schedule, n_sets)
+        sched_mtime = _mtime(schedule)
     if sensor is not None:
         from sim.membrane_sensor import MembraneSensor, SensorConfig
 
@@ -131,7 +134,15 @@ def _membrane_worker(
             out: dict = {}
             dist: Any = disturbance
             if sched is not None:
-                dist, auth = sched.at(t_s)
+                m = _mtime(schedule)
+                if m != sched_mtime:  # a scenario script rewrote the file: reload it
+                    sched_mtime = m
+                    try:
+                        sched = parse_schedule_spec(schedule, n_sets)
+                    except ValueError as e:
+                        conn.send({"error": f"schedule reload: {e}"[:500]})
+                        continue
+                dist, auth = sched.at(sched.time_of(t_ns, t_s))
                 t = np.maximum(auth * t, 0.0)
                 if dist != last_field:
                     out["_u_th"] = [float(x) for x in mem.thermal_clamp_displacement(dist)]
@@ -145,6 +156,16 @@ def _membrane_worker(
             conn.send(out)
         except Exception as e:
             conn.send({"error": repr(e)[:500]})
+
+
+def _mtime(spec: str) -> float | None:
+    """Modification time of a schedule file (None for a CLI spec or a missing file)."""
+    if not spec.endswith(".toml"):
+        return None
+    try:
+        return os.stat(spec).st_mtime_ns
+    except OSError:
+        return None
 
 
 def _sense_frame(sens: Any, res: Any, t_ns: int) -> bytes | None:

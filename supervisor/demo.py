@@ -140,8 +140,12 @@ def _start_sim(
     out: Path,
     children: list[subprocess.Popen],
     say: Callable[[str], None],
+    schedule: Path | None = None,
 ) -> None:
     """Start ``sma-sim fleet`` (a peer with its own listen endpoint, see the report on modes).
+
+    With a ``schedule`` (the demo's flatness-feedback phase) the film follows that file
+    instead: the same hot spot, set moving when that phase starts (supervisor.flatness_demo).
 
     The film gets the flatness phase's disturbance (the hot spot) for the whole run, so the
     uniform phases show what it does and the flatness phase what the plan undoes.
@@ -151,6 +155,8 @@ def _start_sim(
     flat_ph = next((ph for ph in plan.phases if ph.kind == "flatness"), None)
     film = flat_ph.disturbance if flat_ph is not None and flat_ph.disturbance else None
     dist_args = ["--disturbance", film] if film and film != "none" else []
+    if schedule is not None:
+        dist_args, film = ["--disturbance-schedule", str(schedule)], f"{film} (schedule)"
     sim = _spawn_until(
         [
             _exe("sma-sim"),
@@ -324,6 +330,39 @@ def _await_flatness(
         plan.resolve_flatness(solve)  # from the cache just filled
 
 
+def _moving_series(plan, ph, truth, mover, client, out: Path, say) -> None:
+    """The moving phase's interior CV against the oracle's every 10 s: printed, saved as
+    JSON and published as a ``flatness_oracle`` supervisor event (recorded, drawn by the
+    rerun view)."""
+    import json
+
+    from supervisor import flatness_demo
+
+    lim = plan.flatness_limits(ph)
+    say("flatness-moving: computing the oracle every 10 s (planner told the true hot spot) ...")
+    rows = flatness_demo.oracle_series(
+        truth, mover["t0_epoch_s"], lim.tension_min_n, lim.tension_max_n,
+        ph.params.get("mean_tension_n"),
+    )  # fmt: skip
+    (out / "flatness_moving.json").write_text(json.dumps(rows, indent=1))
+    for r in rows:
+        say(
+            f"  t {r['t_s']:6.1f} s: interior CV {100 * r['cv']:.2f} %, oracle "
+            f"{100 * r['oracle_cv']:.2f} %, ratio {r['ratio']:.2f}"
+        )
+    if rows:
+        client.event(
+            "flatness_oracle",
+            f"flatness-moving: interior CV vs oracle, {len(rows)} samples, worst ratio "
+            f"{max(r['ratio'] for r in rows):.2f}",
+            detail={
+                "t_ns": [r["t_ns"] for r in rows],
+                "cv": [round(r["cv"], 6) for r in rows],
+                "oracle_cv": [round(r["oracle_cv"], 6) for r in rows],
+            },
+        )
+
+
 def _convert_and_report(mcap: Path, rrd: Path, out: Path, say: Callable[[str], None]) -> None:
     """Convert the recording to rerun (``sma-logs view --save``) and print ``sma-logs report``."""
     view_log = out / "logs" / "view.log"
@@ -447,6 +486,15 @@ def demo(
             f"flatness setpoints: {len(prefetch)} computations started in the background "
             "(cached in .cache/flatness/)"
         )
+    # 0b. the untold, moving disturbance of a flatness-feedback phase: the film's schedule
+    # file, and the loop's model built in the background (unit and basis fields, disk cache)
+    fb_phase = next((ph for ph in plan.phases if ph.kind == "flatness-feedback"), None)
+    sched_path = None
+    if fb_phase is not None:
+        from supervisor import flatness_demo, flatness_live
+
+        sched_path = flatness_demo.write_static(out / "disturbance.toml")
+        threading.Thread(target=flatness_live.default_model, daemon=True).start()
     # 1. models
     _prepare_models(fleet, seed, model_kind, model_input, say)
 
@@ -467,7 +515,7 @@ def demo(
 
         stack.callback(stop_children)
         # 3. simulated fleet
-        _start_sim(fleet, plan, ep, seed, out, children, say)
+        _start_sim(fleet, plan, ep, seed, out, children, say, sched_path)
         # 4. recorder
         if record:
             _start_recorder(fleet, ep, mcap, plan_file, out, children, say)
@@ -486,6 +534,11 @@ def demo(
         runner_ref = _start_killer(
             plan, kill_set, kill_after_s * scale, stop, launcher, client, say
         )
+        truth = mover = None
+        if fb_phase is not None:
+            truth = flatness_demo.TruthLog(client.session, fleet.fleet)
+            stack.callback(truth.close)
+            mover = flatness_demo.start_mover(plan, runner_ref, sched_path, stop, say, truth)
         # 7. the plan
         _await_flatness(plan, prefetch, solve, stop, say)
         say(f"plan {plan.name!r}: {len(plan.phases)} phases, {plan.duration_s:.0f} s")
@@ -504,6 +557,8 @@ def demo(
             on_runner=lambda r: runner_ref.__setitem__("r", r),
         )
         say(f"plan ended: {result.reason}")
+        if mover and "t0_epoch_s" in mover:
+            _moving_series(plan, fb_phase, truth, mover, client, out, say)
         lr = launcher.procs[kill_set] if kill_set >= 0 else None
         if lr is not None:
             say(f"agent {kill_set}: {lr.restarts} restart(s), exits {lr.exits}")

@@ -24,15 +24,17 @@ from contract.wire import MembraneSense
 from supervisor.flatness_feedback import FeedbackConfig, FeedbackModel, FlatnessFeedback
 
 _MODEL: dict[str, FeedbackModel] = {}
+_MODEL_LOCK = threading.Lock()
 
 
 def default_model() -> FeedbackModel:
     """The loop's model on the default film (built once per process, cached on disk)."""
-    if "default" not in _MODEL:
-        from supervisor.flatness import default_membrane
+    with _MODEL_LOCK:
+        if "default" not in _MODEL:
+            from supervisor.flatness import default_membrane
 
-        _MODEL["default"] = FeedbackModel(default_membrane())
-    return _MODEL["default"]
+            _MODEL["default"] = FeedbackModel(default_membrane())
+        return _MODEL["default"]
 
 
 class LiveFlatness:
