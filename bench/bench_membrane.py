@@ -168,3 +168,86 @@ def run() -> list[Result]:
             )
         )
     return out
+
+
+def feedback_cases(seeds: int = 20, mesh_div: int = 50, moving_s: float = 600.0) -> dict:
+    """The flatness loop's figures for the notes (not a timed bench): every named disturbance
+    class and ``seeds`` random cases the loop is not told, 60 s from uniform, CV against the
+    oracle; the hot spot moving one width per 10 min, sampled every 10 s; authority found.
+    ``python -m bench.bench_membrane feedback``."""
+    from sim.disturbance import random_schedule, schedule_from_tables
+    from sim.disturbance_film import FilmSim, FilmTruth
+    from sim.membrane import Membrane, MembraneConfig
+    from sim.membrane_sensor import SensorConfig
+    from supervisor.flatness_feedback import (
+        FeedbackConfig,
+        FeedbackModel,
+        FlatnessFeedback,
+        oracle_setpoints,
+        run_in_process,
+    )
+
+    mem = Membrane(MembraneConfig(mesh_div=mesh_div))
+    truth, model = FilmTruth(mem), FeedbackModel(mem)
+    lo, hi, mean = 1.0, 6.0, 5.0
+
+    def loop() -> FlatnessFeedback:
+        cfg = FeedbackConfig(lo, hi, mean_tension_n=mean, slew_n_per_s=5.0)
+        return FlatnessFeedback(model, cfg, np.full(mem.n_sets, mean))
+
+    def oracle_cv(sch, t_s: float) -> float:
+        f, a = sch.at(t_s)
+        t = oracle_setpoints(mem, f, a, lo, hi, mean, truth.unit_pa, truth.thermal_pa(f))
+        return truth.evaluate(t, a, f)["interior_tension_cv"]
+
+    named = {
+        "hot-spot": [{"kind": "hot-spot", "delta_t_k": 25.0, "center_m": [0.08, 0.05]}],
+        "eclipse": [{"kind": "eclipse", "delta_t_k": 20.0, "rise_s": 10.0, "hold_s": 1e6}],
+        "authority-7-0.5": [{"kind": "authority", "set": 7, "fraction": 0.5}],
+    }
+    cases = [(k, schedule_from_tables(v, name=k)) for k, v in named.items()]
+    cases += [(random_schedule(s).name, random_schedule(s)) for s in range(seeds)]
+    out: dict = {"cases": []}
+    for name, sch in cases:
+        sim = FilmSim(mem, sch, SensorConfig(seed=1), truth=truth, seed=1)
+        lp = loop()
+        run = run_in_process(sim, lp, 60.0)
+        _, a = sch.at(sim.t_s)
+        row = {
+            "case": name,
+            "uniform_cv": sim.evaluate(np.full(mem.n_sets, mean))["interior_tension_cv"],
+            "oracle_cv": oracle_cv(sch, sim.t_s),
+            "loop_cv": run.cv[-1],
+            "max_interior_wrinkled": max(run.wrinkled),
+        }
+        row["ratio"] = row["loop_cv"] / row["oracle_cv"]
+        if a.min() < 1.0:
+            i = int(np.argmin(a))
+            row["authority"] = {
+                "set": i,
+                "true": float(a[i]),
+                "estimated": float(lp.est.authority[i]),
+            }
+        out["cases"].append(row)
+    sch = schedule_from_tables(
+        [{"kind": "moving-hot-spot", "delta_t_k": 25.0, "center_m": [-0.2, 0.05],
+          "velocity_m_per_s": [0.5 / 600, 0.0]}], name="moving",
+    )  # fmt: skip
+    sim = FilmSim(mem, sch, SensorConfig(seed=1), truth=truth, seed=1)
+    lp = loop()
+    run_in_process(sim, lp, 60.0)
+    series = []
+    while sim.t_s < moving_s - 1e-9:
+        run = run_in_process(sim, lp, 10.0)
+        ocv = oracle_cv(sch, sim.t_s)
+        series.append([round(sim.t_s, 1), run.cv[-1], ocv, run.cv[-1] / ocv])
+    out["moving"] = series
+    return out
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    if sys.argv[1:2] == ["feedback"]:
+        print(json.dumps(feedback_cases(), indent=1))

@@ -141,6 +141,13 @@ def _targets(fleet: FleetConfig, set_id: int | None, all_: bool, default_all: bo
 @click.option("--arm/--no-arm", default=True, help="Arm every set at the start.")
 @click.option("--disarm-at-end/--keep-armed", default=True, show_default=True)
 @click.option("--live/--no-live", default=None, help="Live table (default: on a terminal).")
+@click.option(
+    "--flatness-feedback",
+    "feedback",
+    is_flag=True,
+    help="Run every flatness phase as flatness-feedback: the planner is not told the "
+    "disturbance; the supervisor estimates it from the membrane sensor and re-plans.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the outcome as JSON.")
 def run(
     plan_file: str,
@@ -152,6 +159,7 @@ def run(
     arm: bool,
     disarm_at_end: bool,
     live: bool | None,
+    feedback: bool,
     as_json: bool,
 ) -> None:
     """Stream PLAN_FILE's setpoints to the fleet with a progress bar and a live table.
@@ -168,6 +176,10 @@ def run(
         fail(str(e))
     if fleet.set_ids != list(range(plan.n_sets)):
         fail(f"the plan addresses sets 0..{plan.n_sets - 1}; the fleet has {fleet.set_ids}")
+    if feedback:
+        from supervisor.flatness_live import feedback_plan
+
+        plan = feedback_plan(plan)
     live = sys.stderr.isatty() if live is None else live
     with contextlib.ExitStack() as stack, stop_on_signals() as stop:
         if with_router:

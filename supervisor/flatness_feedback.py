@@ -56,8 +56,8 @@ EventSink = Callable[[str, str, str, dict], None]  # (kind, message, level, deta
 
 
 def single_thread_blas():
-    """Limit BLAS to one thread: SLSQP on 20 variables spent 12 ms per call spinning
-    OpenBLAS threads on a loaded 2-core host, instead of well under 1 ms."""
+    """Limit BLAS to one thread: on a loaded 2-core host multithreaded OpenBLAS made each
+    small SLSQP call many times slower (figures: bench/NOTES.md, flatness feedback)."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # optional: without it the loop is only slower on a loaded host

@@ -177,3 +177,16 @@ def for_phase(runner: Any, phase: Any) -> LiveFlatness:
         **kw,
     )
     return LiveFlatness(runner.client, cfg, runner.setpoints_n.copy(), runner.set_ids)
+
+
+def feedback_plan(plan: Any) -> Any:
+    """``plan`` with every ``flatness`` phase run as ``flatness-feedback`` (``run
+    --flatness-feedback``): its disturbance and precomputed tensions dropped, its range and
+    mean kept. Dead-set phases stay as they are (a lost set is not a film disturbance)."""
+    for ph in plan.phases:
+        if ph.kind != "flatness" or ph.dead_sets():
+            continue
+        ph.kind = "flatness-feedback"
+        keep = ("mean_tension_n", "min_tension_n", "max_tension_n")
+        ph.params = {k: v for k, v in ph.params.items() if k in keep}
+    return plan

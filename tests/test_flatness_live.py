@@ -122,7 +122,9 @@ def test_feedback_phase_streams_the_loops_setpoints(zenoh_router, tmp_path: Path
     kinds = [e.kind for e in events]
     assert "flatness_estimate" in kinds and "flatness_decision" in kinds
     decisions = [e.detail for e in events if e.kind == "flatness_decision"]
-    assert any(d["action"] == "replan" for d in decisions), [(d["action"], d["reason"], d["predicted_cv"]) for d in decisions]
+    assert any(d["action"] == "replan" for d in decisions), [
+        (d["action"], d["reason"], d["predicted_cv"]) for d in decisions
+    ]
     # the loop moved the setpoints off uniform, within its range, the step bound per frame
     sps = np.array([d["setpoints_n"] for d in decisions])
     assert sps.min() >= 2.0 - 1e-9 and sps.max() <= 6.0 + 1e-9
@@ -134,3 +136,24 @@ def _write(tmp_path: Path, text: str) -> Path:
     p = tmp_path / "plan.toml"
     p.write_text(text)
     return p
+
+
+def test_run_flatness_feedback_option_converts_told_phases(tmp_path: Path) -> None:
+    from supervisor.flatness_live import feedback_plan
+
+    p = tmp_path / "p.toml"
+    p.write_text(
+        PLAN.replace(
+            'kind = "flatness-feedback"', 'kind = "flatness"\ndisturbance = "hot-spot"'
+        ).replace("max_step_n = 0.4\n", "")
+        + '[[phase]]\nname = "dead"\nkind = "flatness"\nduration_s = 1.0\n'
+        'disturbance = "dead-set:3"\n'
+    )
+    plan = load_plan(p)
+    assert [ph.kind for ph in plan.phases][1] == "flatness"
+    plan = feedback_plan(plan)
+    ph = plan.phases[1]
+    assert ph.kind == "flatness-feedback" and "disturbance" not in ph.params
+    assert ph.params["mean_tension_n"] == 4.0 and plan.flatness_limits(ph).tension_max_n == 6.0
+    assert plan.phases[3].kind == "flatness"  # a lost set stays a told contingency
+    assert plan.unresolved_flatness() == [plan.phases[3]]
