@@ -165,10 +165,23 @@ def report(
             f"wrinkled fraction: mean {wr['mean']:.3f}, max {wr['max']:.3f}, final "
             f"{wr['final']:.3f} ({wr['samples']} membrane states)"
         )
+    _print_flatness_feedback(con, fl.get("flatness_feedback"))
     if fl["invalid_messages"]:
         con.print(f"[yellow]{fl['invalid_messages']} invalid messages were skipped[/]")
     for p in rep.get("png", []):
         con.print(f"wrote {p}")
+
+
+def _print_flatness_feedback(con, ff: dict | None) -> None:
+    """The flatness loop's CV series against the oracle (logs.report.flatness_feedback_series)."""
+    if not ff:
+        return
+    acts = ", ".join(f"{k} {v}" for k, v in sorted(ff["decisions"].items()))
+    con.print(f"flatness feedback: decisions {acts or '-'}")
+    for t, cv, ocv, r in ff["series"]:
+        con.print(
+            f"  t {t:7.1f} s: interior CV {100 * cv:.2f} %, oracle {100 * ocv:.2f} %, ratio {r:.2f}"
+        )
 
 
 @click.command()

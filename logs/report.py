@@ -330,8 +330,35 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
             "rejected_events": sum(s["rejected_events"] for s in sets.values()),
             "invalid_messages": loaded.invalid,
             "wrinkles": wr,
+            "flatness_feedback": flatness_feedback_series(loaded, tmin),
         },
         "config": vars(cfg),
+    }
+
+
+def flatness_feedback_series(loaded: Loaded, tmin: int) -> dict | None:
+    """The flatness loop's interior CV against the oracle's (``flatness_oracle`` supervisor
+    events: the demo's samples of the truth and of the planner told the true disturbance), and
+    how often the loop re-planned (``flatness_decision`` events). None if the loop never ran."""
+    ev = [m for tab in loaded.by_type("supervisor_event") for m in tab.messages]
+    dec = [e for e in ev if e.kind == "flatness_decision"]
+    orc = [e for e in ev if e.kind == "flatness_oracle"]
+    if not dec and not orc:
+        return None
+    rows = []
+    for e in orc:
+        d = e.detail
+        for t, cv, ocv in zip(d.get("t_ns", []), d.get("cv", []), d.get("oracle_cv", []),
+                              strict=False):  # fmt: skip
+            rows.append([(int(t) - tmin) / 1e9, float(cv), float(ocv), float(cv) / float(ocv)])
+    actions: dict[str, int] = {}
+    for e in dec:
+        a = str(e.detail.get("action", "?"))
+        actions[a] = actions.get(a, 0) + 1
+    return {
+        "series": rows,
+        "worst_ratio": max((r[3] for r in rows), default=None),
+        "decisions": actions,
     }
 
 
