@@ -491,10 +491,12 @@ def demo(
     fb_phase = next((ph for ph in plan.phases if ph.kind == "flatness-feedback"), None)
     sched_path = None
     if fb_phase is not None:
-        from supervisor import flatness_demo, flatness_live
+        from supervisor import flatness_demo
 
         sched_path = flatness_demo.write_static(out / "disturbance.toml")
-        threading.Thread(target=flatness_live.default_model, daemon=True).start()
+        # a niced process fills the disk cache: building the basis fields in this process would
+        # hold the GIL the setpoint stream needs; the runner's loop then only loads them
+        flatness_demo.prebuild_model(out / "logs" / "flatness_model.log")
     # 1. models
     _prepare_models(fleet, seed, model_kind, model_input, say)
 

@@ -39,6 +39,20 @@ def _spot_event(moving: bool) -> str:
     return "\n".join(lines) + "\n"
 
 
+def prebuild_model(log: Path) -> Any:
+    """Start a niced process that builds the flatness loop's model into the disk cache."""
+    import subprocess
+    import sys
+
+    log.parent.mkdir(parents=True, exist_ok=True)
+    code = (
+        "import os; os.nice(5); from supervisor.flatness_live import default_model; "
+        "m = default_model(); print('flatness feedback model:', m.n_basis, 'basis fields')"
+    )
+    with log.open("w") as f:
+        return subprocess.Popen([sys.executable, "-c", code], stdout=f, stderr=subprocess.STDOUT)
+
+
 def write_static(path: Path) -> Path:
     """The schedule before the moving phase: the told phase's hot spot, still."""
     path.write_text('name = "demo-static"\n' + _spot_event(False))
