@@ -147,8 +147,9 @@ def test_authority_loss_is_found(mem, truth, model) -> None:
     assert others.min() > a[7] + 0.2  # the weak set stands out
 
 
-def test_no_chasing_noise_and_drops_outage_holds(mem, truth, model) -> None:
-    sch = schedule_from_tables(CLASSES["hot-spot"], name="hot-spot")
+@pytest.mark.parametrize(("kind", "bound_n"), [("hot-spot", 0.3), ("authority", 0.5)])
+def test_no_chasing_noise_and_drops_outage_holds(mem, truth, model, kind, bound_n) -> None:
+    sch = schedule_from_tables(CLASSES[kind], name=kind)
     sensor = SensorConfig(seed=3, strain_noise=4.0, drop_probability=0.25)
     sim = FilmSim(mem, sch, sensor, truth=truth, seed=3)
     loop = _loop(model)
@@ -156,7 +157,7 @@ def test_no_chasing_noise_and_drops_outage_holds(mem, truth, model) -> None:
     settled = loop.setpoints_n.copy()
     run = run_in_process(sim, loop, 60.0)  # truth constant, noise and dropped frames
     drift = np.abs(np.array(run.setpoints_n) - settled).max()
-    assert drift < 0.3, drift  # the stated bound (N): setpoints do not chase the noise
+    assert drift < bound_n, drift  # the stated bound (N): setpoints do not chase the noise
     held = loop.setpoints_n.copy()
     sim.outage = (sim.t_s, sim.t_s + 30.0)
     run = run_in_process(sim, loop, 30.0)
