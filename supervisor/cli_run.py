@@ -69,6 +69,7 @@ def _client(fleet: FleetConfig, *, token: bool, ids: list[int] | None = None):
             hold_token=token,
             lost_after_s=fleet.supervisor.lost_after_s,
             announce_changes=token,
+            hosts={h: [x.id for x in m] for h, m in fleet.hosts().items()},
         )
     except Exception as e:
         fail(f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {e}", code=1)
@@ -191,7 +192,10 @@ def run(
 
             rd = Path("out/run") / f"{fleet.fleet}-{time.strftime('%Y%m%d-%H%M%S')}"
             launcher = Launcher(
-                fleet, rd, on_event=lambda k, m, lv, d: client.event(k, m, level=lv, detail=d)
+                fleet,
+                rd,
+                on_event=lambda k, m, lv, d: client.event(k, m, level=lv, detail=d),
+                hosts=True,
             )
             stack.callback(launcher.stop)
             launcher.start()

@@ -51,6 +51,23 @@ VALID: dict[str, wire.Message] = {
         converged=True,
         passes=3,
     ),
+    "daq_ao_batch": wire.DaqAoBatch(
+        fleet=FLEET, device="Dev1", seq=1, t_ns=1, set_ids=[3, 4], voltage_v=[1.0, 2.0]
+    ),
+    "daq_ai_batch": wire.DaqAiBatch(
+        fleet=FLEET,
+        device="Dev1",
+        seq=1,
+        t_ns=1,
+        set_ids=[3],
+        gauge_v=[1.0],
+        true_tension_n=[2.0],
+        true_temperature_c=[25.0],
+        faults=[[]],
+    ),
+    "setpoint_batch": wire.SetpointBatch(
+        fleet=FLEET, host="Dev1", seq=1, t_ns=1, set_ids=[3], seqs=[7], tension_n=[5.0]
+    ),
     "membrane_sense": wire.MembraneSense(
         fleet=FLEET,
         seq=1,
@@ -72,6 +89,9 @@ KEY_OF = {
     "daq_ai": wire.daq_ai_key(FLEET, 3),
     "supervisor_event": wire.supervisor_event_key(FLEET),
     "membrane_state": wire.membrane_state_key(FLEET),
+    "daq_ao_batch": wire.device_ao_key(FLEET, "Dev1"),
+    "daq_ai_batch": wire.device_ai_key(FLEET, "Dev1"),
+    "setpoint_batch": wire.host_setpoints_key(FLEET, "Dev1"),
 }
 
 # any JSON value, biased to the nasty ones
@@ -247,6 +267,15 @@ def test_decode_for_key_wrong_keys_sets_and_fleets(key, msg_type, set_id):
 
 # --------------------------------------------------------------------------- JSON Schema agreement
 
+# __post_init__ checks that relate two fields (equal lengths, a grid of grid_n x grid_n): the
+# decoder enforces them, a JSON Schema has no way to say them
+CROSS_FIELD_REASONS = (
+    "items, set_ids has",
+    "set_ids repeat",
+    "not grid_n x grid_n",
+    "lengths disagree",
+)
+
 _VALIDATORS = {
     t: jsonschema.Draft202012Validator(wire.json_schema(t)) for t in sorted(wire.MESSAGE_TYPES)
 }
@@ -279,6 +308,8 @@ def test_msgspec_and_the_json_schema_agree(msg_type, muts):
     except wire.WireError as e:
         reason = e.reason
     valid = _VALIDATORS[msg_type].is_valid(json.loads(raw))
+    if valid and any(c in reason for c in CROSS_FIELD_REASONS):
+        return  # an invariant across fields (__post_init__), which JSON Schema cannot state
     if valid and reason:
         # JSON Schema's "integer" admits 1.0 (JSON has one number type); the contract, like
         # Python's json types, does not. That is the one permitted difference.

@@ -49,6 +49,7 @@ floats and pre-built fault tuples; it allocates only the returned :class:`Contro
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
@@ -280,22 +281,76 @@ def _num(x: Any) -> float:
         return math.nan
 
 
-def _observer_params(config: ControllerConfig, set_model: Any) -> ObserverParams:
+#: said (as an agent event) when a set runs without an identified thermal model
+THERMAL_FALLBACK_NOTE = (
+    "no identified thermal model for this set ({why}): the over-temperature observer runs "
+    "the fixed still-air model (h 80 W/m2K, 20 C ambient, no radiation), which is NOT "
+    "conservative in vacuum or at high ambient; identify the set (sma.model/2) to protect it"
+)
+
+
+def _observer_params(config: ControllerConfig, set_model: Any) -> tuple[ObserverParams, str]:
+    """The observer the output stage runs, and a note when it is not the set's own.
+
+    Order: the configuration's ``observer``; the model file's identified thermal model
+    (``SetModel.thermal_model``, sma.model/2) with the stated protection margin
+    (``thermal_identify.PROTECTION_MARGIN``); otherwise the still-air default, with a note
+    the agent turns into an event. A temperature-input model's ``ThermalParams`` are not
+    used: they come from a fit with the gain held at its nominal value, so its tau is an
+    effective time constant, not the wire's."""
     if config.observer is not None:
-        return config.observer
-    # A temperature-input model's ThermalParams come from a fit with the gain held at its
-    # nominal value, so the fitted tau is an effective heat capacity (latent heat included),
-    # not a convection coefficient: rescaling the observer's convection by it made the
-    # observer predict 150 C at 3 V (tau 9.4 s fitted) and derate every tick. Only the ambient
-    # is taken; the observer keeps the physical wire (it over-predicts while heating: safe).
-    thermal = getattr(set_model, "thermal", None) if set_model is not None else None
-    amb = getattr(thermal, "ambient_c", None)
-    if isinstance(amb, int | float) and math.isfinite(amb):
+        return config.observer, ""
+    get = getattr(set_model, "observer_params", None)
+    if get is not None:
         try:
-            return ObserverParams.from_thermal({"ambient_c": float(amb)})
+            ident = get()
         except (ValueError, TypeError):
-            pass
-    return ObserverParams()
+            ident = None
+        if ident is not None:
+            from actuator_agent.model.thermal_identify import protection_params
+
+            return protection_params(ident), ""
+        why = getattr(set_model, "migrated_from", None)
+        why = f"model file {why}, migrated" if why else "the model has none"
+    else:
+        why = "no model loaded"
+    return ObserverParams(), THERMAL_FALLBACK_NOTE.format(why=why)
+
+
+def _armed_minimum_for(config: ControllerConfig, set_model: Any, obs: Any, ctl: Any) -> Any:
+    """The set's own armed minimum (``thermal_identify.armed_minimum_v``: the wire cools below
+    Mf with a margin, capped at the configured u_min) when its thermal model is identified,
+    and a note (an agent event) with its cooling time when it cannot follow a reference that
+    falls across the transformation within ``COOLING_NOTE_S``."""
+    ctl.cooling_note = ""
+    ctl.cooling_time_s = math.nan
+    get = getattr(set_model, "observer_params", None)
+    if get is None or config.limits.max_temperature_c is None:
+        return config
+    try:
+        ident = get()
+    except (ValueError, TypeError):
+        return config
+    if ident is None:
+        return config
+    from actuator_agent.model.thermal_identify import armed_minimum_v, cooling_time_s
+
+    u_arm = armed_minimum_v(obs, cap_v=config.limits.u_min_v)
+    cool = cooling_time_s(obs, u_arm)
+    ctl.cooling_time_s = cool
+    if not cool <= COOLING_NOTE_S:
+        ctl.cooling_note = (
+            f"this set cools from Af to Mf in {cool:.1f} s at its armed minimum {u_arm:.2f} V "
+            f"(more than {COOLING_NOTE_S:g} s): references that fall faster cannot be tracked"
+        )
+    if u_arm < config.limits.u_min_v:
+        return dataclasses.replace(config, limits=dataclasses.replace(config.limits, u_min_v=u_arm))
+    return config
+
+
+#: a set that needs longer than this to cool across its transformation gets a note (half
+#: the period of the slowest Table 3.1 sine, 1/50 Hz)
+COOLING_NOTE_S = 25.0
 
 
 class Controller:
@@ -324,10 +379,13 @@ class Controller:
         "_u_min",
         "_width",
         "config",
+        "cooling_note",
+        "cooling_time_s",
         "ff",
         "pid",
         "set_model",
         "stage",
+        "thermal_note",
     )
 
     def __init__(
@@ -344,7 +402,10 @@ class Controller:
         self.config = config
         self.set_model = set_model
         self._dt = float(period_s)
-        self.stage = OutputStage(config.limits, _observer_params(config, set_model))
+        obs, self.thermal_note = _observer_params(config, set_model)
+        config = _armed_minimum_for(config, set_model, obs, self)
+        self.config = config
+        self.stage = OutputStage(config.limits, obs)
         self.pid = Pid(config.pid_gains(), self._dt)
         self._has_fb = kind_feedback(config.kind) is not None
         self._bang = config.kind == "bang-bang"
