@@ -22,7 +22,7 @@ import numpy as np
 from sim.membrane import THERMAL_DEFAULTS
 
 SPOT = THERMAL_DEFAULTS["hot-spot"]
-VELOCITY_M_PER_S = (-0.0022, 0.0)  # about 0.2 m during the 90 s phase
+VELOCITY_M_PER_S = (-0.005, 0.0)  # 0.2 m during the demo's 40 s phase
 
 
 def _spot_event(moving: bool) -> str:
