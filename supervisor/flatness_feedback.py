@@ -359,7 +359,9 @@ class FeedbackConfig:
     accept_gain_rel: float = 0.03  # a new plan must lower the predicted CV by this fraction
     accept_gain_abs: float = 0.001  # ... and by this much (CV as a fraction)
     outage_s: float = 3.0
-    max_frame_age_s: float = 2.0
+    # older frames are rejected; the measured tensions are paired by the frame's sample time,
+    # so a frame that took a few seconds to arrive (a slow simulated sensor) is still valid
+    max_frame_age_s: float = 10.0
     gauge_radius_m: float = 0.01
     plan_maxiter: int = 60
     move_weight: float = 0.02  # plan_film's pull toward the current target (per N^2)

@@ -184,16 +184,18 @@ def test_events_carry_estimate_and_decisions(mem, truth, model) -> None:
 def test_rejects_stale_and_bad_frames(mem, truth, model) -> None:
     sensor = MembraneSensor(mem, SensorConfig(seed=0))
     s = truth.stress(np.full(20, 5.0), np.ones(20), schedule_from_tables([]).thermal_at(0))
-    fr = sensor.frame(10.0, s, np.full(20, 5.0))
+    fr = sensor.frame(20.0, s, np.full(20, 5.0))
     loop = _loop(model)
-    assert loop.on_frame(fr, np.full(20, 5.0), 10.5).action != "reject"
-    assert loop.on_frame(fr, np.full(20, 5.0), 10.6).action == "reject"  # repeated seq
+    assert loop.on_frame(fr, np.full(20, 5.0), 20.5).action != "reject"
+    assert loop.on_frame(fr, np.full(20, 5.0), 20.6).action == "reject"  # repeated seq
     old = sensor.frame(1.0, s, np.full(20, 5.0))
-    assert loop.on_frame(old, np.full(20, 5.0), 10.7).action == "reject"  # too old
-    fr2 = sensor.frame(11.0, s, np.full(20, 5.0))
+    assert loop.on_frame(old, np.full(20, 5.0), 20.7).action == "reject"  # too old
+    fr2 = sensor.frame(21.0, s, np.full(20, 5.0))
     bad = np.full(20, 5.0)
     bad[3] = np.nan
-    assert loop.on_frame(fr2, bad, 11.1).action == "reject"
+    assert loop.on_frame(fr2, bad, 21.1).action == "reject"
+    late = sensor.frame(22.0, s, np.full(20, 5.0))  # 5 s old on arrival: still used
+    assert loop.on_frame(late, np.full(20, 5.0), 27.0).action != "reject"
 
 
 # --------------------------------------------------------------------------- sensor, schedule
