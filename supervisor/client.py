@@ -102,7 +102,10 @@ class SupervisorClient:
             )
             for i in self.set_ids
         }
-        self._ev_pub = self.session.declare_publisher(wire.supervisor_event_key(fleet), **kw)
+        # events are never dropped (reliable, BLOCK) and go ahead of the agents' State
+        self._ev_pub = self.session.declare_publisher(
+            wire.supervisor_event_key(fleet), priority=zenoh.Priority.DATA_HIGH, **kw
+        )
         # host processes: one SetpointBatch per host and plan tick (one zenoh callback in the
         # host instead of one per set); the per-set keys stay for single-set commands
         self.hosts = {h: [i for i in ids if i in self._sp_seq] for h, ids in (hosts or {}).items()}
@@ -113,10 +116,11 @@ class SupervisorClient:
             for h in self.hosts
         }
         self._batch_seq = base
+        # before the view: its liveliness history callbacks may fire during its construction
+        self._extra_listeners: list = []
         self.view = FleetView(
             self.session, fleet, self.set_ids, lost_after_s=lost_after_s, on_change=self._changed
         )
-        self._extra_listeners: list = []
 
     # ------------------------------------------------------------------ lifecycle
 

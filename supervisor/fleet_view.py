@@ -96,6 +96,8 @@ class FleetView:
         self._slots = {i: _Slot() for i in self.set_ids}
         self._changes: collections.deque[Change] = collections.deque(maxlen=1024)
         self._event_listeners: list[Callable[[wire.Event], None]] = []
+        # called with (set_id, raw State bytes) for every State received (keep them cheap)
+        self._state_listeners: list[Callable[[int, bytes], None]] = []
         self.membrane: wire.MembraneState | None = None
         self.unknown_messages = 0
         self._subs = [
@@ -142,11 +144,13 @@ class FleetView:
         if hit is None:
             self.unknown_messages += 1
             return
-        _, slot = hit
+        sid, slot = hit
         raw = sample.payload.to_bytes()
         with self._lock:
             slot.raw_state = raw
             slot.state_rx_ns = time.monotonic_ns()
+        for fn in self._state_listeners:
+            fn(sid, raw)
 
     def _on_event(self, sample: zenoh.Sample) -> None:
         hit = self._slot_for(str(sample.key_expr))
@@ -179,6 +183,11 @@ class FleetView:
     def add_event_listener(self, fn: Callable[[wire.Event], None]) -> None:
         with self._lock:
             self._event_listeners.append(fn)
+
+    def add_state_listener(self, fn: Callable[[int, bytes], None]) -> None:
+        """Call ``fn(set_id, raw)`` for every State received (on zenoh's thread: append to a
+        queue, decode elsewhere)."""
+        self._state_listeners = [*self._state_listeners, fn]
 
     def remove_event_listener(self, fn: Callable[[wire.Event], None]) -> None:
         with self._lock:
@@ -310,19 +319,21 @@ def render_table(view: FleetView, title: str = "", setpoints_n: dict[int, float]
     from rich.table import Table
 
     t = Table(title=title or f"fleet {view.fleet}", expand=False, pad_edge=False)
-    for col, just in (
-        ("set", "right"),
-        ("link", "left"),
-        ("mode", "left"),
-        ("setpoint N", "right"),
-        ("tension N", "right"),
-        ("error N", "right"),
-        ("voltage V", "right"),
-        ("temp C", "right"),
-        ("age s", "right"),
-        ("faults / last event", "left"),
+    # every column keeps room for its values (at 80 columns rich shrank "set" to nothing);
+    # only the notes give way, cut with an ellipsis
+    for col, just, width in (
+        ("set", "right", 3),
+        ("link", "left", 7),
+        ("mode", "left", 8),
+        ("setpoint N", "right", 5),
+        ("tension N", "right", 5),
+        ("error N", "right", 5),
+        ("voltage V", "right", 4),
+        ("temp C", "right", 4),
+        ("age s", "right", 4),
     ):
-        t.add_column(col, justify=just, no_wrap=True)
+        t.add_column(col, justify=just, no_wrap=True, min_width=width)
+    t.add_column("faults / last event", justify="left", no_wrap=True, overflow="ellipsis")
     for st in view.statuses():
         s = st.state
         sp = setpoints_n.get(st.set_id) if setpoints_n else (s.setpoint_n if s else None)
