@@ -56,8 +56,8 @@ EventSink = Callable[[str, str, str, dict], None]  # (kind, message, level, deta
 
 
 def single_thread_blas():
-    """Limit BLAS to one thread: SLSQP on 20 variables spent 12 ms per call spinning
-    OpenBLAS threads on a loaded 2-core host, instead of well under 1 ms."""
+    """Limit BLAS to one thread: on a loaded 2-core host multithreaded OpenBLAS made each
+    small SLSQP call many times slower (figures: bench/NOTES.md, flatness feedback)."""
     try:
         from threadpoolctl import threadpool_limits
     except ImportError:  # optional: without it the loop is only slower on a loaded host
@@ -269,6 +269,8 @@ def plan_film(
     """
     a = np.clip(np.asarray(authority, dtype=float), 1e-3, None)
     n = len(a)
+    if n != mem.n_sets or unit_blk.shape[0] != n:
+        raise ValueError(f"plan_film: {n} authorities for a film of {mem.n_sets} sets")
     live = np.arange(n)
     prob = flatness._Problem.from_blocks(mem, unit_blk, thermal_blk, w, live, margin)
     cons = [{"type": "eq", "fun": lambda f: prob.balance @ f, "jac": lambda f: prob.balance}]
@@ -357,7 +359,9 @@ class FeedbackConfig:
     accept_gain_rel: float = 0.03  # a new plan must lower the predicted CV by this fraction
     accept_gain_abs: float = 0.001  # ... and by this much (CV as a fraction)
     outage_s: float = 3.0
-    max_frame_age_s: float = 2.0
+    # older frames are rejected; the measured tensions are paired by the frame's sample time,
+    # so a frame that took a few seconds to arrive (a slow simulated sensor) is still valid
+    max_frame_age_s: float = 10.0
     gauge_radius_m: float = 0.01
     plan_maxiter: int = 60
     move_weight: float = 0.02  # plan_film's pull toward the current target (per N^2)

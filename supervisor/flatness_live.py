@@ -24,15 +24,17 @@ from contract.wire import MembraneSense
 from supervisor.flatness_feedback import FeedbackConfig, FeedbackModel, FlatnessFeedback
 
 _MODEL: dict[str, FeedbackModel] = {}
+_MODEL_LOCK = threading.Lock()
 
 
 def default_model() -> FeedbackModel:
     """The loop's model on the default film (built once per process, cached on disk)."""
-    if "default" not in _MODEL:
-        from supervisor.flatness import default_membrane
+    with _MODEL_LOCK:
+        if "default" not in _MODEL:
+            from supervisor.flatness import default_membrane
 
-        _MODEL["default"] = FeedbackModel(default_membrane())
-    return _MODEL["default"]
+            _MODEL["default"] = FeedbackModel(default_membrane())
+        return _MODEL["default"]
 
 
 class LiveFlatness:
@@ -44,7 +46,7 @@ class LiveFlatness:
         cfg: FeedbackConfig,
         initial_n: np.ndarray,
         set_ids: list[int],
-        model_factory=default_model,
+        model_factory=None,
     ) -> None:
         self.client = client
         self.cfg = cfg
@@ -114,7 +116,7 @@ class LiveFlatness:
 
     def _run(self) -> None:
         try:
-            model = self._model_factory()
+            model = (self._model_factory or default_model)()
             if model.n_sets != self.n_sets:
                 raise ValueError(f"the film model holds {model.n_sets} sets, not {self.n_sets}")
             self.loop = FlatnessFeedback(model, self.cfg, self._initial, emit=self._emit)
@@ -157,3 +159,34 @@ class LiveFlatness:
             self._sub.undeclare()
         except Exception:
             pass
+
+
+def for_phase(runner: Any, phase: Any) -> LiveFlatness:
+    """The runner's factory for a ``flatness-feedback`` phase: its range, mean and step bound,
+    the plan's slew limit, starting from the setpoints the runner holds."""
+    lim = runner.plan.flatness_limits(phase)
+    p = phase.params
+    kw = {}
+    if "max_step_n" in p:
+        kw["max_step_n"] = float(p["max_step_n"])
+    cfg = FeedbackConfig(
+        tension_min_n=lim.tension_min_n,
+        tension_max_n=lim.tension_max_n,
+        mean_tension_n=p.get("mean_tension_n"),
+        slew_n_per_s=lim.slew_n_per_s,
+        **kw,
+    )
+    return LiveFlatness(runner.client, cfg, runner.setpoints_n.copy(), runner.set_ids)
+
+
+def feedback_plan(plan: Any) -> Any:
+    """``plan`` with every ``flatness`` phase run as ``flatness-feedback`` (``run
+    --flatness-feedback``): its disturbance and precomputed tensions dropped, its range and
+    mean kept. Dead-set phases stay as they are (a lost set is not a film disturbance)."""
+    for ph in plan.phases:
+        if ph.kind != "flatness" or ph.dead_sets():
+            continue
+        ph.kind = "flatness-feedback"
+        keep = ("mean_tension_n", "min_tension_n", "max_tension_n")
+        ph.params = {k: v for k, v in ph.params.items() if k in keep}
+    return plan

@@ -147,8 +147,9 @@ def test_authority_loss_is_found(mem, truth, model) -> None:
     assert others.min() > a[7] + 0.2  # the weak set stands out
 
 
-def test_no_chasing_noise_and_drops_outage_holds(mem, truth, model) -> None:
-    sch = schedule_from_tables(CLASSES["hot-spot"], name="hot-spot")
+@pytest.mark.parametrize(("kind", "bound_n"), [("hot-spot", 0.3), ("authority", 0.5)])
+def test_no_chasing_noise_and_drops_outage_holds(mem, truth, model, kind, bound_n) -> None:
+    sch = schedule_from_tables(CLASSES[kind], name=kind)
     sensor = SensorConfig(seed=3, strain_noise=4.0, drop_probability=0.25)
     sim = FilmSim(mem, sch, sensor, truth=truth, seed=3)
     loop = _loop(model)
@@ -156,7 +157,7 @@ def test_no_chasing_noise_and_drops_outage_holds(mem, truth, model) -> None:
     settled = loop.setpoints_n.copy()
     run = run_in_process(sim, loop, 60.0)  # truth constant, noise and dropped frames
     drift = np.abs(np.array(run.setpoints_n) - settled).max()
-    assert drift < 0.3, drift  # the stated bound (N): setpoints do not chase the noise
+    assert drift < bound_n, drift  # the stated bound (N): setpoints do not chase the noise
     held = loop.setpoints_n.copy()
     sim.outage = (sim.t_s, sim.t_s + 30.0)
     run = run_in_process(sim, loop, 30.0)
@@ -183,16 +184,18 @@ def test_events_carry_estimate_and_decisions(mem, truth, model) -> None:
 def test_rejects_stale_and_bad_frames(mem, truth, model) -> None:
     sensor = MembraneSensor(mem, SensorConfig(seed=0))
     s = truth.stress(np.full(20, 5.0), np.ones(20), schedule_from_tables([]).thermal_at(0))
-    fr = sensor.frame(10.0, s, np.full(20, 5.0))
+    fr = sensor.frame(20.0, s, np.full(20, 5.0))
     loop = _loop(model)
-    assert loop.on_frame(fr, np.full(20, 5.0), 10.5).action != "reject"
-    assert loop.on_frame(fr, np.full(20, 5.0), 10.6).action == "reject"  # repeated seq
+    assert loop.on_frame(fr, np.full(20, 5.0), 20.5).action != "reject"
+    assert loop.on_frame(fr, np.full(20, 5.0), 20.6).action == "reject"  # repeated seq
     old = sensor.frame(1.0, s, np.full(20, 5.0))
-    assert loop.on_frame(old, np.full(20, 5.0), 10.7).action == "reject"  # too old
-    fr2 = sensor.frame(11.0, s, np.full(20, 5.0))
+    assert loop.on_frame(old, np.full(20, 5.0), 20.7).action == "reject"  # too old
+    fr2 = sensor.frame(21.0, s, np.full(20, 5.0))
     bad = np.full(20, 5.0)
     bad[3] = np.nan
-    assert loop.on_frame(fr2, bad, 11.1).action == "reject"
+    assert loop.on_frame(fr2, bad, 21.1).action == "reject"
+    late = sensor.frame(22.0, s, np.full(20, 5.0))  # 5 s old on arrival: still used
+    assert loop.on_frame(late, np.full(20, 5.0), 27.0).action != "reject"
 
 
 # --------------------------------------------------------------------------- sensor, schedule
