@@ -23,6 +23,13 @@ __all__ = ["BIN", "REPO", "free_port", "poll_until", "wait_for"]  # tests import
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
+# NI device claims (actuator_agent/daq/claim.py) are file locks shared by every process on the
+# machine; the suite's fake devices must not collide with another run's (or a real host's)
+if "SMA_DAQ_LOCK_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["SMA_DAQ_LOCK_DIR"] = tempfile.mkdtemp(prefix="sma-daq-locks-test-")
+
 
 def poll_until(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.02) -> object:
     """Poll ``pred`` until it returns something truthy (returned); None after ``timeout_s``."""

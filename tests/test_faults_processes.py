@@ -309,4 +309,7 @@ def _agent_pid(launcher_pid: int, set_id: int) -> int | None:
             continue
         if "run" in cmd and "--set-id" in cmd and cmd[cmd.index("--set-id") + 1] == str(set_id):
             return c.pid
+        # host mode: a set without channels runs in a host of its own, named set<id>
+        if "host" in cmd and "--name" in cmd and cmd[cmd.index("--name") + 1] == f"set{set_id}":
+            return c.pid
     return None

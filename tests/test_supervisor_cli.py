@@ -28,7 +28,9 @@ def test_plan_validate_ok_and_json() -> None:
     assert "ok: plan 'demo'" in r.output and "flatness-hot-spot" in r.output
     r = cli("plan", "validate", str(DEMO_PLAN), "--json")
     d = json.loads(r.stdout)
-    assert d["sets"] == 20 and d["duration_s"] == pytest.approx(110.0)
+    assert d["sets"] == 20 and d["duration_s"] == pytest.approx(
+        150.0
+    )  # with the 40 s flatness-moving phase
     assert [p["kind"] for p in d["phases"]][:3] == ["uniform", "step", "sine"]
 
 

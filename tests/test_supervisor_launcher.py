@@ -118,7 +118,10 @@ def test_secured_fleet_gives_each_agent_its_own_identity(tmp_path: Path) -> None
     its own password file (not copied into the agent file), every process a client."""
     from supervisor.security import init_security
 
-    b = init_security("sec3", [0, 1, 2], tmp_path / "sec")
+    # sets without channels run in hosts of their own (set0..set2): the bundle names them
+    b = init_security(
+        "sec3", [0, 1, 2], tmp_path / "sec", host_sets={f"set{i}": [i] for i in range(3)}
+    )
     ff = tmp_path / "fleet.toml"
     ff.write_text(
         'fleet = "sec3"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\nsecurity = "sec"\n'
