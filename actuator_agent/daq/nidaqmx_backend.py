@@ -55,6 +55,27 @@ def device_of(physical_channel: str) -> str:
     return dev
 
 
+def explain_nidaqmx_error(
+    nd: Any, e: Exception, what: str, where: str, fallback: str, context: str
+) -> DaqError:
+    """A fatal DaqError that says what failed and how to go on (shared by the single and the
+    multi-channel backend). ``where`` names the channels in the driver-not-found message,
+    ``fallback`` the backend to use without the driver, ``context`` is appended to ``what`` in
+    the other messages."""
+    if nd is not None and isinstance(e, nd.errors.DaqNotFoundError):
+        return DaqError(
+            f"NI-DAQmx driver not found while {what} for {where}: install NI-DAQmx "
+            "(https://www.ni.com/en/support/downloads/drivers/download.ni-daq-mx.html) or "
+            f"{fallback}",
+            fatal=True,
+        )
+    if nd is not None and isinstance(e, nd.errors.DaqError):
+        code = getattr(e, "error_code", "?")
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        return DaqError(f"NI-DAQmx error {code} while {what}{context}: {first}", fatal=True)
+    return DaqError(f"{type(e).__name__} while {what}{context}: {e}", fatal=True)
+
+
 class NidaqmxDaq(DaqBackend):
     """Real hardware through NI-DAQmx (see module doc)."""
 
@@ -80,21 +101,11 @@ class NidaqmxDaq(DaqBackend):
         return self.clock.now_ns() if self.clock is not None else time.monotonic_ns()
 
     def _explain(self, e: Exception, what: str) -> DaqError:
-        nd = self.nd
         cfg = self.config
         where = f"set {cfg.set_id} (ao {cfg.ao_channel}, ai {cfg.ai_channel})"
-        if nd is not None and isinstance(e, nd.errors.DaqNotFoundError):
-            return DaqError(
-                f"NI-DAQmx driver not found while {what} for {where}: install NI-DAQmx "
-                "(https://www.ni.com/en/support/downloads/drivers/download.ni-daq-mx.html) or "
-                "use --daq sim / --daq zenoh-sim",
-                fatal=True,
-            )
-        if nd is not None and isinstance(e, nd.errors.DaqError):
-            code = getattr(e, "error_code", "?")
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            return DaqError(f"NI-DAQmx error {code} while {what} for {where}: {first}", fatal=True)
-        return DaqError(f"{type(e).__name__} while {what} for {where}: {e}", fatal=True)
+        return explain_nidaqmx_error(
+            self.nd, e, what, where, "use --daq sim / --daq zenoh-sim", f" for {where}"
+        )
 
     def open(self) -> None:
         cfg = self.config

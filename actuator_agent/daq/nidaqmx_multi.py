@@ -33,6 +33,7 @@ import numpy as np
 
 from actuator_agent.daq.base import DaqConfig, DaqError, DaqReading, SensorCheck
 from actuator_agent.daq.multi import MultiDaq, device_of
+from actuator_agent.daq.nidaqmx_backend import explain_nidaqmx_error
 
 
 def _load_nidaqmx() -> SimpleNamespace:
@@ -126,19 +127,9 @@ class NidaqmxMultiDaq(MultiDaq):
         )
 
     def _explain(self, e: Exception, what: str) -> DaqError:
-        nd = self.nd
-        if nd is not None and isinstance(e, nd.errors.DaqNotFoundError):
-            return DaqError(
-                f"NI-DAQmx driver not found while {what} for {self._where()}: install NI-DAQmx "
-                "(https://www.ni.com/en/support/downloads/drivers/download.ni-daq-mx.html) or "
-                "use daq = sim / zenoh-sim",
-                fatal=True,
-            )
-        if nd is not None and isinstance(e, nd.errors.DaqError):
-            code = getattr(e, "error_code", "?")
-            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            return DaqError(f"NI-DAQmx error {code} while {what}: {first}", fatal=True)
-        return DaqError(f"{type(e).__name__} while {what}: {e}", fatal=True)
+        return explain_nidaqmx_error(
+            self.nd, e, what, self._where(), "use daq = sim / zenoh-sim", ""
+        )
 
     # ------------------------------------------------------------------ open / close
 
