@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from typing import Any
 
 import zenoh
 
@@ -30,6 +31,32 @@ from actuator_agent.daq.base import (
 )
 from actuator_agent.daq.sim import plant_faults_to_reading
 from contract import wire
+
+
+def resolve_calibration(config: DaqConfig, plant: Any = None) -> tuple[float, float, Any]:
+    """The sensor calibration (offset V, N/V): the config's, or the plant's where it is unset.
+
+    The plant is loaded (``config.plant_file`` or the built-in set) only when needed and not
+    given; it is returned so a caller with several configs loads it once."""
+    off, k = config.calib_offset_v, config.calib_n_per_v
+    if off is None or k is None:
+        if plant is None:
+            from sim.plant_params import PlantParams
+
+            plant = PlantParams.from_toml(config.plant_file) if config.plant_file else PlantParams()
+        off = plant.calib_offset_v if off is None else off
+        k = plant.calib_n_per_v if k is None else k
+    return off, k, plant
+
+
+def undeclare_all(*declared: Any) -> None:
+    """Undeclare each zenoh publisher/subscriber that is not None; closing never raises."""
+    for d in declared:
+        if d is not None:
+            try:
+                d.undeclare()
+            except Exception:
+                pass
 
 
 class ZenohSimDaq(DaqBackend):
@@ -50,13 +77,7 @@ class ZenohSimDaq(DaqBackend):
         self.ai_received = 0
         self._pub = None
         self._sub = None
-        off, k = config.calib_offset_v, config.calib_n_per_v
-        if off is None or k is None:
-            from sim.plant_params import PlantParams
-
-            p = PlantParams.from_toml(config.plant_file) if config.plant_file else PlantParams()
-            off = p.calib_offset_v if off is None else off
-            k = p.calib_n_per_v if k is None else k
+        off, k, _ = resolve_calibration(config)
         self.check = SensorCheck(config, off, k)
         self._stale_ns = int(config.stale_after_s * 1e9)
 
@@ -116,10 +137,5 @@ class ZenohSimDaq(DaqBackend):
             raise DaqError(f"zenoh-sim set {self.config.set_id}: AO publish failed: {e}") from e
 
     def _close_raw(self) -> None:
-        for d in (self._sub, self._pub):
-            if d is not None:
-                try:
-                    d.undeclare()
-                except Exception:
-                    pass
+        undeclare_all(self._sub, self._pub)
         self._sub = self._pub = None

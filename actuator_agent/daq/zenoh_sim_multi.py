@@ -28,6 +28,7 @@ from actuator_agent.daq.base import (
 )
 from actuator_agent.daq.multi import MultiDaq
 from actuator_agent.daq.sim import plant_faults_to_reading
+from actuator_agent.daq.zenoh_sim import resolve_calibration, undeclare_all
 from contract import batch
 
 WIRE_MAX_V = 7.0
@@ -54,14 +55,7 @@ class ZenohSimMultiDaq(MultiDaq):
         self.checks = []
         plant = None
         for c in configs:
-            off, k = c.calib_offset_v, c.calib_n_per_v
-            if off is None or k is None:
-                if plant is None:
-                    from sim.plant_params import PlantParams
-
-                    plant = PlantParams.from_toml(c.plant_file) if c.plant_file else PlantParams()
-                off = plant.calib_offset_v if off is None else off
-                k = plant.calib_n_per_v if k is None else k
+            off, k, plant = resolve_calibration(c, plant)
             self.checks.append(SensorCheck(c, off, k))
         self._stale_ns = np.array([int(c.stale_after_s * 1e9) for c in configs], dtype=np.int64)
         self._lock = threading.Lock()
@@ -144,10 +138,5 @@ class ZenohSimMultiDaq(MultiDaq):
             raise DaqError(f"zenoh-sim device {self.device}: AO publish failed: {e}") from e
 
     def _close_raw(self) -> None:
-        for d in (self._sub, self._pub):
-            if d is not None:
-                try:
-                    d.undeclare()
-                except Exception:
-                    pass
+        undeclare_all(self._sub, self._pub)
         self._sub = self._pub = None
