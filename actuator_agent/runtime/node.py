@@ -494,26 +494,27 @@ class AgentNode:
             return
         self._take_setpoint(str(sample.key_expr), sample.payload.to_bytes())
 
-    def _take_setpoint(self, key: str, payload: bytes) -> None:
+    def _decode_or_reject(self, kind: str, key: str, payload: bytes) -> Any:
+        """The decoded message on ``key``, or None after a rejected-input event of ``kind``
+        (a wire error's reason, or anything else a hostile payload might trigger)."""
         try:
-            msg = wire.decode_for_key(key, payload)
+            return wire.decode_for_key(key, payload)
         except wire.WireError as e:
-            self._reject("setpoint", e.reason)
-            return
-        except Exception as e:  # anything else a hostile payload might trigger
-            self._reject("setpoint", f"undecodable: {e!r}"[:300])
+            self._reject(kind, e.reason)
+        except Exception as e:
+            self._reject(kind, f"undecodable: {e!r}"[:300])
+        return None
+
+    def _take_setpoint(self, key: str, payload: bytes) -> None:
+        msg = self._decode_or_reject("setpoint", key, payload)
+        if msg is None:
             return
         self.accept_setpoint(msg.tension_n, msg.seq, msg.supervisor_id)
 
     def _on_batch(self, sample: zenoh.Sample) -> None:
         """This set's entry of its host's SetpointBatch (one-set agents only)."""
-        try:
-            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
-        except wire.WireError as e:
-            self._reject("setpoint", e.reason)
-            return
-        except Exception as e:
-            self._reject("setpoint", f"undecodable: {e!r}"[:300])
+        msg = self._decode_or_reject("setpoint", str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
             return
         for sid, seq, t in zip(msg.set_ids, msg.seqs, msg.tension_n, strict=True):
             if sid == self.set_id:
@@ -566,13 +567,8 @@ class AgentNode:
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         if not self._cmd_budget.take():
             return
-        try:
-            msg = wire.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
-        except wire.WireError as e:
-            self._reject("command", e.reason)
-            return
-        except Exception as e:
-            self._reject("command", f"undecodable: {e!r}"[:300])
+        msg = self._decode_or_reject("command", str(sample.key_expr), sample.payload.to_bytes())
+        if msg is None:
             return
         with self._lock:
             if len(self._cmds) >= self._max_cmds:
