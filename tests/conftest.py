@@ -61,6 +61,19 @@ def zenoh_router(endpoint: str) -> Iterator[str]:
 
 
 @pytest.fixture
+def h(zenoh_router: str):
+    """test_node's in-process agent Harness on the test router (shared by the node tests;
+    a module may define its own ``h``)."""
+    from test_node import Harness
+
+    hh = Harness(zenoh_router)
+    try:
+        yield hh
+    finally:
+        hh.close()
+
+
+@pytest.fixture
 def zsession(zenoh_router: str):
     """A peer session connected to the test router."""
     from contract.session import open_session

@@ -84,15 +84,6 @@ def test_model_dir_is_beside_the_config_never_the_cwd(tmp_path, monkeypatch):
     assert cfg.resolved_model_dir() == tmp_path / "m"
 
 
-@pytest.fixture
-def h(zenoh_router):
-    hh = Harness(zenoh_router)
-    try:
-        yield hh
-    finally:
-        hh.close()
-
-
 @pytest.mark.parametrize(
     "limits",
     [

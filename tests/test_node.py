@@ -110,15 +110,6 @@ class Harness:
         self.sup_s.close()
 
 
-@pytest.fixture
-def h(zenoh_router):
-    hh = Harness(zenoh_router)
-    try:
-        yield hh
-    finally:
-        hh.close()
-
-
 def test_token_and_arm_and_follow(h):
     seen = []
     with open_session(h.cfg.zenoh.connect, mode="client") as s:

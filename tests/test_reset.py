@@ -5,19 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import pytest
-from test_node import Harness
-
 from actuator_agent.runtime.lifecycle import Mode
-
-
-@pytest.fixture
-def h(zenoh_router):
-    hh = Harness(zenoh_router)
-    try:
-        yield hh
-    finally:
-        hh.close()
 
 
 def _forge(h, faults):
