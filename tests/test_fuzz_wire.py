@@ -156,9 +156,8 @@ mutation = st.one_of(
 )  # fmt: skip
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(msg_type=st.sampled_from(sorted(VALID)), muts=st.lists(mutation, min_size=1, max_size=4))
-def test_mutated_messages_rejected_or_valid(msg_type, muts):
+def _mutated(msg_type: str, muts: list) -> dict:
+    """The valid ``msg_type`` message as a dict with the ``mutation`` draws applied."""
     d = VALID[msg_type].to_dict()
     names = sorted(d)
     for op, a, b in muts:
@@ -170,6 +169,13 @@ def test_mutated_messages_rejected_or_valid(msg_type, muts):
             d[a] = b
         else:
             d["schema"] = b
+    return d
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(msg_type=st.sampled_from(sorted(VALID)), muts=st.lists(mutation, min_size=1, max_size=4))
+def test_mutated_messages_rejected_or_valid(msg_type, muts):
+    d = _mutated(msg_type, muts)
     decode_or_reject(msg_type, _dump(d))
 
 
@@ -287,17 +293,7 @@ _VALIDATORS = {
 @example(msg_type="state", muts=[("replace", 4, "armed")])
 def test_msgspec_and_the_json_schema_agree(msg_type, muts):
     """The MCAP channel schema accepts exactly what the decoder accepts (strict JSON inputs)."""
-    d = VALID[msg_type].to_dict()
-    names = sorted(d)
-    for op, a, b in muts:
-        if op == "drop":
-            d.pop(names[a % len(names)], None)
-        elif op == "replace":
-            d[names[a % len(names)]] = b
-        elif op == "add":
-            d[a] = b
-        else:
-            d["schema"] = b
+    d = _mutated(msg_type, muts)
     try:
         raw = json.dumps(d, allow_nan=False).encode()
     except (ValueError, OverflowError):
