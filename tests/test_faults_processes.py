@@ -30,12 +30,12 @@ def _start_router(procs, ep, name="router"):
     return p
 
 
-@pytest.fixture
-def fleet(procs, tmp_path):
-    """Router + 3 agents + observer; yields a namespace with their handles."""
+def _start_fleet(procs, tmp_path, extra_set: str = ""):
+    """Router + 3 agents + observer (``extra_set``: added to every set's fleet entry); yields a
+    namespace with their handles (the body of the fleet fixtures)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     router = _start_router(procs, ep)
-    ff = write_fleet(tmp_path / "fleet.toml", FLEET, IDS, [ep])
+    ff = write_fleet(tmp_path / "fleet.toml", FLEET, IDS, [ep], extra_set=extra_set)
     plan = write_plan(tmp_path / "plan.toml", len(IDS))
     agents = {
         i: procs.start("sma-agent", "run", "--config", str(ff), "--set-id", str(i), name=f"agent{i}")
@@ -53,6 +53,12 @@ def fleet(procs, tmp_path):
         yield f
     finally:
         obs.close()
+
+
+@pytest.fixture
+def fleet(procs, tmp_path):
+    """Router + 3 agents + observer; yields a namespace with their handles."""
+    yield from _start_fleet(procs, tmp_path)
 
 
 def _supervisor(procs, f, *extra, name="sup"):
@@ -137,30 +143,11 @@ def test_supervisor_lost_every_agent_at_0v(procs, fleet, how):
 def slow_watchdog_fleet(procs, tmp_path):
     """The fleet fixture with a 30 s setpoint timeout: only the supervisor's token can
     bring the agents to 0 V within the 1.5 s budget."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    router = _start_router(procs, ep)
     lim = (
         "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0, "
         "setpoint_timeout_s = 30.0 }"
     )
-    ff = write_fleet(tmp_path / "fleet.toml", FLEET, IDS, [ep], extra_set=lim)
-    plan = write_plan(tmp_path / "plan.toml", len(IDS))
-    agents = {
-        i: procs.start("sma-agent", "run", "--config", str(ff), "--set-id", str(i), name=f"agent{i}")
-        for i in IDS
-    }  # fmt: skip
-    obs = Observer(FLEET, [ep])
-    try:
-        wait(lambda: all(obs.last(i) for i in IDS), 90, "state from every agent")
-
-        class F:
-            pass
-
-        f = F()
-        f.ep, f.router, f.fleet_file, f.plan, f.agents, f.obs = ep, router, ff, plan, agents, obs
-        yield f
-    finally:
-        obs.close()
+    yield from _start_fleet(procs, tmp_path, extra_set=lim)
 
 
 def test_supervisor_sigstop_while_others_hold_tokens_every_agent_at_0v(procs, slow_watchdog_fleet):
