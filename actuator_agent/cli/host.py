@@ -15,7 +15,12 @@ import time
 
 import click
 
-from actuator_agent.cli.run import RUN_WARMUP, _low_latency_process, _realtime
+from actuator_agent.cli.run import (
+    _load_model_or_fail,
+    _low_latency_process,
+    _realtime,
+    _warm_up_or_fail,
+)
 from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_config
 from contract.cli import fail
 
@@ -77,25 +82,8 @@ def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) ->
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    from actuator_agent.runtime.warmup import warmup
-
-    sim = cfgs[0].daq.backend == "sim"
-    rows = warmup(RUN_WARMUP + ((("sim.plant", None),) if sim else ()))
-    errors = [r for r in rows if r["status"].startswith("error")]
-    if errors:
-        fail(f"kernel warm-up failed: {errors[0]['module']}: {errors[0]['status']}", code=1)
-
-    models = []
-    for c in cfgs:
-        m = None
-        if c.model:
-            from actuator_agent.model.set_model import SetModel
-
-            try:
-                m = SetModel.load(c.model)
-            except (OSError, ValueError) as e:
-                fail(f"set {c.set_id}: model file {c.model}: {e}")
-        models.append(m)
+    _warm_up_or_fail(cfgs[0].daq.backend == "sim")
+    models = [_load_model_or_fail(c.model, f"set {c.set_id}: ") for c in cfgs]
 
     from actuator_agent.clock import WallClock
     from actuator_agent.daq.base import DaqError

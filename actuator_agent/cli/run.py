@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -35,6 +36,30 @@ RUN_WARMUP = (
     ("actuator_agent.control.feedforward", "warmup"),
     ("actuator_agent.control.controller", "warmup"),
 )
+
+
+def _warm_up_or_fail(sim: bool) -> None:
+    """Warm the control-path kernels (and the simulator's when ``sim``) before the loop
+    starts; a failed warm-up ends the command (shared by ``run`` and ``host``)."""
+    from actuator_agent.runtime.warmup import warmup
+
+    rows = warmup(RUN_WARMUP + ((("sim.plant", None),) if sim else ()))
+    errors = [r for r in rows if r["status"].startswith("error")]
+    if errors:
+        fail(f"kernel warm-up failed: {errors[0]['module']}: {errors[0]['status']}", code=1)
+
+
+def _load_model_or_fail(path: str | None, prefix: str) -> Any:
+    """The SetModel at ``path`` (None when no path is given); an unreadable or invalid file
+    ends the command with ``prefix`` before its message (shared by ``run`` and ``host``)."""
+    if not path:
+        return None
+    from actuator_agent.model.set_model import SetModel
+
+    try:
+        return SetModel.load(path)
+    except (OSError, ValueError) as e:
+        fail(f"{prefix}model file {path}: {e}")
 
 
 def _low_latency_process() -> None:
@@ -139,21 +164,8 @@ def run(**kw) -> None:
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    from actuator_agent.runtime.warmup import warmup
-
-    rows = warmup(RUN_WARMUP + ((("sim.plant", None),) if cfg.daq.backend == "sim" else ()))
-    errors = [r for r in rows if r["status"].startswith("error")]
-    if errors:
-        fail(f"kernel warm-up failed: {errors[0]['module']}: {errors[0]['status']}", code=1)
-
-    model = None
-    if cfg.model:
-        from actuator_agent.model.set_model import SetModel
-
-        try:
-            model = SetModel.load(cfg.model)
-        except (OSError, ValueError) as e:
-            fail(f"model file {cfg.model}: {e}")
+    _warm_up_or_fail(cfg.daq.backend == "sim")
+    model = _load_model_or_fail(cfg.model, "")
 
     from actuator_agent.clock import WallClock
     from actuator_agent.daq.base import DaqError
