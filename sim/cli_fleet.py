@@ -69,6 +69,13 @@ ZENOH_DROP_WAIT_US = 1000
 @click.option("--sensor-latency-s", type=float, default=0.3, show_default=True)
 @click.option("--sensor-drop", type=float, default=0.0, show_default=True, help="Drop probability.")
 @click.option("--duration-s", type=float, default=None, help="Stop after this long.")
+@click.option(
+    "--plant-change",
+    "plant_changes",
+    multiple=True,
+    help="At simulated time t_s change every set's plant, e.g. 't_s=60,ambient_c=40' or "
+    "'t_s=120,environment=forced-air' (repeat for a schedule).",
+)
 @security_options("fleet-sim")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
 def fleet(
@@ -89,6 +96,7 @@ def fleet(
     sensor_latency_s,
     sensor_drop,
     duration_s,
+    plant_changes,
     as_json,
     security_dir,
     identity_name,
@@ -165,6 +173,8 @@ def fleet(
         sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
         if disturbance is not None:
             sim_fleet.set_disturbance(disturbance)
+        if plant_changes:
+            sim_fleet.schedule_changes([parse_plant_change(c) for c in plant_changes])
     except (ValueError, TypeError) as e:
         if worker is not None:
             worker.close()
@@ -219,6 +229,30 @@ def fleet(
         click.echo(json.dumps(c))
     else:
         click.echo(f"sim fleet {fleet_name} stopped: {c}", err=True)
+
+
+def parse_plant_change(text: str) -> tuple[float, dict]:
+    """``'t_s=60,ambient_c=40'`` -> ``(60.0, {'ambient_c': 40.0})``; ValueError naming the part."""
+    fields: dict = {}
+    t_s = None
+    for part in str(text).split(","):
+        key, eq, val = part.strip().partition("=")
+        if not eq or not key:
+            raise ValueError(f"--plant-change {text!r}: {part!r} is not key=value")
+        if key == "environment":
+            fields[key] = val
+            continue
+        try:
+            num = float(val)
+        except ValueError:
+            raise ValueError(f"--plant-change {text!r}: {key}={val!r} is not a number") from None
+        if key == "t_s":
+            t_s = num
+        else:
+            fields[key] = num
+    if t_s is None or not t_s >= 0 or not fields:
+        raise ValueError(f"--plant-change {text!r}: needs t_s=<s >= 0> and at least one field")
+    return t_s, fields
 
 
 def _film_options(n_sets, disturbance, schedule, sensor, noise, latency_s, drop, seed):

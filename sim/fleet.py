@@ -262,8 +262,24 @@ class SimFleet:
 
     # ----------------------------------------------------------------- stepping
 
+    def change(self, **fields: object) -> None:
+        """Change every set's plant parameters at run time, keeping the state (an ambient
+        step, a convection change), as :meth:`SmaPlant.change` does for one set."""
+        new = [q.replace(**fields) for q in self.params]
+        self._p = np.ascontiguousarray(np.stack([pk.pack_params(q) for q in new]))
+        self.params = new
+
+    def schedule_changes(self, changes: list[tuple[float, dict]]) -> None:
+        """Apply each ``(t_s, fields)`` with :meth:`change` once simulated time reaches t_s."""
+        for t, f in changes:
+            self.params[0].replace(**f)  # validates now, not at t_s
+        self._changes = sorted(changes, key=lambda c: c[0])
+
     def advance(self, voltages_v, duration_s: float) -> None:
         """Hold ``voltages_v`` (one per set) for ``duration_s`` of simulated time."""
+        due = getattr(self, "_changes", None)
+        while due and due[0][0] <= self._steps_done * self.dt_s + 1e-9:
+            self.change(**due.pop(0)[1])
         v = np.asarray(voltages_v, dtype=np.float64).reshape(-1)
         if v.shape != (self.n_sets,):
             raise ValueError(f"advance: need {self.n_sets} voltages, got {v.size}")

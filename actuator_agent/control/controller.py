@@ -156,6 +156,12 @@ class ControllerConfig:
     ff_motion_n_per_s: float = 0.05
     ff_motion_tau_s: float = 5.0
     ff_sync: str = "own"
+    # online adaptation of the FF's thermal model with a residual fade (control/adapt.py);
+    # off by default (the Table 3.1 figures are taken without it)
+    ff_adapt: bool = False
+    ff_adapt_bound_n: float = 0.1
+    ff_adapt_rate_c_per_ns: float = 2.0
+    ff_adapt_range_c: float = 30.0
     tension_min_n: float = -10.0
     tension_max_n: float = 100.0
 
@@ -200,6 +206,9 @@ class ControllerConfig:
             raise ValueError(
                 f"ControllerConfig.ff_sync={self.ff_sync!r}: one of {list(FF_SYNC_MODES)}"
             )
+        if not isinstance(self.ff_adapt, bool):
+            raise ValueError(f"ControllerConfig.ff_adapt={self.ff_adapt!r}: true or false")
+        self.adapt_config()  # validates the adaptation figures
         if not isinstance(self.limits, OutputLimits):
             raise ValueError(f"ControllerConfig.limits: an OutputLimits, got {self.limits!r}")
         if not (self.tension_min_n < self.tension_max_n):
@@ -220,6 +229,19 @@ class ControllerConfig:
             derivative_tau_s=self.derivative_tau_s,
             antiwindup=self.antiwindup,
         )
+
+    def adapt_config(self) -> Any:
+        """The online adaptation's bounds and rates (:class:`control.adapt.AdaptConfig`)."""
+        from actuator_agent.control.adapt import AdaptConfig
+
+        try:
+            return AdaptConfig(
+                rate_c_per_ns=self.ff_adapt_rate_c_per_ns,
+                range_c=self.ff_adapt_range_c,
+                bound_n=self.ff_adapt_bound_n,
+            )
+        except ValueError as exc:
+            raise ValueError(f"ControllerConfig.ff_adapt_*: {exc}") from None
 
     def with_kind(self, kind: str) -> ControllerConfig:
         return replace(self, kind=kind)
@@ -378,6 +400,7 @@ class Controller:
         "_u_max",
         "_u_min",
         "_width",
+        "adapt",
         "config",
         "cooling_note",
         "cooling_time_s",
@@ -436,6 +459,11 @@ class Controller:
             self.ff = Feedforward(set_model, self._dt)
         self._ff = self.ff is not None
         self._armed_prev = False
+        self.adapt = None
+        if self._ff and config.ff_adapt and set_model is not None:
+            from actuator_agent.control.adapt import FfAdapter
+
+            self.adapt = FfAdapter(config.adapt_config(), set_model, self.ff, self._dt)
 
     @property
     def period_s(self) -> float:
@@ -450,6 +478,8 @@ class Controller:
         self._sp_prev = math.nan
         if self.ff is not None:
             self.ff.reset()
+        if self.adapt is not None:
+            self.adapt.reset()
 
     def _idle(self, faults: tuple[str, ...]) -> ControlOutput:
         v = self.stage.apply(0.0, False, self._dt)
@@ -537,6 +567,9 @@ class Controller:
                 g = (sp + self._band - y) / self._band
                 if g < 1.0:
                     u_ff = u_ff * g if g > 0.0 else 0.0
+            ad = self.adapt
+            if ad is not None and ad.ff_scale < 1.0:
+                u_ff *= ad.ff_scale
         u_fb = self.pid.update(e, y) if self._has_fb else 0.0
         u = u_ff + u_fb
         v = stage.apply(u, True, self._dt)
@@ -544,6 +577,8 @@ class Controller:
             self.pid.unwind(u - v)
         if self._ff:
             self.ff.observe(v if self._sync_applied else u_ff_own)
+            if self.adapt is not None:
+                self.adapt.update(y, v, u_ff)
         faults = stage.faults
         if extra:
             faults = extra + faults if faults else extra

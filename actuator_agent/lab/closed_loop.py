@@ -47,6 +47,7 @@ def run_closed_loop(
     plant: SmaPlant,
     setpoint_n: np.ndarray,
     record: bool = True,
+    changes: tuple[tuple[float, dict], ...] = (),
 ) -> dict[str, np.ndarray]:
     """Run ``controller`` on ``plant`` (both reset first) over the setpoint array.
 
@@ -56,6 +57,9 @@ def run_closed_loop(
     (observer), ``fault_ticks`` (count of ticks with any controller fault) and, apart,
     ``derate_ticks`` (thermal derate), ``singular_ticks`` (ff_singular) and ``cut_ticks``
     (the stage's over-temperature cut to 0 V).
+
+    ``changes``: ``(t_s, fields)`` pairs, each applied with ``SmaPlant.change(**fields)`` at
+    the first sample at or after ``t_s`` (an environment change in the middle of a run).
     """
     dt = controller.period_s
     sp = np.ascontiguousarray(setpoint_n, dtype=np.float64)
@@ -78,7 +82,10 @@ def run_closed_loop(
     upd = controller.update
     adv = plant.advance
     read = plant.measured_tension_n
+    due = sorted(((round(t / dt), f) for t, f in changes), key=lambda c: c[0])
     for k in range(n):
+        while due and due[0][0] <= k:
+            plant.change(**due.pop(0)[1])
         y = read()
         if record:
             true_t[k] = plant.tension_n

@@ -237,6 +237,12 @@ class ControlLoop:
         voltage = 0.0
         if mode is Mode.ACTIVE and reading.ok and sp is not None:
             out = self.controller.update(sp, reading.tension_n, True)
+            adapt = getattr(self.controller, "adapt", None)
+            if adapt is not None:  # online adaptation: "ff_faded" / "ff_restored" with figures
+                change = adapt.take_change()
+                if change is not None:
+                    level = "warning" if change["kind"] == "ff_faded" else "info"
+                    self.emit(change["kind"], change["message"], level, change)
             bad = [f for f in out.faults if f in self.config.safe_on_faults] if out.faults else ()
             u = out.voltage_v
             if bad or not math.isfinite(u):
