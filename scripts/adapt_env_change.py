@@ -1,6 +1,6 @@
 """Environment change in the middle of a closed-loop run: FF+PI-P3 with and without online
 adaptation, PI-P3 alone and FF+PI-P3 with a model freshly identified on the new plant; RMS
-per reference cycle. ``python scripts/adapt_env_change.py [scenario ...]`` prints JSON."""
+per reference cycle. ``python scripts/adapt_env_change.py COMPARE_JSON [scenario ...]`` prints JSON."""
 
 from __future__ import annotations
 
@@ -28,8 +28,8 @@ CYCLES_BEFORE = 3
 CYCLES_AFTER = 6
 
 
-def identified(plant: PlantParams, gains=None):
-    """Model, reference range, gains (tuned on this plant unless given), armed minimum."""
+def identified(plant: PlantParams):
+    """The experiment config, the model identified on ``plant`` and its reference range."""
     cfg = ex.ExperimentConfig(plant=plant)
     probe = ex.probe_set(cfg)
     if probe.error:
@@ -90,9 +90,9 @@ def scenario(name: str, gains: dict) -> dict:
 
 
 if __name__ == "__main__":
-    import io
-    import contextlib
-
-    gains = json.load(open(sys.argv[1]))["gains"] if len(sys.argv) > 1 else None
+    if len(sys.argv) < 2:
+        sys.exit("usage: adapt_env_change.py COMPARE_JSON [scenario ...] (gains from compare)")
+    with open(sys.argv[1]) as fh:
+        gains = json.load(fh)["gains"]
     names = sys.argv[2:] or list(SCENARIOS)
     print(json.dumps([scenario(nm, gains) for nm in names], indent=1))

@@ -131,6 +131,10 @@ def fleet(
             params = PlantParams.from_toml(plant_file)
         except (OSError, ValueError) as e:
             fail(f"plant file {plant_file}: {e}")
+    try:
+        changes = [parse_plant_change(c) for c in plant_changes]
+    except ValueError as e:
+        fail(str(e))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
@@ -173,8 +177,8 @@ def fleet(
         sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
         if disturbance is not None:
             sim_fleet.set_disturbance(disturbance)
-        if plant_changes:
-            sim_fleet.schedule_changes([parse_plant_change(c) for c in plant_changes])
+        if changes:
+            sim_fleet.schedule_changes(changes)
     except (ValueError, TypeError) as e:
         if worker is not None:
             worker.close()

@@ -271,7 +271,7 @@ class SimFleet:
 
     def schedule_changes(self, changes: list[tuple[float, dict]]) -> None:
         """Apply each ``(t_s, fields)`` with :meth:`change` once simulated time reaches t_s."""
-        for t, f in changes:
+        for _t, f in changes:
             self.params[0].replace(**f)  # validates now, not at t_s
         self._changes = sorted(changes, key=lambda c: c[0])
 

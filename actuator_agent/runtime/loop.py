@@ -238,11 +238,14 @@ class ControlLoop:
         if mode is Mode.ACTIVE and reading.ok and sp is not None:
             out = self.controller.update(sp, reading.tension_n, True)
             adapt = getattr(self.controller, "adapt", None)
-            if adapt is not None:  # online adaptation: "ff_faded" / "ff_restored" with figures
-                change = adapt.take_change()
+            if adapt is not None:  # online adaptation: an info event whose detail.code is
+                change = adapt.take_change()  # "ff_faded" / "ff_restored", with the figures
                 if change is not None:
-                    level = "warning" if change["kind"] == "ff_faded" else "info"
-                    self.emit(change["kind"], change["message"], level, change)
+                    code = change.pop("kind")
+                    level = "warning" if code == "ff_faded" else "info"
+                    self.emit(
+                        "info", f"{code}: {change['message']}", level, dict(change, code=code)
+                    )
             bad = [f for f in out.faults if f in self.config.safe_on_faults] if out.faults else ()
             u = out.voltage_v
             if bad or not math.isfinite(u):
