@@ -155,3 +155,34 @@ def test_cli_fleet_rejects_a_bad_plant_change():
         capture_output=True, text=True, timeout=120, cwd=ROOT,
     )  # fmt: skip
     assert r.returncode != 0 and "--plant-change" in (r.stdout + r.stderr)
+
+
+def test_loop_publishes_the_adaptation_events(default_model):
+    """The agent's loop turns the adapter's transitions into events (kind info, detail.code
+    ff_faded / ff_restored, with the residual figures): a step from rest to mid-range puts
+    the measured tension far below the model's, then the loop catches up."""
+    from actuator_agent.clock import SimClock
+    from actuator_agent.daq.base import DaqConfig
+    from actuator_agent.daq.sim import SimDaq
+    from actuator_agent.runtime.loop import ControlLoop, LoopConfig
+
+    _, model, lo, hi = default_model
+    clk = SimClock()
+    daq = SimDaq(DaqConfig(stuck_samples=50), clock=clk)
+    daq.open()
+    events = []
+    ctl = Controller(
+        ControllerConfig(kind="ff+pi-p3", ff_adapt=True, **GAINS["pi-p3"]), model, 0.01
+    )
+    loop = ControlLoop(
+        daq, ctl, clk, LoopConfig(rate_hz=100.0), on_event=lambda *e: events.append(e)
+    )
+    loop.request("configure", "test")
+    loop.request("arm")
+    loop.setpoint_n = 0.5 * (lo + hi)
+    loop.run(lambda: False, max_ticks=3000)
+    codes = [d.get("code") for kind, _msg, _lvl, d in events if kind == "info"]
+    assert "ff_faded" in codes and "ff_restored" in codes
+    assert codes.index("ff_faded") < codes.index("ff_restored")
+    faded = next(d for kind, _m, _l, d in events if kind == "info" and d.get("code") == "ff_faded")
+    assert abs(faded["residual_n"]) > faded["bound_n"] and "ambient_est_c" in faded
