@@ -82,6 +82,7 @@ def _fleet_file(
         f'connect = ["{ep}"]',
         'mode = "client"',
         "lease_ms = 1000",
+        "insecure = true",
         "[supervisor]",
         "max_restarts = 5",
         "restart_backoff_s = 0.2",

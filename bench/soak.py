@@ -65,7 +65,7 @@ def _plan(path: Path, n_sets: int, minutes: float) -> None:
 
 
 def _fleet(path: Path, n_sets: int, ep: str) -> None:
-    lines = [f'fleet = "{FLEET}"', "[zenoh]", f'connect = ["{ep}"]', 'mode = "client"',
+    lines = [f'fleet = "{FLEET}"', "[zenoh]", f'connect = ["{ep}"]', 'mode = "client"', "insecure = true",
              "[defaults]", 'daq = "sim"', 'controller = "pi"', "rate_hz = 100",
              f"state_rate_hz = {STATE_HZ:g}", f"realtime = {'true' if REALTIME else 'false'}",
              "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0 }"]  # fmt: skip

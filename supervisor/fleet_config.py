@@ -9,9 +9,11 @@ Format (TOML; relative paths are relative to the fleet file)::
     lease_ms = 1000
     # user = "supervisor"; password_file = "secrets/supervisor.pwd"   (optional auth)
     # root_ca = "tls/ca.pem"; cert = "tls/sup.pem"; key = "tls/sup.key" (optional mTLS)
-    # security = "sec"           # or: a bundle from `sma-supervisor security init` (one
-    #                            # identity per process: supervisor, agent-<id>, ...;
-    #                            # forces client mode; router: `sma-supervisor router --fleet`)
+    security = "sec"             # a bundle from `sma-supervisor security init` or generated
+    #                            # on first use (one identity per process: supervisor,
+    #                            # agent-<id>, ...; forces client mode; router:
+    #                            # `sma-supervisor security router`). Required, unless:
+    # insecure = true            # no authentication on purpose (every process warns)
     [supervisor]                 # optional: policy for a lost/faulted set, restart limits
     policy = "hold"              # hold | abort | continue
     [defaults]                   # optional: any [[set]] key, applied to every set
@@ -474,6 +476,16 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
         )
     if not out.connect and not out.listen:
         c.fail("zenoh.connect", "give at least one connect or listen endpoint", "zenoh")
+    if out.security is None and not out.insecure:
+        # secure by default: an unsecured fleet is a decision written in the file
+        c.fail(
+            "zenoh.security",
+            "the fleet is neither secured nor insecure on purpose: set security = "
+            '"<bundle dir>" (per-identity credentials and ACL, generated on first use) '
+            "or insecure = true (no authentication: any process on the router can command "
+            "the sets; every process warns)",
+            "zenoh",
+        )
     if out.security is not None:
         if z.get("mode", "client") != "client":
             c.fail(

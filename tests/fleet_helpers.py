@@ -29,6 +29,7 @@ def write_fleet(
         f"connect = {list(connect)!r}".replace("'", '"'),
         'mode = "client"',
         "lease_ms = 1000",
+        "insecure = true",
         "[supervisor]",
         'policy = "hold"',
         "lost_after_s = 1.0",

@@ -129,7 +129,7 @@ def test_fleet_file_defaults_state_rate_limits_and_realtime_reach_the_agent(tmp_
     setpoint watchdog are split out of the output-stage limits."""
     p = tmp_path / "fleet.toml"
     p.write_text(
-        'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\n'
+        'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\ninsecure = true\n'
         '[defaults]\ndaq = "sim"\ncontroller = "pi"\nrate_hz = 100\nstate_rate_hz = 20\n'
         "realtime = true\n"
         "limits = { u_max_v = 6.5, tension_min_n = 0.5, tension_max_n = 11.0, "

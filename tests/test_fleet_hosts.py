@@ -28,7 +28,9 @@ from supervisor.tomlfile import ConfigFileError
 
 def _fleet(tmp: Path, sets: str, head: str = "") -> Path:
     p = tmp / "fleet.toml"
-    p.write_text(f'fleet = "hf"\n{head}[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n{sets}')
+    p.write_text(
+        f'fleet = "hf"\n{head}[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\ninsecure = true\n{sets}'
+    )
     return p
 
 

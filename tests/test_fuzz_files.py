@@ -193,7 +193,12 @@ def test_plans_rejected_or_within_limits(muts):
 
 FLEET = {
     "fleet": "fz",
-    "zenoh": {"connect": ["tcp/127.0.0.1:7447"], "mode": "client", "lease_ms": 1000},
+    "zenoh": {
+        "connect": ["tcp/127.0.0.1:7447"],
+        "mode": "client",
+        "lease_ms": 1000,
+        "insecure": True,
+    },
     "supervisor": {"policy": "hold", "max_restarts": 3},
     "defaults": {"daq": "zenoh-sim", "controller": "pi", "limits": {"u_max_v": 7.0}},
     "set": [

@@ -32,7 +32,7 @@ def _fleet_file(tmp: Path, ep: str) -> Path:
     sets = "\n".join(f'[[set]]\nid = {i}\nao = "Dev1/ao{i}"\nai = "Dev1/ai{i}"\n' for i in IDS)
     p = tmp / "fleet.toml"
     p.write_text(
-        f'fleet = "{FLEET}"\n[zenoh]\nconnect = ["{ep}"]\nmode = "client"\nlease_ms = 1000\n'
+        f'fleet = "{FLEET}"\n[zenoh]\nconnect = ["{ep}"]\nmode = "client"\nlease_ms = 1000\ninsecure = true\n'
         '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi"\nrate_hz = 100\nstate_rate_hz = 20\n'
         "gains = { kp_v_per_n = 0.8, ki_v_per_ns = 0.5 }\n"
         f"{sets}"

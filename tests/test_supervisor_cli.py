@@ -78,7 +78,7 @@ def test_one_off_errors_are_clean(tmp_path: Path) -> None:
 def _fleet_file(tmp_path: Path, ep: str, n: int) -> Path:
     f = tmp_path / "fleet.toml"
     f.write_text(
-        f'fleet = "clitest"\n[zenoh]\nconnect = ["{ep}"]\n'
+        f'fleet = "clitest"\n[zenoh]\nconnect = ["{ep}"]\ninsecure = true\n'
         + "".join(f"[[set]]\nid = {i}\n" for i in range(n))
     )
     return f
@@ -133,7 +133,7 @@ def test_launch_status_arm_and_ctrl_c(procs, endpoint: str, tmp_path: Path) -> N
 
     f = tmp_path / "fleet.toml"
     f.write_text(
-        f'fleet = "launchtest"\n[zenoh]\nconnect = ["{endpoint}"]\n'
+        f'fleet = "launchtest"\n[zenoh]\nconnect = ["{endpoint}"]\ninsecure = true\n'
         '[defaults]\ndaq = "sim"\ncontroller = "pi-p3"\n'
         + "".join(f"[[set]]\nid = {i}\n" for i in range(3))
     )
@@ -164,3 +164,25 @@ def test_launch_status_arm_and_ctrl_c(procs, endpoint: str, tmp_path: Path) -> N
         assert not k.is_running() or k.status() == psutil.STATUS_ZOMBIE
     for i in range(3):  # sets without channels run in a host of their own, `set<id>`
         assert "stopped at 0 V" in (tmp_path / "run" / "logs" / f"host_set{i}.log").read_text()
+
+
+def test_unsecured_fleet_is_refused_and_insecure_true_runs_with_a_warning(
+    zenoh_router: str, tmp_path: Path
+) -> None:
+    """Secure by default: a fleet file with neither ``security`` nor ``insecure = true`` is
+    refused before any session opens, naming the key and both ways out; ``insecure = true``
+    runs (status against a real router) and warns on stderr."""
+    f = tmp_path / "fleet.toml"
+    body = f'fleet = "nosec"\n[zenoh]\nconnect = ["{zenoh_router}"]\n[[set]]\nid = 0\n'
+    f.write_text(body)
+    r = CliRunner().invoke(main, ["status", "--fleet", str(f), "--wait-s", "0.2", "--json"])
+    assert r.exit_code == 2, r.output
+    err = json.loads(r.stdout)["error"]
+    assert "zenoh.security" in err and "insecure = true" in err and "first use" in err, err
+    assert "INSECURE" not in r.output  # refused, not run
+    f.write_text(body.replace("\n[[set]]", "\ninsecure = true\n[[set]]"))
+    r = CliRunner().invoke(main, ["status", "--fleet", str(f), "--wait-s", "0.2", "--json"])
+    assert r.exit_code == 1, r.output  # ran: no agent, so 0/1 sets live
+    assert json.loads(r.stdout)["fleet"] == "nosec"
+    assert "WARNING: INSECURE fleet 'nosec'" in r.stderr
+    assert "insecure = true: on purpose" in r.stderr

@@ -14,6 +14,7 @@ GOOD = """\
 fleet = "lab"
 [zenoh]
 connect = ["tcp/127.0.0.1:7447"]
+insecure = true
 [defaults]
 daq = "nidaqmx"
 controller = "ff+pi"
@@ -67,18 +68,18 @@ def test_good_file_with_defaults_and_relative_paths(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("old", "new", "key", "line"),
     [
-        ('daq = "nidaqmx"', 'daq = "labview"', "defaults.daq", 5),
-        ("id = 3", "id = 0", "set[1].id", 17),
-        ('ao = "Dev1/ao3"', 'ao = "ao3"', "set[1].ao", 18),
-        ('ai = "Dev1/ai3"\n', "", "set[1].ai", 16),  # nidaqmx needs an ai channel
-        ("calib_n_per_v = 2.5", "calib_n_per_v = nan", "set[0].calib_n_per_v", 12),
-        ("u_max_v = 6.5", "u_max_v = 9.0", "set[0].limits", 15),
-        ("kp_v_per_n = 0.8", "kq = 0.8", "set[0].gains", 14),
-        ('model = "models/set0.json"', "model = 3", "set[0].model", 13),
+        ('daq = "nidaqmx"', 'daq = "labview"', "defaults.daq", 6),
+        ("id = 3", "id = 0", "set[1].id", 18),
+        ('ao = "Dev1/ao3"', 'ao = "ao3"', "set[1].ao", 19),
+        ('ai = "Dev1/ai3"\n', "", "set[1].ai", 17),  # nidaqmx needs an ai channel
+        ("calib_n_per_v = 2.5", "calib_n_per_v = nan", "set[0].calib_n_per_v", 13),
+        ("u_max_v = 6.5", "u_max_v = 9.0", "set[0].limits", 16),
+        ("kp_v_per_n = 0.8", "kq = 0.8", "set[0].gains", 15),
+        ('model = "models/set0.json"', "model = 3", "set[0].model", 14),
         ('fleet = "lab"', 'fleet = "my lab!"', "fleet", 1),
         ('connect = ["tcp/127.0.0.1:7447"]', 'connect = ["localhost"]', "zenoh.connect", 3),
-        ("id = 0", "id = -1", "set[0].id", 8),
-        ("calib_offset_v = 0.1", "calib_offset_v = 0.1\nvoltage = 3", "set[0].voltage", 12),
+        ("id = 0", "id = -1", "set[0].id", 9),
+        ("calib_offset_v = 0.1", "calib_offset_v = 0.1\nvoltage = 3", "set[0].voltage", 13),
     ],
 )
 def test_bad_fleet_files_name_key_and_line(
@@ -98,14 +99,14 @@ def test_syntax_error_names_line(tmp_path: Path) -> None:
     p = write(tmp_path, GOOD.replace('controller = "ff+pi"', "controller = = 1"))
     with pytest.raises(ConfigFileError, match="syntax") as ei:
         load_fleet(p)
-    assert ei.value.line == 6
+    assert ei.value.line == 7
 
 
 def test_missing_file_and_missing_sets(tmp_path: Path) -> None:
     with pytest.raises(ConfigFileError, match="file not found"):
         load_fleet(tmp_path / "nope.toml")
     with pytest.raises(ConfigFileError, match=r"no \[\[set\]\]"):
-        load_fleet(write(tmp_path, 'fleet = "x"\n'))
+        load_fleet(write(tmp_path, 'fleet = "x"\n[zenoh]\ninsecure = true\n'))
     with pytest.raises(ConfigFileError, match="missing the fleet name"):
         load_fleet(write(tmp_path, "[[set]]\nid = 0\n"))
 
@@ -114,6 +115,25 @@ def test_find_line_locates_keys_in_tables() -> None:
     text = GOOD
     assert find_line(text, None, None, "fleet") == 1
     assert find_line(text, "zenoh", None, "connect") == 3
-    assert find_line(text, "set", 1, "ai") == 19
-    assert find_line(text, "set", 1, None) == 16
-    assert find_line(text, "set", 0, "absent") == 7  # falls back to the header
+    assert find_line(text, "set", 1, "ai") == 20
+    assert find_line(text, "set", 1, None) == 17
+    assert find_line(text, "set", 0, "absent") == 8  # falls back to the header
+
+
+def test_a_fleet_without_security_or_insecure_is_refused(tmp_path: Path) -> None:
+    """Secure by default: neither ``security`` nor ``insecure = true`` (or no [zenoh] table
+    at all) is an error naming zenoh.security and the two ways out."""
+    for text in (
+        GOOD.replace("insecure = true\n", ""),
+        GOOD.replace('[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\ninsecure = true\n', ""),
+    ):
+        assert "insecure" not in text
+        p = write(tmp_path, text)
+        with pytest.raises(ConfigFileError) as ei:
+            load_fleet(p)
+        e = ei.value
+        assert e.key == "zenoh.security", str(e)
+        assert "security =" in str(e) and "first use" in str(e) and "insecure = true" in str(e)
+    f = load_fleet(write(tmp_path, GOOD))
+    assert f.zenoh.insecure and f.zenoh.security is None
+    assert "INSECURE" in (f.zenoh.insecure_warning(f.fleet) or "")

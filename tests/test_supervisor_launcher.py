@@ -43,7 +43,7 @@ def fake_exe(tmp_path: Path) -> str:
 def test_agent_file_is_read_by_the_agent_config_loader(tmp_path: Path) -> None:
     f = tmp_path / "fleet.toml"
     f.write_text(
-        'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\n[[set]]\nid = 4\n'
+        'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\ninsecure = true\n[[set]]\nid = 4\n'
         'daq = "nidaqmx"\nao = "Dev1/ao2"\nai = "Dev1/ai2"\ncalib_offset_v = 0.2\n'
         'calib_n_per_v = 3.0\ncontroller = "ff+pi"\ngains = { kp_v_per_n = 0.5 }\n'
         "limits = { u_max_v = 6.0, tension_max_n = 11.0, setpoint_timeout_s = 0.7 }\n"
@@ -116,15 +116,16 @@ def test_stop_kills_an_agent_that_ignores_sigterm(tmp_path: Path) -> None:
 def test_secured_fleet_gives_each_agent_its_own_identity(tmp_path: Path) -> None:
     """`[zenoh] security = DIR`: the supervisor is `supervisor`, each agent `agent-<id>` with
     its own password file (not copied into the agent file), every process a client."""
-    from supervisor.security import init_security
+    from supervisor.security import load_bundle
 
-    b = init_security("sec3", [0, 1, 2], tmp_path / "sec")
     ff = tmp_path / "fleet.toml"
     ff.write_text(
         'fleet = "sec3"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\nsecurity = "sec"\n'
         + "".join(f"[[set]]\nid = {i}\n" for i in range(3))
     )
+    # the bundle is made on first use, with the host identities of the fleet's host processes
     fleet = load_fleet(ff)
+    b = load_bundle(tmp_path / "sec")
     sup = fleet.zenoh.settings()
     assert (sup.user, sup.mode, sup.password) == ("supervisor", "client", b.password("supervisor"))
     text = agent_file_text(fleet, fleet.set_by_id(2), ["tcp/127.0.0.1:7447"])
@@ -163,7 +164,7 @@ def test_secured_fleet_rejects_peer_mode_and_a_missing_bundle(tmp_path: Path) ->
 def test_state_rate_sets_the_agents_state_decimation(tmp_path: Path) -> None:
     ff = tmp_path / "fleet.toml"
     ff.write_text(
-        'fleet = "f"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n'
+        'fleet = "f"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\ninsecure = true\n'
         "[[set]]\nid = 0\n[[set]]\nid = 1\nstate_rate_hz = 100\n"
     )
     fleet = load_fleet(ff)
@@ -176,7 +177,7 @@ def test_state_rate_sets_the_agents_state_decimation(tmp_path: Path) -> None:
 def test_realtime_key_reaches_the_agent(tmp_path: Path) -> None:
     ff = tmp_path / "fleet.toml"
     ff.write_text(
-        'fleet = "f"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\n[defaults]\nrealtime = true\n'
+        'fleet = "f"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7447"]\ninsecure = true\n[defaults]\nrealtime = true\n'
         "[[set]]\nid = 0\n[[set]]\nid = 1\nrealtime = false\n"
     )
     fleet = load_fleet(ff)

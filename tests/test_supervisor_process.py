@@ -48,7 +48,7 @@ tension_n = 5.0
 
 
 def _fleet_file(tmp: Path, ep: str) -> Path:
-    text = f'fleet = "{FLEET}"\n[zenoh]\nconnect = ["{ep}"]\nmode = "client"\n'
+    text = f'fleet = "{FLEET}"\n[zenoh]\nconnect = ["{ep}"]\nmode = "client"\ninsecure = true\n'
     text += '[supervisor]\npolicy = "hold"\nhold_timeout_s = 60.0\nrestart_backoff_s = 0.2\n'
     # feedback only: identifying 20 models first would double the test's time (the demo
     # runs ff+pi-p3 with identified models)
