@@ -477,6 +477,12 @@ _AUTH_FAIL = (
 )
 _QUIET = ("access_control", "New transport link", "establishment::accept")
 _OPENSYN_RE = re.compile(r"Establishment Accept OpenSyn: \S+ => (?P<addr>\S+?)\.? Received")
+# "New transport link accepted from <remote zid> to <router zid>: TransportLinkUnicast { link:
+# Link { src: <router endpoint>, dst: <remote address>, ..." (the router's side is src)
+_NEWLINK_RE = re.compile(
+    r"New transport link accepted from (?P<zid>[0-9a-f]{8,32}) to \S+ .*?"
+    r"\bdst: (?P<addr>[^,\s]+)"
+)
 _HEX_RE = re.compile(r"ext_auth: Some\(ZExtZBuf \{[^}]*slices: \[\[(?P<hex>[0-9a-f, ]+)\]")
 
 
@@ -511,6 +517,7 @@ class AuditRecord:
     who: str
     what: str
     key: str = ""
+    addr: str = ""  # the remote address of the session's link ("" when not seen)
 
 
 class AclLogParser:
@@ -519,26 +526,35 @@ class AclLogParser:
     When zenoh first sees a key expression it evaluates (and traces) every message kind for
     it, right after a ``caching permissions for `key``` line on the same thread; those lines
     are not traffic and are skipped. Cached decisions name only the session id, so the
-    username seen earlier for that id is remembered.
+    username seen earlier for that id is remembered. A decision names the session id, and
+    the accept trace's ``New transport link accepted from <id>`` line names the link's remote
+    address for that id, so a denial names the user and the address.
     """
 
     def __init__(self) -> None:
         self._who: dict[str, str] = {}
         self._block: dict[str, tuple[str, set[tuple[str, str]]]] = {}
         self._hello: dict[str, str] = {}  # thread -> "user at address" of its handshake
+        self._addr: dict[str, str] = {}  # session id -> remote address of its latest link
 
     def feed(self, line: str) -> AuditRecord | None:
         line = _ANSI_RE.sub("", line)
         t = _THREAD_RE.search(line)
         thread = t.group(1) if t else "?"
         if "access_control" not in line:
+            n = _NEWLINK_RE.search(line)
+            if n is not None:
+                self._addr[n.group("zid")] = n.group("addr")
+                return None
             o = _OPENSYN_RE.search(line)
             if o is not None:
                 self._hello[thread] = f"{_usrpwd_user(line) or '(no user)'} at {o.group('addr')}"
                 return None
             for needle, why in _AUTH_FAIL:
                 if needle in line:
-                    return AuditRecord("auth_failed", self._hello.pop(thread, "?"), why)
+                    who = self._hello.pop(thread, "?")
+                    addr = who.split(" at ", 1)[1] if " at " in who else ""
+                    return AuditRecord("auth_failed", who, why, addr=addr)
             return None
         c = _CACHING_RE.search(line)
         if c is not None:
@@ -566,6 +582,7 @@ class AclLogParser:
             self._who.get(zid, zid),
             m.group("msg"),
             m.group("key"),
+            self._addr.get(zid, ""),
         )
 
 
@@ -591,7 +608,7 @@ class RouterAudit:
         self.acl_trace = acl_trace
         self.audit_file = audit_file
         self.counts: collections.Counter = collections.Counter()
-        self._seen: set[tuple[str, str, str, str]] = set()
+        self._seen: set[tuple[str, str, str, str, str]] = set()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._orig_fd: int | None = None
@@ -630,7 +647,7 @@ class RouterAudit:
                         if not any(q in line for q in _QUIET):
                             self._out(line)
                         continue
-                    k = (rec.kind, rec.who, rec.what, rec.key)
+                    k = (rec.kind, rec.who, rec.what, rec.key, rec.addr)
                     with self._lock:
                         self.counts[rec.kind] += 1
                         self.counts[f"{rec.kind}:{rec.who}"] += 1
@@ -640,9 +657,10 @@ class RouterAudit:
                         audit.write(json.dumps({"t_ns": _now_ns(), **rec.__dict__}) + "\n")
                         audit.flush()
                     if first and rec.kind != "filtered":
+                        at = f" at {rec.addr}" if rec.addr and rec.kind != "auth_failed" else ""
                         self._out(
                             f"security: {rec.kind.upper()} {rec.what}"
-                            f"{' on ' + rec.key if rec.key else ''} from {rec.who}\n",
+                            f"{' on ' + rec.key if rec.key else ''} from {rec.who}{at}\n",
                             2,
                         )
         finally:

@@ -502,3 +502,76 @@ def test_auth_failure_audit_names_user_and_address():
     assert rec.who == "supervisor at tcp/127.0.0.1:43018"
     # without a handshake line first (another thread), it still reports, naming nobody
     assert AclLogParser().feed(fail).who == "?"
+
+
+# two lines of a real secured router's log (zenoh 1.10, AUDIT_LOG_FILTER): the accept trace's
+# new link, which names the session id and the link's remote address (dst; src is the
+# router's own endpoint), then an ACL denial that names only the session id and the user
+_NEWLINK = (
+    "2026-12-18T13:37:20.307809Z DEBUG acc-0 ThreadId(05) zenoh_transport::unicast::"
+    "establishment::accept: New transport link accepted from e091b47fe1d81a2f49bb1a417251f13d"
+    " to b6ed9cbdef0afff0fb964fddd2d21a41: TransportLinkUnicast { link: Link { src: "
+    "tcp/127.0.0.1:57953, dst: tcp/127.0.0.1:51588, mtu: 49152, is_reliable: true, "
+    "is_streamed: true }, config: TransportLinkUnicastConfig { direction: Inbound, batch: "
+    "BatchConfig { mtu: 49152, is_streamed: true, is_compression: false }, priorities: None, "
+    "reliability: None } } \n"
+)
+_DENIAL = (
+    "2026-12-18T13:37:20.608960Z TRACE  rx-0 ThreadId(08) zenoh::net::routing::interceptor::"
+    "access_control: e091b47fe1d81a2f49bb1a417251f13d on Interface(lo)+Username(agent-1)+"
+    "Transport(Tcp)+e091b47fe1d81a2f49bb1a417251f13d is unauthorized to Put (ingress) on "
+    "sma/cap/set/0/cmd\n"
+)
+
+
+def test_denial_names_user_and_address_from_the_link_line():
+    """Issue 16: an ACL denial named the user, not the address. The denial's session id is
+    the one of the accept trace's new-link line, which names the remote address."""
+    p = AclLogParser()
+    assert p.feed(_NEWLINK) is None
+    rec = p.feed(_DENIAL)
+    assert (rec.kind, rec.who, rec.key) == ("denied", "agent-1", "sma/cap/set/0/cmd")
+    assert rec.addr == "tcp/127.0.0.1:51588"  # the client's side, not the router's :57953
+    # a denial whose link was not seen still reports the user, with no address
+    assert AclLogParser().feed(_DENIAL).addr == ""
+    # another session's link does not lend it its address
+    other = _NEWLINK.replace("e091b47fe1d81a2f49bb1a417251f13d", "ab" * 16)
+    p = AclLogParser()
+    p.feed(other)
+    assert p.feed(_DENIAL).addr == ""
+
+
+@pytest.mark.processes
+def test_real_router_audit_names_the_denied_client_address(bundle, procs, tmp_path):
+    """A real secured router (`sma-supervisor security router --audit-file`): agent-1 puts on
+    set 0's cmd key; the audit line and the JSON record name agent-1 and the client's own
+    TCP address (read from this process's socket table)."""
+    import psutil
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    audit = tmp_path / "audit.jsonl"
+    router = procs.start(
+        "sma-supervisor", "security", "router", str(bundle.root), "--listen", ep,
+        "--audit-file", str(audit), name="router",
+    )  # fmt: skip
+    wait_for(lambda: "listening" in procs.log(router), 30, "secured router up")
+    with zenoh.open(make_config(client_settings(bundle, "agent-1", [ep]))) as s:
+        mine = {
+            f"tcp/{c.laddr.ip}:{c.laddr.port}"
+            for c in psutil.Process().net_connections("tcp")
+            if c.raddr and c.raddr.port == port
+        }
+        assert mine, "no TCP connection of this process to the router"
+        key = wire.cmd_key(FLEET, 0)
+        for _ in range(5):
+            s.put(key, b"forged")
+            time.sleep(0.05)
+        wait_for(lambda: audit.exists() and audit.read_text().strip(), 10, "an audit record")
+    procs.stop(router)
+    rec = [json.loads(x) for x in audit.read_text().splitlines()]
+    hits = [r for r in rec if r["kind"] == "denied" and r["key"] == key]
+    assert hits and all(r["who"] == "agent-1" for r in hits), rec
+    assert {r["addr"] for r in hits} <= mine and all(r["addr"] for r in hits), (hits, mine)
+    addr = hits[0]["addr"]
+    assert f"DENIED Put on {key} from agent-1 at {addr}" in procs.log(router)
