@@ -90,7 +90,8 @@ def init_cmd(
         from supervisor.tomlfile import ConfigFileError
 
         try:
-            fc = load_fleet(p)
+            # the file may not name its bundle yet: init is how one makes it
+            fc = load_fleet(p, undecided_ok=True)
         except ConfigFileError as e:
             fail(str(e))
         fleet, ids = fc.fleet, fc.set_ids

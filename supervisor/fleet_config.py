@@ -308,8 +308,12 @@ class _Checker:
         return p if p.is_absolute() else (self.base / p).resolve()
 
 
-def load_fleet(path: str | Path) -> FleetConfig:
-    """Parse and validate a fleet file; raises ConfigFileError naming file, line and key."""
+def load_fleet(path: str | Path, *, undecided_ok: bool = False) -> FleetConfig:
+    """Parse and validate a fleet file; raises ConfigFileError naming file, line and key.
+
+    A fleet file must say ``security = DIR`` or ``insecure = true`` in ``[zenoh]``;
+    ``undecided_ok`` accepts neither, for ``security init``, which reads the file only to make
+    its bundle and starts no process on it."""
     p = Path(path)
     data, text = load_toml(p)
     c = _Checker(p, text)
@@ -325,7 +329,7 @@ def load_fleet(path: str | Path) -> FleetConfig:
     except ValueError as e:
         c.fail("fleet", str(e))
 
-    zen = _parse_zenoh(c, data.get("zenoh", {}))
+    zen = _parse_zenoh(c, data.get("zenoh", {}), undecided_ok=undecided_ok)
     sup = _parse_supervisor(c, data.get("supervisor", {}))
 
     defaults = data.get("defaults", {})
@@ -411,7 +415,7 @@ def _check_hosts(c: _Checker, sets: list[SetConfig]) -> None:
                 )
 
 
-def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
+def _parse_zenoh(c: _Checker, z: Any, *, undecided_ok: bool = False) -> ZenohFleetSettings:
     if not isinstance(z, dict):
         c.fail("zenoh", "must be a table")
     out = ZenohFleetSettings()
@@ -476,7 +480,7 @@ def _parse_zenoh(c: _Checker, z: Any) -> ZenohFleetSettings:
         )
     if not out.connect and not out.listen:
         c.fail("zenoh.connect", "give at least one connect or listen endpoint", "zenoh")
-    if out.security is None and not out.insecure:
+    if out.security is None and not out.insecure and not undecided_ok:
         # secure by default: an unsecured fleet is a decision written in the file
         c.fail(
             "zenoh.security",

@@ -66,9 +66,9 @@ def test_one_off_errors_are_clean(tmp_path: Path) -> None:
     r = CliRunner().invoke(main, ["estop", "--set-id", "42"])
     assert r.exit_code == 2 and "set 42 is not in fleet 'sim20'" in r.output
     bad = tmp_path / "f.toml"
-    bad.write_text('fleet = "x"\n[[set]]\nid = 0\ndaq = "usb"\n')
+    bad.write_text('fleet = "x"\n[zenoh]\ninsecure = true\n[[set]]\nid = 0\ndaq = "usb"\n')
     r = CliRunner().invoke(main, ["launch", str(bad)])
-    assert r.exit_code == 2 and f"{bad}:4: set[0].daq: must be one of" in r.output
+    assert r.exit_code == 2 and f"{bad}:6: set[0].daq: must be one of" in r.output
     r = CliRunner().invoke(
         main, ["launch", str(REPO / "supervisor/fleets/sim20.toml"), "--sets", "99"]
     )
