@@ -199,7 +199,7 @@ def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
         "recorder_msgs_per_s",
         rate,
         "msg/s",
-        target=50_000,
+        target=100_000,  # issue 14
         better="higher",
         note=f"{count} of {published} recorded from {publishers} publishers; all active for "
         f"{span:.2f} s; publishers offered {offered:.0f} msg/s in total; lost {lost}",
