@@ -76,3 +76,42 @@ def test_ao_ai_and_staleness(sessions):
     assert not d.read().ok
     d.close()
     wait_for(lambda: ao[-1:] == [0.0], 5, "0 V on close")
+
+
+def test_device_batches_use_epoch_time_and_sample_time_staleness(sessions):
+    """The host backend (one batch per device per cycle) stamps its AO batches with epoch
+    time, like every channel, and judges an AI batch by its acquisition time: one that
+    arrives 2 s after it was taken is stale at once."""
+    from actuator_agent.daq.multi import make_multi_backend
+
+    agent_s, fleet_s = sessions
+    clk = SimClock(start_ns=5_000_000_000)
+    ao: list = []
+    fleet_s.declare_subscriber(
+        wire.device_ao_key("zs", "Dev1"),
+        lambda s: ao.append(wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())),
+    )
+    pub_ai = fleet_s.declare_publisher(wire.device_ai_key("zs", "Dev1"))
+    cfgs = [DaqConfig(backend="zenoh-sim", fleet="zs", set_id=i) for i in (1, 2)]
+    d = make_multi_backend(cfgs, clock=clk, session=agent_s, device="Dev1")
+    d.open()
+    d.set_output(0, 3.0)
+    d.write_all()
+    wait_for(lambda: any(m.voltage_v == (3.0, 0.0) for m in ao), 5, "an AO batch")
+    assert all(abs(m.t_ns - time.time_ns()) < 5e9 for m in ao)  # epoch, not the monotonic clock
+
+    def ai(seq, age_s=0.0):
+        msg = wire.DaqAiBatch(
+            fleet="zs", device="Dev1", seq=seq, t_ns=time.time_ns() - int(age_s * 1e9),
+            set_ids=[1, 2], gauge_v=[3.25, 3.25], true_tension_n=[0.0, 0.0],
+            true_temperature_c=[20.0, 20.0], faults=[[], []],
+        )  # fmt: skip
+        pub_ai.put(wire.encode(msg))
+
+    ai(1)
+    wait_for(lambda: d.ai_received == 1, 5, "a fresh batch")
+    assert all(r.ok for r in d.read_all())
+    ai(2, age_s=2.0)
+    wait_for(lambda: d.ai_received == 2, 5, "an old batch arriving late")
+    assert all(not r.ok and FAULT_STALE in r.faults for r in d.read_all())
+    d.close()

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -89,7 +90,10 @@ class ZenohSimMultiDaq(MultiDaq):
         except Exception:
             self.invalid_ai += 1
             return
-        rx = self.clock.now_ns()
+        # the batch's acquisition time in this clock (as in the one-set backend): its age on
+        # arrival (epoch clocks) taken off the arrival time, so a batch that waited in a queue
+        # is as old as it really is, whenever it arrived
+        rx = self.clock.now_ns() - max(0, time.time_ns() - msg.t_ns)
         idx = self.index
         with self._lock:
             self.ai_received += 1
@@ -128,7 +132,7 @@ class ZenohSimMultiDaq(MultiDaq):
             fleet=self.fleet,
             device=self.device,
             seq=self._seq,
-            t_ns=self.clock.now_ns(),
+            t_ns=time.time_ns(),  # epoch, like every channel (the clock is for staleness)
             set_ids=self._ids,
             voltage_v=np.minimum(volts, WIRE_MAX_V).tolist(),
         )
