@@ -192,16 +192,16 @@ class SetConfig:
         ch = self.ai or self.ao
         if ch is None:
             return f"set{self.id}"
-        from actuator_agent.daq.multi import chassis_of
+        from actuator_agent.daq.multi import chassis_of, device_of
 
-        return chassis_of(ch.split("/", 1)[0])
+        return chassis_of(device_of(ch))
 
     @property
     def devices(self) -> list[str]:
         """The device groups (cDAQ chassis or devices) of this set's channels."""
-        from actuator_agent.daq.multi import chassis_of
+        from actuator_agent.daq.multi import chassis_of, device_of
 
-        return sorted({chassis_of(ch.split("/", 1)[0]) for ch in (self.ao, self.ai) if ch})
+        return sorted({chassis_of(device_of(ch)) for ch in (self.ao, self.ai) if ch})
 
     @property
     def state_every(self) -> int:

@@ -29,6 +29,7 @@ from actuator_agent.daq.base import (
     DaqReading,
     SensorCheck,
 )
+from actuator_agent.daq.multi import device_of
 
 
 def _load_nidaqmx() -> SimpleNamespace:
@@ -45,14 +46,6 @@ def _load_nidaqmx() -> SimpleNamespace:
         WatchdogTask=watchdog.WatchdogTask,
         AOExpirationState=watchdog.AOExpirationState,
     )
-
-
-def device_of(physical_channel: str) -> str:
-    """``Dev1/ao0`` -> ``Dev1`` (the watchdog is per device)."""
-    dev = physical_channel.split("/", 1)[0].strip()
-    if not dev:
-        raise DaqError(f"cannot tell the device from channel {physical_channel!r}", fatal=True)
-    return dev
 
 
 def explain_nidaqmx_error(

@@ -31,29 +31,22 @@ from typing import Any
 
 import numpy as np
 
+from actuator_agent.daq import nidaqmx_backend
 from actuator_agent.daq.base import DaqConfig, DaqError, DaqReading, SensorCheck
 from actuator_agent.daq.multi import MultiDaq, device_of
 from actuator_agent.daq.nidaqmx_backend import explain_nidaqmx_error
 
 
 def _load_nidaqmx() -> SimpleNamespace:
-    """The pieces of the nidaqmx package this backend uses (tests replace this function)."""
-    import nidaqmx
-    import nidaqmx.constants as constants
-    import nidaqmx.errors as errors
-    import nidaqmx.system.watchdog as watchdog
+    """The one-set backend's nidaqmx pieces plus the multi-channel stream reader and writer
+    (tests replace this function)."""
     from nidaqmx.stream_readers import AnalogMultiChannelReader
     from nidaqmx.stream_writers import AnalogMultiChannelWriter
 
-    return SimpleNamespace(
-        Task=nidaqmx.Task,
-        constants=constants,
-        errors=errors,
-        WatchdogTask=watchdog.WatchdogTask,
-        AOExpirationState=watchdog.AOExpirationState,
-        AnalogMultiChannelReader=AnalogMultiChannelReader,
-        AnalogMultiChannelWriter=AnalogMultiChannelWriter,
-    )
+    nd = nidaqmx_backend._load_nidaqmx()
+    nd.AnalogMultiChannelReader = AnalogMultiChannelReader
+    nd.AnalogMultiChannelWriter = AnalogMultiChannelWriter
+    return nd
 
 
 class _AiGroup:
