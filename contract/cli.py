@@ -8,9 +8,10 @@ commands.
 from __future__ import annotations
 
 import importlib
+import math
 import re
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import click
 
@@ -109,3 +110,15 @@ def security_options(default_identity: str) -> Callable[[F], F]:
         )(fn)
 
     return deco
+
+
+def json_null(x: Any) -> Any:
+    """NaN / inf -> None, recursively through dicts, lists and tuples: what a CLI prints with
+    ``--json`` stays valid JSON when a figure was never reached."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: json_null(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [json_null(v) for v in x]
+    return x

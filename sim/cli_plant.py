@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from contract.cli import fail
+from contract.cli import fail, json_null
 from sim.plant_params import PlantParams, PlantParamsError
 from sim.signals import SignalError, custom_from_csv, decaying_sine, sine, step, time_axis
 
@@ -33,15 +33,6 @@ def plant_params() -> None:
     click.echo(PlantParams().to_toml(), nl=False)
 
 
-def _json_null(x):
-    """NaN / inf -> None, recursively (valid JSON)."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_null(v) for k, v in x.items()}
-    return x
-
-
 @click.command("characterize")
 @click.option("--plant", type=str, default=None, help="Plant TOML file (default: built-in).")
 @click.option("--spread-seed", type=int, default=None, help="Apply +-5 % manufacturing spread.")
@@ -59,7 +50,7 @@ def characterize(plant: str | None, spread_seed: int | None, seed: int, as_json:
     result = run_characterize(params, seed=seed).to_dict()
     if as_json:
         # a figure the plant never reaches (a wire that never cools) is NaN: JSON null
-        click.echo(json.dumps(_json_null(result), indent=2, allow_nan=False))
+        click.echo(json.dumps(json_null(result), indent=2, allow_nan=False))
         return
     for key, value in result.items():
         if isinstance(value, dict):

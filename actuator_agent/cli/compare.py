@@ -11,7 +11,7 @@ from typing import Any
 
 import click
 
-from contract.cli import fail
+from contract.cli import fail, json_null
 
 #: the gates the FF rows are also run with (``--compare-gates``), beside the chosen one
 ALT_GATES = ("fade", "hard", "band", "ramp", "off")
@@ -54,16 +54,6 @@ def _progress(enabled: bool):
 
     with prog:
         yield cb
-
-
-def _json_safe(x: Any) -> Any:
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json_safe(v) for v in x]
-    return x
 
 
 @click.command("compare")
@@ -217,9 +207,9 @@ def compare(
             click.echo(json.dumps({"trackable": {"ok": False, "reason": str(e)}}, indent=2))
         fail(f"this set cannot be identified or tracked: {e}")
     if report:
-        Path(report).write_text(json.dumps(_json_safe(res.report()), indent=2) + "\n")
+        Path(report).write_text(json.dumps(json_null(res.report()), indent=2) + "\n")
     if as_json:
-        click.echo(json.dumps(_json_safe(res.to_json()), indent=2))
+        click.echo(json.dumps(json_null(res.to_json()), indent=2))
         return
     click.echo(
         f"model {res.model.get('kind')} ({res.model.get('input_kind')} input), fit NRMSE "
@@ -366,7 +356,7 @@ def tune(
         "figures": {k: {**r.best.to_dict(), "evaluations": r.evaluations} for k, r in res.items()},
     }
     if as_json:
-        click.echo(json.dumps(_json_safe(out), indent=2))
+        click.echo(json.dumps(json_null(out), indent=2))
         return
     bound = "none" if tcfg.noise_bound_v is None else f"{tcfg.noise_bound_v:g} V"
     click.echo(f"reference {lo:.2f}..{hi:.2f} N, noise bound {bound}")
