@@ -2,9 +2,10 @@
 
 - ``recorder_msgs_per_s``: two publisher processes send State messages as fast as they can
   (reliable, CongestionControl.BLOCK, one key each) through a router to an ``sma-logs record``
-  process (one publisher alone is slower than the recorder); messages written / time while all
-  publishers were being received. Zero loss is checked (the figure is reported as 0 if any
-  message is missing).
+  process whose telemetry FIFO holds them back when the writer falls behind; messages
+  written / time while all publishers were being received, 0 if any is missing.
+- ``recorder_ring_paced_msgs_per_s``: the deployed recorder (telemetry ring), paced
+  publishers up a ladder of rates; the rate written on the highest rung with 0 lost.
 - ``recorder_loss_20x1khz``: 20 sets at 1 kHz (two publisher processes of 10 sets) for
   LOGS_BENCH_LOSS_S seconds (default 60), published minus recorded, end to end. The
   publishers send like agents send State (reliable, CongestionControl.DROP, see
@@ -148,14 +149,12 @@ def _result(p: subprocess.Popen) -> dict:
     return json.loads(lines[-1])
 
 
-def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
-    """Sustained zero-loss rate of the recorder under the load of several publishers.
-
-    One publisher process alone cannot saturate the recorder, so ``publishers`` processes
-    each burst ``n / publishers`` States on their own key; the rate is counted over the window
-    where all of them were being received (from the latest first message to the earliest last
-    one), so start-up skew between the publishers does not dilute it.
-    """
+def _throughput_step(
+    n: int, rate: float, publishers: int, recorder_args: tuple[str, ...] = ()
+) -> dict:
+    """``publishers`` processes send ``n`` State messages in total (reliable,
+    CongestionControl.BLOCK, one key each) to one recorder, at ``rate`` msg/s in total or,
+    with 0, as fast as they can; what the recorder wrote."""
     import numpy as np
 
     from logs.reader import walk
@@ -165,16 +164,27 @@ def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
         ep = loopback_endpoint()
         out = Path(d) / "tp.mcap"
         with _router(ep):
-            rec = _start_recorder(ep, out, Path(d) / "rec.log")
+            rec = _start_recorder(ep, out, Path(d) / "rec.log", *recorder_args)
             try:
                 procs = [
-                    _publish(ep, "--burst", str(per_pub), "--sets", "1", "--set-offset", str(i))
+                    _publish(
+                        ep,
+                        "--burst",
+                        str(per_pub),
+                        "--burst-rate",
+                        str(rate / publishers),
+                        "--sets",
+                        "1",
+                        "--set-offset",
+                        str(i),
+                    )
                     for i in range(publishers)
                 ]
                 sent = [_result(p) for p in procs]
                 time.sleep(1.0)
             finally:
                 _stop(rec)
+        rec_log = (Path(d) / "rec.log").read_text(errors="replace").strip().splitlines()
         times: dict[int, list[np.ndarray]] = {}
 
         def on_batch(s, b) -> None:
@@ -185,24 +195,89 @@ def recorder_throughput(n: int = 300_000, publishers: int = 2) -> Result:
     per_chan = [np.concatenate(v) for v in times.values()]
     count = sum(int(t.shape[0]) for t in per_chan)
     published = sum(x["published"] for x in sent)
-    lost = published - count
     offered = sum(x["published"] / x["elapsed_s"] for x in sent)
-    rate, span = 0.0, 0.0
+    recorded_rate, span = 0.0, 0.0
     if len(per_chan) == publishers:
         lo = max(int(t.min()) for t in per_chan)
         hi = min(int(t.max()) for t in per_chan)
         span = (hi - lo) / 1e9
         inside = sum(int(((t >= lo) & (t <= hi)).sum()) for t in per_chan)
-        if span > 0 and lost == 0:
-            rate = inside / span
+        if span > 0:
+            recorded_rate = inside / span
+    return {
+        "asked": rate,
+        "offered": offered,
+        "recorded_rate": recorded_rate,
+        "span_s": span,
+        "published": published,
+        "recorded": count,
+        "lost": published - count,
+        "recorder_said": rec_log[-1] if rec_log else "",
+    }
+
+
+def recorder_throughput(n: int = 1_000_000, publishers: int = 2) -> Result:
+    """The writer's capacity with 0 lost: what the recorder writes when it sets the pace.
+
+    ``publishers`` processes (one alone is slower than the recorder) send ``n`` States as
+    fast as they can, CongestionControl.BLOCK, to a recorder whose telemetry subscriber is
+    a FIFO (``--rx backpressure``): when the writer falls behind, zenoh's receive path
+    waits and the publishers are held back, so the rate is the writer's and nothing may be
+    missing. (The deployed recorder keeps telemetry in a ring instead, so a slow writer never
+    stalls the router; :func:`recorder_ring_paced` measures that one.) The rate is counted
+    over the window where all publishers were being received (from the latest first message
+    to the earliest last one); any loss reports 0.
+    """
+    st = _throughput_step(n, 0.0, publishers, ("--rx", "backpressure"))
+    rate = st["recorded_rate"] if st["lost"] == 0 else 0.0
     return Result(
         "recorder_msgs_per_s",
         rate,
         "msg/s",
         target=100_000,  # issue 14
         better="higher",
-        note=f"{count} of {published} recorded from {publishers} publishers; all active for "
-        f"{span:.2f} s; publishers offered {offered:.0f} msg/s in total; lost {lost}",
+        note=f"{st['recorded']} of {st['published']} recorded from {publishers} publishers "
+        f"(back-pressured); all active for {st['span_s']:.2f} s; lost {st['lost']}",
+    )
+
+
+def recorder_ring_paced(
+    rates: tuple[float, ...] = (20_000, 40_000, 60_000, 80_000, 100_000),
+    seconds: float = 3.0,
+    publishers: int = 2,
+) -> Result:
+    """Highest paced State rate the deployed recorder (telemetry ring) writes with 0 lost.
+
+    ``publishers`` processes send paced streams, rate by rate up the ladder until one loses
+    anything; the figure is the rate written (as in :func:`recorder_throughput`) on the
+    highest rung with 0 lost. On a 2-core host the paced publishers and the router use most
+    of the machine themselves (their CPU is in the note of bench/NOTES.md), so this is a
+    figure of the whole loopback fleet, not of the writer.
+    """
+    best: dict | None = None
+    steps = []
+    for rate in rates:
+        st = _throughput_step(int(rate * seconds), rate, publishers)
+        steps.append(st)
+        print(
+            f"[bench] ring recorder at {rate:.0f} msg/s: offered {st['offered']:.0f}, "
+            f"recorded {st['recorded_rate']:.0f} msg/s, lost {st['lost']} of {st['published']}",
+            flush=True,
+        )
+        if st["lost"] != 0:
+            break
+        best = st
+    ladder = ", ".join(
+        f"{s['asked'] / 1000:.0f}k: offered {s['offered'] / 1000:.1f}k lost {s['lost']}"
+        for s in steps
+    )
+    return Result(
+        "recorder_ring_paced_msgs_per_s",
+        best["recorded_rate"] if best else 0.0,
+        "msg/s",
+        better="higher",
+        note=f"highest paced rung with 0 lost, {publishers} publishers x {seconds:g} s; "
+        f"ladder: {ladder}",
     )
 
 
@@ -307,13 +382,18 @@ def view_convert(hours: float) -> Result:
 def run() -> list[Result]:
     loss_s = float(os.environ.get("LOGS_BENCH_LOSS_S", "60"))
     hours = float(os.environ.get("LOGS_BENCH_HOURS", "1"))
-    return [recorder_throughput_median(), *recorder_loss(loss_s), view_convert(hours)]
+    return [
+        recorder_throughput_median(),
+        recorder_ring_paced(),
+        *recorder_loss(loss_s),
+        view_convert(hours),
+    ]
 
 
 def recorder_throughput_median(runs: int = 3) -> Result:
-    """Median of ``runs`` throughput runs (a single 3-6 s burst is at the mercy of whatever
-    else the host does, e.g. writing back the previous run's files); any loss in any run
-    reports 0, as in :func:`recorder_throughput`."""
+    """Median of ``runs`` throughput runs (a single 6 s run is at the mercy of whatever else
+    the host does, e.g. writing back the previous run's files); any loss in any run reports
+    0, as in :func:`recorder_throughput`."""
     rs = sorted((recorder_throughput() for _ in range(runs)), key=lambda r: r.value)
     mid = rs[len(rs) // 2]
     value = 0.0 if rs[0].value == 0.0 else mid.value

@@ -13,6 +13,7 @@ import click
 
 from contract.cli import fail, security_options, zenoh_options
 from logs.reader import RecordingError, Summary, summarize
+from logs.recorder import RecorderConfig
 
 
 @click.command()
@@ -66,11 +67,21 @@ from logs.reader import RecordingError, Summary, summarize
 @click.option(
     "--rx",
     "rx_mode",
-    type=click.Choice(["fifo", "callback"]),
+    type=click.Choice(["fifo", "backpressure", "callback"]),
     default="fifo",
     show_default=True,
     hidden=True,
-    help="Receive through zenoh FIFO handlers (default) or a Python callback (for comparison).",
+    help="Receive through zenoh channel handlers (default; telemetry in a ring), the same "
+    "with telemetry in a FIFO that holds BLOCK publishers back (benchmarks of the writer's "
+    "capacity), or a Python callback (for comparison).",
+)
+@click.option(
+    "--rx-capacity",
+    type=click.IntRange(min=1),
+    default=RecorderConfig.rx_capacity,
+    show_default=True,
+    help="Telemetry samples held for the writer when it falls behind (a ring: beyond it the "
+    "oldest go, counted as sequence gaps); about 0.8 kB of memory each while held.",
 )
 @click.option(
     "--status-file",
@@ -96,6 +107,7 @@ def record(
     no_models,
     flush_period_s,
     rx_mode,
+    rx_capacity,
     status_file,
 ) -> None:
     """Record every message of the fleet to MCAP until SIGINT/SIGTERM (or --duration).
@@ -105,7 +117,7 @@ def record(
     file as attachments, so one file is a self-contained experiment.
     """
     from contract.session import open_session
-    from logs.recorder import Recorder, RecorderConfig
+    from logs.recorder import Recorder
 
     atts = [p for p in (fleet_config, plan) if p is not None] + list(attach)
     cfg = RecorderConfig(
@@ -118,6 +130,8 @@ def record(
         query_models=not no_models,
         flush_period_s=flush_period_s,
         status_file=status_file,
+        rx_capacity=rx_capacity,
+        telemetry_backpressure=rx_mode == "backpressure",
     )
     try:
         rec = Recorder(cfg)
@@ -150,7 +164,7 @@ def record(
         fail(f"{output}: cannot write: {e}")
     try:
         with open_session(settings=settings) as session:
-            if rx_mode == "fifo":
+            if rx_mode != "callback":
                 subs = rec.subscribe(session)
             else:
                 subs = [session.declare_subscriber(k, rec.on_sample) for k in cfg.key_exprs()]

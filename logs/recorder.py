@@ -1,9 +1,9 @@
 """Record fleet traffic from zenoh into MCAP: one channel per key, JSON with its JSON Schema.
 
-Subscribers use zenoh FIFO channel handlers (:meth:`Recorder.subscribe`): zenoh's receive
-threads queue samples in Rust without taking the GIL, and the one writer thread pulls them,
-stamps the receive time (when it takes them: within ~2 ms while it keeps up) and owns the mcap
-Writer (not thread safe). A Python callback would need the GIL for every sample, so zenoh's
+Subscribers use zenoh channel handlers (:meth:`Recorder.subscribe`): zenoh's receive
+threads queue samples in Rust without taking the GIL, and the one writer thread pulls them in
+batches of up to 500, stamps the receive time (when it takes them: within ~2 ms while it
+keeps up) and owns the mcap Writer (not thread safe). A Python callback would need the GIL for every sample, so zenoh's
 receive path would wait whenever the writer runs Python. Losses measured on 2 shared cores are
 CongestionControl.DROP at the publishers' and the router's queues under CPU contention (a
 trivial counting subscriber loses as much), not in the recorder: see bench/bench_logs.py.
@@ -67,10 +67,15 @@ class RecorderConfig:
     # the recorder reach each agent's own model key, not the wildcard); empty: the wildcard
     set_ids: list[int] = field(default_factory=list)
     # telemetry samples zenoh holds for the writer (a ring: when full the oldest go, counted
-    # as sequence gaps); 16384 is ~2.5 s of the 20-set demo's whole traffic
-    rx_capacity: int = 16_384
+    # as sequence gaps); 65536 is ~10 s of the 20-set demo's whole traffic, ~50 MB while full
+    rx_capacity: int = 65_536
     # events (never dropped: a FIFO, zenoh's receive path waits when it is full)
     event_capacity: int = 65_536
+    # telemetry through a FIFO of rx_capacity instead of the ring: zenoh's receive path
+    # waits when it is full, so CongestionControl.BLOCK publishers are held back instead of
+    # losing samples. For measuring the writer's capacity only: a stalled recorder then
+    # stalls the router's BLOCK traffic to it (events, commands).
+    telemetry_backpressure: bool = False
     decimate_lag_s: float = 1.0  # writer lag above which the DAQ streams are skipped
     warn_lag_s: float = 1.0
     model_period_s: float = 5.0
@@ -135,6 +140,7 @@ class _Envelope(msgspec.Struct):
 
 
 _ENVELOPE = msgspec.json.Decoder(_Envelope).decode
+_I64_MAX = wire.I64_MAX
 _SCHEMA_IDS = {t: cls.schema_id() for t, cls in wire.MESSAGE_TYPES.items()}
 # inputs that an agent or the plant validates and may reject: fully checked when recorded
 _FULL_CHECK = frozenset({"setpoint", "command", "daq_ao", "daq_ai"})
@@ -152,6 +158,9 @@ class _File:
         self.schemas: dict[str, int] = {}
         self.channels: dict[tuple[str, str, str], tuple[int, list[int]]] = {}
         self._reasons: dict[str, set[str]] = {}  # distinct invalid-payload reasons per key
+        # key -> (message type, schema id, set id, fleet, channel id, counter): the fast path
+        # for keys whose messages were written typed before (the envelope checked, as always)
+        self.typed: dict[str, tuple[str, str, int | None, str | None, int, list[int]]] = {}
         self.opened_ns = time.time_ns()
 
     def schema_id(self, msg_type: str) -> int:
@@ -263,8 +272,13 @@ class Recorder:
                 subs.append(sub)
                 self._event_handlers.append(sub.handler)
             self._split_events = True
+        channel = (
+            zenoh.handlers.FifoChannel
+            if self.cfg.telemetry_backpressure
+            else zenoh.handlers.RingChannel
+        )
         for k in self.cfg.key_exprs():
-            sub = session.declare_subscriber(k, zenoh.handlers.RingChannel(self.cfg.rx_capacity))
+            sub = session.declare_subscriber(k, channel(self.cfg.rx_capacity))
             subs.append(sub)
             self._handlers.append(sub.handler)
         if not self.cfg.keys:
@@ -408,6 +422,53 @@ class Recorder:
         return info
 
     def _write_one(self, log_ns: int, key: str, payload: bytes) -> None:
+        """Check and write one sample: the common case (a well-formed telemetry or event
+        message on a known key) in a few lookups, anything else through :meth:`_write_checked`."""
+        f = self._file
+        assert f is not None
+        typed = f.typed.get(key)
+        if typed is None:
+            self._write_checked(log_ns, key, payload)
+            return
+        msg_type, schema, set_id, fleet, cid, counter = typed
+        st = self.stats
+        if msg_type in _DAQ_TYPES and st.lag_s > self.cfg.decimate_lag_s:
+            st.decimated += 1  # the writer is behind: the DAQ streams wait their turn
+            return
+        try:
+            env = _ENVELOPE(payload)
+        except (ValueError, RecursionError):
+            self._write_checked(log_ns, key, payload)
+            return
+        t = env.t_ns
+        if (
+            env.schema != schema
+            or type(t) is not int
+            or not 0 <= t <= _I64_MAX
+            or (set_id is not None and env.set_id != set_id)
+            or (env.fleet is not msgspec.UNSET and env.fleet != fleet)
+        ):
+            self._write_checked(log_ns, key, payload)
+            return
+        s = env.seq
+        counter[0] += 1
+        if type(s) is int:
+            last = self._last_seq.get(key)
+            if last is not None and s > last + 1:
+                g = st.seq_gaps
+                g[msg_type] = g.get(msg_type, 0) + s - last - 1
+            self._last_seq[key] = s
+            seq = s & 0xFFFFFFFF
+        else:
+            seq = counter[0] & 0xFFFFFFFF
+        f.w.add_message(cid, log_ns, payload, t, seq)
+        st.written += 1
+        self._note_lag(log_ns, t)
+        pt = st.per_topic
+        pt[key] = pt.get(key, 0) + 1
+
+    def _write_checked(self, log_ns: int, key: str, payload: bytes) -> None:
+        """Write one sample with every check spelled out (and learn the key's fast path)."""
         f = self._file
         assert f is not None
         msg_type, set_id, fleet = self._classify(key)
@@ -455,6 +516,9 @@ class Recorder:
                 self.stats.invalid += 1
         cid, counter = f.channel(key, msg_type, raw, reason)
         counter[0] += 1
+        if raw is None and msg_type not in _FULL_CHECK and len(f.typed) < 100_000:
+            assert msg_type is not None
+            f.typed[key] = (msg_type, _SCHEMA_IDS[msg_type], set_id, fleet, cid, counter)
         f.w.add_message(
             channel_id=cid,
             log_time=log_ns,
@@ -500,27 +564,102 @@ class Recorder:
 
     def _pull(self, limit: int) -> int:
         """Write the waiting events, then up to ``limit`` telemetry samples (events again
-        every 500); returns how many."""
+        every batch of 500); returns how many."""
         n = self._pull_events()
-        time_ns = time.time_ns
-        write = self._write_one
         split = self._split_events
         for h in self._handlers:
             while n < limit:
-                try:
-                    smp = h.try_recv()
-                except Exception:  # the subscriber is gone and its channel empty
-                    smp = None
-                if smp is None:
+                batch = []
+                for _ in range(min(500, limit - n)):
+                    try:
+                        smp = h.try_recv()
+                    except Exception:  # the subscriber is gone and its channel empty
+                        smp = None
+                    if smp is None:
+                        break
+                    batch.append(smp)
+                if not batch:
                     break
-                key = str(smp.key_expr)
-                if split and key.endswith(_FIFO_SUFFIXES):
-                    continue  # came through the events' subscriber
-                n += 1
-                self.stats.received += 1
-                write(time_ns(), key, smp.payload.to_bytes())
-                if n % 500 == 0:
-                    n += self._pull_events()
+                n += self._write_samples(batch, split)
+                n += self._pull_events()
+        return n
+
+    def _write_samples(self, samples: list[Any], skip_events: bool) -> int:
+        """:meth:`_write_one` for a batch of zenoh samples, the fast path inlined (the
+        recorder's hot loop: one pass, locals only, one call into the writer)."""
+        f = self._file
+        assert f is not None
+        typed = f.typed
+        st = self.stats
+        last_seq = self._last_seq
+        pt = st.per_topic
+        decode = _ENVELOPE
+        unset = msgspec.UNSET
+        time_ns = time.time_ns
+        decimate = st.lag_s > self.cfg.decimate_lag_s
+        out: list[tuple[int, int, bytes, int, int]] = []
+        n = 0
+        max_lag_ns = 0
+        last_log = last_t = 0
+        for smp in samples:
+            key = str(smp.key_expr)
+            if skip_events and key.endswith(_FIFO_SUFFIXES):
+                continue  # came through the events' subscriber
+            n += 1
+            payload = smp.payload.to_bytes()
+            log_ns = time_ns()
+            ent = typed.get(key)
+            env = None
+            if ent is not None:
+                msg_type, schema, set_id, fleet, cid, counter = ent
+                if decimate and msg_type in _DAQ_TYPES:
+                    st.decimated += 1
+                    continue
+                try:
+                    env = decode(payload)
+                except (ValueError, RecursionError):
+                    env = None
+                if env is not None:
+                    t = env.t_ns
+                    if (
+                        env.schema != schema
+                        or type(t) is not int
+                        or not 0 <= t <= _I64_MAX
+                        or (set_id is not None and env.set_id != set_id)
+                        or (env.fleet is not unset and env.fleet != fleet)
+                    ):
+                        env = None
+            if env is None:  # not the fast path: everything checked, in order
+                if out:
+                    f.w.add_messages(out)
+                    st.written += len(out)
+                    out = []
+                self._write_checked(log_ns, key, payload)
+                continue
+            counter[0] += 1
+            s = env.seq
+            if type(s) is int:
+                last = last_seq.get(key)
+                if last is not None and s > last + 1:
+                    g = st.seq_gaps
+                    g[msg_type] = g.get(msg_type, 0) + s - last - 1
+                last_seq[key] = s
+                seq = s & 0xFFFFFFFF
+            else:
+                seq = counter[0] & 0xFFFFFFFF
+            out.append((cid, log_ns, payload, t, seq))
+            pt[key] = pt.get(key, 0) + 1
+            lag_ns = log_ns - t
+            if lag_ns > max_lag_ns:
+                max_lag_ns = lag_ns
+            last_log, last_t = log_ns, t
+        if out:
+            f.w.add_messages(out)
+            st.written += len(out)
+            if max_lag_ns / 1e9 > st.max_lag_s:
+                st.max_lag_s = max_lag_ns / 1e9
+            self._note_lag(last_log, last_t)
+        st.received += n
         return n
 
     def status(self) -> dict:

@@ -263,11 +263,18 @@ def main() -> None:
     help="Instead of the paced run, publish this many State messages as fast as "
     "possible (reliable, CongestionControl.BLOCK).",
 )
+@click.option(
+    "--burst-rate",
+    default=0.0,
+    type=float,
+    help="With --burst: send at this many messages per second (in 1 ms slices) instead of "
+    "as fast as possible.",
+)
 @click.option("--congestion", type=click.Choice(["drop", "block"]), default="block")
 @click.option("--set-offset", default=0, type=int, help="First set id (for several publishers).")
 @click.option("--wait-match", default=10.0, type=float, help="Wait up to S for a subscriber.")
 def publish(
-    connect, fleet, sets, rate_hz, duration_s, burst, congestion, set_offset, wait_match
+    connect, fleet, sets, rate_hz, duration_s, burst, burst_rate, congestion, set_offset, wait_match
 ) -> None:
     """Publish a synthetic run; prints a JSON line {published, per_key, elapsed_s} at the end."""
     import zenoh
@@ -314,8 +321,22 @@ def publish(
                 set_offset,
             )
             m = len(pay)
-            for i in range(burst):
-                p.put(pay[i % m])
+            if burst_rate > 0:  # paced: every 1 ms slice sends what is due by its end
+                sl = 0.001
+                t0 = time.perf_counter()
+                i = 0
+                while i < burst:
+                    due = min(burst, int((time.perf_counter() - t0 + sl) * burst_rate))
+                    while i < due:
+                        p.put(pay[i % m])
+                        i += 1
+                    nxt = t0 + (i + 1) / burst_rate - sl
+                    wait = nxt - time.perf_counter()
+                    if wait > 0:
+                        time.sleep(wait)
+            else:
+                for i in range(burst):
+                    p.put(pay[i % m])
             per_key[key] = burst
         else:
             series = []

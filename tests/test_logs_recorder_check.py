@@ -4,12 +4,34 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from contract import wire
 from logs.reader import summarize
 from logs.recorder import Recorder, RecorderConfig
 
 
-def test_envelope_check_cases(tmp_path) -> None:
+class _Payload:
+    def __init__(self, data: bytes) -> None:
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+class _Sample:
+    """What the writer reads of a zenoh sample."""
+
+    def __init__(self, key: str, data: bytes) -> None:
+        self.key_expr = key
+        self.payload = _Payload(data)
+
+
+@pytest.mark.parametrize("path", ["enqueue", "zenoh batch"])
+def test_envelope_check_cases(tmp_path, path: str) -> None:
+    """The same verdicts through the queue (one message at a time) and through the batched
+    zenoh path, whose fast path inlines the envelope check: every rejected payload follows
+    a good one on the same key, so it meets the fast path first."""
     key = wire.state_key("demo", 1)
     good = json.loads(
         wire.encode(
@@ -42,12 +64,20 @@ def test_envelope_check_cases(tmp_path) -> None:
     ]
     out = tmp_path / "r.mcap"
     r = Recorder(RecorderConfig(output=out, query_models=False))
-    r.start()
-    for d in typed + raw:
-        r.enqueue(key, json.dumps(d).encode())
+    payloads = [json.dumps(d).encode() for d in typed]
+    for d in raw:
+        payloads += [json.dumps(good).encode(), json.dumps(d).encode()]
     for p in (b"[]", b'{"schema":"sma.state/1",', b"\xff", b""):
-        r.enqueue(key, p)
+        payloads += [json.dumps(good).encode(), p]
+    if path == "enqueue":
+        r.start()
+        for p in payloads:
+            r.enqueue(key, p)
+    else:
+        r._open_next()
+        r._write_samples([_Sample(key, p) for p in payloads], skip_events=True)
     st = r.stop()
+    typed = typed + [good] * (len(raw) + 4)
     assert (st.written, st.invalid) == (len(typed) + len(raw) + 4, len(raw) + 4)
     s = summarize(out)
     counts: dict[bool, int] = {}
