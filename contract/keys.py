@@ -29,6 +29,7 @@ FLEET_TOPICS = {
     "membrane/state": "membrane_state",
     "membrane/sense": "membrane_sense",
     "supervisor/event": "supervisor_event",
+    "sim/event": "event",  # the simulated plant's events (refused output commands), per set id
 }
 # host batches: sma/<fleet>/device/<device>/daq/{ao,ai}, sma/<fleet>/host/<host>/setpoints
 NAME_RE = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
@@ -103,6 +104,12 @@ def membrane_sense_key(fleet: str) -> str:
 
 def supervisor_event_key(fleet: str) -> str:
     return f"{fleet_prefix(fleet)}/supervisor/event"
+
+
+def sim_event_key(fleet: str) -> str:
+    """The simulated plant's Events (an output command it refused names its set in
+    ``set_id``); a channel of its own, so the agents' event sequences stay theirs."""
+    return f"{fleet_prefix(fleet)}/sim/event"
 
 
 def agent_alive_key(fleet: str, set_id: int) -> str:

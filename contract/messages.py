@@ -51,6 +51,9 @@ Faults = Annotated[tuple[Annotated[str, Meta(max_length=_MAX_ITEM_LEN)], ...], M
 Args = Annotated[dict[str, Any], Meta(max_length=64)]
 # the supervisor session that sent a setpoint or command (its token carries the same id)
 SupervisorId = Annotated[str, Meta(pattern=SUPERVISOR_ID_RE.pattern, max_length=32)]
+# an output command's HMAC-SHA256 tag, hex (contract.ao_auth); empty: untagged (refused by
+# the simulated plant)
+AoMac = Annotated[str, Meta(pattern=r"^([0-9a-f]{64})?$", max_length=64)]
 
 
 def _num(lo: float, hi: float) -> Any:
@@ -243,6 +246,7 @@ class DaqAo(Message, tag=_tag("daq_ao")):
     seq: Count
     t_ns: TimeNs
     voltage_v: Voltage
+    mac: AoMac = ""  # the set's owner's tag (contract.ao_auth)
 
 
 class DaqAi(Message, tag=_tag("daq_ai")):
@@ -317,6 +321,7 @@ class DaqAoBatch(Message, tag=_tag("daq_ao_batch")):
     t_ns: TimeNs
     set_ids: SetIds
     voltage_v: _per_channel(Voltage)
+    mac: AoMac = ""  # the device's owner's tag (contract.ao_auth)
 
     def __post_init__(self) -> None:
         _tuples(self, ("set_ids", "voltage_v"))

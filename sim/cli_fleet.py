@@ -213,8 +213,19 @@ def fleet(
             worker.close()
         fail(f"cannot open zenoh session ({list(connect) or list(listen)}): {e}", code=1)
     t0 = time.monotonic()
+    from contract.ao_auth import AoKeyError
+
     with session:
-        server = FleetServer(cfg, session, sim_fleet)
+        try:
+            server = FleetServer(cfg, session, sim_fleet)
+        except AoKeyError as e:
+            if worker is not None:
+                worker.close()
+            fail(str(e))
+        click.echo(
+            f"sim fleet {fleet_name}: daq/ao accepted only with the key {server.ao_key_path}",
+            err=True,
+        )
         try:
             server.start(worker)
             extra = f" (disturbance {disturbance})" if disturbance else ""

@@ -12,6 +12,12 @@ membrane) in real time. Agents with the ``zenoh-sim`` backend publish :class:`Da
 - like the hardware watchdog of the NI backend, a set whose AO stops for ``ao_timeout_s``
   (agent killed or hung) is put to 0 V by the simulator itself;
 - invalid AO messages (wrong schema, out of range, unknown set) are counted and ignored;
+- an AO message is applied only with the fleet key's tag (:mod:`contract.ao_auth`: HMAC over
+  its fields, t_ns fresh and later than the last accepted from that device or set): on
+  hardware the output is a local task, here it crosses the network, and no other session may
+  heat a wire. A refused command is counted by reason (``ao_refused_<reason>``) and reported
+  as a ``rejected`` Event on ``sim/event`` (the first at once, then at most one per set per
+  second with the count since the last), which the recorder stores;
 - the membrane's wrinkle state is costly (a nonlinear FE solve), so it runs in a separate
   worker process on a snapshot of the tensions and is published as :class:`MembraneState`
   on ``membrane_state_key`` at about ``membrane_hz``; the real-time loop never waits for it.
@@ -46,7 +52,11 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from contract import batch, wire
+from contract import ao_auth, batch, wire
+
+#: at most one rejected-output Event per set per this many seconds (a forged stream is
+#: reported with its count, not echoed message by message)
+REJECT_EVENT_EVERY_S = 1.0
 
 
 @dataclass
@@ -253,9 +263,29 @@ class MembraneWorker:
 class FleetServer:
     """Serve a :class:`sim.fleet.SimFleet` on a zenoh session in real time (module doc)."""
 
-    def __init__(self, cfg: FleetServerConfig, session: zenoh.Session, fleet: Any) -> None:
+    def __init__(
+        self,
+        cfg: FleetServerConfig,
+        session: zenoh.Session,
+        fleet: Any,
+        ao_key: bytes | None = None,
+    ) -> None:
+        """``ao_key``: the fleet's output key (default: :func:`contract.ao_auth.load_or_create`)."""
         cfg.validate()
         self.cfg = cfg
+        if ao_key is None:
+            ao_key, self.ao_key_path = ao_auth.load_or_create(cfg.fleet)
+        else:
+            self.ao_key_path = None
+        self._verify = ao_auth.AoVerifier(ao_key, cfg.fleet)
+        self._verify_lock = threading.Lock()  # zenoh may run the two AO callbacks at once
+        # refused output commands per set not yet reported: [count, last reason, last key,
+        # max V asked, {reason: count}]
+        self._refused: dict[int, list] = {}
+        self._refused_total: dict[int, int] = {}
+        self._refused_last_event: dict[int, float] = {}
+        self._pub_event = None
+        self._event_seq = 0
         self.session = session
         self.fleet = fleet
         n = cfg.n_sets
@@ -274,6 +304,8 @@ class FleetServer:
             "ao_timeouts": 0,
             "passes": 0,
             "overruns": 0,
+            "ao_refused": 0,
+            "sim_events": 0,
         }
         self._pub_ai: list[Any] = []
         self._pub_mem = None
@@ -304,6 +336,7 @@ class FleetServer:
         self._pub_mem = s.declare_publisher(wire.membrane_state_key(f))
         self._sub = s.declare_subscriber(wire.all_daq_ao_keys(f), self._on_ao)
         self._sub_dev = s.declare_subscriber(wire.all_device_ao_keys(f), self._on_ao_batch)
+        self._pub_event = s.declare_publisher(wire.sim_event_key(f))
         self.worker = worker
         if worker is not None and worker.has_sensor:
             self._pub_sense = s.declare_publisher(wire.membrane_sense_key(f))
@@ -318,6 +351,11 @@ class FleetServer:
                 raise ValueError(f"set {max(ids)} is not served")
         except Exception:
             self.counters["ao_invalid"] += 1
+            return
+        with self._verify_lock:
+            why = self._verify.check_batch(msg, time.time_ns())
+        if why is not None:
+            self._refuse(ids, str(sample.key_expr), why, max(msg.voltage_v, default=0.0))
             return
         now = time.monotonic()
         idx = np.asarray(ids, dtype=np.intp)
@@ -340,6 +378,11 @@ class FleetServer:
         except Exception:
             self.counters["ao_invalid"] += 1
             return
+        with self._verify_lock:
+            why = self._verify.check_ao(msg, time.time_ns())
+        if why is not None:
+            self._refuse((sid,), str(sample.key_expr), why, msg.voltage_v)
+            return
         now = time.monotonic()
         with self._lock:
             self.voltages_v[sid] = msg.voltage_v
@@ -347,6 +390,59 @@ class FleetServer:
             self._pending[sid] = True
             self._expired[sid] = False
         self.counters["ao_ok"] += 1
+
+    def _refuse(self, ids: tuple[int, ...], key: str, why: str, volts_max: float) -> None:
+        """Count a refused output command; its Event goes out from the plant loop."""
+        reason = why.split(" ", 1)[0]
+        c = self.counters
+        c["ao_refused"] += 1
+        c[f"ao_refused_{reason}"] = c.get(f"ao_refused_{reason}", 0) + 1
+        with self._lock:
+            for sid in ids:
+                r = self._refused.setdefault(sid, [0, why, key, 0.0, {}])
+                r[0] += 1
+                r[1], r[2] = why, key
+                r[3] = max(r[3], float(volts_max))
+                r[4][reason] = r[4].get(reason, 0) + 1
+
+    def _publish_refusals(self, now: float) -> None:
+        """One rejected Event per set with refusals, at most every REJECT_EVENT_EVERY_S."""
+        with self._lock:
+            due = {
+                sid: r
+                for sid, r in self._refused.items()
+                if now - self._refused_last_event.get(sid, -math.inf) >= REJECT_EVENT_EVERY_S
+            }
+            for sid in due:
+                del self._refused[sid]
+        for sid, (n, why, key, vmax, reasons) in due.items():
+            self._refused_last_event[sid] = now
+            total = self._refused_total.get(sid, 0) + n
+            self._refused_total[sid] = total
+            self._event_seq += 1
+            try:
+                ev = wire.Event(
+                    fleet=self.cfg.fleet,
+                    set_id=sid,
+                    seq=self._event_seq,
+                    t_ns=time.time_ns(),
+                    kind="rejected",
+                    level="warning",
+                    message=f"simulated plant refused {n} output command(s) for set {sid}: {why}",
+                    detail={
+                        "source": "fleet-sim",
+                        "key": key,
+                        "reason": why,
+                        "reasons": reasons,
+                        "refused": n,
+                        "refused_total": total,
+                        "voltage_v_max": vmax,
+                    },
+                )
+                self._pub_event.put(wire.encode(ev))
+                self.counters["sim_events"] += 1
+            except Exception:
+                self.counters["sim_event_failures"] = self.counters.get("sim_event_failures", 0) + 1
 
     def run(self, stop: threading.Event) -> None:
         cfg = self.cfg
@@ -408,6 +504,8 @@ class FleetServer:
                     next_mem = now + mem_every
             if self._sense_due and self._sense_due[0][0] <= now:
                 self._publish_sense(now)
+            if self._refused and self._pub_event is not None:
+                self._publish_refusals(now)
 
     def _publish_ai(self, ids: np.ndarray, now: float) -> None:
         g = np.asarray(self.fleet.gauge_v())
@@ -506,6 +604,7 @@ class FleetServer:
         for d in [
             self._sub,
             self._sub_dev,
+            self._pub_event,
             self._pub_mem,
             self._pub_sense,
             *self._pub_ai,

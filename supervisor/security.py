@@ -9,8 +9,8 @@ dictionary file) and filters every message with ``access_control`` (default deny
 - ``agent-<id>`` may put only its own state, event and daq/ao, reply on its own model key, hold
   only its own liveliness token, and receive only its own setpoint, cmd and daq/ai;
 - ``recorder`` may only subscribe (and query models, a read);
-- ``fleet-sim`` (the simulated hardware) may put daq/ai, membrane/state and membrane/sense and
-  receive daq/ao.
+- ``fleet-sim`` (the simulated hardware) may put daq/ai, membrane/state, membrane/sense and
+  its own events (sim/event: refused output commands) and receive daq/ao.
 
 Every session must be a zenoh *client* of the router: peers would open direct links to each
 other that no router ACL filters (see docs/security.md). :func:`init_security` writes the
@@ -200,6 +200,7 @@ def acl_rules(fleet: str, ident: Identity) -> list[dict[str, Any]]:
                     f"{wire.fleet_prefix(fleet)}/device/*/daq/ai",
                     wire.membrane_state_key(fleet),
                     wire.membrane_sense_key(fleet),
+                    wire.sim_event_key(fleet),
                 ],
             ),
             _rule(

@@ -29,6 +29,12 @@ if "SMA_DAQ_LOCK_DIR" not in os.environ:
     import tempfile
 
     os.environ["SMA_DAQ_LOCK_DIR"] = tempfile.mkdtemp(prefix="sma-daq-locks-test-")
+# the simulated plant's output keys (contract.ao_auth): the suite's processes share a directory
+# of their own, not the user's ~/.cache
+if "SMA_SIM_KEY_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["SMA_SIM_KEY_DIR"] = tempfile.mkdtemp(prefix="sma-sim-keys-test-")
 
 
 def poll_until(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.02) -> object:

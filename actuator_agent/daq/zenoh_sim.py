@@ -6,7 +6,9 @@ lost command would leave the old voltage on); a subscriber keeps the latest vali
 younger than ``stale_after_s`` by its acquisition time (``DaqAi.t_ns``, epoch): a sample
 that waited in a queue is as stale as its age, however recently it arrived. Otherwise (no
 fleet, fleet hung, link cut, a backlog) the reading is not ok (``daq_stale``) and the loop
-goes safe. Invalid AI messages are counted and ignored.
+goes safe. Invalid AI messages are counted and ignored. Every AO carries the fleet key's tag
+(:mod:`contract.ao_auth`; the key file is made on first use): the simulated plant applies
+no untagged output, as hardware applies none that did not come from its own task.
 The fleet's plant faults arrive in ``DaqAi.faults`` and are passed on as ``sim_<fault>``.
 """
 
@@ -30,7 +32,7 @@ from actuator_agent.daq.base import (
     SensorCheck,
 )
 from actuator_agent.daq.sim import plant_faults_to_reading
-from contract import wire
+from contract import ao_auth, wire
 
 
 def resolve_calibration(config: DaqConfig, plant: Any = None) -> tuple[float, float, Any]:
@@ -47,6 +49,14 @@ def resolve_calibration(config: DaqConfig, plant: Any = None) -> tuple[float, fl
         off = plant.calib_offset_v if off is None else off
         k = plant.calib_n_per_v if k is None else k
     return off, k, plant
+
+
+def load_ao_key(fleet: str) -> bytes:
+    """The fleet's output key (:func:`contract.ao_auth.load_or_create`), as a DaqError."""
+    try:
+        return ao_auth.load_or_create(fleet)[0]
+    except ao_auth.AoKeyError as e:
+        raise DaqError(f"zenoh-sim: {e}") from e
 
 
 def undeclare_all(*declared: Any) -> None:
@@ -80,6 +90,7 @@ class ZenohSimDaq(DaqBackend):
         off, k, _ = resolve_calibration(config)
         self.check = SensorCheck(config, off, k)
         self._stale_ns = int(config.stale_after_s * 1e9)
+        self._key = load_ao_key(config.fleet)
 
     def open(self) -> None:
         f, i = self.config.fleet, self.config.set_id
@@ -122,14 +133,12 @@ class ZenohSimDaq(DaqBackend):
         if self._pub is None:
             return
         self._seq += 1
+        sid = self.config.set_id
+        t_ns = time.time_ns()  # epoch, like every channel (the clock is for staleness only)
+        v = float(voltage_v)
+        mac = ao_auth.ao_mac(self._key, self.config.fleet, sid, self._seq, t_ns, v)
         payload = wire.encode(
-            wire.DaqAo(
-                set_id=self.config.set_id,
-                seq=self._seq,
-                # epoch time, like every channel (the clock is monotonic: staleness only)
-                t_ns=time.time_ns(),
-                voltage_v=voltage_v,
-            )
+            wire.DaqAo(set_id=sid, seq=self._seq, t_ns=t_ns, voltage_v=v, mac=mac)
         )
         try:
             self._pub.put(payload)

@@ -6,7 +6,8 @@ subscriber keeps the latest :class:`~contract.batch.DaqAiBatch` values per chann
 ``device_ai_key``. A channel whose latest AI is older than ``stale_after_s`` (no fleet, fleet
 hung, link cut) reads ``daq_stale`` and its set goes safe, as with the per-set backend
 (:mod:`actuator_agent.daq.zenoh_sim`). The fleet server puts a set to 0 V by itself when its
-AO stops (the simulated watchdog), so a dead or hung host leaves every channel at 0 V.
+AO stops (the simulated watchdog), so a dead or hung host leaves every channel at 0 V. Each
+batch carries the fleet key's tag (:mod:`contract.ao_auth`): the plant applies no other.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ from actuator_agent.daq.base import (
 )
 from actuator_agent.daq.multi import MultiDaq
 from actuator_agent.daq.sim import plant_faults_to_reading
-from actuator_agent.daq.zenoh_sim import resolve_calibration, undeclare_all
-from contract import batch
+from actuator_agent.daq.zenoh_sim import load_ao_key, resolve_calibration, undeclare_all
+from contract import ao_auth, batch
 
 WIRE_MAX_V = 7.0
 
@@ -69,6 +70,7 @@ class ZenohSimMultiDaq(MultiDaq):
         self._pub = None
         self._sub = None
         self._ids = list(self.set_ids)
+        self._key = load_ao_key(self.fleet)
 
     def open(self) -> None:
         try:
@@ -128,13 +130,18 @@ class ZenohSimMultiDaq(MultiDaq):
         self._seq += 1
         # built without the decoder round trip: the values are clamped to [0, u_max] here and
         # the receiver validates every field
+        t_ns = time.time_ns()  # epoch, like every channel (the clock is for staleness)
+        v = np.minimum(volts, WIRE_MAX_V).tolist()
         msg = batch.DaqAoBatch(
             fleet=self.fleet,
             device=self.device,
             seq=self._seq,
-            t_ns=time.time_ns(),  # epoch, like every channel (the clock is for staleness)
+            t_ns=t_ns,
             set_ids=self._ids,
-            voltage_v=np.minimum(volts, WIRE_MAX_V).tolist(),
+            voltage_v=v,
+            mac=ao_auth.batch_mac(
+                self._key, self.fleet, self.device, self._seq, t_ns, self._ids, v
+            ),
         )
         try:
             self._pub.put(batch.encode(msg))
