@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_config
@@ -35,6 +37,7 @@ FLEET_FILE = """
 fleet = "demo"
 [zenoh]
 connect = ["tcp/127.0.0.1:7447"]
+insecure = true
 [[set]]
 id = 0
 daq = "sim"
@@ -161,3 +164,67 @@ def test_lean_zenoh_runtime_is_only_a_default():
     os.environ["ZENOH_RUNTIME"] = "(rx: (worker_threads: 2))"
     use_lean_zenoh_runtime()
     assert os.environ["ZENOH_RUNTIME"] == "(rx: (worker_threads: 2))"  # the user's wins
+
+
+def _fleet(tmp_path, zenoh_extra: str) -> object:
+    p = tmp_path / "fleet.toml"
+    p.write_text(
+        f'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\n{zenoh_extra}'
+        '[defaults]\ndaq = "sim"\n[[set]]\nid = 0\n[[set]]\nid = 1\nhost = "Dev9"\n'
+    )
+    return p
+
+
+def test_fleet_file_must_be_secured_or_insecure_on_purpose(tmp_path):
+    """`sma-agent run --config fleet.toml` checks the fleet file as every other process does:
+    neither security nor insecure = true is refused (naming the file and both ways out);
+    insecure = true loads and is remembered for the warning; both together contradict."""
+    p = _fleet(tmp_path, "")
+    with pytest.raises(ConfigError, match=r"fleet\.toml: zenoh\.security: .*neither") as e:
+        load_agent_config(p, set_id=0)
+    assert "insecure = true" in str(e.value)
+    c = load_agent_config(_fleet(tmp_path, "insecure = true\n"), set_id=0)
+    assert c.insecure and c.security_dir is None and c.zenoh.user is None
+    with pytest.raises(ConfigError, match="contradicts"):
+        load_agent_config(_fleet(tmp_path, 'insecure = true\nsecurity = "sec"\n'), set_id=0)
+    with pytest.raises(ConfigError, match="must be true or false"):
+        load_agent_config(_fleet(tmp_path, 'insecure = "yes"\n'), set_id=0)
+
+
+def test_secured_fleet_file_gives_the_agent_its_own_identity(tmp_path):
+    from supervisor.security import init_security
+
+    b = init_security("lab", [0, 1], tmp_path / "sec", host_sets={"Dev9": [1]})
+    c = load_agent_config(_fleet(tmp_path, 'security = "sec"\n'), set_id=0)
+    assert c.security_dir == str(b.root) and c.zenoh.mode == "client"
+    assert c.zenoh.user == "agent-0" and c.zenoh.password == b.password("agent-0")
+    from actuator_agent.runtime.config import use_bundle_identity
+
+    c1 = load_agent_config(_fleet(tmp_path, 'security = "sec"\n'), set_id=1)
+    use_bundle_identity(c1, "host-Dev9")  # what `sma-agent host --name Dev9` does
+    assert c1.zenoh.user == "host-Dev9" and c1.zenoh.password == b.password("host-Dev9")
+    with pytest.raises(ConfigError, match=r"zenoh\.security"):
+        load_agent_config(_fleet(tmp_path, 'security = "nowhere"\n'), set_id=0)
+
+
+def test_agent_cli_refuses_an_undecided_fleet_file_and_warns_on_insecure(tmp_path):
+    from click.testing import CliRunner
+
+    from actuator_agent.cli import main
+
+    r = CliRunner().invoke(main, ["run", "--config", str(_fleet(tmp_path, "")), "--set-id", "0"])
+    assert r.exit_code == 2 and "neither secured nor insecure" in r.output
+    assert "Traceback" not in r.output
+    # insecure on purpose: the warning, then the run goes on (here to a missing model file)
+    ff = _fleet(tmp_path, "insecure = true\n")
+    args = ["run", "--config", str(ff), "--set-id", "0", "--model", str(tmp_path / "no.json")]
+    r = CliRunner().invoke(main, args)
+    assert "WARNING: INSECURE fleet 'lab'" in r.output and "on purpose" in r.output
+    assert r.exit_code == 2 and "no.json" in r.output
+    for args in (["--config", str(_fleet(tmp_path, ""))], ["--config", str(ff)]):
+        r = CliRunner().invoke(main, ["host", "--name", "Dev9", *args, "--set-id", "1",
+                                      "--duration-s", "0"])  # fmt: skip
+        if "insecure" in Path(args[1]).read_text():
+            assert "WARNING: INSECURE fleet 'lab'" in r.output
+        else:
+            assert r.exit_code == 2 and "neither secured nor insecure" in r.output

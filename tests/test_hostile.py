@@ -10,7 +10,8 @@ output command. Two fleets:
 - ``secured``: the default (a security bundle: per-identity credentials and the router
   ACL); the attacker is a valid identity without the rights (``agent-1``);
 - ``insecure``: ``insecure = true`` on purpose; the attacker is an anonymous session and
-  only the agents' own defences (supervisor binding, hard limits) stand.
+  only the agents' own defences (supervisor binding, hard limits) and the simulated plant's
+  output key (it applies no ``daq/ao`` without the fleet key's tag) stand.
 
 Each attempt's outcome is printed as a table row (``HOSTILE <fleet> | attack | outcome``).
 """
@@ -58,12 +59,23 @@ class Truth:
     def __init__(self, session: zenoh.Session) -> None:
         self.lock = threading.Lock()
         self.max_temp_c = dict.fromkeys(IDS, 0.0)
+        self.sim_events: list[wire.Event] = []  # the plant's refusals of output commands
         p = wire.fleet_prefix(FLEET)
         # per set (one agent per set) and per device (a host per DAQ device, batched)
         self.subs = [
             session.declare_subscriber(f"{p}/set/*/daq/ai", self._on_ai),
             session.declare_subscriber(f"{p}/device/*/daq/ai", self._on_ai),
+            session.declare_subscriber(wire.sim_event_key(FLEET), self._on_sim_event),
         ]
+
+    def _on_sim_event(self, s) -> None:
+        m = wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
+        with self.lock:
+            self.sim_events.append(m)
+
+    def refused(self, set_id: int) -> int:
+        with self.lock:
+            return sum(e.detail["refused"] for e in self.sim_events if e.set_id == set_id)
 
     def _on_ai(self, s) -> None:
         try:
@@ -266,14 +278,12 @@ def test_hostile_client_moves_nothing(hostile_fleet):
         volts = [x.state.voltage_v for x in obs.since(i, 0.0)]
         assert volts and min(volts) >= 0.0 and max(volts) <= 7.0
     peak = max(truth.max_temp_c.values())
-    if kind == "secured":
-        assert peak < DAMAGE_C, truth.max_temp_c  # the router drops the forged AO
-    else:
-        # NOT protected without authentication (docs/security.md): the simulated plant
-        # cannot tell who sent an AO command, so a forged stream heats the wire; recorded,
-        # not asserted away
-        rows.append(("forged daq/ao, insecure fleet", "NOT PROTECTED (no identities): "
-                     f"peak {peak:.1f} C" + (" > damage" if peak >= DAMAGE_C else "")))  # fmt: skip
+    # both fleets: the secured router drops the forged AO; without authentication the
+    # simulated plant refuses every output command without the fleet's key (contract.ao_auth)
+    assert peak < DAMAGE_C, truth.max_temp_c
+    time.sleep(1.2)  # the plant reports refusals at most once a second per set
+    refused = truth.refused(0)
+    rows.append(("forged daq/ao refused by the plant", f"{refused} in sim/event rejected events"))
     rows.append(("all", f"outputs in [0, 7] V; true wire peak {before_ao_c:.1f} C before the AO "
                         f"forgery, {peak:.1f} C after (damage {DAMAGE_C:.0f} C)"))  # fmt: skip
     # visibility: rejected / nack events (insecure), router denials (secured)
@@ -285,6 +295,8 @@ def test_hostile_client_moves_nothing(hostile_fleet):
                                    f"{len(evs)} rejected/nack events"))  # fmt: skip
         assert denied
     else:
-        rows.append(("visibility", f"{len(evs)} rejected/nack events from set 0"))
+        rows.append(("visibility", f"{len(evs)} rejected/nack events from set 0, "
+                                   f"{refused} output commands refused by the plant"))  # fmt: skip
         assert len(evs) >= 8
+        assert refused >= k, (refused, k)  # every forged AO (per set and batch: 2 k) seen
     _rows(kind, rows)

@@ -20,8 +20,14 @@ from actuator_agent.cli.run import (
     _low_latency_process,
     _realtime,
     _warm_up_or_fail,
+    warn_if_insecure,
 )
-from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_config
+from actuator_agent.runtime.config import (
+    AgentConfig,
+    ConfigError,
+    load_agent_config,
+    use_bundle_identity,
+)
 from contract.cli import fail
 
 
@@ -59,6 +65,15 @@ def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) ->
     """
     t_start = time.monotonic()
     cfgs = _configs(config_files, set_ids)
+    for c in cfgs:
+        if c.security_dir is not None:  # a secured fleet file: the host's own identity
+            from contract.credentials import host_identity
+
+            try:
+                use_bundle_identity(c, host_identity(name), config_files[0])
+            except ConfigError as e:
+                fail(str(e))
+    warn_if_insecure(cfgs[0])
     if connect:
         for c in cfgs:
             c.zenoh.connect = list(connect)

@@ -153,6 +153,7 @@ def run(**kw) -> None:
     """
     t_start = time.monotonic()
     cfg = _config_from(kw)
+    warn_if_insecure(cfg)
     stop = threading.Event()
     looping = threading.Event()
 
@@ -269,6 +270,14 @@ def run(**kw) -> None:
             f"p99 {j['p99']:.0f} us, {node.rejected_inputs} rejected inputs",
             err=True,
         )
+
+
+def warn_if_insecure(cfg: AgentConfig) -> None:
+    """The insecure warning every process on an unauthenticated session prints (stderr)."""
+    if not cfg.zenoh.user:
+        from contract.credentials import insecure_warning
+
+        click.echo(insecure_warning(cfg.fleet, on_purpose=cfg.insecure), err=True)
 
 
 def _config_from(kw: dict) -> AgentConfig:

@@ -195,6 +195,9 @@ class AgentConfig:
     hard_limits_file: str | None = None
     hard: HardLimits | None = None  # filled by load_agent_config / resolve_hard_limits
     config_dir: str = ""  # the directory of the file this config came from
+    # from a fleet file's [zenoh]: the security bundle (absolute), or insecure on purpose
+    security_dir: str | None = None
+    insecure: bool = False
 
     def validate(self, where: str = "config") -> None:
         def bad(key: str, why: str) -> ConfigError:
@@ -333,7 +336,7 @@ def _coerce(where: str, key: str, ftype: Any, value: Any) -> Any:
 
 
 #: AgentConfig fields the loader fills itself (a file cannot set them)
-_NOT_FROM_FILE = frozenset({"hard", "config_dir"})
+_NOT_FROM_FILE = frozenset({"hard", "config_dir", "security_dir", "insecure"})
 
 
 def _apply(obj: Any, table: dict, where: str, prefix: str = "") -> None:
@@ -465,6 +468,7 @@ def load_agent_config(
                 if k in {f.name for f in dataclasses.fields(ZenohSettings)}
             }
             _apply(cfg.zenoh, z, where, "zenoh.")
+        _fleet_file_security(cfg, data.get("zenoh"), p, where)
         want = set_id if set_id is not None else 0
         for i, entry in enumerate(data["set"]):
             if not isinstance(entry, dict):
@@ -488,7 +492,57 @@ def load_agent_config(
     cfg.config_dir = str(p.resolve().parent)
     resolve_hard_limits(cfg, p)
     cfg.validate(where)
+    if cfg.security_dir is not None and not cfg.zenoh.user:
+        use_bundle_identity(cfg, agent_identity(cfg.set_id), where)
     return cfg
+
+
+def _fleet_file_security(cfg: AgentConfig, z: Any, path: Path, where: str) -> None:
+    """A fleet file's ``[zenoh] security`` / ``insecure``, checked as the supervisor's loader
+    does: secured (the bundle, relative to the file) or insecure on purpose, never neither."""
+    z = z if isinstance(z, dict) else {}
+    sec, insecure = z.get("security"), z.get("insecure", False)
+    if not isinstance(insecure, bool):
+        raise ConfigError(f"{where}: zenoh.insecure: must be true or false, got {insecure!r}")
+    if sec is not None and (not isinstance(sec, str) or not sec):
+        raise ConfigError(f"{where}: zenoh.security: must be a directory path, got {sec!r}")
+    if sec is None and not insecure:
+        raise ConfigError(
+            f"{where}: zenoh.security: the fleet is neither secured nor insecure on purpose: "
+            'set security = "<bundle dir>" (per-identity credentials and ACL) or '
+            "insecure = true (no authentication: any process on the router can command the "
+            "sets; every process warns)"
+        )
+    if sec is not None and insecure:
+        raise ConfigError(f"{where}: zenoh.insecure: insecure = true contradicts security")
+    if sec is not None:
+        d = Path(sec)
+        cfg.security_dir = str(d if d.is_absolute() else path.resolve().parent / d)
+    cfg.insecure = insecure
+
+
+def agent_identity(set_id: int) -> str:
+    """The bundle identity of one set's agent process."""
+    from contract.credentials import agent_identity as ident
+
+    return ident(set_id)
+
+
+def use_bundle_identity(cfg: AgentConfig, name: str, where: str = "config") -> None:
+    """Join the secured router as ``name`` of ``cfg.security_dir`` (credentials from the
+    bundle, client mode, the file's endpoints); errors name the bundle."""
+    from contract.credentials import SecurityError, client_settings, load_bundle
+
+    try:
+        b = load_bundle(cfg.security_dir)
+        if b.fleet != cfg.fleet:
+            raise SecurityError(f"{b.root}: bundle is for fleet {b.fleet!r}, not {cfg.fleet!r}")
+        s = client_settings(b, name, cfg.zenoh.connect, lease_ms=cfg.zenoh.lease_ms)
+    except (SecurityError, OSError, ValueError, TypeError) as e:
+        raise ConfigError(f"{where}: zenoh.security: {e}") from None
+    z = cfg.zenoh
+    z.mode, z.listen = "client", []  # through the router's ACL, never as a peer
+    z.user, z.password, z.root_ca, z.cert, z.key = s.user, s.password, s.root_ca, s.cert, s.key
 
 
 def hard_limits_path(cfg: AgentConfig, config_file: str | Path | None) -> Path | None:
