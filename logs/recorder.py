@@ -22,9 +22,12 @@ one batch at most. Telemetry (State, DAQ, membrane) comes through a ring channel
 receive path never waits, so events keep arriving), and while the writer lags more than
 ``decimate_lag_s`` it skips the DAQ streams; both losses show as sequence gaps, counted per
 message type (``seq_gaps``, skipped samples included), and the samples skipped are counted
-apart too (``decimated``). Lag is the time from a message's t_ns to its write, reported as
-the latest, the maximum and the seconds spent over ``warn_lag_s`` (``sma-logs info``), and
-written every flush to ``status_file`` (the demo's live table shows it). Models are queried
+apart too (``decimated``). Lag is how far the writer is behind: from the moment the oldest
+sample of a batch entered zenoh (its timestamp, stamped by the router) to the batch's write,
+or from the messages' own t_ns where samples carry no timestamp (samples queued by
+:meth:`enqueue`). It is reported as the latest, the maximum and the seconds spent over
+``warn_lag_s`` (``sma-logs info``), and written every flush to ``status_file`` (the demo's
+live table shows it). A message's own age (a sensor frame's acquisition latency) is not lag. Models are queried
 again every ``model_period_s`` (agents start after the recorder).
 """
 
@@ -113,7 +116,7 @@ class RecorderStats:
     stopped_ns: int = 0
     max_queue: int = 0
     per_topic: dict[str, int] = field(default_factory=dict)
-    lag_s: float = 0.0  # t_ns -> write of the last message written
+    lag_s: float = 0.0  # the writer's lag at its last batch (see the module docstring)
     max_lag_s: float = 0.0
     lag_over_warn_s: float = 0.0  # seconds spent lagging more than warn_lag_s
     decimated: int = 0  # DAQ samples skipped while lagging
@@ -467,8 +470,9 @@ class Recorder:
         pt = st.per_topic
         pt[key] = pt.get(key, 0) + 1
 
-    def _write_checked(self, log_ns: int, key: str, payload: bytes) -> None:
-        """Write one sample with every check spelled out (and learn the key's fast path)."""
+    def _write_checked(self, log_ns: int, key: str, payload: bytes, note_lag: bool = True) -> None:
+        """Write one sample with every check spelled out (and learn the key's fast path);
+        ``note_lag`` False when the caller measures the lag itself."""
         f = self._file
         assert f is not None
         msg_type, set_id, fleet = self._classify(key)
@@ -527,7 +531,7 @@ class Recorder:
             sequence=(counter[0] & 0xFFFFFFFF) if seq is None else seq,
         )
         self.stats.written += 1
-        if raw is None:
+        if raw is None and note_lag:
             self._note_lag(log_ns, pub_ns)
         pt = self.stats.per_topic
         pt[key] = pt.get(key, 0) + 1
@@ -551,15 +555,18 @@ class Recorder:
         n = 0
         for h in self._event_handlers:
             while True:
-                try:
-                    smp = h.try_recv()
-                except Exception:
-                    smp = None
-                if smp is None:
+                batch = []
+                for _ in range(500):
+                    try:
+                        smp = h.try_recv()
+                    except Exception:  # the subscriber is gone and its channel empty
+                        smp = None
+                    if smp is None:
+                        break
+                    batch.append(smp)
+                if not batch:
                     break
-                n += 1
-                self._write_one(time.time_ns(), str(smp.key_expr), smp.payload.to_bytes())
-        self.stats.received += n
+                n += self._write_samples(batch, False)
         return n
 
     def _pull(self, limit: int) -> int:
@@ -601,6 +608,10 @@ class Recorder:
         n = 0
         max_lag_ns = 0
         last_log = last_t = 0
+        # the writer's lag: from the oldest sample's entry into zenoh (the router's timestamp)
+        # to now; without a timestamp, from the messages' own t_ns (which for a sensor frame
+        # also holds its acquisition latency)
+        entered_ns = _entry_ns(samples[0])
         for smp in samples:
             key = str(smp.key_expr)
             if skip_events and key.endswith(_FIFO_SUFFIXES):
@@ -634,7 +645,7 @@ class Recorder:
                     f.w.add_messages(out)
                     st.written += len(out)
                     out = []
-                self._write_checked(log_ns, key, payload)
+                self._write_checked(log_ns, key, payload, note_lag=entered_ns is None)
                 continue
             counter[0] += 1
             s = env.seq
@@ -656,6 +667,9 @@ class Recorder:
         if out:
             f.w.add_messages(out)
             st.written += len(out)
+        if entered_ns is not None:
+            self._note_lag(time_ns(), entered_ns)
+        elif last_log:
             if max_lag_ns / 1e9 > st.max_lag_s:
                 st.max_lag_s = max_lag_ns / 1e9
             self._note_lag(last_log, last_t)
@@ -744,6 +758,16 @@ class Recorder:
 
 _DAQ_TYPES = frozenset(("daq_ai", "daq_ao"))
 _FIFO_SUFFIXES = ("/event", "/cmd", "/setpoint")  # never dropped: with the events
+
+
+def _entry_ns(sample: Any) -> int | None:
+    """When a zenoh sample entered the network (its HLC timestamp, set by the router or the
+    publisher, epoch ns), or None."""
+    try:
+        ts = sample.timestamp
+        return None if ts is None else int(ts.get_time_as_ntp64().as_nanos())
+    except (AttributeError, ValueError, TypeError):
+        return None
 
 
 def _media_type(p: Path) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 from conftest import wait_for
@@ -88,3 +89,29 @@ def test_models_of_agents_that_start_after_the_recorder_are_attached(zenoh_route
         rec.stop()
     names = [a.name for a in summarize(out).attachments]
     assert "models/set_3.json" in names and "models/set_3_r1.json" in names
+
+
+def test_lag_is_the_writers_delay_not_the_messages_age(zenoh_router, tmp_path):
+    """A State stamped 5 s ago (a sensor's acquisition latency) that the writer takes at
+    once is no lag: the lag runs from the sample's zenoh timestamp (the router's). The same
+    payload queued without a zenoh sample falls back to its t_ns."""
+    out = tmp_path / "run.mcap"
+    rec = Recorder(RecorderConfig(output=out, query_models=False))
+    old = json.loads(_state(0, 1)) | {"t_ns": time.time_ns() - 5_000_000_000}
+    with open_session([zenoh_router]) as rs, open_session([zenoh_router]) as ps:
+        subs = rec.subscribe(rs)
+        rec.start()
+        time.sleep(0.5)
+        pub = ps.declare_publisher(wire.state_key("demo", 0))
+        for k in range(1, 21):
+            pub.put(json.dumps(old | {"seq": k}).encode())
+            time.sleep(0.01)
+        wait_for(lambda: rec.stats.written >= 20, 10, "20 States written")
+        for s in subs:
+            s.undeclare()
+        stats = rec.stop()
+    assert stats.written == 20 and stats.max_lag_s < 1.0, stats.max_lag_s
+    rec = Recorder(RecorderConfig(output=tmp_path / "q.mcap", query_models=False))
+    rec.start()
+    rec.enqueue(wire.state_key("demo", 0), json.dumps(old).encode())
+    assert rec.stop().max_lag_s >= 4.9
