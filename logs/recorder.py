@@ -554,18 +554,7 @@ class Recorder:
         """Write every event waiting (they go before any telemetry)."""
         n = 0
         for h in self._event_handlers:
-            while True:
-                batch = []
-                for _ in range(500):
-                    try:
-                        smp = h.try_recv()
-                    except Exception:  # the subscriber is gone and its channel empty
-                        smp = None
-                    if smp is None:
-                        break
-                    batch.append(smp)
-                if not batch:
-                    break
+            while batch := _drain(h, 500):
                 n += self._write_samples(batch, False)
         return n
 
@@ -575,18 +564,7 @@ class Recorder:
         n = self._pull_events()
         split = self._split_events
         for h in self._handlers:
-            while n < limit:
-                batch = []
-                for _ in range(min(500, limit - n)):
-                    try:
-                        smp = h.try_recv()
-                    except Exception:  # the subscriber is gone and its channel empty
-                        smp = None
-                    if smp is None:
-                        break
-                    batch.append(smp)
-                if not batch:
-                    break
+            while n < limit and (batch := _drain(h, min(500, limit - n))):
                 n += self._write_samples(batch, split)
                 n += self._pull_events()
         return n
@@ -758,6 +736,20 @@ class Recorder:
 
 _DAQ_TYPES = frozenset(("daq_ai", "daq_ao"))
 _FIFO_SUFFIXES = ("/event", "/cmd", "/setpoint")  # never dropped: with the events
+
+
+def _drain(handler: Any, most: int) -> list[Any]:
+    """Up to ``most`` samples waiting in a zenoh channel handler (none once it is closed)."""
+    out = []
+    for _ in range(most):
+        try:
+            smp = handler.try_recv()
+        except Exception:  # the subscriber is gone and its channel empty
+            return out
+        if smp is None:
+            return out
+        out.append(smp)
+    return out
 
 
 def _entry_ns(sample: Any) -> int | None:
