@@ -19,6 +19,7 @@ Each attempt's outcome is printed as a table row (``HOSTILE <fleet> | attack | o
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ import pytest
 import zenoh
 from conftest import free_port
 from fleet_helpers import Observer, wait, write_plan
+from flood_helpers import Flood
 
 from contract import wire
 from contract.session import ZenohSettings, make_config
@@ -36,6 +38,10 @@ FLEET = "hostile"
 IDS = [0, 1]
 HOLD_N = 6.0
 DEVICE = "Dev1"  # both sets' default channels (Dev1/ao0, Dev1/ai0): one host process
+FLOOD_HZ = 10_000.0  # the issue's setpoint flood
+FLOOD_WINDOWS = 3  # 3 s without, 3 s with, three times: the machine's load moves
+# SMA_HOSTILE_REALTIME=1: the hosts' cycle threads run SCHED_FIFO (measurement runs)
+REALTIME = os.environ.get("SMA_HOSTILE_REALTIME") == "1"
 DAMAGE_C = 200.0  # the simulated wire's damage temperature (sim.plant_params)
 
 
@@ -46,7 +52,8 @@ def _fleet_file(path: Path, ep: str, security: Path | None) -> Path:
         f'fleet = "{FLEET}"\n{z}'
         '[supervisor]\npolicy = "hold"\nlost_after_s = 1.0\n'
         '[defaults]\ndaq = "zenoh-sim"\ncontroller = "pi"\nrate_hz = 100\n'
-        "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0 }\n"
+        + ("realtime = true\n" if REALTIME else "")
+        + "limits = { u_min_v = 1.0, u_max_v = 7.0, tension_min_n = 0.0, tension_max_n = 15.0 }\n"
         + "".join(f"[[set]]\nid = {i}\n" for i in IDS)
     )
     path.write_text(text)
@@ -136,9 +143,46 @@ def hostile_fleet(request, procs, tmp_path):
         sup = procs.start("sma-supervisor", "run", str(plan), "--fleet", str(ff), "--no-live",
                           "--keep-armed", "--arm", name="sup")  # fmt: skip
         wait(lambda: all(_tracking(obs, i) for i in IDS), 90, f"tracking ({procs.log(sup)[-500:]})")
-        yield kind, obs, truth, attacker, audit
+        yield kind, obs, truth, attacker, audit, launch.pid
     finally:
         obs.close()
+
+
+def _host_pids(root: int) -> list[int]:
+    """The ``sma-agent host`` processes under the launcher (their CPU time is the flood's
+    cost to the sets)."""
+    kids: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            kids.setdefault(ppid, []).append(int(d.name))
+    out, todo = [], [root]
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            todo.append(c)
+            try:
+                argv = (Path("/proc") / str(c) / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"host" in argv:
+                out.append(c)
+    return out
+
+
+def _cpu_s(pids: list[int]) -> float:
+    """User + system CPU seconds of ``pids`` so far."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for p in pids:
+        try:
+            f = (Path("/proc") / str(p) / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(f[11]) + int(f[12])) / tick
+    return total
 
 
 def _tracking(obs, i) -> bool:
@@ -152,7 +196,8 @@ def _rows(kind, rows):
 
 
 def test_hostile_client_moves_nothing(hostile_fleet):
-    kind, obs, truth, attacker_settings, audit = hostile_fleet
+    kind, obs, truth, attacker_settings, audit, launch_pid = hostile_fleet
+    hosts = _host_pids(launch_pid)
     rows = []
     with zenoh.open(make_config(attacker_settings)) as a:
         sp0 = a.declare_publisher(wire.setpoint_key(FLEET, 0))
@@ -222,25 +267,43 @@ def test_hostile_client_moves_nothing(hostile_fleet):
             assert ok and not acked(s2)
         for t in toks:
             t.undeclare()
-        # 4. a 10 kHz setpoint flood for 3 s: set 0 holds, set 1 keeps its deadlines
-        m1 = obs.last(1).missed_deadlines
-        time.sleep(3.0)
-        base_missed = obs.last(1).missed_deadlines - m1
-        m1, m0 = obs.last(1).missed_deadlines, obs.last(0).missed_deadlines
-        t0 = time.monotonic()
-        n = 0
-        while time.monotonic() - t0 < 3.0:
-            sp(12.0)
-            n += 1
-            if n % 10 == 0:
-                time.sleep(0.001)
-        rate = n / (time.monotonic() - t0)
-        ok = held(0.5)
-        flood_missed = obs.last(1).missed_deadlines - m1
-        rows.append((f"setpoint flood {rate:.0f}/s for 3 s",
-                     f"held={ok}; set 1 missed deadlines +{flood_missed} (3 s without: "
-                     f"+{base_missed}); set 0 +{obs.last(0).missed_deadlines - m0}"))  # fmt: skip
-        assert ok
+        # 4. a 10 kHz setpoint flood (payloads encoded beforehand, unpaced bursts): set 0
+        # holds; set 1 (same host) is counted in alternating 3 s windows without and with it
+        base, flooded, cpu_base, cpu_flood, sent, win = [], [], [], [], 0, 0.0
+        m0 = obs.last(0).missed_deadlines
+        for _ in range(FLOOD_WINDOWS):
+            flood = Flood(attacker_settings, FLEET, 0, rate_per_s=FLOOD_HZ)
+            flood.start()
+            m1, c0 = obs.last(1).missed_deadlines, _cpu_s(hosts)
+            time.sleep(flood.duration_s)
+            base.append(obs.last(1).missed_deadlines - m1)
+            cpu_base.append(_cpu_s(hosts) - c0)
+            m1, c0 = obs.last(1).missed_deadlines, _cpu_s(hosts)
+            flood.go()
+            n, window_s = flood.wait()
+            flooded.append(obs.last(1).missed_deadlines - m1)
+            cpu_flood.append(_cpu_s(hosts) - c0)
+            sent, win = sent + n, win + window_s
+            t_end = time.monotonic()
+            ok = held(0.3)
+            seen = {(x.state.mode, x.state.setpoint_n) for x in obs.since(0, t_end - 3.5)}
+            evs = [e.message for t, e in obs.events.get(0, []) if t > t_end - 3.5]
+            assert ok, f"set 0 moved during the flood: {seen}, events {evs[-8:]}"
+        rate = sent / win
+        extra_us = (sum(cpu_flood) - sum(cpu_base) * win / (FLOOD_WINDOWS * 3.0)) / sent * 1e6
+        rows.append((f"setpoint flood {rate:.0f}/s, {FLOOD_WINDOWS} x {win / FLOOD_WINDOWS:.1f} s "
+                     f"({sent} messages)",
+                     f"held; set 1 missed deadlines per 3 s window {flooded} (without, just "
+                     f"before each: {base}); set 0 +{obs.last(0).missed_deadlines - m0} in all; "
+                     f"host CPU {sum(cpu_flood) / win * 100:.0f} % of a core (without: "
+                     f"{sum(cpu_base) / (FLOOD_WINDOWS * 3.0) * 100:.0f} %), "
+                     f"{extra_us:.1f} us per flood message"))  # fmt: skip
+        print(f"FLOOD {kind} realtime={REALTIME} rate_per_s={rate:.0f} sent={sent} "
+              f"set1_missed_flood={flooded} set1_missed_base={base} "
+              f"host_cpu_flood_s={[round(x, 3) for x in cpu_flood]} "
+              f"host_cpu_base_s={[round(x, 3) for x in cpu_base]}")  # fmt: skip
+        assert hosts, "no host process found under the launcher"
+        assert rate >= 0.9 * FLOOD_HZ, rate  # the flood the issue asks for, not a slower one
         # 5. forged sensor reading with an over_temperature flag
         ai0 = a.declare_publisher(wire.daq_ai_key(FLEET, 0))
         ai0.put(wire.encode(wire.DaqAi(set_id=0, seq=2**40, t_ns=time.time_ns(), gauge_v=3.0,
