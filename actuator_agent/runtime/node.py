@@ -207,7 +207,10 @@ class AgentNode:
         self._sp = _SetpointInbox()
         self._cmds: collections.deque = collections.deque()
         self._max_cmds = 64
-        self._sp_pending: tuple[str, bytes] | None = None
+        # the newest setpoint sample over the input budget, as received: its key and payload
+        # are read at the next tick, not in the callback, so a flood message costs a budget
+        # check and one reference
+        self._sp_pending: zenoh.Sample | None = None
         self.on_setpoint: Any = None  # probe (set_id, seq) after a setpoint is accepted (bench)
         # a one-set agent whose config names a host listens to that host's batched setpoints
         # (a Host process subscribes once for all its sets and turns this off)
@@ -490,7 +493,7 @@ class AgentNode:
             # over budget: keep only the newest raw payload (decoded by the loop at its
             # next tick, so the latest still wins); the ones it replaces are counted
             with self._lock:
-                self._sp_pending = (str(sample.key_expr), sample.payload.to_bytes())
+                self._sp_pending = sample
             return
         self._take_setpoint(str(sample.key_expr), sample.payload.to_bytes())
 
@@ -648,7 +651,8 @@ class AgentNode:
                 pending, self._sp_pending = self._sp_pending, None
             if pending is not None:
                 self.counters["setpoints_pending_decoded"] += 1
-                self._take_setpoint(*pending)  # the newest of a flood: one decode per tick
+                # the newest of a flood: one decode per tick
+                self._take_setpoint(str(pending.key_expr), pending.payload.to_bytes())
         # one lock per tick; the queues are only copied when something is in them
         with self._lock:
             if self._sup_events:
