@@ -385,18 +385,25 @@ def wrinkle_rgb(grids: np.ndarray) -> np.ndarray:
 
 
 def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
-    """Static colour scales beside the maps (with units) and the edge band's outline."""
+    """Static colour scales beside the maps (with units) and the edge band's outline.
+
+    Labels keep their size on screen whatever the zoom, so they are spaced by fractions of the
+    map (at least a fifth of its height apart): they stay apart however small the panel. The
+    titles are the views' names. A label is centred on its point, so the points sit about
+    half a label's width right of the swatches."""
     bar = 16
-    h = n / bar
-    u = n / 32  # one legend unit: the legend scales with the map
+    u = n / 32  # swatch width
     x0 = n + u
     table, _ = _lut("viridis")
     cols = [tuple(int(c) for c in table[min(int((k + 0.5) / bar * 256), 255)]) for k in range(bar)]
+    top, span = 0.0, 0.7 * n  # the bar: top = the scale's maximum, bottom = 0
+    h = span / bar
+    slack_y = 0.9 * n
     rr.log(
         "membrane/stress_legend/bar",
         rr.Boxes2D(
-            mins=[(x0, n - (k + 1) * h) for k in range(bar)] + [(x0, n + u)],
-            sizes=[(1.5 * u, h)] * bar + [(1.5 * u, 1.5 * u)],
+            mins=[(x0, top + span - (k + 1) * h) for k in range(bar)] + [(x0, slack_y)],
+            sizes=[(1.5 * u, h)] * bar + [(1.5 * u, 0.1 * n)],
             colors=[*cols, SLACK_COLOR],
             radii=0.01,
         ),
@@ -404,27 +411,27 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
         recording=rec,
     )
     mpa = hi_pa / 1e6
+    lx = x0 + 2 * u + 0.35 * n  # rerun centres a label on its point: half a label's width
     rr.log(
         "membrane/stress_legend/labels",
         rr.Points2D(
-            [(x0 + 2 * u, 0.0), (x0 + 2 * u, n / 2), (x0 + 2 * u, n - 0.5 * u),
-             (x0 + 2 * u, n + 1.75 * u), (0.0, -1.5 * u)],
+            [(lx, top), (lx, top + span / 2), (lx, top + span), (lx, slack_y + 0.05 * n)],
             radii=0.05,
             colors=[(120, 120, 120)],
             labels=[f"{mpa:g} MPa (taut)", f"{mpa / 2:g} MPa", "0 MPa",
-                    f"slack (< {100 * SLACK_SHARE:g} % of scale)",
-                    "major principal stress (MPa); outline: edge band"],
+                    f"slack (< {100 * SLACK_SHARE:g} % of scale)"],
             show_labels=True,
         ),
         static=True,
         recording=rec,
     )  # fmt: skip
     keys = list(WRINKLE_COLORS)
+    step = n / len(keys)
     rr.log(
         "membrane/wrinkle_legend/bar",
         rr.Boxes2D(
-            mins=[(x0, u + 2.5 * u * k) for k in range(len(keys))],
-            sizes=[(1.5 * u, 1.5 * u)] * len(keys),
+            mins=[(x0, step * k + 0.25 * step) for k in range(len(keys))],
+            sizes=[(1.5 * u, 0.5 * step)] * len(keys),
             colors=[WRINKLE_COLORS[k] for k in keys],
             radii=0.01,
         ),
@@ -434,11 +441,10 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
     rr.log(
         "membrane/wrinkle_legend/labels",
         rr.Points2D(
-            [(x0 + 2 * u, 1.75 * u + 2.5 * u * k) for k in range(len(keys))] + [(0.0, -1.5 * u)],
+            [(lx, step * k + 0.5 * step) for k in range(len(keys))],
             radii=0.05,
             colors=[(120, 120, 120)],
-            labels=[f"{st}, {'edge band' if reg == 'edge' else 'interior'}" for reg, st in keys]
-            + ["wrinkled share of each cell (shade); outline: edge band"],
+            labels=[f"{st}, {'edge band' if reg == 'edge' else 'interior'}" for reg, st in keys],
             show_labels=True,
         ),
         static=True,
@@ -743,12 +749,12 @@ def blueprint(
         fleet_views.append(
             rrb.Horizontal(
                 rrb.Spatial2DView(
-                    name="Membrane major stress (MPa)",
+                    name="Membrane major principal stress (MPa); outline: edge band",
                     origin="/membrane",
                     contents=["/membrane/stress", "/membrane/stress_legend/**"],
                 ),
                 rrb.Spatial2DView(
-                    name="Wrinkle map (share of each cell)",
+                    name="Wrinkle map, share per cell (outline: edge band)",
                     origin="/membrane",
                     contents=["/membrane/wrinkles", "/membrane/wrinkle_legend/**"],
                 ),

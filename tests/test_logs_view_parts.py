@@ -76,3 +76,36 @@ def test_blueprint_follows_the_end_and_shows_the_worst_sets() -> None:
     walk(bp.root_container)
     assert any("Worst 2 sets" in n for n in names), names
     assert any("applied command" in n for n in names)
+
+
+def test_map_legend_labels_stay_apart_at_any_zoom(tmp_path) -> None:
+    """Labels keep their size on screen, so they must be spaced by a share of the map (>= a
+    fifth of its height) and sit right of it; read back from a saved recording."""
+    import rerun as rr
+
+    from logs.rerun_convert import send_map_legends
+
+    n = 160
+    rec = rr.RecordingStream("legend-test")
+    path = tmp_path / "legend.rrd"
+    rec.save(path)
+    send_map_legends(rec, n, 4e6)
+    rec.flush()
+    rec.disconnect()
+    import warnings
+
+    import rerun.chunk as rchunk
+
+    cols: dict[str, list] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for ch in rchunk.RrdReader(str(path)).stream().to_chunks():
+            rb = ch.to_record_batch()
+            for name in rb.schema.names:
+                cols.setdefault(f"{ch.entity_path}|{name}", []).extend(rb.column(name).to_pylist())
+    for ent in ("/membrane/stress_legend/labels", "/membrane/wrinkle_legend/labels"):
+        (pos,) = cols[f"{ent}|Points2D:positions"]
+        pos = np.asarray(pos, float)
+        ys = np.sort(pos[:, 1])
+        assert np.diff(ys).min() >= n / 5, (ent, ys)
+        assert pos[:, 0].min() > n, (ent, pos)
