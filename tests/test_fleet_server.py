@@ -129,7 +129,11 @@ def test_fleet_serves_channels_membrane_and_watchdog(procs, zenoh_router):
     assert sum(e.detail["refused"] for e in ev2) <= 600 and len(ev2) <= 4
     assert ev2[0].detail["voltage_v_max"] == 7.0
     ev1 = [e for e in sim_events if e.set_id == 1]
-    assert [e.detail["reasons"] for e in ev1] == [{"replayed": 1, "stale": 1}], ev1
+    reasons1: dict[str, int] = {}
+    for e in ev1:  # one Event, or two when the plant's loop passed between the refusals
+        for r, k in e.detail["reasons"].items():
+            reasons1[r] = reasons1.get(r, 0) + k
+    assert reasons1 == {"replayed": 1, "stale": 1} and len(ev1) <= 2, ev1
 
 
 def test_fleet_cli_rejects_a_bad_disturbance() -> None:
