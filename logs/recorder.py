@@ -266,6 +266,7 @@ class Recorder:
             for k in (
                 f"{pre}/set/*/event",
                 wire.supervisor_event_key(self.cfg.fleet),
+                wire.sim_event_key(self.cfg.fleet),  # the plant's refusals (ends in /event)
                 f"{pre}/set/*/cmd",
                 f"{pre}/set/*/setpoint",
             ):

@@ -74,6 +74,9 @@ def test_real_fleet_recording_is_complete_and_valid(procs, zenoh_router, tmp_pat
                         s.put(wire.cmd_key(FLEET, i), wire.encode(wire.Command(
                             fleet=FLEET, set_id=i, seq=seq, t_ns=time.time_ns(), cmd="arm",
                         )))  # fmt: skip
+            # a forged output command (no output key) for an idle set: the plant refuses it
+            s.put(wire.daq_ao_key(FLEET, 5), wire.encode(wire.DaqAo(
+                set_id=5, seq=seq, t_ns=time.time_ns(), voltage_v=7.0)))  # fmt: skip
             time.sleep(0.1)
         st_sub.undeclare()
         for a in agents:  # agents first, so the recorder hears their last words
@@ -89,6 +92,7 @@ def test_real_fleet_recording_is_complete_and_valid(procs, zenoh_router, tmp_pat
     seqs: dict[str, list[int]] = defaultdict(list)
     modes: dict[int, set[str]] = defaultdict(set)
     n_setpoints = 0
+    sim_events: list[wire.Event] = []
     for m in iter_messages(out):
         if m.msg_type == "state":
             st = wire.decode_for_key(m.topic, m.data)
@@ -96,7 +100,16 @@ def test_real_fleet_recording_is_complete_and_valid(procs, zenoh_router, tmp_pat
             modes[st.set_id].add(st.mode)
         elif m.msg_type == "setpoint":
             n_setpoints += 1
+        elif m.topic == wire.sim_event_key(FLEET):
+            sim_events.append(wire.decode_for_key(m.topic, m.data))
     assert n_setpoints == sent_setpoints
+    # the plant's refusals of the forged output commands are in the recording, on their own
+    # channel, naming the set, the reason and the voltage asked
+    assert sim_events and {e.set_id for e in sim_events} == {5}, sim_events
+    assert all(e.kind == "rejected" and "unauthenticated" in e.detail["reasons"]
+               for e in sim_events)  # fmt: skip
+    assert sum(e.detail["refused"] for e in sim_events) >= 40  # ~70 sent, the last may wait
+    assert max(e.detail["voltage_v_max"] for e in sim_events) == 7.0
     for i in SETS:
         got = seqs[wire.state_key(FLEET, i)]
         assert len(got) > 300, (i, len(got))  # ~100 Hz for several seconds
