@@ -4,6 +4,9 @@
   agent's subscriber does per setpoint), process CPU time per call, median of timeit runs.
 - ``wire_encode_setpoint_us``: ``wire.encode`` of one Setpoint (validated on the way out).
 - ``wire_decode_state_us``: ``wire.decode_for_key`` of one State payload (supervisor, views).
+- ``ao_mac_sign_us`` / ``ao_mac_verify_us``: the simulated plant's output key
+  (:mod:`contract.ao_auth`) on a host's 4-set DaqAoBatch: the host's tag per batch, the
+  plant's check of a decoded batch (tag, freshness, order). Both are per tick per host.
 - ``agent_setpoint_receipt_cpu_us``: CPU of one setpoint receipt in a real ``sma-agent run``
   process (sim backend, 100 Hz, zenoh callback included, a supervisor token held by the
   sender): the agent's process CPU time
@@ -74,6 +77,32 @@ def bench_codec() -> list[Result]:
         Result("wire_encode_setpoint_us", enc_sp[0], "us", 3.0, note=note.format(enc_sp[1], len(raw_sp))),
         Result("wire_decode_state_us", dec_st[0], "us", note=note.format(dec_st[1], len(raw_st))),
     ]  # fmt: skip
+
+
+def bench_ao_mac() -> list[Result]:
+    from contract import ao_auth, batch
+
+    key = os.urandom(ao_auth.KEY_BYTES)
+    ids, volts = [0, 1, 2, 3], [1.25, 3.5, 6.75, 0.0]
+    t = time.time_ns()
+    sign = _per_call_us(lambda: ao_auth.batch_mac(key, "bench", "Dev1", 7, t, ids, volts))
+    m = batch.DaqAoBatch(fleet="bench", device="Dev1", seq=7, t_ns=t, set_ids=ids,
+                         voltage_v=volts, mac=ao_auth.batch_mac(key, "bench", "Dev1", 7, t, ids,
+                                                                volts))  # fmt: skip
+    m = batch.decode_for_key(batch.device_ao_key("bench", "Dev1"), batch.encode(m))
+    v = ao_auth.AoVerifier(key, "bench")
+
+    def check():
+        v._last.clear()  # the same batch each call: forget it, or it is a replay
+        if v.check_batch(m, t) is not None:
+            raise AssertionError("a valid batch was refused")
+
+    ver = _per_call_us(check)
+    note = "CPU time, median of 7 timeit runs x 20000 calls (min {:.2f} us), 4 sets"
+    return [
+        Result("ao_mac_sign_us", sign[0], "us", note=note.format(sign[1])),
+        Result("ao_mac_verify_us", ver[0], "us", note=note.format(ver[1])),
+    ]
 
 
 def _cpu_s(pid: int) -> float:
@@ -171,4 +200,4 @@ def bench_receipt() -> Result:
 
 
 def run() -> list[Result]:
-    return [*bench_codec(), bench_receipt()]
+    return [*bench_codec(), *bench_ao_mac(), bench_receipt()]
