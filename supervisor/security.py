@@ -29,6 +29,7 @@ import secrets
 import shutil
 import subprocess
 import tempfile
+import threading
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -592,14 +593,19 @@ def classify_log_line(line: str) -> AuditRecord | None:
     return AclLogParser().feed(line)
 
 
+AUDIT_REPEAT_S = 1.0  # repeated denials: one line with their count per this many seconds
+
+
 class RouterAudit:
     """Captures this process's zenoh log (zenoh-python logs to fd 1) and counts security
     events; other log lines pass through to the original stdout.
 
     Call :meth:`start` before the router session opens. With ``acl_trace`` every ACL decision
     is traced by zenoh (a few us per message: opt-in); authentication failures are always
-    seen. Denials are written as JSON lines to ``audit_file`` (if given), the first of each
-    kind is echoed to stderr, and :attr:`counts` keeps the totals.
+    seen. Denials are written as JSON lines to ``audit_file`` (if given: the first of each
+    kind, identity, key and address at once, its repeats as one line with their ``count``
+    every ``AUDIT_REPEAT_S``), the first of each kind is echoed to stderr, and
+    :attr:`counts` keeps the totals.
     """
 
     def __init__(self, *, acl_trace: bool = True, audit_file: Path | None = None) -> None:
@@ -639,6 +645,27 @@ class RouterAudit:
 
     def _pump(self, fd: int) -> None:
         audit = open(self.audit_file, "a", encoding="utf-8") if self.audit_file else None  # noqa: SIM115
+        # repeats of a denial already written (same kind, identity, action, key, address) are
+        # counted and written as one line with their count at most every AUDIT_REPEAT_S: one
+        # JSON line and flush per denied message cost the router about half a core at 10 kHz
+        pending: dict[tuple[str, str, str, str, str], list] = {}
+        done = threading.Event()
+
+        def write_pending() -> None:
+            with self._lock:
+                items = list(pending.values())
+                pending.clear()
+            if items and audit is not None:
+                for rec, n in items:
+                    audit.write(json.dumps({"t_ns": _now_ns(), **rec.__dict__, "count": n}) + "\n")
+                audit.flush()
+
+        def repeat_writer() -> None:
+            while not done.wait(AUDIT_REPEAT_S):
+                write_pending()
+
+        if audit is not None:
+            threading.Thread(target=repeat_writer, daemon=True).start()
         try:
             with os.fdopen(fd, "r", encoding="utf-8", errors="replace") as f:
                 parser = AclLogParser()
@@ -654,8 +681,16 @@ class RouterAudit:
                         self.counts[f"{rec.kind}:{rec.who}"] += 1
                         first = k not in self._seen
                         self._seen.add(k)
-                    if audit is not None and rec.kind != "filtered":
-                        audit.write(json.dumps({"t_ns": _now_ns(), **rec.__dict__}) + "\n")
+                        if not first and audit is not None and rec.kind != "filtered":
+                            p = pending.get(k)
+                            if p is None:
+                                pending[k] = [rec, 1]
+                            else:
+                                p[1] += 1
+                    if first and audit is not None and rec.kind != "filtered":
+                        audit.write(
+                            json.dumps({"t_ns": _now_ns(), **rec.__dict__, "count": 1}) + "\n"
+                        )
                         audit.flush()
                     if first and rec.kind != "filtered":
                         at = f" at {rec.addr}" if rec.addr and rec.kind != "auth_failed" else ""
@@ -665,7 +700,9 @@ class RouterAudit:
                             2,
                         )
         finally:
+            done.set()
             if audit is not None:
+                write_pending()
                 audit.close()
 
     def summary(self) -> dict[str, int]:

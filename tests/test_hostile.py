@@ -13,7 +13,10 @@ output command. Two fleets:
   only the agents' own defences (supervisor binding, hard limits) and the simulated plant's
   output key (it applies no ``daq/ao`` without the fleet key's tag) stand.
 
-Each attempt's outcome is printed as a table row (``HOSTILE <fleet> | attack | outcome``).
+Each attempt's outcome is printed as a table row (``HOSTILE <fleet> | attack | outcome``). The
+flood (tests/flood_helpers.py) reports the untouched set 1's missed deadlines and the host's CPU
+in alternating windows without and with it (``SMA_HOSTILE_REALTIME=1``: the hosts run
+SCHED_FIFO); timing is reported, not asserted.
 """
 
 from __future__ import annotations
@@ -143,7 +146,7 @@ def hostile_fleet(request, procs, tmp_path):
         sup = procs.start("sma-supervisor", "run", str(plan), "--fleet", str(ff), "--no-live",
                           "--keep-armed", "--arm", name="sup")  # fmt: skip
         wait(lambda: all(_tracking(obs, i) for i in IDS), 90, f"tracking ({procs.log(sup)[-500:]})")
-        yield kind, obs, truth, attacker, audit, launch.pid
+        yield kind, obs, truth, attacker, audit, (launch.pid, router.pid)
     finally:
         obs.close()
 
@@ -196,7 +199,7 @@ def _rows(kind, rows):
 
 
 def test_hostile_client_moves_nothing(hostile_fleet):
-    kind, obs, truth, attacker_settings, audit, launch_pid = hostile_fleet
+    kind, obs, truth, attacker_settings, audit, (launch_pid, router_pid) = hostile_fleet
     hosts = _host_pids(launch_pid)
     rows = []
     with zenoh.open(make_config(attacker_settings)) as a:
@@ -270,19 +273,22 @@ def test_hostile_client_moves_nothing(hostile_fleet):
         # 4. a 10 kHz setpoint flood (payloads encoded beforehand, unpaced bursts): set 0
         # holds; set 1 (same host) is counted in alternating 3 s windows without and with it
         base, flooded, cpu_base, cpu_flood, sent, win = [], [], [], [], 0, 0.0
+        router_base, router_flood = [], []  # the router's CPU (its ACL and audit, secured)
         m0 = obs.last(0).missed_deadlines
         for _ in range(FLOOD_WINDOWS):
             flood = Flood(attacker_settings, FLEET, 0, rate_per_s=FLOOD_HZ)
             flood.start()
-            m1, c0 = obs.last(1).missed_deadlines, _cpu_s(hosts)
+            m1, c0, r0 = obs.last(1).missed_deadlines, _cpu_s(hosts), _cpu_s([router_pid])
             time.sleep(flood.duration_s)
             base.append(obs.last(1).missed_deadlines - m1)
             cpu_base.append(_cpu_s(hosts) - c0)
-            m1, c0 = obs.last(1).missed_deadlines, _cpu_s(hosts)
+            router_base.append(_cpu_s([router_pid]) - r0)
+            m1, c0, r0 = obs.last(1).missed_deadlines, _cpu_s(hosts), _cpu_s([router_pid])
             flood.go()
             n, window_s = flood.wait()
             flooded.append(obs.last(1).missed_deadlines - m1)
             cpu_flood.append(_cpu_s(hosts) - c0)
+            router_flood.append(_cpu_s([router_pid]) - r0)
             sent, win = sent + n, win + window_s
             t_end = time.monotonic()
             ok = held(0.3)
@@ -301,7 +307,9 @@ def test_hostile_client_moves_nothing(hostile_fleet):
         print(f"FLOOD {kind} realtime={REALTIME} rate_per_s={rate:.0f} sent={sent} "
               f"set1_missed_flood={flooded} set1_missed_base={base} "
               f"host_cpu_flood_s={[round(x, 3) for x in cpu_flood]} "
-              f"host_cpu_base_s={[round(x, 3) for x in cpu_base]}")  # fmt: skip
+              f"host_cpu_base_s={[round(x, 3) for x in cpu_base]} "
+              f"router_cpu_flood_s={[round(x, 3) for x in router_flood]} "
+              f"router_cpu_base_s={[round(x, 3) for x in router_base]}")  # fmt: skip
         assert hosts, "no host process found under the launcher"
         assert rate >= 0.9 * FLOOD_HZ, rate  # the flood the issue asks for, not a slower one
         # 5. forged sensor reading with an over_temperature flag
@@ -354,7 +362,8 @@ def test_hostile_client_moves_nothing(hostile_fleet):
     if kind == "secured":
         lines = audit.read_text().splitlines() if audit.exists() else []
         denied = [json.loads(x) for x in lines if x.strip()]
-        rows.append(("visibility", f"{len(denied)} denials in the router audit, "
+        n_denied = sum(r.get("count", 1) for r in denied)  # repeats come as one counted line
+        rows.append(("visibility", f"{n_denied} denials in {len(denied)} router audit lines, "
                                    f"{len(evs)} rejected/nack events"))  # fmt: skip
         assert denied
     else:
