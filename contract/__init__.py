@@ -11,6 +11,7 @@ agent, the simulator, the supervisor and the recorder all speak one definition:
 - :mod:`contract.session`: zenoh session settings (loopback-safe, no multicast);
 - :mod:`contract.credentials`: joining a secured fleet (identities, reading a security bundle,
   a process's client settings);
+- :mod:`contract.ao_auth`: the simulated plant's output key (tagging and checking ``daq/ao``);
 - :mod:`contract.net`: the default router endpoint and free loopback ports (no zenoh import);
 - :mod:`contract.cli`: the click plumbing shared by the console scripts (``zenoh_options``).
 """
