@@ -16,6 +16,15 @@ tick is one SetpointBatch per host).
   record`` on the same cores, armed at 3 N; missed deadlines from the sets' State counters in
   the window (normal scheduling / ``--realtime``). ``fleet_rss_mb``: summed peak RSS (VmHWM)
   of the hosts and ``sma-sim fleet`` of that run.
+- ``fleet_20x100hz_flatness_missed_deadline_pct``: the same 5 hosts x 4 sets (normal
+  scheduling), ``sma-sim fleet`` with the membrane at 1 Hz, its sensor and a moving hot spot
+  the supervisor is not told, router and recorder, driven by a real ``sma-supervisor run``
+  process whose plan phase is ``flatness-feedback`` (the loop estimates and re-plans from the
+  sensor frames); missed deadlines from the sets' State counters in the window, which opens
+  once the loop has handled a frame; the note counts its frames and re-plans in the window
+  (the bench raises when it handled none) and each process group's CPU.
+  ``fleet_20x100hz_flatness_off_missed_deadline_pct``: the same run with a uniform phase
+  instead of the loop (the reference: what the membrane worker and the rest cost alone).
 - ``host_20x1khz_missed_deadline_pct``: one host, 20 sets, sim backend, 1 kHz, armed.
 - ``fleet_100x100hz_missed_deadline_pct``: 100 sets in 5 hosts (20 each), sim backend (the
   plants in the hosts; the membrane is off: ``sma-sim fleet`` cannot fit 25 clamps per edge),
@@ -511,6 +520,227 @@ def bench_restart(repeats: int = 3) -> Result:
     )
 
 
+# ------------------------------------------------------------------ the flatness loop running
+
+# the moving hot spot of the flatness bench: the demo's spot, moving one film width (0.5 m)
+# per 10 minutes (the issue's sun-angle rate); untold to the supervisor
+FLAT_DISTURBANCE = (
+    "moving-hot-spot,delta_t_k=25,center_m=0.08:0.05,radius_m=0.07,velocity_m_per_s=-0.000833:0"
+)
+
+
+def _cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of ``pid`` and its live descendants, from /proc."""
+    tck = os.sysconf("SC_CLK_TCK")
+    total, todo, seen = 0.0, [pid], set()
+    while todo:
+        p = todo.pop()
+        if p in seen:
+            continue
+        seen.add(p)
+        try:
+            f = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += (int(f[11]) + int(f[12])) / tck
+            for t in Path(f"/proc/{p}/task").iterdir():
+                todo += [int(c) for c in (t / "children").read_text().split()]
+        except (OSError, IndexError, ValueError):
+            continue
+    return total
+
+
+def _modes(snap: dict) -> str:
+    from collections import Counter
+
+    return ", ".join(f"{k} {v}" for k, v in Counter(v[2] for v in snap.values()).most_common())
+
+
+def _flat_plan(tmp: Path, loop: bool, hold_s: float) -> Path:
+    """A uniform start, then a ``flatness-feedback`` phase (or, for the reference run, a
+    uniform phase at the same mean) far longer than the window: the bench stops the run."""
+    second = (
+        'kind = "flatness-feedback"\nmean_tension_n = 5.0\nmin_tension_n = 1.0\n'
+        "max_tension_n = 6.0\n"
+        if loop
+        else 'kind = "uniform"\ntension_n = 5.0\n'
+    )
+    p = tmp / "plan.toml"
+    p.write_text(
+        'name = "flatbench"\nrate_hz = 20\nsets = 20\ninitial_tension_n = 3.0\n'
+        "[limits]\ntension_min_n = 0.5\ntension_max_n = 8.0\nslew_n_per_s = 5.0\n"
+        '[[phase]]\nname = "uniform-5"\nkind = "uniform"\nduration_s = 8.0\ntension_n = 5.0\n'
+        f'[[phase]]\nname = "flat"\nduration_s = {hold_s:g}\n{second}'
+    )
+    return p
+
+
+def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Result:
+    """The fleet of ``bench_fleet20`` (normal scheduling) with the membrane sensor at 1 Hz and
+    a moving hot spot in ``sma-sim fleet``, driven by the real ``sma-supervisor run`` process
+    whose plan phase is ``flatness-feedback``: the loop estimates and re-plans from the sensor
+    frames in the supervisor while the window counts the sets' missed deadlines. ``loop=False``
+    runs the same processes with a uniform phase instead (the reference). The window opens
+    once the loop has handled its first frame; raises if it handled none in the window."""
+    from contract import wire
+    from contract.session import open_session
+
+    name = (
+        "fleet_20x100hz_flatness_missed_deadline_pct"
+        if loop
+        else "fleet_20x100hz_flatness_off_missed_deadline_pct"
+    )
+    ep = f"tcp/127.0.0.1:{_port()}"
+    fleet = "benchhflat"
+    lock = threading.Lock()
+    last: dict[int, tuple] = {}
+    events: list[tuple[float, str, dict]] = []
+
+    def on_state(smp) -> None:
+        try:
+            m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
+        except wire.WireError:
+            return
+        with lock:
+            last[m.set_id] = (m.seq, m.missed_deadlines, m.mode, tuple(m.faults))
+
+    def on_event(smp) -> None:
+        try:
+            m = wire.decode("supervisor_event", smp.payload.to_bytes())
+        except wire.WireError:
+            return
+        with lock:
+            events.append((time.monotonic(), m.kind, dict(m.detail)))
+
+    def count(kind: str, t0: float, t1: float, action: str | None = None) -> int:
+        with lock:
+            return sum(
+                1
+                for t, k, d in events
+                if k == kind and t0 <= t <= t1 and (action is None or d.get("action") == action)
+            )
+
+    with tempfile.TemporaryDirectory() as td, _router(ep), open_session([ep]) as ses:
+        tdp = Path(td)
+        ff = _fleet_file(tdp, fleet, ep, 20, 4, "zenoh-sim", 100.0)
+        plan = _flat_plan(tdp, loop, hold_s=window_s + 600.0)
+        ses.declare_subscriber(wire.all_state_keys(fleet), on_state)
+        ses.declare_subscriber(wire.supervisor_event_key(fleet), on_event)
+        to_safe: list[float] = []
+
+        def on_agent_event(smp) -> None:
+            try:
+                m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
+            except wire.WireError:
+                return
+            if m.kind == "lifecycle" and m.detail.get("to") == "safe":
+                with lock:
+                    to_safe.append(time.monotonic())
+
+        ses.declare_subscriber(wire.all_event_keys(fleet), on_agent_event)
+        run = Run(ff)
+        try:
+            sim = run.start(
+                [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
+                 ep, "--membrane-hz", "1.0", "--disturbance-schedule", FLAT_DISTURBANCE,
+                 "--json"]
+            )  # fmt: skip
+            rec = run.start(
+                [str(BIN / "sma-logs"), "record", "-o", str(tdp / "rec.mcap"), "--fleet",
+                 fleet, "--connect", ep, "--no-models"]
+            )  # fmt: skip
+            run.start_hosts()
+            t_up = time.monotonic()
+            while len(last) < 20:
+                if time.monotonic() - t_up > 240:
+                    raise RuntimeError(f"only sets {sorted(last)} came up")
+                time.sleep(0.2)
+            sup = subprocess.Popen(
+                [str(BIN / "sma-supervisor"), "run", str(plan), "--fleet", str(ff),
+                 "--no-live", "--json"],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=td, env=run.env,
+            )  # fmt: skip
+            run.procs.append(sup)
+            # the window opens 3 s into the second phase and, with the loop, after its first
+            # frame (the loop's model loads from the disk cache or is built first)
+            t_wait = time.monotonic()
+            while True:
+                if sup.poll() is not None:
+                    raise RuntimeError(f"sma-supervisor run exited early: {sup.returncode}")
+                with lock:
+                    ph = [t for t, k, d in events if k == "phase" and d.get("index") == 1]
+                    est = [t for t, k, _ in events if k == "flatness_estimate"]
+                    failed = [d for _, k, d in events if k == "flatness_failed"]
+                if failed:
+                    raise RuntimeError(f"the flatness loop failed: {failed[0]}")
+                if ph and time.monotonic() >= ph[0] + 3.0 and (est or not loop):
+                    break
+                if time.monotonic() - t_wait > 300:
+                    raise RuntimeError(
+                        "the flatness loop handled no sensor frame within 300 s"
+                        if ph
+                        else "the plan never reached its second phase"
+                    )
+                time.sleep(0.1)
+            procs = {
+                "hosts": [p.pid for p in run.hosts.values()],
+                "sma-sim fleet (+ membrane worker)": [sim.pid],
+                "recorder": [rec.pid],
+                "sma-supervisor run": [sup.pid],
+            }
+            cpu0 = {k: sum(map(_cpu_s, v)) for k, v in procs.items()}
+            steal0, t0 = _steal_ms(), time.monotonic()
+            with lock:
+                snap0 = dict(last)
+            time.sleep(window_s)
+            t1 = time.monotonic()
+            with lock:
+                snap1 = dict(last)
+            cpu = {k: (sum(map(_cpu_s, v)) - cpu0[k]) / (t1 - t0) for k, v in procs.items()}
+            steal1 = _steal_ms()
+            sup.send_signal(signal.SIGINT)
+            try:
+                so, _ = sup.communicate(timeout=60)
+                sup_out = json.loads(so.decode().strip().splitlines()[-1])
+            except (subprocess.TimeoutExpired, ValueError, IndexError):
+                sup_out = {}
+            run.summaries()
+        finally:
+            run.close()
+    out = {"snap0": snap0, "snap1": snap1, "steal0": steal0, "steal1": steal1}
+    pct, missed, ticks, active = _missed_pct(out, 5)
+    frames = count("flatness_estimate", t0, t1)
+    decisions = count("flatness_decision", t0, t1)
+    replans = count("flatness_decision", t0, t1, "replan")
+    stalls = count("supervisor_stalled", t0, t1)
+    with lock:
+        n_safe = sum(t0 <= t <= t1 for t in to_safe)
+    if loop and frames == 0:
+        raise RuntimeError(
+            f"the flatness loop handled no sensor frame in the {window_s:g} s window"
+        )
+    loop_note = (
+        f"the loop in `sma-supervisor run` handled {frames} sensor frames, {decisions} "
+        f"decisions, {replans} re-plans in the window"
+        if loop
+        else f"reference: uniform 5 N phase, no flatness loop ({frames} loop frames)"
+    )
+    return Result(
+        name,
+        pct,
+        "%",
+        target=0.01 if loop else None,
+        note=f"{missed} of {ticks} ticks, {window_s:g} s window; 5 hosts x 4 sets (zenoh-sim) + "
+        "sma-sim fleet (membrane 1 Hz, sensor, moving hot spot) + router + recorder + "
+        f"`sma-supervisor run` (20 Hz); {loop_note}; {active}/20 active at the end "
+        f"({_modes(snap1)}; {n_safe} set transitions to safe, {stalls} supervisor stalls in "
+        "the window); "
+        "CPU % of one core in the window: "
+        + ", ".join(f"{k} {100 * v:.0f}" for k, v in cpu.items())
+        + f"; supervisor late ticks {sup_out.get('late_ticks')}"
+        + _steal(out)
+        + _faults_note(out),
+    )
+
+
 def _find_host_pid(name: str) -> int | None:
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
@@ -537,6 +767,10 @@ def run() -> list[Result]:
         out += bench_fleet20(realtime=False)
     if want("fleet_20x100hz_rt"):
         out += bench_fleet20(realtime=True)
+    if want("fleet_20x100hz_flatness_missed"):
+        out.append(bench_fleet20_flatness(loop=True))
+    if want("fleet_20x100hz_flatness_off"):
+        out.append(bench_fleet20_flatness(loop=False))
     if want("host_20x1khz"):
         out.append(bench_host_1khz())
     if want("fleet_100x100hz"):
