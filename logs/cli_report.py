@@ -129,6 +129,7 @@ def report(
         "mean RMS N",
         "worst RMS N",
         "worst set",
+        "missed deadlines",
         title="Fleet per phase",
     )
     for p in fl["phases"]:
@@ -140,6 +141,7 @@ def report(
             _f(p["mean_rms_error_n"]),
             _f(p["worst_rms_error_n"]),
             str(p["worst_set"]),
+            str(p.get("missed_deadlines", "-")),
         )
     con.print(t)
     names = [p["phase"] for p in fl["phases"] if p["index"] >= 0]  # RMS only inside the plan

@@ -95,7 +95,9 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
         # a closed file lists its channels in the summary: open the sink with the blueprint
         # first, then stream the State rows to rerun while the rest of the file is parsed
         membrane = any(c.msg_type == "membrane_state" and not c.raw for c in chans.values())
-        bp = rc.blueprint(state_ids, membrane, _worst(path))
+        # the loop's input (the membrane sensor) was recorded: the loop may have run
+        sensed = any(c.msg_type == "membrane_sense" and not c.raw for c in chans.values())
+        bp = rc.blueprint(state_ids, membrane, _worst(path), flatness=sensed)
         url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
         rc.send_series_styles(rec, state_ids)
         stream = rc.StateStream(rec)
@@ -126,7 +128,10 @@ def view(path: Path, save, web, spawn, web_port, grpc_port, open_browser) -> Non
             fail(f"{path}: no State or MembraneState messages to plot")
         t1 = time.perf_counter()
         bp = rc.blueprint(
-            sorted(states), bool(loaded.by_type("membrane_state")), rc.worst_sets(loaded)
+            sorted(states),
+            bool(loaded.by_type("membrane_state")),
+            rc.worst_sets(loaded),
+            flatness=rc.flatness_ran(loaded),
         )
         url = _open_sinks(rec, bp, save, web, spawn, web_port, grpc_port, open_browser)
         counts = rc.convert(loaded, rec)

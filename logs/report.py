@@ -357,6 +357,8 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
         tracking.add(sid, t, y - sp, mode == active)
         per_phase = []
         ends = []
+        md = c["missed_deadlines"][order]
+        md_inc = lifetime_increments(md)
         for ph in phases:
             sel = (t >= ph.t0_ns) & (t < ph.t1_ns)
             if sel.any():
@@ -376,13 +378,14 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
                     "rms_error_n": None if k is None else tracking.rms_n(sid, k),
                     "counted_samples": 0 if k is None or st is None else st.n.get(k, 0),
                     "max_abs_error_n": float(np.abs(e).max()) if e.size else None,
+                    # growth of the agent's counter over the samples in this phase
+                    "missed_deadlines": int(md_inc[sel].sum()),
                 }
             )
         moves = movements_of(t, sp, cfg, np.array(sorted(set(ends)), np.int64), mode == active)
         steps = _step_list(t, y, moves, cfg)
         for s in steps:
             s["t_s"] = (s["t_ns"] - tmin) / 1e9
-        md = c["missed_deadlines"][order]
         rj = c["rejected_inputs"][order]
         faults: set[str] = set()
         for txt in np.unique(c["faults"]).tolist():
@@ -425,6 +428,7 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
                 "mean_rms_error_n": float(np.mean([v for v, _ in vals])) if vals else None,
                 "worst_rms_error_n": max(vals)[0] if vals else None,
                 "worst_set": max(vals)[1] if vals else None,
+                "missed_deadlines": sum(s["phases"][i]["missed_deadlines"] for s in sets.values()),
             }
         )
     wr = _wrinkles(loaded, phases, tmin)
@@ -739,6 +743,17 @@ def _resets(c: np.ndarray) -> np.ndarray:
     """Indices where a cumulative counter fell: a new agent process started from 0."""
     c = np.asarray(c, dtype=np.int64)
     return np.nonzero(np.diff(c) < 0)[0] + 1 if c.size > 1 else np.zeros(0, np.int64)
+
+
+def lifetime_increments(c: np.ndarray) -> np.ndarray:
+    """Per sample, how much a per-process cumulative counter grew since the sample before
+    (0 for the first; after a restart, the new process's value in full): their sum over any
+    span of samples is that span's share of :func:`lifetime_increase`."""
+    c = np.asarray(c, dtype=np.int64)
+    if c.size == 0:
+        return np.zeros(0, np.int64)
+    d = np.diff(c)
+    return np.concatenate(([0], np.where(d >= 0, d, c[1:])))
 
 
 def lifetime_increase(c: np.ndarray) -> int:

@@ -633,6 +633,15 @@ def convert_low_rate(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
     return counts
 
 
+def flatness_ran(loaded: Loaded) -> bool:
+    """Whether the recording holds the flatness loop's estimates or the demo's oracle series."""
+    return any(
+        m.kind in ("flatness_estimate", "flatness_oracle")
+        for tab in loaded.by_type("supervisor_event")
+        for m in tab.messages
+    )
+
+
 def send_flatness_feedback(
     rec: rr.RecordingStream,
     sup_events: Sequence[wire.SupervisorEvent],
@@ -703,10 +712,44 @@ WHOLE_RUN = rrb.VisibleTimeRange(
 )
 
 
+FLATNESS_CV_CONTENTS = [
+    "/flatness/truth_cv",
+    "/flatness/predicted_cv",
+    "/flatness/oracle_cv",
+    "/markers/phase",
+]
+
+
+def flatness_tab(legend: rrb.PlotLegend) -> rrb.Vertical:
+    """The flatness loop against the truth (what :func:`send_flatness_feedback` logs)."""
+    return rrb.Vertical(
+        rrb.TimeSeriesView(
+            name="Interior tension CV (0-1): truth, the loop's prediction, oracle",
+            origin="/",
+            contents=FLATNESS_CV_CONTENTS,
+            plot_legend=legend,
+            time_ranges=[WHOLE_RUN],
+        ),
+        rrb.TimeSeriesView(
+            name="Estimated authority per set (0-1)",
+            origin="/",
+            contents=["/flatness/authority/**", "/markers/phase"],
+            plot_legend=legend,
+            time_ranges=[WHOLE_RUN],
+        ),
+        name="Flatness loop",
+    )
+
+
 def blueprint(
-    set_ids: Sequence[int], membrane: bool = True, worst: Sequence[int] = ()
+    set_ids: Sequence[int],
+    membrane: bool = True,
+    worst: Sequence[int] = (),
+    flatness: bool = False,
 ) -> rrb.Blueprint:
-    """Fleet overview tab + one tab per set (see the module docstring)."""
+    """Fleet overview tab + one tab per set (see the module docstring); with ``flatness`` a
+    "Flatness loop" tab after the fleet's: the interior CV of the truth, the loop's prediction
+    and the oracle on one plot, the loop's authority estimates on another."""
     sids = list(set_ids)
     legend = rrb.PlotLegend(corner="RightTop", visible=True)
     fleet_plots: list = [
@@ -768,6 +811,8 @@ def blueprint(
         )
     fleet_views.append(rrb.TextLogView(name="Events", origin="/events"))
     tabs = [rrb.Vertical(*fleet_views, name="Fleet", row_shares=[3, 2, 1][: len(fleet_views)])]
+    if flatness:
+        tabs.append(flatness_tab(legend))
     hyst_range = rrb.VisibleTimeRange(
         TIMELINE,
         start=rrb.TimeRangeBoundary.cursor_relative(seconds=-30.0),

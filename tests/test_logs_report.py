@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import math
 from pathlib import Path
@@ -361,3 +362,31 @@ def test_cli_defaults_are_the_report_defaults() -> None:
     c = ReportConfig()
     assert (d["step_min_n"], d["settle_pct"]) == (c.step_min_n, c.settle_pct)
     assert (d["merge_gap_s"], d["step_max_rise_s"]) == (c.merge_gap_s, c.step_max_rise_s)
+
+
+def test_report_missed_deadlines_per_phase(run) -> None:
+    """Each phase gets the growth of the sets' missed-deadline counters over its own samples
+    (counted here from the recorded messages); the phases add up to the set's total."""
+    r = CliRunner().invoke(cli, ["report", "--json", str(run)])
+    assert r.exit_code == 0, r.output
+    rep = json.loads(r.output)
+    ref = columns.decode_ref(run)
+    phase_t0 = [CFG.t0_ns + int(f * CFG.duration_s * 1e9) for _, f in synth.PHASES]
+    fleet = [0] * len(phase_t0)
+    for sid in range(3):
+        msgs = sorted(ref[wire.state_key("demo", sid)], key=lambda m: m.t_ns)
+        s = rep["sets"][str(sid)]
+        for i, ph in enumerate(s["phases"]):
+            hi = phase_t0[i + 1] if i + 1 < len(phase_t0) else 2**63 - 1
+            want = sum(
+                b.missed_deadlines - a.missed_deadlines
+                for a, b in itertools.pairwise(msgs)
+                if phase_t0[i] <= b.t_ns < hi
+            )
+            assert ph["missed_deadlines"] == want
+            fleet[i] += want
+        assert sum(p["missed_deadlines"] for p in s["phases"]) == s["missed_deadlines"]
+    assert [p["missed_deadlines"] for p in rep["fleet"]["phases"]] == fleet
+    assert sum(fleet) == 3  # set 1's three missed deadlines fall inside the plan
+    r = CliRunner().invoke(cli, ["report", str(run)])
+    assert "missed deadlines" in r.output
