@@ -34,7 +34,8 @@ tick is one SetpointBatch per host).
   is active again in its State.
 
 Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s), ``SMA_BENCH_HOSTS_ONLY`` a comma
-list of figure prefixes to run.
+list of figure prefixes to run, ``SMA_BENCH_MEMBRANE_NICE`` the membrane worker's niceness in
+the flatness figures (default: the simulator's).
 """
 
 from __future__ import annotations
@@ -548,6 +549,12 @@ def _cpu_s(pid: int) -> float:
     return total
 
 
+def _membrane_nice_args() -> list[str]:
+    """``SMA_BENCH_MEMBRANE_NICE``: the membrane worker's niceness (default: the simulator's)."""
+    v = os.environ.get("SMA_BENCH_MEMBRANE_NICE")
+    return ["--membrane-nice", v] if v else []
+
+
 def _modes(snap: dict) -> str:
     from collections import Counter
 
@@ -641,7 +648,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
                  ep, "--membrane-hz", "1.0", "--disturbance-schedule", FLAT_DISTURBANCE,
-                 "--json"]
+                 "--json", *_membrane_nice_args()]
             )  # fmt: skip
             rec = run.start(
                 [str(BIN / "sma-logs"), "record", "-o", str(tdp / "rec.mcap"), "--fleet",
@@ -736,6 +743,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
         "CPU % of one core in the window: "
         + ", ".join(f"{k} {100 * v:.0f}" for k, v in cpu.items())
         + f"; supervisor late ticks {sup_out.get('late_ticks')}"
+        + (f"; membrane worker nice +{nice[1]}" if (nice := _membrane_nice_args()) else "")
         + _steal(out)
         + _faults_note(out),
     )

@@ -30,6 +30,13 @@ ZENOH_DROP_WAIT_US = 1000
     show_default=True,
     help="MembraneState rate (0: no membrane worker).",
 )
+@click.option(
+    "--membrane-nice",
+    type=click.IntRange(0, 19),
+    default=None,
+    help="Niceness added to the membrane worker process, below the plants and the agents "
+    "(default: FleetServerConfig.membrane_nice).",
+)
 @click.option("--mesh-div", type=int, default=None, help="Membrane mesh cells per side.")
 @click.option(
     "--ai-rate-hz",
@@ -86,6 +93,7 @@ def fleet(
     plant_file,
     seed,
     membrane_hz,
+    membrane_nice,
     mesh_div,
     ai_rate_hz,
     ao_timeout_s,
@@ -116,6 +124,7 @@ def fleet(
         ao_timeout_s=ao_timeout_s,
         membrane_hz=membrane_hz,
         mesh_div=mesh_div,
+        **({} if membrane_nice is None else {"membrane_nice": membrane_nice}),
     )
     try:
         cfg.validate()
@@ -160,7 +169,12 @@ def fleet(
     sensor_kw = dict(sensor_kw, fleet=fleet_name) if sensor_kw is not None else None
     worker = (
         MembraneWorker(
-            n_sets, mesh_div, disturbance=disturbance, schedule=sched_kw, sensor=sensor_kw
+            n_sets,
+            mesh_div,
+            nice=cfg.membrane_nice,
+            disturbance=disturbance,
+            schedule=sched_kw,
+            sensor=sensor_kw,
         )
         if membrane_hz > 0
         else None

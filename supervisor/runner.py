@@ -246,6 +246,8 @@ class PlanRunner:
         ph = self.plan.phases[index]
         all_dead = tuple(sorted(set(dead) | set(ph.dead_sets())))
         key = (index, all_dead)
+        if self._flat_job is not None and self._flat_job.key != key:
+            self._cancel_recompute("the lost sets changed")
         if key in self._flat_cache:
             return self._flat_cache[key]
         if not dead:
@@ -288,6 +290,24 @@ class PlanRunner:
         job = _Recompute(self.solver, args, key, ph.name, index)
         job.start()
         self._flat_job = job
+
+    def _cancel_recompute(self, why: str) -> None:
+        """Drop a recompute nobody waits for any more (its phase ended, or the sets it plans
+        around changed): its worker process would take a core for nothing. The process is
+        stopped in a helper thread (terminate and join must not wait on the setpoint loop)."""
+        job, self._flat_job = self._flat_job, None
+        if job is None:
+            return
+        self._flat_pending = None
+        threading.Thread(target=job.cancel, daemon=True, name="flatness-cancel").start()
+        self._note(
+            "recompute_cancelled",
+            f"flatness recompute of phase {job.phase!r} without sets {list(job.args[2])} "
+            f"cancelled: {why}",
+            phase=job.phase,
+            dead_sets=list(job.args[2]),
+            pid=job.pid,
+        )
 
     def _poll_recompute(self) -> None:
         job = self._flat_job
@@ -410,6 +430,7 @@ class PlanRunner:
         """Wait for the sets and resolve the flatness phases. Returns the sets not live and,
         when the run cannot start, its (aborted) result."""
         plan = self.plan
+        self._prewarm_feedback()
         missing = self.client.view.wait_live(self.set_ids, self.start_timeout_s)
         if missing and self.policy == "abort":
             return missing, self._finish(
@@ -436,6 +457,26 @@ class PlanRunner:
             plan.resolve_flatness(self.solver)
             self.log(f"flatness phases computed in {time.monotonic() - t0:.2f} s")
         return missing, None
+
+    def _prewarm_feedback(self) -> None:
+        """Load the flatness loop's model (unit and basis fields, disk cache) in a helper
+        thread before the plan starts, so entering a ``flatness-feedback`` phase does not
+        load it while the setpoint stream runs (only for the default loop). Not niced: a
+        descheduled thread holding the GIL would stall the setpoint thread instead."""
+        if self.feedback_factory is not None or not any(
+            ph.kind == "flatness-feedback" for ph in self.plan.phases
+        ):
+            return
+
+        def warm() -> None:
+            try:
+                from supervisor.flatness_live import default_model
+
+                default_model()
+            except Exception as e:  # the phase retries and reports it
+                self.log(f"flatness feedback model not prebuilt: {e!r}"[:300])
+
+        threading.Thread(target=warm, daemon=True, name="flatness-prewarm").start()
 
     def _prime_and_arm(self, missing: list[int]) -> None:
         """Prime every agent with a fresh setpoint, then arm the live ones."""
@@ -578,6 +619,8 @@ class PlanRunner:
         self.phase_index = idx
         if ph.kind != "flatness-feedback":
             self.close_feedback()
+        if self._flat_job is not None and self._flat_job.index != idx:
+            self._cancel_recompute(f"phase {self._flat_job.phase!r} ended")
         t0_ns = now_ns()
         self._drain_states()
         self.tracking.start_phase(ph.name, t0_ns)
@@ -804,6 +847,12 @@ class _Recompute:
         if kind != "ok":
             raise RuntimeError(str(val))
         return val  # type: ignore[return-value]
+
+    @property
+    def pid(self) -> int | None:
+        """The worker process's pid once spawned (None in a thread or before)."""
+        p = self._proc
+        return None if p is None else p.pid
 
     def cancel(self) -> None:
         """Stop a running worker process (a thread just finishes in the background)."""

@@ -280,3 +280,84 @@ def test_abort_policy_disarms_and_fails(fleet3, tmp_path) -> None:
     assert res.exit_code == EXIT_ABORTED and "abort" in res.reason
     assert res.plan_t_s < 3.0
     assert agents[0].commands[-1] == "disarm" and agents[0].mode == "inactive"
+
+
+class SlowSolver:
+    """A picklable solver (so the runner spawns a worker process) that never finishes a
+    recompute around a lost set; the worker writes its pid to ``marker`` first."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __call__(self, n, disturbance, dead, limits, mean):
+        if not dead:
+            return np.array([5.0, 5.5, 6.0])
+        import os
+
+        Path(self.marker).write_text(str(os.getpid()))
+        time.sleep(120.0)
+        return np.full(n, 7.0)
+
+
+def test_flatness_recompute_cancelled_when_its_phase_ends(fleet3, tmp_path) -> None:
+    """A recompute still running when its flatness phase ends is cancelled: its worker
+    process is stopped (it took a core for nothing) and its answer is never applied."""
+    _, agents, client = fleet3
+    plan = load_plan(
+        plan_file(
+            tmp_path,
+            FLAT_PLAN.replace("duration_s = 3.0", "duration_s = 8.0")
+            + '[[phase]]\nname = "after"\nkind = "uniform"\nduration_s = 2.0\ntension_n = 4.0\n',
+        )
+    )
+    marker = tmp_path / "worker.pid"
+    runner = PlanRunner(
+        plan, client, policy="continue", flatness_solver=SlowSolver(str(marker)),
+        start_timeout_s=10,
+    )  # fmt: skip
+    th, out = _run_in_thread(runner)
+    time.sleep(0.8)
+    agents[0].kill()
+    wait_for(marker.exists, 7.0, "the recompute worker process")
+    pid = int(marker.read_text())
+    assert Path(f"/proc/{pid}").exists()
+    th.join(timeout=30)
+    res = out["r"]
+    assert any("cancelled: phase 'flat' ended" in e for e in res.events), res.events
+    assert res.recomputes == 0
+    wait_for(lambda: not Path(f"/proc/{pid}").exists(), 10.0, "the worker process to go")
+    assert agents[1].setpoint_n == pytest.approx(4.0)
+
+
+def test_flatness_feedback_model_loaded_before_the_plan_starts(
+    fleet3, tmp_path, monkeypatch
+) -> None:
+    """The default flatness loop's model is loaded in a helper thread when the run starts,
+    not on entering the flatness-feedback phase while the setpoints stream."""
+    from supervisor import flatness_live
+
+    _, _agents, client = fleet3
+    calls: list[tuple[float, str]] = []
+
+    class NoModel:
+        n_sets = 99  # the loop refuses it: the phase holds, the plan goes on
+
+    def fake_model():
+        calls.append((time.monotonic(), threading.current_thread().name))
+        return NoModel()
+
+    monkeypatch.setattr(flatness_live, "default_model", fake_model)
+    plan = load_plan(
+        plan_file(
+            tmp_path,
+            '[[phase]]\nname = "a"\nkind = "uniform"\nduration_s = 1.0\ntension_n = 4.0\n'
+            '[[phase]]\nname = "fb"\nkind = "flatness-feedback"\nduration_s = 0.5\n',
+        )
+    )
+    runner = PlanRunner(plan, client, start_timeout_s=10)
+    entered: dict[int, float] = {}
+    runner.on_tick = lambda r: entered.setdefault(r.phase_index, time.monotonic())
+    res = runner.run()
+    assert res.completed, res.events
+    assert calls and calls[0][1] == "flatness-prewarm", calls
+    assert calls[0][0] < entered[0] < entered[1]
