@@ -62,7 +62,9 @@ class FleetServerConfig:
     ao_timeout_s: float = 0.5  # no AO for this long -> 0 V on that set
     membrane_hz: float = 1.0  # 0 disables the membrane worker
     membrane_max_duty: float = 0.5  # at most this fraction of one core for the membrane solves
-    membrane_nice: int = 3  # the worker's niceness increment (below the real-time loops)
+    # the worker's niceness increment: lowest, so a waking host or plant loop always runs
+    # before it (figures in bench/NOTES.md); it takes what the control processes leave
+    membrane_nice: int = 19
     mesh_div: int | None = None  # membrane mesh (None: the MembraneConfig default)
 
     def validate(self) -> None:
@@ -188,7 +190,7 @@ class MembraneWorker:
         self,
         n_sets: int,
         mesh_div: int | None,
-        nice: int = 3,
+        nice: int = FleetServerConfig.membrane_nice,
         disturbance: str | None = None,
         schedule: str | None = None,
         sensor: dict | None = None,

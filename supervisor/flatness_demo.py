@@ -148,8 +148,13 @@ def oracle_series(
     ts = np.array([r[0] for r in truth.rows]) * 1e-9
     out = []
     t = ts[0]
+    seen: set[int] = set()
     while t <= ts[-1] + 1e-9:
         k = int(np.argmin(np.abs(ts - t)))
+        t += every_s
+        if k in seen:  # truth sparser than every_s (a slow membrane worker): one row per state
+            continue
+        seen.add(k)
         t_ns, cv, _tens = truth.rows[k]
         field, auth = sch.at(sch.time_of(t_ns, 0.0))
         t_or = oracle_setpoints(mem, field, auth, lo, hi, mean)
@@ -163,5 +168,4 @@ def oracle_series(
                 "ratio": cv / float(res.interior_tension_cv),
             }
         )
-        t += every_s
     return out
