@@ -347,10 +347,13 @@ def _moving_series(plan, ph, truth, mover, client, out: Path, say) -> None:
 
     lim = plan.flatness_limits(ph)
     say("flatness-moving: computing the oracle every 10 s (planner told the true hot spot) ...")
-    rows = flatness_demo.oracle_series(
-        truth, mover["t0_epoch_s"], lim.tension_min_n, lim.tension_max_n,
-        ph.params.get("mean_tension_n"),
-    )  # fmt: skip
+    from supervisor.flatness_feedback import single_thread_blas
+
+    with single_thread_blas():  # the hosts still run: leave them the other core
+        rows = flatness_demo.oracle_series(
+            truth, mover["t0_epoch_s"], lim.tension_min_n, lim.tension_max_n,
+            ph.params.get("mean_tension_n"),
+        )  # fmt: skip
     (out / "flatness_moving.json").write_text(json.dumps(rows, indent=1))
     for r in rows:
         say(

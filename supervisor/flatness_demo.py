@@ -46,7 +46,8 @@ def prebuild_model(log: Path) -> Any:
 
     log.parent.mkdir(parents=True, exist_ok=True)
     code = (
-        "import os; os.nice(5); from supervisor.flatness_live import default_model; "
+        "import os; os.nice(5); from sim.background import single_blas_thread; "
+        "single_blas_thread(); from supervisor.flatness_live import default_model; "
         "m = default_model(); print('flatness feedback model:', m.n_basis, 'basis fields')"
     )
     with log.open("w") as f:
