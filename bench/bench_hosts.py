@@ -587,6 +587,8 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
     frames in the supervisor while the window counts the sets' missed deadlines. ``loop=False``
     runs the same processes with a uniform phase instead (the reference). The window opens
     once the loop has handled its first frame; raises if it handled none in the window."""
+    from collections import Counter
+
     from contract import wire
     from contract.session import open_session
 
@@ -631,7 +633,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
         plan = _flat_plan(tdp, loop, hold_s=window_s + 600.0)
         ses.declare_subscriber(wire.all_state_keys(fleet), on_state)
         ses.declare_subscriber(wire.supervisor_event_key(fleet), on_event)
-        to_safe: list[float] = []
+        to_safe: list[tuple[float, str]] = []
 
         def on_agent_event(smp) -> None:
             try:
@@ -640,7 +642,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
                 return
             if m.kind == "lifecycle" and m.detail.get("to") == "safe":
                 with lock:
-                    to_safe.append(time.monotonic())
+                    to_safe.append((time.monotonic(), str(m.detail.get("trigger", "?"))))
 
         ses.declare_subscriber(wire.all_event_keys(fleet), on_agent_event)
         run = Run(ff)
@@ -719,7 +721,12 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
     replans = count("flatness_decision", t0, t1, "replan")
     stalls = count("supervisor_stalled", t0, t1)
     with lock:
-        n_safe = sum(t0 <= t <= t1 for t in to_safe)
+        why = Counter(k for t, k in to_safe if t0 <= t <= t1)
+    n_safe = sum(why.values())
+    per_host = {
+        h: sum(snap1[s.id][1] - snap0[s.id][1] for s in m if s.id in snap0 and s.id in snap1)
+        for h, m in run.fleet.hosts().items()
+    }
     if loop and frames == 0:
         raise RuntimeError(
             f"the flatness loop handled no sensor frame in the {window_s:g} s window"
@@ -738,8 +745,8 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
         note=f"{missed} of {ticks} ticks, {window_s:g} s window; 5 hosts x 4 sets (zenoh-sim) + "
         "sma-sim fleet (membrane 1 Hz, sensor, moving hot spot) + router + recorder + "
         f"`sma-supervisor run` (20 Hz); {loop_note}; {active}/20 active at the end "
-        f"({_modes(snap1)}; {n_safe} set transitions to safe, {stalls} supervisor stalls in "
-        "the window); "
+        f"({_modes(snap1)}; {n_safe} set transitions to safe {dict(why)}, {stalls} supervisor "
+        f"stalls in the window); missed per host {per_host}; "
         "CPU % of one core in the window: "
         + ", ".join(f"{k} {100 * v:.0f}" for k, v in cpu.items())
         + f"; supervisor late ticks {sup_out.get('late_ticks')}"
