@@ -409,7 +409,10 @@ class FlatnessFeedback:
         self.setpoints_n = np.clip(np.asarray(initial_n, dtype=float), lo, hi)
         self.target_n = self.setpoints_n.copy()
         self.emit = emit or (lambda kind, msg, level, detail: None)
-        self._last_frame_s: float | None = None
+        self._last_frame_s: float | None = None  # sample time of the last accepted frame
+        # when it arrived: an outage is frames not arriving, not frames arriving late (a slow
+        # sensor's frames come ~1-2 s after their sample time, a few seconds apart)
+        self._last_rx_s: float | None = None
         self._last_seq = -1
         self._ref_field: np.ndarray | None = None  # estimated block stress at plan time
         self._ref_cv = math.inf
@@ -472,9 +475,9 @@ class FlatnessFeedback:
 
     def tick(self, t_s: float) -> Decision | None:
         """Between frames: enter the outage hold when no frame came for ``outage_s``."""
-        if self._last_frame_s is None or self.in_outage:
+        if self._last_rx_s is None or self.in_outage:
             return None
-        if t_s - self._last_frame_s > self.cfg.outage_s:
+        if t_s - self._last_rx_s > self.cfg.outage_s:
             self.in_outage = True
             self.target_n = self.setpoints_n.copy()  # hold where we are
             return self._decide(t_s, "outage", "no sensor frame", math.nan, time.perf_counter())
@@ -501,6 +504,7 @@ class FlatnessFeedback:
         dt = 1.0 if self._last_frame_s is None else sample_s - self._last_frame_s
         self._last_seq = frame.seq
         self._last_frame_s = sample_s
+        self._last_rx_s = t_s
         resumed = self.in_outage
         self.in_outage = False
         self.est.predict(dt)

@@ -292,3 +292,31 @@ def test_moving_hot_spot_stays_within_1_3x_of_the_oracle(mem, truth, model) -> N
     ]
     for *_, run in rows:
         _check_bounds(run, loop)
+
+
+def test_late_regular_frames_are_no_outage(mem, truth, model) -> None:
+    """A slow sensor: frames every 2.5 s, each arriving 1.5 s after its sample time. The
+    outage hold counts from the last arrival, so it never fires while frames keep coming;
+    when they stop it fires ``outage_s`` after the last one arrived."""
+    sensor = MembraneSensor(mem, SensorConfig(seed=0))
+    s = truth.stress(np.full(20, 5.0), np.ones(20), schedule_from_tables([]).thermal_at(0))
+    loop = _loop(model)
+    t, actions = 0.0, []
+    for k in range(8):
+        sample_s = 10.0 + 2.5 * k
+        while t < sample_s + 1.5:
+            d = loop.tick(t)
+            actions += [d.action] if d is not None else []
+            t = round(t + 0.1, 6)
+        actions.append(loop.on_frame(sensor.frame(sample_s, s, np.full(20, 5.0)),
+                                     np.full(20, 5.0), t).action)  # fmt: skip
+    assert "outage" not in actions, actions
+    last_rx = t
+    while t < last_rx + loop.cfg.outage_s + 0.5:
+        d = loop.tick(t)
+        if d is not None:
+            assert d.action == "outage" and t - last_rx > loop.cfg.outage_s
+            break
+        t = round(t + 0.1, 6)
+    else:
+        pytest.fail("no outage after the frames stopped")
