@@ -46,7 +46,8 @@ def prebuild_model(log: Path) -> Any:
 
     log.parent.mkdir(parents=True, exist_ok=True)
     code = (
-        "import os; os.nice(5); from supervisor.flatness_live import default_model; "
+        "import os; os.nice(5); from sim.background import single_blas_thread; "
+        "single_blas_thread(); from supervisor.flatness_live import default_model; "
         "m = default_model(); print('flatness feedback model:', m.n_basis, 'basis fields')"
     )
     with log.open("w") as f:
@@ -148,8 +149,13 @@ def oracle_series(
     ts = np.array([r[0] for r in truth.rows]) * 1e-9
     out = []
     t = ts[0]
+    seen: set[int] = set()
     while t <= ts[-1] + 1e-9:
         k = int(np.argmin(np.abs(ts - t)))
+        t += every_s
+        if k in seen:  # truth sparser than every_s (a slow membrane worker): one row per state
+            continue
+        seen.add(k)
         t_ns, cv, _tens = truth.rows[k]
         field, auth = sch.at(sch.time_of(t_ns, 0.0))
         t_or = oracle_setpoints(mem, field, auth, lo, hi, mean)
@@ -163,5 +169,4 @@ def oracle_series(
                 "ratio": cv / float(res.interior_tension_cv),
             }
         )
-        t += every_s
     return out
