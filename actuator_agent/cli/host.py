@@ -25,6 +25,38 @@ from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_c
 from contract.cli import fail
 
 
+#: ``--kernels auto`` interprets the kernels up to this many set ticks per second (sets x
+#: rate): an interpreted tick with a model costs a few times a compiled one (bench/NOTES.md),
+#: so 20 sets at 100 Hz take a few % of a core; beyond it numba pays for its memory.
+PYTHON_KERNELS_MAX_TICKS_PER_S = 2000.0
+
+
+def choose_kernels(choice: str, cfgs: list[AgentConfig]) -> str:
+    """The kernel engine for a host of ``cfgs`` (``--kernels``), set for this process.
+
+    ``auto``: ``SMA_KERNELS`` when set; else numba for the sim backend (its in-process plants
+    are numba kernels anyway) or above :data:`PYTHON_KERNELS_MAX_TICKS_PER_S`, python below.
+    """
+    import os
+
+    from actuator_agent import _jit
+
+    if choice == "auto":
+        env = os.environ.get(_jit.ENV, "").strip().lower()
+        if env:
+            choice = env
+        elif cfgs[0].daq.backend == "sim":
+            choice = "numba"
+        else:
+            ticks = sum(c.rate_hz for c in cfgs)
+            choice = "python" if ticks <= PYTHON_KERNELS_MAX_TICKS_PER_S else "numba"
+    try:
+        _jit.use_engine(choice)
+    except (ValueError, RuntimeError) as e:
+        fail(str(e))
+    return choice
+
+
 def _configs(config_files: tuple[str, ...], set_ids: tuple[int, ...]) -> list[AgentConfig]:
     try:
         if len(config_files) == 1 and set_ids:
@@ -52,7 +84,15 @@ def _configs(config_files: tuple[str, ...], set_ids: tuple[int, ...]) -> list[Ag
 @click.option("--duration-s", type=float, help="Stop after this long (tests, benchmarks).")
 @click.option("--realtime", is_flag=True, help="SCHED_FIFO for the cycle thread (as `run`).")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit summary as JSON.")
-def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) -> None:
+@click.option(
+    "--kernels",
+    type=click.Choice(("auto", "numba", "python")),
+    default="auto",
+    show_default=True,
+    help="Kernel engine: numba, or the same kernels interpreted (no numba/scipy loaded); "
+    "auto: python unless the sim backend or the tick rate needs numba (SMA_KERNELS wins).",
+)
+def host(name, config_files, set_ids, connect, duration_s, realtime, as_json, kernels) -> None:
     """Run every set of one DAQ device: one read, every set's control step, one write.
 
     Example: sma-agent host --name Dev1 --config fleet.toml --set-id 0 --set-id 1
@@ -82,7 +122,9 @@ def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) ->
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
 
-    _warm_up_or_fail(cfgs[0].daq.backend == "sim")
+    engine = choose_kernels(kernels, cfgs)
+    if engine == "numba":
+        _warm_up_or_fail(cfgs[0].daq.backend == "sim")
     models = [_load_model_or_fail(c.model, f"set {c.set_id}: ") for c in cfgs]
 
     from actuator_agent.clock import WallClock
@@ -118,7 +160,7 @@ def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) ->
             click.echo(
                 f"host {name} ready in {time.monotonic() - t_start:.2f} s: sets "
                 f"{', '.join(str(c.set_id) for c in cfgs)} (daq {cfgs[0].daq.backend}, "
-                f"{rate:g} Hz)",
+                f"{rate:g} Hz, {engine} kernels)",
                 err=True,
             )
             _low_latency_process()
@@ -136,7 +178,7 @@ def host(name, config_files, set_ids, connect, duration_s, realtime, as_json) ->
             h.run(stop)
         finally:
             h.close()
-        summary = {**h.summary(), "realtime": rt}
+        summary = {**h.summary(), "realtime": rt, "kernels": engine}
     if as_json:
         click.echo(json.dumps(summary))
     else:

@@ -22,7 +22,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from actuator_agent._jit import njit
 
 
 def lag_coefficients(tau_s: float, period_s: float) -> tuple[float, float, float]:

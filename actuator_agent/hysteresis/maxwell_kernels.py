@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from actuator_agent._jit import njit
 
 INV_OK = 0
 INV_SATURATED = 1

@@ -20,7 +20,7 @@ import math
 from typing import Any, ClassVar
 
 import numpy as np
-from numba import njit
+from actuator_agent._jit import njit
 
 from actuator_agent.hysteresis.base import (
     MODEL_SCHEMA_VERSION,

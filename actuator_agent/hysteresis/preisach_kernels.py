@@ -22,7 +22,7 @@ cur)`` when falling; wiping-out pops two entries when the input passes the previ
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from actuator_agent._jit import njit
 
 # ---------------------------------------------------------------------------------------------
 # Everett tables

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
+from actuator_agent._jit import njit
 
 from actuator_agent.hysteresis.base import require_keys
 

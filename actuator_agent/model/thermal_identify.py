@@ -33,7 +33,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from numba import njit
+from actuator_agent._jit import njit
 from scipy.optimize import least_squares, minimize_scalar
 
 from actuator_agent.model.wire_thermal import KELVIN, ObserverParams, WireTemperatureObserver

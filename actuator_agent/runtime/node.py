@@ -1019,8 +1019,11 @@ class AgentNode:
                 )
 
     def _start_fit(self, exp: Any) -> None:
-        from actuator_agent.runtime.channel_identify import fit_and_store
+        from actuator_agent import _jit
+        from actuator_agent.runtime import fit_child
 
+        # interpreted kernels track a set, but a fit needs compiled ones: a child does it
+        fit = fit_child.fit_in_child if _jit.engine() == "python" else fit_child.fit_validate_save
         icfg = self._identify_cfg
         out_dir = self.cfg.resolved_model_dir()
         current = self.model
@@ -1036,11 +1039,7 @@ class AgentNode:
 
         def work() -> None:
             try:
-                model, path, summary = fit_and_store(exp, icfg, out_dir, prov)
-                verdict = validate_model(model, current, exp, max_nrmse)
-                model.provenance = {**(model.provenance or {}), "validation": verdict}
-                model.save(path)
-                self._fit_result = (model, path, summary, verdict)
+                self._fit_result = fit(exp, icfg, out_dir, prov, current, max_nrmse)
             except Exception as e:
                 self._fit_result = (None, None, f"{e!r}"[:500], {})
 
