@@ -16,6 +16,10 @@ from contract.cli import fail, security_options
 ZENOH_DROP_WAIT_US = 1000
 
 
+#: how long ``sma-sim fleet`` waits for its membrane worker to build the film
+WORKER_READY_TIMEOUT_S = 120.0
+
+
 @click.command()
 @click.option("--fleet", "fleet_name", required=True, help="Fleet name (keys sma/<fleet>/...).")
 @click.option("--sets", "n_sets", type=int, default=20, show_default=True, help="Number of sets.")
@@ -166,6 +170,14 @@ def fleet(
         else None
     )
 
+    import numpy as np
+
+    # the worker builds the film anyway: its boundary stiffness (and a static disturbance's
+    # thermal displacement) couple the plants here, so this process never builds a second one
+    film = worker.wait_ready(WORKER_READY_TIMEOUT_S) if worker is not None else {}
+    if worker is not None and not film:
+        worker.close()
+        fail("the membrane worker did not start (see its error above)", code=1)
     if n_sets % 4:
         membrane = False
     else:
@@ -174,9 +186,19 @@ def fleet(
             kw["mesh_div"] = mesh_div
         membrane = MembraneConfig(**kw)
     try:
-        sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
+        if film:
+            sim_fleet = SimFleet(
+                n_sets=n_sets,
+                params=params,
+                seed=seed,
+                boundary_stiffness_n_per_m=np.asarray(film["boundary_stiffness"]),
+            )
+        else:
+            sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
         if disturbance is not None:
             sim_fleet.set_disturbance(disturbance)
+            if film.get("u_th") is not None:
+                sim_fleet.set_thermal_displacement(np.asarray(film["u_th"]))
         if changes:
             sim_fleet.schedule_changes(changes)
     except (ValueError, TypeError) as e:

@@ -96,6 +96,12 @@ class SimFleet:
 
     ``membrane``: a :class:`Membrane`, a :class:`MembraneConfig`, ``None`` (the default film
     with ``n_sets // 4`` sets per edge) or ``False`` (uncoupled sets, any count).
+
+    ``boundary_stiffness_n_per_m``: the film's condensed stiffness ``S`` computed elsewhere
+    (``Membrane.boundary_stiffness`` in the fleet server's membrane worker, which builds the
+    film anyway): the sets are coupled exactly as with the film, without building it here
+    (``membrane`` is then None; :meth:`membrane_result` and a static disturbance's thermal
+    displacement need the film and come from its owner, :meth:`set_thermal_displacement`).
     """
 
     def __init__(
@@ -104,6 +110,7 @@ class SimFleet:
         params: PlantParams | None = None,
         seed: int = 0,
         membrane: Membrane | MembraneConfig | bool | None = None,
+        boundary_stiffness_n_per_m: np.ndarray | None = None,
     ) -> None:
         if isinstance(n_sets, bool) or not isinstance(n_sets, int) or n_sets < 1:
             raise ValueError(f"SimFleet: n_sets must be a positive integer, got {n_sets!r}")
@@ -116,7 +123,16 @@ class SimFleet:
         if len(dts) != 1:
             raise ValueError(f"SimFleet: all sets need the same plant step, got {sorted(dts)}")
         self.dt_s = dts.pop()
-        if membrane is False:
+        s_given = None
+        if boundary_stiffness_n_per_m is not None:
+            s_given = np.array(boundary_stiffness_n_per_m, dtype=np.float64)
+            if s_given.shape != (n_sets, n_sets) or not np.all(np.isfinite(s_given)):
+                raise ValueError(
+                    f"SimFleet: boundary_stiffness_n_per_m must be {n_sets}x{n_sets} finite values"
+                )
+            if membrane is False or isinstance(membrane, Membrane):
+                raise ValueError("SimFleet: give a boundary stiffness or a membrane, not both")
+        if membrane is False or s_given is not None:
             self.membrane = None
         elif isinstance(membrane, Membrane):
             self.membrane = membrane
@@ -134,7 +150,10 @@ class SimFleet:
             raise ValueError(
                 f"SimFleet: the membrane holds {self.membrane.n_sets} sets, not {n_sets}"
             )
-        if self.membrane is not None:
+        self.coupled = self.membrane is not None or s_given is not None
+        if s_given is not None:
+            self._s = np.ascontiguousarray(s_given)
+        elif self.membrane is not None:
             self._s = np.ascontiguousarray(self.membrane.boundary_stiffness())
         else:
             self._s = np.zeros((n_sets, n_sets))
@@ -145,7 +164,7 @@ class SimFleet:
         # compile / load the kernel now, never on the caller's control path
         fleet_run(
             self._states.copy(), self._p, np.zeros(n_sets), self._alive, self._u.copy(),
-            self._k, self._offset, self._a_t, 1, self.dt_s, self.membrane is not None,
+            self._k, self._offset, self._a_t, 1, self.dt_s, self.coupled,
         )  # fmt: skip
 
     # ----------------------------------------------------------------- state
@@ -159,7 +178,7 @@ class SimFleet:
         self._steps_done = 0
         self._t_target_s = 0.0
         self._update_coupling()
-        if self.membrane is not None:  # start from the coupled equilibrium of the rest state
+        if self.coupled:  # start from the coupled equilibrium of the rest state
             self.advance(np.zeros(self.n_sets), 0.2)
             self._steps_done, self._t_target_s = 0, 0.0
             self._states[:, pk.S_TIME_S] = 0.0
@@ -174,7 +193,7 @@ class SimFleet:
         k = np.array([pk.set_stiffness_n_per_m(pk.init_state(p), p) for p in self._p])
         k[~self._alive] = 0.0
         self._k = np.ascontiguousarray(k)
-        if self.membrane is None:
+        if not self.coupled:
             self._a = np.zeros((n, n))
             self._a_t = self._a
             self._offset = np.zeros(n)
@@ -294,7 +313,7 @@ class SimFleet:
             return
         fleet_run(
             self._states, self._p, np.ascontiguousarray(v), self._alive, self._u, self._k,
-            self._offset, self._a_t, n, self.dt_s, self.membrane is not None,
+            self._offset, self._a_t, n, self.dt_s, self.coupled,
         )  # fmt: skip
         self._steps_done += n
 

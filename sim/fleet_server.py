@@ -116,7 +116,15 @@ def _membrane_worker(
 
         kw = {k: v for k, v in sensor.items() if k != "fleet"}
         sens = MembraneSensor(mem, SensorConfig(**kw), fleet=str(sensor.get("fleet", "")))
-    conn.send({"ready": True})
+    # the film's coupling for the plant process, which then never builds the film itself
+    u_th = None
+    if disturbance is not None:
+        from sim.membrane import parse_disturbance
+
+        u_th = mem.thermal_clamp_displacement(parse_disturbance(disturbance, n_sets)).tolist()
+    conn.send(
+        {"ready": True, "boundary_stiffness": mem.boundary_stiffness().tolist(), "u_th": u_th}
+    )
     last_field = None
     while True:
         try:
@@ -206,6 +214,7 @@ class MembraneWorker:
         child.close()
         self.busy = True  # until "ready"
         self.ready = False
+        self.ready_info: dict = {}  # the ready message: the film's boundary stiffness, u_th
         self.errors = 0
         self._t_submit = 0.0
         self.last_solve_s = 0.0  # wall time of the last solve (submit -> result)
@@ -221,12 +230,25 @@ class MembraneWorker:
         self.busy = False
         self.last_solve_s = time.monotonic() - self._t_submit
         if msg.get("ready"):
-            self.ready = True
+            self.ready, self.ready_info = True, msg
             return None
         if "error" in msg:
             self.errors += 1
             return None
         return msg
+
+    def wait_ready(self, timeout_s: float) -> dict:
+        """Block until the worker has built the film; its ready message (``{}`` if it did not
+        come in time or the worker died)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.ready and self.proc.is_alive():
+            left = deadline - time.monotonic()
+            if left <= 0 or not self.conn.poll(min(left, 0.5)):
+                if left <= 0:
+                    break
+                continue
+            self.poll()
+        return self.ready_info
 
     def submit(self, tensions_n: np.ndarray, t_s: float = 0.0) -> bool:
         """Solve for ``tensions_n`` at simulated time ``t_s`` (for a schedule), sampled now."""

@@ -42,13 +42,16 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.linalg import splu
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+
+    from sim.membrane_mesh import Clamp
 
 from sim import tension_field as tf
-from sim.membrane_mesh import Clamp, clamp_layout, p1_strain_operators, structured_mesh
 
 __all__ = [
     "Disturbance",
@@ -357,6 +360,8 @@ class _Factor:
     """Sparse LU of an SPD matrix in a fixed symmetric fill-reducing order (computed once)."""
 
     def __init__(self, mat_perm: sp.csc_matrix, perm: np.ndarray, iperm: np.ndarray) -> None:
+        from scipy.sparse.linalg import splu
+
         self.lu = splu(
             mat_perm,
             permc_spec="NATURAL",
@@ -378,6 +383,9 @@ class Membrane:
     """
 
     def __init__(self, config: MembraneConfig | None = None) -> None:
+        # the mesh (scikit-fem, scipy) only where the film is built (see _build_pattern)
+        from sim.membrane_mesh import clamp_layout, p1_strain_operators, structured_mesh
+
         self.config = cfg = config or MembraneConfig()
         self.mesh = structured_mesh(cfg.side_m, int(cfg.mesh_div))
         p, t = self.mesh.p, self.mesh.t
@@ -462,6 +470,11 @@ class Membrane:
 
     def _build_pattern(self) -> None:
         """Fix the sparsity pattern and a fill-reducing symmetric order once."""
+        # scipy only where the film is built: the fleet's plant process needs only the
+        # configuration and disturbance parsing of this module
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
+
         n = self.n_red
         sa, sb, pins = self._slots_plain, self._slots_clamp, self.pin_dofs
         rows = np.concatenate(
@@ -491,6 +504,8 @@ class Membrane:
 
     def _factor(self, tan_el: np.ndarray) -> _Factor:
         """Assemble ``sum_e t A_e B^T D_e B + pins`` in the reduced DOFs and factorise it."""
+        import scipy.sparse as sp
+
         w = self.config.thickness_m * self.area_m2
         bt = self.bmat.transpose(0, 2, 1)
         ke = np.matmul(np.matmul(bt, tan_el), self.bmat) * w[:, None, None]

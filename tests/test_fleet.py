@@ -145,3 +145,52 @@ def test_fleet_benchmark_simulates_what_it_reports(membrane: Membrane, monkeypat
     rest = SimFleet(membrane=membrane)
     assert np.all(fleet.temperatures_c[FLEET_VOLTS_V > 3.0] > rest.temperatures_c.max() + 5.0)
     assert np.any(fleet.attach_disp_m != rest.attach_disp_m)  # the coupling moved
+
+
+def test_a_given_boundary_stiffness_couples_exactly_as_the_film(membrane: Membrane) -> None:
+    """``sma-sim fleet`` couples its plants with the stiffness its membrane worker computed,
+    without building a second film: the same trajectory, bit for bit, dead set included."""
+    with_film = SimFleet(seed=2, membrane=membrane)
+    given = SimFleet(seed=2, boundary_stiffness_n_per_m=membrane.boundary_stiffness())
+    assert given.membrane is None and given.coupled
+    np.testing.assert_array_equal(given.coupling_matrix, with_film.coupling_matrix)
+    u_th = np.linspace(-2e-5, 2e-5, 20)
+    for f in (with_film, given):
+        f.advance(_volts(20), 0.7)
+        f.set_dead(3)
+        f.set_thermal_displacement(u_th)
+        f.advance(_volts(20)[::-1], 0.6)
+    np.testing.assert_array_equal(given.tensions_n, with_film.tensions_n)
+    np.testing.assert_array_equal(given.attach_disp_m, with_film.attach_disp_m)
+    assert np.ptp(given.attach_disp_m) > 0  # really coupled
+    with pytest.raises(ValueError, match="20x20"):
+        SimFleet(boundary_stiffness_n_per_m=np.eye(4))
+    with pytest.raises(ValueError, match="not both"):
+        SimFleet(membrane=False, boundary_stiffness_n_per_m=np.eye(20))
+    with pytest.raises(ValueError, match="has no membrane"):
+        given.membrane_result()
+
+
+def test_the_plant_process_imports_no_film_solver() -> None:
+    """The modules ``sma-sim fleet``'s plant process runs (fleet, server, membrane config and
+    disturbances) import neither scipy.sparse nor scikit-fem: only the film's builder does."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "import sim.cli_fleet, sim.fleet_server, sim.fleet, sim.membrane\n"
+        "from sim.membrane import MembraneConfig, parse_disturbance\n"
+        "parse_disturbance('hot-spot', 20)\n"
+        "f = sim.fleet.SimFleet(boundary_stiffness_n_per_m=np.eye(20) * 1e4)\n"
+        "f.set_disturbance('hot-spot')\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('scipy.sparse', 'skfem'))))\n"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        timeout=300,
+        cwd=Path(__file__).parents[1],
+    )
+    assert p.returncode == 0, p.stderr.decode()[-2000:]
+    assert p.stdout.decode().strip().splitlines()[-1] == "[]"

@@ -93,6 +93,11 @@ def test_host_batches_per_device_and_a_killed_host_leaves_0v(procs, zenoh_router
             90,
             "State with a good reading from every set (the simulator is up)",
         )
+        # a zenoh-sim host at 100 Hz interprets its kernels: no LLVM, no scipy mapped in it
+        maps = Path(f"/proc/{host.pid}/maps").read_text()
+        for pkg in ("llvmlite", "numba", "scipy"):  # numpy's own libscipy_openblas is fine
+            assert f"site-packages/{pkg}/" not in maps, pkg
+        assert "python kernels" in procs.log(host)
 
         seq = [100]
         stop_sp = threading.Event()

@@ -33,6 +33,7 @@ LOGS_MAY_IMPORT = {"contract"}
 AGENT_RANK = {
     "": 0,
     "_lazy": 0,
+    "_jit": 0,
     "clock": 0,
     "hysteresis": 1,
     "model": 2,

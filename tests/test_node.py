@@ -333,6 +333,47 @@ def test_identify_on_the_channel_stores_and_serves_the_model(zenoh_router, tmp_p
         h.close()
 
 
+@pytest.mark.slow
+def test_identify_on_interpreted_kernels_fits_in_a_numba_child(zenoh_router, tmp_path, monkeypatch):
+    """A host on the interpreted engine fits in a spawned child (which must choose numba
+    itself, whatever the environment says): the model comes back, stored and validated."""
+    from actuator_agent import _jit
+    from actuator_agent.runtime import fit_child
+
+    calls = []
+    real = fit_child.fit_in_child
+
+    def spy(*a):
+        calls.append(1)
+        return real(*a)
+
+    monkeypatch.setattr(_jit, "engine", lambda: "python")
+    monkeypatch.setattr(fit_child, "fit_in_child", spy)
+    monkeypatch.setenv(_jit.ENV, "python")  # inherited by the child
+    h = Harness(zenoh_router, model_dir=str(tmp_path))
+    try:
+        h.supervisor(True)
+        seq = h.command("identify", freq_hz=0.1, duration_s=60.0, decay_s=40.0)
+        assert h.reply_to(seq).kind == "ack"
+        for _ in range(6100):
+            h.tick()
+        assert h.node.loop.mode is Mode.INACTIVE
+
+        def stored():
+            h.tick()
+            return next((e for e in h.events if e.message.startswith("model identified")), None)
+
+        ev = wait_for(stored, 180, "the fitted model from the child")
+        assert calls == [1]
+        with open(ev.detail["model_file"]) as fh:
+            prov = json.load(fh)["provenance"]
+        assert prov["set_id"] == SID and prov["samples"] >= 5900
+        assert "nrmse" in prov["validation"]
+        assert not any(e.message.startswith("identification failed") for e in h.events)
+    finally:
+        h.close()
+
+
 def test_state_goes_out_through_the_publisher_thread_in_order(h):
     """State is queued by the loop and published (reliable, DROP on the wire) by its own thread: every
     tick's State arrives, in seq order, and nothing is counted as dropped."""

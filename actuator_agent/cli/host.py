@@ -24,7 +24,6 @@ from actuator_agent.cli.run import (
 from actuator_agent.runtime.config import AgentConfig, ConfigError, load_agent_config
 from contract.cli import fail
 
-
 #: ``--kernels auto`` interprets the kernels up to this many set ticks per second (sets x
 #: rate): an interpreted tick with a model costs a few times a compiled one (bench/NOTES.md),
 #: so 20 sets at 100 Hz take a few % of a core; beyond it numba pays for its memory.

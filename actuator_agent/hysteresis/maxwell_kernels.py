@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from actuator_agent._jit import njit
 
 INV_OK = 0

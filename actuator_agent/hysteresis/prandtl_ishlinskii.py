@@ -20,8 +20,8 @@ import math
 from typing import Any, ClassVar
 
 import numpy as np
-from actuator_agent._jit import njit
 
+from actuator_agent._jit import njit
 from actuator_agent.hysteresis.base import (
     MODEL_SCHEMA_VERSION,
     InverseResult,

@@ -22,6 +22,7 @@ cur)`` when falling; wiping-out pops two entries when the input passes the previ
 from __future__ import annotations
 
 import numpy as np
+
 from actuator_agent._jit import njit
 
 # ---------------------------------------------------------------------------------------------

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from actuator_agent._jit import njit
 
+from actuator_agent._jit import njit
 from actuator_agent.hysteresis.base import require_keys
 
 

@@ -33,9 +33,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from actuator_agent._jit import njit
 from scipy.optimize import least_squares, minimize_scalar
 
+from actuator_agent._jit import njit
 from actuator_agent.model.wire_thermal import KELVIN, ObserverParams, WireTemperatureObserver
 
 #: the protection's conservative margin on an identified model: loss conductances x 0.95 and
