@@ -15,7 +15,8 @@ tick is one SetpointBatch per host).
   hosts x 4 sets (zenoh-sim) at 100 Hz against ``sma-sim fleet``, the router and ``sma-logs
   record`` on the same cores, armed at 3 N; missed deadlines from the sets' State counters in
   the window (normal scheduling / ``--realtime``). ``fleet_rss_mb``: summed peak RSS (VmHWM)
-  of the hosts and ``sma-sim fleet`` of that run.
+  of the hosts and ``sma-sim fleet`` of that run; ``fleet_rss_with_sim_children_mb`` adds
+  the processes ``sma-sim fleet`` starts (its membrane worker, multiprocessing's tracker).
 - ``host_20x1khz_missed_deadline_pct``: one host, 20 sets, sim backend, 1 kHz, armed.
 - ``fleet_100x100hz_missed_deadline_pct``: 100 sets in 5 hosts (20 each), sim backend (the
   plants in the hosts; the membrane is off: ``sma-sim fleet`` cannot fit 25 clamps per edge),
@@ -111,6 +112,31 @@ def _vmhwm_mb(pid: int) -> float:
     except OSError:
         pass
     return 0.0
+
+
+def _children(pid: int) -> list[int]:
+    """Direct children of ``pid`` (every thread's list)."""
+    out: list[int] = []
+    try:
+        for t in Path(f"/proc/{pid}/task").iterdir():
+            out += [int(c) for c in (t / "children").read_text().split()]
+    except OSError:
+        pass
+    return out
+
+
+def _cmd_kind(pid: int) -> str:
+    """A short name for a child of ``sma-sim fleet`` (its membrane worker, multiprocessing's
+    resource tracker)."""
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return "child"
+    if "resource_tracker" in cmd:
+        return "mp resource tracker"
+    if "spawn_main" in cmd or "membrane" in cmd:
+        return "membrane worker"
+    return "child"
 
 
 def _steal_ms() -> float | None:
@@ -338,6 +364,7 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
         ff = _fleet_file(Path(td), fleet, ep, 20, 4, "zenoh-sim", 100.0, realtime=realtime)
         run = Run(ff)
         rss: dict[str, float] = {}
+        children: dict[str, float] = {}  # sma-sim fleet's own child processes
         try:
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
@@ -352,6 +379,8 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
                 for h, p in run.hosts.items():
                     rss[h] = _vmhwm_mb(p.pid)
                 rss["sma-sim fleet"] = _vmhwm_mb(sim.pid)
+                for c in _children(sim.pid):
+                    children[f"{_cmd_kind(c)} {c}"] = _vmhwm_mb(c)
                 rss["recorder"] = _vmhwm_mb(rec.pid)
 
             out = _supervise(run, ep, window_s, rate_hz=20.0, before_stop=snap_rss)
@@ -384,6 +413,17 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
                 note="peak RSS of the 5 hosts + sma-sim fleet: "
                 + ", ".join(f"{k} {v:.0f}" for k, v in rss.items())
                 + " (recorder not counted)",
+            )
+        )
+        # what the figure above leaves out: the processes sma-sim fleet starts itself
+        res.append(
+            Result(
+                "fleet_rss_with_sim_children_mb",
+                serving + sum(children.values()),
+                "MB",
+                target=500.0,
+                note="fleet_rss_mb + the children of sma-sim fleet: "
+                + (", ".join(f"{k} {v:.0f}" for k, v in children.items()) or "none"),
             )
         )
     return res

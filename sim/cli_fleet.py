@@ -20,6 +20,28 @@ ZENOH_DROP_WAIT_US = 1000
 WORKER_READY_TIMEOUT_S = 120.0
 
 
+def numba_without_scipy_linalg() -> None:
+    """Import numba with scipy.linalg hidden, in the plant process only.
+
+    At import numba probes for scipy's BLAS by importing scipy.linalg (tens of MB,
+    bench/NOTES.md); the plant kernels (sim.fleet, sim.plant_kernel) call no BLAS or LAPACK
+    routine. The probe's answer only picks how a kernel's ``np.inner``/``np.vdot`` is built
+    (a plain loop without BLAS), which the plant kernels do not use; ``np.dot`` or
+    ``np.linalg`` in a kernel still import scipy.linalg when that kernel is compiled, since
+    it is importable again after the probe. Nothing happens when numba or scipy.linalg is
+    already loaded.
+    """
+    import sys
+
+    if "numba" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # "import halted"
+    try:
+        import numba.np.arraymath  # noqa: F401  its BLAS probe runs here, once
+    finally:
+        del sys.modules["scipy.linalg"]
+
+
 @click.command()
 @click.option("--fleet", "fleet_name", required=True, help="Fleet name (keys sma/<fleet>/...).")
 @click.option("--sets", "n_sets", type=int, default=20, show_default=True, help="Number of sets.")
@@ -148,6 +170,7 @@ def fleet(
             f"--sets {n_sets}: the film holds 'n per edge' sets, use a multiple of 4 "
             "(or --membrane-hz 0 for uncoupled sets)"
         )
+    numba_without_scipy_linalg()
     from sim.fleet import SimFleet
     from sim.membrane import MembraneConfig, parse_disturbance
 

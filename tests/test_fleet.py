@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -171,26 +172,40 @@ def test_a_given_boundary_stiffness_couples_exactly_as_the_film(membrane: Membra
         given.membrane_result()
 
 
-def test_the_plant_process_imports_no_film_solver() -> None:
+PLANT_PROCESS = """
+import json, sys, numpy as np
+import sim.cli_fleet, sim.fleet_server
+sim.cli_fleet.numba_without_scipy_linalg()
+import sim.fleet, sim.membrane
+from sim.membrane import MembraneConfig, parse_disturbance
+parse_disturbance("hot-spot", 20)
+f = sim.fleet.SimFleet(seed=1, boundary_stiffness_n_per_m=np.eye(20) * 1e4)
+f.set_disturbance("hot-spot")
+f.advance(2.0 + 4.5 * np.linspace(0, 1, 20) ** 2, 0.5)
+heavy = sorted(m for m in sys.modules if m.startswith(("scipy.sparse", "skfem", "scipy.linalg")))
+import scipy.linalg  # importable again after numba's BLAS probe
+print(json.dumps([heavy, f.tensions_n.tolist()]))
+"""
+
+
+def test_the_plant_process_imports_no_film_solver_and_no_scipy_linalg() -> None:
     """The modules ``sma-sim fleet``'s plant process runs (fleet, server, membrane config and
-    disturbances) import neither scipy.sparse nor scikit-fem: only the film's builder does."""
+    disturbances) import neither scipy.sparse nor scikit-fem (only the film's builder does),
+    and its numba comes without scipy.linalg; its plants step exactly as here, where numba
+    loaded scipy.linalg as usual."""
     import subprocess
     import sys
 
-    code = (
-        "import sys, numpy as np\n"
-        "import sim.cli_fleet, sim.fleet_server, sim.fleet, sim.membrane\n"
-        "from sim.membrane import MembraneConfig, parse_disturbance\n"
-        "parse_disturbance('hot-spot', 20)\n"
-        "f = sim.fleet.SimFleet(boundary_stiffness_n_per_m=np.eye(20) * 1e4)\n"
-        "f.set_disturbance('hot-spot')\n"
-        "print(sorted(m for m in sys.modules if m.startswith(('scipy.sparse', 'skfem'))))\n"
-    )
     p = subprocess.run(
-        [sys.executable, "-c", code],
+        [sys.executable, "-c", PLANT_PROCESS],
         capture_output=True,
         timeout=300,
         cwd=Path(__file__).parents[1],
     )
     assert p.returncode == 0, p.stderr.decode()[-2000:]
-    assert p.stdout.decode().strip().splitlines()[-1] == "[]"
+    heavy, tensions = json.loads(p.stdout.decode().strip().splitlines()[-1])
+    assert heavy == []
+    f = SimFleet(seed=1, boundary_stiffness_n_per_m=np.eye(20) * 1e4)
+    f.set_disturbance("hot-spot")
+    f.advance(_volts(20), 0.5)
+    np.testing.assert_array_equal(np.array(tensions), f.tensions_n)
