@@ -26,11 +26,11 @@ IDS = (4, 7, 9)
 
 
 class HostHarness:
-    def __init__(self, router: str, ids=IDS) -> None:
+    def __init__(self, router: str, ids=IDS, state_every: int = 1) -> None:
         self.clk = SimClock(start_ns=1_000_000_000)
         self.cfgs = []
         for sid in ids:
-            c = AgentConfig(fleet=FLEET, set_id=sid, controller="pi")
+            c = AgentConfig(fleet=FLEET, set_id=sid, controller="pi", state_every=state_every)
             c.daq = DaqConfig(backend="sim", fleet=FLEET, set_id=sid, seed=sid)
             c.zenoh.connect = [router]
             c.validate()
@@ -205,3 +205,22 @@ def test_host_configs_must_agree():
         check_host_configs("Dev1", [a, AgentConfig(fleet="f", set_id=1)])
     with pytest.raises(ValueError, match="host name"):
         check_host_configs("Dev 1", [a])
+
+
+def test_the_sets_state_turns_are_spread_over_the_cycles(zenoh_router):
+    """Each set still sends State every ``state_every`` ticks, but not all in one cycle: a
+    cycle encodes at most ceil(sets / state_every) of them (a 1 kHz host's State cycle
+    otherwise costs every set's encode at once)."""
+    ids = tuple(range(10, 18))
+    h = HostHarness(zenoh_router, ids=ids, state_every=4)
+    try:
+        per_cycle = []
+        for _ in range(40):
+            before = sum(n._state_seq for n in h.host.nodes)
+            h.cycle()
+            per_cycle.append(sum(n._state_seq for n in h.host.nodes) - before)
+        assert max(per_cycle) == 2 and sum(per_cycle) == len(ids) * 40 // 4
+        assert all(n._state_seq == 10 for n in h.host.nodes)  # each set: 40 ticks / 4
+        wait_for(lambda: all(n.state_published == 10 for n in h.host.nodes), 5, "State out")
+    finally:
+        h.close()

@@ -85,8 +85,11 @@ class Host:
             AgentNode(c, session, v, self.clock, model=m, model_path=c.model)
             for c, v, m in zip(cfgs, self.views, models, strict=True)
         ]
-        for n in self.nodes:
+        for k, n in enumerate(self.nodes):
             n.listen_host_batches = False  # the host subscribes once for all its sets
+            # State every state_every ticks per set, the sets' turns spread over those
+            # ticks: one cycle never encodes every set's State at once
+            n.state_phase = (k * n.cfg.state_every) // len(self.nodes)
         self.by_id = {n.set_id: n for n in self.nodes}
         self.stats = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
         self.crashes = 0  # set ticks that raised (each took only its own set safe)

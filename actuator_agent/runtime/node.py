@@ -227,6 +227,9 @@ class AgentNode:
         self._suppressed = 0
         self._armed_at_ns = 0
         self._state_seq = 0
+        # State goes out on the ticks where (tick - state_phase) % state_every == 0; a host
+        # spreads its sets' phases so that their State encodes do not pile into one cycle
+        self.state_phase = 0
         self._event_seq = 0
         self._emit_lock = threading.Lock()
         self._events: queue.Queue = queue.Queue(maxsize=4096)
@@ -400,7 +403,7 @@ class AgentNode:
 
     def _telemetry(self, rec: TickRecord) -> None:
         st = self.loop.stats
-        if st.ticks % self.cfg.state_every:
+        if (st.ticks - self.state_phase) % self.cfg.state_every:
             return
         self._state_seq += 1
         # the record holds measurements: State.clamped forces them into the contract's bounds
