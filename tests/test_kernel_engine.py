@@ -22,25 +22,32 @@ REPO = Path(__file__).resolve().parents[1]
 
 #: ticks of each model's controller: the same sine setpoint and lagged tension for every model
 SCRIPT = r"""
-import json, math, sys
+import dataclasses, json, math, sys
 from actuator_agent.control.controller import Controller, ControllerConfig
 from actuator_agent.hysteresis.maxwell import MaxwellModel
 from actuator_agent.hysteresis.prandtl_ishlinskii import PrandtlIshlinskiiModel
 from actuator_agent.hysteresis.preisach import PreisachModel
 from actuator_agent.hysteresis.thermal import ThermalParams
 from actuator_agent.model.set_model import SetModel
+from actuator_agent.model.wire_thermal import ObserverParams
 from actuator_agent import _jit
+
+# an identified thermal model (sma.model/2): the controller derives its protection from it
+identified = SetModel(MaxwellModel.classical([0.05, 0.03], [0.5, 1.0]), "temperature", None, ThermalParams())
+identified.thermal_model = {"params": dataclasses.asdict(ObserverParams(convection_w_m2_k=60.0))}
 
 models = {
     "maxwell-voltage": SetModel(MaxwellModel.classical([1.0, 0.6, 0.3], [0.4, 0.8, 1.5]), "voltage", 2.0),
     "maxwell-temperature": SetModel(MaxwellModel.classical([0.05, 0.03], [0.5, 1.0]), "temperature", None, ThermalParams()),
     "prandtl-ishlinskii": SetModel(PrandtlIshlinskiiModel([0.0, 0.5, 1.0], [1.0, 0.5, 0.25]), "voltage", 2.0),
     "preisach": SetModel(PreisachModel(0.0, 7.0, 20), "voltage", 2.0),
+    "identified-thermal": identified,
 }
 out = {"engine": _jit.engine()}
 for name, m in models.items():
     ctl = Controller(ControllerConfig.from_dict(
-        {"kind": "ff+pi-p3", "kp_v_per_n": 7.52, "ki_v_per_ns": 6.62, "kt_v_per_n3": 1.61}), m, 0.01)
+        {"kind": "ff+pi-p3", "kp_v_per_n": 7.52, "ki_v_per_ns": 6.62, "kt_v_per_n3": 1.61,
+         "limits": {"u_min_v": 1.0, "u_max_v": 7.0, "max_temperature_c": 90.0}}), m, 0.01)
     rows = []
     for i in range(400):
         sp = 3.0 + 2.0 * math.sin(2 * math.pi * i / 200)
@@ -67,10 +74,13 @@ def _run(engine: str) -> dict:
 def test_interpreted_kernels_agree_with_numba_and_load_no_numba_or_scipy():
     py = _run("python")
     assert py["engine"] == "python"
-    assert py["loaded"] == []  # not numba, not llvmlite (LLVM), not scipy
+    # not numba, not llvmlite (LLVM), not scipy (not even for the identified thermal model's
+    # protection, which lives beside its fit)
+    assert py["loaded"] == []
     nb = _run("numba")
     assert nb["engine"] == "numba" and "numba" in nb["loaded"]
-    for name in ("maxwell-voltage", "maxwell-temperature", "prandtl-ishlinskii", "preisach"):
+    names = ("maxwell-voltage", "maxwell-temperature", "prandtl-ishlinskii", "preisach")
+    for name in (*names, "identified-thermal"):
         a, b = np.array(py[name]), np.array(nb[name])
         assert a.shape == (400, 4) and np.all(np.isfinite(a[:, 0]))
         assert np.ptp(a[:, 1]) > 0.1, name  # the feedforward really moved

@@ -33,7 +33,6 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from scipy.optimize import least_squares, minimize_scalar
 
 from actuator_agent._jit import njit
 from actuator_agent.model.wire_thermal import KELVIN, ObserverParams, WireTemperatureObserver
@@ -213,6 +212,9 @@ def identify_thermal(
 ) -> ThermalFit:
     """Fit convection and ambient so the observer's transformation follows the tension of
     every ``(voltage_v, tension_n)`` record (each starts from rest at ambient)."""
+    # scipy only for the fit: a running controller uses this module's protection helpers
+    from scipy.optimize import least_squares, minimize_scalar
+
     us = [np.ascontiguousarray(u, dtype=np.float64) for u, _ in records]
     y_all = np.concatenate([np.asarray(y, dtype=np.float64) for _, y in records])
     _, y0, y1 = normalised_tension(y_all)
