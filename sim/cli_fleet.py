@@ -16,6 +16,32 @@ from contract.cli import fail, security_options
 ZENOH_DROP_WAIT_US = 1000
 
 
+#: how long ``sma-sim fleet`` waits for its membrane worker to build the film
+WORKER_READY_TIMEOUT_S = 120.0
+
+
+def numba_without_scipy_linalg() -> None:
+    """Import numba with scipy.linalg hidden, in the plant process only.
+
+    At import numba probes for scipy's BLAS by importing scipy.linalg (tens of MB,
+    bench/NOTES.md); the plant kernels (sim.fleet, sim.plant_kernel) call no BLAS or LAPACK
+    routine. The probe's answer only picks how a kernel's ``np.inner``/``np.vdot`` is built
+    (a plain loop without BLAS), which the plant kernels do not use; ``np.dot`` or
+    ``np.linalg`` in a kernel still import scipy.linalg when that kernel is compiled, since
+    it is importable again after the probe. Nothing happens when numba or scipy.linalg is
+    already loaded.
+    """
+    import sys
+
+    if "numba" in sys.modules or "scipy.linalg" in sys.modules:
+        return
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # "import halted"
+    try:
+        import numba.np.arraymath  # noqa: F401  its BLAS probe runs here, once
+    finally:
+        del sys.modules["scipy.linalg"]
+
+
 @click.command()
 @click.option("--fleet", "fleet_name", required=True, help="Fleet name (keys sma/<fleet>/...).")
 @click.option("--sets", "n_sets", type=int, default=20, show_default=True, help="Number of sets.")
@@ -153,6 +179,7 @@ def fleet(
             f"--sets {n_sets}: the film holds 'n per edge' sets, use a multiple of 4 "
             "(or --membrane-hz 0 for uncoupled sets)"
         )
+    numba_without_scipy_linalg()
     from sim.fleet import SimFleet
     from sim.membrane import MembraneConfig, parse_disturbance
 
@@ -180,6 +207,14 @@ def fleet(
         else None
     )
 
+    import numpy as np
+
+    # the worker builds the film anyway: its boundary stiffness (and a static disturbance's
+    # thermal displacement) couple the plants here, so this process never builds a second one
+    film = worker.wait_ready(WORKER_READY_TIMEOUT_S) if worker is not None else {}
+    if worker is not None and not film:
+        worker.close()
+        fail("the membrane worker did not start (see its error above)", code=1)
     if n_sets % 4:
         membrane = False
     else:
@@ -188,9 +223,19 @@ def fleet(
             kw["mesh_div"] = mesh_div
         membrane = MembraneConfig(**kw)
     try:
-        sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
+        if film:
+            sim_fleet = SimFleet(
+                n_sets=n_sets,
+                params=params,
+                seed=seed,
+                boundary_stiffness_n_per_m=np.asarray(film["boundary_stiffness"]),
+            )
+        else:
+            sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
         if disturbance is not None:
             sim_fleet.set_disturbance(disturbance)
+            if film.get("u_th") is not None:
+                sim_fleet.set_thermal_displacement(np.asarray(film["u_th"]))
         if changes:
             sim_fleet.schedule_changes(changes)
     except (ValueError, TypeError) as e:

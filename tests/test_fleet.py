@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -145,3 +146,66 @@ def test_fleet_benchmark_simulates_what_it_reports(membrane: Membrane, monkeypat
     rest = SimFleet(membrane=membrane)
     assert np.all(fleet.temperatures_c[FLEET_VOLTS_V > 3.0] > rest.temperatures_c.max() + 5.0)
     assert np.any(fleet.attach_disp_m != rest.attach_disp_m)  # the coupling moved
+
+
+def test_a_given_boundary_stiffness_couples_exactly_as_the_film(membrane: Membrane) -> None:
+    """``sma-sim fleet`` couples its plants with the stiffness its membrane worker computed,
+    without building a second film: the same trajectory, bit for bit, dead set included."""
+    with_film = SimFleet(seed=2, membrane=membrane)
+    given = SimFleet(seed=2, boundary_stiffness_n_per_m=membrane.boundary_stiffness())
+    assert given.membrane is None and given.coupled
+    np.testing.assert_array_equal(given.coupling_matrix, with_film.coupling_matrix)
+    u_th = np.linspace(-2e-5, 2e-5, 20)
+    for f in (with_film, given):
+        f.advance(_volts(20), 0.7)
+        f.set_dead(3)
+        f.set_thermal_displacement(u_th)
+        f.advance(_volts(20)[::-1], 0.6)
+    np.testing.assert_array_equal(given.tensions_n, with_film.tensions_n)
+    np.testing.assert_array_equal(given.attach_disp_m, with_film.attach_disp_m)
+    assert np.ptp(given.attach_disp_m) > 0  # really coupled
+    with pytest.raises(ValueError, match="20x20"):
+        SimFleet(boundary_stiffness_n_per_m=np.eye(4))
+    with pytest.raises(ValueError, match="not both"):
+        SimFleet(membrane=False, boundary_stiffness_n_per_m=np.eye(20))
+    with pytest.raises(ValueError, match="has no membrane"):
+        given.membrane_result()
+
+
+PLANT_PROCESS = """
+import json, sys, numpy as np
+import sim.cli_fleet, sim.fleet_server
+sim.cli_fleet.numba_without_scipy_linalg()
+import sim.fleet, sim.membrane
+from sim.membrane import MembraneConfig, parse_disturbance
+parse_disturbance("hot-spot", 20)
+f = sim.fleet.SimFleet(seed=1, boundary_stiffness_n_per_m=np.eye(20) * 1e4)
+f.set_disturbance("hot-spot")
+f.advance(2.0 + 4.5 * np.linspace(0, 1, 20) ** 2, 0.5)
+heavy = sorted(m for m in sys.modules if m.startswith(("scipy.sparse", "skfem", "scipy.linalg")))
+import scipy.linalg  # importable again after numba's BLAS probe
+print(json.dumps([heavy, f.tensions_n.tolist()]))
+"""
+
+
+def test_the_plant_process_imports_no_film_solver_and_no_scipy_linalg() -> None:
+    """The modules ``sma-sim fleet``'s plant process runs (fleet, server, membrane config and
+    disturbances) import neither scipy.sparse nor scikit-fem (only the film's builder does),
+    and its numba comes without scipy.linalg; its plants step exactly as here, where numba
+    loaded scipy.linalg as usual."""
+    import subprocess
+    import sys
+
+    p = subprocess.run(
+        [sys.executable, "-c", PLANT_PROCESS],
+        capture_output=True,
+        timeout=300,
+        cwd=Path(__file__).parents[1],
+    )
+    assert p.returncode == 0, p.stderr.decode()[-2000:]
+    heavy, tensions = json.loads(p.stdout.decode().strip().splitlines()[-1])
+    assert heavy == []
+    f = SimFleet(seed=1, boundary_stiffness_n_per_m=np.eye(20) * 1e4)
+    f.set_disturbance("hot-spot")
+    f.advance(_volts(20), 0.5)
+    np.testing.assert_array_equal(np.array(tensions), f.tensions_n)

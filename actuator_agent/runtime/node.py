@@ -230,6 +230,9 @@ class AgentNode:
         self._suppressed = 0
         self._armed_at_ns = 0
         self._state_seq = 0
+        # State goes out on the ticks where (tick - state_phase) % state_every == 0; a host
+        # spreads its sets' phases so that their State encodes do not pile into one cycle
+        self.state_phase = 0
         self._event_seq = 0
         self._emit_lock = threading.Lock()
         self._events: queue.Queue = queue.Queue(maxsize=4096)
@@ -403,7 +406,7 @@ class AgentNode:
 
     def _telemetry(self, rec: TickRecord) -> None:
         st = self.loop.stats
-        if st.ticks % self.cfg.state_every:
+        if (st.ticks - self.state_phase) % self.cfg.state_every:
             return
         self._state_seq += 1
         # the record holds measurements: State.clamped forces them into the contract's bounds
@@ -1023,8 +1026,11 @@ class AgentNode:
                 )
 
     def _start_fit(self, exp: Any) -> None:
-        from actuator_agent.runtime.channel_identify import fit_and_store
+        from actuator_agent import _jit
+        from actuator_agent.runtime import fit_child
 
+        # interpreted kernels track a set, but a fit needs compiled ones: a child does it
+        fit = fit_child.fit_in_child if _jit.engine() == "python" else fit_child.fit_validate_save
         icfg = self._identify_cfg
         out_dir = self.cfg.resolved_model_dir()
         current = self.model
@@ -1040,11 +1046,7 @@ class AgentNode:
 
         def work() -> None:
             try:
-                model, path, summary = fit_and_store(exp, icfg, out_dir, prov)
-                verdict = validate_model(model, current, exp, max_nrmse)
-                model.provenance = {**(model.provenance or {}), "validation": verdict}
-                model.save(path)
-                self._fit_result = (model, path, summary, verdict)
+                self._fit_result = fit(exp, icfg, out_dir, prov, current, max_nrmse)
             except Exception as e:
                 self._fit_result = (None, None, f"{e!r}"[:500], {})
 
