@@ -44,7 +44,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -55,24 +54,12 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import Result
+from contract.net import loopback_endpoint
+from contract.session import open_router
 
 BIN = Path(sys.executable).parent
 WINDOW_S = float(os.environ.get("SMA_BENCH_HOSTS_S", "30"))
 ONLY = [x for x in os.environ.get("SMA_BENCH_HOSTS_ONLY", "").split(",") if x]
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _router(ep: str):
-    import zenoh
-
-    from contract.session import ZenohSettings, make_config
-
-    return zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[ep])))
 
 
 def _fleet_file(
@@ -314,8 +301,8 @@ def _steal(out: dict) -> str:
 
 
 def bench_fanout(window_s: float = 10.0) -> list[Result]:
-    ep = f"tcp/127.0.0.1:{_port()}"
-    with tempfile.TemporaryDirectory() as td, _router(ep):
+    ep = loopback_endpoint()
+    with tempfile.TemporaryDirectory() as td, open_router([ep]):
         ff = _fleet_file(Path(td), "benchhfan", ep, 20, 4, "sim", 100.0)
         run = Run(ff, env={"SMA_HOST_BATCH_TRACE": "1"})
         try:
@@ -363,13 +350,13 @@ def bench_fanout(window_s: float = 10.0) -> list[Result]:
 
 
 def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     name = (
         "fleet_20x100hz_missed_deadline_pct"
         if realtime
         else ("fleet_20x100hz_normal_missed_deadline_pct")
     )
-    with tempfile.TemporaryDirectory() as td, _router(ep):
+    with tempfile.TemporaryDirectory() as td, open_router([ep]):
         fleet = "benchh20"
         ff = _fleet_file(Path(td), fleet, ep, 20, 4, "zenoh-sim", 100.0, realtime=realtime)
         run = Run(ff)
@@ -440,8 +427,8 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
 
 
 def bench_host_1khz(window_s: float = WINDOW_S) -> Result:
-    ep = f"tcp/127.0.0.1:{_port()}"
-    with tempfile.TemporaryDirectory() as td, _router(ep):
+    ep = loopback_endpoint()
+    with tempfile.TemporaryDirectory() as td, open_router([ep]):
         ff = _fleet_file(Path(td), "benchh1k", ep, 20, 20, "sim", 1000.0)
         run = Run(ff)
         try:
@@ -465,8 +452,8 @@ def bench_host_1khz(window_s: float = WINDOW_S) -> Result:
 
 
 def bench_fleet100(window_s: float = WINDOW_S) -> Result:
-    ep = f"tcp/127.0.0.1:{_port()}"
-    with tempfile.TemporaryDirectory() as td, _router(ep):
+    ep = loopback_endpoint()
+    with tempfile.TemporaryDirectory() as td, open_router([ep]):
         fleet = "benchh100"
         # the sim backend: sma-sim fleet couples its sets through the membrane, which has no
         # room for 25 clamps per edge (MembraneConfig refuses), so each host simulates its
@@ -498,7 +485,7 @@ def bench_restart(repeats: int = 3) -> Result:
 
     figures = []
     with tempfile.TemporaryDirectory() as td:
-        ep = f"tcp/127.0.0.1:{_port()}"
+        ep = loopback_endpoint()
         fleet = "benchhrs"
         ff = _fleet_file(Path(td), fleet, ep, 20, 4, "sim", 100.0)
         plan = Path(td) / "plan.toml"
@@ -506,7 +493,7 @@ def bench_restart(repeats: int = 3) -> Result:
             f'name = "restart"\nrate_hz = 10\nsets = 20\n[[phase]]\nname = "hold"\n'
             f'kind = "uniform"\ntension_n = 3.0\nduration_s = {90 + 15 * repeats}\n'
         )
-        with _router(ep), open_session([ep], mode="client") as s:
+        with open_router([ep]), open_session([ep], mode="client") as s:
             last: dict[int, tuple[float, str]] = {}
             s.declare_subscriber(
                 wire.all_state_keys(fleet),
@@ -637,7 +624,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
         if loop
         else "fleet_20x100hz_flatness_off_missed_deadline_pct"
     )
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = loopback_endpoint()
     fleet = "benchhflat"
     lock = threading.Lock()
     last: dict[int, tuple] = {}
@@ -667,7 +654,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
                 if k == kind and t0 <= t <= t1 and (action is None or d.get("action") == action)
             )
 
-    with tempfile.TemporaryDirectory() as td, _router(ep), open_session([ep]) as ses:
+    with tempfile.TemporaryDirectory() as td, open_router([ep]), open_session([ep]) as ses:
         tdp = Path(td)
         ff = _fleet_file(tdp, fleet, ep, 20, 4, "zenoh-sim", 100.0)
         plan = _flat_plan(tdp, loop, hold_s=window_s + 600.0)
