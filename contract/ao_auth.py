@@ -24,6 +24,7 @@ import hashlib
 import hmac
 import os
 import secrets
+import stat
 import struct
 from collections.abc import Sequence
 from pathlib import Path
@@ -59,14 +60,15 @@ def key_path(fleet: str) -> Path:
 
 def _read(path: Path) -> bytes:
     st = path.stat()
+    if not stat.S_ISREG(st.st_mode):
+        raise AoKeyError(f"{path}: not a regular file (delete it to make a new key)")
     if st.st_uid != os.geteuid():
         raise AoKeyError(f"{path}: owned by uid {st.st_uid}, not this user")
     if st.st_mode & 0o077:
         raise AoKeyError(f"{path}: mode {st.st_mode & 0o777:o}, must be 0600 (chmod 600 it)")
-    text = path.read_text().strip()
     try:
-        key = bytes.fromhex(text)
-    except ValueError:
+        key = bytes.fromhex(path.read_bytes().decode("ascii").strip())
+    except ValueError:  # not ASCII, or not hex (UnicodeDecodeError is a ValueError)
         key = b""
     if len(key) != KEY_BYTES:
         raise AoKeyError(f"{path}: not a {KEY_BYTES}-byte hex key (delete it to make a new one)")
@@ -78,7 +80,10 @@ def load_or_create(fleet: str) -> tuple[bytes, Path]:
 
     Creation is atomic (a complete temporary file linked into place): two processes that
     start together end up with the same key."""
-    path = key_path(fleet)
+    try:
+        path = key_path(fleet)
+    except (ValueError, RuntimeError) as e:  # a bad fleet name; no home directory
+        raise AoKeyError(f"fleet {fleet!r} output key: {e}") from e
     try:
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         if path.parent.stat().st_uid != os.geteuid():

@@ -182,6 +182,11 @@ def report(
     _print_flatness_feedback(con, fl.get("flatness_feedback"))
     if fl["invalid_messages"]:
         con.print(f"[yellow]{fl['invalid_messages']} invalid messages were skipped[/]")
+    if fl.get("plant_refused_outputs"):
+        con.print(
+            f"[yellow]the simulated plant refused {fl['plant_refused_outputs']} output "
+            "command(s) (not from the sets' own hosts or agents: see its sim/event channel)[/]"
+        )
     for p in rep.get("png", []):
         con.print(f"wrote {p}")
 

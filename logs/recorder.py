@@ -14,8 +14,9 @@ most that much. Payloads that fail the check and keys outside the contract are s
 raw, on separate channels marked ``sma.raw`` in their metadata, and counted. Full range
 validation is the reader's job.
 
-Events first: with the default keys, agent and supervisor events, commands and setpoints
-(the low-rate control traffic) have their own subscribers (FIFO channels, never dropped)
+Events first: with the default keys, agent, supervisor and plant events, commands and
+setpoints (per set and the hosts' batches: the low-rate control traffic) have their own
+subscribers (FIFO channels, never dropped)
 which the writer empties before every batch of telemetry, so a lagging writer delays them by
 one batch at most. Telemetry (State, DAQ, membrane) comes through a ring channel of
 ``rx_capacity`` samples: when the writer falls that far behind the oldest samples go (zenoh's
@@ -146,7 +147,9 @@ _ENVELOPE = msgspec.json.Decoder(_Envelope).decode
 _I64_MAX = wire.I64_MAX
 _SCHEMA_IDS = {t: cls.schema_id() for t, cls in wire.MESSAGE_TYPES.items()}
 # inputs that an agent or the plant validates and may reject: fully checked when recorded
-_FULL_CHECK = frozenset({"setpoint", "command", "daq_ao", "daq_ai"})
+_FULL_CHECK = frozenset(
+    {"setpoint", "command", "daq_ao", "daq_ai", "setpoint_batch", "daq_ao_batch", "daq_ai_batch"}
+)
 
 
 class _File:
@@ -262,13 +265,14 @@ class Recorder:
 
         subs = []
         if not self.cfg.keys:  # the whole fleet: events through their own FIFO, first
-            pre = wire.fleet_prefix(self.cfg.fleet)
+            f = self.cfg.fleet
             for k in (
-                f"{pre}/set/*/event",
-                wire.supervisor_event_key(self.cfg.fleet),
-                wire.sim_event_key(self.cfg.fleet),  # the plant's refusals (ends in /event)
-                f"{pre}/set/*/cmd",
-                f"{pre}/set/*/setpoint",
+                wire.all_event_keys(f),
+                wire.supervisor_event_key(f),
+                wire.sim_event_key(f),  # the plant's refusals (ends in /event)
+                wire.all_cmd_keys(f),
+                wire.all_setpoint_keys(f),
+                wire.all_host_setpoint_keys(f),  # the hosts' setpoint batches
             ):
                 sub = session.declare_subscriber(
                     k, zenoh.handlers.FifoChannel(self.cfg.event_capacity)
@@ -434,11 +438,8 @@ class Recorder:
         if typed is None:
             self._write_checked(log_ns, key, payload)
             return
-        msg_type, schema, set_id, fleet, cid, counter = typed
+        msg_type, schema, set_id, fleet, cid, counter = typed  # never a DAQ type
         st = self.stats
-        if msg_type in _DAQ_TYPES and st.lag_s > self.cfg.decimate_lag_s:
-            st.decimated += 1  # the writer is behind: the DAQ streams wait their turn
-            return
         try:
             env = _ENVELOPE(payload)
         except (ValueError, RecursionError):
@@ -556,7 +557,9 @@ class Recorder:
         n = 0
         for h in self._event_handlers:
             while batch := _drain(h, 500):
-                n += self._write_samples(batch, False)
+                # events always go first, so they would say "no lag": the lag (and the DAQ
+                # decimation it drives) is the telemetry's
+                n += self._write_samples(batch, False, measure_lag=False)
         return n
 
     def _pull(self, limit: int) -> int:
@@ -570,7 +573,9 @@ class Recorder:
                 n += self._pull_events()
         return n
 
-    def _write_samples(self, samples: list[Any], skip_events: bool) -> int:
+    def _write_samples(
+        self, samples: list[Any], skip_events: bool, measure_lag: bool = True
+    ) -> int:
         """:meth:`_write_one` for a batch of zenoh samples, the fast path inlined (the
         recorder's hot loop: one pass, locals only, one call into the writer)."""
         f = self._file
@@ -582,7 +587,6 @@ class Recorder:
         decode = _ENVELOPE
         unset = msgspec.UNSET
         time_ns = time.time_ns
-        decimate = st.lag_s > self.cfg.decimate_lag_s
         out: list[tuple[int, int, bytes, int, int]] = []
         n = 0
         max_lag_ns = 0
@@ -590,7 +594,7 @@ class Recorder:
         # the writer's lag: from the oldest sample's entry into zenoh (the router's timestamp)
         # to now; without a timestamp, from the messages' own t_ns (which for a sensor frame
         # also holds its acquisition latency)
-        entered_ns = _entry_ns(samples[0])
+        entered_ns = _entry_ns(samples[0]) if measure_lag else None
         for smp in samples:
             key = str(smp.key_expr)
             if skip_events and key.endswith(_FIFO_SUFFIXES):
@@ -601,10 +605,7 @@ class Recorder:
             ent = typed.get(key)
             env = None
             if ent is not None:
-                msg_type, schema, set_id, fleet, cid, counter = ent
-                if decimate and msg_type in _DAQ_TYPES:
-                    st.decimated += 1
-                    continue
+                msg_type, schema, set_id, fleet, cid, counter = ent  # never a DAQ type
                 try:
                     env = decode(payload)
                 except (ValueError, RecursionError):
@@ -624,7 +625,9 @@ class Recorder:
                     f.w.add_messages(out)
                     st.written += len(out)
                     out = []
-                self._write_checked(log_ns, key, payload, note_lag=entered_ns is None)
+                self._write_checked(
+                    log_ns, key, payload, note_lag=measure_lag and entered_ns is None
+                )
                 continue
             counter[0] += 1
             s = env.seq
@@ -646,7 +649,9 @@ class Recorder:
         if out:
             f.w.add_messages(out)
             st.written += len(out)
-        if entered_ns is not None:
+        if not measure_lag:
+            pass
+        elif entered_ns is not None:
             self._note_lag(time_ns(), entered_ns)
         elif last_log:
             if max_lag_ns / 1e9 > st.max_lag_s:
@@ -735,8 +740,9 @@ class Recorder:
             self._open_next()
 
 
-_DAQ_TYPES = frozenset(("daq_ai", "daq_ao"))
-_FIFO_SUFFIXES = ("/event", "/cmd", "/setpoint")  # never dropped: with the events
+_DAQ_TYPES = frozenset(("daq_ai", "daq_ao", "daq_ai_batch", "daq_ao_batch"))
+# never dropped: with the events (the hosts' batches end in /setpoints)
+_FIFO_SUFFIXES = ("/event", "/cmd", "/setpoint", "/setpoints")
 
 
 def _drain(handler: Any, most: int) -> list[Any]:

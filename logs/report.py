@@ -338,10 +338,17 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
     tracking = tracking_of(phases)
     real_k = {id(p): k for k, p in enumerate(p for p in phases if p.index >= 0)}
     rejected_events: dict[int, int] = {}
+    plant_refused = 0  # output commands the simulated plant refused (sim/event, counted there)
     for tab in loaded.by_type("event"):
         n = sum(1 for m in tab.messages if m.kind == "rejected")
         if tab.set_id is not None:
             rejected_events[tab.set_id] = n
+        else:
+            plant_refused += sum(
+                _int_or(m.detail.get("refused") if isinstance(m.detail, dict) else None, 1)
+                for m in tab.messages
+                if m.kind == "rejected"
+            )
     active = wire.MODES.index("active")
     safe = wire.MODES.index("safe")
     fault = wire.MODES.index("fault")
@@ -452,6 +459,7 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
             "missed_deadlines": sum(s["missed_deadlines"] for s in sets.values()),
             "rejected_inputs": sum(s["rejected_inputs"] for s in sets.values()),
             "rejected_events": sum(s["rejected_events"] for s in sets.values()),
+            "plant_refused_outputs": plant_refused,
             "invalid_messages": loaded.invalid,
             "wrinkles": wr,
             "flatness_feedback": flatness_feedback_series(loaded, tmin),
@@ -461,6 +469,10 @@ def build(loaded: Loaded, cfg: ReportConfig | None = None) -> dict:
         "phase_notes": phase_notes,
         "events_lost": events_lost(loaded),
     }
+
+
+def _int_or(x: object, default: int) -> int:
+    return x if type(x) is int and x >= 0 else default
 
 
 def flatness_feedback_series(loaded: Loaded, tmin: int) -> dict | None:

@@ -627,8 +627,9 @@ def convert_low_rate(loaded: Loaded, rec: rr.RecordingStream) -> dict[str, int]:
     for tab in loaded.by_type("membrane_state"):
         counts["membrane"] += send_membrane(rec, tab.messages, scale)
     for tab in loaded.by_type("event"):
-        sid = tab.set_id
-        counts["events"] += send_events(rec, f"events/set_{sid:02d}", tab.messages)
+        sid = tab.set_id  # None: the simulated plant's own events (sim/event)
+        path = "events/sim" if sid is None else f"events/set_{sid:02d}"
+        counts["events"] += send_events(rec, path, tab.messages)
     for tab in loaded.by_type("supervisor_event"):
         counts["events"] += send_events(rec, "events/supervisor", tab.messages)
     counts["flatness"] = send_flatness_feedback(

@@ -419,9 +419,9 @@ class FleetServer:
         """Count a refused output command; its Event goes out from the plant loop."""
         reason = why.split(" ", 1)[0]
         c = self.counters
-        c["ao_refused"] += 1
-        c[f"ao_refused_{reason}"] = c.get(f"ao_refused_{reason}", 0) + 1
-        with self._lock:
+        with self._lock:  # two zenoh callback threads may refuse at once
+            c["ao_refused"] += 1
+            c[f"ao_refused_{reason}"] = c.get(f"ao_refused_{reason}", 0) + 1
             for sid in ids:
                 r = self._refused.setdefault(sid, [0, why, key, 0.0, {}])
                 r[0] += 1

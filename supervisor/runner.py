@@ -710,6 +710,7 @@ class PlanRunner:
         held_s: float = 0.0,
     ) -> RunResult:
         self.close_feedback()
+        self._cancel_recompute("the run ended")
         t_end_ns = now_ns()
         self.tracking.end(t_end_ns)
         time.sleep(0.25)  # States sampled before the end still in flight count too

@@ -146,3 +146,21 @@ def test_mac_field_is_in_the_schema_and_validated() -> None:
             "daq_ao",
             b'{"schema":"sma.daq_ao/1","set_id":1,"seq":1,"t_ns":1,"voltage_v":1.0,"mac":"zz"}',
         )
+
+
+def test_a_damaged_key_file_is_a_clear_error(tmp_path, monkeypatch) -> None:
+    """Binary junk, a directory in the key's place, or a bad fleet name: AoKeyError naming
+    the path, never a traceback from the decoder."""
+    monkeypatch.setenv(ao_auth.ENV_DIR, str(tmp_path / "keys"))
+    path = ao_auth.key_path("f1")
+    path.parent.mkdir(mode=0o700, parents=True)
+    path.write_bytes(b"\xff\xfe\x00junk")
+    path.chmod(0o600)
+    with pytest.raises(ao_auth.AoKeyError, match="hex key"):
+        ao_auth.load_or_create("f1")
+    path.unlink()
+    path.mkdir(mode=0o700)
+    with pytest.raises(ao_auth.AoKeyError, match="not a regular file"):
+        ao_auth.load_or_create("f1")
+    with pytest.raises(ao_auth.AoKeyError):
+        ao_auth.load_or_create("bad fleet/name")

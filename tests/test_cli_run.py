@@ -86,3 +86,18 @@ def test_zenoh_error_has_no_rust_source_path():
     )  # fmt: skip
     assert code == 1 and "cannot open a zenoh session" in out, out
     assert ".rs:" not in out and "router running" in out
+
+
+def test_an_error_exit_releases_the_device_claim(tmp_path):
+    """A refused start (no driver) releases its NI device claim at once, not whenever the
+    garbage collector frees the exiting frame: the same device is free for the next try
+    while the first result (and its traceback) is still alive."""
+    p = tmp_path / "a.toml"
+    p.write_text("[daq]\ncalib_offset_v = 0.25\ncalib_n_per_v = 2.0\n")
+    args = ["run", "--config", str(p), "--fleet", "f", "--set-id", "0", "--daq", "nidaqmx",
+            "--connect", f"tcp/127.0.0.1:{free_port()}"]  # fmt: skip
+    first = CliRunner().invoke(main, args)
+    assert first.exit_code == 1 and "NI-DAQmx driver not found" in first.output
+    second = CliRunner().invoke(main, args)
+    assert second.exit_code == 1 and "NI-DAQmx driver not found" in second.output, second.output
+    assert first.exc_info is not None  # still alive here

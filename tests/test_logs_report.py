@@ -390,3 +390,36 @@ def test_report_missed_deadlines_per_phase(run) -> None:
     assert sum(fleet) == 3  # set 1's three missed deadlines fall inside the plan
     r = CliRunner().invoke(cli, ["report", str(run)])
     assert "missed deadlines" in r.output
+
+
+def test_plant_refusals_are_reported_and_viewed(tmp_path) -> None:
+    """The simulated plant's own events (``sim/event``: no set id in the key) are counted in
+    the report and drawn in the view, not dropped or fatal."""
+    import rerun as rr
+
+    from logs.recorder import Recorder, RecorderConfig
+    from logs.rerun_convert import convert_low_rate
+
+    p = tmp_path / "refused.mcap"
+    rec = Recorder(RecorderConfig(output=p, query_models=False))
+    rec._open_next()
+    t, pays = synth.state_payloads(synth.SynthConfig(sets=1, duration_s=1), 0)
+    for ti, pay in zip(t.tolist(), pays, strict=True):
+        rec._write_one(ti, wire.state_key("demo", 0), pay)
+    for k, n in enumerate((3, 5)):
+        ev = wire.Event(
+            fleet="demo", set_id=0, seq=k + 1, t_ns=int(t[0]) + k, kind="rejected",
+            level="warning", message="simulated plant refused", detail={"refused": n},
+        )  # fmt: skip
+        rec._write_one(int(t[0]) + k, wire.sim_event_key("demo"), wire.encode(ev))
+    rec._file.finish(None)
+    loaded = columns.load(p)
+    rep = build(loaded, ReportConfig())
+    assert rep["fleet"]["plant_refused_outputs"] == 8
+    assert rep["sets"]["0"]["rejected_events"] == 0  # not the agent's own rejections
+    stream = rr.RecordingStream("refusals")
+    stream.save(tmp_path / "v.rrd")
+    counts = convert_low_rate(loaded, stream)
+    assert counts["events"] == 2
+    out = CliRunner().invoke(cli, ["report", str(p)])
+    assert out.exit_code == 0 and "refused 8 output" in out.output, out.output

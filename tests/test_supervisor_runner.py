@@ -329,6 +329,33 @@ def test_flatness_recompute_cancelled_when_its_phase_ends(fleet3, tmp_path) -> N
     assert agents[1].setpoint_n == pytest.approx(4.0)
 
 
+def test_flatness_recompute_cancelled_when_the_run_is_stopped(fleet3, tmp_path) -> None:
+    """The operator stops the run (SIGINT in the CLI) inside the flatness phase while a
+    recompute runs: its worker process goes too, not only when a phase ends."""
+    _, agents, client = fleet3
+    plan = load_plan(
+        plan_file(tmp_path, FLAT_PLAN.replace("duration_s = 3.0", "duration_s = 60.0"))
+    )
+    marker = tmp_path / "worker.pid"
+    runner = PlanRunner(
+        plan, client, policy="continue", flatness_solver=SlowSolver(str(marker)),
+        start_timeout_s=10,
+    )  # fmt: skip
+    stop = threading.Event()
+    out: dict = {}
+    th = threading.Thread(target=lambda: out.setdefault("r", runner.run(stop)), daemon=True)
+    th.start()
+    time.sleep(0.8)
+    agents[0].kill()
+    wait_for(marker.exists, 7.0, "the recompute worker process")
+    pid = int(marker.read_text())
+    stop.set()
+    th.join(timeout=30)
+    assert not th.is_alive()
+    assert any("cancelled: the run ended" in e for e in out["r"].events), out["r"].events
+    wait_for(lambda: not Path(f"/proc/{pid}").exists(), 10.0, "the worker process to go")
+
+
 def test_flatness_feedback_model_loaded_before_the_plan_starts(
     fleet3, tmp_path, monkeypatch
 ) -> None:

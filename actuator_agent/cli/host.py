@@ -158,6 +158,7 @@ def host(name, config_files, set_ids, connect, duration_s, realtime, as_json, ke
     try:
         session = open_session(settings=cfgs[0].zenoh)
     except Exception as e:
+        claim.close()  # an error exit releases the devices (the CLI may run in-process)
         fail(f"host {name}: cannot open zenoh session on {cfgs[0].zenoh.connect}: {e}", code=1)
     rt = "off"
     with session, claim:

@@ -188,6 +188,7 @@ def run(**kw) -> None:
             fail(f"set {cfg.set_id}: {e}", code=1)
         why = _nidaqmx_missing()
         if why is not None:
+            claim.close()  # an error exit releases the device (the CLI may run in-process)
             d = cfg.daq
             fail(
                 f"set {cfg.set_id}: NI-DAQmx driver not found for set {cfg.set_id} (ao "
@@ -202,6 +203,7 @@ def run(**kw) -> None:
     try:
         session = open_session(settings=cfg.zenoh)
     except Exception as e:
+        claim.close()
         fail(
             f"cannot open a zenoh session on {', '.join(cfg.zenoh.connect)}: {zenoh_reason(e)} "
             "(is the fleet's router running?)",
