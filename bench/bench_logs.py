@@ -338,7 +338,7 @@ def recorder_loss(duration_s: float) -> list[Result]:
     ]
 
 
-def view_convert(hours: float) -> Result:
+def view_convert(hours: float, runs: int = 3) -> Result:
     from logs import synth
 
     cache = REPO / ".bench" / f"logs_20x{hours:g}h.mcap"
@@ -357,25 +357,30 @@ def view_convert(hours: float) -> Result:
             cwd=REPO,
             check=True,
         )
-        t0 = time.perf_counter()
-        r = subprocess.run(
-            [str(BIN / "sma-logs"), "view", str(cache), "--save", str(out)],
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-        )
-        dt = time.perf_counter() - t0
-        if r.returncode != 0:
-            raise RuntimeError(r.stdout + r.stderr)
+        times = []
+        for _ in range(runs):
+            out.unlink(missing_ok=True)
+            t0 = time.perf_counter()
+            r = subprocess.run(
+                [str(BIN / "sma-logs"), "view", str(cache), "--save", str(out)],
+                cwd=REPO,
+                capture_output=True,
+                text=True,
+            )
+            times.append(time.perf_counter() - t0)
+            if r.returncode != 0:
+                raise RuntimeError(r.stdout + r.stderr)
         size = out.stat().st_size
+    dt = sorted(times)[len(times) // 2]
     return Result(
         "view_convert_s_20x1h",
         dt,
         "s",
-        target=20.0 * hours,
+        target=15.0 * hours,  # issue 14
         better="lower",
-        note=f"{hours:g} h, {cache.stat().st_size / 1e6:.0f} MB MCAP -> "
-        f"{size / 1e6:.0f} MB rrd; {r.stderr.strip().splitlines()[-1][:120]}",
+        note=f"median of {runs} ({', '.join(f'{x:.2f}' for x in times)} s); {hours:g} h, "
+        f"{cache.stat().st_size / 1e6:.0f} MB MCAP -> {size / 1e6:.0f} MB rrd; "
+        f"{r.stderr.strip().splitlines()[-1][:120]}",
     )
 
 

@@ -461,20 +461,6 @@ def send_map_legends(rec: rr.RecordingStream, n: int, hi_pa: float) -> None:
         )
 
 
-MAP_PX = 160  # maps are drawn at least this many pixels wide (cells repeated), so the
-# legend's labels, whose size is fixed on screen, fit beside a coarse grid
-
-
-def map_zoom(n: int) -> int:
-    """Pixels per grid cell of an n x n map."""
-    return max(1, -(-MAP_PX // n))
-
-
-def _zoom(imgs: np.ndarray, f: int) -> np.ndarray:
-    """(k, n, n, 3) -> (k, n*f, n*f, 3), each cell a solid f x f block."""
-    return imgs if f == 1 else imgs.repeat(f, axis=1).repeat(f, axis=2)
-
-
 def send_membrane(
     rec: rr.RecordingStream, msgs: Sequence[wire.MembraneState], scale: MapScale | None = None
 ) -> int:
@@ -504,18 +490,16 @@ def send_membrane(
     for n in sorted({m.grid_n for m in maps}):
         sel = [m for m in maps if m.grid_n == n]
         sg = np.array([m.stress_grid_pa for m in sel], float).reshape(-1, n, n)
-        f = map_zoom(n)
         if scale.update(sg) or scale.legend_n != n:
-            send_map_legends(rec, n * f, scale.hi_pa)
+            send_map_legends(rec, n, scale.hi_pa)
             scale.legend_n = n
         wg = np.array([m.wrinkle_grid for m in sel], float).reshape(-1, n, n)
-        fmt = rr.components.ImageFormat(
-            width=n * f, height=n * f, color_model="RGB", channel_datatype="U8"
-        )
+        fmt = rr.components.ImageFormat(width=n, height=n, color_model="RGB", channel_datatype="U8")
         ts = _time(np.array([m.t_ns for m in sel], np.int64))
         for entity, imgs in (
-            ("membrane/stress", _zoom(stress_rgb(sg, scale.hi_pa), f)),
-            ("membrane/wrinkles", _zoom(wrinkle_rgb(wg), f)),
+            # one texel per cell: the 2D view magnifies images with the nearest filter
+            ("membrane/stress", stress_rgb(sg, scale.hi_pa)),
+            ("membrane/wrinkles", wrinkle_rgb(wg)),
         ):
             rr.send_columns(
                 entity,

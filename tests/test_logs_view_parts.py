@@ -48,7 +48,6 @@ def test_wrinkle_map_tells_edge_band_from_interior() -> None:
     assert (
         tuple(rc.wrinkle_rgb(w)[0, n // 2, n // 2]) == rc.WRINKLE_COLORS[("interior", "wrinkled")]
     )
-    assert rc.map_zoom(20) * 20 >= rc.MAP_PX and rc._zoom(img, 3).shape == (1, 60, 60, 3)
 
 
 def test_markers_for_phases_trips_and_faults() -> None:
