@@ -62,6 +62,21 @@ WINDOW_S = float(os.environ.get("SMA_BENCH_HOSTS_S", "30"))
 ONLY = [x for x in os.environ.get("SMA_BENCH_HOSTS_ONLY", "").split(",") if x]
 
 
+def _state_tracker(last: dict, lock: threading.Lock):
+    """A State callback keeping each set's latest (seq, missed deadlines, mode, faults)."""
+    from contract import wire
+
+    def on_state(smp) -> None:
+        try:
+            m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
+        except wire.WireError:
+            return
+        with lock:
+            last[m.set_id] = (m.seq, m.missed_deadlines, m.mode, tuple(m.faults))
+
+    return on_state
+
+
 def _fleet_file(
     tmp: Path,
     fleet: str,
@@ -227,16 +242,7 @@ def _supervise(
     with SupervisorClient(
         fl.fleet, ids, ZenohSettings(mode="client", connect=[ep]), hosts=hosts
     ) as c:
-
-        def on_state(smp):
-            try:
-                m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
-            except wire.WireError:
-                return
-            with lock:
-                last[m.set_id] = (m.seq, m.missed_deadlines, m.mode, tuple(m.faults))
-
-        c.session.declare_subscriber(wire.all_state_keys(fl.fleet), on_state)
+        c.session.declare_subscriber(wire.all_state_keys(fl.fleet), _state_tracker(last, lock))
         run.start_hosts()
         t0 = time.monotonic()
         missing = c.view.wait_live(ids, 240.0)
@@ -630,13 +636,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
     last: dict[int, tuple] = {}
     events: list[tuple[float, str, dict]] = []
 
-    def on_state(smp) -> None:
-        try:
-            m = wire.decode_for_key(str(smp.key_expr), smp.payload.to_bytes())
-        except wire.WireError:
-            return
-        with lock:
-            last[m.set_id] = (m.seq, m.missed_deadlines, m.mode, tuple(m.faults))
+    on_state = _state_tracker(last, lock)
 
     def on_event(smp) -> None:
         try:

@@ -445,16 +445,10 @@ class Recorder:
         except (ValueError, RecursionError):
             self._write_checked(log_ns, key, payload)
             return
-        t = env.t_ns
-        if (
-            env.schema != schema
-            or type(t) is not int
-            or not 0 <= t <= _I64_MAX
-            or (set_id is not None and env.set_id != set_id)
-            or (env.fleet is not msgspec.UNSET and env.fleet != fleet)
-        ):
+        if not _envelope_ok(env, schema, set_id, fleet):
             self._write_checked(log_ns, key, payload)
             return
+        t = env.t_ns
         s = env.seq
         counter[0] += 1
         if type(s) is int:
@@ -497,13 +491,7 @@ class Recorder:
             try:
                 env = _ENVELOPE(payload)
                 t = env.t_ns
-                if (
-                    env.schema != _SCHEMA_IDS[msg_type]
-                    or type(t) is not int
-                    or not 0 <= t <= wire.I64_MAX
-                    or (set_id is not None and env.set_id != set_id)
-                    or (env.fleet is not msgspec.UNSET and env.fleet != fleet)
-                ):
+                if not _envelope_ok(env, _SCHEMA_IDS[msg_type], set_id, fleet):
                     raise ValueError("envelope: schema, t_ns, set_id or fleet wrong for the key")
                 if msg_type in _FULL_CHECK:
                     wire.decode(msg_type, payload)  # what the receiving agent/plant applies
@@ -585,7 +573,7 @@ class Recorder:
         last_seq = self._last_seq
         pt = st.per_topic
         decode = _ENVELOPE
-        unset = msgspec.UNSET
+        envelope_ok = _envelope_ok
         time_ns = time.time_ns
         out: list[tuple[int, int, bytes, int, int]] = []
         n = 0
@@ -610,16 +598,8 @@ class Recorder:
                     env = decode(payload)
                 except (ValueError, RecursionError):
                     env = None
-                if env is not None:
-                    t = env.t_ns
-                    if (
-                        env.schema != schema
-                        or type(t) is not int
-                        or not 0 <= t <= _I64_MAX
-                        or (set_id is not None and env.set_id != set_id)
-                        or (env.fleet is not unset and env.fleet != fleet)
-                    ):
-                        env = None
+                if env is not None and not envelope_ok(env, schema, set_id, fleet):
+                    env = None
             if env is None:  # not the fast path: everything checked, in order
                 if out:
                     f.w.add_messages(out)
@@ -629,6 +609,7 @@ class Recorder:
                     log_ns, key, payload, note_lag=measure_lag and entered_ns is None
                 )
                 continue
+            t = env.t_ns
             counter[0] += 1
             s = env.seq
             if type(s) is int:
@@ -743,6 +724,19 @@ class Recorder:
 _DAQ_TYPES = frozenset(("daq_ai", "daq_ao", "daq_ai_batch", "daq_ao_batch"))
 # never dropped: with the events (the hosts' batches end in /setpoints)
 _FIFO_SUFFIXES = ("/event", "/cmd", "/setpoint", "/setpoints")
+
+
+def _envelope_ok(env: _Envelope, schema: str, set_id: int | None, fleet: str | None) -> bool:
+    """The recorder's light check: the key's schema id, an integer epoch t_ns, and the key's
+    set id and fleet where the message names them."""
+    t = env.t_ns
+    return (
+        env.schema == schema
+        and type(t) is int
+        and 0 <= t <= _I64_MAX
+        and (set_id is None or env.set_id == set_id)
+        and (env.fleet is msgspec.UNSET or env.fleet == fleet)
+    )
 
 
 def _drain(handler: Any, most: int) -> list[Any]:
