@@ -18,7 +18,14 @@ import pytest
 
 from contract.net import free_port, loopback_endpoint
 
-__all__ = ["BIN", "REPO", "free_port", "poll_until", "wait_for"]  # tests import these from conftest
+__all__ = [
+    "BIN",
+    "REPO",
+    "free_port",
+    "poll_until",
+    "rrd_chunks",
+    "wait_for",
+]  # tests import these from conftest
 
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
@@ -35,6 +42,20 @@ if "SMA_SIM_KEY_DIR" not in os.environ:
     import tempfile
 
     os.environ["SMA_SIM_KEY_DIR"] = tempfile.mkdtemp(prefix="sma-sim-keys-test-")
+
+
+def rrd_chunks(rrd: Path) -> dict[str, list]:
+    """A saved .rrd read back: entity path -> its chunks as Arrow record batches."""
+    import warnings
+
+    import rerun.chunk as rchunk
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out: dict[str, list] = {}
+        for ch in rchunk.RrdReader(str(rrd)).stream().to_chunks():
+            out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
+    return out
 
 
 def poll_until(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.02) -> object:

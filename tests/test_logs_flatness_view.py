@@ -4,12 +4,12 @@ in a "Flatness loop" tab (checked through the .rrd's chunks and the blueprint it
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from conftest import rrd_chunks
 
 from contract import wire
 from logs import rerun_convert as rc
@@ -87,17 +87,6 @@ def test_report_prints_the_cv_series_against_the_oracle(loop_run) -> None:
         assert f"t {s:7.1f} s" in r.output
 
 
-def _chunks(rrd: Path) -> dict[str, list]:
-    import rerun.chunk as rchunk
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        out: dict[str, list] = {}
-        for ch in rchunk.RrdReader(str(rrd)).stream().to_chunks():
-            out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
-    return out
-
-
 def _scalars(batches: list) -> list[float]:
     vals = []
     for rb in batches:
@@ -136,7 +125,7 @@ def test_view_draws_truth_prediction_and_oracle(loop_run, tmp_path, monkeypatch)
     rrd = tmp_path / "loop.rrd"
     r = CliRunner().invoke(cli, ["view", str(loop_run), "--save", str(rrd)])
     assert r.exit_code == 0, r.output
-    ch = _chunks(rrd)
+    ch = rrd_chunks(rrd)
     assert np.allclose(_scalars(ch["/flatness/oracle_cv"]), ORACLE)
     assert np.allclose(_scalars(ch["/flatness/predicted_cv"]), PRED)
     assert _scalars(ch["/flatness/truth_cv"])  # the simulator's MembraneState CV

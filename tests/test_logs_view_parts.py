@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from conftest import rrd_chunks
 
 from contract import wire
 from logs import rerun_convert as rc
@@ -91,17 +92,13 @@ def test_map_legend_labels_stay_apart_at_any_zoom(tmp_path) -> None:
     send_map_legends(rec, n, 4e6)
     rec.flush()
     rec.disconnect()
-    import warnings
-
-    import rerun.chunk as rchunk
-
-    cols: dict[str, list] = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for ch in rchunk.RrdReader(str(path)).stream().to_chunks():
-            rb = ch.to_record_batch()
-            for name in rb.schema.names:
-                cols.setdefault(f"{ch.entity_path}|{name}", []).extend(rb.column(name).to_pylist())
+    cols = {
+        f"{ent}|{name}": [
+            v for rb in batches if name in rb.schema.names for v in rb.column(name).to_pylist()
+        ]
+        for ent, batches in rrd_chunks(path).items()
+        for name in {n for rb in batches for n in rb.schema.names}
+    }
     for ent in ("/membrane/stress_legend/labels", "/membrane/wrinkle_legend/labels"):
         (pos,) = cols[f"{ent}|Points2D:positions"]
         pos = np.asarray(pos, float)

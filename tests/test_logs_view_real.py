@@ -9,13 +9,12 @@ import shutil
 import signal
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import wait_for
+from conftest import rrd_chunks, wait_for
 from fleet_helpers import wait_agents_live
 
 from contract.session import ZenohSettings, open_session
@@ -113,17 +112,6 @@ def fleet_run(tmp_path_factory) -> Path:
     return out
 
 
-def _chunks(rrd: Path) -> dict[str, list]:
-    import rerun.chunk as rchunk
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        out: dict[str, list] = {}
-        for ch in rchunk.RrdReader(str(rrd)).stream().to_chunks():
-            out.setdefault(ch.entity_path, []).append(ch.to_record_batch())
-    return out
-
-
 def _values(batches: list, col: str) -> list:
     return [v for rb in batches if col in rb.schema.names for v in rb.column(col).to_pylist()]
 
@@ -140,7 +128,7 @@ def test_view_of_a_real_run_colours_maps_legends_gaps(fleet_run, tmp_path) -> No
     rrd = tmp_path / "run.rrd"
     r = CliRunner().invoke(cli, ["view", str(fleet_run), "--save", str(rrd)])
     assert r.exit_code == 0, r.output
-    ch = _chunks(rrd)
+    ch = rrd_chunks(rrd)
     # 1. one colour per set, the palette's, the same on tension and error
     colours = {}
     for sid in SETS:
