@@ -430,41 +430,9 @@ class Recorder:
         return info
 
     def _write_one(self, log_ns: int, key: str, payload: bytes) -> None:
-        """Check and write one sample: the common case (a well-formed telemetry or event
-        message on a known key) in a few lookups, anything else through :meth:`_write_checked`."""
-        f = self._file
-        assert f is not None
-        typed = f.typed.get(key)
-        if typed is None:
-            self._write_checked(log_ns, key, payload)
-            return
-        msg_type, schema, set_id, fleet, cid, counter = typed  # never a DAQ type
-        st = self.stats
-        try:
-            env = _ENVELOPE(payload)
-        except (ValueError, RecursionError):
-            self._write_checked(log_ns, key, payload)
-            return
-        if not _envelope_ok(env, schema, set_id, fleet):
-            self._write_checked(log_ns, key, payload)
-            return
-        t = env.t_ns
-        s = env.seq
-        counter[0] += 1
-        if type(s) is int:
-            last = self._last_seq.get(key)
-            if last is not None and s > last + 1:
-                g = st.seq_gaps
-                g[msg_type] = g.get(msg_type, 0) + s - last - 1
-            self._last_seq[key] = s
-            seq = s & 0xFFFFFFFF
-        else:
-            seq = counter[0] & 0xFFFFFFFF
-        f.w.add_message(cid, log_ns, payload, t, seq)
-        st.written += 1
-        self._note_lag(log_ns, t)
-        pt = st.per_topic
-        pt[key] = pt.get(key, 0) + 1
+        """Check and write one queued sample (:meth:`enqueue`, liveliness, tools): the checked
+        path; only zenoh's telemetry, the hot path, goes through :meth:`_write_samples`."""
+        self._write_checked(log_ns, key, payload)
 
     def _write_checked(self, log_ns: int, key: str, payload: bytes, note_lag: bool = True) -> None:
         """Write one sample with every check spelled out (and learn the key's fast path);
@@ -564,7 +532,7 @@ class Recorder:
     def _write_samples(
         self, samples: list[Any], skip_events: bool, measure_lag: bool = True
     ) -> int:
-        """:meth:`_write_one` for a batch of zenoh samples, the fast path inlined (the
+        """:meth:`_write_checked` for a batch of zenoh samples, the fast path inlined (the
         recorder's hot loop: one pass, locals only, one call into the writer)."""
         f = self._file
         assert f is not None

@@ -373,18 +373,24 @@ def _agent_file(tmp: Path, b, ep: str) -> Path:
     return p
 
 
-@pytest.mark.slow
-@pytest.mark.processes
-def test_spoofers_cannot_move_a_real_agent(bundle, procs, tmp_path):
-    from supervisor.client import SupervisorClient
-
-    ep = f"tcp/127.0.0.1:{free_port()}"
+def _secured_router(procs, bundle, tmp_path, ep: str):
+    """``sma-supervisor security router`` on ``ep`` with its audit file, once it listens."""
     audit = tmp_path / "audit.jsonl"
     router = procs.start(
         "sma-supervisor", "security", "router", str(bundle.root), "--listen", ep,
         "--audit-file", str(audit), name="router",
     )  # fmt: skip
     wait_for(lambda: "listening" in procs.log(router), 30, "secured router up")
+    return router, audit
+
+
+@pytest.mark.slow
+@pytest.mark.processes
+def test_spoofers_cannot_move_a_real_agent(bundle, procs, tmp_path):
+    from supervisor.client import SupervisorClient
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    router, audit = _secured_router(procs, bundle, tmp_path, ep)
     agent = procs.start("sma-agent", "run", "--config", str(_agent_file(tmp_path, bundle, ep)),
                         name="agent")  # fmt: skip
     states: list[wire.State] = []
@@ -550,12 +556,7 @@ def test_real_router_audit_names_the_denied_client_address(bundle, procs, tmp_pa
 
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    audit = tmp_path / "audit.jsonl"
-    router = procs.start(
-        "sma-supervisor", "security", "router", str(bundle.root), "--listen", ep,
-        "--audit-file", str(audit), name="router",
-    )  # fmt: skip
-    wait_for(lambda: "listening" in procs.log(router), 30, "secured router up")
+    router, audit = _secured_router(procs, bundle, tmp_path, ep)
     with zenoh.open(make_config(client_settings(bundle, "agent-1", [ep]))) as s:
         mine = {
             f"tcp/{c.laddr.ip}:{c.laddr.port}"
