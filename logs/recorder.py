@@ -551,6 +551,7 @@ class Recorder:
         # to now; without a timestamp, from the messages' own t_ns (which for a sensor frame
         # also holds its acquisition latency)
         entered_ns = _entry_ns(samples[0]) if measure_lag else None
+        by_t_ns = measure_lag and entered_ns is None
         for smp in samples:
             key = str(smp.key_expr)
             if skip_events and key.endswith(_FIFO_SUFFIXES):
@@ -573,9 +574,7 @@ class Recorder:
                     f.w.add_messages(out)
                     st.written += len(out)
                     out = []
-                self._write_checked(
-                    log_ns, key, payload, note_lag=measure_lag and entered_ns is None
-                )
+                self._write_checked(log_ns, key, payload, note_lag=by_t_ns)
                 continue
             t = env.t_ns
             counter[0] += 1
@@ -591,18 +590,16 @@ class Recorder:
                 seq = counter[0] & 0xFFFFFFFF
             out.append((cid, log_ns, payload, t, seq))
             pt[key] = pt.get(key, 0) + 1
-            lag_ns = log_ns - t
-            if lag_ns > max_lag_ns:
-                max_lag_ns = lag_ns
-            last_log, last_t = log_ns, t
+            if by_t_ns:  # no zenoh timestamp: the lag from the messages' own t_ns
+                if log_ns - t > max_lag_ns:
+                    max_lag_ns = log_ns - t
+                last_log, last_t = log_ns, t
         if out:
             f.w.add_messages(out)
             st.written += len(out)
-        if not measure_lag:
-            pass
-        elif entered_ns is not None:
+        if measure_lag and entered_ns is not None:
             self._note_lag(time_ns(), entered_ns)
-        elif last_log:
+        elif by_t_ns and last_log:
             if max_lag_ns / 1e9 > st.max_lag_s:
                 st.max_lag_s = max_lag_ns / 1e9
             self._note_lag(last_log, last_t)
