@@ -224,6 +224,7 @@ def _supervise(
     tension_n: float = 3.0,
     trace_ticks: bool = False,
     before_stop=None,
+    router_session=None,
 ) -> dict:
     """Supervisor side: token, batched setpoints at ``rate_hz``, arm every set, watch State;
     returns per-set State snapshots at the window's start and end and the tick log."""
@@ -240,7 +241,11 @@ def _supervise(
     lock = threading.Lock()
     out: dict = {"ticks": []}
     with SupervisorClient(
-        fl.fleet, ids, ZenohSettings(mode="client", connect=[ep]), hosts=hosts
+        fl.fleet,
+        ids,
+        ZenohSettings(mode="client", connect=[ep]),
+        hosts=hosts,
+        router_session=router_session,
     ) as c:
         c.session.declare_subscriber(wire.all_state_keys(fl.fleet), _state_tracker(last, lock))
         run.start_hosts()
@@ -308,17 +313,27 @@ def _steal(out: dict) -> str:
 
 def bench_fanout(window_s: float = 10.0) -> list[Result]:
     ep = loopback_endpoint()
-    with tempfile.TemporaryDirectory() as td, open_router([ep]):
+    via = os.environ.get("SMA_BENCH_FANOUT_VIA", "router")
+    if via not in ("router", "client"):
+        raise ValueError(f"SMA_BENCH_FANOUT_VIA must be router or client, not {via!r}")
+    with tempfile.TemporaryDirectory() as td, open_router([ep]) as rs:
         ff = _fleet_file(Path(td), "benchhfan", ep, 20, 4, "sim", 100.0)
         run = Run(ff, env={"SMA_HOST_BATCH_TRACE": "1"})
         try:
-            out = _supervise(run, ep, window_s, rate_hz=50.0, trace_ticks=True)
+            out = _supervise(
+                run,
+                ep,
+                window_s,
+                rate_hz=50.0,
+                trace_ticks=True,
+                router_session=rs if via == "router" else None,
+            )
             sums = run.summaries()
         finally:
             run.close()
     rx: dict[int, tuple[int, int]] = {}
     for s in sums.values():
-        for seq, t_ns, r_ns in s.get("batch_trace", []):
+        for seq, t_ns, r_ns, *_ in s.get("batch_trace", []):
             rx[seq] = (t_ns, r_ns)
     per, last, lost, sent = [], [], 0, 0
     for tick_ns, seqs in out["ticks"]:
@@ -331,7 +346,8 @@ def bench_fanout(window_s: float = 10.0) -> list[Result]:
     per_a, last_a = np.asarray(per), np.asarray(last)
     note = (
         f"20 sets in 5 hosts (sim backend), 50 Hz, {len(out['ticks'])} ticks, {sent} batches, "
-        f"{lost} lost; publish -> every set of the batch in its inbox"
+        f"{lost} lost; publish -> every set of the batch in its inbox; batches from the "
+        f"{'hosted router' if via == 'router' else 'supervisor client'} session"
     )
     return [
         Result(

@@ -63,6 +63,7 @@ class SupervisorClient:
         session: zenoh.Session | None = None,
         hosts: Mapping[str, Iterable[int]] | None = None,
         supervisor_id: str | None = None,
+        router_session: zenoh.Session | None = None,
     ) -> None:
         self.fleet = wire.check_fleet(fleet)
         self.set_ids = sorted(set(set_ids))
@@ -111,9 +112,16 @@ class SupervisorClient:
         self.hosts = {h: [i for i in ids if i in self._sp_seq] for h, ids in (hosts or {}).items()}
         self.hosts = {h: ids for h, ids in self.hosts.items() if ids}
         self._host_of = {i: h for h, ids in self.hosts.items() for i in ids}
+        # with the fleet's router in this process (``router_session``: demo, ``run
+        # --with-router``) the batches leave from the router's own session: the put routes in
+        # this thread straight into each host's link, instead of crossing a loopback link to
+        # the router and waiting for the router's threads (which in this process also serve
+        # every Python callback and can wait for the GIL). The ACL still applies on the way
+        # out (each host's egress rule admits only its own batch key).
+        self.router_session = router_session
+        bsess = router_session if router_session is not None else self.session
         self._batch_pub = {
-            h: self.session.declare_publisher(wire.host_setpoints_key(fleet, h), **kw)
-            for h in self.hosts
+            h: bsess.declare_publisher(wire.host_setpoints_key(fleet, h), **kw) for h in self.hosts
         }
         self._batch_seq = base
         # before the view: its liveliness history callbacks may fire during its construction

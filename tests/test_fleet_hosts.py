@@ -181,3 +181,56 @@ def test_host_may_publish_only_its_own_sets_keys(host_bundle):
     finally:
         for z in reversed(opened):
             z.close()
+
+
+def test_batches_leave_from_the_hosted_router_session_under_the_acl(host_bundle):
+    """With the router in the supervisor's process, SupervisorClient publishes the hosts'
+    batches from the router's own session: they reach each host although the supervisor's
+    client session here is joined to another network, and the ACL still applies on the way
+    out (host-Dev2 subscribed to Dev1's batches gets none)."""
+    from contract.session import ZenohSettings
+    from supervisor.client import SupervisorClient
+
+    ep, other = (f"tcp/127.0.0.1:{free_port()}" for _ in range(2))
+    opened: list[zenoh.Session] = []
+
+    def keep(z: zenoh.Session) -> zenoh.Session:
+        opened.append(z)
+        return z
+
+    try:
+        router = keep(zenoh.open(make_config(router_settings(host_bundle, [ep]))))
+        keep(zenoh.open(make_config(ZenohSettings(mode="router", connect=[], listen=[other]))))
+        elsewhere = keep(zenoh.open(make_config(ZenohSettings(mode="client", connect=[other]))))
+        got: dict[str, list] = {"h1": [], "h2": [], "h2-spy": []}
+
+        def rec(name: str):
+            return lambda s: got[name].append(
+                wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())
+            )
+
+        h1 = keep(zenoh.open(make_config(client_settings(host_bundle, "host-Dev1", [ep]))))
+        h2 = keep(zenoh.open(make_config(client_settings(host_bundle, "host-Dev2", [ep]))))
+        h1.declare_subscriber(wire.host_setpoints_key("hf", "Dev1"), rec("h1"))
+        h2.declare_subscriber(wire.host_setpoints_key("hf", "Dev2"), rec("h2"))
+        h2.declare_subscriber(wire.host_setpoints_key("hf", "Dev1"), rec("h2-spy"))
+        time.sleep(0.3)
+        with SupervisorClient(
+            "hf",
+            [0, 1, 2, 3],
+            ZenohSettings(mode="client", connect=[other]),
+            session=elsewhere,
+            hosts={"Dev1": [0, 1], "Dev2": [2, 3]},
+            router_session=router,
+        ) as c:
+            for _ in range(3):
+                c.send_setpoints({0: 1.0, 1: 2.0, 2: 3.0, 3: 4.0})
+                time.sleep(0.05)
+            wait_for(lambda: len(got["h1"]) == 3 and len(got["h2"]) == 3, 5, "both hosts' batches")
+        time.sleep(0.3)  # anything still in flight would arrive now
+        assert [(m.set_ids, m.tension_n) for m in got["h1"]] == [((0, 1), (1.0, 2.0))] * 3
+        assert [(m.set_ids, m.tension_n) for m in got["h2"]] == [((2, 3), (3.0, 4.0))] * 3
+        assert got["h2-spy"] == []
+    finally:
+        for z in reversed(opened):
+            z.close()

@@ -224,3 +224,29 @@ def test_the_sets_state_turns_are_spread_over_the_cycles(zenoh_router):
         wait_for(lambda: all(n.state_published == 10 for n in h.host.nodes), 5, "State out")
     finally:
         h.close()
+
+
+def test_a_batch_whose_body_names_another_host_or_fleet_is_refused(hh):
+    """The batch callback takes the key from its subscription, not from the sample: a body
+    that names another host or fleet on this host's key is still refused, every set keeps its
+    setpoint and counts the rejected input."""
+    hh.send_until_seen(4.0)
+    before = hh.host.batches_rejected
+    rejected0 = [n.rejected_inputs for n in hh.host.nodes]
+    for host, fleet in (("Dev2", FLEET), ("Dev1", "otherfleet")):
+        hh.seq += 1
+        ids = [c.set_id for c in hh.cfgs]
+        msg = batch.make(
+            batch.SetpointBatch,
+            fleet=fleet,
+            host=host,
+            seq=hh.seq,
+            t_ns=time.time_ns(),
+            set_ids=ids,
+            seqs=[hh.seq] * len(ids),
+            tension_n=[9.0] * len(ids),
+        )
+        hh.sup_s.put(batch.host_setpoints_key(FLEET, "Dev1"), batch.encode(msg))
+    wait_for(lambda: hh.host.batches_rejected == before + 2, 5, "both batches refused")
+    assert all(n._sp.tension_n == 4.0 for n in hh.host.nodes)
+    assert all(n.rejected_inputs >= r + 2 for n, r in zip(hh.host.nodes, rejected0, strict=True))

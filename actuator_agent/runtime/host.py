@@ -97,8 +97,14 @@ class Host:
         self.batches_received = 0
         self.batches_rejected = 0
         self._sub = None
-        # (batch seq, sender t_ns, epoch ns once every set of it is in its inbox): the
-        # setpoint fan-out benchmark reads it from the exit summary (SMA_HOST_BATCH_TRACE=1)
+        # (batch seq, sender t_ns, epoch ns once every set of it is in its inbox, epoch ns
+        # on entering the callback, the router's timestamp or 0): the setpoint fan-out
+        # benchmark reads it from the exit summary; kept only with SMA_HOST_BATCH_TRACE=1
+        self._trace = os.environ.get("SMA_HOST_BATCH_TRACE") == "1"
+        # the one concrete key the batch subscriber listens on: a sample's key can only be
+        # this one, so the callback does not build it from the sample (a KeyExpr object and
+        # its string on every batch); the body's fleet and host are still checked against it
+        self._batch_key = batch.host_setpoints_key(self.fleet, self.name)
         self.batch_trace: collections.deque = collections.deque(maxlen=100_000)
 
     # ------------------------------------------------------------------ setup / teardown
@@ -112,9 +118,7 @@ class Host:
         self.device.open()
         for n in self.nodes:
             n.start()
-        self._sub = self.session.declare_subscriber(
-            batch.host_setpoints_key(self.fleet, self.name), self._on_batch
-        )
+        self._sub = self.session.declare_subscriber(self._batch_key, self._on_batch)
 
     def close(self) -> None:
         """0 V on every channel, close every agent and the device; idempotent."""
@@ -136,8 +140,9 @@ class Host:
     # ------------------------------------------------------------------ batched setpoints
 
     def _on_batch(self, sample: zenoh.Sample) -> None:
+        entry_ns = time.time_ns() if self._trace else 0
         try:
-            msg = batch.decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+            msg = batch.decode_for_key(self._batch_key, sample.payload.to_bytes())
         except Exception as e:
             self.batches_rejected += 1
             # tell every set (each counts its own rejected input)
@@ -151,7 +156,11 @@ class Host:
                 self.batches_rejected += 1
                 continue
             node.accept_setpoint(t, seq, msg.supervisor_id)
-        self.batch_trace.append((msg.seq, msg.t_ns, time.time_ns()))
+        if self._trace:
+            done_ns = time.time_ns()
+            ts = sample.timestamp
+            router_ns = 0 if ts is None else int(ts.get_time_as_ntp64().as_nanos())
+            self.batch_trace.append((msg.seq, msg.t_ns, done_ns, entry_ns, router_ns))
 
     # ------------------------------------------------------------------ the cycle
 
@@ -240,11 +249,7 @@ class Host:
             "batches_received": self.batches_received,
             "batches_rejected": self.batches_rejected,
             "final_voltage_v": [float(v) for v in self.device.last_v],
-            **(
-                {"batch_trace": list(self.batch_trace)}
-                if os.environ.get("SMA_HOST_BATCH_TRACE") == "1"
-                else {}
-            ),
+            **({"batch_trace": list(self.batch_trace)} if self._trace else {}),
             "per_set": {
                 str(n.set_id): {
                     "mode": n.loop.mode.value,
