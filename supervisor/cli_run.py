@@ -62,9 +62,16 @@ def fleet_options(fn):
 
 
 def _client(
-    fleet: FleetConfig, *, token: bool, ids: list[int] | None = None, as_json: bool = False
+    fleet: FleetConfig,
+    *,
+    token: bool,
+    ids: list[int] | None = None,
+    as_json: bool = False,
+    router_session=None,
 ):
-    """A client on the fleet; on failure a one-line error (a JSON object with ``as_json``)."""
+    """A client on the fleet; on failure a one-line error (a JSON object with ``as_json``).
+    ``router_session``: the router hosted in this process (the hosts' setpoint batches leave
+    from it, see :class:`SupervisorClient`)."""
     from supervisor.client import SupervisorClient
 
     try:
@@ -76,6 +83,7 @@ def _client(
             lost_after_s=fleet.supervisor.lost_after_s,
             announce_changes=token,
             hosts={h: [x.id for x in m] for h, m in fleet.hosts().items()},
+            router_session=router_session,
         )
     except Exception as e:
         why = f"cannot join the fleet's zenoh network at {fleet.zenoh.connect}: {zenoh_reason(e)}"
@@ -193,9 +201,10 @@ def run(
         plan = feedback_plan(plan)
     live = sys.stderr.isatty() if live is None else live
     with contextlib.ExitStack() as stack, stop_on_signals() as stop:
+        rs = None
         if with_router:
-            stack.enter_context(hosted_router(fleet.zenoh.connect[:1]))
-        client = stack.enter_context(_client(fleet, token=True))
+            rs = stack.enter_context(hosted_router(fleet.zenoh.connect[:1]))
+        client = stack.enter_context(_client(fleet, token=True, router_session=rs))
         launcher = None
         if do_launch:
             from supervisor.launcher import Launcher

@@ -539,7 +539,7 @@ def demo(
     result = None
     with contextlib.ExitStack() as stack, stop_on_signals() as stop:
         # 2. router
-        stack.enter_context(hosted_router([ep], _router_extra(fleet, ep, say)))
+        router = stack.enter_context(hosted_router([ep], _router_extra(fleet, ep, say)))
         say(f"zenoh router on {ep} (in this process)")
 
         def stop_children() -> None:
@@ -561,6 +561,7 @@ def demo(
                 hold_token=True,
                 lost_after_s=fleet.supervisor.lost_after_s,
                 hosts={h: [x.id for x in m] for h, m in fleet.hosts().items()},
+                router_session=router,  # the hosts' batches leave from the router's session
             )
         )
         launcher = _start_agents(fleet, client, ep, out, stack, say)
