@@ -224,6 +224,17 @@ def run(
     sys.exit(result.exit_code)
 
 
+def stall_after_s(fleet: FleetConfig) -> float:
+    """The shortest loop gap after which some set of the fleet went safe for want of a fresh
+    setpoint: its agent's ``setpoint_timeout_s`` (the agents' default where a set gives none)."""
+    from actuator_agent.runtime.config import WatchdogConfig
+
+    default = WatchdogConfig().setpoint_timeout_s
+    return min(
+        (float(s.limits.get("setpoint_timeout_s", default)) for s in fleet.sets), default=default
+    )
+
+
 def run_plan(
     plan,
     client,
@@ -260,6 +271,7 @@ def run_plan(
         client,
         policy=policy or fleet.supervisor.policy,
         hold_timeout_s=hold_timeout_s or fleet.supervisor.hold_timeout_s,
+        stall_s=stall_after_s(fleet),
         flatness_solver=solver,
         arm=arm,
         disarm_at_end=disarm_at_end,

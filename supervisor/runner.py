@@ -146,8 +146,8 @@ class PlanRunner:
         # within a tick or two, and recomputing the film for it would chase every hiccup
         self.dead_after_s = dead_after_s
         self._down_since: dict[int, float] = {}
-        # a loop gap this long means the agents saw this supervisor as lost (their watchdog
-        # trips within 1.5 s; the zenoh lease is 1 s)
+        # a loop gap this long means the agents saw this supervisor as lost (their setpoint
+        # watchdog: ``cli_run.stall_after_s`` takes it from the fleet's agents)
         self.stall_s = stall_s
         self.no_rearm: set[int] = set()  # safe because this supervisor was lost
         self._woke_ns = 0
@@ -224,6 +224,8 @@ class PlanRunner:
                 if sid in self._armed_once and (sid in self.down or not recent):
                     f = ",".join(st.state.faults)
                     out[sid] = f"mode {st.state.mode}" + (f" ({f})" if f else "")
+                    if sid in self.no_rearm:
+                        out[sid] += ", not re-armed: it went safe while this supervisor stalled"
         return out
 
     # ------------------------------------------------------------------ flatness
@@ -589,7 +591,8 @@ class PlanRunner:
                     sets=list(dead),
                 )
             if now - tk.hold_since > self.hold_timeout_s:
-                return f"sets {list(dead)} down for more than {self.hold_timeout_s:g} s"
+                why = "; ".join(f"{s}: {down[s]}" for s in dead)
+                return f"sets {list(dead)} down for more than {self.hold_timeout_s:g} s ({why})"
             tk.held_s += dt
         else:
             if tk.hold_since is not None:

@@ -137,3 +137,22 @@ def test_a_fleet_without_security_or_insecure_is_refused(tmp_path: Path) -> None
     f = load_fleet(write(tmp_path, GOOD))
     assert f.zenoh.insecure and f.zenoh.security is None
     assert "INSECURE" in (f.zenoh.insecure_warning(f.fleet) or "")
+
+
+def test_the_runner_counts_a_stall_from_the_shortest_setpoint_timeout(tmp_path: Path) -> None:
+    """The plan runner's "supervisor stalled" gap is the fleet agents' own setpoint watchdog:
+    the shortest ``setpoint_timeout_s`` of any set, the agents' default where none is given."""
+    from actuator_agent.runtime.config import WatchdogConfig
+    from supervisor.cli_run import stall_after_s
+
+    p = tmp_path / "fleet.toml"
+    p.write_text(GOOD)
+    assert stall_after_s(load_fleet(p)) == WatchdogConfig().setpoint_timeout_s
+    text = GOOD.replace(
+        "limits = { u_max_v = 6.5, tension_max_n = 12.0 }",
+        "limits = { u_max_v = 6.5, tension_max_n = 12.0, setpoint_timeout_s = 2.5 }",
+    )
+    p.write_text(
+        text.replace("[defaults]\n", "[defaults]\nlimits = { setpoint_timeout_s = 4.0 }\n")
+    )
+    assert stall_after_s(load_fleet(p)) == 2.5

@@ -56,7 +56,10 @@ def _fleet_file(tmp: Path, ep: str) -> Path:
     # the gains of the documented tuning procedure (actuator_agent/lab/tuning.py, PI-P3 under the
     # 0.1 V command-noise bound), not the agent's conservative fallback (kp 0.8, ki 0.5)
     text += f"gains = {TUNED_GAINS}\n"
-    text += "limits = { tension_min_n = 0.0, tension_max_n = 15.0 }\n"
+    # a 3 s setpoint watchdog: the run process on 2 busy cores beside 20 agents can miss a
+    # second of ticks, after which the runner (rightly) leaves the sets that went safe disarmed;
+    # the supervisor-killed check below still needs 0 V within 1.5 s (liveliness, not this)
+    text += "limits = { tension_min_n = 0.0, tension_max_n = 15.0, setpoint_timeout_s = 3.0 }\n"
     for i in range(N):
         text += f"[[set]]\nid = {i}\n"
     p = tmp / "fleet.toml"
