@@ -8,7 +8,11 @@ tick is one SetpointBatch per host).
 - ``setpoint_fanout_p50_ms``: 20 sets in 5 hosts (4 per device, the sim20 layout, sim
   backend), 50 Hz plan ticks; per batch, the sender's ``t_ns`` (stamped in ``send_batch``)
   to the moment every set of the batch has the value in its inbox (the host's batch trace,
-  epoch clock shared on this machine); lost = batches sent - batches traced.
+  epoch clock shared on this machine); lost = batches sent - batches traced. The router
+  lives in this process, as in the demo and ``sma-supervisor run --with-router``, and the
+  batches leave from its session as they do there (``SMA_BENCH_FANOUT_VIA=client``: from
+  the supervisor's client session instead, one loopback hop more, the layout of a router
+  in its own process).
   ``setpoint_fanout_last_of_20_p99_ms``: tick start (before the first batch is built) to the
   last of that tick's 5 batches in place, p99.
 - ``fleet_20x100hz_normal_missed_deadline_pct`` / ``fleet_20x100hz_missed_deadline_pct``: 5
@@ -34,7 +38,8 @@ tick is one SetpointBatch per host).
   runner re-arming) on a 20-set sim fleet; SIGKILL one host; time until every set of that host
   is active again in its State.
 
-Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s), ``SMA_BENCH_HOSTS_ONLY`` a comma
+Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s; the fan-out figures use 10 s),
+``SMA_BENCH_FANOUT_VIA`` (above), ``SMA_BENCH_HOSTS_ONLY`` a comma
 list of figure prefixes to run, ``SMA_BENCH_MEMBRANE_NICE`` the membrane worker's niceness in
 the flatness figures (default: the simulator's).
 """
