@@ -299,6 +299,7 @@ def fleet(
             if worker is not None:
                 worker.close()
     c = dict(server.counters, seconds=round(time.monotonic() - t0, 3))
+    c.update(server.fleet.wire_temperature_record())
     if as_json:
         click.echo(json.dumps(c))
     else:

@@ -249,6 +249,14 @@ class SimFleet:
             out.add(OVER_TEMPERATURE)
         return out
 
+    def wire_temperature_record(self) -> dict[str, list[float]]:
+        """Every set's hottest true wire temperature (C) and time above its damage limit (s)
+        since start: what a run must show never passed the limit."""
+        return {
+            "max_wire_temperature_c": [round(float(x), 2) for x in self._states[:, pk.S_TMAX_C]],
+            "over_temperature_s": [round(float(x), 4) for x in self._states[:, pk.S_OVERTEMP_S]],
+        }
+
     def set_dead(self, i: int, dead: bool = True) -> None:
         """Kill (or revive) set ``i``: a broken wire carries no tension and has no stiffness."""
         i = self._check_id(i)

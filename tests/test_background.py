@@ -3,6 +3,7 @@ all but one BLAS thread."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -26,5 +27,5 @@ def test_background_numerics_turns_huge_pages_off_and_nices() -> None:
     )
     was_on, niced, blas = out.stdout.split()
     assert was_on == "False"  # background_numerics had switched them off
-    assert int(niced) == 5
+    assert int(niced) == min(5, 19 - os.nice(0))  # +5, capped at 19 when run niced
     assert blas == "1"  # every BLAS library numpy/scipy loaded, on one thread

@@ -18,11 +18,13 @@ import pytest
 from conftest import wait_for
 
 from contract import wire
+from sim.plant_params import PlantParams
 from supervisor.client import SupervisorClient
 from supervisor.fleet_config import load_fleet
 from supervisor.launcher import Launcher
 
 N = 20
+DAMAGE_C = PlantParams().damage_temperature_c
 FLEET = "proc20"
 TUNED_GAINS = "{ kp_v_per_n = 7.52, ki_v_per_ns = 6.62, kt_v_per_n3 = 1.61 }"
 PLAN = """\
@@ -91,6 +93,7 @@ def test_fleet_of_20_real_agents(procs, zenoh_router: str, tmp_path: Path) -> No
         f"tcp/127.0.0.1:{_port()}",
         "--seed",
         "0",
+        "--json",
         name="sim",
     )
     wait_for(lambda: "served" in procs.log(sim), 90, "sma-sim fleet up")
@@ -188,10 +191,30 @@ def test_fleet_of_20_real_agents(procs, zenoh_router: str, tmp_path: Path) -> No
             }
         finally:
             launcher.stop()
+            # the simulator's own record of each true wire: printed even when a check failed
+            procs.stop(sim, signal.SIGINT)
+            wires = _sim_wire_record(procs.log(sim))
+            print("\nsimulated wires:", json.dumps(wires))
+    hot = {
+        i: (t, s)
+        for i, (t, s) in enumerate(
+            zip(wires["max_wire_temperature_c"], wires["over_temperature_s"], strict=True)
+        )
+        if not t < DAMAGE_C
+    }
+    assert not hot, f"true wire past the {DAMAGE_C} C damage limit (max C, s above): {hot}"
     (tmp_path / "figures.json").write_text(json.dumps(figures, indent=1))
     print("\nprocess-test figures:", json.dumps(figures, indent=1))
     bad = {i: r for i, r in figures["rms_uniform4_n"].items() if not r < 0.5}
     assert not bad, f"sets not tracking 4 N (steady-state RMS >= 0.5 N): {bad}"
+
+
+def _sim_wire_record(log: str) -> dict:
+    """The exit counters `sma-sim fleet --json` prints last (per-set wire temperature record)."""
+    for line in reversed(log.strip().splitlines()):
+        if line.startswith("{") and "max_wire_temperature_c" in line:
+            return json.loads(line)
+    raise AssertionError(f"sma-sim fleet printed no exit record: {log[-1500:]}")
 
 
 def _port() -> int:

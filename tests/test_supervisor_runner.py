@@ -294,7 +294,9 @@ class SlowSolver:
             return np.array([5.0, 5.5, 6.0])
         import os
 
-        Path(self.marker).write_text(str(os.getpid()))
+        tmp = Path(self.marker + ".tmp")
+        tmp.write_text(str(os.getpid()))
+        tmp.replace(self.marker)  # atomic: the test never reads a half-written pid
         time.sleep(120.0)
         return np.full(n, 7.0)
 
