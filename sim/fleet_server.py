@@ -382,6 +382,7 @@ class FleetServer:
             self._refuse(ids, str(sample.key_expr), why, max(msg.voltage_v, default=0.0))
             return
         now = time.monotonic()
+        self._note_ao_age(msg.t_ns)
         idx = np.asarray(ids, dtype=np.intp)
         with self._lock:
             self.voltages_v[idx] = msg.voltage_v
@@ -408,12 +409,23 @@ class FleetServer:
             self._refuse((sid,), str(sample.key_expr), why, msg.voltage_v)
             return
         now = time.monotonic()
+        self._note_ao_age(msg.t_ns)
         with self._lock:
             self.voltages_v[sid] = msg.voltage_v
             self._ao_rx[sid] = now
             self._pending[sid] = True
             self._expired[sid] = False
         self.counters["ao_ok"] += 1
+
+    def _note_ao_age(self, t_ns: int) -> None:
+        """The oldest accepted command's age at arrival (write stamp to here), ms: the time
+        the simulated wire held the previous voltage longer than its writer knows (on NI
+        hardware a write takes effect at once)."""
+        age_ms = (time.time_ns() - int(t_ns)) / 1e6
+        if age_ms > self.counters.get("ao_age_ms_max", 0.0):
+            self.counters["ao_age_ms_max"] = round(age_ms, 3)
+        if age_ms > 100.0:
+            self.counters["ao_over_100ms"] = self.counters.get("ao_over_100ms", 0) + 1
 
     def _refuse(self, ids: tuple[int, ...], key: str, why: str, volts_max: float) -> None:
         """Count a refused output command; its Event goes out from the plant loop."""

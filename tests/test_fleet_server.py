@@ -120,6 +120,9 @@ def test_fleet_serves_channels_membrane_and_watchdog(procs, zenoh_router):
     counters = json.loads(next(ln for ln in out.splitlines() if ln.startswith("{")))
     assert counters["ao_invalid"] == 3 and counters["ao_timeouts"] >= 1
     assert counters["ao_ok"] >= seq * 0.9
+    # accepted commands' age at arrival is measured (the refused stale one is not counted)
+    assert 0.0 < counters["ao_age_ms_max"] < 2000.0
+    assert len(counters["max_wire_temperature_c"]) == len(counters["over_temperature_s"]) > 0
     assert counters["ao_refused_unauthenticated"] == 300
     assert counters["ao_refused_bad_mac"] == 300
     assert counters["ao_refused_replayed"] == 1 and counters["ao_refused_stale"] == 1
