@@ -13,7 +13,8 @@ import math
 import sys
 import time
 
-from actuator_agent.cli.compare import ALT_GATES, _json_safe
+from actuator_agent.cli.compare import ALT_GATES
+from contract.cli import json_null
 from actuator_agent.lab.experiment import FREQ_KEYS, ExperimentConfig, run_experiment
 from sim.plant_family import family
 
@@ -96,7 +97,7 @@ def main(argv: list[str]) -> int:
         )
     if out_json:
         with open(out_json, "w") as f:
-            json.dump(_json_safe(table), f, indent=2)
+            json.dump(json_null(table), f, indent=2)
     return 0
 
 

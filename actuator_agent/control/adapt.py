@@ -58,9 +58,7 @@ class AdaptConfig:
 def _set_ambient(ff: Any, ambient_c: float) -> None:
     """Move a Feedforward's thermal filter to ``ambient_c``, shifting its state with it."""
     th = ff._thermal
-    d = ambient_c - th.params.ambient_c
-    th.params = dataclasses.replace(th.params, ambient_c=ambient_c)
-    th.temp_c += d
+    th.shift_ambient(ambient_c)
     ff.inverse.sync(th.temp_c)
 
 
@@ -75,7 +73,7 @@ class FfAdapter:
         self.dt = float(period_s)
         self.active = getattr(ff, "_thermal", None) is not None
         self.shadow = Feedforward(set_model, period_s) if self.active else None
-        self.ambient0_c = ff._thermal.params.ambient_c if self.active else math.nan
+        self.ambient0_c = ff._thermal.ambient_c if self.active else math.nan
         self._a = min(1.0, self.dt / cfg.tau_s)
         self._fade_step = min(1.0, self.dt / cfg.fade_s)
         self.reset()

@@ -2,7 +2,10 @@
 
 The hysteresis inverse comes first (desired tension -> desired operator input x_d), then the
 inverse of the input filter (DESIGN.md sec. 2): the lead ``(tau s+1)/(s+1)`` for a
-voltage-input model, or the exact inverse heat equation for a temperature-input model. The
+voltage-input model, or, for a temperature-input model, the exact one-tick inverse of its
+temperature estimate: the set's identified thermal model (``model.thermal_input``, the same
+``ObserverParams`` the output stage's observer runs with its margin) or, in an old model
+file, the linear heat equation. The
 result is clamped to [u_min_v, u_max_v] (default [0, 7] V).
 
 State discipline: ``step`` computes u_ff for this tick from the current state. The caller then
@@ -23,6 +26,7 @@ from actuator_agent.hysteresis.lag import LagPair
 from actuator_agent.hysteresis.registry import inverse_for
 from actuator_agent.hysteresis.thermal import ThermalFilter
 from actuator_agent.model.set_model import SetModel
+from actuator_agent.model.thermal_input import PhysicalThermalFilter
 
 
 class Feedforward:
@@ -41,9 +45,11 @@ class Feedforward:
         self.u_max_v = float(u_max_v)
         self.inverse = inverse_for(set_model.operator)
         self._lag: LagPair | None = None
-        self._thermal: ThermalFilter | None = None
+        self._thermal: ThermalFilter | PhysicalThermalFilter | None = None
         if set_model.input_kind == "voltage":
             self._lag = LagPair(set_model.lag_tau_s, period_s)
+        elif set_model.is_physical:
+            self._thermal = PhysicalThermalFilter(set_model.thermal, period_s)
         else:
             self._thermal = ThermalFilter(set_model.thermal, period_s)
         self._pending_u: float | None = None
@@ -69,7 +75,9 @@ class Feedforward:
     @property
     def temperature_c(self) -> float | None:
         """Wire temperature estimate (temperature-input models), else None."""
-        return None if self._thermal is None else self._thermal.temp_c
+        if self._thermal is None:
+            return None
+        return getattr(self._thermal, "wire_temperature_c", self._thermal.temp_c)
 
     @property
     def predicted_tension_n(self) -> float:

@@ -145,6 +145,16 @@ class ThermalFilter:
         """Rest state: wire at ambient temperature."""
         self.temp_c = self.params.ambient_c
 
+    @property
+    def ambient_c(self) -> float:
+        return float(self.params.ambient_c)
+
+    def shift_ambient(self, ambient_c: float) -> None:
+        """Move the model to ``ambient_c``, shifting its state with it (online adaptation)."""
+        d = float(ambient_c) - self.params.ambient_c
+        self.params = ThermalParams(self.params.tau_s, self.params.gain_c_per_v2, float(ambient_c))
+        self.temp_c += d
+
     def peek(self, u_v: float) -> float:
         """Temperature that holding ``u_v`` over the next period gives (no state change)."""
         pr = self.params

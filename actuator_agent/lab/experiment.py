@@ -378,13 +378,18 @@ def identification_run(cfg: ExperimentConfig, setprobe: SetProbe | None = None) 
     )
 
 
-def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, Any]]:
-    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record."""
+def identify_model(
+    cfg: ExperimentConfig, record: Any, thermal: Any = None
+) -> tuple[Any, dict[str, Any]]:
+    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record; a
+    temperature input runs on ``thermal`` (the set's ``ThermalFit``) when given."""
     from actuator_agent.model.identify import IdentifyOptions, identify
 
     opts = cfg.identify_options
     if opts is None:
         opts = IdentifyOptions(focus=cfg.ident_focus)
+    if thermal is not None and opts.observer is None:
+        opts = dataclasses.replace(opts, observer=thermal.params)
     res = identify([record], cfg.model_kind, cfg.input_kind, opts)
     info = {
         "kind": cfg.model_kind,
@@ -478,7 +483,7 @@ def run_experiment(
                 sheet,
             )
         if model is None:
-            model, model_info = identify_model(cfg, record)
+            model, model_info = identify_model(cfg, record, setprobe.thermal)
             model.thermal_model = setprobe.thermal.to_dict()
         else:
             model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}

@@ -74,6 +74,7 @@ from actuator_agent.hysteresis.preisach import PreisachModel, dat_amplitude_thes
 from actuator_agent.hysteresis.thermal import ThermalParams
 from actuator_agent.model.records import Record
 from actuator_agent.model.set_model import SetModel
+from actuator_agent.model.thermal_input import LAG_BOUNDS_S, PhysicalThermal
 from contract.errors import SmaError
 
 KINDS = ("maxwell", "preisach", "prandtl-ishlinskii")
@@ -141,6 +142,13 @@ class IdentifyOptions:
     focus: tuple[float, float] | None = None
     outside_weight: float = 0.0
     thermal: ThermalParams = field(default_factory=ThermalParams)
+    # temperature input: the set's identified thermal model (``ObserverParams``, nominal, from
+    # ``model.thermal_identify``). Given, the operator input is that model's temperature with
+    # an explicit lag (``thermal_lag_bounds_s``) fitted jointly with the hysteresis: one
+    # definition with the output stage's observer. None: the linear ``thermal`` above with
+    # its time constant fitted (the model files before sma.model/3).
+    observer: Any = None
+    thermal_lag_bounds_s: tuple[float, float] = LAG_BOUNDS_S
     quiet: bool = True
 
 
@@ -557,9 +565,9 @@ def tau_grid(input_kind: str, opts: IdentifyOptions) -> tuple[float, ...]:
     if input_kind == "voltage":
         grid = TAU_CANDIDATES_S if opts.tau_grid_s is None else tuple(opts.tau_grid_s)
         return tuple(float(t) for t in grid if t > 0)
-    tlo, thi = opts.thermal_tau_bounds_s
+    tlo, thi = opts.thermal_tau_bounds_s if opts.observer is None else opts.thermal_lag_bounds_s
     if not 0 < tlo <= thi:
-        raise IdentifyError(f"thermal_tau_bounds_s must satisfy 0 < lo <= hi, got {(tlo, thi)}")
+        raise IdentifyError(f"thermal tau/lag bounds must satisfy 0 < lo <= hi, got {(tlo, thi)}")
     if opts.tau_grid_s is not None:
         grid = tuple(float(t) for t in opts.tau_grid_s if tlo <= t <= thi)
     elif thi > tlo:
@@ -579,6 +587,9 @@ def _initial_models(
     u_top = max(VOLTAGE_PLANE_MAX_V, max(float(np.max(r.voltage_v)) for r in records))
     if input_kind == "voltage":
         x_lo, x_hi = 0.0, u_top
+    elif opts.observer is not None:
+        x_lo = opts.observer.ambient_c
+        x_hi = max(x_lo + 1.0, opts.observer.steady_temperature_c(u_top))
     else:
         x_lo, x_hi = th0.ambient_c, th0.ambient_c + th0.gain_c_per_v2 * u_top * u_top
     total = sum(r.n for r in records)
@@ -587,6 +598,9 @@ def _initial_models(
     for tau in tau_grid(input_kind, opts):
         if input_kind == "voltage":
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "voltage", tau, None, 0.0)
+        elif opts.observer is not None:
+            pt = PhysicalThermal(opts.observer, tau)
+            probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "temperature", None, pt, 0.0)
         else:
             th = ThermalParams(tau, th0.gain_c_per_v2, th0.ambient_c)
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "temperature", None, th, 0.0)
@@ -927,13 +941,16 @@ def _refine(
     if opts.monotone:
         lo = monotone_lower_bounds(model, lo)
     free = np.ones(p0.size, dtype=bool)
-    if model.input_kind == "temperature":
+    if model.is_physical:
+        lo[-1] = max(lo[-1], opts.thermal_lag_bounds_s[0])
+        hi[-1] = min(hi[-1], opts.thermal_lag_bounds_s[1])
+    elif model.input_kind == "temperature":
         lo[-2] = max(lo[-2], opts.thermal_tau_bounds_s[0])
         hi[-2] = min(hi[-2], opts.thermal_tau_bounds_s[1])
     else:
         lo[-1] = max(lo[-1], opts.lag_tau_bounds_s[0])
         hi[-1] = min(hi[-1], opts.lag_tau_bounds_s[1])
-    if model.input_kind == "temperature":
+    if model.input_kind == "temperature" and not model.is_physical:
         free[-1] = False  # the thermal gain only rescales the operator input: keep it fixed
     p0 = np.clip(p0, lo, hi)
     if model.supports_jacobian:

@@ -5,20 +5,28 @@ Two structures (the model file says which, ``input_kind``):
 - ``"voltage"`` (thesis): ``y = H[L(u)] + y_offset`` with the thermal lag
   ``L = (s+1)/(tau s+1)`` (``lag_tau_s``, Tustin, see hysteresis/lag.py);
 - ``"temperature"`` (physical): ``y = H[T(u)] + y_offset`` with the wire temperature from the
-  lumped heat equation (``thermal``: ThermalParams, exact ZOH, see hysteresis/thermal.py).
+  set's identified thermal model (``thermal``: ``model.thermal_input.PhysicalThermal``: the
+  observer's ``ObserverParams`` from ``thermal_model`` plus an explicit lag identified with
+  the hysteresis; one definition with the output stage's observer), or, in files written
+  before sma.model/3, the linear lumped heat equation the hysteresis fit tuned on its own
+  (``ThermalParams``, exact ZOH, see hysteresis/thermal.py).
 
 ``simulate(u_v, period_s)`` runs a whole record from rest inside numba (one filter kernel,
 one operator kernel; no Python per-sample loop) and resets the operator's streaming state.
 
 Fitting interface (``get_params``/``set_params``/``param_bounds``/``param_names``): one vector
 ``[operator params..., y_offset_n, lag_tau_s]`` for "voltage", or
-``[operator params..., y_offset_n, thermal_tau_s, thermal_gain_c_per_v2]`` for
-"temperature" (ambient temperature is fixed, not fitted).
+``[operator params..., y_offset_n, thermal_tau_s, thermal_gain_c_per_v2]`` for a linear
+"temperature" input (ambient temperature is fixed, not fitted), or
+``[operator params..., y_offset_n, thermal_lag_s]`` for the physical one (the thermal model
+itself is identified before, by ``model.thermal_identify``).
 
-File format: JSON object ``{"schema": "sma.model/2", "operator": {...}, "input_kind": ...,
+File format: JSON object ``{"schema": "sma.model/3", "operator": {...}, "input_kind": ...,
 "lag_tau_s": ..., "thermal": {...} | null, "y_offset_n": ..., "provenance": {...},
-"fit": {...}, "thermal_model": {...} | null}`` (sma.model/1 files, without
-"thermal_model", still load; ``migrated_from`` says so). Loading rejects a wrong schema, missing keys and NaN/inf with ModelFileError
+"fit": {...}, "thermal_model": {...} | null}``; a physical temperature input's "thermal" is
+``{"model": "observer", "lag_s": ...}`` and its params are ``thermal_model["params"]``
+(sma.model/1 files, without "thermal_model", and sma.model/2 files, whose temperature input
+is the linear one, still load; ``migrated_from`` says so). Loading rejects a wrong schema, missing keys and NaN/inf with ModelFileError
 naming the file and key.
 """
 
@@ -40,12 +48,15 @@ from actuator_agent.hysteresis.lag import (
 )
 from actuator_agent.hysteresis.registry import operator_from_dict
 from actuator_agent.hysteresis.thermal import ThermalParams, decay, thermal_run, thermal_run_sens
+from actuator_agent.model import thermal_input
+from actuator_agent.model.thermal_input import PhysicalThermal
 from contract.errors import SmaError
 
-SCHEMA = "sma.model/2"
+SCHEMA = "sma.model/3"
 #: older schemas this code migrates on load (``sma.model/1``: no identified thermal model;
 #: the observer then runs the stated conservative model and the agent says so)
-OLD_SCHEMAS = ("sma.model/1",)
+#: ``sma.model/2``: the temperature input is always the linear ``ThermalParams`` one)
+OLD_SCHEMAS = ("sma.model/1", "sma.model/2")
 INPUT_KINDS = ("voltage", "temperature")
 _REQUIRED = ("schema", "operator", "input_kind", "y_offset_n")
 
@@ -86,7 +97,7 @@ class SetModel:
         operator: Any,
         input_kind: str = "voltage",
         lag_tau_s: float | None = 4.28,
-        thermal: ThermalParams | None = None,
+        thermal: ThermalParams | PhysicalThermal | None = None,
         y_offset_n: float = 0.0,
         provenance: dict[str, Any] | None = None,
         fit: dict[str, Any] | None = None,
@@ -115,12 +126,45 @@ class SetModel:
         self.fit = dict(fit or {})
         # the set's identified thermal model (``thermal_identify.ThermalFit.to_dict``): what
         # the output stage's observer runs; None (an sma.model/1 file): the conservative one
-        self.thermal_model = None if thermal_model is None else dict(thermal_model)
+        self._thermal_model: dict[str, Any] | None = None
+        if isinstance(thermal, PhysicalThermal) and thermal_model is None:
+            thermal_model = {"params": thermal.params.to_dict()}
+        self.thermal_model = thermal_model
         self.migrated_from: str | None = None
         # The operator rests where the filter rests: 0 V through the lag, ambient for T.
         if hasattr(operator, "x_rest"):
             operator.x_rest = self.rest_input
         operator.reset()
+
+    @property
+    def thermal_model(self) -> dict[str, Any] | None:
+        """The set's identified thermal model (``ThermalFit.to_dict``) or None."""
+        return self._thermal_model
+
+    @thermal_model.setter
+    def thermal_model(self, tm: dict[str, Any] | None) -> None:
+        """Set it; a physical temperature input follows its params (one definition)."""
+        if tm is None:
+            if self.is_physical:
+                raise ValueError(
+                    "set model: a physical temperature input needs its thermal model"
+                )
+            self._thermal_model = None
+            return
+        tm = dict(tm)
+        if self.is_physical:
+            from actuator_agent.model.wire_thermal import ObserverParams
+
+            params = tm.get("params")
+            if not isinstance(params, dict):
+                raise ValueError("set model: 'thermal_model' needs 'params'")
+            self.thermal = PhysicalThermal(ObserverParams.from_dict(params), self.thermal.lag_s)
+        self._thermal_model = tm
+
+    @property
+    def is_physical(self) -> bool:
+        """A temperature input on the set's identified thermal model (sma.model/3)."""
+        return isinstance(getattr(self, "thermal", None), PhysicalThermal)
 
     # --- structure ---------------------------------------------------------------------------
     @property
@@ -140,6 +184,8 @@ class SetModel:
         if self.input_kind == "voltage":
             b0, b1, a1 = lag_coefficients(self.lag_tau_s, period_s)
             lag_run(u, b0, b1, a1, np.zeros(2), x)
+        elif self.is_physical:
+            x, _ = thermal_input.operator_input(self.thermal, u, period_s)
         else:
             th = self.thermal
             thermal_run(
@@ -186,6 +232,9 @@ class SetModel:
             gcol = np.empty_like(u)
             lag_run_dtau(u, *b, *db, x, gcol)
             g[:, 0] = gcol
+        elif self.is_physical:
+            x, gcol = thermal_input.operator_input(self.thermal, u, period_s, with_sens=True)
+            g = gcol.reshape(-1, 1)
         else:
             th = self.thermal
             p = decay(th.tau_s, period_s)
@@ -233,18 +282,19 @@ class SetModel:
 
     def get_params(self) -> np.ndarray:
         """[operator..., y_offset_n, lag_tau_s] or [operator..., y_offset_n, tau_s, gain]."""
-        tail = (
-            [self.y_offset_n, self.lag_tau_s]
-            if self.input_kind == "voltage"
-            else [self.y_offset_n, self.thermal.tau_s, self.thermal.gain_c_per_v2]
-        )
+        if self.input_kind == "voltage":
+            tail = [self.y_offset_n, self.lag_tau_s]
+        elif self.is_physical:
+            tail = [self.y_offset_n, self.thermal.lag_s]
+        else:
+            tail = [self.y_offset_n, self.thermal.tau_s, self.thermal.gain_c_per_v2]
         return np.concatenate([np.asarray(self.operator.get_params(), dtype=np.float64), tail])
 
     def set_params(self, p: np.ndarray) -> None:
         """Set from a vector laid out as ``get_params`` (resets the operator)."""
         p = np.asarray(p, dtype=np.float64).reshape(-1)
         n_op = self._n_op()
-        n_tail = 2 if self.input_kind == "voltage" else 3
+        n_tail = 2 if self.input_kind == "voltage" or self.is_physical else 3
         if p.size != n_op + n_tail:
             raise ValueError(f"set model: expected {n_op + n_tail} parameters, got {p.size}")
         if not np.all(np.isfinite(p)):
@@ -255,6 +305,10 @@ class SetModel:
             if p[n_op + 1] <= 0:
                 raise ValueError(f"set model: lag_tau_s must be > 0, got {p[n_op + 1]!r}")
             self.lag_tau_s = float(p[n_op + 1])
+        elif self.is_physical:
+            if p[n_op + 1] <= 0:
+                raise ValueError(f"set model: thermal_lag_s must be > 0, got {p[n_op + 1]!r}")
+            self.thermal = PhysicalThermal(self.thermal.params, float(p[n_op + 1]))
         else:
             th = self.thermal
             self.thermal = ThermalParams(float(p[n_op + 1]), float(p[n_op + 2]), th.ambient_c)
@@ -264,7 +318,9 @@ class SetModel:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in self.operator.param_bounds())
         tlo = [-Y_OFFSET_BOUND_N, TAU_BOUNDS_S[0]]
         thi = [Y_OFFSET_BOUND_N, TAU_BOUNDS_S[1]]
-        if self.input_kind == "temperature":
+        if self.is_physical:
+            tlo[1], thi[1] = thermal_input.LAG_BOUNDS_S
+        elif self.input_kind == "temperature":
             tlo.append(GAIN_BOUNDS_C_PER_V2[0])
             thi.append(GAIN_BOUNDS_C_PER_V2[1])
         return np.concatenate([lo, tlo]), np.concatenate([hi, thi])
@@ -274,6 +330,8 @@ class SetModel:
         names = [f"op[{i}]" for i in range(self._n_op())] + ["y_offset_n"]
         if self.input_kind == "voltage":
             return [*names, "lag_tau_s"]
+        if self.is_physical:
+            return [*names, "thermal_lag_s"]
         return [*names, "thermal_tau_s", "thermal_gain_c_per_v2"]
 
     # --- (de)serialisation -------------------------------------------------------------------
@@ -319,10 +377,31 @@ class SetModel:
         try:
             op = operator_from_dict(d["operator"])
             thermal = None
+            tm = d.get("thermal_model")
             if kind == "temperature":
                 if not isinstance(d.get("thermal"), dict):
                     raise ModelFileError("temperature input needs key 'thermal' (an object)")
-                thermal = ThermalParams.from_dict(d["thermal"])
+                th = d["thermal"]
+                if th.get("model") == "observer":
+                    if d["schema"] != SCHEMA:
+                        raise ModelFileError(f"thermal 'observer' needs schema {SCHEMA!r}")
+                    if not isinstance(tm, dict) or not isinstance(tm.get("params"), dict):
+                        raise ModelFileError(
+                            "thermal 'observer' needs 'thermal_model' with 'params'"
+                        )
+                    from actuator_agent.model.wire_thermal import ObserverParams
+
+                    if "lag_s" not in th:
+                        raise ModelFileError("thermal 'observer' needs key 'lag_s'")
+                    thermal = PhysicalThermal(
+                        ObserverParams.from_dict(tm["params"]), _finite("lag_s", th["lag_s"])
+                    )
+                elif "model" in th and th["model"] != "linear":
+                    raise ModelFileError(
+                        f"thermal model {th['model']!r} unknown (known: 'observer', 'linear')"
+                    )
+                else:
+                    thermal = ThermalParams.from_dict({k: v for k, v in th.items() if k != "model"})
             tau = d.get("lag_tau_s")
             if kind == "voltage":
                 if "lag_tau_s" not in d:
@@ -334,7 +413,6 @@ class SetModel:
             fit = d.get("fit", {})
             if not isinstance(prov, dict) or not isinstance(fit, dict):
                 raise ModelFileError("'provenance' and 'fit' must be objects")
-            tm = d.get("thermal_model")
             if tm is not None:
                 if not isinstance(tm, dict) or not isinstance(tm.get("params"), dict):
                     raise ModelFileError("'thermal_model' must be an object with 'params'")
@@ -358,7 +436,7 @@ class SetModel:
         return json.dumps(self.to_dict(), indent=2, allow_nan=False)
 
     def save(self, path: str | Path) -> None:
-        """Write the model file (JSON, ``schema = sma.model/2``)."""
+        """Write the model file (JSON, ``schema = SCHEMA``)."""
         Path(path).write_text(self.to_json() + "\n")
 
     @classmethod

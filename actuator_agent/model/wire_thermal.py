@@ -314,6 +314,56 @@ class WireTemperatureObserver:
         self.xi = x
         return t_star + lam * (x - xi)
 
+    def voltage_for_v(self, temperature_c: float, dt_s: float, u_max_v: float = 7.0) -> float:
+        """The held voltage whose ``update(., dt_s)`` ends at ``temperature_c`` (no state
+        change): the exact inverse of one tick, latent heat included, clamped to
+        [0, u_max_v]; 0 V when the wire cannot cool that fast (cooling-limited)."""
+        if temperature_c != temperature_c or not (dt_s > 0.0) or dt_s == math.inf:
+            return 0.0
+        if temperature_c == math.inf:
+            return float(u_max_v)
+        t0 = self.temperature_c
+        g = self._g
+        if self._rad > 0.0:
+            tk = t0 + KELVIN if t0 > -KELVIN else 0.0
+            ta = self._ta_k
+            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+        decay = math.exp(-dt_s * g / self._c)
+        ts = temperature_c if self._lam <= 0.0 else self._latent_inverse(t0, temperature_c)
+        t_inf = (ts - t0 * decay) / (1.0 - decay)
+        p = g * (t_inf - self.params.ambient_c)
+        if not p > 0.0:
+            return 0.0
+        return min(math.sqrt(p / self._kr), float(u_max_v))
+
+    def _latent_inverse(self, t0: float, t: float) -> float:
+        """The heat-equation temperature ``T*`` whose latent step (``_latent``) from the
+        current state ends at ``t`` (the step is continuous and increasing in ``T*``)."""
+        xi, lam = self.xi, self._lam
+        heating = t > t0
+        if heating:  # xi falls from xi towards 0
+            xc, d = self._xa, self._da
+        elif t < t0:  # xi rises from xi towards 1
+            xc, d = self._xm, self._dm
+        else:
+            return t
+
+        def raw(ts: float) -> float:
+            return (xc - ts + lam * xi) / (d + lam)
+
+        if (raw(t) >= xi) if heating else (raw(t) <= xi):
+            return t  # the fraction does not move (still outside the transformation)
+        if heating:
+            ts = t + lam * xi  # fully transformed: x = 0
+            if raw(ts) <= 0.0:
+                return ts
+        else:
+            ts = t - lam * (1.0 - xi)  # fully martensite: x = 1
+            if raw(ts) >= 1.0:
+                return ts
+        # inside the transformation: t = T* d / (d + lam) + lam (xc + lam xi) / (d + lam) - lam xi
+        return (t + lam * xi - lam * (xc + lam * xi) / (d + lam)) * (d + lam) / d
+
     def max_voltage_v(self) -> float:
         """Highest held voltage whose predicted temperature after ``horizon_s`` is <= limit.
 
