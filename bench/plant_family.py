@@ -3,7 +3,7 @@ on each family plant and print, per plant, the FF+PI-P3 cut against PI-P3 at eve
 whether PI-P3 alone tracks (NRMSE at 1/50 Hz <= 5 %), the peak command and the true wire's
 peak over every row (every gate, the holds, the step) and over the identification, and the
 observer's error against the true wire. CPU heavy (one compare per plant): run it on a quiet
-machine, ``python -m bench.plant_family [NAME ...] [--json FILE]``.
+machine, ``python -m bench.plant_family [NAME ...] [--json FILE] [--thermal-input observer]``.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import sys
 import time
 
 from actuator_agent.cli.compare import ALT_GATES
-from contract.cli import json_null
 from actuator_agent.lab.experiment import FREQ_KEYS, ExperimentConfig, run_experiment
+from contract.cli import json_null
 from sim.plant_family import family
 
 #: the issue's targets: cut at 1/15, 1/20, 1/25 Hz and at 1/50 Hz; PI-P3 "tracks" below this
@@ -69,6 +69,11 @@ def main(argv: list[str]) -> int:
         i = argv.index("--json")
         out_json = argv[i + 1]
         argv = argv[:i] + argv[i + 2 :]
+    thermal_input = "linear"
+    if "--thermal-input" in argv:  # linear (default) or observer (ExperimentConfig)
+        i = argv.index("--thermal-input")
+        thermal_input = argv[i + 1]
+        argv = argv[:i] + argv[i + 2 :]
     fam = family()
     names = argv or list(fam)
     unknown = [n for n in names if n not in fam]
@@ -79,7 +84,9 @@ def main(argv: list[str]) -> int:
     for name in names:
         t0 = time.perf_counter()
         try:
-            res = run_experiment(ExperimentConfig(plant=fam[name], alt_gates=ALT_GATES))
+            res = run_experiment(
+                ExperimentConfig(plant=fam[name], alt_gates=ALT_GATES, thermal_input=thermal_input)
+            )
         except Exception as e:  # a plant that cannot be identified is a row, not a crash
             table.append({"plant": name, "error": f"{type(e).__name__}: {e}"})
             print(f"{name:>18}: {type(e).__name__}: {e}", flush=True)

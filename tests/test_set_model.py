@@ -90,7 +90,7 @@ def test_save_load_roundtrip(tmp_path):
         path = tmp_path / f"m{i}.json"
         sm.save(path)
         d = json.loads(path.read_text())
-        assert d["schema"] == SCHEMA == "sma.model/2"
+        assert d["schema"] == SCHEMA == "sma.model/3"
         sm2 = SetModel.load(path)
         assert sm2.input_kind == sm.input_kind and sm2.provenance == sm.provenance
         assert sm2.fit == sm.fit

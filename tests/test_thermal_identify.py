@@ -132,6 +132,9 @@ def test_old_model_file_migrates_and_says_so(tmp_path):
     assert old.migrated_from == "sma.model/1" and old.observer_params() is None
     ctl = Controller(ControllerConfig(kind="pi"), old, DT)
     assert "no identified thermal model" in ctl.thermal_note and "sma.model/1" in ctl.thermal_note
+    # never silently still air: nothing stated, so the vacuum conservative model, said
+    assert ctl.stage.observer.params == ObserverParams.conservative()
+    assert "vacuum conservative model" in ctl.thermal_note
     # a /2 file with a thermal model: the observer is the set's own, with the margin
     ident = ObserverParams(convection_w_m2_k=0.5, emissivity=0.3, ambient_c=30.0)
     m.thermal_model = {"params": ident.to_dict()}

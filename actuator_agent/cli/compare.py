@@ -81,6 +81,14 @@ def _progress(enabled: bool):
     help="Model input: lagged voltage (thesis) or estimated wire temperature (eq. 2.1).",
 )
 @click.option(
+    "--thermal-input",
+    type=click.Choice(["linear", "observer"]),
+    default="linear",
+    show_default=True,
+    help="Temperature input: the hysteresis fit's own linear filter, or the set's identified "
+    "thermal model (the observer's) with a lag fitted on top (README, Plant family).",
+)
+@click.option(
     "--model-file",
     type=click.Path(dir_okay=False),
     help="Use this model file instead of identifying one.",
@@ -141,6 +149,7 @@ def compare(
     plant_file: str | None,
     model_kind: str,
     input_kind: str,
+    thermal_input: str,
     model_file: str | None,
     seed: int,
     gate: str | None,
@@ -192,6 +201,7 @@ def compare(
         plant=plant,
         model_kind=model_kind,
         input_kind=input_kind,
+        thermal_input=thermal_input,
         seed=seed,
         ff_gate=gate,
         ff_gate_band_n=gate_band_n,

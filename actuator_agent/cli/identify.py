@@ -67,11 +67,14 @@ def _fit(
     input_kind: str,
     quiet: bool,
     focus: tuple[float, float] | None = None,
+    thermal_input: str = "linear",
+    observer=None,
 ):
     from actuator_agent.model.identify import IdentifyError, IdentifyOptions, identify
 
+    opts = IdentifyOptions(quiet=quiet, focus=focus, thermal_input=thermal_input, observer=observer)
     try:
-        return identify(records, kind, input_kind, IdentifyOptions(quiet=quiet, focus=focus))
+        return identify(records, kind, input_kind, opts)
     except IdentifyError as e:
         fail(f"identify {kind} ({input_kind} input): {e}")
     except ValueError as e:  # a record the model cannot use (e.g. degenerate shape)
@@ -161,7 +164,15 @@ def _finite_or_none(v: float) -> float | None:
     "out",
     type=click.Path(dir_okay=False, writable=True),
     required=True,
-    help="Model file to write (JSON, schema sma.model/2).",
+    help="Model file to write (JSON, schema sma.model/3).",
+)
+@click.option(
+    "--thermal-input",
+    type=click.Choice(["linear", "observer"]),
+    default="linear",
+    show_default=True,
+    help="Temperature input: the fit's own linear filter (the default of sma-agent compare) or "
+    "the set's identified thermal model with a lag fitted on top (needs --plant).",
 )
 @click.option(
     "--validate",
@@ -184,6 +195,7 @@ def identify(
     focus: tuple[float, float],
     no_focus: bool,
     plant_file: str | None,
+    thermal_input: str,
 ) -> None:
     """Fit a hysteresis model (+ lag or thermal filter) to CSV records DATA.
 
@@ -196,7 +208,17 @@ def identify(
     records = _load(data, "fit")
     val = _load(validate_paths, "validation")
     thermal = _thermal(records, plant_file) if plant_file else None
-    res = _fit(records, kind, input_kind, quiet or as_json, None if no_focus else tuple(focus))
+    if thermal_input == "observer" and thermal is None:
+        fail("--thermal-input observer needs the set's thermal model: give --plant FILE")
+    res = _fit(
+        records,
+        kind,
+        input_kind,
+        quiet or as_json,
+        None if no_focus else tuple(focus),
+        thermal_input,
+        None if thermal is None else thermal.params,
+    )
     if thermal is not None:
         res.model.thermal_model = thermal.to_dict()
     validation = _validation(res.model, val)

@@ -58,7 +58,7 @@ import numpy as np
 
 from actuator_agent.control.output_stage import OutputLimits, OutputStage
 from actuator_agent.control.pid import ANTIWINDUP_MODES, Pid, PidGains
-from actuator_agent.model.wire_thermal import ObserverParams
+from actuator_agent.model.wire_thermal import ObserverParams, StatedEnvironment
 
 KINDS = (
     "ff",
@@ -144,6 +144,9 @@ class ControllerConfig:
     antiwindup: str = "conditional"
     limits: OutputLimits = field(default_factory=OutputLimits)
     observer: ObserverParams | None = None
+    # where the lab says the set runs (the set's local config ``[environment]``): the
+    # observer of a set without an identified thermal model is derived from it
+    environment: StatedEnvironment | None = None
     ff_gate: str = "fade"
     ff_gate_band_n: float = 0.02  # band/ramp gates: 2x the default set's gauge noise (0.01 N)
     # fade gate (default), sigma = the default set's gauge noise 0.01 N: moving setpoint 4 sigma
@@ -266,6 +269,8 @@ class ControllerConfig:
             kw["limits"] = OutputLimits.from_dict(kw["limits"])
         if isinstance(kw.get("observer"), dict):
             kw["observer"] = ObserverParams.from_dict(kw["observer"])
+        if isinstance(kw.get("environment"), dict):
+            kw["environment"] = StatedEnvironment.from_dict(kw["environment"])
         for name in ("kp_v_per_n", "ki_v_per_ns", "kd_v_s_per_n", "kt_v_per_n3"):
             if name in kw and (
                 isinstance(kw[name], bool) or not isinstance(kw[name], (int, float))
@@ -303,11 +308,20 @@ def _num(x: Any) -> float:
         return math.nan
 
 
-#: said (as an agent event) when a set runs without an identified thermal model
+#: said (as an agent event) when a set runs without an identified thermal model and its
+#: config states its environment
 THERMAL_FALLBACK_NOTE = (
     "no identified thermal model for this set ({why}): the over-temperature observer runs "
-    "the fixed still-air model (h 80 W/m2K, 20 C ambient, no radiation), which is NOT "
-    "conservative in vacuum or at high ambient; identify the set (sma.model/2) to protect it"
+    "the conservative model of the {env}; identify the set to run its own"
+)
+#: ... and when nothing is stated: the vacuum model, which derates a set in air hard
+THERMAL_UNSTATED_NOTE = (
+    "no identified thermal model for this set ({why}) and no stated environment: the "
+    "over-temperature observer runs the vacuum conservative model (radiation only, "
+    "emissivity {eps:g}, ambient {amb:g} C), which derates a set in air hard; state the "
+    'set\'s environment in its config ([environment] convection = "vacuum" | '
+    '"still-air" | "forced-air" (or convection_w_m2_k = [low, high]) and '
+    "ambient_c = [low, high]) or identify the set"
 )
 
 
@@ -316,10 +330,12 @@ def _observer_params(config: ControllerConfig, set_model: Any) -> tuple[Observer
 
     Order: the configuration's ``observer``; the model file's identified thermal model
     (``SetModel.thermal_model``, sma.model/2) with the stated protection margin
-    (``thermal_identify.PROTECTION_MARGIN``); otherwise the still-air default, with a note
-    the agent turns into an event. A temperature-input model's ``ThermalParams`` are not
-    used: they come from a fit with the gain held at its nominal value, so its tau is an
-    effective time constant, not the wire's."""
+    (``thermal_identify.PROTECTION_MARGIN``; the feedforward of a temperature-input model
+    runs the same params without it); otherwise the conservative model of the configured
+    ``environment`` (lowest stated loss, highest stated ambient), else the vacuum one
+    (``ObserverParams.conservative``), each with a note the agent turns into an event. An old
+    temperature-input model's linear ``ThermalParams`` are never used: their tau is an
+    effective time constant of the hysteresis fit, not the wire's."""
     if config.observer is not None:
         return config.observer, ""
     get = getattr(set_model, "observer_params", None)
@@ -336,7 +352,11 @@ def _observer_params(config: ControllerConfig, set_model: Any) -> tuple[Observer
         why = f"model file {why}, migrated" if why else "the model has none"
     else:
         why = "no model loaded"
-    return ObserverParams(), THERMAL_FALLBACK_NOTE.format(why=why)
+    env = config.environment
+    if env is not None:
+        return env.conservative(), THERMAL_FALLBACK_NOTE.format(why=why, env=env.describe())
+    cons = ObserverParams.conservative()
+    return cons, THERMAL_UNSTATED_NOTE.format(why=why, eps=cons.emissivity, amb=cons.ambient_c)
 
 
 def _armed_minimum_for(config: ControllerConfig, set_model: Any, obs: Any, ctl: Any) -> Any:

@@ -143,6 +143,10 @@ class ExperimentConfig:
     # identification in the useful range: only samples whose tension lies within 5-95 % of the
     # record's span count in the residual (dead band, saturation and sag masked)
     ident_focus: tuple[float, float] | None = (0.05, 0.95)
+    # temperature input: "linear" (the hysteresis fit's own filter, default by measurement)
+    # or "observer" (the set's identified thermal model + an explicit lag: one definition
+    # with the output stage's observer); README "Plant family" has both
+    thermal_input: str = "linear"
     identify_options: Any = None  # an IdentifyOptions; overrides ident_focus when given
     # the FF rows again with these gates (thesis gate vs the alternatives), into extra["gates"]
     alt_gates: tuple[str, ...] = ()
@@ -387,7 +391,7 @@ def identify_model(
 
     opts = cfg.identify_options
     if opts is None:
-        opts = IdentifyOptions(focus=cfg.ident_focus)
+        opts = IdentifyOptions(focus=cfg.ident_focus, thermal_input=cfg.thermal_input)
     if thermal is not None and opts.observer is None:
         opts = dataclasses.replace(opts, observer=thermal.params)
     res = identify([record], cfg.model_kind, cfg.input_kind, opts)

@@ -143,10 +143,12 @@ class IdentifyOptions:
     outside_weight: float = 0.0
     thermal: ThermalParams = field(default_factory=ThermalParams)
     # temperature input: the set's identified thermal model (``ObserverParams``, nominal, from
-    # ``model.thermal_identify``). Given, the operator input is that model's temperature with
-    # an explicit lag (``thermal_lag_bounds_s``) fitted jointly with the hysteresis: one
-    # definition with the output stage's observer. None: the linear ``thermal`` above with
-    # its time constant fitted (the model files before sma.model/3).
+    # ``model.thermal_identify``). With ``thermal_input = "observer"`` the operator input is
+    # that model's temperature with an explicit lag (``thermal_lag_bounds_s``) fitted jointly
+    # with the hysteresis: one definition with the output stage's observer (sma.model/3).
+    # "linear" (the default, by measurement: README "Plant family"): the linear ``thermal``
+    # above with its time constant fitted, as before; ``observer`` is then unused.
+    thermal_input: str = "linear"
     observer: Any = None
     thermal_lag_bounds_s: tuple[float, float] = LAG_BOUNDS_S
     quiet: bool = True
@@ -554,6 +556,22 @@ def _operator_inputs(
     return xs, ys
 
 
+THERMAL_INPUTS = ("linear", "observer")
+
+
+def _physical(opts: IdentifyOptions) -> bool:
+    """Whether a temperature input runs on the set's identified thermal model."""
+    if opts.thermal_input not in THERMAL_INPUTS:
+        raise IdentifyError(
+            f"thermal_input must be one of {THERMAL_INPUTS}, got {opts.thermal_input!r}"
+        )
+    if opts.thermal_input == "observer" and opts.observer is None:
+        raise IdentifyError(
+            "thermal_input 'observer' needs the set's identified thermal model (options.observer)"
+        )
+    return opts.thermal_input == "observer"
+
+
 def tau_grid(input_kind: str, opts: IdentifyOptions) -> tuple[float, ...]:
     """The filter time constants the initial candidates (and the profile) are built at.
 
@@ -565,7 +583,7 @@ def tau_grid(input_kind: str, opts: IdentifyOptions) -> tuple[float, ...]:
     if input_kind == "voltage":
         grid = TAU_CANDIDATES_S if opts.tau_grid_s is None else tuple(opts.tau_grid_s)
         return tuple(float(t) for t in grid if t > 0)
-    tlo, thi = opts.thermal_tau_bounds_s if opts.observer is None else opts.thermal_lag_bounds_s
+    tlo, thi = opts.thermal_lag_bounds_s if _physical(opts) else opts.thermal_tau_bounds_s
     if not 0 < tlo <= thi:
         raise IdentifyError(f"thermal tau/lag bounds must satisfy 0 < lo <= hi, got {(tlo, thi)}")
     if opts.tau_grid_s is not None:
@@ -587,7 +605,7 @@ def _initial_models(
     u_top = max(VOLTAGE_PLANE_MAX_V, max(float(np.max(r.voltage_v)) for r in records))
     if input_kind == "voltage":
         x_lo, x_hi = 0.0, u_top
-    elif opts.observer is not None:
+    elif _physical(opts):
         x_lo = opts.observer.ambient_c
         x_hi = max(x_lo + 1.0, opts.observer.steady_temperature_c(u_top))
     else:
@@ -598,7 +616,7 @@ def _initial_models(
     for tau in tau_grid(input_kind, opts):
         if input_kind == "voltage":
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "voltage", tau, None, 0.0)
-        elif opts.observer is not None:
+        elif _physical(opts):
             pt = PhysicalThermal(opts.observer, tau)
             probe = SetModel(PrandtlIshlinskiiModel([0.0], [1.0]), "temperature", None, pt, 0.0)
         else:

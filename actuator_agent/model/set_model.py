@@ -146,9 +146,7 @@ class SetModel:
         """Set it; a physical temperature input follows its params (one definition)."""
         if tm is None:
             if self.is_physical:
-                raise ValueError(
-                    "set model: a physical temperature input needs its thermal model"
-                )
+                raise ValueError("set model: a physical temperature input needs its thermal model")
             self._thermal_model = None
             return
         tm = dict(tm)

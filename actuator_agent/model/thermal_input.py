@@ -34,6 +34,9 @@ from actuator_agent.model.wire_thermal import ObserverParams, WireTemperatureObs
 
 #: the explicit lag's bounds (s); the lower one makes the operator input the wire temperature
 LAG_BOUNDS_S = (0.01, 10.0)
+#: the lead pulls the lag's state back to the desired history over this time (s); None: not
+#: at all (pure lead on the desired history)
+LEAD_CORRECTION_S: float | None = None
 
 
 @dataclass(frozen=True)
@@ -168,6 +171,8 @@ class PhysicalThermalFilter:
         the lead's pending history, which the next ``step`` commits)."""
         self._xd_pending = float(x_d)
         t_d = (x_d - self.a * self._xd_prev) / (1.0 - self.a)
+        if LEAD_CORRECTION_S is not None:
+            t_d += (self._xd_prev - self.temp_c) * self.pt.lag_s / LEAD_CORRECTION_S
         return self.obs.voltage_for_v(t_d, self.period_s, u_max_v)
 
 

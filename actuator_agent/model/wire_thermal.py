@@ -169,7 +169,9 @@ class ObserverParams:
         vacuum (radiation only, emissivity 0.1, a third below oxidised NiTi's 0.3) at 45 C
         ambient. It over-predicts in every environment from vacuum to forced air, so it
         protects any set, and derates sets in air hard (re-identify them)."""
-        return cls(convection_w_m2_k=1e-6, emissivity=0.1, ambient_c=45.0)
+        return cls(
+            convection_w_m2_k=1e-6, emissivity=CONSERVATIVE_EMISSIVITY, ambient_c=UNSTATED_AMBIENT_C
+        )
 
     @classmethod
     def from_thermal(cls, thermal: Any, base: ObserverParams | None = None) -> ObserverParams:
@@ -384,3 +386,124 @@ class WireTemperatureObserver:
         if p_max <= 0.0:
             return 0.0
         return math.sqrt(p_max / self._kr)
+
+
+#: the convection classes a lab can state for a set (W/m2K of a 0.2 mm wire): vacuum is
+#: radiation only; still air is natural convection up to a breeze; forced air is a fan
+CONVECTION_CLASSES: dict[str, tuple[float, float]] = {
+    "vacuum": (0.0, 0.0),
+    "still-air": (50.0, 150.0),
+    "forced-air": (150.0, 1000.0),
+}
+#: the emissivity the conservative models assume (a third below oxidised NiTi's 0.3)
+CONSERVATIVE_EMISSIVITY = 0.1
+#: the ambient the vacuum conservative model assumes when nothing is stated
+UNSTATED_AMBIENT_C = 45.0
+
+
+@dataclass(frozen=True)
+class StatedEnvironment:
+    """Where the lab says a set runs (its local config's ``[environment]`` table): a
+    convection range and an ambient range. The set's conservative observer, used while it
+    has no identified thermal model, takes the lowest stated loss and the highest stated
+    ambient: it over-predicts the wire anywhere inside the statement (the user's claim)."""
+
+    convection_w_m2_k: tuple[float, float]
+    ambient_c: tuple[float, float]
+    stated: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("convection_w_m2_k", "ambient_c"):
+            r = getattr(self, name)
+            if (
+                not isinstance(r, tuple)
+                or len(r) != 2
+                or not all(isinstance(v, int | float) and math.isfinite(v) for v in r)
+                or r[0] > r[1]
+            ):
+                raise ValueError(
+                    f"environment.{name}: need [low, high] with low <= high, got {r!r}"
+                )
+        if self.convection_w_m2_k[0] < 0.0:
+            raise ValueError("environment.convection_w_m2_k: must be >= 0 W/m2K")
+        if not (self.ambient_c[0] >= -150.0 and self.ambient_c[1] <= 100.0):
+            raise ValueError("environment.ambient_c: must lie within -150 .. 100 C")
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "environment") -> StatedEnvironment:
+        """From a config table: ``convection`` (a class name or a list of them, see
+        ``CONVECTION_CLASSES``) or ``convection_w_m2_k = [low, high]``, and
+        ``ambient_c = [low, high]`` (required). ValueError naming the key."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: must be a table, got {d!r}")
+        known = {"convection", "convection_w_m2_k", "ambient_c"}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {unknown} (known: {sorted(known)})")
+        if ("convection" in d) == ("convection_w_m2_k" in d):
+            raise ValueError(
+                f"{where}: state exactly one of 'convection' (one or more of "
+                f"{', '.join(CONVECTION_CLASSES)}) or 'convection_w_m2_k' = [low, high]"
+            )
+
+        def pair(key: str) -> tuple[float, float]:
+            v = d[key]
+            if (
+                not isinstance(v, list | tuple)
+                or len(v) != 2
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+            ):
+                raise ValueError(f"{where}.{key}: need [low, high] (two numbers), got {v!r}")
+            return (float(v[0]), float(v[1]))
+
+        if "convection" in d:
+            names = d["convection"]
+            names = [names] if isinstance(names, str) else names
+            if (
+                not isinstance(names, list)
+                or not names
+                or not all(isinstance(n, str) for n in names)
+            ):
+                raise ValueError(
+                    f"{where}.convection: a class name or a list of them, got {names!r}"
+                )
+            bad = [n for n in names if n not in CONVECTION_CLASSES]
+            if bad:
+                raise ValueError(
+                    f"{where}.convection: unknown class(es) {bad} (known: "
+                    f"{', '.join(CONVECTION_CLASSES)})"
+                )
+            h = (
+                min(CONVECTION_CLASSES[n][0] for n in names),
+                max(CONVECTION_CLASSES[n][1] for n in names),
+            )
+            stated = "/".join(names)
+        else:
+            h = pair("convection_w_m2_k")
+            stated = f"{h[0]:g}-{h[1]:g} W/m2K"
+        if "ambient_c" not in d:
+            raise ValueError(f"{where}: missing 'ambient_c' = [low, high] (C)")
+        try:
+            return cls(h, pair("ambient_c"), stated)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+
+    def conservative(self, base: ObserverParams | None = None) -> ObserverParams:
+        """The observer for a set without an identified thermal model in this environment:
+        the lowest stated convection, ``CONSERVATIVE_EMISSIVITY`` and the highest stated
+        ambient, no latent heat (it only slows the heating)."""
+        return replace(
+            base or ObserverParams(),
+            convection_w_m2_k=max(self.convection_w_m2_k[0], 1e-6),
+            emissivity=CONSERVATIVE_EMISSIVITY,
+            ambient_c=self.ambient_c[1],
+            latent_heat_j_kg=0.0,
+        )
+
+    def describe(self) -> str:
+        return (
+            f"stated environment {self.stated} (convection {self.convection_w_m2_k[0]:g}-"
+            f"{self.convection_w_m2_k[1]:g} W/m2K, ambient {self.ambient_c[0]:g}-"
+            f"{self.ambient_c[1]:g} C): conservative model h {self.convection_w_m2_k[0]:g} "
+            f"W/m2K, emissivity {CONSERVATIVE_EMISSIVITY:g}, ambient {self.ambient_c[1]:g} C"
+        )

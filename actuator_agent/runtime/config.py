@@ -187,6 +187,10 @@ class AgentConfig:
     daq: DaqConfig = field(default_factory=DaqConfig)
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    # where the lab says this set runs ([environment]: convection = "vacuum" | "still-air" |
+    # "forced-air" (or a list), or convection_w_m2_k = [low, high]; ambient_c = [low, high]):
+    # the observer's conservative model while the set has no identified thermal model
+    environment: dict[str, Any] | None = None
     # client through a router: zenoh 1.10 peers that only connect to a router (no listen
     # endpoint) exchange no data with each other, so peer mode would need a full mesh
     zenoh: ZenohSettings = field(default_factory=lambda: ZenohSettings(mode="client"))
@@ -245,6 +249,13 @@ class AgentConfig:
                 "watchdog.setpoint_timeout_s",
                 f"must be in [0.05, 60] s, got {w.setpoint_timeout_s}",
             )
+        if self.environment is not None:
+            from actuator_agent.model.wire_thermal import StatedEnvironment
+
+            try:
+                StatedEnvironment.from_dict(self.environment, "environment")
+            except ValueError as e:
+                raise ConfigError(f"{where}: {e}") from None
         ic = self.identify
         if not (0.0 < ic.freq_hz <= 10.0 and ic.duration_s > 0 and ic.decay_s > 0):
             raise bad("identify", "freq_hz, duration_s and decay_s must be positive")
@@ -398,6 +409,7 @@ def _from_fleet_entry(cfg: AgentConfig, entry: dict, where: str, idx: int) -> No
             "state_every",
             "realtime",
             "model_apply_max_nrmse",
+            "environment",
         ):
             ftype = {f.name: f.type for f in dataclasses.fields(AgentConfig)}[k]
             setattr(cfg, k, _coerce(where, pre + k, ftype, v))

@@ -137,6 +137,8 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     hard = cfg.hard if cfg.hard is not None else resolve_hard_limits(cfg)
     # whatever the config or a configure command says, the local hard limits bound it
     d["limits"] = hard.clamp_output(cfg.limits)
+    if cfg.environment is not None:
+        d["environment"] = cfg.environment
     ctl = Controller(ControllerConfig.from_dict(d), model, period_s)
     # a set without its own thermal model, or one too slow to follow: say so (an event)
     thermal = "; ".join(

@@ -1,0 +1,90 @@
+"""The stated environment of a set without an identified thermal model (issue 13): its
+conservative observer over-predicts the true wire on every family plant inside the
+statement, the absent statement gives the vacuum model with an event, bad tables are
+rejected with a clear error."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from actuator_agent.model.thermal_identify import ThermalDatasheet
+from actuator_agent.model.wire_thermal import (
+    CONVECTION_CLASSES,
+    ObserverParams,
+    StatedEnvironment,
+    WireTemperatureObserver,
+)
+from sim.plant import SmaPlant
+from sim.plant_family import family
+
+DT = 0.01
+PROFILE = ((2.0, 20.0), (4.5, 20.0), (7.0, 15.0), (3.0, 20.0), (0.0, 20.0))
+
+
+def _convection_class(plant) -> str:
+    h = plant.h_w_m2k
+    for name, (lo, hi) in CONVECTION_CLASSES.items():
+        if lo <= h <= hi:
+            return name
+    raise AssertionError(f"no class holds h {h}")
+
+
+@pytest.mark.parametrize("name", list(family()))
+def test_stated_conservative_model_over_predicts_every_family_plant(name: str) -> None:
+    plant_p = family()[name]
+    env = StatedEnvironment.from_dict(
+        {
+            "convection": _convection_class(plant_p),
+            "ambient_c": [plant_p.ambient_c - 5.0, plant_p.ambient_c + 3.0],
+        }
+    )
+    obs = WireTemperatureObserver(env.conservative(ThermalDatasheet.from_plant(plant_p).base), 1e9)
+    plant = SmaPlant(plant_p, seed=1)
+    worst = math.inf
+    for u, seconds in PROFILE:
+        for _ in range(round(seconds / DT)):
+            plant.advance(u, DT)
+            est = obs.update(u, DT)
+            worst = min(worst, est - plant.temperature_c)
+    assert worst >= 0.0, f"{name}: the stated conservative model under-predicts by {-worst:.1f} C"
+
+
+def test_absent_statement_runs_the_vacuum_model_with_an_event(tmp_path) -> None:
+    from actuator_agent.control.controller import THERMAL_UNSTATED_NOTE
+    from actuator_agent.runtime.config import load_agent_config
+    from actuator_agent.runtime.node import build_controller
+
+    f = tmp_path / "a.toml"
+    f.write_text('fleet = "demo"\nset_id = 0\ncontroller = "pi-p3"\n')
+    ctl, note = build_controller(load_agent_config(f), None, DT)
+    assert ctl.stage.observer.params == ObserverParams.conservative()
+    assert note.startswith(THERMAL_UNSTATED_NOTE.split("(")[0])
+    assert "[environment]" in note
+    f.write_text(f.read_text() + '[environment]\nconvection = "still-air"\nambient_c = [15, 30]\n')
+    ctl, note = build_controller(load_agent_config(f), None, DT)
+    p = ctl.stage.observer.params
+    assert (p.convection_w_m2_k, p.ambient_c) == (CONVECTION_CLASSES["still-air"][0], 30.0)
+    assert "stated environment still-air" in note
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ('convection = "air"\nambient_c = [15, 30]', "unknown class(es) ['air']"),
+        ('convection = "vacuum"', "missing 'ambient_c'"),
+        ('convection = "vacuum"\nconvection_w_m2_k = [0, 1]\nambient_c = [0, 1]', "exactly one"),
+        ("convection_w_m2_k = [50]\nambient_c = [0, 1]", "need [low, high]"),
+        ('convection = "vacuum"\nambient_c = [30, 10]', "low <= high"),
+        ('convection = "vacuum"\nambient_c = [0, 1]\nsun = 1', "unknown key(s) ['sun']"),
+    ],
+)
+def test_bad_environment_tables_are_clear_errors(tmp_path, table: str, message: str) -> None:
+    from actuator_agent.runtime.config import ConfigError, load_agent_config
+
+    f = tmp_path / "a.toml"
+    f.write_text(f'fleet = "demo"\nset_id = 0\n[environment]\n{table}\n')
+    with pytest.raises(ConfigError) as e:
+        load_agent_config(f)
+    assert message in str(e.value) and "environment" in str(e.value) and str(f) in str(e.value)
