@@ -116,7 +116,7 @@ def test_load_rejects_missing_keys(tmp_path, key):
 def test_load_rejects_bad_content(tmp_path):
     good = voltage_model().to_dict()
     cases = {
-        "schema": {**good, "schema": "sma.model/3"},
+        "schema": {**good, "schema": "sma.model/4"},
         "thermal_model": {**good, "thermal_model": {"params": {"emissivity": 2.0}}},
         "NaN": json.dumps(good).replace('"y_offset_n": 1.5', '"y_offset_n": NaN'),
         "Infinity": json.dumps(good).replace('"lag_tau_s": 4.28', '"lag_tau_s": Infinity'),

@@ -221,3 +221,8 @@ def test_live_identify_refuses_a_run_that_never_crossed_the_transformation(tmp_p
         ci.fit_and_store(Flat(), IdentifyConfig(), tmp_path, {"fleet": "f", "set_id": 1})
     assert not list(tmp_path.glob("*.json"))  # no model written
     assert list(tmp_path.glob("*.csv"))  # the record itself is kept for the operator
+    # behind the unstated (vacuum) observer, the refusal says how to state the environment
+    with pytest.raises(ExcitationError, match=r"state the set's environment.*\[environment\]"):
+        ci.fit_and_store(
+            Flat(), IdentifyConfig(), tmp_path, {"observer_note": "no identified thermal model"}
+        )

@@ -100,10 +100,20 @@ FOCUS = (0.05, 0.95)
 MIN_SPAN_N = 0.3
 
 
-def _require_transformation(rec: Any) -> None:
+#: said when a run that never crossed the transformation ran behind a conservative observer
+STATE_ENVIRONMENT_HINT = (
+    "; the run was protected by a conservative observer ({note}), whose derate may have "
+    "held the wire below its transformation: state the set's environment in its config "
+    '([environment] convection = "vacuum" | "still-air" | "forced-air", '
+    "ambient_c = [low, high]) and run the identification again"
+)
+
+
+def _require_transformation(rec: Any, observer_note: str = "") -> None:
     """ExcitationError (and no model) when the run never crossed the transformation: the
-    tension stayed in its dead band (the set's losses are too high for this excitation) or
-    never left its top (the lowest voltage already heats the wire past As)."""
+    tension stayed in its dead band (the set's losses are too high for this excitation, or
+    a conservative observer derated it: then the error says how to state the environment)
+    or never left its top (the lowest voltage already heats the wire past As)."""
     from actuator_agent.model.excitation import ExcitationError
 
     y = np.asarray(rec.tension_n)
@@ -115,6 +125,7 @@ def _require_transformation(rec: Any) -> None:
             f"{hi:.2f} N over {float(u.min()):.2f}-{float(u.max()):.2f} V): either the "
             "excitation never reaches the dead band's end or its lowest voltage already "
             "heats the wire past it; no model written"
+            + (STATE_ENVIRONMENT_HINT.format(note=observer_note) if observer_note else "")
         )
 
 
@@ -132,7 +143,7 @@ def fit_and_store(
     base = f"{provenance.get('fleet', 'fleet')}-set{provenance.get('set_id', 0)}-{stamp}"
     csv_path = out_dir / f"{base}.csv"
     rec.save_csv(csv_path)
-    _require_transformation(rec)
+    _require_transformation(rec, str(provenance.get("observer_note", "")))
     # the focus mask sma-agent compare and sma-agent identify fit with
     result = identify.identify(
         [rec], cfg.model, input_kind=cfg.input_kind, options=identify.IdentifyOptions(focus=FOCUS)

@@ -1045,6 +1045,9 @@ class AgentNode:
             "ai": self.cfg.daq.ai_channel,
             "started_t_ns": exp.start_ns,
         }
+        note = getattr(self.loop.controller, "thermal_note", "")
+        if note:  # the run was protected by a conservative observer: the refusal says so
+            prov["observer_note"] = note
 
         def work() -> None:
             try:
