@@ -3,7 +3,7 @@ on each family plant and print, per plant, the FF+PI-P3 cut against PI-P3 at eve
 whether PI-P3 alone tracks (NRMSE at 1/50 Hz <= 5 %), the peak command and the true wire's
 peak over every row (every gate, the holds, the step) and over the identification, and the
 observer's error against the true wire. CPU heavy (one compare per plant): run it on a quiet
-machine, ``python -m bench.plant_family [NAME ...] [--json FILE] [--thermal-input observer]``.
+machine, ``python -m bench.plant_family [NAME ...] [--json FILE] [--thermal-input observer] [--with-probe]``.
 """
 
 from __future__ import annotations
@@ -74,6 +74,8 @@ def main(argv: list[str]) -> int:
         i = argv.index("--thermal-input")
         thermal_input = argv[i + 1]
         argv = argv[:i] + argv[i + 2 :]
+    with_probe = "--with-probe" in argv  # ExperimentConfig.ident_with_probe
+    argv = [a for a in argv if a != "--with-probe"]
     fam = family()
     names = argv or list(fam)
     unknown = [n for n in names if n not in fam]
@@ -85,7 +87,12 @@ def main(argv: list[str]) -> int:
         t0 = time.perf_counter()
         try:
             res = run_experiment(
-                ExperimentConfig(plant=fam[name], alt_gates=ALT_GATES, thermal_input=thermal_input)
+                ExperimentConfig(
+                    plant=fam[name],
+                    alt_gates=ALT_GATES,
+                    thermal_input=thermal_input,
+                    ident_with_probe=with_probe,
+                )
             )
         except Exception as e:  # a plant that cannot be identified is a row, not a crash
             table.append({"plant": name, "error": f"{type(e).__name__}: {e}"})

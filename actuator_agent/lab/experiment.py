@@ -147,6 +147,9 @@ class ExperimentConfig:
     # or "observer" (the set's identified thermal model + an explicit lag: one definition
     # with the output stage's observer); README "Plant family" has both
     thermal_input: str = "linear"
+    # also fit the hysteresis on the probe's staircase (its holds carry the static map the
+    # 1/15 Hz sine alone leaves to the lag; README "Plant family"); off by default
+    ident_with_probe: bool = False
     identify_options: Any = None  # an IdentifyOptions; overrides ident_focus when given
     # the FF rows again with these gates (thesis gate vs the alternatives), into extra["gates"]
     alt_gates: tuple[str, ...] = ()
@@ -383,10 +386,11 @@ def identification_run(cfg: ExperimentConfig, setprobe: SetProbe | None = None) 
 
 
 def identify_model(
-    cfg: ExperimentConfig, record: Any, thermal: Any = None
+    cfg: ExperimentConfig, record: Any, thermal: Any = None, extra: tuple = ()
 ) -> tuple[Any, dict[str, Any]]:
-    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record; a
-    temperature input runs on ``thermal`` (the set's ``ThermalFit``) when given."""
+    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record (and the
+    ``extra`` records); a temperature input runs on ``thermal`` (the set's ``ThermalFit``)
+    when given."""
     from actuator_agent.model.identify import IdentifyOptions, identify
 
     opts = cfg.identify_options
@@ -394,7 +398,7 @@ def identify_model(
         opts = IdentifyOptions(focus=cfg.ident_focus, thermal_input=cfg.thermal_input)
     if thermal is not None and opts.observer is None:
         opts = dataclasses.replace(opts, observer=thermal.params)
-    res = identify([record], cfg.model_kind, cfg.input_kind, opts)
+    res = identify([record, *extra], cfg.model_kind, cfg.input_kind, opts)
     info = {
         "kind": cfg.model_kind,
         "input_kind": cfg.input_kind,
@@ -487,7 +491,20 @@ def run_experiment(
                 sheet,
             )
         if model is None:
-            model, model_info = identify_model(cfg, record, setprobe.thermal)
+            extra = ()
+            if cfg.ident_with_probe:
+                from actuator_agent.model.records import Record
+
+                pu = np.asarray(setprobe.probe.voltage_v)
+                extra = (
+                    Record.from_arrays(
+                        np.arange(pu.size) * cfg.period_s,
+                        pu,
+                        np.asarray(setprobe.probe.tension_n),
+                        source="identification probe (staircase)",
+                    ),
+                )
+            model, model_info = identify_model(cfg, record, setprobe.thermal, extra)
             model.thermal_model = setprobe.thermal.to_dict()
         else:
             model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
