@@ -216,7 +216,9 @@ def test_fade_gate_nan_tension_is_still_a_bad_sensor():
 
 def test_observer_keeps_the_physical_wire_for_a_fitted_thermal_model():
     """A temperature model's fitted tau (gain held nominal) must not rescale the observer's
-    convection: with tau 9.4 s it predicted 150 C at 3 V and derated every tick."""
+    convection: with tau 9.4 s it predicted 150 C at 3 V and derated every tick. Without an
+    identified thermal model the observer is the stated conservative one (issue 13: never
+    silently still air), here the vacuum one since nothing is stated."""
     from actuator_agent.hysteresis.maxwell import MaxwellModel
     from actuator_agent.hysteresis.thermal import ThermalParams
     from actuator_agent.model.set_model import SetModel
@@ -224,9 +226,8 @@ def test_observer_keeps_the_physical_wire_for_a_fitted_thermal_model():
 
     sm = SetModel(MaxwellModel.classical([0.1], [1.0]), "temperature", None, ThermalParams(9.4))
     c = Controller(ControllerConfig(kind="ff+pi"), sm, DT)
-    phys = ObserverParams()
-    assert c.stage.observer.params.convection_w_m2_k == phys.convection_w_m2_k
-    assert c.stage.observer.params.ambient_c == 20.0
+    assert c.stage.observer.params == ObserverParams.conservative()
+    assert "no stated environment" in c.thermal_note
 
 
 def test_singular_inverse_falls_back_to_feedback():
@@ -337,7 +338,11 @@ def test_feedforward_improves_tracking_on_the_simulated_plant():
     model, _ = identify_model(cfg, rec)
     t = np.arange(3000) * DT
     ref = sine_reference(1 / 15, t, lo, hi)
-    gains = {"kp_v_per_n": 7.5, "ki_v_per_ns": 6.8}
+    # the set's wire stated as the observer (the model has no identified thermal model, and
+    # the vacuum fallback would derate both rows alike)
+    from actuator_agent.model.wire_thermal import ObserverParams
+
+    gains = {"kp_v_per_n": 7.5, "ki_v_per_ns": 6.8, "observer": ObserverParams(ambient_c=22.0)}
     err = {}
     for kind in ("pi", "ff+pi"):
         ctl = Controller(ControllerConfig(kind=kind, **gains), model, DT)
@@ -355,6 +360,6 @@ def test_rebuilt_controller_keeps_the_wire_temperature_estimate():
         old.update(12.0, 1.0, True)
     assert old.stage.temperature_c > 120.0
     new = Controller(ControllerConfig(kind="pi-p3", kp_v_per_n=0.8, ki_v_per_ns=0.5), None, 0.01)
-    assert new.stage.temperature_c < 30.0
+    assert new.stage.temperature_c == new.stage.observer.params.ambient_c  # a fresh estimate
     new.carry_thermal_state(old)
     assert new.stage.temperature_c == pytest.approx(old.stage.temperature_c)

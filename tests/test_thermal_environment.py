@@ -88,3 +88,25 @@ def test_bad_environment_tables_are_clear_errors(tmp_path, table: str, message: 
     with pytest.raises(ConfigError) as e:
         load_agent_config(f)
     assert message in str(e.value) and "environment" in str(e.value) and str(f) in str(e.value)
+
+
+def test_a_simulated_set_states_its_plant_environment(tmp_path) -> None:
+    """The simulated DAQ's plant file is the set's local statement of where it runs; real
+    hardware (nidaqmx) states nothing unless its config has an [environment] table."""
+    from actuator_agent.runtime.config import load_agent_config
+    from actuator_agent.runtime.node import build_controller, simulated_environment
+
+    plant = tmp_path / "hot.toml"
+    plant.write_text("[plant]\nambient_c = 40.0\nh_still_air_w_m2k = 120.0\n")
+    f = tmp_path / "a.toml"
+    f.write_text(
+        f'fleet = "demo"\nset_id = 0\ncontroller = "pi-p3"\n[daq]\nbackend = "sim"\n'
+        f'plant_file = "{plant}"\n'
+    )
+    cfg = load_agent_config(f)
+    ctl, note = build_controller(cfg, None, DT)
+    p = ctl.stage.observer.params
+    assert (p.convection_w_m2_k, p.ambient_c, p.emissivity) == (120.0, 40.0, 0.1)
+    assert "of the simulated set" in note and str(plant) in note
+    cfg.daq.backend = "nidaqmx"
+    assert simulated_environment(cfg) is None

@@ -253,6 +253,8 @@ class ControllerConfig:
         d: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
         d["limits"] = self.limits.to_dict()
         d["observer"] = None if self.observer is None else self.observer.to_dict()
+        env = self.environment
+        d["environment"] = None if env is None else env.to_dict()
         return d
 
     @classmethod

@@ -500,6 +500,13 @@ class StatedEnvironment:
             latent_heat_j_kg=0.0,
         )
 
+    def to_dict(self) -> dict[str, list[float]]:
+        """The config table form (``from_dict`` reads it back)."""
+        return {
+            "convection_w_m2_k": list(self.convection_w_m2_k),
+            "ambient_c": list(self.ambient_c),
+        }
+
     def describe(self) -> str:
         return (
             f"stated environment {self.stated} (convection {self.convection_w_m2_k[0]:g}-"

@@ -137,8 +137,9 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     hard = cfg.hard if cfg.hard is not None else resolve_hard_limits(cfg)
     # whatever the config or a configure command says, the local hard limits bound it
     d["limits"] = hard.clamp_output(cfg.limits)
-    if cfg.environment is not None:
-        d["environment"] = cfg.environment
+    env = cfg.environment if cfg.environment is not None else simulated_environment(cfg)
+    if env is not None:
+        d["environment"] = env
     ctl = Controller(ControllerConfig.from_dict(d), model, period_s)
     # a set without its own thermal model, or one too slow to follow: say so (an event)
     thermal = "; ".join(
@@ -147,6 +148,25 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
     if thermal and ctl.stage.observer is not None:
         note = f"{note}; {thermal}" if note else thermal
     return ctl, note
+
+
+def simulated_environment(cfg: AgentConfig) -> Any:
+    """A simulated set's environment as its plant file (or the built-in plant) states it:
+    its convection and ambient exactly (the conservative model then differs from it by the
+    emissivity only). None for real hardware: only the config's ``[environment]`` states it."""
+    if cfg.daq.backend not in ("sim", "zenoh-sim"):
+        return None
+    from actuator_agent.model.wire_thermal import StatedEnvironment
+    from sim.plant_params import PlantParams
+
+    try:
+        p = PlantParams.from_toml(cfg.daq.plant_file) if cfg.daq.plant_file else PlantParams()
+    except Exception:  # the DAQ reports a bad plant file itself; here: nothing stated
+        return None
+    src = cfg.daq.plant_file or "the built-in plant"
+    return StatedEnvironment(
+        (p.h_w_m2k, p.h_w_m2k), (p.ambient_c, p.ambient_c), f"of the simulated set ({src})"
+    )
 
 
 def default_gains() -> dict[str, float]:
