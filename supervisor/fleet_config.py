@@ -74,6 +74,7 @@ SET_KEYS = (
     "rate_hz",
     "state_rate_hz",
     "realtime",
+    "environment",
     "config",
     "args",
     "host",
@@ -178,6 +179,9 @@ class SetConfig:
     # SCHED_FIFO for the agent's loop thread (sma-agent run --realtime); where the host does
     # not permit it the agent warns (event + stderr) and runs with normal scheduling
     realtime: bool = False
+    # where the lab says the set runs (the agent's [environment]): its observer's conservative
+    # model while it has no identified thermal model
+    environment: dict | None = None
     config: Path | None = None
     args: list[str] = field(default_factory=list)
     # the host process that runs this set (``sma-agent host``); None: the device of its
@@ -621,6 +625,14 @@ def _parse_set(
         if not isinstance(d["realtime"], bool):
             fail("realtime", f"must be true or false, got {d['realtime']!r}")
         s.realtime = d["realtime"]
+    if "environment" in d:
+        from actuator_agent.model.wire_thermal import StatedEnvironment
+
+        try:
+            StatedEnvironment.from_dict(d["environment"], "environment")
+        except ValueError as e:
+            fail("environment", str(e))
+        s.environment = dict(d["environment"])
     if "host" in d:
         h = d["host"]
         if not isinstance(h, str) or not re.match(r"^[A-Za-z0-9_-]{1,64}$", h):

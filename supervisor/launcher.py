@@ -130,6 +130,8 @@ def agent_file_text(
     }
     if s.model is not None:
         top["model"] = str(s.model)
+    if s.environment is not None:
+        top["environment"] = dict(s.environment)
     if s.gains:
         top["gains"] = dict(s.gains)
     out_lim = {k: v for k, v in s.limits.items() if k in _OUTPUT_LIMIT_KEYS}
