@@ -56,13 +56,20 @@ def test_absent_statement_runs_the_vacuum_model_with_an_event(tmp_path) -> None:
     from actuator_agent.runtime.config import load_agent_config
     from actuator_agent.runtime.node import build_controller
 
-    f = tmp_path / "a.toml"
-    f.write_text('fleet = "demo"\nset_id = 0\ncontroller = "pi-p3"\n')
+    f = tmp_path / "a.toml"  # real hardware: only the config states the environment
+    f.write_text(
+        'fleet = "demo"\nset_id = 0\ncontroller = "pi-p3"\n'
+        '[daq]\nbackend = "nidaqmx"\nao_channel = "Dev1/ao0"\nai_channel = "Dev1/ai0"\n'
+    )
     ctl, note = build_controller(load_agent_config(f), None, DT)
     assert ctl.stage.observer.params == ObserverParams.conservative()
     assert note.startswith(THERMAL_UNSTATED_NOTE.split("(")[0])
     assert "[environment]" in note
-    f.write_text(f.read_text() + '[environment]\nconvection = "still-air"\nambient_c = [15, 30]\n')
+    f.write_text(
+        'fleet = "demo"\nset_id = 0\ncontroller = "pi-p3"\n'
+        '[environment]\nconvection = "still-air"\nambient_c = [15, 30]\n'
+        '[daq]\nbackend = "nidaqmx"\n'
+    )
     ctl, note = build_controller(load_agent_config(f), None, DT)
     p = ctl.stage.observer.params
     assert (p.convection_w_m2_k, p.ambient_c) == (CONVECTION_CLASSES["still-air"][0], 30.0)
