@@ -189,6 +189,21 @@ def test_vacuum_compare_is_safe_on_every_row_and_reported_untrackable():
         assert st["observer_error_c_rms"] <= 10.0 and st["observer_error_c_max"] <= 25.0, row
 
 
+@pytest.mark.slow
+def test_forced_air_has_no_feedforward_but_says_feedback_alone_tracks():
+    """Forced air: 7 V held only just reaches Af, so no sine identifies the set (no
+    feedforward), but PI-P3 alone tracks it (issue 13's measure: NRMSE at 1/50 Hz <= 5 %):
+    the report must say both, not "not trackable" alone."""
+    from actuator_agent.lab.experiment import ExperimentConfig, run_experiment
+
+    res = run_experiment(ExperimentConfig(plant=family()["forced-air"], controllers=("pi-p3",)))
+    tr = res.extra["trackable"]
+    assert tr["ok"] is False and "identified" in tr["reason"]
+    assert tr["feedback_tracks"] is True
+    assert tr["pi_p3_nrmse"]["0.02"] == res.nrmse["pi-p3"]["0.02"] <= 0.05
+    assert "ff+pi-p3" not in res.rms_n
+
+
 def test_compare_refuses_a_set_7v_cannot_transform(tmp_path):
     from click.testing import CliRunner
 

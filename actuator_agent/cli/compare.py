@@ -218,7 +218,14 @@ def compare(
     )
     tr = res.extra.get("trackable", {})
     if not tr.get("ok", True):
-        click.echo(f"NOT TRACKABLE (feedback rows only, no feedforward): {tr.get('reason')}")
+        if tr.get("feedback_tracks"):
+            n50 = 100.0 * tr["pi_p3_nrmse"]["0.02"]
+            click.echo(
+                f"NO FEEDFORWARD (feedback rows only; PI-P3 alone tracks, NRMSE {n50:.2f} % at "
+                f"1/50 Hz): {tr.get('reason')}"
+            )
+        else:
+            click.echo(f"NOT TRACKABLE (feedback rows only, no feedforward): {tr.get('reason')}")
     click.echo("\nRMS error (N), true tension:")
     click.echo(format_table(res, "rms_n"))
     click.echo("\nNRMSE (RMS / span):")

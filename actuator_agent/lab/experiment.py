@@ -94,6 +94,8 @@ HOLD_LEVELS = (0.25, 0.5, 0.75)
 HOLD_S = 30.0
 HOLD_WINDOW_S = 15.0
 INPUT_KINDS = ("voltage", "temperature")
+#: PI-P3 alone "tracks" a set when its NRMSE at 1/50 Hz is at most this (issue 13's measure)
+FEEDBACK_TRACKS_NRMSE = 0.05
 
 Progress = Callable[[str, int, int], None]
 
@@ -629,6 +631,11 @@ def run_experiment(
     timings["runs"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     extra["noise_floor_measured_n"] = float(gauge_noise_n(cfg.plant))
+    if not trackable["ok"] and "pi-p3" in nrmse:
+        # the set cannot be identified (or tracked with a feedforward): say whether feedback
+        # alone still tracks it, by the issue's measure (PI-P3 NRMSE at 1/50 Hz)
+        trackable["pi_p3_nrmse"] = dict(nrmse["pi-p3"])
+        trackable["feedback_tracks"] = bool(nrmse["pi-p3"]["0.02"] <= FEEDBACK_TRACKS_NRMSE)
     extra["trackable"] = trackable
     return ExperimentResult(
         rms_n=rms_true,

@@ -228,6 +228,7 @@ def place_sine(
             f"{thermal.steady_temperature_c(u_max_v):.0f} C against Af "
             f"{thermal.austenite_finish_c + thermal.stress_shift_c:.0f} C under load; thermal "
             f"time constant {thermal.time_constant_s:.1f} s): the set heats too weakly or "
-            "cools too slowly to be identified or tracked at this frequency"
+            "cools too slowly to be identified at this frequency (no feedforward; whether "
+            "feedback alone tracks it is for the feedback rows to show)"
         )
     return best[1], best[2], f"placed: widest spanning sine, model peak {best[3]:.0f} C"
