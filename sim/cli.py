@@ -21,6 +21,10 @@ COMMANDS = {
         "Solve the membrane for given tensions: wrinkles, CV, picture.",
     ),
     "fleet": ("sim.cli_fleet:fleet", "Serve 20 simulated sets + membrane over zenoh in real time."),
+    "build-kernels": (
+        "sim.cli_fleet:build_kernels",
+        "Compile the fleet's plant loop ahead of time (sma-sim fleet then runs without numba).",
+    ),
 }
 
 

@@ -109,6 +109,14 @@ def numba_without_scipy_linalg() -> None:
     help="At simulated time t_s change every set's plant, e.g. 't_s=60,ambient_c=40' or "
     "'t_s=120,environment=forced-air' (repeat for a schedule).",
 )
+@click.option(
+    "--kernels",
+    type=click.Choice(["auto", "aot", "numba"]),
+    default="auto",
+    show_default=True,
+    help="The plants' compiled loop: aot = the ahead-of-time build (sma-sim build-kernels; "
+    "no numba in this process), numba = just in time, auto = aot when built, else numba.",
+)
 @security_options("fleet-sim")
 @click.option("--json", "as_json", is_flag=True, help="Print the exit counters as JSON.")
 def fleet(
@@ -131,6 +139,7 @@ def fleet(
     sensor_drop,
     duration_s,
     plant_changes,
+    kernels,
     as_json,
     security_dir,
     identity_name,
@@ -179,7 +188,7 @@ def fleet(
             f"--sets {n_sets}: the film holds 'n per edge' sets, use a multiple of 4 "
             "(or --membrane-hz 0 for uncoupled sets)"
         )
-    numba_without_scipy_linalg()
+    kernel, kernel_name = _plant_kernel(kernels)
     from sim.fleet import SimFleet
     from sim.membrane import MembraneConfig, parse_disturbance
 
@@ -229,9 +238,12 @@ def fleet(
                 params=params,
                 seed=seed,
                 boundary_stiffness_n_per_m=np.asarray(film["boundary_stiffness"]),
+                kernel=kernel,
             )
         else:
-            sim_fleet = SimFleet(n_sets=n_sets, params=params, seed=seed, membrane=membrane)
+            sim_fleet = SimFleet(
+                n_sets=n_sets, params=params, seed=seed, membrane=membrane, kernel=kernel
+            )
         if disturbance is not None:
             sim_fleet.set_disturbance(disturbance)
             if film.get("u_th") is not None:
@@ -298,11 +310,63 @@ def fleet(
             server.close()
             if worker is not None:
                 worker.close()
-    c = dict(server.counters, seconds=round(time.monotonic() - t0, 3))
+    c = dict(server.counters, seconds=round(time.monotonic() - t0, 3), kernels=kernel_name)
     if as_json:
         click.echo(json.dumps(c))
     else:
         click.echo(f"sim fleet {fleet_name} stopped: {c}", err=True)
+
+
+def _plant_kernel(choice: str):
+    """The plants' loop for ``--kernels``: (callable or None for the JIT default, its name).
+
+    The ahead-of-time build is loaded before any kernel module, and the simulator's kernel
+    engine is then plain Python (sim._jit), so numba is never imported in this process."""
+    if choice in ("auto", "aot"):
+        from sim import fleet_aot
+
+        try:
+            run = fleet_aot.load()
+        except ImportError as e:  # a build for another numpy ABI, a damaged file
+            if choice == "aot":
+                fail(f"--kernels aot: cannot load {fleet_aot.module_path()}: {e}")
+            run = None
+        if run is not None:
+            from sim import _jit
+
+            _jit.use_engine("python")
+            return run, "aot"
+        if choice == "aot":
+            fail(
+                f"--kernels aot: not built for this source ({fleet_aot.module_path()}); "
+                "run `sma-sim build-kernels`"
+            )
+        click.echo(
+            "sim fleet: plant loop compiled just in time (numba: about 110 MB more in this "
+            "process); `sma-sim build-kernels` builds the ahead-of-time loop",
+            err=True,
+        )
+    numba_without_scipy_linalg()
+    return None, "numba"
+
+
+@click.command("build-kernels")
+@click.option("--force", is_flag=True, help="Rebuild even if a build for this source exists.")
+def build_kernels(force: bool) -> None:
+    """Compile the fleet's plant loop (sim.fleet_kernel.fleet_run) ahead of time into the
+    cache ($SMA_AOT_DIR or ~/.cache/sma/aot), so `sma-sim fleet` runs its plants without
+    numba and LLVM. Idempotent: an existing build for this source and machine is kept."""
+    from sim import fleet_aot
+
+    t0 = time.monotonic()
+    path = fleet_aot.module_path()
+    existed = path.is_file() and not force
+    try:
+        path = fleet_aot.build(force=force)
+    except Exception as e:  # no C compiler, numba.pycc missing: the JIT path still works
+        fail(f"ahead-of-time build failed: {e!r}", code=1)
+    how = "already built" if existed else f"built in {time.monotonic() - t0:.1f} s"
+    click.echo(f"plant loop {how}: {path}")
 
 
 def parse_plant_change(text: str) -> tuple[float, dict]:

@@ -22,60 +22,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
-from numba import njit
 
 from sim import plant_kernel as pk
+from sim.fleet_kernel import fleet_run
 from sim.membrane import Membrane, MembraneConfig, parse_disturbance
 from sim.plant_params import PlantParams
 
 OVER_TEMPERATURE = "over_temperature"
 DEAD = "dead"
-
-
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
-def fleet_run(states, params, volts, alive, u, k_nom, offset, a_t, n_steps, dt_s, coupled):
-    """Advance all sets ``n_steps`` plant steps in lockstep, holding ``volts`` (in place).
-
-    After every step the attachment displacements take one relaxation sweep
-    ``u = A (T + K u) + offset``; its fixed point is ``S (u - u_th) = T`` (module doc).
-    ``a_t`` is ``A`` transposed (C-contiguous): the mat-vec runs column by column (four
-    columns per pass over ``u``), so every ``u[i]`` still sums ``offset[i] + A[i, 0] x[0] +
-    A[i, 1] x[1] + ...`` in that order while the inner loop over ``i`` vectorises.
-
-    Compiler flags (they also govern the inlined ``pk.step_row``): FMA contraction only
-    (results move by ~1e-14 relative against the uncontracted single-set kernels; NaN
-    handling unchanged), and numpy's error model: no ZeroDivisionError checks, which cannot
-    fire here (every divisor is guarded or positive by the parameter ranges) but cost a
-    branch each in the hot loop.
-    """
-    n = states.shape[0]
-    x = np.empty(n)
-    for _ in range(n_steps):
-        for i in range(n):
-            if alive[i]:
-                pk.step_row(states, i, params, volts[i], u[i], dt_s)
-                x[i] = states[i, pk.S_TENSION_N] + k_nom[i] * u[i]
-            else:
-                x[i] = 0.0
-        if coupled:
-            for i in range(n):
-                u[i] = offset[i]
-            j = 0
-            while j + 3 < n:
-                x0, x1, x2, x3 = x[j], x[j + 1], x[j + 2], x[j + 3]
-                for i in range(n):
-                    acc = u[i] + a_t[j, i] * x0
-                    acc = acc + a_t[j + 1, i] * x1
-                    acc = acc + a_t[j + 2, i] * x2
-                    u[i] = acc + a_t[j + 3, i] * x3
-                j += 4
-            while j < n:
-                xj = x[j]
-                for i in range(n):
-                    u[i] += a_t[j, i] * xj
-                j += 1
 
 
 def fleet_step_ref(plants, volts, alive, u, u_th, s_mat, a_mat, dt_s) -> None:
@@ -102,6 +59,9 @@ class SimFleet:
     film anyway): the sets are coupled exactly as with the film, without building it here
     (``membrane`` is then None; :meth:`membrane_result` and a static disturbance's thermal
     displacement need the film and come from its owner, :meth:`set_thermal_displacement`).
+
+    ``kernel``: the coupled step, :func:`sim.fleet_kernel.fleet_run` (numba, the default) or
+    its ahead-of-time build (:func:`sim.fleet_aot.load`), which runs without numba.
     """
 
     def __init__(
@@ -111,7 +71,9 @@ class SimFleet:
         seed: int = 0,
         membrane: Membrane | MembraneConfig | bool | None = None,
         boundary_stiffness_n_per_m: np.ndarray | None = None,
+        kernel: Callable[..., None] | None = None,
     ) -> None:
+        self._run = fleet_run if kernel is None else kernel
         if isinstance(n_sets, bool) or not isinstance(n_sets, int) or n_sets < 1:
             raise ValueError(f"SimFleet: n_sets must be a positive integer, got {n_sets!r}")
         self.n_sets = n_sets
@@ -162,7 +124,7 @@ class SimFleet:
         self._u_th = np.zeros(n_sets)
         self.reset()
         # compile / load the kernel now, never on the caller's control path
-        fleet_run(
+        self._run(
             self._states.copy(), self._p, np.zeros(n_sets), self._alive, self._u.copy(),
             self._k, self._offset, self._a_t, 1, self.dt_s, self.coupled,
         )  # fmt: skip
@@ -311,7 +273,7 @@ class SimFleet:
         n = math.floor(self._t_target_s / self.dt_s + 1e-9) - self._steps_done
         if n <= 0:
             return
-        fleet_run(
+        self._run(
             self._states, self._p, np.ascontiguousarray(v), self._alive, self._u, self._k,
             self._offset, self._a_t, n, self.dt_s, self.coupled,
         )  # fmt: skip

@@ -42,11 +42,13 @@ membrane) in real time. Agents with the ``zenoh-sim`` backend publish :class:`Da
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
-import os
+import socket
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
@@ -89,120 +91,11 @@ class FleetServerConfig:
             raise ValueError(f"membrane_max_duty = {self.membrane_max_duty}: must be in (0, 1]")
 
 
-def _membrane_worker(
-    conn: Any,
-    n_sets: int,
-    mesh_div: int | None,
-    nice: int = 0,
-    disturbance: str | None = None,
-    schedule: str | None = None,
-    sensor: dict | None = None,
-) -> None:
-    """Separate process: solve the membrane for each tensions vector received (niced, and
-    without numpy's huge pages, which stalled the agents' real-time loops: sim.background).
-
-    With a disturbance ``schedule`` (:func:`sim.disturbance.parse_schedule_spec`) the field
-    and the sets' authority follow the message's simulated time, and the reply carries the
-    clamps' thermal displacement (``_u_th``) for the plant coupling; with ``sensor``
-    (:class:`sim.membrane_sensor.SensorConfig` fields) it carries a sensor frame (``_sense``,
-    or none when the sensor drops it).
-    """
-    from sim.background import background_numerics
-
-    background_numerics(nice)
-    from sim.membrane import Membrane, MembraneConfig
-
-    kw = {"sets_per_edge": n_sets // 4}
-    if mesh_div is not None:
-        kw["mesh_div"] = mesh_div
-    mem = Membrane(MembraneConfig(**kw))
-    sched = sens = None
-    sched_mtime = None
-    if schedule is not None:
-        from sim.disturbance import parse_schedule_spec
-
-        sched = parse_schedule_spec(schedule, n_sets)
-        sched_mtime = _mtime(schedule)
-    if sensor is not None:
-        from sim.membrane_sensor import MembraneSensor, SensorConfig
-
-        kw = {k: v for k, v in sensor.items() if k != "fleet"}
-        sens = MembraneSensor(mem, SensorConfig(**kw), fleet=str(sensor.get("fleet", "")))
-    # the film's coupling for the plant process, which then never builds the film itself
-    u_th = None
-    if disturbance is not None:
-        from sim.membrane import parse_disturbance
-
-        u_th = mem.thermal_clamp_displacement(parse_disturbance(disturbance, n_sets)).tolist()
-    conn.send(
-        {"ready": True, "boundary_stiffness": mem.boundary_stiffness().tolist(), "u_th": u_th}
-    )
-    last_field = None
-    while True:
-        try:
-            msg = conn.recv()
-        except (EOFError, OSError):
-            return
-        if msg is None:
-            return
-        try:
-            if isinstance(msg, dict):
-                tens, t_s, t_ns = msg["tensions"], float(msg["t_s"]), int(msg["t_ns"])
-            else:
-                tens, t_s, t_ns = msg, 0.0, time.time_ns()
-            t = np.asarray(tens, dtype=np.float64)[:n_sets]
-            out: dict = {}
-            dist: Any = disturbance
-            if sched is not None:
-                m = _mtime(schedule)
-                if m != sched_mtime:  # a scenario script rewrote the file: reload it
-                    sched_mtime = m
-                    try:
-                        sched = parse_schedule_spec(schedule, n_sets)
-                    except ValueError as e:
-                        conn.send({"error": f"schedule reload: {e}"[:500]})
-                        continue
-                dist, auth = sched.at(sched.time_of(t_ns, t_s))
-                t = np.maximum(auth * t, 0.0)
-                if dist != last_field:
-                    out["_u_th"] = [float(x) for x in mem.thermal_clamp_displacement(dist)]
-                    last_field = dist
-            res = mem.solve(t, dist)
-            out.update(res.wire_fields())
-            if sens is not None:
-                fr = _sense_frame(sens, res, t_ns)
-                if fr is not None:
-                    out["_sense"] = fr
-            conn.send(out)
-        except Exception as e:
-            conn.send({"error": repr(e)[:500]})
-
-
-def _mtime(spec: str) -> float | None:
-    """Modification time of a schedule file (None for a CLI spec or a missing file)."""
-    if not spec.endswith(".toml"):
-        return None
-    try:
-        return os.stat(spec).st_mtime_ns
-    except OSError:
-        return None
-
-
-def _sense_frame(sens: Any, res: Any, t_ns: int) -> bytes | None:
-    """A sensor frame (encoded MembraneSense) from a full membrane solution, or None when dropped. The Voigt
-    stress is rebuilt from the principal stresses and direction."""
-    m = 0.5 * (res.sigma1_pa + res.sigma2_pa)
-    r = 0.5 * (res.sigma1_pa - res.sigma2_pa)
-    c2, s2 = np.cos(2 * res.angle_rad), np.sin(2 * res.angle_rad)
-    stress = np.column_stack([m + r * c2, m - r * c2, r * s2])
-    fr = sens.frame(0.0, stress, res.tensions_n, t0_ns=t_ns, wrinkled=res.wrinkled)
-    if sens.drop():
-        return None
-    return wire.encode(fr)
-
-
 class MembraneWorker:
-    """A spawned process computing MembraneState fields; ``submit`` never blocks."""
+    """The membrane worker process (:mod:`sim.membrane_worker`); ``submit`` never blocks.
+
+    A plain subprocess on a socket pair, not a ``multiprocessing`` spawn: no resource
+    tracker process and no re-import of this process's modules (bench/NOTES.md)."""
 
     def __init__(
         self,
@@ -213,23 +106,38 @@ class MembraneWorker:
         schedule: str | None = None,
         sensor: dict | None = None,
     ) -> None:
-        ctx = mp.get_context("spawn")
-        self.conn, child = ctx.Pipe()
+        ours, theirs = socket.socketpair()
+        self.conn = Connection(ours.detach())
         self.has_sensor = sensor is not None
         self.sensor_latency_s = float((sensor or {}).get("latency_s", 0.0))
-        self.proc = ctx.Process(
-            target=_membrane_worker,
-            args=(child, n_sets, mesh_div, nice, disturbance, schedule, sensor),
-            daemon=True,
+        fd = theirs.fileno()
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "sim.membrane_worker", str(fd)],
+                pass_fds=(fd,),
+                stdin=subprocess.DEVNULL,
+            )
+        finally:
+            theirs.close()
+        self.conn.send(
+            dict(
+                n_sets=n_sets,
+                mesh_div=mesh_div,
+                nice=nice,
+                disturbance=disturbance,
+                schedule=schedule,
+                sensor=sensor,
+            )
         )
-        self.proc.start()
-        child.close()
         self.busy = True  # until "ready"
         self.ready = False
         self.ready_info: dict = {}  # the ready message: the film's boundary stiffness, u_th
         self.errors = 0
         self._t_submit = 0.0
         self.last_solve_s = 0.0  # wall time of the last solve (submit -> result)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
 
     def poll(self) -> dict | None:
         """A finished result (or None). Marks the worker free."""
@@ -253,7 +161,7 @@ class MembraneWorker:
         """Block until the worker has built the film; its ready message (``{}`` if it did not
         come in time or the worker died)."""
         deadline = time.monotonic() + timeout_s
-        while not self.ready and self.proc.is_alive():
+        while not self.ready and self.alive():
             left = deadline - time.monotonic()
             if left <= 0 or not self.conn.poll(min(left, 0.5)):
                 if left <= 0:
@@ -264,7 +172,7 @@ class MembraneWorker:
 
     def submit(self, tensions_n: np.ndarray, t_s: float = 0.0) -> bool:
         """Solve for ``tensions_n`` at simulated time ``t_s`` (for a schedule), sampled now."""
-        if self.busy or not self.proc.is_alive():
+        if self.busy or not self.alive():
             return False
         self.conn.send(
             {"tensions": [float(x) for x in tensions_n], "t_s": t_s, "t_ns": time.time_ns()}
@@ -278,10 +186,12 @@ class MembraneWorker:
             self.conn.send(None)
         except (OSError, ValueError):
             pass
-        self.proc.join(timeout=2.0)
-        if self.proc.is_alive():
+        try:
+            self.proc.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
             self.proc.kill()
-            self.proc.join(timeout=2.0)
+            self.proc.wait(timeout=2.0)
+        self.conn.close()
 
 
 class FleetServer:
