@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_ARGS ?=
 
-.PHONY: venv test bench demo lint format soak soak-demo clean screenshot
+.PHONY: venv kernels test bench demo lint format soak soak-demo clean screenshot
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,13 +15,18 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# sma-sim fleet's plant loop compiled ahead of time (cached; a no-op once built): the plant
+# process then runs without numba/LLVM (sim/fleet_aot.py)
+kernels: $(STAMP)
+	$(BIN)/sma-sim build-kernels
+
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-bench: $(STAMP)
+bench: kernels
 	$(BIN)/python -m bench.run
 
-demo: $(STAMP)
+demo: kernels
 	$(BIN)/sma-supervisor demo $(DEMO_ARGS)
 
 lint: $(STAMP)
@@ -36,7 +41,7 @@ soak: $(STAMP)
 	$(BIN)/python -m bench.soak
 
 # the demo while one CPU-bound process takes a core: plan completed, events lost, recorder lag
-soak-demo: $(STAMP)
+soak-demo: kernels
 	$(BIN)/python -m bench.soak_demo
 
 clean:

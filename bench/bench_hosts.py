@@ -15,8 +15,10 @@ tick is one SetpointBatch per host).
   hosts x 4 sets (zenoh-sim) at 100 Hz against ``sma-sim fleet``, the router and ``sma-logs
   record`` on the same cores, armed at 3 N; missed deadlines from the sets' State counters in
   the window (normal scheduling / ``--realtime``). ``fleet_rss_mb``: summed peak RSS (VmHWM)
-  of the hosts and ``sma-sim fleet`` of that run; ``fleet_rss_with_sim_children_mb`` adds
-  the processes ``sma-sim fleet`` starts (its membrane worker, multiprocessing's tracker).
+  of every process serving the sets in that run: the hosts, ``sma-sim fleet``'s plant process
+  and every process it starts (its membrane worker); the note lists each one. The recorder is
+  not counted (it serves no set). The plant loop is built ahead of time first
+  (``sma-sim build-kernels``, outside the window), as the Makefile's bench target does.
 - ``fleet_20x100hz_flatness_missed_deadline_pct``: the same 5 hosts x 4 sets (normal
   scheduling), ``sma-sim fleet`` with the membrane at 1 Hz, its sensor and a moving hot spot
   the supervisor is not told, router and recorder, driven by a real ``sma-supervisor run``
@@ -138,17 +140,37 @@ def _children(pid: int) -> list[int]:
 
 
 def _cmd_kind(pid: int) -> str:
-    """A short name for a child of ``sma-sim fleet`` (its membrane worker, multiprocessing's
-    resource tracker)."""
+    """A short name for a child of ``sma-sim fleet`` (its membrane worker; multiprocessing's
+    resource tracker, which the spawned worker of earlier versions started)."""
     try:
         cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
         return "child"
     if "resource_tracker" in cmd:
         return "mp resource tracker"
-    if "spawn_main" in cmd or "membrane" in cmd:
+    if "spawn_main" in cmd or "membrane_worker" in cmd:
         return "membrane worker"
     return "child"
+
+
+def _build_kernels() -> str:
+    """``sma-sim build-kernels`` (no-op once built): the plant process then runs without
+    numba. Returns its one-line report."""
+    out = subprocess.run(
+        [str(BIN / "sma-sim"), "build-kernels"], capture_output=True, text=True, timeout=900
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"sma-sim build-kernels failed: {out.stderr.strip()[-500:]}")
+    return out.stdout.strip()
+
+
+def _sim_kernels(sim: subprocess.Popen) -> str:
+    """The plant loop ``sma-sim fleet`` ran with (its exit counters' ``kernels``)."""
+    try:
+        so, _ = sim.communicate(timeout=20)
+        return str(json.loads(so.decode().strip().splitlines()[-1]).get("kernels", "?"))
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        return "?"
 
 
 def _steal_ms() -> float | None:
@@ -368,6 +390,7 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
         run = Run(ff)
         rss: dict[str, float] = {}
         children: dict[str, float] = {}  # sma-sim fleet's own child processes
+        _build_kernels()
         try:
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
@@ -388,6 +411,8 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
 
             out = _supervise(run, ep, window_s, rate_hz=20.0, before_stop=snap_rss)
             sums = run.summaries()
+            sim.send_signal(signal.SIGTERM)
+            kernels = _sim_kernels(sim)
         finally:
             run.close()
     pct, missed, ticks, active = _missed_pct(out, 5)
@@ -406,27 +431,17 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
         )
     ]
     if not realtime:
-        serving = sum(v for k, v in rss.items() if k != "recorder")
+        serving = {k: v for k, v in rss.items() if k != "recorder"}
+        serving.update(children)
         res.append(
             Result(
                 "fleet_rss_mb",
-                serving,
+                sum(serving.values()),
                 "MB",
                 target=500.0,
-                note="peak RSS of the 5 hosts + sma-sim fleet: "
-                + ", ".join(f"{k} {v:.0f}" for k, v in rss.items())
-                + " (recorder not counted)",
-            )
-        )
-        # what the figure above leaves out: the processes sma-sim fleet starts itself
-        res.append(
-            Result(
-                "fleet_rss_with_sim_children_mb",
-                serving + sum(children.values()),
-                "MB",
-                target=500.0,
-                note="fleet_rss_mb + the children of sma-sim fleet: "
-                + (", ".join(f"{k} {v:.0f}" for k, v in children.items()) or "none"),
+                note="peak RSS of every process serving the 20 sets: "
+                + ", ".join(f"{k} {v:.0f}" for k, v in serving.items())
+                + f"; plant loop {kernels}; recorder {rss.get('recorder', 0.0):.0f} (not counted)",
             )
         )
     return res
@@ -673,6 +688,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
 
         ses.declare_subscriber(wire.all_event_keys(fleet), on_agent_event)
         run = Run(ff)
+        _build_kernels()  # the plant process as fleet_rss_mb measures it (no numba)
         try:
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",

@@ -35,6 +35,11 @@ def engine() -> str:
     return name
 
 
+def built_with() -> str | None:
+    """The engine kernels were already built with in this process (None: none built yet)."""
+    return _built_with
+
+
 def use_engine(name: str) -> None:
     """Choose the engine for this process; refused once a kernel was built with another one
     (the modules already hold those kernels). Not inherited by child processes."""

@@ -16,6 +16,12 @@ from contract.cli import fail, security_options
 ZENOH_DROP_WAIT_US = 1000
 
 
+#: zenoh's shared-memory transport off in the plant process: on by default, it maps and
+#: fills a 16 MB pool for every message over 3 KB (here only the membrane's ~1 Hz state and
+#: sensor frames, which loopback TCP carries as well); that pool was a fifth of this
+#: process's memory (bench/NOTES.md)
+ZENOH_NO_SHM = {"transport/shared_memory/enabled": False}
+
 #: how long ``sma-sim fleet`` waits for its membrane worker to build the film
 WORKER_READY_TIMEOUT_S = 120.0
 
@@ -270,12 +276,17 @@ def fleet(
         except (SecurityError, OSError) as e:
             fail(str(e))
         settings.drop_wait_us = ZENOH_DROP_WAIT_US
+        settings.extra.update(ZENOH_NO_SHM)
     else:
         from contract.credentials import insecure_warning
 
         click.echo(insecure_warning(fleet_name), err=True)
         settings = ZenohSettings(
-            mode=mode, connect=list(connect), listen=list(listen), drop_wait_us=ZENOH_DROP_WAIT_US
+            mode=mode,
+            connect=list(connect),
+            listen=list(listen),
+            drop_wait_us=ZENOH_DROP_WAIT_US,
+            extra=dict(ZENOH_NO_SHM),
         )
     try:
         session = open_session(settings=settings)
@@ -334,7 +345,8 @@ def _plant_kernel(choice: str):
         if run is not None:
             from sim import _jit
 
-            _jit.use_engine("python")
+            if _jit.built_with() is None:  # (in a test's process they may be built already)
+                _jit.use_engine("python")
             return run, "aot"
         if choice == "aot":
             fail(
