@@ -38,7 +38,8 @@ tick is one SetpointBatch per host).
 
 Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s), ``SMA_BENCH_HOSTS_ONLY`` a comma
 list of figure prefixes to run, ``SMA_BENCH_MEMBRANE_NICE`` the membrane worker's niceness in
-the flatness figures (default: the simulator's).
+the flatness figures (default: the simulator's), ``SMA_BENCH_SIM_KERNELS`` the simulator's
+``--kernels`` in the 20-set zenoh-sim figures (default auto).
 """
 
 from __future__ import annotations
@@ -394,7 +395,7 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
         try:
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
-                 ep, "--membrane-hz", "0.2", "--json"]
+                 ep, "--membrane-hz", "0.2", "--json", *_sim_kernel_args()]
             )  # fmt: skip
             rec = run.start(
                 [str(BIN / "sma-logs"), "record", "-o", str(Path(td) / "rec.mcap"), "--fleet",
@@ -603,6 +604,13 @@ def _membrane_nice_args() -> list[str]:
     return ["--membrane-nice", v] if v else []
 
 
+def _sim_kernel_args() -> list[str]:
+    """``SMA_BENCH_SIM_KERNELS``: ``sma-sim fleet --kernels`` (default auto: the ahead-of-time
+    plant loop once built; ``numba`` for the A/B against the just-in-time one)."""
+    v = os.environ.get("SMA_BENCH_SIM_KERNELS")
+    return ["--kernels", v] if v else []
+
+
 def _modes(snap: dict) -> str:
     from collections import Counter
 
@@ -693,7 +701,7 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
                  ep, "--membrane-hz", "1.0", "--disturbance-schedule", FLAT_DISTURBANCE,
-                 "--json", *_membrane_nice_args()]
+                 "--json", *_membrane_nice_args(), *_sim_kernel_args()]
             )  # fmt: skip
             rec = run.start(
                 [str(BIN / "sma-logs"), "record", "-o", str(tdp / "rec.mcap"), "--fleet",

@@ -338,7 +338,7 @@ def _plant_kernel(choice: str):
 
         try:
             run = fleet_aot.load()
-        except ImportError as e:  # a build for another numpy ABI, a damaged file
+        except (ImportError, OSError) as e:  # a damaged or unreadable build
             if choice == "aot":
                 fail(f"--kernels aot: cannot load {fleet_aot.module_path()}: {e}")
             run = None
@@ -354,7 +354,7 @@ def _plant_kernel(choice: str):
                 "run `sma-sim build-kernels`"
             )
         click.echo(
-            "sim fleet: plant loop compiled just in time (numba: about 110 MB more in this "
+            "sim fleet: plant loop compiled just in time (numba and LLVM loaded in this "
             "process); `sma-sim build-kernels` builds the ahead-of-time loop",
             err=True,
         )

@@ -3,7 +3,8 @@
 - The ahead-of-time ``fleet_run`` (sim.fleet_aot, numba.pycc with the JIT's flags) gives
   bit-identical states and attachment displacements to the JIT kernel: coupled film, a dead
   set, NaN and over-range volts, and uncoupled sets.
-- A real ``sma-sim fleet`` with the build: its plant process maps neither numba nor LLVM;
+- A real ``sma-sim fleet`` with the build: its plant process maps neither numba nor LLVM
+  nor a zenoh shared-memory pool;
   its one child is the lean membrane worker (no zenoh, numba or LLVM mapped; no
   multiprocessing resource tracker), which still serves MembraneState; a SIGKILLed plant
   process does not leave the worker behind.
@@ -131,9 +132,11 @@ def test_sim_fleet_plant_process_without_numba_and_a_lean_worker(
         )  # fmt: skip
         wait_for(lambda: len(ai) == N, 90, "AI from every set")
         wait_for(lambda: mem, 60, "a MembraneState from the worker")
-        # the plant process: the ahead-of-time loop, no numba, no LLVM
+        # the plant process: the ahead-of-time loop, no numba, no LLVM, and no zenoh
+        # shared-memory pool although it published MembraneState (over 3 KB) already
         for pkg in ("numba", "llvmlite"):
             assert not _mapped(fleet.pid, pkg), pkg
+        assert ".zenoh" not in Path(f"/proc/{fleet.pid}/maps").read_text()
         kids = _children(fleet.pid)
         assert len(kids) == 1, kids  # the membrane worker only: no resource tracker
         worker = kids[0]
