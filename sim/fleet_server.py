@@ -42,6 +42,7 @@ membrane) in real time. Agents with the ``zenoh-sim`` backend publish :class:`Da
 from __future__ import annotations
 
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -49,6 +50,7 @@ import threading
 import time
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -111,11 +113,17 @@ class MembraneWorker:
         self.has_sensor = sensor is not None
         self.sensor_latency_s = float((sensor or {}).get("latency_s", 0.0))
         fd = theirs.fileno()
+        # the worker imports this process's sim package, not one in its working directory
+        # (-P: no current directory on sys.path)
+        root = str(Path(__file__).resolve().parent.parent)
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH")) if p)
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "sim.membrane_worker", str(fd)],
+                [sys.executable, "-P", "-m", "sim.membrane_worker", str(fd)],
                 pass_fds=(fd,),
                 stdin=subprocess.DEVNULL,
+                env=env,
             )
         finally:
             theirs.close()
