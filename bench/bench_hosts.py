@@ -247,6 +247,7 @@ def _supervise(
     tension_n: float = 3.0,
     trace_ticks: bool = False,
     before_stop=None,
+    at_start=None,
 ) -> dict:
     """Supervisor side: token, batched setpoints at ``rate_hz``, arm every set, watch State;
     returns per-set State snapshots at the window's start and end and the tick log."""
@@ -285,6 +286,8 @@ def _supervise(
                 with lock:
                     snap0 = dict(last)
                 out["steal0"] = _steal_ms()
+                if at_start is not None:
+                    at_start()
             tick_ns = time.time_ns()
             b0 = c._batch_seq
             c.send_setpoints(dict.fromkeys(ids, tension_n))
@@ -402,7 +405,16 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
                  fleet, "--connect", ep, "--no-models"]
             )  # fmt: skip
 
+            cpu: dict[str, float] = {}
+
+            def cpu_start():
+                cpu["t0"], cpu["s0"] = time.monotonic(), _own_cpu_s(sim.pid)
+
             def snap_rss(out):
+                if "t0" in cpu:
+                    cpu["pct"] = (
+                        100.0 * (_own_cpu_s(sim.pid) - cpu["s0"]) / (time.monotonic() - cpu["t0"])
+                    )
                 for h, p in run.hosts.items():
                     rss[h] = _vmhwm_mb(p.pid)
                 rss["sma-sim fleet"] = _vmhwm_mb(sim.pid)
@@ -410,7 +422,9 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
                     children[f"{_cmd_kind(c)} {c}"] = _vmhwm_mb(c)
                 rss["recorder"] = _vmhwm_mb(rec.pid)
 
-            out = _supervise(run, ep, window_s, rate_hz=20.0, before_stop=snap_rss)
+            out = _supervise(
+                run, ep, window_s, rate_hz=20.0, before_stop=snap_rss, at_start=cpu_start
+            )
             sums = run.summaries()
             sim.send_signal(signal.SIGTERM)
             kernels = _sim_kernels(sim)
@@ -427,6 +441,7 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
             note=f"{missed} of {ticks} ticks, {window_s:g} s window; 5 hosts x 4 sets "
             f"(zenoh-sim) + sma-sim fleet + router + recorder; {active}/20 active at the end; "
             + (f"{fifo}/5 hosts SCHED_FIFO" if realtime else "normal scheduling")
+            + f"; plant process ({kernels} loop) {cpu.get('pct', float('nan')):.1f} % of a core"
             + _steal(out)
             + _faults_note(out),
         )
@@ -577,6 +592,15 @@ def bench_restart(repeats: int = 3) -> Result:
 FLAT_DISTURBANCE = (
     "moving-hot-spot,delta_t_k=25,center_m=0.08:0.05,radius_m=0.07,velocity_m_per_s=-0.000833:0"
 )
+
+
+def _own_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of ``pid`` alone, without its children."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
 
 
 def _cpu_s(pid: int) -> float:
