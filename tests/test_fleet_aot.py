@@ -143,6 +143,9 @@ def test_sim_fleet_plant_process_without_numba_and_a_lean_worker(
         cmd = Path(f"/proc/{worker}/cmdline").read_bytes().split(b"\0")
         assert b"sim.membrane_worker" in cmd
         assert not any(b"resource_tracker" in c or b"spawn_main" in c for c in cmd)
+        # the worker runs at the lowest priority (FleetServerConfig.membrane_nice, capped)
+        nice = int(Path(f"/proc/{worker}/stat").read_text().rsplit(")", 1)[1].split()[16])
+        assert nice == 19
         # the worker solves the film: scipy yes, but no zenoh, numba or LLVM
         assert _mapped(worker, "scipy")
         for pkg in ("zenoh", "numba", "llvmlite"):
