@@ -180,3 +180,19 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def test_fleet_cli_kernels_aot_without_a_build_fails_clearly(tmp_path, monkeypatch) -> None:
+    """``--kernels aot`` with nothing built for this source: a one-line error naming the
+    missing module and the build command, before anything is started."""
+    from click.testing import CliRunner
+
+    from sim.cli_fleet import fleet
+
+    monkeypatch.setenv(fleet_aot.ENV_DIR, str(tmp_path))
+    r = CliRunner().invoke(
+        fleet, ["--fleet", "x", "--connect", "tcp/127.0.0.1:1", "--kernels", "aot"]
+    )
+    assert r.exit_code == 2, r.output
+    assert "sma-sim build-kernels" in r.output and str(tmp_path) in r.output
+    assert "Traceback" not in r.output
