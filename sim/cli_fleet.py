@@ -17,9 +17,9 @@ ZENOH_DROP_WAIT_US = 1000
 
 
 #: zenoh's shared-memory transport off in the plant process: on by default, it maps and
-#: fills a 16 MB pool for every message over 3 KB (here only the membrane's ~1 Hz state and
-#: sensor frames, which loopback TCP carries as well); that pool was a fifth of this
-#: process's memory (bench/NOTES.md)
+#: fills a pool (16 MB by zenoh's default) for the messages over its size threshold (here
+#: only the membrane's ~1 Hz state and sensor frames, which loopback TCP carries as well),
+#: all of it counted in this process's memory (bench/NOTES.md)
 ZENOH_NO_SHM = {"transport/shared_memory/enabled": False}
 
 #: how long ``sma-sim fleet`` waits for its membrane worker to build the film

@@ -121,7 +121,7 @@ def _pycc_flags(flags: dict) -> Iterator[None]:
 
 
 def build(root: Path | None = None, force: bool = False) -> Path:
-    """Compile ``fleet_run`` ahead of time into the cache (imports numba; tens of seconds).
+    """Compile ``fleet_run`` ahead of time into the cache (imports numba; slow, run once).
     Returns the module's path; a build already there is kept unless ``force``."""
     path = module_path(root)
     if path.is_file() and not force:
