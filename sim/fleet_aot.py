@@ -9,8 +9,8 @@ results are bit-identical, tests/test_fleet_aot.py) into a small extension modul
 imports nothing but numpy's array ABI, and :func:`load` imports it without numba.
 
 The module lives in a cache directory (``$SMA_AOT_DIR``, default ``~/.cache/sma/aot``) under
-a key of everything its machine code depends on: the kernel sources (this package's
-``plant_kernel.py`` and ``fleet_kernel.py``), the numba, llvmlite and Python versions, the
+a key of everything its machine code depends on: the kernel sources and this build
+(``plant_kernel.py``, ``fleet_kernel.py``, ``_jit.py``, this file), the numba, llvmlite and Python versions, the
 machine and the CPU's feature flags. A changed kernel has a new key, so a stale build is
 never loaded. ``sma-sim build-kernels`` builds it (the Makefile's bench and demo targets do
 so first); without a build ``sma-sim fleet`` falls back to the JIT and says so.
@@ -34,7 +34,7 @@ from pathlib import Path
 
 ENV_DIR = "SMA_AOT_DIR"
 MODULE = "sma_fleet_aot"
-_SOURCES = ("plant_kernel.py", "fleet_kernel.py", "_jit.py")
+_SOURCES = ("plant_kernel.py", "fleet_kernel.py", "_jit.py", "fleet_aot.py")
 
 
 def cache_root() -> Path:
