@@ -419,7 +419,7 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
                     rss[h] = _vmhwm_mb(p.pid)
                 rss["sma-sim fleet"] = _vmhwm_mb(sim.pid)
                 for c in _children(sim.pid):
-                    children[f"{_cmd_kind(c)} {c}"] = _vmhwm_mb(c)
+                    children[f"{_cmd_kind(c)} (pid {c})"] = _vmhwm_mb(c)
                 rss["recorder"] = _vmhwm_mb(rec.pid)
 
             out = _supervise(
