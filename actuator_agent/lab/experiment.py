@@ -94,6 +94,8 @@ HOLD_LEVELS = (0.25, 0.5, 0.75)
 HOLD_S = 30.0
 HOLD_WINDOW_S = 15.0
 INPUT_KINDS = ("voltage", "temperature")
+#: PI-P3 alone "tracks" a set when its NRMSE at 1/50 Hz is at most this (issue 13's measure)
+FEEDBACK_TRACKS_NRMSE = 0.05
 
 Progress = Callable[[str, int, int], None]
 
@@ -143,6 +145,13 @@ class ExperimentConfig:
     # identification in the useful range: only samples whose tension lies within 5-95 % of the
     # record's span count in the residual (dead band, saturation and sag masked)
     ident_focus: tuple[float, float] | None = (0.05, 0.95)
+    # temperature input: "linear" (the hysteresis fit's own filter, default by measurement)
+    # or "observer" (the set's identified thermal model + an explicit lag: one definition
+    # with the output stage's observer); README "Plant family" has both
+    thermal_input: str = "linear"
+    # also fit the hysteresis on the probe's staircase (its holds carry the static map the
+    # 1/15 Hz sine alone leaves to the lag; README "Plant family"); off by default
+    ident_with_probe: bool = False
     identify_options: Any = None  # an IdentifyOptions; overrides ident_focus when given
     # the FF rows again with these gates (thesis gate vs the alternatives), into extra["gates"]
     alt_gates: tuple[str, ...] = ()
@@ -378,14 +387,20 @@ def identification_run(cfg: ExperimentConfig, setprobe: SetProbe | None = None) 
     )
 
 
-def identify_model(cfg: ExperimentConfig, record: Any) -> tuple[Any, dict[str, Any]]:
-    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record."""
+def identify_model(
+    cfg: ExperimentConfig, record: Any, thermal: Any = None, extra: tuple = ()
+) -> tuple[Any, dict[str, Any]]:
+    """Fit the set model of ``cfg.model_kind``/``cfg.input_kind`` to the record (and the
+    ``extra`` records); a temperature input runs on ``thermal`` (the set's ``ThermalFit``)
+    when given."""
     from actuator_agent.model.identify import IdentifyOptions, identify
 
     opts = cfg.identify_options
     if opts is None:
-        opts = IdentifyOptions(focus=cfg.ident_focus)
-    res = identify([record], cfg.model_kind, cfg.input_kind, opts)
+        opts = IdentifyOptions(focus=cfg.ident_focus, thermal_input=cfg.thermal_input)
+    if thermal is not None and opts.observer is None:
+        opts = dataclasses.replace(opts, observer=thermal.params)
+    res = identify([record, *extra], cfg.model_kind, cfg.input_kind, opts)
     info = {
         "kind": cfg.model_kind,
         "input_kind": cfg.input_kind,
@@ -478,7 +493,20 @@ def run_experiment(
                 sheet,
             )
         if model is None:
-            model, model_info = identify_model(cfg, record)
+            extra = ()
+            if cfg.ident_with_probe:
+                from actuator_agent.model.records import Record
+
+                pu = np.asarray(setprobe.probe.voltage_v)
+                extra = (
+                    Record.from_arrays(
+                        np.arange(pu.size) * cfg.period_s,
+                        pu,
+                        np.asarray(setprobe.probe.tension_n),
+                        source="identification probe (staircase)",
+                    ),
+                )
+            model, model_info = identify_model(cfg, record, setprobe.thermal, extra)
             model.thermal_model = setprobe.thermal.to_dict()
         else:
             model_info = {"kind": model.kind, "input_kind": model.input_kind, "given": True}
@@ -629,6 +657,11 @@ def run_experiment(
     timings["runs"] = time.perf_counter() - t0
     timings["total"] = time.perf_counter() - t_start
     extra["noise_floor_measured_n"] = float(gauge_noise_n(cfg.plant))
+    if not trackable["ok"] and "pi-p3" in nrmse:
+        # the set cannot be identified (or tracked with a feedforward): say whether feedback
+        # alone still tracks it, by the issue's measure (PI-P3 NRMSE at 1/50 Hz)
+        trackable["pi_p3_nrmse"] = dict(nrmse["pi-p3"])
+        trackable["feedback_tracks"] = bool(nrmse["pi-p3"]["0.02"] <= FEEDBACK_TRACKS_NRMSE)
     extra["trackable"] = trackable
     return ExperimentResult(
         rms_n=rms_true,

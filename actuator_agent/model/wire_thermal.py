@@ -169,7 +169,9 @@ class ObserverParams:
         vacuum (radiation only, emissivity 0.1, a third below oxidised NiTi's 0.3) at 45 C
         ambient. It over-predicts in every environment from vacuum to forced air, so it
         protects any set, and derates sets in air hard (re-identify them)."""
-        return cls(convection_w_m2_k=1e-6, emissivity=0.1, ambient_c=45.0)
+        return cls(
+            convection_w_m2_k=1e-6, emissivity=CONSERVATIVE_EMISSIVITY, ambient_c=UNSTATED_AMBIENT_C
+        )
 
     @classmethod
     def from_thermal(cls, thermal: Any, base: ObserverParams | None = None) -> ObserverParams:
@@ -314,6 +316,56 @@ class WireTemperatureObserver:
         self.xi = x
         return t_star + lam * (x - xi)
 
+    def voltage_for_v(self, temperature_c: float, dt_s: float, u_max_v: float = 7.0) -> float:
+        """The held voltage whose ``update(., dt_s)`` ends at ``temperature_c`` (no state
+        change): the exact inverse of one tick, latent heat included, clamped to
+        [0, u_max_v]; 0 V when the wire cannot cool that fast (cooling-limited)."""
+        if temperature_c != temperature_c or not (dt_s > 0.0) or dt_s == math.inf:
+            return 0.0
+        if temperature_c == math.inf:
+            return float(u_max_v)
+        t0 = self.temperature_c
+        g = self._g
+        if self._rad > 0.0:
+            tk = t0 + KELVIN if t0 > -KELVIN else 0.0
+            ta = self._ta_k
+            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+        decay = math.exp(-dt_s * g / self._c)
+        ts = temperature_c if self._lam <= 0.0 else self._latent_inverse(t0, temperature_c)
+        t_inf = (ts - t0 * decay) / (1.0 - decay)
+        p = g * (t_inf - self.params.ambient_c)
+        if not p > 0.0:
+            return 0.0
+        return min(math.sqrt(p / self._kr), float(u_max_v))
+
+    def _latent_inverse(self, t0: float, t: float) -> float:
+        """The heat-equation temperature ``T*`` whose latent step (``_latent``) from the
+        current state ends at ``t`` (the step is continuous and increasing in ``T*``)."""
+        xi, lam = self.xi, self._lam
+        heating = t > t0
+        if heating:  # xi falls from xi towards 0
+            xc, d = self._xa, self._da
+        elif t < t0:  # xi rises from xi towards 1
+            xc, d = self._xm, self._dm
+        else:
+            return t
+
+        def raw(ts: float) -> float:
+            return (xc - ts + lam * xi) / (d + lam)
+
+        if (raw(t) >= xi) if heating else (raw(t) <= xi):
+            return t  # the fraction does not move (still outside the transformation)
+        if heating:
+            ts = t + lam * xi  # fully transformed: x = 0
+            if raw(ts) <= 0.0:
+                return ts
+        else:
+            ts = t - lam * (1.0 - xi)  # fully martensite: x = 1
+            if raw(ts) >= 1.0:
+                return ts
+        # inside the transformation: t = T* d / (d + lam) + lam (xc + lam xi) / (d + lam) - lam xi
+        return (t + lam * xi - lam * (xc + lam * xi) / (d + lam)) * (d + lam) / d
+
     def max_voltage_v(self) -> float:
         """Highest held voltage whose predicted temperature after ``horizon_s`` is <= limit.
 
@@ -334,3 +386,131 @@ class WireTemperatureObserver:
         if p_max <= 0.0:
             return 0.0
         return math.sqrt(p_max / self._kr)
+
+
+#: the convection classes a lab can state for a set (W/m2K of a 0.2 mm wire): vacuum is
+#: radiation only; still air is natural convection up to a breeze; forced air is a fan
+CONVECTION_CLASSES: dict[str, tuple[float, float]] = {
+    "vacuum": (0.0, 0.0),
+    "still-air": (50.0, 150.0),
+    "forced-air": (150.0, 1000.0),
+}
+#: the emissivity the conservative models assume (a third below oxidised NiTi's 0.3)
+CONSERVATIVE_EMISSIVITY = 0.1
+#: the ambient the vacuum conservative model assumes when nothing is stated
+UNSTATED_AMBIENT_C = 45.0
+
+
+@dataclass(frozen=True)
+class StatedEnvironment:
+    """Where the lab says a set runs (its local config's ``[environment]`` table): a
+    convection range and an ambient range. The set's conservative observer, used while it
+    has no identified thermal model, takes the lowest stated loss and the highest stated
+    ambient: it over-predicts the wire anywhere inside the statement (the user's claim)."""
+
+    convection_w_m2_k: tuple[float, float]
+    ambient_c: tuple[float, float]
+    stated: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("convection_w_m2_k", "ambient_c"):
+            r = getattr(self, name)
+            if (
+                not isinstance(r, tuple)
+                or len(r) != 2
+                or not all(isinstance(v, int | float) and math.isfinite(v) for v in r)
+                or r[0] > r[1]
+            ):
+                raise ValueError(
+                    f"environment.{name}: need [low, high] with low <= high, got {r!r}"
+                )
+        if self.convection_w_m2_k[0] < 0.0:
+            raise ValueError("environment.convection_w_m2_k: must be >= 0 W/m2K")
+        if not (self.ambient_c[0] >= -150.0 and self.ambient_c[1] <= 100.0):
+            raise ValueError("environment.ambient_c: must lie within -150 .. 100 C")
+
+    @classmethod
+    def from_dict(cls, d: Any, where: str = "environment") -> StatedEnvironment:
+        """From a config table: ``convection`` (a class name or a list of them, see
+        ``CONVECTION_CLASSES``) or ``convection_w_m2_k = [low, high]``, and
+        ``ambient_c = [low, high]`` (required). ValueError naming the key."""
+        if not isinstance(d, dict):
+            raise ValueError(f"{where}: must be a table, got {d!r}")
+        known = {"convection", "convection_w_m2_k", "ambient_c"}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{where}: unknown key(s) {unknown} (known: {sorted(known)})")
+        if ("convection" in d) == ("convection_w_m2_k" in d):
+            raise ValueError(
+                f"{where}: state exactly one of 'convection' (one or more of "
+                f"{', '.join(CONVECTION_CLASSES)}) or 'convection_w_m2_k' = [low, high]"
+            )
+
+        def pair(key: str) -> tuple[float, float]:
+            v = d[key]
+            if (
+                not isinstance(v, list | tuple)
+                or len(v) != 2
+                or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)
+            ):
+                raise ValueError(f"{where}.{key}: need [low, high] (two numbers), got {v!r}")
+            return (float(v[0]), float(v[1]))
+
+        if "convection" in d:
+            names = d["convection"]
+            names = [names] if isinstance(names, str) else names
+            if (
+                not isinstance(names, list)
+                or not names
+                or not all(isinstance(n, str) for n in names)
+            ):
+                raise ValueError(
+                    f"{where}.convection: a class name or a list of them, got {names!r}"
+                )
+            bad = [n for n in names if n not in CONVECTION_CLASSES]
+            if bad:
+                raise ValueError(
+                    f"{where}.convection: unknown class(es) {bad} (known: "
+                    f"{', '.join(CONVECTION_CLASSES)})"
+                )
+            h = (
+                min(CONVECTION_CLASSES[n][0] for n in names),
+                max(CONVECTION_CLASSES[n][1] for n in names),
+            )
+            stated = "/".join(names)
+        else:
+            h = pair("convection_w_m2_k")
+            stated = f"{h[0]:g}-{h[1]:g} W/m2K"
+        if "ambient_c" not in d:
+            raise ValueError(f"{where}: missing 'ambient_c' = [low, high] (C)")
+        try:
+            return cls(h, pair("ambient_c"), stated)
+        except ValueError as e:
+            raise ValueError(f"{where}: {e}") from None
+
+    def conservative(self, base: ObserverParams | None = None) -> ObserverParams:
+        """The observer for a set without an identified thermal model in this environment:
+        the lowest stated convection, ``CONSERVATIVE_EMISSIVITY`` and the highest stated
+        ambient, no latent heat (it only slows the heating)."""
+        return replace(
+            base or ObserverParams(),
+            convection_w_m2_k=max(self.convection_w_m2_k[0], 1e-6),
+            emissivity=CONSERVATIVE_EMISSIVITY,
+            ambient_c=self.ambient_c[1],
+            latent_heat_j_kg=0.0,
+        )
+
+    def to_dict(self) -> dict[str, list[float]]:
+        """The config table form (``from_dict`` reads it back)."""
+        return {
+            "convection_w_m2_k": list(self.convection_w_m2_k),
+            "ambient_c": list(self.ambient_c),
+        }
+
+    def describe(self) -> str:
+        return (
+            f"stated environment {self.stated} (convection {self.convection_w_m2_k[0]:g}-"
+            f"{self.convection_w_m2_k[1]:g} W/m2K, ambient {self.ambient_c[0]:g}-"
+            f"{self.ambient_c[1]:g} C): conservative model h {self.convection_w_m2_k[0]:g} "
+            f"W/m2K, emissivity {CONSERVATIVE_EMISSIVITY:g}, ambient {self.ambient_c[1]:g} C"
+        )
