@@ -67,6 +67,11 @@ def _f(default: float, unit: str, lo: float, hi: float, doc: str) -> Any:
     return field(default=default, metadata={"unit": unit, "range": (lo, hi), "doc": doc})
 
 
+#: manufacturing spread of a simulated set (``with_spread``; ``sma-sim fleet`` sets): +- this
+#: fraction on length, resistance, convection and the transformation temperatures
+SPREAD = 0.05
+
+
 @dataclass(frozen=True)
 class PlantParams:
     """Parameters of one SMA set; see the module docstring ('Calibration') for the choices."""
@@ -196,7 +201,7 @@ class PlantParams:
         """The same set in another environment (still-air, forced-air, vacuum)."""
         return self.replace(environment=environment)
 
-    def with_spread(self, seed: int, spread: float = 0.05) -> PlantParams:
+    def with_spread(self, seed: int, spread: float = SPREAD) -> PlantParams:
         """This set with manufacturing spread: uniform +-``spread`` on length, resistance, h and
         the transformation temperatures (one common factor for all four, in C, keeping their
         order). The same seed always gives the same set."""

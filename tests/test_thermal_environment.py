@@ -113,7 +113,11 @@ def test_a_simulated_set_states_its_plant_environment(tmp_path) -> None:
     cfg = load_agent_config(f)
     ctl, note = build_controller(cfg, None, DT)
     p = ctl.stage.observer.params
-    assert (p.convection_w_m2_k, p.ambient_c, p.emissivity) == (120.0, 40.0, 0.1)
+    # widened by twice the simulator's manufacturing spread (its sets differ by +-SPREAD)
+    from sim.plant_params import SPREAD
+
+    assert p.convection_w_m2_k == pytest.approx(120.0 * (1.0 - 4.0 * SPREAD))
+    assert (p.ambient_c, p.emissivity) == (43.0, 0.1)
     assert "of the simulated set" in note and str(plant) in note
     cfg.daq.backend = "nidaqmx"
     assert simulated_environment(cfg) is None
@@ -149,3 +153,35 @@ def test_fleet_file_states_each_sets_environment(tmp_path) -> None:
     )
     with pytest.raises(Exception, match=r"environment.*unknown class\(es\) \['orbit'\]"):
         load_fleet(f)
+
+
+def test_a_simulated_fleets_statement_covers_every_set_of_its_spread(tmp_path) -> None:
+    """`sma-sim fleet` runs the built-in plant with each set's manufacturing spread
+    (``with_spread``); an agent of such a set without a thermal model states the built-in
+    plant's environment, widened: its observer must over-predict every one of those sets
+    wherever protection acts (true wire above 100 C; the observer derates at 150 C; below,
+    martensite's latent heat keeps a cooling wire a few C warmer than a model without it)."""
+    from actuator_agent.runtime.config import load_agent_config
+    from actuator_agent.runtime.node import build_controller
+    from sim.plant_params import PlantParams
+
+    f = tmp_path / "a.toml"
+    f.write_text('fleet = "demo"\nset_id = 0\ncontroller = "pi-p3"\n[daq]\nbackend = "zenoh-sim"\n')
+    ctl, note = build_controller(load_agent_config(f), None, DT)
+    assert "of the simulated set" in note
+    params = ctl.stage.observer.params
+    worst = {}
+    for i in range(20):
+        plant = SmaPlant(PlantParams().with_spread(i), seed=i)
+        obs = WireTemperatureObserver(params, 1e9)
+        w = math.inf
+        for u, seconds in PROFILE:
+            for _ in range(round(seconds / DT)):
+                plant.advance(u, DT)
+                est = obs.update(u, DT)
+                if plant.temperature_c > 100.0:
+                    w = min(w, est - plant.temperature_c)
+        assert w < math.inf, f"set {i}: the profile never heated the wire past 100 C"
+        worst[i] = round(w, 1)
+    under = {i: w for i, w in worst.items() if w < 0.0}
+    assert not under, f"sets whose true wire the stated model under-predicts (C): {under}"
