@@ -10,6 +10,8 @@ from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
 from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import ControlLoop, LoopConfig
+from actuator_agent.runtime.node import plant_environment
+from sim.plant_params import PlantParams
 
 
 class LoggingSimDaq(SimDaq):
@@ -24,8 +26,14 @@ class LoggingSimDaq(SimDaq):
         super()._write_raw(voltage_v)
 
 
+#: the in-process sim plant's stated environment (a set without a thermal model states it, as
+#: an agent of a simulated set does; unstated, the vacuum model would derate it hard)
+SIM_ENV = plant_environment(PlantParams(), "the built-in plant")
+
+
 def _controller(period_s=0.01, kind="pi"):
-    return Controller(ControllerConfig(kind=kind, kp_v_per_n=0.8, ki_v_per_ns=0.5), None, period_s)
+    cfg = ControllerConfig(kind=kind, kp_v_per_n=0.8, ki_v_per_ns=0.5, environment=SIM_ENV)
+    return Controller(cfg, None, period_s)
 
 
 def _loop(rate_hz=100.0, controller=None, **kw):
