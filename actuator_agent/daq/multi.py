@@ -241,11 +241,14 @@ class SimMultiDaq(MultiDaq):
         self.safe_all()
 
     def _read_all_raw(self) -> list[DaqReading]:
-        return [c.read() for c in self._chans]
+        # one sample time for every channel, as one multi-channel scan of a device
+        now = self.clock.now_ns()
+        return [c.read_at(now) for c in self._chans]
 
     def _write_all_raw(self, volts: np.ndarray) -> None:
+        now = self.clock.now_ns()  # one update time for every channel (one AO write)
         for c, v in zip(self._chans, volts.tolist(), strict=True):
-            c._write_raw(v)
+            c.write_at(now, v)
             c.last_voltage_v = v
 
     def _close_raw(self) -> None:

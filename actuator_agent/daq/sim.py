@@ -92,7 +92,11 @@ class SimDaq(DaqBackend):
             self.plant.advance(self._voltage_v, steps * self._step_ns / 1e9)
 
     def read(self) -> DaqReading:
-        now = self.clock.now_ns()
+        return self.read_at(self.clock.now_ns())
+
+    def read_at(self, now: int) -> DaqReading:
+        """The reading at ``now`` (a multi-channel device reads all its channels at one
+        time: :class:`~actuator_agent.daq.multi.SimMultiDaq`)."""
         if not self.is_open or self.check is None:
             return DaqReading(now, math.nan, math.nan, False, (FAULT_NOT_OPEN,))
         self._advance(now)
@@ -109,9 +113,12 @@ class SimDaq(DaqBackend):
         return self.check.reading(now, raw, extra)
 
     def _write_raw(self, voltage_v: float) -> None:
-        # the new voltage takes effect from now: bring the plant up to now with the old one
+        self.write_at(self.clock.now_ns(), voltage_v)
+
+    def write_at(self, now: int, voltage_v: float) -> None:
+        """``voltage_v`` from ``now`` on (the plant is brought up to now with the old one)."""
         if self.is_open:
-            self._advance(self.clock.now_ns())
+            self._advance(now)
         self._voltage_v = voltage_v
 
     def _close_raw(self) -> None:

@@ -14,8 +14,12 @@ lifecycle, keys, liveliness token, events and identification. What the host adds
   failed device write (the whole device is gone) takes every set of the host safe;
 - one subscriber for the host's batched setpoints (:class:`contract.batch.SetpointBatch`),
   beside each set's own setpoint key;
-- deadlines and tick lateness are the host's, copied into every set's loop statistics (the
-  State messages carry them per set).
+- deadlines and tick lateness are the host's: missed deadlines are copied into every set's
+  loop statistics (the State messages carry them per set), the sets' lateness window is
+  the host's own (:attr:`LoopStats.lateness_of`);
+- one State publisher for all its sets: a thread that wakes every :data:`STATE_POLL_S` and
+  encodes and sends what the sets queued, so the cycle never wakes a thread per State (a
+  wake is a futex call and a GIL hand-over on the cycle's critical path).
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import LoopStats
 from actuator_agent.runtime.node import AgentNode
 from contract import batch
+
+STATE_POLL_S = 0.005  # the State publisher's period (State is at most a few ms later)
 
 
 def check_host_configs(name: str, cfgs: list[AgentConfig]) -> None:
@@ -87,16 +93,21 @@ class Host:
         ]
         for k, n in enumerate(self.nodes):
             n.listen_host_batches = False  # the host subscribes once for all its sets
+            n.wake_state_thread = False  # the host's one publisher sends every set's State
             # State every state_every ticks per set, the sets' turns spread over those
             # ticks: one cycle never encodes every set's State at once
             n.state_phase = (k * n.cfg.state_every) // len(self.nodes)
         self.by_id = {n.set_id: n for n in self.nodes}
         self.stats = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
+        for n in self.nodes:
+            n.loop.stats.lateness_of = self.stats  # the sets' jitter is the cycle's
         self.crashes = 0  # set ticks that raised (each took only its own set safe)
         self.write_failures = 0
         self.batches_received = 0
         self.batches_rejected = 0
         self._sub = None
+        self._pub_stop = threading.Event()
+        self._pub_thread: threading.Thread | None = None
         # (batch seq, sender t_ns, epoch ns once every set of it is in its inbox): the
         # setpoint fan-out benchmark reads it from the exit summary (SMA_HOST_BATCH_TRACE=1)
         self.batch_trace: collections.deque = collections.deque(maxlen=100_000)
@@ -112,6 +123,11 @@ class Host:
         self.device.open()
         for n in self.nodes:
             n.start()
+        self._pub_stop.clear()
+        self._pub_thread = threading.Thread(
+            target=self._state_publisher, name=f"host-{self.name}-state", daemon=True
+        )
+        self._pub_thread.start()
         self._sub = self.session.declare_subscriber(
             batch.host_setpoints_key(self.fleet, self.name), self._on_batch
         )
@@ -126,12 +142,34 @@ class Host:
             self._sub = None
         self.device.in_cycle = False
         self.device.safe_all()
+        if self._pub_thread is not None:
+            self._pub_stop.set()
+            self._pub_thread.join(timeout=2.0)
+            self._pub_thread = None
+            self.publish_states()  # what the last cycles queued
         for n in self.nodes:
             try:
                 n.close()
             except Exception:
                 pass
         self.device.close()
+
+    # ------------------------------------------------------------------ State publisher
+
+    def publish_states(self) -> int:
+        """Send every set's queued State (in each set's order); returns how many."""
+        sent = 0
+        for n in self.nodes:
+            if n._states:
+                sent += n.publish_states()
+        return sent
+
+    def _state_publisher(self) -> None:
+        while not self._pub_stop.wait(STATE_POLL_S):
+            try:
+                self.publish_states()
+            except Exception:  # telemetry never breaks control (each set counts its own)
+                pass
 
     # ------------------------------------------------------------------ batched setpoints
 
@@ -205,10 +243,7 @@ class Host:
             while not stop.is_set() and (max_cycles is None or n < max_cycles):
                 clock.sleep_until_ns(nxt)
                 t0 = clock.now_ns()
-                late = max(0, t0 - nxt)
-                self.stats.add_lateness(late)
-                for lp in loops:
-                    lp.stats.add_lateness(late)
+                self.stats.add_lateness(max(0, t0 - nxt))  # the sets read it (lateness_of)
                 self.cycle()
                 self.stats.ticks += 1
                 n += 1

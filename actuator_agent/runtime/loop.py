@@ -109,6 +109,9 @@ class LoopStats:
     open_loop_derated: int = 0  # open-loop ticks cut to the thermal ceiling
     lateness_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     _n: int = 0
+    # a set in a host: every tick starts with the host's cycle, so its lateness window is the
+    # host's (one record per cycle instead of one per set)
+    lateness_of: LoopStats | None = None
 
     def add_lateness(self, late_ns: int) -> None:
         buf = self.lateness_ns
@@ -116,6 +119,8 @@ class LoopStats:
         self._n += 1
 
     def lateness(self) -> np.ndarray:
+        if self.lateness_of is not None:
+            return self.lateness_of.lateness()
         return self.lateness_ns[: min(self._n, self.lateness_ns.size)]
 
     def jitter_us(self) -> dict[str, float]:

@@ -28,8 +28,9 @@ one writer of the lifecycle and the DAQ.
   safe forgets the setpoint, so after the supervisor returns the agent stays at 0 V until it
   is armed again and a new setpoint arrives (an armed agent with no setpoint yet holds 0 V;
   none within the timeout -> safe).
-- Telemetry: ``State`` every ``state_every`` ticks. The loop only encodes it and appends it
-  to a bounded queue (:data:`STATE_QUEUE_LEN`) and wakes a publishing thread, which sends
+- Telemetry: ``State`` every ``state_every`` ticks. The loop only appends the tick's figures
+  to a bounded queue (:data:`STATE_QUEUE_LEN`) and wakes a publishing thread (in a host: one
+  polling publisher for all its sets, no wake per State), which encodes and sends
   reliably with ``CongestionControl.DROP`` (in order), so the loop never blocks. DROP, not
   BLOCK: State is the bulk of the traffic and every State goes to the supervisor and the
   recorder; with BLOCK a hung subscriber (a SIGSTOPped supervisor, a cut link) can fill the
@@ -242,6 +243,9 @@ class AgentNode:
         self._state_stop = False
         self._state_thread: threading.Thread | None = None
         self.state_dropped = 0  # State not queued because the publisher fell behind
+        # False: no publishing thread of its own; whoever set it calls publish_states() (a
+        # host's one publisher polls all its sets, so the loop never wakes a thread per State)
+        self.wake_state_thread = True
         self.state_published = 0
         self._decl: list[Any] = []
         self._token = None
@@ -274,8 +278,9 @@ class AgentNode:
             congestion_control=zenoh.CongestionControl.DROP,  # see the module doc
             reliability=zenoh.Reliability.RELIABLE,
         )
-        self._state_thread = threading.Thread(target=self._state_worker, daemon=True)
-        self._state_thread.start()
+        if self.wake_state_thread:
+            self._state_thread = threading.Thread(target=self._state_worker, daemon=True)
+            self._state_thread.start()
         self.daq.open()
         self.loop.daq.safe()
         self.loop.request("configure", "channel open")
@@ -389,33 +394,43 @@ class AgentNode:
 
     def _state_worker(self) -> None:
         """Publish queued State messages in order (may block on the wire, never the loop)."""
-        q = self._states
         while True:
             self._state_wake.wait()
             self._state_wake.clear()
             stopping = self._state_stop
-            while q:
-                payload = q.popleft()
-                try:
-                    self._pub_state.put(payload)
-                    self.state_published += 1
-                except Exception:
-                    self.counters["state_publish_failures"] += 1
+            self.publish_states()
             if stopping:
                 return
 
-    def _telemetry(self, rec: TickRecord) -> None:
-        st = self.loop.stats
-        if (st.ticks - self.state_phase) % self.cfg.state_every:
-            return
-        self._state_seq += 1
+    def publish_states(self) -> int:
+        """Encode and send every queued State, in order; returns how many were sent. Called by
+        this agent's publishing thread, or by its host's one publisher for all its sets."""
+        q = self._states
+        sent = 0
+        while q:
+            item = q.popleft()
+            try:
+                payload = self._encode_state(item)
+            except Exception:  # telemetry never breaks control: counted, the next one goes
+                self.counters["state_encode_failures"] += 1
+                continue
+            try:
+                self._pub_state.put(payload)
+                self.state_published += 1
+                sent += 1
+            except Exception:
+                self.counters["state_publish_failures"] += 1
+        return sent
+
+    def _encode_state(self, item: tuple) -> bytes:
+        rec, seq, t_ns, missed, rejected, sp_seq = item
         # the record holds measurements: State.clamped forces them into the contract's bounds
-        payload = wire.encode(
+        return wire.encode(
             wire.State.clamped(
                 fleet=self.fleet,
                 set_id=self.set_id,
-                seq=self._state_seq,
-                t_ns=self.stamp_ns(),
+                seq=seq,
+                t_ns=t_ns,
                 mode=rec.mode,
                 setpoint_n=rec.setpoint_n,
                 tension_n=rec.tension_n,
@@ -424,18 +439,36 @@ class AgentNode:
                 u_fb_v=rec.u_fb_v,
                 temperature_c=rec.temperature_c,
                 faults=dict.fromkeys(rec.faults),
-                missed_deadlines=st.missed_deadlines,
-                rejected_inputs=self.rejected_inputs,
-                setpoint_seq=max(self._sp.seq, 0),
+                missed_deadlines=missed,
+                rejected_inputs=rejected,
+                setpoint_seq=sp_seq,
             )
         )
+
+    def _telemetry(self, rec: TickRecord) -> None:
+        st = self.loop.stats
+        if (st.ticks - self.state_phase) % self.cfg.state_every:
+            return
+        self._state_seq += 1
         if len(self._states) >= STATE_QUEUE_LEN:
             self.state_dropped += 1  # the publisher fell behind: count, never wait
             return
-        self._states.append(payload)
-        wake = self._state_wake
-        if not wake.is_set():  # already set: the worker has not cleared it, so it drains this
-            wake.set()
+        # the tick's figures as they are now; the publisher encodes them (off the loop)
+        sp_seq = self._sp.seq
+        self._states.append(
+            (
+                rec,
+                self._state_seq,
+                self.stamp_ns(),
+                st.missed_deadlines,
+                self.rejected_inputs,
+                sp_seq if sp_seq > 0 else 0,
+            )
+        )
+        if self.wake_state_thread:
+            wake = self._state_wake
+            if not wake.is_set():  # already set: the worker has not cleared it, so it drains
+                wake.set()
 
     def _reject(self, what: str, reason: str, detail: dict | None = None) -> None:
         """Count a rejected input; publish an event unless rejections are flooding."""
