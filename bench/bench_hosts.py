@@ -434,6 +434,7 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
 
 def bench_host_1khz(window_s: float = WINDOW_S) -> Result:
     ep = loopback_endpoint()
+    load0 = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as td, open_router([ep]):
         ff = _fleet_file(Path(td), "benchh1k", ep, 20, 20, "sim", 1000.0)
         run = Run(ff)
@@ -445,6 +446,7 @@ def bench_host_1khz(window_s: float = WINDOW_S) -> Result:
     pct, missed, ticks, active = _missed_pct(out, 50)
     (s,) = sums.values()
     j = s.get("jitter_us", {})
+    c = s.get("cycle_us", {})
     return Result(
         "host_20x1khz_missed_deadline_pct",
         pct,
@@ -453,7 +455,9 @@ def bench_host_1khz(window_s: float = WINDOW_S) -> Result:
         note=f"{missed} of {ticks} set ticks in {window_s:g} s; one host, 20 sets, sim backend, "
         f"1 kHz, State 20 Hz, {active}/20 active; host cycle jitter p99 "
         f"{j.get('p99', float('nan')):.0f} us; whole run {s.get('missed_deadlines')} of "
-        f"{s.get('cycles')} cycles" + _steal(out),
+        f"{s.get('cycles')} cycles; cycle wall time p50 {c.get('p50', float('nan')):.0f} us, "
+        f"p99 {c.get('p99', float('nan')):.0f} us, {c.get('over_period_pct', float('nan')):.2f} "
+        f"% over 1 ms; load {load0:.1f} -> {os.getloadavg()[0]:.1f}" + _steal(out),
     )
 
 

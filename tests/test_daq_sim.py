@@ -69,3 +69,43 @@ def test_unknown_injection_rejected():
 def test_read_before_open_is_not_ok():
     d = SimDaq(DaqConfig(), clock=SimClock())
     assert not d.read().ok
+
+
+class _TickingClock(SimClock):
+    """Every reading of the time moves it on by 1 us (a real clock between channels)."""
+
+    def now_ns(self) -> int:
+        self._t += 1_000
+        return self._t
+
+
+def test_a_multi_channel_read_and_write_take_one_time_for_every_channel():
+    """SimMultiDaq reads (and writes) its channels as one scan: one sample time for all of
+    them, and each channel's reading is that set's own SimDaq reading at that time."""
+    from actuator_agent.daq.multi import SimMultiDaq
+
+    cfgs = [DaqConfig(set_id=i, seed=10 + i) for i in range(4)]
+    clk, ref_clk = _TickingClock(), SimClock()
+    dev = SimMultiDaq(cfgs, clock=clk)
+    dev.open()
+    refs = [SimDaq(c, clock=ref_clk) for c in cfgs]
+    for r in refs:
+        r.open()
+        r._t_ns = dev.channel(0)._t_ns  # same start as the device's plants
+    for k in range(200):
+        clk.advance_ns(1_000_000)
+        got = dev.read_all()
+        t = got[0].t_ns
+        assert all(g.t_ns == t for g in got)  # one sample time per scan
+        want = [r.read_at(t) for r in refs]
+        assert got == want
+        volts = [1.0 + 0.5 * i + 0.01 * k for i in range(4)]
+        for i, v in enumerate(volts):
+            dev.set_output(i, v)
+        dev.write_all()
+        tw = dev.channel(0)._t_ns
+        assert all(dev.channel(i)._t_ns == tw for i in range(4))  # one update time
+        for r, v in zip(refs, volts, strict=True):
+            r.write_at(tw, v)
+    for i, r in enumerate(refs):
+        assert (dev.channel(i).plant.state == r.plant.state).all()

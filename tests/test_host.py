@@ -224,3 +224,57 @@ def test_the_sets_state_turns_are_spread_over_the_cycles(zenoh_router):
         wait_for(lambda: all(n.state_published == 10 for n in h.host.nodes), 5, "State out")
     finally:
         h.close()
+
+
+def test_one_publisher_sends_every_sets_state_and_the_cycle_wakes_no_thread(zenoh_router):
+    """A host's sets have no State thread of their own: the cycle only queues each State
+    (no Event.set per State on the cycle thread), the host's one publisher encodes and sends
+    them, in order per set; a State that fails to encode is counted and the rest still go."""
+    ids = (21, 22, 23)
+    h = HostHarness(zenoh_router, ids=ids, state_every=2)
+    got: dict[int, list[int]] = {i: [] for i in ids}
+    sub = h.sup_s.declare_subscriber(
+        f"sma/{FLEET}/set/*/state",
+        lambda s: got[
+            (m := wire.decode_for_key(str(s.key_expr), s.payload.to_bytes())).set_id
+        ].append(m.seq),
+    )
+    try:
+        assert all(n._state_thread is None for n in h.host.nodes)
+        wakes = []
+        for n in h.host.nodes:
+            ev = n._state_wake
+            n._state_wake = type("W", (), {"set": lambda s: wakes.append(1), "is_set": ev.is_set})()
+        bad = h.host.nodes[1]
+        real = bad._encode_state
+        fails = iter([True])
+        bad._encode_state = lambda item: (
+            (_ for _ in ()).throw(ValueError("boom")) if next(fails, False) else real(item)
+        )
+        h.cycle(40)
+        assert wakes == []
+        wait_for(lambda: all(len(v) == 20 for i, v in got.items() if i != 22), 5, "State out")
+        wait_for(lambda: len(got[22]) == 19, 5, "set 22's State out")
+        assert bad.counters["state_encode_failures"] == 1
+        for v in got.values():
+            assert v == sorted(v)  # in order per set
+        # the sets' jitter window is the host's cycle lateness
+        assert all(n.loop.stats.lateness_of is h.host.stats for n in h.host.nodes)
+    finally:
+        sub.undeclare()
+        h.close()
+    assert h.host._pub_thread is None
+
+
+def test_the_summary_has_the_cycle_wall_time(zenoh_router):
+    """Host.run records each cycle's wall time (read, ticks, write) beside the start
+    lateness, so a missed deadline can be told a late start or a long cycle."""
+    h = HostHarness(zenoh_router, ids=(31, 32))
+    try:
+        import threading
+
+        h.host.run(threading.Event(), max_cycles=25)
+        c = h.host.summary()["cycle_us"]
+        assert c["n"] == 25 and c["over_period_pct"] == 0.0  # SimClock: no time passes
+    finally:
+        h.close()

@@ -196,6 +196,15 @@ class ChannelView(DaqBackend):
             return DaqReading(t, math.nan, math.nan, False, (FAULT_NOT_OPEN,))
         return r
 
+    def write(self, voltage_v: float) -> float:
+        """As :meth:`DaqBackend.write` (clamp, write, remember), with the device's one clamp."""
+        dev = self.device
+        v = dev.set_output(self.index, voltage_v)
+        if not dev.in_cycle and dev.is_open:
+            dev.write_all()  # outside a cycle: now (0 V on safe/close is immediate)
+        self.last_voltage_v = v
+        return v
+
     def _write_raw(self, voltage_v: float) -> None:
         self.device.set_output(self.index, voltage_v)
         if not self.device.in_cycle and self.device.is_open:

@@ -99,6 +99,9 @@ class Host:
             n.state_phase = (k * n.cfg.state_every) // len(self.nodes)
         self.by_id = {n.set_id: n for n in self.nodes}
         self.stats = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
+        # wall time from each cycle's start to its end (read, every tick, write): with the
+        # lateness it tells a late start (scheduling) from a long cycle (the sets' work)
+        self.cycle_time = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
         for n in self.nodes:
             n.loop.stats.lateness_of = self.stats  # the sets' jitter is the cycle's
         self.crashes = 0  # set ticks that raised (each took only its own set safe)
@@ -248,6 +251,7 @@ class Host:
                 self.stats.ticks += 1
                 n += 1
                 t1 = clock.now_ns()
+                self.cycle_time.add_lateness(t1 - t0)
                 nxt += period
                 if t1 > nxt:
                     skipped = int((t1 - nxt) // period + 1)
@@ -260,6 +264,12 @@ class Host:
             self.device.safe_all()
         return self.stats
 
+    def _over_period_pct(self) -> float:
+        c = self.cycle_time.lateness()
+        if c.size == 0:
+            return 0.0
+        return float(100.0 * np.count_nonzero(c > round(1e9 / self.rate_hz)) / c.size)
+
     def summary(self) -> dict[str, Any]:
         """The exit summary (one row per set plus the host's own counters)."""
         st = self.stats
@@ -270,6 +280,10 @@ class Host:
             "cycles": st.ticks,
             "missed_deadlines": st.missed_deadlines,
             "jitter_us": st.jitter_us(),
+            "cycle_us": {
+                **self.cycle_time.jitter_us(),
+                "over_period_pct": self._over_period_pct(),
+            },
             "crashes": self.crashes,
             "write_failures": self.write_failures,
             "batches_received": self.batches_received,
