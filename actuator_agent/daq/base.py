@@ -123,30 +123,38 @@ class SensorCheck:
         self._same = 0
 
     def reading(self, t_ns: int, raw_v: float, extra_faults: tuple[str, ...] = ()) -> DaqReading:
-        faults = list(extra_faults)
+        if type(raw_v) is not float:
+            try:
+                raw_v = float(raw_v)
+            except (TypeError, ValueError):
+                raw_v = math.nan
+        if raw_v - raw_v != 0.0:  # NaN or infinite
+            return DaqReading(t_ns, math.nan, math.nan, False, (*extra_faults, FAULT_RANGE))
+        cfg = self.cfg
         tension = math.nan
-        try:
-            raw_v = float(raw_v)
-        except (TypeError, ValueError):
-            raw_v = math.nan
-        if not math.isfinite(raw_v):
-            return DaqReading(t_ns, math.nan, math.nan, False, (*faults, FAULT_RANGE))
-        if raw_v < self.cfg.raw_min_v or raw_v > self.cfg.raw_max_v:
-            faults.append(FAULT_RANGE)
+        out_of_range = False
+        if raw_v < cfg.raw_min_v or raw_v > cfg.raw_max_v:
+            out_of_range = True
         else:
             tension = (raw_v - self.offset_v) * self.n_per_v
-            if not (self.cfg.tension_min_n <= tension <= self.cfg.tension_max_n):
-                faults.append(FAULT_RANGE)
-        if self.cfg.stuck_samples:
+            if not (cfg.tension_min_n <= tension <= cfg.tension_max_n):
+                out_of_range = True
+        stuck = False
+        if cfg.stuck_samples:
             if raw_v == self._last_raw:
                 self._same += 1
             else:
                 self._same = 0
             self._last_raw = raw_v
-            if self._same >= self.cfg.stuck_samples:
-                faults.append(FAULT_STUCK)
-        ok = not faults
-        return DaqReading(t_ns, tension if ok else math.nan, raw_v, ok, tuple(faults))
+            stuck = self._same >= cfg.stuck_samples
+        if not (extra_faults or out_of_range or stuck):  # the every-tick case: no list
+            return DaqReading(t_ns, tension, raw_v, True, ())
+        faults = list(extra_faults)
+        if out_of_range:
+            faults.append(FAULT_RANGE)
+        if stuck:
+            faults.append(FAULT_STUCK)
+        return DaqReading(t_ns, math.nan, raw_v, False, tuple(faults))
 
     def reset(self) -> None:
         self._last_raw = None

@@ -169,6 +169,8 @@ class ControlLoop:
         self.last: TickRecord | None = None
         self._reading_faults: tuple[str, ...] = ()
         self._next_ns: int | None = None
+        self._mode_of_value: Mode | None = None  # the mode whose .value is _mode_value
+        self._mode_value = ""
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -282,19 +284,38 @@ class ControlLoop:
         faults = tuple(reading.faults)
         if out is not None and out.faults:
             faults = faults + tuple(out.faults) if faults else tuple(out.faults)
-        rec = TickRecord(
-            t_ns=t_ns,
-            mode=self.lifecycle.mode.value,
-            setpoint_n=sp if sp is not None else 0.0,
-            tension_n=reading.tension_n,
-            raw_v=reading.raw_v,
-            voltage_v=written,
-            u_ff_v=out.u_ff_v if out is not None else 0.0,
-            u_fb_v=out.u_fb_v if out is not None else 0.0,
-            temperature_c=out.temperature_c if out is not None else 0.0,
-            faults=faults,
-            reading_ok=reading.ok,
-        )
+        mode = self.lifecycle.mode
+        if mode is not self._mode_of_value:  # Enum.value is a slow descriptor: once per change
+            self._mode_of_value, self._mode_value = mode, mode.value
+        # positional, in TickRecord's field order (a keyword call of 11 costs twice as much)
+        if out is not None:
+            rec = TickRecord(
+                t_ns,
+                self._mode_value,
+                sp if sp is not None else 0.0,
+                reading.tension_n,
+                reading.raw_v,
+                written,
+                out.u_ff_v,
+                out.u_fb_v,
+                out.temperature_c,
+                faults,
+                reading.ok,
+            )
+        else:
+            rec = TickRecord(
+                t_ns,
+                self._mode_value,
+                sp if sp is not None else 0.0,
+                reading.tension_n,
+                reading.raw_v,
+                written,
+                0.0,
+                0.0,
+                0.0,
+                faults,
+                reading.ok,
+            )
         self.last = rec
         self.stats.ticks += 1
         if self.telemetry is not None:

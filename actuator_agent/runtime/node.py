@@ -726,7 +726,8 @@ class AgentNode:
             loop.go_safe("supervisor_lost", "no supervisor present")
         if new_sp is not None and (self._pinned is None or sp_sup == self._pinned):
             loop.setpoint_n = new_sp
-        if loop.mode is Mode.ACTIVE:
+        lc = loop.lifecycle
+        if lc.mode is Mode.ACTIVE:
             ref = max(sp_rx, self._armed_at_ns)
             if t_ns - ref > self._timeout_ns():
                 self._forget_setpoint()
@@ -734,7 +735,8 @@ class AgentNode:
                     "setpoint_stale",
                     f"no setpoint for more than {self.cfg.watchdog.setpoint_timeout_s:g} s",
                 )
-        if loop.mode is Mode.SAFE or loop.mode is Mode.FAULT:
+        mode = lc.mode
+        if mode is Mode.SAFE or mode is Mode.FAULT:
             loop.setpoint_n = None
         for c in cmds:
             why = self.sender_refused(c.supervisor_id)
