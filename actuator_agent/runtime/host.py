@@ -17,9 +17,9 @@ lifecycle, keys, liveliness token, events and identification. What the host adds
 - deadlines and tick lateness are the host's: missed deadlines are copied into every set's
   loop statistics (the State messages carry them per set), the sets' lateness window is
   the host's own (:attr:`LoopStats.lateness_of`);
-- one State publisher for all its sets: a thread that wakes every :data:`STATE_POLL_S` and
-  encodes and sends what the sets queued, so the cycle never wakes a thread per State (a
-  wake is a futex call and a GIL hand-over on the cycle's critical path).
+- one State publisher for all its sets: the cycle wakes it at most once, after its write,
+  and only when a set queued a State; it encodes and sends them while the cycle thread
+  sleeps, so no wake and no encode lands between a cycle's read and its write.
 """
 
 from __future__ import annotations
@@ -41,8 +41,6 @@ from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import LoopStats
 from actuator_agent.runtime.node import AgentNode
 from contract import batch
-
-STATE_POLL_S = 0.005  # the State publisher's period (State is at most a few ms later)
 
 
 def check_host_configs(name: str, cfgs: list[AgentConfig]) -> None:
@@ -109,7 +107,8 @@ class Host:
         self.batches_received = 0
         self.batches_rejected = 0
         self._sub = None
-        self._pub_stop = threading.Event()
+        self._pub_wake = threading.Event()
+        self._pub_stop = False
         self._pub_thread: threading.Thread | None = None
         # (batch seq, sender t_ns, epoch ns once every set of it is in its inbox): the
         # setpoint fan-out benchmark reads it from the exit summary (SMA_HOST_BATCH_TRACE=1)
@@ -126,7 +125,7 @@ class Host:
         self.device.open()
         for n in self.nodes:
             n.start()
-        self._pub_stop.clear()
+        self._pub_stop = False
         self._pub_thread = threading.Thread(
             target=self._state_publisher, name=f"host-{self.name}-state", daemon=True
         )
@@ -146,7 +145,8 @@ class Host:
         self.device.in_cycle = False
         self.device.safe_all()
         if self._pub_thread is not None:
-            self._pub_stop.set()
+            self._pub_stop = True
+            self._pub_wake.set()
             self._pub_thread.join(timeout=2.0)
             self._pub_thread = None
             self.publish_states()  # what the last cycles queued
@@ -168,11 +168,26 @@ class Host:
         return sent
 
     def _state_publisher(self) -> None:
-        while not self._pub_stop.wait(STATE_POLL_S):
+        wake = self._pub_wake
+        while True:
+            wake.wait()
+            wake.clear()
+            if self._pub_stop:
+                return
             try:
                 self.publish_states()
             except Exception:  # telemetry never breaks control (each set counts its own)
                 pass
+
+    def _wake_publisher(self) -> None:
+        """After a cycle's write: one wake for whatever States its sets queued."""
+        queued = False
+        for n in self.nodes:
+            if n.state_queued:
+                n.state_queued = False
+                queued = True
+        if queued and not self._pub_wake.is_set():
+            self._pub_wake.set()
 
     # ------------------------------------------------------------------ batched setpoints
 
@@ -223,6 +238,7 @@ class Host:
                 except Exception:
                     pass
             dev.safe_all()
+        self._wake_publisher()
 
     def _crashed(self, node: AgentNode, index: int, e: Exception) -> None:
         self.crashes += 1

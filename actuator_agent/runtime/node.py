@@ -246,6 +246,7 @@ class AgentNode:
         # False: no publishing thread of its own; whoever set it calls publish_states() (a
         # host's one publisher polls all its sets, so the loop never wakes a thread per State)
         self.wake_state_thread = True
+        self.state_queued = False  # a State was queued since the host's last wake
         self.state_published = 0
         self._decl: list[Any] = []
         self._token = None
@@ -469,6 +470,8 @@ class AgentNode:
             wake = self._state_wake
             if not wake.is_set():  # already set: the worker has not cleared it, so it drains
                 wake.set()
+        else:
+            self.state_queued = True  # the host wakes its publisher once, after its write
 
     def _reject(self, what: str, reason: str, detail: dict | None = None) -> None:
         """Count a rejected input; publish an event unless rejections are flooding."""
