@@ -15,8 +15,10 @@ tick is one SetpointBatch per host).
   hosts x 4 sets (zenoh-sim) at 100 Hz against ``sma-sim fleet``, the router and ``sma-logs
   record`` on the same cores, armed at 3 N; missed deadlines from the sets' State counters in
   the window (normal scheduling / ``--realtime``). ``fleet_rss_mb``: summed peak RSS (VmHWM)
-  of the hosts and ``sma-sim fleet`` of that run; ``fleet_rss_with_sim_children_mb`` adds
-  the processes ``sma-sim fleet`` starts (its membrane worker, multiprocessing's tracker).
+  of every process serving the sets in that run: the hosts, ``sma-sim fleet``'s plant process
+  and every process it starts (its membrane worker); the note lists each one. The recorder is
+  not counted (it serves no set). The plant loop is built ahead of time first
+  (``sma-sim build-kernels``, outside the window), as the Makefile's bench target does.
 - ``fleet_20x100hz_flatness_missed_deadline_pct``: the same 5 hosts x 4 sets (normal
   scheduling), ``sma-sim fleet`` with the membrane at 1 Hz, its sensor and a moving hot spot
   the supervisor is not told, router and recorder, driven by a real ``sma-supervisor run``
@@ -36,7 +38,8 @@ tick is one SetpointBatch per host).
 
 Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s), ``SMA_BENCH_HOSTS_ONLY`` a comma
 list of figure prefixes to run, ``SMA_BENCH_MEMBRANE_NICE`` the membrane worker's niceness in
-the flatness figures (default: the simulator's).
+the flatness figures (default: the simulator's), ``SMA_BENCH_SIM_KERNELS`` the simulator's
+``--kernels`` in the 20-set zenoh-sim figures (default auto).
 """
 
 from __future__ import annotations
@@ -138,17 +141,37 @@ def _children(pid: int) -> list[int]:
 
 
 def _cmd_kind(pid: int) -> str:
-    """A short name for a child of ``sma-sim fleet`` (its membrane worker, multiprocessing's
-    resource tracker)."""
+    """A short name for a child of ``sma-sim fleet`` (its membrane worker; multiprocessing's
+    resource tracker, which the spawned worker of earlier versions started)."""
     try:
         cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
     except OSError:
         return "child"
     if "resource_tracker" in cmd:
         return "mp resource tracker"
-    if "spawn_main" in cmd or "membrane" in cmd:
+    if "spawn_main" in cmd or "membrane_worker" in cmd:
         return "membrane worker"
     return "child"
+
+
+def _build_kernels() -> str:
+    """``sma-sim build-kernels`` (no-op once built): the plant process then runs without
+    numba. Returns its one-line report."""
+    out = subprocess.run(
+        [str(BIN / "sma-sim"), "build-kernels"], capture_output=True, text=True, timeout=900
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"sma-sim build-kernels failed: {out.stderr.strip()[-500:]}")
+    return out.stdout.strip()
+
+
+def _sim_kernels(sim: subprocess.Popen) -> str:
+    """The plant loop ``sma-sim fleet`` ran with (its exit counters' ``kernels``)."""
+    try:
+        so, _ = sim.communicate(timeout=20)
+        return str(json.loads(so.decode().strip().splitlines()[-1]).get("kernels", "?"))
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        return "?"
 
 
 def _steal_ms() -> float | None:
@@ -224,6 +247,7 @@ def _supervise(
     tension_n: float = 3.0,
     trace_ticks: bool = False,
     before_stop=None,
+    at_start=None,
 ) -> dict:
     """Supervisor side: token, batched setpoints at ``rate_hz``, arm every set, watch State;
     returns per-set State snapshots at the window's start and end and the tick log."""
@@ -262,6 +286,8 @@ def _supervise(
                 with lock:
                     snap0 = dict(last)
                 out["steal0"] = _steal_ms()
+                if at_start is not None:
+                    at_start()
             tick_ns = time.time_ns()
             b0 = c._batch_seq
             c.send_setpoints(dict.fromkeys(ids, tension_n))
@@ -368,26 +394,40 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
         run = Run(ff)
         rss: dict[str, float] = {}
         children: dict[str, float] = {}  # sma-sim fleet's own child processes
+        _build_kernels()
         try:
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
-                 ep, "--membrane-hz", "0.2", "--json"]
+                 ep, "--membrane-hz", "0.2", "--json", *_sim_kernel_args()]
             )  # fmt: skip
             rec = run.start(
                 [str(BIN / "sma-logs"), "record", "-o", str(Path(td) / "rec.mcap"), "--fleet",
                  fleet, "--connect", ep, "--no-models"]
             )  # fmt: skip
 
+            cpu: dict[str, float] = {}
+
+            def cpu_start():
+                cpu["t0"], cpu["s0"] = time.monotonic(), _own_cpu_s(sim.pid)
+
             def snap_rss(out):
+                if "t0" in cpu:
+                    cpu["pct"] = (
+                        100.0 * (_own_cpu_s(sim.pid) - cpu["s0"]) / (time.monotonic() - cpu["t0"])
+                    )
                 for h, p in run.hosts.items():
                     rss[h] = _vmhwm_mb(p.pid)
                 rss["sma-sim fleet"] = _vmhwm_mb(sim.pid)
                 for c in _children(sim.pid):
-                    children[f"{_cmd_kind(c)} {c}"] = _vmhwm_mb(c)
+                    children[f"{_cmd_kind(c)} (pid {c})"] = _vmhwm_mb(c)
                 rss["recorder"] = _vmhwm_mb(rec.pid)
 
-            out = _supervise(run, ep, window_s, rate_hz=20.0, before_stop=snap_rss)
+            out = _supervise(
+                run, ep, window_s, rate_hz=20.0, before_stop=snap_rss, at_start=cpu_start
+            )
             sums = run.summaries()
+            sim.send_signal(signal.SIGTERM)
+            kernels = _sim_kernels(sim)
         finally:
             run.close()
     pct, missed, ticks, active = _missed_pct(out, 5)
@@ -401,32 +441,23 @@ def bench_fleet20(realtime: bool, window_s: float = WINDOW_S) -> list[Result]:
             note=f"{missed} of {ticks} ticks, {window_s:g} s window; 5 hosts x 4 sets "
             f"(zenoh-sim) + sma-sim fleet + router + recorder; {active}/20 active at the end; "
             + (f"{fifo}/5 hosts SCHED_FIFO" if realtime else "normal scheduling")
+            + f"; plant process ({kernels} loop) {cpu.get('pct', float('nan')):.1f} % of a core"
             + _steal(out)
             + _faults_note(out),
         )
     ]
     if not realtime:
-        serving = sum(v for k, v in rss.items() if k != "recorder")
+        serving = {k: v for k, v in rss.items() if k != "recorder"}
+        serving.update(children)
         res.append(
             Result(
                 "fleet_rss_mb",
-                serving,
+                sum(serving.values()),
                 "MB",
                 target=500.0,
-                note="peak RSS of the 5 hosts + sma-sim fleet: "
-                + ", ".join(f"{k} {v:.0f}" for k, v in rss.items())
-                + " (recorder not counted)",
-            )
-        )
-        # what the figure above leaves out: the processes sma-sim fleet starts itself
-        res.append(
-            Result(
-                "fleet_rss_with_sim_children_mb",
-                serving + sum(children.values()),
-                "MB",
-                target=500.0,
-                note="fleet_rss_mb + the children of sma-sim fleet: "
-                + (", ".join(f"{k} {v:.0f}" for k, v in children.items()) or "none"),
+                note="peak RSS of every process serving the 20 sets: "
+                + ", ".join(f"{k} {v:.0f}" for k, v in serving.items())
+                + f"; plant loop {kernels}; recorder {rss.get('recorder', 0.0):.0f} (not counted)",
             )
         )
     return res
@@ -567,6 +598,15 @@ FLAT_DISTURBANCE = (
 )
 
 
+def _own_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) of ``pid`` alone, without its children."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def _cpu_s(pid: int) -> float:
     """CPU seconds (user + system) of ``pid`` and its live descendants, from /proc."""
     tck = os.sysconf("SC_CLK_TCK")
@@ -590,6 +630,13 @@ def _membrane_nice_args() -> list[str]:
     """``SMA_BENCH_MEMBRANE_NICE``: the membrane worker's niceness (default: the simulator's)."""
     v = os.environ.get("SMA_BENCH_MEMBRANE_NICE")
     return ["--membrane-nice", v] if v else []
+
+
+def _sim_kernel_args() -> list[str]:
+    """``SMA_BENCH_SIM_KERNELS``: ``sma-sim fleet --kernels`` (default auto: the ahead-of-time
+    plant loop once built; ``numba`` for the A/B against the just-in-time one)."""
+    v = os.environ.get("SMA_BENCH_SIM_KERNELS")
+    return ["--kernels", v] if v else []
 
 
 def _modes(snap: dict) -> str:
@@ -677,11 +724,12 @@ def bench_fleet20_flatness(loop: bool = True, window_s: float = WINDOW_S) -> Res
 
         ses.declare_subscriber(wire.all_event_keys(fleet), on_agent_event)
         run = Run(ff)
+        _build_kernels()  # the plant process as fleet_rss_mb measures it (no numba)
         try:
             sim = run.start(
                 [str(BIN / "sma-sim"), "fleet", "--fleet", fleet, "--sets", "20", "--connect",
                  ep, "--membrane-hz", "1.0", "--disturbance-schedule", FLAT_DISTURBANCE,
-                 "--json", *_membrane_nice_args()]
+                 "--json", *_membrane_nice_args(), *_sim_kernel_args()]
             )  # fmt: skip
             rec = run.start(
                 [str(BIN / "sma-logs"), "record", "-o", str(tdp / "rec.mcap"), "--fleet",

@@ -132,6 +132,9 @@ def test_old_model_file_migrates_and_says_so(tmp_path):
     assert old.migrated_from == "sma.model/1" and old.observer_params() is None
     ctl = Controller(ControllerConfig(kind="pi"), old, DT)
     assert "no identified thermal model" in ctl.thermal_note and "sma.model/1" in ctl.thermal_note
+    # never silently still air: nothing stated, so the vacuum conservative model, said
+    assert ctl.stage.observer.params == ObserverParams.conservative()
+    assert "vacuum conservative model" in ctl.thermal_note
     # a /2 file with a thermal model: the observer is the set's own, with the margin
     ident = ObserverParams(convection_w_m2_k=0.5, emissivity=0.3, ambient_c=30.0)
     m.thermal_model = {"params": ident.to_dict()}
@@ -189,6 +192,21 @@ def test_vacuum_compare_is_safe_on_every_row_and_reported_untrackable():
         assert st["observer_error_c_rms"] <= 10.0 and st["observer_error_c_max"] <= 25.0, row
 
 
+@pytest.mark.slow
+def test_forced_air_has_no_feedforward_but_says_feedback_alone_tracks():
+    """Forced air: 7 V held only just reaches Af, so no sine identifies the set (no
+    feedforward), but PI-P3 alone tracks it (issue 13's measure: NRMSE at 1/50 Hz <= 5 %):
+    the report must say both, not "not trackable" alone."""
+    from actuator_agent.lab.experiment import ExperimentConfig, run_experiment
+
+    res = run_experiment(ExperimentConfig(plant=family()["forced-air"], controllers=("pi-p3",)))
+    tr = res.extra["trackable"]
+    assert tr["ok"] is False and "identified" in tr["reason"]
+    assert tr["feedback_tracks"] is True
+    assert tr["pi_p3_nrmse"]["0.02"] == res.nrmse["pi-p3"]["0.02"] <= 0.05
+    assert "ff+pi-p3" not in res.rms_n
+
+
 def test_compare_refuses_a_set_7v_cannot_transform(tmp_path):
     from click.testing import CliRunner
 
@@ -218,3 +236,8 @@ def test_live_identify_refuses_a_run_that_never_crossed_the_transformation(tmp_p
         ci.fit_and_store(Flat(), IdentifyConfig(), tmp_path, {"fleet": "f", "set_id": 1})
     assert not list(tmp_path.glob("*.json"))  # no model written
     assert list(tmp_path.glob("*.csv"))  # the record itself is kept for the operator
+    # behind the unstated (vacuum) observer, the refusal says how to state the environment
+    with pytest.raises(ExcitationError, match=r"state the set's environment.*\[environment\]"):
+        ci.fit_and_store(
+            Flat(), IdentifyConfig(), tmp_path, {"observer_note": "no identified thermal model"}
+        )
