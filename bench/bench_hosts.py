@@ -8,7 +8,11 @@ tick is one SetpointBatch per host).
 - ``setpoint_fanout_p50_ms``: 20 sets in 5 hosts (4 per device, the sim20 layout, sim
   backend), 50 Hz plan ticks; per batch, the sender's ``t_ns`` (stamped in ``send_batch``)
   to the moment every set of the batch has the value in its inbox (the host's batch trace,
-  epoch clock shared on this machine); lost = batches sent - batches traced.
+  epoch clock shared on this machine); lost = batches sent - batches traced. The router
+  lives in this process, as in the demo and ``sma-supervisor run --with-router``, and the
+  batches leave from its session as they do there (``SMA_BENCH_FANOUT_VIA=client``: from
+  the supervisor's client session instead, one loopback hop more, the layout of a router
+  in its own process).
   ``setpoint_fanout_last_of_20_p99_ms``: tick start (before the first batch is built) to the
   last of that tick's 5 batches in place, p99.
 - ``fleet_20x100hz_normal_missed_deadline_pct`` / ``fleet_20x100hz_missed_deadline_pct``: 5
@@ -36,7 +40,8 @@ tick is one SetpointBatch per host).
   runner re-arming) on a 20-set sim fleet; SIGKILL one host; time until every set of that host
   is active again in its State.
 
-Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s), ``SMA_BENCH_HOSTS_ONLY`` a comma
+Knobs: ``SMA_BENCH_HOSTS_S`` window length (default 30 s; the fan-out figures use 10 s),
+``SMA_BENCH_FANOUT_VIA`` (above), ``SMA_BENCH_HOSTS_ONLY`` a comma
 list of figure prefixes to run, ``SMA_BENCH_MEMBRANE_NICE`` the membrane worker's niceness in
 the flatness figures (default: the simulator's), ``SMA_BENCH_SIM_KERNELS`` the simulator's
 ``--kernels`` in the 20-set zenoh-sim figures (default auto).
@@ -248,6 +253,7 @@ def _supervise(
     trace_ticks: bool = False,
     before_stop=None,
     at_start=None,
+    router_session=None,
 ) -> dict:
     """Supervisor side: token, batched setpoints at ``rate_hz``, arm every set, watch State;
     returns per-set State snapshots at the window's start and end and the tick log."""
@@ -264,7 +270,11 @@ def _supervise(
     lock = threading.Lock()
     out: dict = {"ticks": []}
     with SupervisorClient(
-        fl.fleet, ids, ZenohSettings(mode="client", connect=[ep]), hosts=hosts
+        fl.fleet,
+        ids,
+        ZenohSettings(mode="client", connect=[ep]),
+        hosts=hosts,
+        router_session=router_session,
     ) as c:
         c.session.declare_subscriber(wire.all_state_keys(fl.fleet), _state_tracker(last, lock))
         run.start_hosts()
@@ -334,17 +344,27 @@ def _steal(out: dict) -> str:
 
 def bench_fanout(window_s: float = 10.0) -> list[Result]:
     ep = loopback_endpoint()
-    with tempfile.TemporaryDirectory() as td, open_router([ep]):
+    via = os.environ.get("SMA_BENCH_FANOUT_VIA", "router")
+    if via not in ("router", "client"):
+        raise ValueError(f"SMA_BENCH_FANOUT_VIA must be router or client, not {via!r}")
+    with tempfile.TemporaryDirectory() as td, open_router([ep]) as rs:
         ff = _fleet_file(Path(td), "benchhfan", ep, 20, 4, "sim", 100.0)
         run = Run(ff, env={"SMA_HOST_BATCH_TRACE": "1"})
         try:
-            out = _supervise(run, ep, window_s, rate_hz=50.0, trace_ticks=True)
+            out = _supervise(
+                run,
+                ep,
+                window_s,
+                rate_hz=50.0,
+                trace_ticks=True,
+                router_session=rs if via == "router" else None,
+            )
             sums = run.summaries()
         finally:
             run.close()
     rx: dict[int, tuple[int, int]] = {}
     for s in sums.values():
-        for seq, t_ns, r_ns in s.get("batch_trace", []):
+        for seq, t_ns, r_ns, *_ in s.get("batch_trace", []):
             rx[seq] = (t_ns, r_ns)
     per, last, lost, sent = [], [], 0, 0
     for tick_ns, seqs in out["ticks"]:
@@ -357,7 +377,8 @@ def bench_fanout(window_s: float = 10.0) -> list[Result]:
     per_a, last_a = np.asarray(per), np.asarray(last)
     note = (
         f"20 sets in 5 hosts (sim backend), 50 Hz, {len(out['ticks'])} ticks, {sent} batches, "
-        f"{lost} lost; publish -> every set of the batch in its inbox"
+        f"{lost} lost; publish -> every set of the batch in its inbox; batches from the "
+        f"{'hosted router' if via == 'router' else 'supervisor client'} session"
     )
     return [
         Result(
