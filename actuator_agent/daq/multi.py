@@ -196,6 +196,15 @@ class ChannelView(DaqBackend):
             return DaqReading(t, math.nan, math.nan, False, (FAULT_NOT_OPEN,))
         return r
 
+    def write(self, voltage_v: float) -> float:
+        """As :meth:`DaqBackend.write` (clamp, write, remember), with the device's one clamp."""
+        dev = self.device
+        v = dev.set_output(self.index, voltage_v)
+        if not dev.in_cycle and dev.is_open:
+            dev.write_all()  # outside a cycle: now (0 V on safe/close is immediate)
+        self.last_voltage_v = v
+        return v
+
     def _write_raw(self, voltage_v: float) -> None:
         self.device.set_output(self.index, voltage_v)
         if not self.device.in_cycle and self.device.is_open:
@@ -241,11 +250,14 @@ class SimMultiDaq(MultiDaq):
         self.safe_all()
 
     def _read_all_raw(self) -> list[DaqReading]:
-        return [c.read() for c in self._chans]
+        # one sample time for every channel, as one multi-channel scan of a device
+        now = self.clock.now_ns()
+        return [c.read_at(now) for c in self._chans]
 
     def _write_all_raw(self, volts: np.ndarray) -> None:
+        now = self.clock.now_ns()  # one update time for every channel (one AO write)
         for c, v in zip(self._chans, volts.tolist(), strict=True):
-            c._write_raw(v)
+            c.write_at(now, v)
             c.last_voltage_v = v
 
     def _close_raw(self) -> None:

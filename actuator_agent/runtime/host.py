@@ -14,8 +14,12 @@ lifecycle, keys, liveliness token, events and identification. What the host adds
   failed device write (the whole device is gone) takes every set of the host safe;
 - one subscriber for the host's batched setpoints (:class:`contract.batch.SetpointBatch`),
   beside each set's own setpoint key;
-- deadlines and tick lateness are the host's, copied into every set's loop statistics (the
-  State messages carry them per set).
+- deadlines and tick lateness are the host's: missed deadlines are copied into every set's
+  loop statistics (the State messages carry them per set), the sets' lateness window is
+  the host's own (:attr:`LoopStats.lateness_of`);
+- one State publisher for all its sets: the cycle wakes it at most once, after its write,
+  and only when a set queued a State; it encodes and sends them while the cycle thread
+  sleeps, so no wake and no encode lands between a cycle's read and its write.
 """
 
 from __future__ import annotations
@@ -87,16 +91,25 @@ class Host:
         ]
         for k, n in enumerate(self.nodes):
             n.listen_host_batches = False  # the host subscribes once for all its sets
+            n.wake_state_thread = False  # the host's one publisher sends every set's State
             # State every state_every ticks per set, the sets' turns spread over those
             # ticks: one cycle never encodes every set's State at once
             n.state_phase = (k * n.cfg.state_every) // len(self.nodes)
         self.by_id = {n.set_id: n for n in self.nodes}
         self.stats = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
+        # wall time from each cycle's start to its end (read, every tick, write): with the
+        # lateness it tells a late start (scheduling) from a long cycle (the sets' work)
+        self.cycle_time = LoopStats(lateness_ns=np.zeros(1 << 17, dtype=np.int64))
+        for n in self.nodes:
+            n.loop.stats.lateness_of = self.stats  # the sets' jitter is the cycle's
         self.crashes = 0  # set ticks that raised (each took only its own set safe)
         self.write_failures = 0
         self.batches_received = 0
         self.batches_rejected = 0
         self._sub = None
+        self._pub_wake = threading.Event()
+        self._pub_stop = False
+        self._pub_thread: threading.Thread | None = None
         # (batch seq, sender t_ns, epoch ns once every set of it is in its inbox, epoch ns
         # on entering the callback, the router's timestamp or 0): the setpoint fan-out
         # benchmark reads it from the exit summary; kept only with SMA_HOST_BATCH_TRACE=1
@@ -118,6 +131,11 @@ class Host:
         self.device.open()
         for n in self.nodes:
             n.start()
+        self._pub_stop = False
+        self._pub_thread = threading.Thread(
+            target=self._state_publisher, name=f"host-{self.name}-state", daemon=True
+        )
+        self._pub_thread.start()
         self._sub = self.session.declare_subscriber(self._batch_key, self._on_batch)
 
     def close(self) -> None:
@@ -130,12 +148,50 @@ class Host:
             self._sub = None
         self.device.in_cycle = False
         self.device.safe_all()
+        if self._pub_thread is not None:
+            self._pub_stop = True
+            self._pub_wake.set()
+            self._pub_thread.join(timeout=2.0)
+            self._pub_thread = None
+            self.publish_states()  # what the last cycles queued
         for n in self.nodes:
             try:
                 n.close()
             except Exception:
                 pass
         self.device.close()
+
+    # ------------------------------------------------------------------ State publisher
+
+    def publish_states(self) -> int:
+        """Send every set's queued State (in each set's order); returns how many."""
+        sent = 0
+        for n in self.nodes:
+            if n._states:
+                sent += n.publish_states()
+        return sent
+
+    def _state_publisher(self) -> None:
+        wake = self._pub_wake
+        while True:
+            wake.wait()
+            wake.clear()
+            if self._pub_stop:
+                return
+            try:
+                self.publish_states()
+            except Exception:  # telemetry never breaks control (each set counts its own)
+                pass
+
+    def _wake_publisher(self) -> None:
+        """After a cycle's write: one wake for whatever States its sets queued."""
+        queued = False
+        for n in self.nodes:
+            if n.state_queued:
+                n.state_queued = False
+                queued = True
+        if queued and not self._pub_wake.is_set():
+            self._pub_wake.set()
 
     # ------------------------------------------------------------------ batched setpoints
 
@@ -191,6 +247,7 @@ class Host:
                 except Exception:
                     pass
             dev.safe_all()
+        self._wake_publisher()
 
     def _crashed(self, node: AgentNode, index: int, e: Exception) -> None:
         self.crashes += 1
@@ -214,14 +271,12 @@ class Host:
             while not stop.is_set() and (max_cycles is None or n < max_cycles):
                 clock.sleep_until_ns(nxt)
                 t0 = clock.now_ns()
-                late = max(0, t0 - nxt)
-                self.stats.add_lateness(late)
-                for lp in loops:
-                    lp.stats.add_lateness(late)
+                self.stats.add_lateness(max(0, t0 - nxt))  # the sets read it (lateness_of)
                 self.cycle()
                 self.stats.ticks += 1
                 n += 1
                 t1 = clock.now_ns()
+                self.cycle_time.add_lateness(t1 - t0)
                 nxt += period
                 if t1 > nxt:
                     skipped = int((t1 - nxt) // period + 1)
@@ -234,6 +289,12 @@ class Host:
             self.device.safe_all()
         return self.stats
 
+    def _over_period_pct(self) -> float:
+        c = self.cycle_time.lateness()
+        if c.size == 0:
+            return 0.0
+        return float(100.0 * np.count_nonzero(c > round(1e9 / self.rate_hz)) / c.size)
+
     def summary(self) -> dict[str, Any]:
         """The exit summary (one row per set plus the host's own counters)."""
         st = self.stats
@@ -244,6 +305,10 @@ class Host:
             "cycles": st.ticks,
             "missed_deadlines": st.missed_deadlines,
             "jitter_us": st.jitter_us(),
+            "cycle_us": {
+                **self.cycle_time.jitter_us(),
+                "over_period_pct": self._over_period_pct(),
+            },
             "crashes": self.crashes,
             "write_failures": self.write_failures,
             "batches_received": self.batches_received,
