@@ -287,35 +287,24 @@ class ControlLoop:
         mode = self.lifecycle.mode
         if mode is not self._mode_of_value:  # Enum.value is a slow descriptor: once per change
             self._mode_of_value, self._mode_value = mode, mode.value
-        # positional, in TickRecord's field order (a keyword call of 11 costs twice as much)
         if out is not None:
-            rec = TickRecord(
-                t_ns,
-                self._mode_value,
-                sp if sp is not None else 0.0,
-                reading.tension_n,
-                reading.raw_v,
-                written,
-                out.u_ff_v,
-                out.u_fb_v,
-                out.temperature_c,
-                faults,
-                reading.ok,
-            )
+            u_ff, u_fb, temp_c = out.u_ff_v, out.u_fb_v, out.temperature_c
         else:
-            rec = TickRecord(
-                t_ns,
-                self._mode_value,
-                sp if sp is not None else 0.0,
-                reading.tension_n,
-                reading.raw_v,
-                written,
-                0.0,
-                0.0,
-                0.0,
-                faults,
-                reading.ok,
-            )
+            u_ff = u_fb = temp_c = 0.0
+        # positional, in TickRecord's field order (a keyword call of 11 costs twice as much)
+        rec = TickRecord(
+            t_ns,
+            self._mode_value,
+            sp if sp is not None else 0.0,
+            reading.tension_n,
+            reading.raw_v,
+            written,
+            u_ff,
+            u_fb,
+            temp_c,
+            faults,
+            reading.ok,
+        )
         self.last = rec
         self.stats.ticks += 1
         if self.telemetry is not None:
