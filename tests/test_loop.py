@@ -8,9 +8,9 @@ from actuator_agent.clock import SimClock
 from actuator_agent.control.controller import Controller, ControllerConfig
 from actuator_agent.daq.base import DaqConfig
 from actuator_agent.daq.sim import SimDaq
+from actuator_agent.model.wire_thermal import StatedEnvironment
 from actuator_agent.runtime.lifecycle import Mode
 from actuator_agent.runtime.loop import ControlLoop, LoopConfig
-from actuator_agent.runtime.node import plant_environment
 from sim.plant_params import PlantParams
 
 
@@ -28,7 +28,7 @@ class LoggingSimDaq(SimDaq):
 
 #: the in-process sim plant's stated environment (a set without a thermal model states it, as
 #: an agent of a simulated set does; unstated, the vacuum model would derate it hard)
-SIM_ENV = plant_environment(PlantParams(), "the built-in plant")
+SIM_ENV = StatedEnvironment.of_simulated_plant(PlantParams(), "the built-in plant")
 
 
 def _controller(period_s=0.01, kind="pi"):

@@ -41,6 +41,7 @@ from actuator_agent.lab.closed_loop import (
     sine_reference,
     step_reference,
 )
+from actuator_agent.model.wire_thermal import StatedEnvironment
 from sim.plant import SmaPlant
 from sim.plant_params import PlantParams
 
@@ -158,8 +159,19 @@ class _Evaluator:
         self.cache: dict[tuple, Evaluation] = {}
 
     def controller(self, gains: dict[str, float]) -> Controller:
+        # without the set's observer: the tuning plant's stated environment (what an agent of
+        # a simulated set states), not the unstated vacuum model that would derate the trials
+        env = (
+            StatedEnvironment.of_simulated_plant(self.cfg.plant, "the tuning plant")
+            if self.cfg.observer is None
+            else None
+        )
         cc = ControllerConfig(
-            kind=self.kind, limits=self.cfg.limits, observer=self.cfg.observer, **gains
+            kind=self.kind,
+            limits=self.cfg.limits,
+            observer=self.cfg.observer,
+            environment=env,
+            **gains,
         )
         return Controller(cc, None, self.cfg.period_s)
 

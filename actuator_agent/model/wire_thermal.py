@@ -488,6 +488,21 @@ class StatedEnvironment:
         except ValueError as e:
             raise ValueError(f"{where}: {e}") from None
 
+    @classmethod
+    def of_simulated_plant(cls, p: Any, source: str) -> StatedEnvironment:
+        """The statement for a simulated plant ``p`` (sim.plant_params.PlantParams): its
+        convection widened down by four times the simulator's manufacturing spread (the
+        ``sma-sim fleet`` sets each carry their own convection and resistance, which the
+        agent's wire model does not know) and its ambient up by 3 C."""
+        from sim.plant_params import SPREAD
+
+        h = float(p.h_w_m2k)
+        return cls(
+            (h * (1.0 - 4.0 * SPREAD), h * (1.0 + 4.0 * SPREAD)),
+            (float(p.ambient_c), float(p.ambient_c) + 3.0),
+            f"of the simulated set ({source})",
+        )
+
     def conservative(self, base: ObserverParams | None = None) -> ObserverParams:
         """The observer for a set without an identified thermal model in this environment:
         the lowest stated convection, ``CONSERVATIVE_EMISSIVITY`` and the highest stated

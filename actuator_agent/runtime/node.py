@@ -153,32 +153,19 @@ def build_controller(cfg: AgentConfig, model: Any, period_s: float) -> tuple[Any
 
 def simulated_environment(cfg: AgentConfig) -> Any:
     """A simulated set's environment as its plant file (or the built-in plant) states it
-    (``plant_environment``). None for real hardware: only the config's ``[environment]``
+    (``StatedEnvironment.of_simulated_plant``). None for real hardware: only the config's ``[environment]``
     states it. A ``sma-sim fleet`` started with another plant file than the agent's is not
     known here: state the environment in the fleet file then."""
     if cfg.daq.backend not in ("sim", "zenoh-sim"):
         return None
+    from actuator_agent.model.wire_thermal import StatedEnvironment
     from sim.plant_params import PlantParams
 
     try:
         p = PlantParams.from_toml(cfg.daq.plant_file) if cfg.daq.plant_file else PlantParams()
     except Exception:  # the DAQ reports a bad plant file itself; here: nothing stated
         return None
-    return plant_environment(p, cfg.daq.plant_file or "the built-in plant")
-
-
-def plant_environment(p: Any, source: str) -> Any:
-    """The statement for a simulated plant ``p`` (sim.plant_params.PlantParams): its
-    convection widened down by four times the simulator's manufacturing spread (the
-    ``sma-sim fleet`` sets each carry their own convection and resistance, which the agent's
-    wire model does not know) and its ambient up by 3 C."""
-    from actuator_agent.model.wire_thermal import StatedEnvironment
-    from sim.plant_params import SPREAD
-
-    h_lo, h_hi = p.h_w_m2k * (1.0 - 4.0 * SPREAD), p.h_w_m2k * (1.0 + 4.0 * SPREAD)
-    return StatedEnvironment(
-        (h_lo, h_hi), (p.ambient_c, p.ambient_c + 3.0), f"of the simulated set ({source})"
-    )
+    return StatedEnvironment.of_simulated_plant(p, cfg.daq.plant_file or "the built-in plant")
 
 
 def default_gains() -> dict[str, float]:
