@@ -169,3 +169,15 @@ def test_identify_on_the_observer_recovers_a_physical_model() -> None:
     assert 1.0 < res.model.thermal.lag_s < 4.0
     with pytest.raises(IdentifyError, match="needs the set's identified thermal model"):
         identify([rec], "maxwell", "temperature", dataclasses.replace(opts, observer=None))
+
+
+def test_the_cli_option_offers_exactly_the_identifications_thermal_inputs() -> None:
+    """``identify`` and ``compare`` share one ``--thermal-input`` option, whose choices mirror
+    ``model.identify.THERMAL_INPUTS`` (the CLI module does not import scipy to read them)."""
+    from actuator_agent.cli.compare import compare
+    from actuator_agent.cli.identify import identify
+    from actuator_agent.model.identify import THERMAL_INPUTS
+
+    for cmd in (identify, compare):
+        (opt,) = [p for p in cmd.params if p.name == "thermal_input"]
+        assert tuple(opt.type.choices) == THERMAL_INPUTS and opt.default == "linear"

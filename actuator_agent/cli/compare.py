@@ -11,6 +11,7 @@ from typing import Any
 
 import click
 
+from actuator_agent.cli.identify import thermal_input_option
 from contract.cli import fail, json_null
 
 #: the gates the FF rows are also run with (``--compare-gates``), beside the chosen one
@@ -80,14 +81,7 @@ def _progress(enabled: bool):
     show_default=True,
     help="Model input: lagged voltage (thesis) or estimated wire temperature (eq. 2.1).",
 )
-@click.option(
-    "--thermal-input",
-    type=click.Choice(["linear", "observer"]),
-    default="linear",
-    show_default=True,
-    help="Temperature input: the hysteresis fit's own linear filter, or the set's identified "
-    "thermal model (the observer's) with a lag fitted on top (README, Plant family).",
-)
+@thermal_input_option
 @click.option(
     "--model-file",
     type=click.Path(dir_okay=False),

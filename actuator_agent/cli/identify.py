@@ -121,6 +121,19 @@ def _finite_or_none(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
+#: ``--thermal-input`` of ``identify`` and ``compare`` (the choices are
+#: ``model.identify.THERMAL_INPUTS``; not imported here, that module loads scipy)
+thermal_input_option = click.option(
+    "--thermal-input",
+    type=click.Choice(["linear", "observer"]),
+    default="linear",
+    show_default=True,
+    help="Temperature input: the hysteresis fit's own linear filter, or the set's identified "
+    "thermal model (the observer's) with a lag fitted on top (README, Plant family; "
+    "identify: needs --plant).",
+)
+
+
 @click.command(context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("data", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option(
@@ -166,14 +179,7 @@ def _finite_or_none(v: float) -> float | None:
     required=True,
     help="Model file to write (JSON, schema sma.model/3).",
 )
-@click.option(
-    "--thermal-input",
-    type=click.Choice(["linear", "observer"]),
-    default="linear",
-    show_default=True,
-    help="Temperature input: the fit's own linear filter (the default of sma-agent compare) or "
-    "the set's identified thermal model with a lag fitted on top (needs --plant).",
-)
+@thermal_input_option
 @click.option(
     "--validate",
     "validate_paths",
