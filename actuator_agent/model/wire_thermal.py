@@ -282,13 +282,11 @@ class WireTemperatureObserver:
         if not math.isfinite(voltage_v):
             voltage_v = 0.0
         t0 = self.temperature_c
-        g = self._g
         if self._rad > 0.0:
-            tk = t0 + KELVIN if t0 > -KELVIN else 0.0
-            ta = self._ta_k
-            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+            g = self._radiating_conductance(t0)
             decay = math.exp(-dt_s * g / self._c)
         else:
+            g = self._g
             if dt_s != self._last_dt:
                 self._last_dt = dt_s
                 self._last_decay = math.exp(-dt_s * g / self._c)
@@ -299,6 +297,12 @@ class WireTemperatureObserver:
             t_star = self._latent(t0, t_star)
         self.temperature_c = t_star
         return t_star
+
+    def _radiating_conductance(self, t0: float) -> float:
+        """Convection plus radiation's secant at the tick's start temperature ``t0`` (W/K)."""
+        tk = t0 + KELVIN if t0 > -KELVIN else 0.0
+        ta = self._ta_k
+        return self._g + self._rad * (tk * tk + ta * ta) * (tk + ta)
 
     def _latent(self, t0: float, t_star: float) -> float:
         """Martensite fraction by linear kinetics, solved implicitly with the latent heat:
@@ -325,11 +329,7 @@ class WireTemperatureObserver:
         if temperature_c == math.inf:
             return float(u_max_v)
         t0 = self.temperature_c
-        g = self._g
-        if self._rad > 0.0:
-            tk = t0 + KELVIN if t0 > -KELVIN else 0.0
-            ta = self._ta_k
-            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+        g = self._radiating_conductance(t0) if self._rad > 0.0 else self._g
         decay = math.exp(-dt_s * g / self._c)
         ts = temperature_c if self._lam <= 0.0 else self._latent_inverse(t0, temperature_c)
         t_inf = (ts - t0 * decay) / (1.0 - decay)
@@ -375,9 +375,7 @@ class WireTemperatureObserver:
         e = self._decay_h
         g = self._g
         if self._rad > 0.0:  # the secant conductance at the current estimate: it only grows
-            tk = self.temperature_c + KELVIN if self.temperature_c > -KELVIN else 0.0
-            ta = self._ta_k
-            g += self._rad * (tk * tk + ta * ta) * (tk + ta)
+            g = self._radiating_conductance(self.temperature_c)
             e = math.exp(-self.horizon_s * g / self._c)
         # T(h) = T_inf + (T - T_inf) e  <=  limit   <=>   T_inf <= (limit - T e) / (1 - e)
         # (latent heat ignored here: it only slows the heating, so this stays conservative)
