@@ -58,6 +58,23 @@ def rrd_chunks(rrd: Path) -> dict[str, list]:
     return out
 
 
+def launched_agent_config(fleet_file: Path, out_dir: Path, set_index: int = 0) -> object:
+    """The agent config a set gets from the launcher: its agent file written from the fleet
+    file (valid TOML) and read back by the agent's own loader."""
+    import tomllib
+
+    from actuator_agent.runtime.config import load_agent_config
+    from supervisor.fleet_config import load_fleet
+    from supervisor.launcher import agent_file_text
+
+    fleet = load_fleet(fleet_file)
+    text = agent_file_text(fleet, fleet.sets[set_index], ["tcp/127.0.0.1:7001"])
+    tomllib.loads(text)
+    p = out_dir / "agent.toml"
+    p.write_text(text)
+    return load_agent_config(p)
+
+
 def poll_until(pred: Callable[[], object], timeout_s: float, poll_s: float = 0.02) -> object:
     """Poll ``pred`` until it returns something truthy (returned); None after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s

@@ -7,11 +7,10 @@ import os
 import stat
 import sys
 import time
-import tomllib
 from pathlib import Path
 
 import pytest
-from conftest import wait_for
+from conftest import launched_agent_config, wait_for
 
 from actuator_agent.runtime.config import load_agent_config
 from supervisor.fleet_config import load_fleet, minimal_fleet
@@ -48,12 +47,7 @@ def test_agent_file_is_read_by_the_agent_config_loader(tmp_path: Path) -> None:
         'calib_n_per_v = 3.0\ncontroller = "ff+pi"\ngains = { kp_v_per_n = 0.5 }\n'
         "limits = { u_max_v = 6.0, tension_max_n = 11.0, setpoint_timeout_s = 0.7 }\n"
     )
-    fleet = load_fleet(f)
-    text = agent_file_text(fleet, fleet.sets[0], ["tcp/127.0.0.1:7001"])
-    tomllib.loads(text)
-    p = tmp_path / "agent.toml"
-    p.write_text(text)
-    cfg = load_agent_config(p)
+    cfg = launched_agent_config(f, tmp_path)
     assert (cfg.fleet, cfg.set_id, cfg.controller) == ("lab", 4, "ff+pi")
     assert cfg.daq.backend == "nidaqmx" and cfg.daq.ao_channel == "Dev1/ao2"
     assert cfg.daq.calib_n_per_v == 3.0 and cfg.daq.calib_offset_v == 0.2

@@ -126,11 +126,9 @@ def test_a_simulated_set_states_its_plant_environment(tmp_path) -> None:
 def test_fleet_file_states_each_sets_environment(tmp_path) -> None:
     """A fleet file's `environment` per set reaches the set's agent file (the launcher) and
     its agent config; a bad one is a clear fleet-file error."""
-    import tomllib
+    from conftest import launched_agent_config
 
-    from actuator_agent.runtime.config import load_agent_config
     from supervisor.fleet_config import load_fleet
-    from supervisor.launcher import agent_file_text
 
     head = 'fleet = "lab"\n[zenoh]\nconnect = ["tcp/127.0.0.1:7000"]\ninsecure = true\n'
     f = tmp_path / "fleet.toml"
@@ -138,12 +136,7 @@ def test_fleet_file_states_each_sets_environment(tmp_path) -> None:
         head + '[[set]]\nid = 4\ndaq = "nidaqmx"\nao = "Dev1/ao2"\nai = "Dev1/ai2"\n'
         'environment = { convection = ["vacuum", "still-air"], ambient_c = [-10, 35] }\n'
     )
-    fleet = load_fleet(f)
-    text = agent_file_text(fleet, fleet.sets[0], ["tcp/127.0.0.1:7001"])
-    tomllib.loads(text)
-    p = tmp_path / "agent.toml"
-    p.write_text(text)
-    cfg = load_agent_config(p)
+    cfg = launched_agent_config(f, tmp_path)
     env = StatedEnvironment.from_dict(cfg.environment)
     assert env.convection_w_m2_k == (0.0, CONVECTION_CLASSES["still-air"][1])
     assert env.conservative().ambient_c == 35.0
